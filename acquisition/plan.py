@@ -66,14 +66,23 @@ class Step:
         return cls(step=step, angle_deg=float(angle), kind=kind, sweep=sweep, repeat=repeat)
 
 
+SNAP_FRACTION = 1e-6  # of a step: a smaller remainder is rounding, not a visit
+
+
 def sweep_angles(start: float, stop: float, step: float) -> list[float]:
-    """start, start + step, ... up to stop, with stop always included (deg, rounded to 1e-9)."""
+    """start, start + step, ... up to stop, with stop always included (deg, rounded to 1e-9).
+
+    A remainder below SNAP_FRACTION of a step (floating-point dust such as 60.00000006) moves the
+    last angle onto stop instead of adding a near-duplicate visit; a larger one appends stop."""
     if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)) or step <= 0:
         raise ValueError(f"sweep {start}..{stop} step {step}: need finite values and step > 0")
     n = int(math.floor((stop - start) / step + 1e-9))
     angles = [round(start + k * step, 9) for k in range(n + 1)]
-    if stop - angles[-1] > 1e-9 * max(1.0, abs(stop)):
+    remainder = stop - angles[-1]
+    if remainder > SNAP_FRACTION * step:
         angles.append(round(stop, 9))
+    elif n > 0:
+        angles[-1] = round(stop, 9)
     return angles
 
 

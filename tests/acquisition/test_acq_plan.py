@@ -81,5 +81,13 @@ def test_sweep_angles_cover_start_to_stop_in_at_most_step_increments(start, span
     assert angles[0] == pytest.approx(start, abs=1e-8)
     assert angles[-1] == pytest.approx(stop, abs=1e-8)
     gaps = [b - a for a, b in zip(angles, angles[1:], strict=False)]
-    assert all(0 < g <= step + 1e-8 for g in gaps)
+    assert all(0 < g <= step * (1 + 1e-6) + 1e-8 for g in gaps)  # SNAP_FRACTION of a step at most
     assert len(angles) <= math.floor(span / step + 1e-9) + 2
+
+
+def test_sweep_angles_snap_rounding_dust_onto_stop_and_append_a_real_remainder():
+    """Found by Hypothesis: 0..60.00000006 step 1 lost its stop (relative threshold at |stop|)."""
+    dust = sweep_angles(0.0, 60.000000059604645, 1.0)
+    assert len(dust) == 61 and dust[-1] == pytest.approx(60.000000059604645, abs=1e-9)
+    real = sweep_angles(0.0, 60.5, 1.0)
+    assert real[-2:] == [60.0, 60.5]
