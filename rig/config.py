@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt
 
-BAUDRATES = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000)
+BAUDRATES = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000)  # X-series Baud Rate 0..7
 
 
 class _Strict(BaseModel):
@@ -24,7 +24,7 @@ class DynamixelStageConfig(_Strict):
 
     backend: Literal["dynamixel"]
     port: str = "/dev/ttyUSB0"
-    baudrate: Literal[9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000] = 57600
+    baudrate: Literal[9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000, 4500000] = 57600
     id: int = Field(1, ge=0, le=252)
     gear_ratio: PositiveFloat = 1.0
     zero_offset_deg: float = 0.0

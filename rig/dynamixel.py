@@ -4,14 +4,33 @@ Angles (degrees at this interface): servo_deg = zero_offset_deg + gear_ratio * s
 pulses = servo_deg * 4096 / 360 (0.088 deg per pulse). Present Position is a signed 32-bit value
 that the SDK hands back unsigned; it is converted from two's complement here.
 
+The port is the SDK's `PortHandler` (pyserial underneath); packets are written and read by this
+driver (`rig.dxl_packets`), because the SDK's `rxPacket` takes a reply of the wrong length as the
+answer to a READ: a reply that arrives after the timeout stays in the buffer and becomes the answer
+to the next request (0xA1, the CRC byte of an earlier WRITE's reply, read as Hardware Error Status).
+
 Every transaction goes through `_transact`, which
-- clears the SDK's `is_using` flag before and after (a Ctrl-C between transmit and receive would
-  otherwise leave it set and every later call would fail with "Port is in use");
-- retries a missing status packet ("timeout") or a corrupt one ("crc") up to `retries` times with
-  exponential backoff, then raises a transient RigError;
+- drains whatever arrived unasked before it transmits (late replies, counted in `late_replies`);
+- accepts a reply only when it is a status packet (instruction 0x55) from the configured ID, with a
+  valid CRC and exactly the number of params the request asks for; everything else is discarded;
+- after a failed attempt (no reply within `stage.timeout_s`, or a corrupt one) resynchronises the bus
+  with a PING before retrying: replies come in the order of the requests, so once the PING's reply
+  is in, no reply to an earlier request can still arrive (`_resync`);
+- retries up to `retries` times with exponential backoff, then raises a transient RigError, or,
+  when replies did arrive but late, a non-transient RigError(kind="late-reply") naming
+  `stage.timeout_s` and the adapter's latency timer;
 - turns a status packet whose alert bit (0x80) is set into RigError(kind="hardware-alert") naming the
-  bits of Hardware Error Status (not transient; `reboot()` clears it);
+  bits of Hardware Error Status (not transient; `gonio check-rig --reboot` or `reboot()` clears it);
 - turns an OS error of the serial port (unplugged adapter, closed pty) into RigError(kind="port-lost").
+
+A Present Position reading that differs from the previous one by exactly 4096 counts (one turn) is
+read again: an XM430 firmware fault reports such jumps (DynamixelSDK#33).
+
+A failed first PING is diagnosed with a broadcast PING (which IDs answer at this baud rate), and no
+torque-off write is sent to a servo that never answered.
+
+Baud rates: the SDK's `setBaudRate` knows a fixed list without 4 500 000 (X-series Baud Rate 7);
+that rate is set through pyserial directly, which works where the adapter and its driver allow it.
 
 `dynamixel_sdk` is imported lazily, in the constructor.
 """
@@ -23,10 +42,12 @@ import math
 import os
 import select
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
 from rig.config import DynamixelStageConfig
+from rig.dxl_packets import INST_STATUS, StatusPacket, StatusParser, instruction
 from rig.protocols import Clock, RigError
 
 log = logging.getLogger(__name__)
@@ -51,6 +72,11 @@ MOVING = (122, 1)
 PRESENT_POSITION = (132, 4)
 
 MODE_POSITION, MODE_EXTENDED_POSITION = 3, 4
+INST_PING, INST_READ, INST_WRITE, INST_REBOOT = 0x01, 0x02, 0x03, 0x08
+BROADCAST_ID = 0xFE
+# the rates dynamixel_sdk's PortHandler.setBaudRate accepts (port_handler.getCFlagBaud)
+SDK_BAUDRATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
+                 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
 MODEL_NAMES = {
     1000: "XH430-W350",
@@ -150,17 +176,27 @@ class DynamixelStage:
         self._target_deg: float | None = None
         self.transactions = 0
         self.retries_done = 0
+        self.late_replies = 0  # status packets discarded: late, for another ID, or of the wrong length
+        self.corrupt_replies = 0
+        self.resyncs = 0
+        self.position_rereads = 0
+        self._unsynced = False
+        self._answered = False  # the servo answered at least once (so a torque-off write makes sense)
+        self._parser = StatusParser()
+        self._sent_at = 0.0
+        self._sent_bytes = 0
+        self._last_pulses: int | None = None
+        self._target_pulses: int | None = None
         self._check_geometry()
         self._sdk = _import_sdk()
-        self._packet = self._sdk.PacketHandler(2.0)
-        self._port = _make_port(self._sdk, cfg.port, cfg.timeout_s)
+        self._port = self._sdk.PortHandler(cfg.port)
         self._port_errors = _port_error_types()
         self._latency_ms = latency_timer_ms(cfg.port)
         try:
             self._open()
             self._connect()
         except BaseException:
-            self._release(torque_off=not self._lost)
+            self._release(torque_off=self._answered and not self._lost)
             raise
 
     # ------------------------------------------------------------------ geometry
@@ -191,8 +227,7 @@ class DynamixelStage:
             raise RigError(f"stage: cannot open {self.cfg.port}: {exc}", kind="port-lost") from None
         if not opened:
             raise RigError(f"stage: cannot open {self.cfg.port}", kind="port-lost")
-        if not self._port.setBaudRate(self.cfg.baudrate):
-            raise RigError(f"stage: {self.cfg.port} refuses baud rate {self.cfg.baudrate}", kind="port-lost")
+        self._set_baudrate(self.cfg.baudrate)
         if self._latency_ms is not None and self._latency_ms > 1:
             log.warning(
                 "%s: FTDI latency timer is %d ms; set it to 1 ms for fast transactions "
@@ -201,24 +236,40 @@ class DynamixelStage:
                 self._latency_ms,
             )
 
+    def _set_baudrate(self, rate: int) -> None:
+        """The SDK's setBaudRate for the rates it knows; pyserial directly for the others (4.5 Mbit/s)."""
+        port = self.cfg.port
+        if rate in SDK_BAUDRATES:
+            if not self._port.setBaudRate(rate):
+                raise RigError(f"stage: {port} refuses baud rate {rate}", kind="port-lost")
+            return
+        try:
+            self._port.ser.baudrate = rate  # pyserial: a custom rate (termios2 BOTHER on Linux)
+        except (ValueError, *self._port_errors) as exc:
+            raise RigError(
+                f"stage: {port} cannot run at stage.baudrate = {rate} ({exc}): dynamixel_sdk does not "
+                "list this rate and the adapter or its driver refuses it through pyserial; use an "
+                "adapter that supports it (e.g. U2D2, FTDI) or set the servo and stage.baudrate to "
+                "4000000 or lower",
+                kind="port-lost",
+            ) from None
+        self._port.baudrate = rate
+        self._port.tx_time_per_byte = (1000.0 / rate) * 10.0
+
     def _connect(self) -> None:
         try:
-            self._model_number = self._transact("ping", self._packet.ping, check_alert=False)
+            reply = self._transact("ping", INST_PING, n_reply=3, check_alert=False)
         except RigError as exc:
-            if exc.kind in ("timeout", "crc"):
-                raise RigError(
-                    f"stage: no valid status packet from ID {self.cfg.id} at {self.cfg.baudrate} baud on "
-                    f"{self.cfg.port} ({exc}); check baud rate, ID, protocol 2.0 and power",
-                    kind=exc.kind,
-                    transient=False,
-                ) from None
+            if exc.kind in ("timeout", "crc", "late-reply"):
+                raise self._diagnose_no_reply(exc) from None
             raise
+        self._model_number = reply[0] | reply[1] << 8
+        self._firmware = reply[2]
         if self._model_number not in MODEL_NAMES:
             log.warning(
                 "stage: unknown Dynamixel model number %d; assuming the X-series table", self._model_number
             )
         self._ensure_status_replies()
-        self._firmware = self._read(FIRMWARE, check_alert=False)
         if self._reboot_on_alert and self._read(HARDWARE_ERROR_STATUS, check_alert=False):
             log.warning("stage: hardware alert present at connect; rebooting the servo")
             self._reboot_and_wait()
@@ -238,6 +289,39 @@ class DynamixelStage:
             )
         self._setup()
 
+    def _diagnose_no_reply(self, exc: RigError) -> RigError:
+        """Tell a too-short timeout, a wrong ID and a wrong baud rate apart (the first PING failed)."""
+        sc = self.cfg
+        where = f"on {sc.port} at {sc.baudrate} baud"
+        if exc.kind == "late-reply":
+            return RigError(
+                f"stage: servo ID {sc.id} {where} answers, but later than stage.timeout_s = "
+                f"{sc.timeout_s:g} s: raise it, or set the adapter's latency timer to 1 ms"
+                f"{self._latency_hint()}",
+                kind="late-reply",
+            )
+        ids = self._broadcast_ping(max(0.5, 3.0 * sc.timeout_s))
+        if sc.id in ids:
+            return RigError(
+                f"stage: servo ID {sc.id} {where} answers a broadcast PING but not within stage.timeout_s = "
+                f"{sc.timeout_s:g} s: raise it, or set the adapter's latency timer to 1 ms"
+                f"{self._latency_hint()}",
+                kind="late-reply",
+            )
+        if ids:
+            listed = ", ".join(str(i) for i in ids)
+            return RigError(
+                f"stage: no reply from ID {sc.id} {where}; a broadcast PING finds ID {listed} at this baud "
+                f"rate: set stage.id",
+                kind="wrong-id",
+            )
+        return RigError(
+            f"stage: nothing answers a broadcast PING {where}: check stage.baudrate (a new X-series servo "
+            f"listens at 57600), that the servo is powered and wired, and that it speaks protocol 2.0 "
+            f"({exc})",
+            kind="no-servo",
+        )
+
     def _ensure_status_replies(self) -> None:
         """Status Return Level 2 (a reply to every instruction), so that every write is confirmed.
 
@@ -253,17 +337,18 @@ class DynamixelStage:
         if level == 2:
             return
         address = STATUS_RETURN_LEVEL[0]
-        self._transact("set status return level", self._write_no_reply, address, 2)
+        with self._lock:
+            try:
+                self._send(INST_WRITE, address.to_bytes(2, "little") + bytes([2]))
+            except self._port_errors as exc:
+                self._lost = True
+                raise RigError(f"stage: port {self.cfg.port} lost: {exc}", kind="port-lost") from None
         self._clock.sleep(0.002)
         if self._read(STATUS_RETURN_LEVEL, check_alert=False) != 2:
             raise RigError(
                 f"stage: servo ID {self.cfg.id} keeps Status Return Level {level}", kind="servo-error"
             )
         log.info("stage: Status Return Level was %d, set to 2", level)
-
-    def _write_no_reply(self, port: Any, dxl_id: int, address: int, value: int) -> tuple[int, int]:
-        comm = self._packet.write1ByteTxOnly(port, dxl_id, address, value)
-        return comm, 0
 
     def _setup(self) -> None:
         """Status replies on, torque off, write limits (EEPROM) and profiles, torque on."""
@@ -293,109 +378,191 @@ class DynamixelStage:
         self._torque_off_quietly()
         return RigError(
             f"stage: hardware alert during {what} (Hardware Error Status 0x{status:02x}: {names}); "
-            "fix the cause, then reboot the servo",
+            "fix the cause, then clear it with `gonio check-rig CONFIG --reboot` (or set "
+            "stage.reboot_on_alert = true to reboot the servo when connecting)",
             kind="hardware-alert",
             transient=False,
         )
 
     # ------------------------------------------------------------------ transactions
 
-    def _transact(self, what: str, call: Callable[..., Any], *args: Any, check_alert: bool = True) -> Any:
-        """Run one SDK call `call(port, id, *args)` with retries; return its value (or None)."""
+    def _transact(self, what: str, inst: int, params: bytes = b"", n_reply: int = 0,
+                  check_alert: bool = True) -> bytes:
+        """Send one instruction to the servo and return the params of its status packet, with retries.
+
+        A reply is accepted only when it is a status packet (0x55) from the configured ID with a valid
+        CRC and exactly `n_reply` params; anything else that arrives is discarded and counted in
+        `late_replies`. After a failed attempt the bus is resynchronised (`_resync`) before the retry.
+        """
         if self._closed:
             raise RigError(f"stage: {what} on a closed stage", kind="closed")
         if self._lost:
             raise RigError(f"stage: {what}: port {self.cfg.port} was lost", kind="port-lost")
-        sdk = self._sdk
-        last_kind, last_msg = "timeout", ""
+        last_kind, last_msg = "timeout", "no status packet"
         attempts = self.cfg.retries + 1
+        late_before = self.late_replies
         with self._lock:
             for attempt in range(attempts):
                 if attempt:
                     self.retries_done += 1
                     self._clock.sleep(min(BACKOFF_CAP_S, self.cfg.retry_backoff_s * 2 ** (attempt - 1)))
                 self.transactions += 1
-                self._port.is_using = False
                 try:
-                    out = call(self._port, self.cfg.id, *args)
+                    got = self._resync() if self._unsynced else None
+                    if got is None:
+                        self._send(inst, params)
+                        got = self._receive(n_reply)
                 except self._port_errors as exc:
                     self._lost = True
                     raise RigError(
                         f"stage: port {self.cfg.port} lost during {what}: {exc}", kind="port-lost"
                     ) from None
-                except (IndexError, TypeError):  # a stale or short packet the SDK could not parse
-                    last_kind, last_msg = "crc", "malformed status packet"
-                    continue
                 finally:
                     self._port.is_using = False
-                if isinstance(out, tuple) and len(out) == 3:
-                    value, comm, error = out
-                else:
-                    value, (comm, error) = None, out
-                if comm == sdk.COMM_SUCCESS:
-                    if error & ALERT_BIT and check_alert:
-                        status = self._read(HARDWARE_ERROR_STATUS, check_alert=False)
-                        raise self._alert(status, what)
-                    number = error & 0x7F
-                    if number == 0:
-                        return value
-                    name = STATUS_ERRORS.get(number, f"error {number}")
-                    if number == 3:
-                        last_kind, last_msg = "crc", "servo reports a CRC error in the instruction"
-                        continue
-                    kind = "out-of-range" if number in (4, 6) else "servo-error"
-                    raise RigError(f"stage: {what}: servo reports {name}", kind=kind, transient=False)
-                if comm == sdk.COMM_RX_TIMEOUT:
-                    last_kind, last_msg = "timeout", "no status packet"
-                elif comm == sdk.COMM_RX_CORRUPT:
-                    last_kind, last_msg = "crc", "corrupt status packet"
-                elif comm == sdk.COMM_PORT_BUSY:
-                    last_kind, last_msg = "timeout", "port busy"
-                elif comm == sdk.COMM_TX_FAIL:
+                if not isinstance(got, StatusPacket):
+                    self._unsynced = True  # a reply may still be on its way: resynchronise first
                     if not os.path.exists(self.cfg.port):
                         self._lost = True
-                        raise RigError(
-                            f"stage: port {self.cfg.port} vanished during {what}", kind="port-lost"
-                        )
-                    last_kind, last_msg = "timeout", "transmit failed"
-                else:
-                    raise RigError(
-                        f"stage: {what}: {self._packet.getTxRxResult(comm)}", kind="protocol", transient=False
-                    )
-                self._clear_input()
+                        raise RigError(f"stage: port {self.cfg.port} vanished during {what}",
+                                       kind="port-lost")
+                    last_kind, last_msg = ("crc", "corrupt status packet") if got == "crc" else (
+                        "timeout", "no status packet")
+                    continue
+                self._answered = True
+                if got.error & ALERT_BIT and check_alert:
+                    status = self._read(HARDWARE_ERROR_STATUS, check_alert=False)
+                    raise self._alert(status, what)
+                number = got.error & 0x7F
+                if number == 0:
+                    return got.params
+                name = STATUS_ERRORS.get(number, f"error {number}")
+                if number == 3:
+                    last_kind, last_msg = "crc", "servo reports a CRC error in the instruction"
+                    continue
+                kind = "out-of-range" if number in (4, 6) else "servo-error"
+                raise RigError(f"stage: {what}: servo reports {name}", kind=kind, transient=False)
+        late = self.late_replies - late_before
+        if late:
+            raise RigError(
+                f"stage: {what}: no reply from ID {self.cfg.id} within stage.timeout_s = "
+                f"{self.cfg.timeout_s:g} s in {attempts} attempts, and {late} status packet(s) came late "
+                f"(discarded, never read as data): raise stage.timeout_s, or set the adapter's latency "
+                f"timer to 1 ms{self._latency_hint()}",
+                kind="late-reply",
+                transient=False,
+            )
+        hint = ""
+        if last_kind == "timeout":
+            hint = (f" (no reply within stage.timeout_s = {self.cfg.timeout_s:g} s: raise it, or set the "
+                    f"adapter's latency timer to 1 ms{self._latency_hint()})")
         raise RigError(
-            f"stage: {what}: {last_msg} from ID {self.cfg.id} after {attempts} attempts",
+            f"stage: {what}: {last_msg} from ID {self.cfg.id} after {attempts} attempts{hint}",
             kind=last_kind,
             transient=True,
         )
 
-    def _clear_input(self) -> None:
-        try:
-            self._port.clearPort()
-        except self._port_errors:
-            pass
+    def _latency_hint(self) -> str:
+        if self._latency_ms is None:
+            return ""
+        return f"; {self.cfg.port}'s latency timer is {self._latency_ms} ms"
+
+    def _resync(self) -> str | None:
+        """PING and wait for its reply, discarding everything before it.
+
+        A servo answers in the order it was asked, so once the reply to this PING is in, every reply
+        to an earlier request has arrived (and was discarded) or will never come. A PING reply has 3
+        params, which no READ or WRITE of this driver has, so a late PING reply is never data either.
+        Returns None once in step, else why not ("timeout" or "crc").
+        """
+        self.resyncs += 1
+        self._send(INST_PING)
+        got = self._receive(3)
+        if isinstance(got, StatusPacket):
+            self._unsynced = False
+            return None
+        return got or "timeout"
+
+    def _send(self, inst: int, params: bytes = b"", dxl_id: int | None = None) -> None:
+        """Drain what is waiting (late bytes), then write one instruction packet."""
+        self._drain()
+        packet = instruction(self.cfg.id if dxl_id is None else dxl_id, inst, params)
+        self._port.is_using = False
+        written = self._port.writePort(packet)
+        if written != len(packet):
+            raise OSError(f"wrote {written} of {len(packet)} bytes")
+        self._sent_at = time.monotonic()
+        self._sent_bytes = len(packet)
+
+    def _deadline(self, reply_bytes: int) -> float:
+        """When a reply of `reply_bytes` bytes is overdue: stage.timeout_s after the request went out,
+        plus the time both packets take on the wire at the configured baud rate."""
+        wire = (self._sent_bytes + reply_bytes) * 10.0 / self.cfg.baudrate
+        return self._sent_at + wire + self.cfg.timeout_s
+
+    def _receive(self, n_reply: int) -> StatusPacket | str | None:
+        """The status packet answering the last request, "crc" for a corrupt packet, None on timeout."""
+        deadline = self._deadline(11 + n_reply)
+        while True:
+            for pkt in self._parser.packets():
+                if pkt is None:
+                    self.corrupt_replies += 1
+                    return "crc"
+                if pkt.answers(self.cfg.id, n_reply):
+                    return pkt
+                self.late_replies += 1  # a late reply to an earlier request, or another ID's
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self._parser.feed(self._read_port(left))
+
+    def _read_port(self, wait_s: float) -> bytes:
+        ser = self._port.ser
+        n = ser.in_waiting
+        if not n and wait_s > 0:
+            select.select([ser.fileno()], [], [], min(wait_s, 0.05))
+            n = ser.in_waiting
+        return ser.read(n) if n else b""
+
+    def _drain(self) -> None:
+        """Read and discard everything that has arrived unasked (late replies); count the packets."""
+        while True:
+            data = self._read_port(0.0)
+            if not data:
+                break
+            self._parser.feed(data)
+        for pkt in self._parser.packets():
+            if pkt is None:
+                self.corrupt_replies += 1
+            self.late_replies += 1
+
+    def _broadcast_ping(self, listen_s: float) -> list[int]:
+        """IDs that answer a broadcast PING at this baud rate within `listen_s` seconds."""
+        ids: set[int] = set()
+        with self._lock:
+            try:
+                self._send(INST_PING, dxl_id=BROADCAST_ID)
+                deadline = time.monotonic() + listen_s
+                while (left := deadline - time.monotonic()) > 0:
+                    self._parser.feed(self._read_port(left))
+                    for pkt in self._parser.packets():
+                        if pkt is not None and pkt.inst == INST_STATUS and len(pkt.params) == 3:
+                            ids.add(pkt.dxl_id)
+            except self._port_errors:
+                pass
+        return sorted(ids)
 
     def _read(self, item: tuple[int, int], check_alert: bool = True) -> int:
         address, size = item
-        call = {1: self._packet.read1ByteTxRx, 2: self._packet.read2ByteTxRx, 4: self._packet.read4ByteTxRx}[
-            size
-        ]
-        return int(self._transact(f"read address {address}", call, address, check_alert=check_alert))
+        params = address.to_bytes(2, "little") + size.to_bytes(2, "little")
+        data = self._transact(f"read address {address}", INST_READ, params, n_reply=size,
+                              check_alert=check_alert)
+        return int.from_bytes(data, "little")
 
     def _write(self, item: tuple[int, int], value: int, check_alert: bool = True) -> None:
         address, size = item
-        call = {
-            1: self._packet.write1ByteTxRx,
-            2: self._packet.write2ByteTxRx,
-            4: self._packet.write4ByteTxRx,
-        }[size]
-        self._transact(
-            f"write address {address}",
-            call,
-            address,
-            value & ((1 << (8 * size)) - 1),
-            check_alert=check_alert,
-        )
+        data = (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
+        self._transact(f"write address {address}", INST_WRITE, address.to_bytes(2, "little") + data,
+                       check_alert=check_alert)
 
     def _torque_off_quietly(self) -> None:
         if self._lost or self._closed:
@@ -425,13 +592,41 @@ class DynamixelStage:
                 f"{self.cfg.max_deg}] deg",
                 kind="out-of-range",
             )
-        self._guarded(lambda: self._write(GOAL_POSITION, to_unsigned32(self.deg_to_pulses(angle_deg))))
+        pulses = self.deg_to_pulses(angle_deg)
+        self._guarded(lambda: self._write(GOAL_POSITION, to_unsigned32(pulses)))
         self._target_deg = angle_deg
+        self._target_pulses = pulses
 
     def angle(self) -> float:
         """Present Position as a sample angle in degrees (signed, two's complement decoded)."""
-        raw = self._guarded(lambda: self._read(PRESENT_POSITION))
-        return self.pulses_to_deg(to_signed32(raw))
+        return self.pulses_to_deg(self._guarded(self._present_pulses))
+
+    def _present_pulses(self) -> int:
+        """Present Position; a reading exactly one turn (4096) off the previous one is read again.
+
+        The first re-read that is not a one-turn jump is used. A jump that stays on every re-read is
+        accepted only when it brings the reading closer to the commanded goal (a move of one servo
+        turn between two readings); otherwise RigError(kind="position-jump").
+        """
+        raw = to_signed32(self._read(PRESENT_POSITION))
+        last = self._last_pulses
+        if last is not None and abs(raw - last) == PULSES_PER_REV:
+            for _ in range(self.cfg.retries + 1):
+                self.position_rereads += 1
+                raw = to_signed32(self._read(PRESENT_POSITION))
+                if abs(raw - last) != PULSES_PER_REV:
+                    break
+            else:
+                goal = self._target_pulses
+                if goal is None or abs(goal - raw) >= abs(goal - last):
+                    raise RigError(
+                        f"stage: Present Position of ID {self.cfg.id} jumped by one turn ({last} -> {raw} "
+                        f"pulses) and stayed there on {self.cfg.retries + 1} re-reads (a known XM430 "
+                        "firmware fault); reboot the servo (`gonio check-rig CONFIG --reboot`)",
+                        kind="position-jump",
+                    )
+        self._last_pulses = raw
+        return raw
 
     def is_moving(self) -> bool:
         """The servo's Moving flag (address 122)."""
@@ -456,12 +651,13 @@ class DynamixelStage:
         self._guarded(self._setup)
 
     def _reboot_and_wait(self) -> None:
-        self._transact("reboot", self._packet.reboot, check_alert=False)
+        self._transact("reboot", INST_REBOOT, check_alert=False)
+        self._last_pulses = None  # a reboot clears the turn count
         self._clock.sleep(REBOOT_WAIT_S)
         deadline = self._clock.now() + self.cfg.reboot_timeout_s
         while True:
             try:
-                self._transact("ping after reboot", self._packet.ping, check_alert=False)
+                self._transact("ping after reboot", INST_PING, n_reply=3, check_alert=False)
                 break
             except RigError as exc:
                 if not exc.transient or self._clock.now() >= deadline:
@@ -485,11 +681,18 @@ class DynamixelStage:
             "latency_timer_ms": self._latency_ms,
         }
 
+    def link_counts(self) -> dict[str, int]:
+        """Transactions, retries, resynchronising PINGs, late/foreign and corrupt status packets
+        discarded, Present Position re-reads (one-turn jumps)."""
+        return {"transactions": self.transactions, "retries": self.retries_done, "resyncs": self.resyncs,
+                "late_replies": self.late_replies, "corrupt_replies": self.corrupt_replies,
+                "position_rereads": self.position_rereads}
+
     def close(self) -> None:
         """Torque off (where the port still answers) and close the port; safe to call twice."""
         if self._closed:
             return
-        self._release(torque_off=not self._lost)
+        self._release(torque_off=self._answered and not self._lost)
 
     def __enter__(self) -> DynamixelStage:
         return self
@@ -537,23 +740,3 @@ def _port_error_types() -> tuple[type[BaseException], ...]:
     except ImportError:  # pragma: no cover - not POSIX
         pass
     return tuple(errors)
-
-
-def _make_port(sdk: Any, name: str, timeout_s: float) -> Any:
-    """A PortHandler whose packet timeout comes from the config and whose reads wait, not spin."""
-
-    class _Port(sdk.PortHandler):
-        def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 (SDK API)
-            self.packet_start_time = self.getCurrentTime()
-            self.packet_timeout = self.tx_time_per_byte * packet_length + timeout_s * 1000.0
-
-        def readPort(self, length: int) -> bytes:  # noqa: N802 (SDK API)
-            data = self.ser.read(length)
-            if not data:
-                try:  # wait up to 0.5 ms for input instead of busy-waiting on a timeout-0 port
-                    select.select([self.ser.fileno()], [], [], 0.0005)
-                except (AttributeError, ValueError, OSError):
-                    pass
-            return data
-
-    return _Port(name)

@@ -2,7 +2,8 @@
 
 Addresses, sizes, access, defaults and ranges follow the ROBOTIS e-Manual for the two models
 (see /work/shared/docs/hardware-notes.md). EEPROM items (addresses 0-63) are writable only with
-the torque off. Items marked `live` are computed from the servo at read time. Addresses not in the
+the torque off. Items marked `live` are computed from the servo at read time; Indirect Address and
+Indirect Data (168-251, 578-661) are listed here and resolved by `sim.dxl.device`. Addresses not in the
 table read as 0 inside the table and are refused for writing (access error).
 """
 
@@ -11,7 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 EEPROM_END = 64
-TABLE_SIZE = 148  # up to Present Temperature (146) and Backup Ready (147); no indirect items
+TABLE_SIZE = 662  # up to Indirect Data 56 (661)
+# Indirect Address 1-28 at 168-223 point Indirect Data 1-28 at 224-251; 29-56 at 578-633 point
+# Indirect Data 29-56 at 634-661 (e-Manual, XM430-W350 / XL430-W250 control table).
+INDIRECT_BLOCKS = ((168, 224), (578, 634))
+INDIRECT_PER_BLOCK = 28
+INDIRECT_TARGETS = (64, 661)
 
 # Unit conversions (e-Manual): velocity 0.229 rpm, profile acceleration 214.577 rev/min^2,
 # current 2.69 mA (XM430), voltage 0.1 V, return delay 2 us.
@@ -21,6 +27,25 @@ CURRENT_UNIT_A = 2.69e-3
 RETURN_DELAY_UNIT_S = 2e-6
 BAUD_RATES = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000, 6: 4_000_000,
               7: 4_500_000}
+
+
+def indirect_slot(addr: int) -> int | None:
+    """The address of the Indirect Address that an Indirect Data address `addr` uses (None otherwise)."""
+    for address0, data0 in INDIRECT_BLOCKS:
+        if data0 <= addr < data0 + INDIRECT_PER_BLOCK:
+            return address0 + 2 * (addr - data0)
+    return None
+
+
+def _indirect_items() -> list[Item]:
+    items = []
+    for block, (address0, data0) in enumerate(INDIRECT_BLOCKS):
+        for k in range(INDIRECT_PER_BLOCK):
+            n = block * INDIRECT_PER_BLOCK + k + 1
+            lo, hi = INDIRECT_TARGETS
+            items.append(Item(f"indirect_address_{n}", address0 + 2 * k, 2, "RW", data0 + k, lo, hi))
+            items.append(Item(f"indirect_data_{n}", data0 + k, 1, "RW", 0, 0, 255))
+    return items
 
 
 @dataclass(frozen=True)
@@ -138,6 +163,7 @@ def _x_series(number: int, name: str, xm: bool) -> Model:
         Item("present_temperature", 146, 1, "R", 35, 0, 255, live=True),
         Item("backup_ready", 147, 1, "R", 0, 0, 1),
     ]
+    items += _indirect_items()
     if xm:
         items += [
             Item("current_limit", 38, 2, "RW", 1193, 0, 1193),

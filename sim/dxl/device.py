@@ -15,15 +15,31 @@ mode 4 (extended position) accepts +-1,048,575. Other operating modes are stored
 emulated. FAST_SYNC_READ / FAST_BULK_READ (0x8A, 0x9A) answer as the only device on the bus: one
 status packet from ID 0xFE holding [ERR, ID, data] (its packet CRC is the device's CRC field).
 
+Broadcast instructions are executed without a status packet: WRITE, REG_WRITE, ACTION, CLEAR,
+REBOOT and FACTORY_RESET 0x01/0x02; a broadcast FACTORY_RESET 0xFF (reset everything, ID included) is
+ignored, as firmware 42 and later do (e-Manual, protocol 2.0, Factory Reset).
+
+Indirect addressing (e-Manual control table, X series): Indirect Address 1-28 (168-223, 2 bytes
+each, factory values 224-251) and 29-56 (578-633, factory values 634-661) hold RAM addresses 64-661;
+Indirect Data 1-28 (224-251) and 29-56 (634-661) read and write the bytes they point to, as one
+read or write per run of consecutive target addresses (so a 4-byte item mapped to four consecutive
+Indirect Data bytes is read at once and written whole). Indirect Addresses are writable only with
+the torque off, as the ROBOTIS SDK's indirect-address example states.
+
 Fault injection (`FaultConfig`, drawn per reply the device would send): no reply, corrupted CRC,
 bursts of dropped replies, port lost (`port_lost` is set and the pty server closes the port).
-At run time: `inject(kind, n)`, `trip_alert(kind)`.
+Late replies (`ReplyDelay`, by reply number): the pty server sends the reply `delay_s` later than
+its Return Delay Time; replies still leave in order. At run time: `inject(kind, n)` ("no-reply",
+"crc", "port-lost", "position-jump": the next n Present Position readings are one turn, 4096
+pulses, too high, like the XM430 firmware fault of DynamixelSDK#33), `delay_next(n, delay_s)`,
+`trip_alert(kind)`. `true_position_pulses()` is the servo's position without any injected fault.
 """
 
 from __future__ import annotations
 
 import math
 import threading
+from dataclasses import dataclass
 from typing import Any
 
 from rig.protocols import Clock
@@ -39,19 +55,36 @@ from sim.dxl.control_table import (
     VELOCITY_UNIT_DEG_S,
     Item,
     Model,
+    indirect_slot,
 )
 from sim.motor import ALERT_BITS, PULSES_PER_TURN, IdealServo, MotorServo
 from sim.stage import TransactionFaults
 
 _CLEAR_PARAMS = bytes([0x01, 0x44, 0x58, 0x4C, 0x22])
 _READS = (P.READ, P.SYNC_READ, P.BULK_READ)
+_PRESENT_POSITION = (132, 4)
+
+
+@dataclass(frozen=True)
+class ReplyDelay:
+    """Replies numbered `first` .. `first + count - 1` (0 = the first status packet the device sends;
+    `count` None = every reply from `first` on) leave `delay_s` seconds late."""
+
+    delay_s: float
+    first: int = 0
+    count: int | None = None
+
+    def applies(self, n: int) -> bool:
+        """Whether reply number n is late."""
+        return n >= self.first and (self.count is None or n < self.first + self.count)
 
 
 class DxlDevice:
     """The control table and instruction set of one X-series servo on the bus."""
 
     def __init__(self, model: Model, servo: IdealServo | MotorServo, clock: Clock, dxl_id: int = 1,
-                 baudrate: int = 57600, faults: FaultConfig | None = None) -> None:
+                 baudrate: int = 57600, faults: FaultConfig | None = None,
+                 late: list[ReplyDelay] | None = None) -> None:
         if not 0 <= dxl_id <= 252:
             raise ValueError(f"Dynamixel ID must be 0..252, got {dxl_id}")
         bauds = {v: k for k, v in BAUD_RATES.items()}
@@ -71,7 +104,12 @@ class DxlDevice:
         self.pending: tuple[int, bytes] | None = None
         self.turn_offset = 0
         self.port_lost = False
-        self.counts: dict[str, int] = {"packets": 0, "replies": 0, "crc_errors_received": 0}
+        self.late = list(late or [])
+        self._late_next: list[float] = []
+        self._jumps = 0
+        self.last_delay_s = 0.0  # extra delay of the reply `handle` returned last (for the pty server)
+        self.counts: dict[str, int] = {"packets": 0, "replies": 0, "crc_errors_received": 0,
+                                       "late_replies": 0, "position_jumps": 0}
         self._apply_all()
 
     # --- stored values ----------------------------------------------------------------------
@@ -157,8 +195,47 @@ class DxlDevice:
                                     if err & ALERT_BITS["overheating"] else 35),
         }
 
+    def true_position_pulses(self) -> int:
+        """Present Position as the servo really is (no injected reading fault)."""
+        with self.lock:
+            self.servo.advance()
+            return self._present_position()
+
     def read_bytes(self, addr: int, length: int) -> bytes:
-        """`length` bytes of the table from `addr`, live items evaluated once, gaps as 0."""
+        """`length` bytes of the table from `addr`, live items evaluated once, gaps as 0; Indirect
+        Data bytes are read from the addresses they point to."""
+        with self.lock:
+            out = bytearray(self._read_direct(addr, length))
+            for start, target, n in self._indirect_runs(addr, length):
+                out[start - addr: start - addr + n] = self._read_direct(target, n)
+            p_addr, p_size = _PRESENT_POSITION
+            if self._jumps and addr <= p_addr and p_addr + p_size <= addr + length:
+                self._jumps -= 1
+                self.counts["position_jumps"] += 1
+                it = self._items["present_position"]
+                value = it.decode(bytes(out[p_addr - addr: p_addr - addr + p_size])) + PULSES_PER_TURN
+                out[p_addr - addr: p_addr - addr + p_size] = it.encode(value)
+            return bytes(out)
+
+    def _indirect_runs(self, addr: int, length: int) -> list[tuple[int, int, int]]:
+        """(data address, target address, byte count) for the Indirect Data bytes in addr..addr+length,
+        merged into runs of consecutive data addresses pointing at consecutive targets."""
+        runs: list[list[int]] = []
+        for a in range(addr, addr + length):
+            slot = indirect_slot(a)
+            if slot is None:
+                continue
+            target = self._stored_at(slot)
+            if runs and runs[-1][0] + runs[-1][2] == a and runs[-1][1] + runs[-1][2] == target:
+                runs[-1][2] += 1
+            else:
+                runs.append([a, target, 1])
+        return [(a, t, n) for a, t, n in runs]
+
+    def _stored_at(self, addr: int) -> int:
+        return self.mem[addr] | self.mem[addr + 1] << 8
+
+    def _read_direct(self, addr: int, length: int) -> bytes:
         with self.lock:
             self.servo.advance()
             self._store("torque_enable", int(self.servo.torque))
@@ -195,7 +272,7 @@ class DxlDevice:
         torque = self._stored("torque_enable") == 1
         writes = []
         for it in items:
-            if it.access != "RW" or (it.eeprom and torque):
+            if it.access != "RW" or ((it.eeprom or it.name.startswith("indirect_address")) and torque):
                 return P.ERR_ACCESS, []
             value = it.decode(data[it.addr - addr: it.addr - addr + it.size])
             if not it.valid(value):
@@ -250,17 +327,63 @@ class DxlDevice:
         return 0
 
     def write_bytes(self, addr: int, data: bytes) -> int:
-        """Validate and apply a write; returns the error number (0 = success)."""
+        """Validate and apply a write; returns the error number (0 = success). Bytes written to
+        Indirect Data go to the addresses they point to, one write per run of consecutive targets."""
         with self.lock:
             self.servo.advance()
-            err, writes = self._check_write(addr, bytes(data))
-            return err or self._apply(writes)
+            data = bytes(data)
+            runs = self._indirect_runs(addr, len(data))
+            direct: list[tuple[int, bytearray]] = []  # runs of ordinary bytes sharing the packet
+            for a in range(addr, addr + len(data)):
+                if indirect_slot(a) is not None:
+                    continue
+                if direct and direct[-1][0] + len(direct[-1][1]) == a:
+                    direct[-1][1].append(data[a - addr])
+                else:
+                    direct.append((a, bytearray([data[a - addr]])))
+            if not runs:
+                err, writes = self._check_write(addr, data)
+                return err or self._apply(writes)
+            checked = []
+            for start, target, n in runs:
+                err, writes = self._check_write(target, data[start - addr: start - addr + n])
+                if err:
+                    return err
+                checked.append(writes)
+            for a, chunk in direct:
+                err, writes = self._check_write(a, bytes(chunk))
+                if err:
+                    return err
+                checked.append(writes)
+            for writes in checked:
+                err = self._apply(writes)
+                if err:
+                    return err
+            return 0
 
     # --- faults at run time -----------------------------------------------------------------
     def inject(self, kind: str, n: int = 1) -> None:
-        """Make the next n replies fail: "no-reply", "crc" or "port-lost"."""
+        """Make the next n replies fail ("no-reply", "crc", "port-lost"), or the next n Present
+        Position readings jump by one turn ("position-jump")."""
         with self.lock:
-            self.faults.force(kind, n)
+            if kind == "position-jump":
+                self._jumps += n
+            else:
+                self.faults.force(kind, n)
+
+    def delay_next(self, n: int, delay_s: float) -> None:
+        """Send the next n replies `delay_s` seconds late."""
+        with self.lock:
+            self._late_next.extend([delay_s] * n)
+
+    def _reply_delay(self) -> float:
+        """Extra delay of the reply about to be sent (reply number counts["replies"])."""
+        n = self.counts["replies"]
+        extra = self._late_next.pop(0) if self._late_next else 0.0
+        for rule in self.late:
+            if rule.applies(n):
+                extra = max(extra, rule.delay_s)
+        return extra
 
     def trip_alert(self, kind: str = "overload") -> None:
         """Latch a hardware alert now (overload, overheating, input-voltage, ...)."""
@@ -297,6 +420,8 @@ class DxlDevice:
                 return None
             if fault == "crc":
                 reply = reply[:-1] + bytes([reply[-1] ^ 0xA5])
+            self.last_delay_s = self._reply_delay()
+            self.counts["late_replies"] += self.last_delay_s > 0
             self.counts["replies"] += 1
             return reply
 
@@ -313,9 +438,13 @@ class DxlDevice:
             if unicast:
                 return self._status(P.ERR_INSTRUCTION) if srl == 2 else None
             return self._group(inst, prm, my_id, srl)
-        if not unicast:
+        if not unicast:  # executed, never answered; a broadcast FACTORY_RESET 0xFF is ignored
+            if inst == P.FACTORY_RESET and bytes(prm) == b"\xff":
+                return None
             if inst in (P.WRITE, P.REG_WRITE, P.ACTION, P.FACTORY_RESET, P.REBOOT, P.CLEAR):
-                self._execute(inst, prm, my_id)
+                error, _, after = self._execute(inst, prm, my_id)
+                if after is not None and not error:
+                    after()
             return None
         error, params, after = self._execute(inst, prm, my_id)
         allowed = srl == 2 or (srl == 1 and inst == P.READ)
