@@ -74,6 +74,7 @@ PRESENT_POSITION = (132, 4)
 MODE_POSITION, MODE_EXTENDED_POSITION = 3, 4
 INST_PING, INST_READ, INST_WRITE, INST_REBOOT = 0x01, 0x02, 0x03, 0x08
 BROADCAST_ID = 0xFE
+FENCE = (0, 6)  # Model Number + Model Information: read to resynchronise (a 6-param reply is unique)
 # the rates dynamixel_sdk's PortHandler.setBaudRate accepts (port_handler.getCFlagBaud)
 SDK_BAUDRATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
                  1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
@@ -159,9 +160,11 @@ class DynamixelStage:
     Min/Max Position Limit (EEPROM, only when they differ) and the profile velocity/acceleration,
     torque on. Raises RigError on any failure, with the port closed again. A servo that reports a
     hardware alert at connect is rebooted first when `reboot_on_alert` (argument or config) is set.
+    `trace=True` keeps every accepted reply in `trace` (to audit the driver against an emulator).
     """
 
-    def __init__(self, cfg: DynamixelStageConfig, clock: Clock, reboot_on_alert: bool = False) -> None:
+    def __init__(self, cfg: DynamixelStageConfig, clock: Clock, reboot_on_alert: bool = False,
+                 trace: bool = False) -> None:
         self.cfg = cfg
         self._reboot_on_alert = reboot_on_alert or cfg.reboot_on_alert
         self._clock = clock
@@ -185,6 +188,9 @@ class DynamixelStage:
         self._parser = StatusParser()
         self._sent_at = 0.0
         self._sent_bytes = 0
+        self.packets_sent = 0
+        # with trace=True: (index of the request among packets_sent, accepted status packet), for audits
+        self.trace: list[tuple[int, StatusPacket]] | None = [] if trace else None
         self._last_pulses: int | None = None
         self._target_pulses: int | None = None
         self._check_geometry()
@@ -408,7 +414,7 @@ class DynamixelStage:
                     self._clock.sleep(min(BACKOFF_CAP_S, self.cfg.retry_backoff_s * 2 ** (attempt - 1)))
                 self.transactions += 1
                 try:
-                    got = self._resync() if self._unsynced else None
+                    got = self._resync(ping=inst == INST_PING) if self._unsynced else None
                     if got is None:
                         self._send(inst, params)
                         got = self._receive(n_reply)
@@ -466,17 +472,24 @@ class DynamixelStage:
             return ""
         return f"; {self.cfg.port}'s latency timer is {self._latency_ms} ms"
 
-    def _resync(self) -> str | None:
-        """PING and wait for its reply, discarding everything before it.
+    def _resync(self, ping: bool = False) -> str | None:
+        """Ask a fence question and wait for its answer, discarding everything before it.
 
-        A servo answers in the order it was asked, so once the reply to this PING is in, every reply
-        to an earlier request has arrived (and was discarded) or will never come. A PING reply has 3
-        params, which no READ or WRITE of this driver has, so a late PING reply is never data either.
+        A servo answers in the order it was asked, so once the fence's reply is in, every reply to an
+        earlier request has arrived (and was discarded) or will never come. The fence is a READ of
+        Model Number + Model Information (address 0, 6 bytes): no other request of this driver has a
+        6-param reply, so a late fence reply is never data either. Before a PING (when the Status
+        Return Level may still be 0, which answers PING only) the fence is a PING: PING replies carry
+        constants (model number, firmware), so any of them answers a PING truly.
         Returns None once in step, else why not ("timeout" or "crc").
         """
         self.resyncs += 1
-        self._send(INST_PING)
-        got = self._receive(3)
+        if ping:
+            self._send(INST_PING)
+            got = self._receive(3)
+        else:
+            self._send(INST_READ, FENCE[0].to_bytes(2, "little") + FENCE[1].to_bytes(2, "little"))
+            got = self._receive(FENCE[1])
         if isinstance(got, StatusPacket):
             self._unsynced = False
             return None
@@ -492,6 +505,7 @@ class DynamixelStage:
             raise OSError(f"wrote {written} of {len(packet)} bytes")
         self._sent_at = time.monotonic()
         self._sent_bytes = len(packet)
+        self.packets_sent += 1
 
     def _deadline(self, reply_bytes: int) -> float:
         """When a reply of `reply_bytes` bytes is overdue: stage.timeout_s after the request went out,
@@ -508,6 +522,8 @@ class DynamixelStage:
                     self.corrupt_replies += 1
                     return "crc"
                 if pkt.answers(self.cfg.id, n_reply):
+                    if self.trace is not None:
+                        self.trace.append((self.packets_sent - 1, pkt))
                     return pkt
                 self.late_replies += 1  # a late reply to an earlier request, or another ID's
             left = deadline - time.monotonic()

@@ -108,6 +108,8 @@ class DxlDevice:
         self._late_next: list[float] = []
         self._jumps = 0
         self.last_delay_s = 0.0  # extra delay of the reply `handle` returned last (for the pty server)
+        # (index of the received packet, reply sent, its extra delay in s), when a list: for tests
+        self.reply_log: list[tuple[int, bytes, float]] | None = None
         self.counts: dict[str, int] = {"packets": 0, "replies": 0, "crc_errors_received": 0,
                                        "late_replies": 0, "position_jumps": 0}
         self._apply_all()
@@ -423,6 +425,8 @@ class DxlDevice:
             self.last_delay_s = self._reply_delay()
             self.counts["late_replies"] += self.last_delay_s > 0
             self.counts["replies"] += 1
+            if self.reply_log is not None:
+                self.reply_log.append((self.counts["packets"] - 1, reply, self.last_delay_s))
             return reply
 
     def _status(self, error: int, params: bytes = b"", dxl_id: int | None = None) -> bytes:
