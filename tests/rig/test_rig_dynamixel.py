@@ -215,6 +215,7 @@ def test_alert_present_at_connect(device):
     with pytest.raises(RigError, match="overload") as info:
         DynamixelStage(_cfg(device.port), WallClock())
     assert info.value.kind == "hardware-alert"
+    assert "gonio check-rig CONFIG --reboot" in str(info.value) and "stage.reboot_on_alert" in str(info.value)
     with DynamixelStage(_cfg(device.port), WallClock(), reboot_on_alert=True) as stage:
         assert stage.hardware_error_status() == 0
     device.device.trip_alert("overload")
@@ -301,10 +302,56 @@ def test_ctrl_c_mid_transaction_turns_torque_off_and_frees_the_port(device):
     stage.close()
 
 
-def test_no_servo_at_that_id_is_a_clear_error(device):
-    with pytest.raises(RigError, match="check baud rate, ID") as info:
+def test_wrong_id_names_the_ids_that_answer_and_sends_no_torque_off(device, caplog):
+    with pytest.raises(RigError, match=r"broadcast PING finds ID 1 at this baud rate: set stage.id") as info:
         DynamixelStage(_cfg(device.port, id=7, retries=1), WallClock())
-    assert info.value.kind == "timeout" and not info.value.transient
+    assert info.value.kind == "wrong-id" and not info.value.transient
+    # 2 PINGs to ID 7 and one broadcast PING; no torque-off WRITE to a servo that never answered
+    assert device.device.counts["packets"] == 3
+    assert "torque off failed" not in caplog.text
+
+
+def test_wrong_baud_rate_says_nothing_answers_at_that_rate(device, caplog):
+    with pytest.raises(RigError, match=r"nothing answers a broadcast PING .* at 115200 baud.*stage.baudrate"):
+        DynamixelStage(_cfg(device.port, baudrate=115200, retries=1), WallClock())
+    assert "torque off failed" not in caplog.text
+    assert device.device.get("torque_enable") == 0
+
+
+def test_baudrate_4_5_mbit_is_set_through_pyserial():
+    with pty_server.start_device(baudrate=4_500_000) as dev:
+        with DynamixelStage(_cfg(dev.port, baudrate=4_500_000), WallClock()) as stage:
+            assert stage._port.ser.baudrate == 4_500_000
+            assert stage.identity()["baudrate"] == 4_500_000
+            assert stage.angle() == pytest.approx(0.0, abs=PULSE_DEG)
+
+
+def test_one_turn_jump_is_re_read(device):
+    with DynamixelStage(_cfg(device.port), WallClock()) as stage:
+        stage.move_to(30.0)
+        assert abs(_settle(stage, 30.0) - 30.0) <= PULSE_DEG
+        device.device.inject("position-jump", 1)
+        assert stage.angle() == pytest.approx(30.0, abs=PULSE_DEG)  # not 390 deg
+        assert stage.position_rereads == 1 and device.device.counts["position_jumps"] == 1
+        device.device.inject("position-jump", 10)
+        with pytest.raises(RigError, match="jumped by one turn") as info:
+            stage.angle()
+        assert info.value.kind == "position-jump"
+
+
+def test_a_real_one_turn_move_is_accepted():
+    from dynamixel_sdk import PacketHandler, PortHandler
+
+    with pty_server.start_device(dynamics="ideal") as dev:
+        port, ph = PortHandler(dev.port), PacketHandler(2.0)
+        assert port.openPort() and port.setBaudRate(57600)
+        assert ph.write1ByteTxRx(port, 1, 11, MODE_EXTENDED_POSITION)[0] == 0
+        port.closePort()
+        with DynamixelStage(_cfg(dev.port, min_deg=-400.0, max_deg=400.0), WallClock()) as stage:
+            assert stage.angle() == pytest.approx(0.0, abs=PULSE_DEG)
+            stage.move_to(360.0)  # the ideal servo is there at once: the next reading is 4096 further
+            assert stage.angle() == pytest.approx(360.0, abs=PULSE_DEG)
+            assert stage.position_rereads >= 1
 
 
 def test_missing_port_is_port_lost(tmp_path):
