@@ -74,7 +74,10 @@ PRESENT_POSITION = (132, 4)
 MODE_POSITION, MODE_EXTENDED_POSITION = 3, 4
 INST_PING, INST_READ, INST_WRITE, INST_REBOOT = 0x01, 0x02, 0x03, 0x08
 BROADCAST_ID = 0xFE
-FENCE = (0, 6)  # Model Number + Model Information: read to resynchronise (a 6-param reply is unique)
+# Resynchronising READs: address 0 (EEPROM: model number, model information, ...), 6 .. 45 bytes in
+# turn. No other request of the driver has a reply of 5 or more params, and two fences of one length
+# are 40 fences apart.
+FENCE_ADDRESS, FENCE_LENGTHS = 0, tuple(range(6, 46))
 # the rates dynamixel_sdk's PortHandler.setBaudRate accepts (port_handler.getCFlagBaud)
 SDK_BAUDRATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
                  1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
@@ -476,20 +479,23 @@ class DynamixelStage:
         """Ask a fence question and wait for its answer, discarding everything before it.
 
         A servo answers in the order it was asked, so once the fence's reply is in, every reply to an
-        earlier request has arrived (and was discarded) or will never come. The fence is a READ of
-        Model Number + Model Information (address 0, 6 bytes): no other request of this driver has a
-        6-param reply, so a late fence reply is never data either. Before a PING (when the Status
+        earlier request has arrived (and was discarded) or will never come. The fence is a READ at
+        address 0 whose length goes round 6 .. 45 bytes: no other request of this driver has a reply
+        that long, and a late reply to an earlier fence (which would only prove that the requests
+        before *that* fence were answered) has another length unless it is 40 fences old, i.e. later
+        than 40 timeouts. Before a PING (when the Status
         Return Level may still be 0, which answers PING only) the fence is a PING: PING replies carry
         constants (model number, firmware), so any of them answers a PING truly.
         Returns None once in step, else why not ("timeout" or "crc").
         """
+        length = FENCE_LENGTHS[self.resyncs % len(FENCE_LENGTHS)]
         self.resyncs += 1
         if ping:
             self._send(INST_PING)
             got = self._receive(3)
         else:
-            self._send(INST_READ, FENCE[0].to_bytes(2, "little") + FENCE[1].to_bytes(2, "little"))
-            got = self._receive(FENCE[1])
+            self._send(INST_READ, FENCE_ADDRESS.to_bytes(2, "little") + length.to_bytes(2, "little"))
+            got = self._receive(length)
         if isinstance(got, StatusPacket):
             self._unsynced = False
             return None
@@ -584,9 +590,21 @@ class DynamixelStage:
         if self._lost or self._closed:
             return
         try:
-            self._write(TORQUE_ENABLE, 0, check_alert=False)
+            self._torque_off()
         except RigError as exc:
             log.warning("stage: torque off failed: %s", exc)
+
+    def _torque_off(self) -> None:
+        """Torque off: one WRITE sent at once, whatever state the link is in (the servo executes it
+        even when its reply comes late), then the confirmed WRITE."""
+        with self._lock:
+            try:
+                if not (self._closed or self._lost):
+                    self._send(INST_WRITE, TORQUE_ENABLE[0].to_bytes(2, "little") + b"\x00")
+            except self._port_errors:
+                pass  # the confirmed write below reports the lost port
+            self._unsynced = True  # that WRITE's reply is now on its way
+        self._write(TORQUE_ENABLE, 0, check_alert=False)
 
     # ------------------------------------------------------------------ Stage protocol
 
@@ -596,7 +614,7 @@ class DynamixelStage:
 
     def enable(self, on: bool) -> None:
         """Torque on (True) or off (False)."""
-        self._guarded(lambda: self._write(TORQUE_ENABLE, 1 if on else 0))
+        self._guarded(lambda: self._write(TORQUE_ENABLE, 1) if on else self._torque_off())
 
     def move_to(self, angle_deg: float) -> None:
         """Write Goal Position for a sample angle; RigError(kind="out-of-range") beyond the limits."""

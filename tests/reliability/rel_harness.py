@@ -558,3 +558,69 @@ def check_bad_session(base: Path, work: Path, name: str, cli: bool = False) -> l
     if name not in KEEPS_FRAME_K and K in {f.step for f in data.frames}:
         problems.append(f"frame {K} was used")
     return problems
+
+
+# --- the pty Dynamixel: true positions, late replies (servo) ------------------------------------------
+
+def pty_config(port: str, seed: int = 0, timeout_s: float = 0.02, retries: int = 4) -> Any:
+    """A small capture config on the pty Dynamixel at `port` (sim camera, 64x48, 0..90 deg by 5)."""
+    from gonio.config import validate_config
+
+    return validate_config({
+        "scene": {"seed": seed, "sensor": {"width": 64, "height": 48}},
+        "stage": {"backend": "dynamixel", "port": port, "timeout_s": timeout_s, "retries": retries,
+                  "retry_backoff_s": 0.002},
+        "camera": {"backend": "sim"},
+        "plan": {"settle_s": 0.0, "poll_s": 0.002, "fsync": False},
+    }, "<reliability>")
+
+
+def watch_true_position(rig: Any, dev: Any) -> None:
+    """Make the simulated camera expose at the emulator's TRUE position (its servo, not the register
+    the driver reads), so that every recorded frame's meta["true_angle_deg"] is the truth."""
+    stage = rig.stage
+    rig.camera.angle_source = lambda: stage.pulses_to_deg(dev.device.true_position_pulses())
+
+
+def true_angle_report(data: Any, tol: float = 0.2) -> dict[str, Any]:
+    """Per recorded frame, the true angle during the exposure (meta true_angle_deg, both ends of
+    true_angle_span_deg) against the commanded and the recorded measured angle."""
+    frames = off = 0
+    worst_cmd = worst_meas = 0.0
+    bad: list[str] = []
+    for f in data.frames:
+        span = f.meta.get("true_angle_span_deg") or [f.meta["true_angle_deg"]] * 2
+        d_cmd = max(abs(a - f.angle_deg) for a in span)
+        d_meas = max(abs(a - f.measured_deg) for a in span)
+        frames += 1
+        worst_cmd, worst_meas = max(worst_cmd, d_cmd), max(worst_meas, d_meas)
+        if d_cmd > tol or d_meas > tol:
+            off += 1
+            bad.append(f"step {f.step}: commanded {f.angle_deg}, measured {f.measured_deg:.3f}, true {span}")
+    return {"frames": frames, "off": off, "max_cmd": worst_cmd, "max_meas": worst_meas, "bad": bad}
+
+
+def audit_stage(stage: Any, dev: Any, offset: int) -> dict[str, int]:
+    """sim.dxl.audit of what a traced DynamixelStage accepted against what the emulator sent."""
+    from sim.dxl.audit import audit_replies
+
+    accepted = [(k, pkt.error, pkt.params) for k, pkt in stage.trace]
+    return audit_replies(accepted, dev.device.reply_log, offset, stage.cfg.timeout_s)
+
+
+def traced_pty_rig(cfg: Any, dev: Any) -> tuple[Any, int]:
+    """(rig, emulator packet offset) with a DynamixelStage that traces what it accepts, the camera
+    exposing at the emulator's true position."""
+    from rig.clock import WallClock
+    from rig.dynamixel import DynamixelStage
+    from rig.protocols import Rig
+    from sim.camera import SimCamera
+
+    dev.device.reply_log = []
+    offset = dev.device.counts["packets"]
+    clock = WallClock()
+    stage = DynamixelStage(cfg.stage, clock, trace=True)
+    camera = SimCamera(cfg.scene, cfg.camera, stage.angle, clock)
+    rig = Rig(stage=stage, camera=camera, clock=clock)
+    watch_true_position(rig, dev)
+    return rig, offset

@@ -9,6 +9,7 @@ driver through the unmodified dynamixel_sdk against the Protocol 2.0 emulator on
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 
 import pytest
@@ -143,6 +144,7 @@ def test_port_lost_mid_sweep_aborts_with_exit_code_3_then_resumes(harness, tmp_p
 # --- the real driver against the pty Dynamixel --------------------------------------------------
 
 pty_server = pytest.importorskip("sim.dxl.pty_server")
+ReplyDelay = pty_server.ReplyDelay
 
 
 def _rig_toml(tmp_path: Path, port: str) -> Path:
@@ -235,3 +237,48 @@ def test_dynamixel_port_vanishing_mid_sweep_aborts_and_resumes_on_a_new_port(har
     assert rc == 0, err
     final = read_session(out)
     assert h.check_one_frame_per_step(final) == [] and _verified(final) == []
+
+
+# --- late replies through a whole capture (issue 12) --------------------------------------------------
+
+LATE_TIMEOUT, LATE = 0.05, 0.15
+
+
+@pytest.mark.parametrize("late", [
+    [ReplyDelay(LATE, first=0, count=3)],
+    [ReplyDelay(LATE, first=20, count=1), ReplyDelay(LATE, first=45, count=1),
+     ReplyDelay(LATE, first=70, count=2)],
+], ids=["first-three", "singles"])
+def test_capture_with_late_replies_completes_and_every_frame_is_where_the_servo_truly_was(
+        harness, tmp_path, late):
+    h = harness
+    with pty_server.start_device(dynamics="ideal", late=late) as dev:
+        cfg = h.pty_config(dev.port, seed=4, timeout_s=LATE_TIMEOUT)
+        rig, offset = h.traced_pty_rig(cfg, dev)
+        stage = rig.stage
+        result = capture(cfg, rig, tmp_path / "s")
+        audit = h.audit_stage(stage, dev, offset)
+    assert result.status == "complete", result.reason
+    assert audit["late sent"] == sum(d.count for d in late) and audit["stale"] == 0, audit
+    truth = h.true_angle_report(read_session(tmp_path / "s"))
+    assert truth["frames"] == 19 and truth["off"] == 0, truth["bad"]
+
+
+def test_replies_that_become_late_and_stay_late_abort_with_the_setting_named_and_torque_off(
+        harness, tmp_path):
+    h = harness
+    with pty_server.start_device(dynamics="ideal", late=[ReplyDelay(LATE, first=50)]) as dev:
+        cfg = h.pty_config(dev.port, seed=4, timeout_s=LATE_TIMEOUT)
+        rig, offset = h.traced_pty_rig(cfg, dev)
+        stage = rig.stage
+        result = capture(cfg, rig, tmp_path / "s")
+        time.sleep(2 * LATE)  # the torque-off WRITE's reply is late too, but the servo executed it
+        torque = dev.device.get("torque_enable")
+        audit = h.audit_stage(stage, dev, offset)
+    assert result.status == "aborted" and result.exit_code == 3 and result.fault_kind == "late-reply", result
+    assert "stage.timeout_s = 0.05 s" in result.reason and "latency timer" in result.reason
+    assert torque == 0
+    assert audit["stale"] == 0, audit
+    data = read_session(tmp_path / "s")
+    truth = h.true_angle_report(data)
+    assert 0 < truth["frames"] < 19 and truth["off"] == 0, truth["bad"]
