@@ -6,11 +6,15 @@ Writes `bench/RELIABILITY.md`. Parts, all on the simulated rig:
    errors per status packet, through the Dynamixel Protocol 2.0 emulator on a pty and the real
    driver (`rig.dynamixel` over the unmodified dynamixel_sdk, wall clock), each run with its own
    fault seed; then the same on the simulated stage (sim clock). A run counts as a failure when it
-   does not complete or any frame's read-back angle is off its commanded angle by more than the
-   tolerance (an unverified angle).
+   does not complete or any recorded frame was exposed where the servo truly was not: the camera
+   exposes at the emulator's TRUE position (its servo model, not the register the driver reads),
+   and every frame's true angle is compared with its commanded and its recorded measured angle.
+   Every reply the driver accepted is audited against what the emulator sent (sim.dxl.audit).
 2. Other fault kinds: bursts of dropped replies, camera dropped/black/stale frames, stall,
    hardware alert (then REBOOT), vanished port, ENOSPC/EROFS at every raw writer operation, damaged
-   RAW files in raw-folder: each injected, and whether it was survived or cleanly aborted and resumed.
+   RAW files in raw-folder: each injected, and whether it was survived or cleanly aborted and resumed
+   (with the emulator's torque register read after every abort on the pty). Then every section of
+   ROW_SECTIONS (late replies, ...), each adding rows to the same table.
 3. Kill and resume: `gonio capture` SIGKILLed at random instants, then `gonio capture --resume`;
    each resumed session compared with an uninterrupted run (same seed).
 4. Bad input: every config of rel_harness.BAD_CONFIGS through `gonio capture`, every session
@@ -31,6 +35,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import ModuleType
@@ -57,10 +62,11 @@ TOL = 0.2
 
 
 def _unverified(data: Any) -> int:
+    """Planned frames missing, plus recorded frames whose TRUE angle (the servo's own position
+    during the exposure, meta true_angle_deg) is off the commanded or the measured angle."""
     planned = {(s["step"], s["repeat"]) for s in data.steps}
     got = {f.key for f in data.frames}
-    off = sum(1 for f in data.frames if abs(f.measured_deg - f.angle_deg) > TOL)
-    return off + len(planned - got)
+    return h.true_angle_report(data, TOL)["off"] + len(planned - got)
 
 
 # --- 1. soak -------------------------------------------------------------------------------------
@@ -69,42 +75,50 @@ def soak_pty(runs: int, work: Path) -> dict[str, Any]:
     """`runs` sweeps through the pty emulator and the real driver, 5 % no reply, 1 % CRC."""
     from acquisition.capture import capture
     from acquisition.reader import read_session
-    from gonio import backends
-    from gonio.config import validate_config
     from sim.config import FaultConfig
     from sim.dxl.pty_server import start_device
 
     tally: Counter[str] = Counter()
     failures, unverified, wall = [], 0, []
+    truth = {"frames": 0, "off": 0, "max_cmd": 0.0, "max_meas": 0.0}
     for run in range(runs):
         faults = FaultConfig(no_reply=0.05, crc_error=0.01, seed=1000 + run)
         with start_device(dynamics="ideal", faults=faults) as dev:
-            cfg = validate_config({
-                "scene": {"seed": run, "sensor": {"width": 64, "height": 48}},
-                "stage": {"backend": "dynamixel", "port": dev.port, "timeout_s": 0.02, "retries": 4,
-                          "retry_backoff_s": 0.002},
-                "camera": {"backend": "sim"},
-                "plan": {"settle_s": 0.0, "poll_s": 0.002, "fsync": False},
-            }, "<soak>")
+            cfg = h.pty_config(dev.port, seed=run)
             out = work / f"pty{run:03d}"
             t0 = time.perf_counter()
-            rig = backends.build_rig(cfg)
+            rig, offset = h.traced_pty_rig(cfg, dev)
+            stage = rig.stage
             result = capture(cfg, rig, out)
             wall.append(time.perf_counter() - t0)
             counts = dict(dev.device.faults.counts)
             tally["no-reply"] += counts["no-reply"]
             tally["crc"] += counts["crc"]
             tally["packets"] += dev.device.counts["packets"]
-            tally["driver retries"] += rig.stage.retries_done
+            tally["driver retries"] += stage.retries_done
+            tally["resyncs"] += stage.resyncs
+            tally["discarded"] += stage.late_replies
             tally["runner retries"] += result.retries
+            audit = h.audit_stage(stage, dev, offset)
+            tally["accepted"] += audit["accepted"]
+            tally["stale accepted"] += audit["stale"]
         data = read_session(out)
         bad = _unverified(data)
+        _add_truth(truth, h.true_angle_report(data, TOL))
         unverified += bad
-        if result.status != "complete" or bad:
-            failures.append(f"run {run}: {result.status} ({result.reason}), {bad} unverified")
+        if result.status != "complete" or bad or audit["stale"]:
+            failures.append(f"run {run}: {result.status} ({result.reason}), {bad} unverified, "
+                            f"{audit['stale']} stale replies accepted")
         shutil.rmtree(out, ignore_errors=True)
-    return {"runs": runs, "failures": failures, "unverified": unverified, "tally": tally,
+    return {"runs": runs, "failures": failures, "unverified": unverified, "tally": tally, "truth": truth,
             "wall_mean_s": sum(wall) / max(len(wall), 1), "wall_total_s": sum(wall)}
+
+
+def _add_truth(total: dict[str, Any], one: dict[str, Any]) -> None:
+    total["frames"] += one["frames"]
+    total["off"] += one["off"]
+    total["max_cmd"] = max(total["max_cmd"], one["max_cmd"])
+    total["max_meas"] = max(total["max_meas"], one["max_meas"])
 
 
 def soak_sim(runs: int, work: Path) -> dict[str, Any]:
@@ -115,6 +129,7 @@ def soak_sim(runs: int, work: Path) -> dict[str, Any]:
 
     tally: Counter[str] = Counter()
     failures, unverified, t0 = [], 0, time.perf_counter()
+    truth = {"frames": 0, "off": 0, "max_cmd": 0.0, "max_meas": 0.0}
     for run in range(runs):
         cfg = h.small_config(stage={"faults": {"no_reply": 0.05, "crc_error": 0.01, "seed": run}},
                              scene={**h.SMALL_SCENE, "seed": run})
@@ -124,12 +139,14 @@ def soak_sim(runs: int, work: Path) -> dict[str, Any]:
         for k, v in rig.stage.faults.counts.items():
             tally[k] += v
         tally["runner retries"] += result.retries
-        bad = _unverified(read_session(out))
+        data = read_session(out)
+        bad = _unverified(data)
+        _add_truth(truth, h.true_angle_report(data, TOL))
         unverified += bad
         if result.status != "complete" or bad:
             failures.append(f"run {run}: {result.status} ({result.reason}), {bad} unverified")
         shutil.rmtree(out, ignore_errors=True)
-    return {"runs": runs, "failures": failures, "unverified": unverified, "tally": tally,
+    return {"runs": runs, "failures": failures, "unverified": unverified, "tally": tally, "truth": truth,
             "wall_total_s": time.perf_counter() - t0}
 
 
@@ -222,7 +239,7 @@ def _pty_abort_rows(work: Path, n: int) -> list[dict[str, Any]]:
     from sim.dxl.pty_server import start_device
 
     rows = []
-    ok_alert = ok_port = torque_off = 0
+    ok_alert = ok_port = torque_off = torque_kept = 0
     for run in range(n):
         out = work / f"ptyalert{run}"
         with start_device(dynamics="ideal", faults=FaultConfig(hardware_alert_at_deg=32.0 + run)) as dev:
@@ -236,23 +253,107 @@ def _pty_abort_rows(work: Path, n: int) -> list[dict[str, Any]]:
         with start_device(dynamics="ideal", faults=FaultConfig(port_lost_after=60 + 7 * run)) as dev:
             toml = _pty_toml(work, dev.port, run)
             rc1, _, _ = h.run_cli(["capture", str(toml), "--out", str(out), "--quiet"])
+            torque_kept += dev.device.get("torque_enable") == 1
         with start_device(dynamics="ideal") as dev:  # plugged in again: a new pty path
             toml = _pty_toml(work, dev.port, run)
             rc2, _, _ = h.run_cli(["capture", str(toml), "--resume", str(out), "--quiet"])
         ok_port += (rc1, rc2) == (3, 0) and not h.check_one_frame_per_step(read_session(out))
     rows.append({"kind": "pty Dynamixel: hardware alert (overload), real driver", "injected": n,
                  "survived": ok_alert,
-                 "expected": f"exit 3, torque off ({torque_off}/{n}), check-rig --reboot clears it, "
-                             "--resume completes"})
+                 "expected": f"exit 3; the emulator's torque register after the abort: 0 in "
+                             f"{torque_off}/{n}; check-rig --reboot clears it, --resume completes"})
     rows.append({"kind": "pty Dynamixel: port vanishes mid-sweep, real driver", "injected": n,
-                 "survived": ok_port, "expected": "exit 3 port-lost; --resume on the new port completes"})
+                 "survived": ok_port,
+                 "expected": f"exit 3 port-lost; the emulator's torque register after the abort: still 1 in "
+                             f"{torque_kept}/{n} (no command can reach a servo whose port is gone); --resume "
+                             "on the new port completes"})
     return rows
 
 
-def _pty_toml(work: Path, port: str, run: int) -> Path:
+# --- late replies (issue 12): the pty Dynamixel answers later than stage.timeout_s ------------------
+
+LATE_TIMEOUT_S, LATE_S = 0.05, 0.15
+
+
+def late_reply_rows(work: Path, n: int) -> list[dict[str, Any]]:
+    """Rows: replies later than stage.timeout_s (every one, the first few, single ones, from some
+    reply on), through the real driver in a capture; every accepted reply audited, every recorded
+    frame's true angle checked, the torque register read after every abort."""
+    from acquisition.capture import capture
+    from acquisition.reader import read_session
+    from sim.dxl.pty_server import ReplyDelay, start_device
+
+    rng = random.Random(12)
+    rows = []
+    # every reply late: refused at connect (CLI), naming the setting; the torque never came on
+    named = torque_off = 0
+    late_sent = 0
+    for run in range(n):
+        with start_device(dynamics="ideal", late=[ReplyDelay(LATE_S)]) as dev:
+            toml = _pty_toml(work, dev.port, run, timeout_s=LATE_TIMEOUT_S)
+            rc, _, err = h.run_cli(["capture", str(toml), "--out", str(work / f"late-all{run}"), "--quiet"])
+            time.sleep(2 * LATE_S)
+            named += rc == 3 and "late-reply" in err and f"stage.timeout_s = {LATE_TIMEOUT_S:g} s" in err \
+                and "latency timer" in err and "alert" not in err
+            torque_off += dev.device.get("torque_enable") == 0
+            late_sent += dev.device.counts["late_replies"]
+    rows.append({"kind": f"late replies: every reply {LATE_S * 1e3:.0f} ms late (stage.timeout_s = "
+                         f"{LATE_TIMEOUT_S * 1e3:.0f} ms), `gonio capture`",
+                 "injected": late_sent, "survived": named,
+                 "expected": f"exit 3 at connect, one error naming stage.timeout_s and the latency "
+                             f"timer, no phantom alert: {named}/{n}; torque register 0: {torque_off}/{n}"})
+    scenarios = [
+        ("the first 3 replies late", lambda run: [ReplyDelay(LATE_S, first=0, count=3)], "complete"),
+        ("3 single replies late at random reply numbers",
+         lambda run: [ReplyDelay(LATE_S, first=k, count=1) for k in sorted(rng.sample(range(5, 90), 3))],
+         "complete"),
+        ("late from a random reply (40..70) on, and staying late",
+         lambda run: [ReplyDelay(LATE_S, first=rng.randrange(40, 70))], "aborted"),
+    ]
+    for label, late_of, want in scenarios:
+        ok = stale = accepted = sent = off = frames = torque_zero = 0
+        for run in range(n):
+            with start_device(dynamics="ideal", late=late_of(run)) as dev:
+                cfg = h.pty_config(dev.port, seed=run, timeout_s=LATE_TIMEOUT_S)
+                rig, offset = h.traced_pty_rig(cfg, dev)
+                stage = rig.stage
+                out = work / f"late-{len(rows)}-{run}"
+                result = capture(cfg, rig, out)
+                time.sleep(2 * LATE_S)  # let every late reply arrive before reading the emulator
+                audit = h.audit_stage(stage, dev, offset)
+                torque_zero += dev.device.get("torque_enable") == 0
+            truth = h.true_angle_report(read_session(out), TOL)
+            stale, accepted = stale + audit["stale"], accepted + audit["accepted"]
+            sent += audit["late sent"]
+            off, frames = off + truth["off"], frames + truth["frames"]
+            if want == "complete":
+                ok += result.status == "complete" and not truth["off"] and not audit["stale"]
+            else:
+                ok += (result.status == "aborted" and result.fault_kind == "late-reply"
+                       and f"stage.timeout_s = {LATE_TIMEOUT_S:g} s" in result.reason
+                       and not truth["off"] and not audit["stale"])
+        how = ("sweep completes" if want == "complete" else
+               "aborted exit 3 (late-reply, naming stage.timeout_s)")
+        rows.append({"kind": f"late replies: {label}", "injected": sent, "survived": ok,
+                     "expected": f"{how}: {ok}/{n}; stale replies accepted: {stale} of {accepted} accepted; "
+                                 f"frames off their true angle: {off} of {frames}; torque register 0 at the "
+                                 f"end: {torque_zero}/{n}"})
+    return rows
+
+
+# Sections that add rows to the table "Faults injected and survived, per kind". Each takes the work
+# folder and the runs per fault kind and returns rows {"kind", "injected", "survived", "expected"}.
+# bench/soak_files.py (RAW files, disk syscalls, Ctrl-C) registers its sections here as well.
+ROW_SECTIONS: list[tuple[str, Callable[[Path, int], list[dict[str, Any]]]]] = [
+    ("late replies", late_reply_rows),
+]
+
+
+def _pty_toml(work: Path, port: str, run: int, timeout_s: float = 0.02) -> Path:
     path = work / f"pty-{run}.toml"
     path.write_text(f"""[scene]\nseed = {run}\n[scene.sensor]\nwidth = 64\nheight = 48\n
-[stage]\nbackend = "dynamixel"\nport = "{port}"\ntimeout_s = 0.02\nretries = 4\nretry_backoff_s = 0.002\n
+[stage]\nbackend = "dynamixel"\nport = "{port}"\ntimeout_s = {timeout_s}\nretries = 4
+retry_backoff_s = 0.002\n
 [camera]\nbackend = "sim"\n[plan]\nsettle_s = 0.0\npoll_s = 0.002\nfsync = false\n""")
     return path
 
@@ -394,12 +495,14 @@ def render(soak: dict[str, Any], sim: dict[str, Any], rows: list[dict[str, Any]]
         "## Soak: a sweep repeated with 5 % dropped replies and 1 % CRC errors",
         "",
         "Sweep 0..90 deg in 5 deg steps (19 frames, 64x48 simulated frames). Primary: the Dynamixel "
-        "Protocol 2.0 emulator on a pty, driven by the real `rig.dynamixel` driver through the unmodified "
-        "dynamixel_sdk (wall clock, packet timeout 20 ms, 4 retries with exponential backoff from 2 ms); "
-        "the fault probabilities apply to every status packet, each run with its own seed. Secondary: "
-        "the simulated stage (sim clock), faults per stage transaction, retried by the runner.",
+        "Protocol 2.0 emulator on a pty, driven by the real `rig.dynamixel` driver over the SDK's "
+        "PortHandler (wall clock, packet timeout 20 ms, 4 retries with exponential backoff from 2 ms, a "
+        "resynchronising READ before each retry); the fault probabilities apply to every status packet, each "
+        "run with its own seed. Secondary: the simulated stage (sim clock), faults per stage transaction, "
+        "retried by the runner. Unverified = a planned frame missing, or a recorded frame whose true angle "
+        "(below) is off its commanded or its measured angle by more than the tolerance (0.2 deg).",
         "",
-        "| rig | runs | completed | failures | unverified angles | no reply injected | CRC errors injected "
+        "| rig | runs | completed | failures | unverified frames | no reply injected | CRC errors injected "
         "| retries | wall |",
         "|---|---|---|---|---|---|---|---|---|",
         f"| pty Dynamixel + real driver | {soak['runs']} | {soak['runs'] - len(soak['failures'])} | "
@@ -411,8 +514,25 @@ def render(soak: dict[str, Any], sim: dict[str, Any], rows: list[dict[str, Any]]
         f"{sim['tally']['crc']} | "
         f"{sim['tally']['runner retries']} (runner) | {sim['wall_total_s']:.0f} s |",
         "",
-        f"pty packets exchanged: {t['packets']}.",
+        f"pty packets exchanged: {t['packets']}; replies the driver accepted: {t['accepted']}, of which "
+        f"stale (not the emulator's answer to that very request, audited by `sim.dxl.audit`): "
+        f"{t['stale accepted']}; status packets it discarded: {t['discarded']}; resynchronising READs: "
+        f"{t['resyncs']}.",
+        "",
+        "### True positions in the soak",
+        "",
+        "The simulated camera exposes at the servo's true position: on the pty, the emulator's servo model "
+        "(not the Present Position register the driver reads, nor the driver's answer); on the simulated "
+        "stage, its `true_angle()`. For every recorded frame both ends of the exposure are compared with "
+        "the commanded and the recorded measured angle.",
+        "",
+        "| rig | frames recorded | frames off (> 0.2 deg) | max true - commanded | max true - measured |",
+        "|---|---|---|---|---|",
     ]
+    for name, r in (("pty Dynamixel + real driver", soak), ("simulated stage", sim)):
+        tr = r["truth"]
+        lines.append(f"| {name} | {tr['frames']} | {tr['off']} | {tr['max_cmd']:.4f} deg | "
+                     f"{tr['max_meas']:.4f} deg |")
     for f in (soak["failures"] + sim["failures"])[:10]:
         lines.append(f"- failure: {f}")
     lines += [
@@ -506,7 +626,8 @@ def main(argv: list[str] | None = None) -> str:
         steps = [
             ("soak (pty)", lambda: soak_pty(args.runs, work)),
             ("soak (sim stage)", lambda: soak_sim(args.runs, work)),
-            ("fault kinds", lambda: fault_kinds(work, args.faults)),
+            ("fault kinds", lambda: fault_kinds(work, args.faults)
+             + [r for _, section in ROW_SECTIONS for r in section(work, max(2, args.faults // 4))]),
             ("kill and resume", lambda: kills(args.kills, work)),
             ("bad input", lambda: bad_inputs(work)),
         ]
