@@ -36,3 +36,35 @@ def test_sim_dxl_refuses_a_bad_id():
     out = subprocess.run([sys.executable, "-m", "gonio", "sim-dxl", "--id", "300"], capture_output=True,
                          text=True, timeout=30)
     assert out.returncode == 2 and "--id 300" in out.stderr
+
+
+def test_sim_dxl_late_replies_option():
+    import time
+
+    argv = [sys.executable, "-m", "gonio", "sim-dxl", "--late-ms", "300", "--late-count", "1"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = proc.stdout.readline().strip()
+        port = PortHandler(path)
+        assert port.openPort() and port.setBaudRate(57600)
+        ph = PacketHandler(2.0)
+        t0 = time.monotonic()
+        _, comm, _ = ph.ping(port, 1)  # the SDK's default timeout is far below 300 ms: no reply in time
+        assert comm != COMM_SUCCESS and time.monotonic() - t0 < 0.3
+        time.sleep(0.4)
+        port.clearPort()  # the late reply has arrived by now
+        _, comm, _ = ph.ping(port, 1)  # only the first reply was late
+        assert comm == COMM_SUCCESS
+        port.closePort()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_sim_dxl_refuses_a_negative_delay():
+    out = subprocess.run([sys.executable, "-m", "gonio", "sim-dxl", "--late-ms", "-5"], capture_output=True,
+                         text=True, timeout=30)
+    assert out.returncode == 2 and "--late-ms -5" in out.stderr
