@@ -1,7 +1,9 @@
 """`gonio check-rig CONFIG [--set key=value ...] [--move DEG]`: check the real hardware of a config.
 
 Connects the stage (ping, model number and name, firmware, operating mode, Hardware Error Status,
-limits written), prints the present angle, takes one test frame and prints its statistics. Nothing
+limits written), prints the present angle and the link's counts (retries, late status packets
+discarded), takes one test frame and prints its statistics. `--reboot` reboots a servo that reports a
+hardware alert (as `stage.reboot_on_alert = true` does at every connect). Nothing
 moves unless `--move DEG` asks; then the stage moves there, waits until it is settled (not moving and
 within plan.tolerance_deg, timeout from distance and profile velocity) and prints the read-back angle.
 A settle failure is RigError(kind="stall") (exit 3).
@@ -95,6 +97,14 @@ def _stage(cfg: Any, clock: Any, reboot: bool, out: TextIO) -> Any:
     if latency is not None:
         hint = "" if latency <= 1 else "  (set it to 1 ms: see README, 'Real hardware')"
         lines.append(f"FTDI latency timer: {latency} ms{hint}")
+    link = stage.link_counts()
+    late = link["late_replies"]
+    lines.append(
+        f"link: {link['transactions']} transactions, {link['retries']} retries, {late} late or foreign "
+        f"status packets discarded (never read as data)"
+        + (f"  (replies come later than stage.timeout_s = {sc.timeout_s:g} s: raise it, or set the "
+           "adapter's latency timer to 1 ms)" if late else "")
+    )
     for line in lines:
         print(f"  {line}", file=out)
     return stage

@@ -134,3 +134,24 @@ def test_check_rig_raw_template_takes_and_decodes_a_test_frame(tmp_path):
     assert f"{src.stat().st_size} bytes .dng" in text
     assert "CFA GRBG" in text and "IMG_0001.dng" in text
     assert f"max {int(raw.max())}" in text
+
+
+def test_check_rig_counts_late_replies_and_names_the_setting():
+    from sim.dxl.device import ReplyDelay
+
+    with pty_server.start_device(dynamics="ideal", initial_deg=180.0,
+                                 late=[ReplyDelay(0.15, first=4, count=2)]) as dev:
+        text = _run([str(OPENCV_TEMPLATE), *_fast(dev.port), "--no-frame"])
+        link = next(ln for ln in text.splitlines() if "link:" in ln)
+        late = int(link.split("retries, ")[1].split()[0])
+        assert late >= 1 and "stage.timeout_s = 0.05 s" in link, link
+        assert "hardware error status: 0x00" in text
+
+
+def test_check_rig_alert_points_at_reboot_and_reboot_clears_it():
+    with pty_server.start_device(dynamics="ideal", initial_deg=180.0) as dev:
+        dev.device.trip_alert("overheating")
+        with pytest.raises(RigError, match=r"check-rig CONFIG --reboot.*stage.reboot_on_alert"):
+            _run([str(OPENCV_TEMPLATE), *_fast(dev.port), "--no-frame"])
+        text = _run([str(OPENCV_TEMPLATE), *_fast(dev.port), "--no-frame", "--reboot"])
+        assert "hardware error status: 0x00" in text and "link:" in text
