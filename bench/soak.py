@@ -4,7 +4,7 @@ Writes `bench/RELIABILITY.md`. Parts, all on the simulated rig:
 
 1. Soak: a 0..90 deg sweep in 5 deg steps repeated 200 times with 5 % dropped replies and 1 % CRC
    errors per status packet, through the Dynamixel Protocol 2.0 emulator on a pty and the real
-   driver (`rig.dynamixel` over the unmodified dynamixel_sdk, wall clock), each run with its own
+   driver (`rig.dynamixel` over the SDK's PortHandler, wall clock), each run with its own
    fault seed; then the same on the simulated stage (sim clock). A run counts as a failure when it
    does not complete or any recorded frame was exposed where the servo truly was not: the camera
    exposes at the emulator's TRUE position (its servo model, not the register the driver reads),
