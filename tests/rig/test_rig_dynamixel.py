@@ -366,3 +366,20 @@ def test_motor_dynamics_move_settles_within_tolerance():
         with DynamixelStage(cfg, WallClock()) as stage:
             stage.move_to(10.0)
             assert abs(_settle(stage, 10.0, timeout_s=5.0) - 10.0) <= 2 * PULSE_DEG
+
+
+def test_baudrate_the_adapter_refuses_is_a_clear_error(monkeypatch):
+    import serial
+
+    original = serial.Serial._reconfigure_port
+
+    def refuse_4_5_mbit(self, *args, **kwargs):
+        if self._baudrate == 4_500_000:
+            raise ValueError("Invalid baud rate: 4500000")
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(serial.Serial, "_reconfigure_port", refuse_4_5_mbit)
+    with pty_server.start_device(baudrate=4_500_000) as dev:
+        with pytest.raises(RigError, match=r"cannot run at stage.baudrate = 4500000.*does not list") as info:
+            DynamixelStage(_cfg(dev.port, baudrate=4_500_000), WallClock())
+        assert info.value.kind == "port-lost"
