@@ -79,10 +79,12 @@ def sweep_angles(start: float, stop: float, step: float) -> list[float]:
     n = int(math.floor((stop - start) / step + 1e-9))
     angles = [round(start + k * step, 9) for k in range(n + 1)]
     remainder = stop - angles[-1]
-    if remainder > SNAP_FRACTION * step:
-        angles.append(round(stop, 9))
-    elif n > 0:
+    if remainder <= 1e-9:
+        return angles
+    if remainder <= SNAP_FRACTION * step and n > 0:  # never move the start itself
         angles[-1] = round(stop, 9)
+    else:
+        angles.append(round(stop, 9))
     return angles
 
 

@@ -89,5 +89,7 @@ def test_sweep_angles_snap_rounding_dust_onto_stop_and_append_a_real_remainder()
     """Found by Hypothesis: 0..60.00000006 step 1 lost its stop (relative threshold at |stop|)."""
     dust = sweep_angles(0.0, 60.000000059604645, 1.0)
     assert len(dust) == 61 and dust[-1] == pytest.approx(60.000000059604645, abs=1e-9)
+    tiny_span = sweep_angles(0.0, 1.19e-07, 1.0)  # no grid point but the start to snap: append
+    assert tiny_span == [0.0, pytest.approx(1.19e-07, abs=1e-12)]
     real = sweep_angles(0.0, 60.5, 1.0)
     assert real[-2:] == [60.0, 60.5]
