@@ -124,9 +124,21 @@ def encode_png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def analyse_frame(pixels: np.ndarray, meta: dict[str, Any], angle_deg: float, analysis: Any) -> LiveView:
-    """The live view of one frame taken at `angle_deg` (module docstring); `analysis` is the
-    config's AnalysisConfig (response curve, window mode and margin, clip limits)."""
+@dataclass
+class Measured:
+    """A frame measured as the analysis would: `state` (JSON-ready), the linear signal, the
+    saturated mask and the window (`analysis.window.Window`)."""
+
+    state: dict[str, Any]
+    signal: np.ndarray
+    saturated: np.ndarray
+    window: Any
+
+
+def measure_frame(pixels: np.ndarray, meta: dict[str, Any], angle_deg: float, analysis: Any) -> Measured:
+    """Clip fractions, histogram, window and window radiance of one frame taken at `angle_deg`
+    (module docstring); `analysis` is the config's AnalysisConfig (response curve, window mode and
+    margin, clip limits)."""
     from analysis.window import choose_window, fixed_window, window_stats
 
     signal, sat, blk, black_level, white = linear_frame(
@@ -176,5 +188,11 @@ def analyse_frame(pixels: np.ndarray, meta: dict[str, Any], angle_deg: float, an
             "unit": "full-scale units / s at unit gain",
         },
     }
-    png = encode_png(overlay(display_image(pixels, signal, meta), sat, window.mask))
-    return LiveView(state, png)
+    return Measured(state, signal, sat, window)
+
+
+def analyse_frame(pixels: np.ndarray, meta: dict[str, Any], angle_deg: float, analysis: Any) -> LiveView:
+    """`measure_frame` plus the overlay PNG the page shows."""
+    m = measure_frame(pixels, meta, angle_deg, analysis)
+    png = encode_png(overlay(display_image(pixels, m.signal, meta), m.saturated, m.window.mask))
+    return LiveView(m.state, png)
