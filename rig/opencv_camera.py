@@ -36,6 +36,9 @@ class OpenCVCamera:
     def __init__(self, cfg: OpenCVCameraConfig) -> None:
         import cv2
 
+        # a device that will not open is reported by us, in one line (RigError camera-open):
+        # silence OpenCV's own "[ WARN:0@...] global cap_v4l.cpp ..." lines about it
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
         self._cv2 = cv2
         self.cfg = cfg
         self._closed = False
