@@ -145,7 +145,8 @@ def measure_frame(pixels: np.ndarray, meta: dict[str, Any], angle_deg: float, an
         pixels, meta, analysis.response, analysis.gamma, analysis.response_lut
     )
     exposure_s = float(meta.get("exposure_s") or 1.0)
-    gain = float(meta.get("gain") or 1.0)
+    gain = float(meta["gain"]) if meta.get("gain") is not None else 1.0
+    # a gain of 0 is a driver's "no extra gain" (OpenCV); the analysis divides by 1 then too
     radiance = signal / np.float32(exposure_s * (gain if gain > 0 else 1.0))
     wcfg = analysis.window
     if wcfg.mode == "fixed" and wcfg.fixed is not None:
