@@ -1,12 +1,13 @@
 """`gonio live CONFIG [--host 127.0.0.1] [--port 8765] [--allow-remote] [--set key=value ...]`.
 
-A local web page for aligning the sample before a capture, with any backend of the config (sim,
-dynamixel + opencv, raw-folder, replay): the live frame with the detected window, saturation and
-black-level indicators, the histogram, the angle, a jog control (go to, step +/-), exposure and
-gain, and the window radiance at this angle (`gonio.live`). The first line printed is the URL with
-this run's access token. A simulated rig runs on the wall clock here (`[sim] realtime` is forced
-on): the stage then moves at its profile velocity as a real one does. Binding to anything but
-loopback needs --allow-remote and prints a warning. Ctrl-C stops it with the torque off (exit 130).
+A local web page for aligning the sample before a capture, on a rig of any real or simulated
+backend (sim, dynamixel + opencv, raw-folder; a replay rig serves each recorded frame once and is
+no live source): the live frame with the detected window, saturation and black-level indicators,
+the histogram, the angle, a jog control (go to, step +/-), exposure and gain, and the window
+radiance at this angle (`gonio.live`). The first line printed is the URL with this run's access
+token. A simulated rig runs on the wall clock here (`[sim] realtime` is forced on): the stage then
+moves at its profile velocity as a real one does. Binding to anything but loopback needs
+--allow-remote and prints a warning. Ctrl-C stops it with the torque off (exit 130).
 """
 
 from __future__ import annotations
