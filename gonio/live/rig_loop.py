@@ -51,6 +51,24 @@ class LiveRig:
         """Torque on, then start the capture thread."""
         self.rig.stage.enable(True)
         self._torque = True
+        lo, hi = self.rig.stage.limits()
+        self._state = {
+            "angle_deg": float(self.rig.stage.angle()),
+            "target_deg": None,
+            "moving": False,
+            "limits_deg": [lo, hi],
+            "torque": True,
+            "backends": self.backends,
+            "exposure_s": None,
+            "gain": None,
+            "saturated_fraction": None,
+            "black_fraction": None,
+            "histogram": None,
+            "window": None,
+            "radiance": None,
+            "frame": {"seq": 0, "fps": 0.0, "t": None},
+            "error": None,
+        }
         self._thread = threading.Thread(target=self._run, name="gonio-live-rig", daemon=True)
         self._thread.start()
 
@@ -73,6 +91,7 @@ class LiveRig:
 
     def step(self, delta_deg: float) -> float:
         """Move by `delta_deg` from the last commanded target (or the present angle)."""
+
         def go() -> float:
             base = self._target if self._target is not None else self.rig.stage.angle()
             return self._move(base + delta_deg)
@@ -107,8 +126,9 @@ class LiveRig:
             raise ValueError(f"angle_deg {angle_deg!r}: not a finite number")
         lo, hi = self.rig.stage.limits()
         if not lo <= angle_deg <= hi:
-            raise RigError(f"{angle_deg:g} deg lies outside the stage limits [{lo:g}, {hi:g}] deg",
-                           kind="out-of-range")
+            raise RigError(
+                f"{angle_deg:g} deg lies outside the stage limits [{lo:g}, {hi:g}] deg", kind="out-of-range"
+            )
         self.rig.stage.move_to(angle_deg)
         self._target = float(angle_deg)
         return self._target

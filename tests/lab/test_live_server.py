@@ -299,3 +299,39 @@ def test_cli_warns_on_a_non_loopback_host_with_the_flag():
     finally:
         proc.kill()
     assert "WARNING" in err and "not loopback" in err
+
+
+def test_state_has_the_fields_before_the_first_frame():
+    """The keys are there (null) until a frame arrives: a client never meets a missing key."""
+    from gonio.live.rig_loop import LiveRig
+    from rig.protocols import Rig
+
+    class SlowCamera:
+        def configure(self, exposure_s, gain): ...
+        def flush(self): ...
+        def capture(self):
+            time.sleep(0.05)
+            raise RigError("no frame yet", kind="timeout", transient=True)
+
+        def identity(self):
+            return {}
+
+        def close(self): ...
+
+    from gonio.backends import build_rig
+    from gonio.config import load_config
+    from rig.protocols import RigError
+
+    cfg = load_config(SANDPAPER)
+    rig = build_rig(cfg)
+    live = LiveRig(Rig(rig.stage, SlowCamera(), rig.clock), cfg.analysis, {"stage": "sim", "camera": "test"})
+    live.start()
+    try:
+        state = live.snapshot()[0]
+        for key in ("angle_deg", "exposure_s", "saturated_fraction", "window"):
+            assert key in state
+        assert state["angle_deg"] == 0.0 and state["frame"]["seq"] == 0
+        time.sleep(0.3)
+        assert "no frame yet" in live.snapshot()[0]["error"]
+    finally:
+        live.close()

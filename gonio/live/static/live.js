@@ -38,7 +38,7 @@ function drawHistogram(hist) {
 }
 
 function show(s) {
-  if (s.angle_deg !== undefined) {
+  if (s.radiance) {
     $("angle").textContent = fmt(s.angle_deg, 2);
     $("moving").textContent = s.moving ? "(moving)" : "";
     $("target").textContent = s.target_deg === null ? "none" : fmt(s.target_deg, 2);
