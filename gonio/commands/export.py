@@ -59,8 +59,10 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         write_csv(data, target)
     seconds = time.perf_counter() - t0
     n_frames = len(data.frames) if frames else 0
+    size = target.stat().st_size
+    shown = f"{size / 1e6:.2f} MB" if size >= 1e6 else f"{size / 1e3:.1f} kB"
     print(
-        f"{target}  ({target.stat().st_size / 1e6:.2f} MB, {data.columns['angle_deg'].size} angles, "
+        f"{target}  ({shown}, {data.columns['angle_deg'].size} angles, "
         f"{n_frames} frames, {seconds:.2f} s)",
         file=out,
     )
