@@ -82,7 +82,9 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
                 "this address and has the URL can move the stage",
                 file=err, flush=True,
             )
-        print(f"gonio live: {args.config}: stage {cfg.stage.backend}, camera {cfg.camera.backend}; "
+        simulated = "sim" in (cfg.stage.backend, cfg.camera.backend)
+        note = "; simulated rig on the wall clock ([sim] realtime on)" if simulated else ""
+        print(f"gonio live: {args.config}: stage {cfg.stage.backend}, camera {cfg.camera.backend}{note}; "
               "Ctrl-C stops (torque off)", file=err, flush=True)
         server.serve()
     finally:

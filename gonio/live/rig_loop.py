@@ -157,7 +157,7 @@ class LiveRig:
                 angle = float(self.rig.stage.angle())
                 moving = bool(self.rig.stage.is_moving())
                 view = analyse_frame(frame.pixels, frame.meta, angle, self.analysis)
-            except (RigError, ValueError, OSError) as exc:
+            except Exception as exc:  # shown on the page; the loop goes on (a cable may come back)
                 with self._lock:
                     self._state = {**self._state, "error": f"{type(exc).__name__}: {exc}"}
                 self._stop.wait(ERROR_BACKOFF_S)

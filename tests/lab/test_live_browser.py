@@ -89,4 +89,11 @@ def test_page_shows_frames_and_a_jog_moves_the_stage(live_server, browser, tmp_p
     _wait(lambda: (a := _shown_angle(browser)) is not None and abs(a - 45) <= 0.2, what="angle 45 shown")
     assert abs(live_server.live.rig.stage.angle() - 45) <= 0.2
     assert browser.find_element("id", "error").text == ""
+
+    # a refused move is shown, and the stage stays
+    box.clear()
+    box.send_keys("120")
+    browser.find_element("id", "go").click()
+    _wait(lambda: "outside the stage limits" in browser.find_element("id", "error").text, what="the refusal")
+    assert abs(live_server.live.rig.stage.angle() - 45) <= 0.2
     browser.save_screenshot(str(tmp_path / "live.png"))

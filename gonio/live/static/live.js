@@ -63,7 +63,7 @@ function show(s) {
     $("backends").textContent = "stage " + s.backends.stage + ", camera " + s.backends.camera;
     $("fps").textContent = fmt(s.frame.fps, 1) + " frames/s";
   }
-  if (s.error) $("error").textContent = s.error;
+  $("rig-error").textContent = s.error ? "rig: " + s.error : "";
   const seq = s.frame ? s.frame.seq : 0;
   if (seq > shownSeq && !loading) {
     loading = true;
@@ -78,9 +78,9 @@ async function poll() {
   try {
     const r = await fetch("/api/state", { headers: { "X-Gonio-Token": token } });
     if (r.ok) show(await r.json());
-    else $("error").textContent = "state: HTTP " + r.status;
+    else $("rig-error").textContent = "state: HTTP " + r.status;
   } catch (e) {
-    $("error").textContent = "no connection to gonio live";
+    $("rig-error").textContent = "no connection to gonio live";
   }
   setTimeout(poll, 150);
 }
