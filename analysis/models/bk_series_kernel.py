@@ -1,0 +1,331 @@
+"""Compiled (numba) per-point kernel of the B-K diffuse series; the algorithm is described in
+bk_series.py, which is the only importer (lazily, so that commands that evaluate no series never
+import numba). Compiled code is cached on disk (``cache=True``): a command pays the compilation
+once per installation, later commands only load it (bench/results/series.md gives both times).
+
+All functions work on one point (g, p) at a time, with p = q^2/4 (gauss) or q^2 (exp), and
+return ln(S/g). ``gauss`` selects the correlation: True for Eq. 1, False for the exponential one.
+Tables (ln m!, ln m, 1/m) and the Gauss-Hermite rules are passed in as arrays so that the cached
+machine code does not embed them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+LN_2PI = math.log(2.0 * math.pi)
+SQRT2 = math.sqrt(2.0)
+# trapezoidal walks on the ln m! table up to here (rounding of m ln g ~ 4e-12); Gauss-Hermite beyond
+_STRIDE_MAX = 4096.0
+
+
+@njit(cache=True, inline="always")
+def _lnh(gauss: bool, m: float, lnm: float, p: float) -> float:
+    if gauss:
+        return -lnm - p / m
+    return lnm - 1.5 * math.log(m * m + p)
+
+
+@njit(cache=True, inline="always")
+def _psi1(m: float) -> tuple[float, float]:
+    """Asymptotic models of digamma(m+1), trigamma(m+1) (window finding only)."""
+    x = m + 1.0
+    r = 1.0 / x
+    r2 = r * r
+    psi = math.log(x) - r * (0.5 + r * (1.0 / 12.0 - r2 / 120.0))
+    tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
+    return psi, tri
+
+
+@njit(cache=True, inline="always")
+def _dl(gauss: bool, m: float, lng: float, p: float) -> tuple[float, float]:
+    """l'(m) and l''(m) of the Stirling model of the log summand."""
+    psi, tri = _psi1(m)
+    if gauss:
+        d1 = -1.0 / m + p / (m * m)
+        d2 = 1.0 / (m * m) - 2.0 * p / (m * m * m)
+    else:
+        s = m * m + p
+        d1 = 1.0 / m - 3.0 * m / s
+        d2 = -1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
+    return lng - psi + d1, -tri + d2
+
+
+@njit(cache=True)
+def _lambertw0(x: float, steps: int) -> float:
+    """Principal Lambert W, x >= 1e-4 (Winitzki's start, relative error < 2e-2, then Halley steps;
+    two reach 1e-12)."""
+    l1 = math.log1p(x)
+    w = l1 * (1.0 - math.log1p(l1) / (2.0 + l1))
+    for _ in range(steps):
+        ew = math.exp(min(w, 700.0))
+        f = w * ew - x
+        wp1 = w + 1.0
+        w = w - f / (ew * wp1 - (w + 2.0) * f / (2.0 * wp1))
+    return w
+
+
+@njit(cache=True)
+def _peak_start(gauss: bool, lng: float, p: float, steps: int) -> float:
+    """ln m of the peak without the O(1/m) terms. Gauss solves ln(m/g) = a/m^2 exactly,
+    m = g exp(W(2a/g^2)/2), uniformly good from the Poisson regime (m ~ g) to the a-dominated one
+    (m ~ sqrt(a / ln(m/g))); exp: m = g. ``steps`` Halley steps refine W."""
+    if not gauss or p <= 0.0:
+        return max(lng, 0.0)
+    lx = math.log(2.0 * p) - 2.0 * lng
+    if lx > 600.0:
+        wv = lx - math.log(lx)
+    elif lx < -9.2:  # x < 1e-4: W(x) = x - x^2 + O(x^3)
+        xw = math.exp(lx)
+        wv = xw * (1.0 - xw)
+    else:
+        wv = _lambertw0(math.exp(lx), steps)
+    return max(lng + 0.5 * wv, 0.0)
+
+
+@njit(cache=True)
+def _peak_refine(gauss: bool, u: float, lng: float, p: float, steps: int) -> float:
+    """Newton steps in u = ln m on the Stirling model of l'(m) = 0; returns m* >= 1."""
+    for _ in range(steps):
+        m = math.exp(u)
+        d1, d2 = _dl(gauss, m, lng, p)
+        du = m * d2
+        step = -d1 / du if du < 0.0 else (0.5 if d1 > 0 else -0.5)
+        u = max(u + min(max(step, -2.0), 2.0), 0.0)
+    return math.exp(u)
+
+
+@njit(cache=True, inline="always")
+def _l_real(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) -> float:
+    """ln(t_m / g) at real m > 15 in Loader's form (bk_series.py, step 3):
+    ln Poisson = -bd0(m, g) - ln(2 pi m)/2 - stirlerr(m), diff = m - g exactly.
+
+    Near m = g (v = diff/(m+g), v^2 < 1e-2) ln(m/g) = 2 v (1 + v^2 P(v^2)) and the deviance
+    bd0 = m ln(m/g) + g - m = diff v + 2 m v^3 P(v^2), P = sum_j v^(2j-2)/(2j+1), without a log and
+    with absolute accuracy (Loader 2000). At the quadrature nodes m v^2 <= ~50, so the neglected part
+    m v^(2J+3) stays below 1e-17 with J = 3, 5, 6, 9 terms for v^2 < 1e-6, 1e-4, 1e-3, 1e-2."""
+    v = diff / (m + g)
+    v2 = v * v
+    if v2 >= 1e-2:
+        lnm = math.log(m)
+        bd0 = m * (lnm - lng) - diff
+    else:
+        if v2 < 1e-6:
+            poly = 1.0 / 3 + v2 * (1.0 / 5 + v2 * (1.0 / 7))
+        elif v2 < 1e-4:
+            poly = 1.0 / 3 + v2 * (1.0 / 5 + v2 * (1.0 / 7 + v2 * (1.0 / 9 + v2 * (1.0 / 11))))
+        elif v2 < 1e-3:
+            poly = 1.0 / 3 + v2 * (1.0 / 5 + v2 * (1.0 / 7 + v2 * (1.0 / 9 + v2 * (
+                1.0 / 11 + v2 * (1.0 / 13)))))
+        else:
+            poly = 1.0 / 3 + v2 * (1.0 / 5 + v2 * (1.0 / 7 + v2 * (1.0 / 9 + v2 * (1.0 / 11 + v2 * (
+                1.0 / 13 + v2 * (1.0 / 15 + v2 * (1.0 / 17 + v2 * (1.0 / 19))))))))
+        vp = v * v2 * poly
+        lnm = lng + 2.0 * (v + vp)
+        bd0 = diff * v + 2.0 * m * vp
+    r = 1.0 / m
+    r2 = r * r
+    stirlerr = r * (1.0 / 12 + r2 * (-1.0 / 360 + r2 * (1.0 / 1260 + r2 * (-1.0 / 1680 + r2 * (1.0 / 1188)))))
+    if gauss:
+        lnh = -lnm - p * r
+    else:
+        lnh = lnm - 1.5 * math.log(m * m + p)
+    return -bd0 - 0.5 * (LN_2PI + lnm) - stirlerr - lng + lnh
+
+
+@njit(cache=True, inline="always")
+def _hexp(m: float, b: float) -> float:
+    """h(m) = m / (m^2 + b)^(3/2) of the exponential correlation."""
+    s = m * m + b
+    return m / (s * math.sqrt(s))
+
+
+@njit(cache=True, inline="always")
+def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: float, lhi: np.ndarray,
+          llo: np.ndarray, invm: np.ndarray) -> float:
+    """t_m / t_mc * e^-shift from the tables, with exponents relative to mc so that they keep
+    their absolute accuracy: lhi + llo = -ln m! - ln m (gauss) or -ln m! (exp, h(m) h(mc)^-1 = hc)
+    as a double-double."""
+    x = (m - mc) * lng + (lhi[m] - lhi[mc]) + (llo[m] - llo[mc]) - shift
+    if gauss:
+        return math.exp(x - p * (invm[m] - invm[mc]))
+    return math.exp(x) * (_hexp(float(m), p) * hc)
+
+
+@njit(cache=True)
+def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: float, lhi: np.ndarray,
+          llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
+    """Sum of the terms at m = mc + j h, times h, walking out from mc until the tails are bounded.
+
+    h = 1 is the exact sum. h > 1 is the trapezoidal rule of the smooth summand on integer nodes:
+    by the Poisson summation formula it differs from the integral, as the integer sum does, by about
+    2 exp(-2 pi^2 (w/h)^2) (the caller picks h from the peak width w and the tolerance).
+    Both kinds are log-concave in m (gauss for m >= 2; exp for m >= 4: l'' <= -1/(m+1) + 2/m^2), so
+    there the ratio R of the last two terms bounds every later one and the tail is below the
+    geometric series e R/(1-R). Below m = 4 the exp walk goes on to m = 1 (left) or past it (right).
+    Returns ln(S/g), the number of terms (-1 if a strided walk reached m < 1 before its tail was
+    negligible: the caller then sums exactly) and the relative tail bound."""
+    ntab = lhi.size
+    mc = min(max(mc, 1), ntab - 2)
+    hc = 1.0 if gauss else 1.0 / _hexp(float(mc), p)
+    mlc = 2 if gauss else 4  # log-concave from here on
+    s = 1.0
+    n = 1
+    half = 0.5 * tol
+    shift = 0.0
+    tail_r = math.inf
+    eprev = 1.0
+    m = mc
+    while m + h < ntab:
+        m += h
+        e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
+        s += e
+        n += 1
+        if e > 1e200:  # started far left of the peak: rescale
+            s /= e
+            eprev /= e
+            shift += math.log(e)
+            e = 1.0
+        if e < eprev and m - h >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev
+            tail_r = e * e / (eprev - e)
+            break
+        eprev = e
+    tail_l = 0.0
+    eprev = math.exp(-shift)
+    m = mc
+    while m > 1:
+        if m - h < 1:
+            return 0.0, -1, math.inf
+        m -= h
+        e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
+        s += e
+        n += 1
+        if e > 1e200:
+            s /= e
+            eprev /= e
+            shift += math.log(e)
+            e = 1.0
+        if m > 1 and m >= mlc and e < eprev and e * e <= half * s * (eprev - e):
+            tail_l = e * e / (eprev - e)
+            break
+        eprev = e
+    # ln(t_mc / g): Loader's form (absolute accuracy) where m ln g and ln m! are large
+    if mc > 15:
+        lref = _l_real(gauss, float(mc), g, lng, p, mc - g)
+    else:
+        lref = (mc - 1) * lng - g + lhi[mc] + llo[mc]
+        lref += -p * invm[mc] if gauss else math.log(_hexp(float(mc), p))
+    return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
+
+
+@njit(cache=True, inline="always")
+def _c3(gauss: bool, m: float, p: float, w: float) -> float:
+    """(sqrt(2) w)^3 l'''(m*)/6 from the Stirling model."""
+    rx = 1.0 / (m + 1.0)
+    rx2 = rx * rx
+    psi2 = -rx2 * (1.0 + rx * (1.0 + 0.5 * rx))
+    rm = 1.0 / m
+    rm3 = rm * rm * rm
+    if gauss:
+        l3 = -psi2 - 2.0 * rm3 + 6.0 * p * rm3 * rm
+    else:
+        s = m * m + p
+        l3 = -psi2 + 2.0 * rm3 - 6.0 * m * (m * m - 3.0 * p) / (s * s * s)
+    sw = SQRT2 * w
+    return sw * sw * sw * l3 / 6.0
+
+
+@njit(cache=True)
+def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: float, gh: np.ndarray,
+                k: int, n: int) -> float:
+    """ln(integral of t(m)/g dm): n-node Gauss-Hermite rule k centred at m*, scale sqrt(2) w.
+    gh[2k] holds the nodes, gh[2k+1] ln(weight) + x^2."""
+    sw = SQRT2 * w
+    d0 = mstar - g
+    lref = _l_real(gauss, mstar, g, lng, p, d0)
+    s = 0.0
+    for i in range(n):
+        dm = d0 + sw * gh[2 * k, i]
+        s += math.exp(_l_real(gauss, g + dm, g, lng, p, dm) + gh[2 * k + 1, i] - lref)
+    return lref + math.log(sw * s)
+
+
+@njit(cache=True)
+def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, tabs: np.ndarray, gh: np.ndarray,
+                  rules: np.ndarray, out: np.ndarray, nterms: np.ndarray) -> int:
+    """ln(S/g) per point into out[0], the relative bound into out[1]; terms (sum) or nodes
+    (quadrature, stored negative) into nterms. Returns 0, or 1 if some g or q is not finite and >= 0.
+
+    tabs: rows -ln m! - ln m (hi, lo), -ln m! (hi, lo), 1/m. gh: Gauss-Hermite rules (see _quadrature).
+    rules[j] = (|c3| limit, rule index, nodes, largest node) for the tolerance level, |c3| ascending."""
+    ntab = tabs.shape[1]
+    D = math.log(1.0 / tol) + math.log(8.0)
+    zl = math.sqrt(2.0 * D)
+    # stride of the trapezoidal walk: 4 exp(-2 pi^2 (w/h)^2) <= tol/4, with 10 % margin on w
+    kappa = 1.1 * math.sqrt(math.log(16.0 / tol) / (2.0 * math.pi**2))
+    lhi = tabs[0] if gauss else tabs[2]
+    llo = tabs[1] if gauss else tabs[3]
+    invm = tabs[4]
+    nr = rules.shape[0]
+    for i in range(g.size):
+        gi = g[i]
+        qi = q[i]
+        if not (gi >= 0.0 and qi >= 0.0 and gi < math.inf and qi < math.inf):
+            return 1
+        p = 0.25 * qi * qi if gauss else qi * qi
+        if gi == 0.0:  # only m = 1 survives: S/g = h(1)
+            out[0, i] = _lnh(gauss, 1.0, 0.0, p)
+            out[1, i] = 0.0
+            nterms[i] = 1
+            continue
+        lng = math.log(gi)
+        # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
+        if gauss and lng - math.log(4.0) + 0.5 * p <= 0.0:
+            mc = 1
+        else:
+            u = _peak_start(gauss, lng, p, 0)
+            mc = int(math.exp(u) + 0.5)
+            if mc > 8:
+                m0 = math.exp(u)
+                _, d2 = _dl(gauss, m0, lng, p)
+                w = 1.0 / math.sqrt(max(-d2, 1e-300))
+                w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+                if m0 + 16.0 * w > _STRIDE_MAX:
+                    # wide peak at large m: Gauss-Hermite on the real summand
+                    mstar = _peak_refine(gauss, _peak_start(gauss, lng, p, 2), lng, p, 2)
+                    _, d2 = _dl(gauss, mstar, lng, p)
+                    w = 1.0 / math.sqrt(max(-d2, 1e-300))
+                    c3 = abs(_c3(gauss, mstar, p, w))
+                    far = mstar + 16.0 * w > ntab - 8
+                    j = nr - 1
+                    ok = False
+                    for jj in range(nr):
+                        if c3 <= rules[jj, 0]:
+                            j = jj
+                            ok = True
+                            break
+                    lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
+                    if (ok and lo_edge >= 16.0) or far:
+                        k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
+                        nn = int(rules[j, 2]) if ok else gh.shape[1]
+                        out[0, i] = _quadrature(gauss, gi, lng, p, mstar, w, gh, k, nn)
+                        out[1, i] = tol + 2.0 * math.exp(-2.0 * math.pi**2 * w * w)
+                        nterms[i] = -nn
+                        continue
+                    mc = int(mstar + 0.5)
+                hstride = int(w / kappa)
+                if hstride >= 2 and m0 - zl * w >= 4.0:
+                    lv, n, b = _walk(gauss, gi, lng, p, mc, hstride, tol, lhi, llo, invm)
+                    if n > 0:
+                        out[0, i] = lv
+                        out[1, i] = b + 4.0 * math.exp(-2.0 * math.pi**2 * (w / (1.1 * hstride)) ** 2)
+                        nterms[i] = n
+                        continue
+        lv, n, b = _walk(gauss, gi, lng, p, mc, 1, tol, lhi, llo, invm)
+        out[0, i] = lv
+        out[1, i] = b
+        nterms[i] = n
+    return 0
