@@ -110,8 +110,9 @@ def _l_real(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) 
     v = diff / (m + g)
     v2 = v * v
     if v2 >= 1e-2:
-        lnm = math.log(m)
-        bd0 = m * (lnm - lng) - diff
+        lmg = math.log(m / g)  # not ln m - ln g: m times their rounding would show
+        lnm = lng + lmg
+        bd0 = m * lmg - diff
     else:
         if v2 < 1e-6:
             poly = 1.0 / 3 + v2 * (1.0 / 5 + v2 * (1.0 / 7))
@@ -264,8 +265,11 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, tabs: n
     ntab = tabs.shape[1]
     D = math.log(1.0 / tol) + math.log(8.0)
     zl = math.sqrt(2.0 * D)
-    # stride of the trapezoidal walk: 4 exp(-2 pi^2 (w/h)^2) <= tol/4, with 10 % margin on w
-    kappa = 1.1 * math.sqrt(math.log(16.0 / tol) / (2.0 * math.pi**2))
+    # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
+    # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
+    # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
+    # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
+    lalias = math.log(16.0 / tol)
     lhi = tabs[0] if gauss else tabs[2]
     llo = tabs[1] if gauss else tabs[3]
     invm = tabs[4]
@@ -294,8 +298,10 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, tabs: n
                 w = 1.0 / math.sqrt(max(-d2, 1e-300))
                 w = min(w, 4.0 * math.sqrt(m0 + 1.0))
                 if m0 + 16.0 * w > _STRIDE_MAX:
-                    # wide peak at large m: Gauss-Hermite on the real summand
-                    mstar = _peak_refine(gauss, _peak_start(gauss, lng, p, 2), lng, p, 2)
+                    # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates
+                    # a centre off by a small fraction of w, so one Newton step from the start is
+                    # enough (bench/bench_series.py measures the achieved error).
+                    mstar = _peak_refine(gauss, u, lng, p, 1)
                     _, d2 = _dl(gauss, mstar, lng, p)
                     w = 1.0 / math.sqrt(max(-d2, 1e-300))
                     c3 = abs(_c3(gauss, mstar, p, w))
@@ -316,12 +322,18 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, tabs: n
                         nterms[i] = -nn
                         continue
                     mc = int(mstar + 0.5)
-                hstride = int(w / kappa)
-                if hstride >= 2 and m0 - zl * w >= 4.0:
+                we = 0.85 * w
+                hstride = 1
+                if we * we > 0.5 * lalias:
+                    hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
+                # the strided sum needs the left tail to be negligible before m = 1: ln(t_1/t_mc)
+                x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
+                x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
+                if hstride >= 2 and x1 < -(2.0 * D + 10.0):
                     lv, n, b = _walk(gauss, gi, lng, p, mc, hstride, tol, lhi, llo, invm)
                     if n > 0:
                         out[0, i] = lv
-                        out[1, i] = b + 4.0 * math.exp(-2.0 * math.pi**2 * (w / (1.1 * hstride)) ** 2)
+                        out[1, i] = b + 4.0 * math.exp(-we * we * (1.0 - math.cos(2.0 * math.pi / hstride)))
                         nterms[i] = n
                         continue
         lv, n, b = _walk(gauss, gi, lng, p, mc, 1, tol, lhi, llo, invm)
