@@ -135,23 +135,9 @@ def _tables() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     return tabs, gh, rules
 
 
-def _log_series_over_g(kind: Kind, g: np.ndarray, q: np.ndarray, tol: float):
-    """ln(S/g), n_terms, quadrature mask, bound for flat float arrays g, q (compiled kernel)."""
+def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bool) -> SeriesResult:
     from .bk_series_kernel import series_kernel  # numba is imported only when a series is evaluated
 
-    tabs, gh, rules = _tables()
-    level = "loose" if tol >= 1e-7 else ("mid" if tol >= 1e-11 else "tight")
-    out = np.empty((2, g.size))
-    nterms = np.empty(g.size, dtype=np.int64)
-    if series_kernel(kind == "gauss", g, q, tol, tabs, gh, rules[level], out, nterms):
-        if not np.all(np.isfinite(g) & (g >= 0)):
-            raise ValueError("g must be finite and >= 0")
-        raise ValueError("vxy_t must be finite and >= 0")
-    quad = nterms < 0
-    return out[0], np.abs(nterms), quad, out[1]
-
-
-def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bool) -> SeriesResult:
     if not (1e-16 <= tol <= 1e-2):
         raise ValueError(f"tol must be in [1e-16, 1e-2] (got {tol!r})")
     g = np.asarray(g, dtype=float)
@@ -159,14 +145,16 @@ def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bo
     if g.shape != q.shape:
         g, q = np.broadcast_arrays(g, q)
     shape = g.shape
-    lv, nt, qd, bd = _log_series_over_g(kind, g.ravel(), q.ravel(), float(tol))
-    if not over_g:
-        with np.errstate(divide="ignore"):
-            lv = lv + np.log(g.ravel())
-    with np.errstate(over="ignore"):
-        val = np.exp(lv)
-    return SeriesResult(val.reshape(shape), lv.reshape(shape), nt.reshape(shape), qd.reshape(shape),
-                        bd.reshape(shape), tol)
+    tabs, gh, rules = _tables()
+    level = "loose" if tol >= 1e-7 else ("mid" if tol >= 1e-11 else "tight")
+    out = np.empty((3,) + shape)
+    nterms = np.empty(shape, dtype=np.int64)
+    quad = np.empty(shape, dtype=np.bool_)
+    bad = series_kernel(kind == "gauss", g.ravel(), q.ravel(), float(tol), over_g, tabs, gh, rules[level],
+                        out.reshape(3, -1), nterms.reshape(-1), quad.reshape(-1))
+    if bad:
+        raise ValueError("g must be finite and >= 0" if bad == 1 else "vxy_t must be finite and >= 0")
+    return SeriesResult(out[1], out[0], nterms, quad, out[2], tol)
 
 
 def gaussian_series(g: np.ndarray | float, vxy_t: np.ndarray | float, tol: float = DEFAULT_TOL, *,

@@ -190,6 +190,9 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
             eprev /= e
             shift += math.log(e)
             e = 1.0
+        if e == 0.0 and m - h >= mlc:  # underflowed past the peak (tiny g)
+            tail_r = 0.0
+            break
         if e < eprev and m - h >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev
             tail_r = e * e / (eprev - e)
             break
@@ -209,8 +212,8 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
             eprev /= e
             shift += math.log(e)
             e = 1.0
-        if m > 1 and m >= mlc and e < eprev and e * e <= half * s * (eprev - e):
-            tail_l = e * e / (eprev - e)
+        if m > 1 and m >= mlc and (e == 0.0 or (e < eprev and e * e <= half * s * (eprev - e))):
+            tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
     # ln(t_mc / g): Loader's form (absolute accuracy) where m ln g and ln m! are large
@@ -255,89 +258,106 @@ def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: fl
 
 
 @njit(cache=True)
-def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, tabs: np.ndarray, gh: np.ndarray,
-                  rules: np.ndarray, out: np.ndarray, nterms: np.ndarray) -> int:
-    """ln(S/g) per point into out[0], the relative bound into out[1]; terms (sum) or nodes
-    (quadrature, stored negative) into nterms. Returns 0, or 1 if some g or q is not finite and >= 0.
+def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarray, gh: np.ndarray,
+         rules: np.ndarray) -> tuple[float, float, int]:
+    """ln(S/g), relative bound and terms (nodes, negative, for Gauss-Hermite) at one point g > 0.
 
-    tabs: rows -ln m! - ln m (hi, lo), -ln m! (hi, lo), 1/m. gh: Gauss-Hermite rules (see _quadrature).
-    rules[j] = (|c3| limit, rule index, nodes, largest node) for the tolerance level, |c3| ascending."""
+    Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
+    whose window stays below m = 4096: strided walk on integer nodes, exact walk if the stride
+    would be 1 or the peak lies too close to m = 1. Beyond: Gauss-Hermite on the real summand,
+    with the node count from the calibrated |c3| table (exact or strided walk if none fits)."""
     ntab = tabs.shape[1]
     D = math.log(1.0 / tol) + math.log(8.0)
-    zl = math.sqrt(2.0 * D)
+    lhi = tabs[0] if gauss else tabs[2]
+    llo = tabs[1] if gauss else tabs[3]
+    invm = tabs[4]
+    # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
+    if gauss and lng - math.log(4.0) + 0.5 * p <= 0.0:
+        lv, n, b = _walk(gauss, g, lng, p, 1, 1, tol, lhi, llo, invm)
+        return lv, b, n
+    u = _peak_start(gauss, lng, p, 0)
+    m0 = math.exp(u)
+    mc = int(m0 + 0.5)
+    if mc <= 8:
+        lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm)
+        return lv, b, n
+    _, d2 = _dl(gauss, m0, lng, p)
+    w = 1.0 / math.sqrt(max(-d2, 1e-300))
+    w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+    if m0 + 16.0 * w > _STRIDE_MAX:
+        # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
+        # off by a small fraction of w, so one Newton step from the start is enough
+        # (bench/bench_series.py measures the achieved error).
+        mstar = _peak_refine(gauss, u, lng, p, 1)
+        _, d2 = _dl(gauss, mstar, lng, p)
+        w = 1.0 / math.sqrt(max(-d2, 1e-300))
+        c3 = abs(_c3(gauss, mstar, p, w))
+        far = mstar + 16.0 * w > ntab - 8
+        nr = rules.shape[0]
+        j = nr - 1
+        ok = False
+        for jj in range(nr):
+            if c3 <= rules[jj, 0]:
+                j = jj
+                ok = True
+                break
+        zl = math.sqrt(2.0 * D)
+        lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
+        if (ok and lo_edge >= 16.0) or far:
+            k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
+            nn = int(rules[j, 2]) if ok else gh.shape[1]
+            lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn)
+            return lv, tol + 2.0 * math.exp(-2.0 * math.pi**2 * w * w), -nn
+        mc = int(mstar + 0.5)
     # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
     # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
     # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
     # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
     lalias = math.log(16.0 / tol)
-    lhi = tabs[0] if gauss else tabs[2]
-    llo = tabs[1] if gauss else tabs[3]
-    invm = tabs[4]
-    nr = rules.shape[0]
+    we = 0.85 * w
+    if we * we > 0.5 * lalias:
+        hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
+        # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
+        x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
+        x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
+        if hstride >= 2 and x1 < -(2.0 * D + 10.0):
+            lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
+            if n > 0:
+                return lv, b + 4.0 * math.exp(-we * we * (1.0 - math.cos(2.0 * math.pi / hstride))), n
+    lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm)
+    return lv, b, n
+
+
+@njit(cache=True)
+def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g: bool, tabs: np.ndarray,
+                  gh: np.ndarray, rules: np.ndarray, out: np.ndarray, nterms: np.ndarray,
+                  quad: np.ndarray) -> int:
+    """The series (over g if ``over_g``) at every point: out[0] its logarithm (-inf where it is 0),
+    out[1] its value, out[2] the relative bound; nterms terms or nodes, quad True for
+    Gauss-Hermite. Returns 0, or 1 (g) / 2 (q) at the first value that is not finite and >= 0.
+
+    tabs: rows -ln m! - ln m (hi, lo), -ln m! (hi, lo), 1/m. gh: Gauss-Hermite rules (see _quadrature).
+    rules[j] = (|c3| limit, rule index, nodes, largest node) for the tolerance level, |c3| ascending."""
     for i in range(g.size):
         gi = g[i]
         qi = q[i]
-        if not (gi >= 0.0 and qi >= 0.0 and gi < math.inf and qi < math.inf):
+        if not (gi >= 0.0 and gi < math.inf):
             return 1
+        if not (qi >= 0.0 and qi < math.inf):
+            return 2
         p = 0.25 * qi * qi if gauss else qi * qi
-        if gi == 0.0:  # only m = 1 survives: S/g = h(1)
-            out[0, i] = _lnh(gauss, 1.0, 0.0, p)
-            out[1, i] = 0.0
-            nterms[i] = 1
-            continue
-        lng = math.log(gi)
-        # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
-        if gauss and lng - math.log(4.0) + 0.5 * p <= 0.0:
-            mc = 1
+        if gi == 0.0:  # only m = 1 survives: S/g = h(1), S = 0
+            lv = _lnh(gauss, 1.0, 0.0, p) if over_g else -math.inf
+            b = 0.0
+            n = 1
         else:
-            u = _peak_start(gauss, lng, p, 0)
-            mc = int(math.exp(u) + 0.5)
-            if mc > 8:
-                m0 = math.exp(u)
-                _, d2 = _dl(gauss, m0, lng, p)
-                w = 1.0 / math.sqrt(max(-d2, 1e-300))
-                w = min(w, 4.0 * math.sqrt(m0 + 1.0))
-                if m0 + 16.0 * w > _STRIDE_MAX:
-                    # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates
-                    # a centre off by a small fraction of w, so one Newton step from the start is
-                    # enough (bench/bench_series.py measures the achieved error).
-                    mstar = _peak_refine(gauss, u, lng, p, 1)
-                    _, d2 = _dl(gauss, mstar, lng, p)
-                    w = 1.0 / math.sqrt(max(-d2, 1e-300))
-                    c3 = abs(_c3(gauss, mstar, p, w))
-                    far = mstar + 16.0 * w > ntab - 8
-                    j = nr - 1
-                    ok = False
-                    for jj in range(nr):
-                        if c3 <= rules[jj, 0]:
-                            j = jj
-                            ok = True
-                            break
-                    lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
-                    if (ok and lo_edge >= 16.0) or far:
-                        k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
-                        nn = int(rules[j, 2]) if ok else gh.shape[1]
-                        out[0, i] = _quadrature(gauss, gi, lng, p, mstar, w, gh, k, nn)
-                        out[1, i] = tol + 2.0 * math.exp(-2.0 * math.pi**2 * w * w)
-                        nterms[i] = -nn
-                        continue
-                    mc = int(mstar + 0.5)
-                we = 0.85 * w
-                hstride = 1
-                if we * we > 0.5 * lalias:
-                    hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
-                # the strided sum needs the left tail to be negligible before m = 1: ln(t_1/t_mc)
-                x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
-                x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
-                if hstride >= 2 and x1 < -(2.0 * D + 10.0):
-                    lv, n, b = _walk(gauss, gi, lng, p, mc, hstride, tol, lhi, llo, invm)
-                    if n > 0:
-                        out[0, i] = lv
-                        out[1, i] = b + 4.0 * math.exp(-we * we * (1.0 - math.cos(2.0 * math.pi / hstride)))
-                        nterms[i] = n
-                        continue
-        lv, n, b = _walk(gauss, gi, lng, p, mc, 1, tol, lhi, llo, invm)
+            lng = math.log(gi)
+            lv, b, n = _one(gauss, gi, lng, p, tol, tabs, gh, rules)
+            if not over_g:
+                lv += lng
         out[0, i] = lv
-        out[1, i] = b
-        nterms[i] = n
+        out[1, i] = math.exp(lv) if lv < 709.0 else math.inf
+        out[2, i] = b
+        nterms[i] = n if n > 0 else -n
+        quad[i] = n < 0
     return 0
