@@ -1,15 +1,33 @@
-"""Work-precision of the B-K diffuse series (analysis.models.bk_series).
+"""Work-precision of the B-K diffuse series (analysis.models.bk_series), before and after.
 
-For each requested tolerance: the maximum relative error achieved against a 30-digit mpmath
-reference, and the evaluations per CPU-second on one core. The sample is a mixed set of
-(g, vxy T) pairs that covers every regime. The baseline is a naive sum of a fixed 100 terms,
-e^-g sum g^m/m! ..., in double precision. It is measured in the same run.
+Metric. "np.exp-equivalents per point": the CPU time of one call on an array of N points divided
+by the CPU time of one `np.exp` on a float array of the same N, measured in alternating rounds in
+the same process (the median of the round ratios; the machine is shared, so the ratio is steadier
+than either time). A value of 30 means one evaluation costs as much as 30 exponentials.
+
+Samples. "mixed": the issue's mixed-regime sample, co-located geometry: sigma log-uniform in
+[1e-3, 20] um, sigma/T log-uniform in [0.03, 5], lambda uniform in [0.4, 0.8] um, theta uniform in
+[0, 85] deg, so g = (2 k sigma cos theta)^2 and vxy T = 2 k T sin theta. "engine": g log-uniform in
+[1e-8, 1e8] with vxy T spanning the Poisson, the q-shifted and the m = 1 peak (as the unit tests).
+
+Errors. Against mpmath (tests/models/series_reference.py, 30 digits) on a small subset of both
+samples plus the extremes; and, densely, against the previous engine at tol 1e-15 (whose own error
+against mpmath is measured on the same subset in the same run). Errors are |ln S - ln S_ref|, the
+relative error of S, or that divided by |ln S_ref| where S is not a normal double.
+
+Baseline. The numpy engine of commit BASELINE_COMMIT, loaded from git into a temporary module and
+timed in the same run on the same points. Cold start: subprocesses with an empty and a filled numba
+cache, and `gonio model` with and without a series model.
 Run as a script it writes bench/results/series.md and bench/series.png.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,183 +38,272 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "models"))
 
+BASELINE_COMMIT = "80abeead32faa52599e6f458679c0c192ca76202"  # numpy log-space engine (issue 10)
+ENGINE = "analysis/models/bk_series.py"
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14, 1e-15)
-N_REF = 120  # points with an mpmath reference (large g costs ~0.5 s each)
-N_SPEED = 100_000  # points for the throughput measurement
+TARGET_TOL = 1e-10
+TARGET_EXP_EQ = 30.0
+N_REF = 50  # mpmath points per sample (g > 3e4 costs ~0.5 s each)
+N_DENSE = 20_000  # points per sample for the dense check and the throughput
+SIZES = (18, 1000, 20_000)
 
 
-def sample(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """g log-uniform in [1e-8, 1e8]; q = |vxy| T with q^2/(4g) log-uniform in [1e-6, 1e3], plus an
-    absolute part 10^U(-3, 1.5), so the peak is Poisson-like, shifted by q, or on m = 1."""
+def mixed_sample(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The issue's mixed-regime sample (co-located): returns (g, vxy T)."""
+    sigma = 10 ** rng.uniform(-3.0, np.log10(20.0), n)
+    slope = 10 ** rng.uniform(np.log10(0.03), np.log10(5.0), n)
+    lam = rng.uniform(0.4, 0.8, n)
+    th = np.radians(rng.uniform(0.0, 85.0, n))
+    k = 2.0 * np.pi / lam
+    return (2.0 * k * sigma * np.cos(th)) ** 2, 2.0 * k * (sigma / slope) * np.sin(th)
+
+
+def engine_sample(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """g log-uniform in [1e-8, 1e8]; q^2/(4g) log-uniform in [1e-6, 1e3] plus 10^U(-3, 1.5)."""
     g = 10 ** rng.uniform(-8.0, 8.0, n)
     q = np.sqrt(4 * g * 10 ** rng.uniform(-6.0, 3.0, n)) + 10 ** rng.uniform(-3.0, 1.5, n)
     return g, q
 
 
-def naive_100(g: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Baseline: e^-g sum_{m=1}^{100} g^m / m! / m * exp(-q^2/4m) with floats (g^m, m!)."""
-    m = np.arange(1, 101, dtype=float)
-    fact = np.cumprod(m)  # 100! = 9.3e157 still fits in a double
-    with np.errstate(all="ignore"):
-        terms = g[:, None] ** m / fact / m * np.exp(-(q[:, None] ** 2) / (4 * m))
-        return np.exp(-g) * terms.sum(axis=1)
+def _baseline_module():
+    """The engine of BASELINE_COMMIT as a module (None, with the reason, if git cannot show it)."""
+    try:
+        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{BASELINE_COMMIT}:{ENGINE}"],
+                             capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return None, f"baseline not available ({exc})"
+    path = Path(tempfile.mkdtemp()) / "bk_series_baseline.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("bk_series_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["bk_series_baseline"] = mod  # dataclasses look their module up
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    return mod, ""
 
 
-def _rate(fn, *args, repeat: int = 3) -> float:
-    best = np.inf
-    for _ in range(repeat):
+def _err(lv: np.ndarray, ref_log: np.ndarray) -> np.ndarray:
+    """|ln S - ln S_ref|, divided by |ln S_ref| where S_ref is not a normal double."""
+    d = np.abs(lv - ref_log)
+    normal = np.abs(ref_log) < 690.0
+    return np.where(normal, d, d / np.maximum(np.abs(ref_log), 1.0))
+
+
+def exp_equivalents(fn, g: np.ndarray, q: np.ndarray, tol: float, rounds: int = 7) -> tuple[float, float]:
+    """(np.exp-equivalents per point, evaluations per CPU second) of fn(g, q, tol), see the docstring."""
+    x = np.linspace(-30.0, 0.0, g.size)
+    rep = max(1, 20_000 // g.size)
+    ratios, best = [], np.inf
+    fn(g, q, tol)
+    for _ in range(rounds):
         t0 = time.process_time()
-        fn(*args)
-        best = min(best, time.process_time() - t0)
-    return args[0].size / best
+        for _ in range(rep * 10):
+            np.exp(x)
+        te = (time.process_time() - t0) / (rep * 10)
+        t0 = time.process_time()
+        for _ in range(rep):
+            fn(g, q, tol)
+        ts = (time.process_time() - t0) / rep
+        ratios.append(ts / te)
+        best = min(best, ts)
+    return float(np.median(ratios)), g.size / best
 
 
-def _rel_err(val: np.ndarray, ref_log: np.ndarray, ref_ok: np.ndarray) -> np.ndarray:
-    with np.errstate(all="ignore"):
-        err = np.abs(np.expm1(np.log(val) - ref_log))
-    err = np.where(np.isfinite(err), err, np.inf)
-    return np.where(ref_ok, err, 0.0)
+def _cold_start() -> dict[str, float]:
+    """Seconds, in fresh interpreters: import; first call with an empty / a filled numba cache
+    (the first includes compiling); `gonio model` with a series and with a closed form."""
+    env = dict(os.environ)
+    env["NUMBA_CACHE_DIR"] = tempfile.mkdtemp()
+    py = sys.executable
+    code = ("import time, sys; t0 = time.perf_counter(); import analysis.models as m; "
+            "t1 = time.perf_counter(); nb = 'numba' in sys.modules; "
+            "m.gaussian_series([1.0, 50.0], [1.0, 3.0]); t2 = time.perf_counter(); "
+            "m.gaussian_series([2.0, 60.0], [1.0, 3.0]); t3 = time.perf_counter(); "
+            "print(t1 - t0, t2 - t1, t3 - t2, int(nb))")
+    out = {}
+    for key in ("cold_cache", "warm_cache"):
+        r = subprocess.run([py, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, check=True)
+        imp, first, second, nb = (float(v) for v in r.stdout.split())
+        out[key] = first
+        out["import"] = imp
+        out["second"] = second
+        out["numba_at_import"] = nb
+    gonio = Path(py).with_name("gonio")
+    for key, args in (("gonio_series", ["vh-series", "--param", "sigma=0.5", "T=2"]),
+                      ("gonio_closed", ["vh-rough", "--param", "slope=0.3"])):
+        best = np.inf
+        for _ in range(2):
+            t0 = time.perf_counter()
+            subprocess.run([str(gonio), "model", *args], capture_output=True, cwd=ROOT, check=True)
+            best = min(best, time.perf_counter() - t0)
+        out[key] = best
+    return out
 
 
 def main() -> str:
     import mpmath as mp
     from series_reference import series_mp
 
-    from analysis.models.bk_series import gaussian_series
+    from analysis.models.bk_series import exponential_series, gaussian_series
 
+    base, why = _baseline_module()
     rng = np.random.default_rng(2026)
-    g_ref, q_ref = sample(rng, N_REF)
-    g_ref[:6] = [1e-8, 1e-3, 1.0, 60.0, 1e4, 1e8]
-    q_ref[:6] = [0.0, 1.0, 3.0, 0.5, 10.0, 100.0]
+    gm, qm = mixed_sample(rng, N_REF)
+    ge, qe = engine_sample(rng, N_REF)
+    # extremes: g -> 0 (Eq. 3), g = 1e8, vxy = 0 (Ei identity), grazing theta = 85 deg, q only
+    gx = np.array([1e-8, 1e-8, 1e8, 1e8, 3.0, 40.0, 0.0])
+    qx = np.array([0.0, 30.0, 0.0, 3e4, 0.0, 400.0, 5.0])
+    g_ref = np.concatenate([gm, ge, gx])
+    q_ref = np.concatenate([qm, qe, qx])
+    g_ref, q_ref = g_ref[g_ref > 0], q_ref[g_ref > 0]
     t0 = time.perf_counter()
-    ref = [series_mp("gauss", float(a), float(b)) for a, b in zip(g_ref, q_ref, strict=True)]
+    ref_log = {kind: np.array([float(mp.log(series_mp(kind, float(a), float(b))))
+                               for a, b in zip(g_ref, q_ref, strict=True)]) for kind in ("gauss", "exp")}
     t_ref = time.perf_counter() - t0
-    ref_log = np.array([float(mp.log(r)) for r in ref])
-    ref_val = np.array([float(r) for r in ref])
-    ref_ok = (ref_val > 1e-300) & (ref_val < 1e300)  # normal doubles
+    funcs = {"gauss": gaussian_series, "exp": exponential_series}
+    gd, qd = mixed_sample(np.random.default_rng(1), N_DENSE)
+    ged, qed = engine_sample(np.random.default_rng(2), N_DENSE)
+    dense_g, dense_q = np.concatenate([gd, ged]), np.concatenate([qd, qed])
+    dense_ref = {k: base.__dict__[f.__name__](dense_g, dense_q, 1e-15).log_value for k, f in funcs.items()} \
+        if base else None
+    base_err = {k: float(_err(base.__dict__[f.__name__](g_ref, q_ref, 1e-15).log_value, ref_log[k]).max())
+                for k, f in funcs.items()} if base else {}
 
-    g_sp, q_sp = sample(np.random.default_rng(1), N_SPEED)
-    rows = []
-    for tol in TOLS:
-        res = gaussian_series(g_ref, q_ref, tol)
-        err = _rel_err(res.value, ref_log, ref_ok)
-        sp = gaussian_series(g_sp, q_sp, tol)
-        rate = _rate(gaussian_series, g_sp, q_sp, tol)
-        rows.append((tol, float(err.max()), float(np.median(err[ref_ok])), rate, float(sp.n_terms.mean()),
-                     int(sp.n_terms.max()), float(sp.quadrature.mean())))
-    nv = naive_100(g_ref, q_ref)
-    nerr = _rel_err(nv, ref_log, ref_ok)
-    rate_naive = _rate(naive_100, g_sp, q_sp)
-    nv_sp = naive_100(g_sp, q_sp)
-    nan_frac = float(np.mean(~np.isfinite(nv_sp)))
-    good_sp = gaussian_series(g_sp, q_sp, 1e-15).value
-    with np.errstate(all="ignore"):
-        off = np.isfinite(nv_sp) & (np.abs(nv_sp - good_sp) > 1e-10 * np.abs(good_sp))
-    bad_frac = float(np.mean(off))
-
-    # error by regime at the default tolerance
-    res = gaussian_series(g_ref, q_ref, 1e-15)
-    err = _rel_err(res.value, ref_log, ref_ok)
-    sp = gaussian_series(g_sp, q_sp, 1e-15)  # work per regime from the large call (small calls pad)
-    bins = [(-8, -2), (-2, 1), (1, 2), (2, 4), (4, 8.01)]
-    by_g = []
-    for lo, hi in bins:
-        sel = (np.log10(g_ref) >= lo) & (np.log10(g_ref) < hi) & ref_ok
-        ssp = (np.log10(g_sp) >= lo) & (np.log10(g_sp) < hi)
-        if sel.any():
-            by_g.append((lo, hi, int(sel.sum()), float(err[sel].max()), float(nerr[sel].max()),
-                         float(np.mean(sp.n_terms[ssp])), float(np.mean(sp.quadrature[ssp]))))
-
-    _plot(rows, float(nerr.max()), rate_naive, g_ref, err, nerr, ref_ok)
-    yard = _yardstick()
+    rows = []  # (kind, tol, err_mp, err_dense, expeq, rate, mean_n, quad share)
+    for kind, fn in funcs.items():
+        for tol in TOLS if kind == "gauss" else (1e-6, 1e-10, 1e-15):
+            r = fn(g_ref, q_ref, tol)
+            e_mp = float(_err(r.log_value, ref_log[kind]).max())
+            rd = fn(dense_g, dense_q, tol)
+            e_d = float(_err(rd.log_value, dense_ref[kind]).max()) if base else float("nan")
+            assert np.all(np.isfinite(rd.log_value) | (rd.value == 0))
+            eq, rate = exp_equivalents(fn, gd, qd, tol)
+            rs = fn(gd, qd, tol)
+            rows.append((kind, tol, e_mp, e_d, eq, rate, float(rs.n_terms.mean()),
+                         float(rs.quadrature.mean())))
+    base_rows = []
+    if base:
+        for tol in (1e-6, 1e-10, 1e-15):
+            r = base.gaussian_series(g_ref, q_ref, tol)
+            eq, rate = exp_equivalents(base.gaussian_series, gd, qd, tol)
+            base_rows.append((tol, float(_err(r.log_value, ref_log["gauss"]).max()), eq, rate))
+    by_size = []
+    for n in SIZES:
+        g_n, q_n = gd[:n].copy(), qd[:n].copy()
+        new = exp_equivalents(gaussian_series, g_n, q_n, TARGET_TOL)
+        old = exp_equivalents(base.gaussian_series, g_n, q_n, TARGET_TOL) if base else (float("nan"),) * 2
+        by_size.append((n, new, old))
+    cold = _cold_start()
+    at_target = next(r for r in rows if r[0] == "gauss" and r[1] == TARGET_TOL)
+    met = at_target[4] <= TARGET_EXP_EQ and at_target[2] <= TARGET_TOL
+    _plot(rows, base_rows, by_size, met)
 
     out = [
-        "## B-K series: error against run time (`bench/bench_series.py`)",
+        "## B-K series: work-precision, before and after (`bench/bench_series.py`)",
         "",
-        "Gaussian-correlation series e^-g sum g^m/(m! m) exp(-vxy^2 T^2/4m), summed by "
-        "`analysis.models.gaussian_series`. Reference: mpmath at 30 digits on "
-        f"{N_REF} points ({t_ref:.0f} s). Speed: {N_SPEED} points of the same mix, best of 3, "
-        "in CPU seconds of one core (numpy runs these ufuncs on one thread). The machine is shared "
-        f"with other jobs, so rates are noisy: in this run one `np.exp` cost {yard:.2f} ns per element "
-        "(about 1 ns on an idle core), so scale the rates accordingly.",
+        "The full series e^-g sum g^m/(m! m) exp(-vxy^2 T^2/4m) (Eq. 1) and its exponential-correlation "
+        "variant, evaluated by `analysis.models.gaussian_series` / `exponential_series` (compiled numba "
+        "kernel, `analysis/models/bk_series_kernel.py`). **Metric**: np.exp-equivalents per point = CPU "
+        "time of one call on N points / CPU time of one `np.exp` on N floats, alternating rounds in the "
+        "same run (median ratio). The machine is shared by several jobs, so absolute rates are upper "
+        "bounds on the time; the ratio is steadier.",
         "",
-        "Sample: g log-uniform in [1e-8, 1e8]. q = vxy T with q^2/(4g) log-uniform in [1e-6, 1e3], "
-        "plus an absolute part 10^U(-3, 1.5). This covers the Poisson peak m ~ g, the peak "
-        "shifted by q, and the peak on m = 1. Errors are counted where the reference is a normal "
-        "double.",
+        "**Samples**: *mixed* (the issue's: sigma 1e-3-20 um and sigma/T 0.03-5 log-uniform, lambda "
+        "0.4-0.8 um, theta 0-85 deg, co-located) and *engine* (g log-uniform 1e-8..1e8, vxy T from "
+        "negligible to dominant). Error vs mpmath (30 digits, "
+        f"{g_ref.size} points of both samples and the extremes g = 1e-8, 1e8, vxy = 0; {t_ref:.0f} s) and, "
+        f"densely, vs the previous engine at tol 1e-15 on {dense_g.size} points (that engine's own max "
+        f"error vs mpmath in this run: {base_err.get('gauss', float('nan')):.1e} gauss, "
+        f"{base_err.get('exp', float('nan')):.1e} exp). Error = |ln S - ln S_ref| (relative error of S); "
+        "where S underflows a double it is divided by |ln S_ref|.",
         "",
-        "| requested tol | max rel. error | median rel. error | evaluations/s (1 core) | mean terms/nodes |"
-        " max terms/nodes | quadrature share |",
-        "|---|---|---|---|---|---|---|",
+        f"**Target** (issue 10, item 4): <= {TARGET_EXP_EQ:.0f} np.exp-equivalents per point on the mixed "
+        f"sample at tol {TARGET_TOL:.0e} with error <= {TARGET_TOL:.0e}. This run: "
+        f"{at_target[4]:.0f} exp-equivalents, error {at_target[2]:.1e} vs mpmath, {at_target[3]:.1e} dense: "
+        f"**{'met' if met else 'not met'}**.",
+        "",
+        f"Throughput on {gd.size} mixed points:",
+        "",
+        "| kind | requested tol | max error vs mpmath | max error, dense | np.exp-equivalents / point | "
+        "evaluations/s | mean terms or nodes | Gauss-Hermite share |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for tol, emax, emed, rate, mean_n, max_n, qfrac in rows:
-        out.append(
-            f"| {tol:.0e} | {emax:.2e} | {emed:.1e} | {rate:.3g} | {mean_n:.1f} | {max_n} | {qfrac:.0%} |"
-        )
+    for kind, tol, e_mp, e_d, eq, rate, mn, qs in rows:
+        out.append(f"| {kind} | {tol:.0e} | {e_mp:.1e} | {e_d:.1e} | {eq:.0f} | {rate:.3g} | {mn:.1f} "
+                   f"| {qs:.0%} |")
+    for tol, e_mp, eq, rate in base_rows:
+        out.append(f"| gauss, previous engine (baseline) | {tol:.0e} | {e_mp:.1e} | – | {eq:.0f} "
+                   f"| {rate:.3g} "
+                   "| – | – |")
+    if not base:
+        out.append(f"| baseline | {why} | | | | | | |")
     out += [
-        f"| naive 100 terms (baseline) | {nerr.max():.2e} | {np.median(nerr[ref_ok]):.1e} | {rate_naive:.3g} "
-        f"| 100 | 100 | – |",
         "",
-        f"The baseline is not finite (inf/NaN: g^m overflows, e^-g underflows) for {nan_frac:.1%} of "
-        f"the speed sample (g > ~700). It is finite but off by more than 1e-10 for {bad_frac:.1%} "
-        "(g ~ 30-700: 100 terms do not reach the Poisson peak at m ~ g).",
+        f"By call size (gauss, tol {TARGET_TOL:.0e}, mixed sample; a fit evaluates 18 angles per call):",
         "",
-        "Error by regime at tol = 1e-15:",
-        "",
-        "| log10 g | points | max rel. error | naive max rel. error | mean terms/nodes (speed sample) "
-        "| quadrature share |",
-        "|---|---|---|---|---|---|",
+        "| points per call | exp-equivalents / point, now | evaluations/s, now | exp-equivalents / point, "
+        "previous | evaluations/s, previous |",
+        "|---|---|---|---|---|",
     ]
-    for lo, hi, n, e, ne, mn, qf in by_g:
-        out.append(f"| [{lo}, {hi:.0f}) | {n} | {e:.2e} | {ne:.2e} | {mn:.1f} | {qf:.0%} |")
+    for n, (eq, rate), (beq, brate) in by_size:
+        out.append(f"| {n} | {eq:.0f} | {rate:.3g} | {beq:.0f} | {brate:.3g} |")
     out += [
         "",
-        "Method: exact log-space sums over a window of integer terms around the peak, with tails "
-        "bounded a posteriori, where the peak is narrow or near m = 1. Gauss-Hermite quadrature "
-        "(6-32 nodes, chosen from the peak's skewness) of the smooth summand, written with "
-        "Loader's deviance form of ln Poisson, where the peak is wide. So the work per "
-        "evaluation stays bounded for any g. See `bench/series.png`.",
+        "Cold start (fresh interpreters; numba is imported only when a series is first evaluated, "
+        f"`import analysis.models` imports it: {'yes' if cold['numba_at_import'] else 'no'}):",
+        "",
+        "| step | seconds |",
+        "|---|---|",
+        f"| `import analysis.models` | {cold['import']:.2f} |",
+        f"| first series call, empty numba cache (numba import + compile, once per install) | "
+        f"{cold['cold_cache']:.2f} |",
+        f"| first series call, filled cache (numba import + cache load, every process) | "
+        f"{cold['warm_cache']:.2f} |",
+        f"| second call | {cold['second']:.5f} |",
+        f"| `gonio model vh-series` (whole command, filled cache) | {cold['gonio_series']:.2f} |",
+        f"| `gonio model vh-rough` (no series: numba not imported) | {cold['gonio_closed']:.2f} |",
+        "",
+        "Method: per point, the cheapest exact representation. Terms that decrease from m = 1, or a "
+        "narrow peak: the integer terms summed outward from the peak (ln m! from a double-double "
+        "table, exponents relative to the peak) until a geometric bound of each tail (the terms are "
+        "log-concave) is below tol/2. A wide peak below m ~ 4096: the same walk with a stride h > 1 "
+        "(trapezoidal rule on integer nodes; aliasing bounded through the Poisson characteristic "
+        "function exp(-w^2 (1 - cos 2 pi/h)) with margins). Beyond: Gauss-Hermite on the real summand "
+        "in Loader's deviance form, nodes from the calibrated skewness table. See `bench/series.png`.",
     ]
     return "\n".join(out)
 
 
-def _yardstick() -> float:
-    """ns per element of np.exp on a cache-sized array, as a measure of this run's machine speed."""
-    x = np.linspace(0.0, 1.0, 32768)
-    best = np.inf
-    for _ in range(5):
-        t0 = time.process_time()
-        for _ in range(100):
-            np.exp(x)
-        best = min(best, (time.process_time() - t0) / 100 / x.size * 1e9)
-    return float(best)
-
-
-def _plot(rows, naive_err, naive_rate, g_ref, err, nerr, ok) -> None:
+def _plot(rows, base_rows, by_size, met: bool) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    e = [max(r[1], 1e-17) for r in rows]
-    rate = [r[3] for r in rows]
-    a1.loglog(e, rate, "o-", label="log-space sum / Gauss-Hermite")
-    for r, x, y in zip(rows, e, rate, strict=True):
-        a1.annotate(f"tol {r[0]:.0e}", (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
-    xn = min(naive_err, 1.0) if np.isfinite(naive_err) else 1.0
-    a1.loglog([xn], [naive_rate], "rs", label="naive 100 terms (error capped at 1)")
-    a1.annotate("naive: error inf/NaN for g > ~700", (xn, naive_rate), textcoords="offset points",
-                xytext=(-150, 8), fontsize=7, color="r")
+    g_rows = [r for r in rows if r[0] == "gauss"]
+    a1.loglog([max(r[2], 1e-17) for r in g_rows], [r[4] for r in g_rows], "o-", label="compiled kernel (now)")
+    for r in g_rows:
+        a1.annotate(f"tol {r[1]:.0e}", (max(r[2], 1e-17), r[4]), textcoords="offset points", xytext=(4, 4),
+                    fontsize=7)
+    if base_rows:
+        a1.loglog([max(r[1], 1e-17) for r in base_rows], [r[2] for r in base_rows], "s--", color="C3",
+                  label="previous numpy engine")
+    a1.axhline(TARGET_EXP_EQ, color="k", lw=0.8, ls=":")
+    a1.axvline(TARGET_TOL, color="k", lw=0.8, ls=":")
     a1.set_xlabel("max relative error vs mpmath")
-    a1.set_ylabel("evaluations / s (1 core)")
-    a1.set_title("work-precision")
+    a1.set_ylabel("np.exp-equivalents per point (20000 mixed points)")
+    verdict = "met" if met else "not met"
+    a1.set_title(f"work-precision (target {TARGET_EXP_EQ:.0f} at {TARGET_TOL:.0e}: {verdict} in this run)",
+                 fontsize=9)
     a1.legend(fontsize=8)
-    a2.loglog(g_ref[ok], np.maximum(err[ok], 1e-17), ".", label="tol 1e-15")
-    a2.loglog(g_ref[ok], np.clip(nerr[ok], 1e-17, 1e3), "r.", alpha=0.5, label="naive 100 terms")
-    a2.set_xlabel("g")
-    a2.set_ylabel("relative error (floored at 1e-17, capped at 1e3)")
-    a2.set_title("error by roughness g")
+    n = [s[0] for s in by_size]
+    a2.loglog(n, [s[1][0] for s in by_size], "o-", label="now")
+    a2.loglog(n, [s[2][0] for s in by_size], "s--", color="C3", label="previous")
+    a2.axhline(TARGET_EXP_EQ, color="k", lw=0.8, ls=":")
+    a2.set_xlabel("points per call")
+    a2.set_ylabel(f"np.exp-equivalents per point (tol {TARGET_TOL:.0e})")
+    a2.set_title("cost by call size (a fit: 18 points)", fontsize=9)
     a2.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(HERE / "series.png", dpi=110)

@@ -133,3 +133,90 @@ def test_small_and_large_calls_agree(kind: str) -> None:
     big = FUNCS[kind](g, q)
     small = np.concatenate([FUNCS[kind](g[i:i + 19], q[i:i + 19]).log_value for i in range(0, g.size, 19)])
     assert np.all(np.abs(big.log_value - small) <= 1e-13 * np.maximum(1.0, np.abs(small)))
+
+
+# --------------------------------------------------------------------------- the compiled kernel
+def _mixed_sample(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The issue's mixed-regime sample (co-located): sigma 1e-3..20 um, sigma/T 0.03..5 (both
+    log-uniform), lambda 0.4..0.8 um, theta 0..85 deg -> (g, vxy T)."""
+    sigma = 10 ** rng.uniform(-3.0, np.log10(20.0), n)
+    slope = 10 ** rng.uniform(np.log10(0.03), np.log10(5.0), n)
+    k = 2.0 * np.pi / rng.uniform(0.4, 0.8, n)
+    th = np.radians(rng.uniform(0.0, 85.0, n))
+    return (2.0 * k * sigma * np.cos(th)) ** 2, 2.0 * k * (sigma / slope) * np.sin(th)
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_mixed_regime_sample_meets_1e10_against_mpmath(kind: str) -> None:
+    """Issue 10, item 4: error <= 1e-10 at tol 1e-10 on the mixed-regime sample (a different seed
+    and size from bench/bench_series.py), plus g -> 0, g = 1e8 and theta = 85 deg extremes."""
+    g, q = _mixed_sample(np.random.default_rng(101 if kind == "gauss" else 102), 30)
+    keep = g < 300.0  # mpmath costs ~0.3 s per point above; wide peaks: next test and two large g
+    g = np.concatenate([g[keep], [1e-8, 1e-8, 1e8, 2e5]])
+    q = np.concatenate([q[keep], [0.0, 40.0, 3e4, 5e3]])
+    res = FUNCS[kind](g, q, tol=1e-10)
+    assert np.all(res.bound <= 1e-9)
+    for gi, qi, lv in zip(g, q, res.log_value, strict=True):
+        lr = float(mp.log(series_mp(kind, float(gi), float(qi))))
+        err = abs(lv - lr) if abs(lr) < 690 else abs(lv - lr) / abs(lr)
+        assert err <= 1e-10, f"{kind} g={gi} q={qi}: error {err:.3g}"
+
+
+def _exact_integer_sum(kind: str, g: float, q: float) -> float:
+    """ln S by summing every integer term in double precision (log-sum-exp), as an independent
+    reference for the strided walks (rounding ~ m ln g * 1e-16)."""
+    from scipy.special import gammaln
+
+    m = np.arange(1.0, g + 40.0 * np.sqrt(g) + 40.0 * np.sqrt(q) + 200.0)
+    lh = -np.log(m) - q * q / (4.0 * m) if kind == "gauss" else np.log(m) - 1.5 * np.log(m * m + q * q)
+    ell = m * np.log(g) - g - gammaln(m + 1.0) + lh
+    top = ell.max()
+    return float(top + np.log(np.sum(np.exp(ell - top))))
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_wide_peaks_against_the_exact_integer_sum(kind: str) -> None:
+    """Peaks wide enough for the strided walk (g 5..4000, peak shifted by q from none to far):
+    the trapezoidal sum on integer nodes stays within the tolerance of the integer sum. The
+    stride margins were set on a grid (g = 10, 20, 50, ...; a/g = 0, 0.1, 1, 10, 100); these
+    points are random."""
+    rng = np.random.default_rng(7)
+    g = 10 ** rng.uniform(np.log10(5.0), np.log10(4000.0), 120)
+    q = np.sqrt(4.0 * g * 10 ** rng.uniform(-3.0, np.log10(300.0), 120))
+    for tol in (1e-6, 1e-10):
+        res = FUNCS[kind](g, q, tol=tol)
+        for gi, qi, lv in zip(g, q, res.log_value, strict=True):
+            ref = _exact_integer_sum(kind, gi, qi)
+            err = abs(lv - ref) if abs(ref) < 690 else abs(lv - ref) / abs(ref)
+            assert err <= tol + 1e-11, f"{kind} tol={tol} g={gi:.4g} q={qi:.4g}: error {err:.3g}"
+
+
+def test_grazing_and_zero_g_limits() -> None:
+    """theta -> 90 deg makes g -> 0: S -> 0, S/g -> h(1); no NaN anywhere, even at g = 1e-300."""
+    g = np.array([0.0, 1e-300, 1e-12, 1e8, 1e8])
+    q = np.array([3.0, 0.0, 1e3, 0.0, 1e5])
+    for fn in FUNCS.values():
+        for over_g in (False, True):
+            r = fn(g, q, 1e-10, over_g=over_g)
+            assert not np.any(np.isnan(r.value)) and not np.any(np.isnan(r.log_value))
+            assert np.all(r.bound <= 1e-9)
+    assert gaussian_series(0.0, 3.0).log_value == -np.inf
+    assert gaussian_series(0.0, 3.0, over_g=True).log_value == pytest.approx(-9.0 / 4.0, abs=1e-15)
+
+
+def test_numba_is_imported_only_when_a_series_is_evaluated() -> None:
+    """Commands that evaluate no series must not pay numba's import (bench: cold-start table)."""
+    import subprocess
+
+    code = ("import sys; import analysis.models as m; a = 'numba' in sys.modules; "
+            "m.gaussian_series(1.0, 1.0); print(a, 'numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[2]).stdout.split()
+    assert out == ["False", "True"]
+
+
+def test_compiled_kernel_is_cached_on_disk() -> None:
+    from analysis.models.bk_series_kernel import series_kernel
+
+    gaussian_series(1.0, 1.0)
+    assert type(series_kernel._cache).__name__ != "NullCache"
