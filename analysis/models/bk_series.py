@@ -10,32 +10,36 @@ Both series are Poisson expectations of a smooth weight h(m):
 with g = sigma^2 vz^2 and q = |vxy| T (both dimensionless). The summand t_m is never formed as
 g^m / m! in floating point. Its logarithm l(m) is evaluated directly and the sum is a log-sum-exp.
 
-Algorithm (vectorised over arrays of g and q):
-1. The peak m* of l on m >= 1 is found by safeguarded Newton iterations on a Stirling model of
-   l'(m). With a = q^2/4 the peak moves from the Poisson peak m ~ g to m ~ sqrt(a / ln(m/g)), so
-   it is not assumed to sit at g. The window [m* - dl, m* + dr] where l has dropped by
-   D = ln(1/tol) + ln 8 is found by Newton iterations on the same model. l is concave there, so
-   the iterates approach the edge from outside and the window is conservative.
-2. "sum": when the peak is narrow or close to m = 1, the integer terms of the window are summed
-   exactly (ln m! from a table of scipy.special.gammaln). The tails left out are bounded a
-   posteriori from the ratio of the two outermost terms. The Gaussian-correlation terms are
-   log-concave in m, so the tails are bounded by geometric series. For the exponential
-   correlation, t_{m+1}/t_m <= g/m and, for m >= 16, t_{m-1}/t_m <= m^3 / (g (m-1)^2). The
-   window is widened where the bound exceeds tol.
-3. "quadrature": when the peak is wide (width w = (-l'')^(-1/2) >= max(2, sqrt(D / 2 pi^2)))
-   and far from m = 1 (m* - dl >= 2), the sum over integers is replaced by the integral of the
-   smooth summand. By the Poisson summation formula the two differ by about
-   2 exp(-2 pi^2 w^2) (below 1e-34 for w >= 2). The integral is computed with the trapezoidal
-   rule on a fixed number of nodes (about 30 for tol = 1e-15). That rule converges geometrically
-   for analytic integrands: its error is about 2 exp(-2 pi^2 (w/h)^2) with step h = w / kappa.
-   Here l(m) is evaluated in Loader's form: ln Poisson(m; g) = -bd0(m, g) - ln(2 pi m)/2 -
-   stirlerr(m), with the deviance bd0 = m ln(m/g) + g - m summed as a series near m = g. The
-   exponent therefore keeps its absolute accuracy (~1e-15) even at g = 1e12, where m ln g and
-   ln m! are both ~3e13.
+Algorithm (per point, in the compiled kernel bk_series_kernel.py; numba, cached on disk, imported
+only when a series is first evaluated), choosing the cheapest exact representation:
+1. Peak. Gauss: m0 = g exp(W(2a/g^2)/2) solves ln(m/g) = a/m^2 (a = q^2/4), uniformly good from
+   the Poisson peak m ~ g to the a-dominated m ~ sqrt(a / ln(m/g)); exp: m0 = g. Where
+   t_2 <= t_1 (Gaussian terms are log-concave) the walk starts at m = 1 and no peak is needed.
+   The width w = (-l'')^(-1/2) comes from a Stirling model of l at m0.
+2. Exact walk (terms decreasing from m = 1, peaks below m = 9, peaks whose left tail reaches
+   m = 1): the integer terms are summed outward from the peak until a geometric bound of each tail
+   is below tol/2 of the partial sum. Both kinds are log-concave in m (gauss for m >= 2, exp for
+   m >= 4: l'' <= -1/(m+1) + 2/m^2), so the ratio of the last two terms bounds all later ones.
+   Terms are exp of exponents relative to the start term, ln m! from a double-double table
+   (long double Stirling series), so they keep their absolute accuracy where m ln g ~ 1e5; the
+   start term itself is evaluated in Loader's form (below).
+3. Strided walk (wide peaks, window below m ~ 4096, m = 1 at least 2D + 10 below the peak in
+   ln t, D = ln(8/tol)): the same walk on every h-th integer, times h, i.e. the trapezoidal rule
+   of the smooth summand on integer nodes. By the Poisson summation formula its aliasing is the
+   characteristic function of the peak at 2 pi/h, exp(-w^2 (1 - cos 2 pi/h)) for a Poisson peak;
+   h is the largest stride keeping 4 of those below tol/4, with w taken 15 % smaller because the
+   exp(-a/m) factor and the cut at m = 1 raise it (measured; tests compare with the exact sum).
+4. Gauss-Hermite (windows beyond m ~ 4096): the integral of the smooth summand, which differs from
+   the integer sum by about 2 exp(-2 pi^2 w^2), with N = 6..32 nodes from a table of the largest
+   skewness |c3| each N handles at the tolerance level (calibrated against a 96-node rule). l(m)
+   is evaluated in Loader's form: ln Poisson(m; g) = -bd0(m, g) - ln(2 pi m)/2 - stirlerr(m),
+   with the deviance bd0 = m ln(m/g) + g - m and ln(m/g) summed as series in (m-g)/(m+g) near
+   m = g, so the exponent keeps its absolute accuracy even at g = 1e12.
 
-The work is bounded: at most a few hundred terms (the worst case is g ~ 50-100, where the peak is
-neither narrow nor far from m = 1) and about 30 nodes for any larger g, whatever its size. The
-result carries the method, the number of terms or nodes, and the bound it reached.
+The work is bounded: about 2 sqrt(2 D) w / h terms for any width (h grows with w), at most a few
+hundred where a wide peak touches m = 1 (g ~ 30-60), and 6-32 nodes beyond. The result carries the
+number of terms or nodes, whether quadrature was used, and the bound reached.
+bench/bench_series.py measures error against mpmath and cost in np.exp-equivalents per point.
 """
 
 from __future__ import annotations
@@ -49,7 +53,6 @@ import numpy as np
 Kind = Literal["gauss", "exp"]
 
 _NTAB = 1 << 15
-_M = np.arange(_NTAB, dtype=float)
 DEFAULT_TOL = 1e-15
 
 
