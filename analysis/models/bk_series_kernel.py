@@ -22,14 +22,14 @@ SQRT2 = math.sqrt(2.0)
 _STRIDE_MAX = 4096.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _lnh(gauss: bool, m: float, lnm: float, p: float) -> float:
     if gauss:
         return -lnm - p / m
     return lnm - 1.5 * math.log(m * m + p)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _psi1(m: float) -> tuple[float, float]:
     """Asymptotic models of digamma(m+1), trigamma(m+1) (window finding only)."""
     x = m + 1.0
@@ -40,7 +40,7 @@ def _psi1(m: float) -> tuple[float, float]:
     return psi, tri
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _dl(gauss: bool, m: float, lng: float, p: float) -> tuple[float, float]:
     """l'(m) and l''(m) of the Stirling model of the log summand."""
     psi, tri = _psi1(m)
@@ -54,7 +54,7 @@ def _dl(gauss: bool, m: float, lng: float, p: float) -> tuple[float, float]:
     return lng - psi + d1, -tri + d2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lambertw0(x: float, steps: int) -> float:
     """Principal Lambert W, x >= 1e-4 (Winitzki's start, relative error < 2e-2, then Halley steps;
     two reach 1e-12)."""
@@ -68,7 +68,7 @@ def _lambertw0(x: float, steps: int) -> float:
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _peak_start(gauss: bool, lng: float, p: float, steps: int) -> float:
     """ln m of the peak without the O(1/m) terms. Gauss solves ln(m/g) = a/m^2 exactly,
     m = g exp(W(2a/g^2)/2), uniformly good from the Poisson regime (m ~ g) to the a-dominated one
@@ -86,7 +86,7 @@ def _peak_start(gauss: bool, lng: float, p: float, steps: int) -> float:
     return max(lng + 0.5 * wv, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _peak_refine(gauss: bool, u: float, lng: float, p: float, steps: int) -> float:
     """Newton steps in u = ln m on the Stirling model of l'(m) = 0; returns m* >= 1."""
     for _ in range(steps):
@@ -98,7 +98,7 @@ def _peak_refine(gauss: bool, u: float, lng: float, p: float, steps: int) -> flo
     return math.exp(u)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _l_real(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) -> float:
     """ln(t_m / g) at real m > 15 in Loader's form (bk_series.py, step 3):
     ln Poisson = -bd0(m, g) - ln(2 pi m)/2 - stirlerr(m), diff = m - g exactly.
@@ -137,14 +137,14 @@ def _l_real(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) 
     return -bd0 - 0.5 * (LN_2PI + lnm) - stirlerr - lng + lnh
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _hexp(m: float, b: float) -> float:
     """h(m) = m / (m^2 + b)^(3/2) of the exponential correlation."""
     s = m * m + b
     return m / (s * math.sqrt(s))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: float, lhi: np.ndarray,
           llo: np.ndarray, invm: np.ndarray) -> float:
     """t_m / t_mc * e^-shift from the tables, with exponents relative to mc so that they keep
@@ -156,7 +156,7 @@ def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: 
     return math.exp(x) * (_hexp(float(m), p) * hc)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: float, lhi: np.ndarray,
           llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
     """Sum of the terms at m = mc + j h, times h, walking out from mc until the tails are bounded.
@@ -225,7 +225,7 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _c3(gauss: bool, m: float, p: float, w: float) -> float:
     """(sqrt(2) w)^3 l'''(m*)/6 from the Stirling model."""
     rx = 1.0 / (m + 1.0)
@@ -242,7 +242,7 @@ def _c3(gauss: bool, m: float, p: float, w: float) -> float:
     return sw * sw * sw * l3 / 6.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: float, gh: np.ndarray,
                 k: int, n: int) -> float:
     """ln(integral of t(m)/g dm): n-node Gauss-Hermite rule k centred at m*, scale sqrt(2) w.
@@ -257,7 +257,7 @@ def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: fl
     return lref + math.log(sw * s)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarray, gh: np.ndarray,
          rules: np.ndarray) -> tuple[float, float, int]:
     """ln(S/g), relative bound and terms (nodes, negative, for Gauss-Hermite) at one point g > 0.
@@ -328,7 +328,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarr
     return lv, b, n
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g: bool, tabs: np.ndarray,
                   gh: np.ndarray, rules: np.ndarray, out: np.ndarray, nterms: np.ndarray,
                   quad: np.ndarray) -> int:
