@@ -43,7 +43,7 @@ ENGINE = "analysis/models/bk_series.py"
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14, 1e-15)
 TARGET_TOL = 1e-10
 TARGET_EXP_EQ = 30.0
-N_REF = 50  # mpmath points per sample (g > 3e4 costs ~0.5 s each)
+N_REF = 35  # mpmath points per sample (g > 3e4 costs ~0.5 s each)
 N_DENSE = 20_000  # points per sample for the dense check and the throughput
 SIZES = (18, 1000, 20_000)
 
@@ -109,33 +109,43 @@ def exp_equivalents(fn, g: np.ndarray, q: np.ndarray, tol: float, rounds: int = 
     return float(np.median(ratios)), g.size / best
 
 
-def _cold_start() -> dict[str, float]:
-    """Seconds, in fresh interpreters: import; first call with an empty / a filled numba cache
-    (the first includes compiling); `gonio model` with a series and with a closed form."""
+def _cold_start() -> dict[str, tuple[float, float]]:
+    """(wall, CPU) seconds in fresh interpreters: import; first call with an empty / a filled numba
+    cache (the first includes compiling); `gonio model` with a series and with a closed form. The
+    machine is shared: CPU seconds are what the step costs, wall seconds include waiting."""
+    import resource
+
     env = dict(os.environ)
     env["NUMBA_CACHE_DIR"] = tempfile.mkdtemp()
     py = sys.executable
-    code = ("import time, sys; t0 = time.perf_counter(); import analysis.models as m; "
-            "t1 = time.perf_counter(); nb = 'numba' in sys.modules; "
-            "m.gaussian_series([1.0, 50.0], [1.0, 3.0]); t2 = time.perf_counter(); "
+    code = ("import time, sys; c0 = time.process_time(); t0 = time.perf_counter(); "
+            "import analysis.models as m; "
+            "t1 = time.perf_counter(); c1 = time.process_time(); nb = 'numba' in sys.modules; "
+            "m.gaussian_series([1.0, 50.0], [1.0, 3.0]); t2 = time.perf_counter(); c2 = time.process_time(); "
             "m.gaussian_series([2.0, 60.0], [1.0, 3.0]); t3 = time.perf_counter(); "
-            "print(t1 - t0, t2 - t1, t3 - t2, int(nb))")
-    out = {}
-    for key in ("cold_cache", "warm_cache"):
-        r = subprocess.run([py, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, check=True)
-        imp, first, second, nb = (float(v) for v in r.stdout.split())
-        out[key] = first
-        out["import"] = imp
-        out["second"] = second
-        out["numba_at_import"] = nb
+            "print(t1 - t0, c1 - c0, t2 - t1, c2 - c1, t3 - t2, int(nb))")
+    out: dict[str, tuple[float, float]] = {}
+    for key, pre in (("cold_cache", ""), ("warm_cache", ""), ("after_scipy", "import scipy.optimize; ")):
+        r = subprocess.run([py, "-c", pre + code], capture_output=True, text=True, env=env, cwd=ROOT,
+                           check=True)
+        wi, ci, wf, cf, ws, nb = (float(v) for v in r.stdout.split())
+        out[key] = (wf, cf)
+        if not pre:
+            out["import"] = (wi, ci)
+        out["second"] = (ws, ws)
+        out["numba_at_import"] = (nb, nb)
     gonio = Path(py).with_name("gonio")
     for key, args in (("gonio_series", ["vh-series", "--param", "sigma=0.5", "T=2"]),
                       ("gonio_closed", ["vh-rough", "--param", "slope=0.3"])):
-        best = np.inf
+        best = (np.inf, np.inf)
         for _ in range(2):
+            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             subprocess.run([str(gonio), "model", *args], capture_output=True, cwd=ROOT, check=True)
-            best = min(best, time.perf_counter() - t0)
+            wall = time.perf_counter() - t0
+            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+            best = min(best, (wall, cpu), key=lambda x: x[1])
         out[key] = best
     return out
 
@@ -250,18 +260,22 @@ def main() -> str:
     out += [
         "",
         "Cold start (fresh interpreters; numba is imported only when a series is first evaluated, "
-        f"`import analysis.models` imports it: {'yes' if cold['numba_at_import'] else 'no'}):",
+        f"`import analysis.models` imports it: {'yes' if cold['numba_at_import'][0] else 'no'}):",
         "",
-        "| step | seconds |",
-        "|---|---|",
-        f"| `import analysis.models` | {cold['import']:.2f} |",
-        f"| first series call, empty numba cache (numba import + compile, once per install) | "
-        f"{cold['cold_cache']:.2f} |",
-        f"| first series call, filled cache (numba import + cache load, every process) | "
-        f"{cold['warm_cache']:.2f} |",
-        f"| second call | {cold['second']:.5f} |",
-        f"| `gonio model vh-series` (whole command, filled cache) | {cold['gonio_series']:.2f} |",
-        f"| `gonio model vh-rough` (no series: numba not imported) | {cold['gonio_closed']:.2f} |",
+        "| step | wall s | CPU s |",
+        "|---|---|---|",
+        f"| `import analysis.models` | {cold['import'][0]:.2f} | {cold['import'][1]:.2f} |",
+        "| first series call, empty numba cache (numba import + compile, once per install) | "
+        f"{cold['cold_cache'][0]:.2f} | {cold['cold_cache'][1]:.2f} |",
+        "| first series call, filled cache (numba import + cache load, every process) | "
+        f"{cold['warm_cache'][0]:.2f} | {cold['warm_cache'][1]:.2f} |",
+        f"| second call | {cold['second'][0]:.5f} | – |",
+        f"| `gonio model vh-series` (whole command, filled cache) | {cold['gonio_series'][0]:.2f} "
+        f"| {cold['gonio_series'][1]:.2f} |",
+        f"| `gonio model vh-rough` (no series: numba not imported) | {cold['gonio_closed'][0]:.2f} "
+        f"| {cold['gonio_closed'][1]:.2f} |",
+        "| first series call, filled cache, scipy.optimize already imported (as in `gonio analyze`) | "
+        f"{cold['after_scipy'][0]:.2f} | {cold['after_scipy'][1]:.2f} |",
         "",
         "Method: per point, the cheapest exact representation. Terms that decrease from m = 1, or a "
         "narrow peak: the integer terms summed outward from the peak (ln m! from a double-double "
