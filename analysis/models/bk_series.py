@@ -95,8 +95,10 @@ _PI_LD = np.longdouble("3.14159265358979323846264338327950288")
 
 
 def _lnfact_longdouble(n: int) -> np.ndarray:
-    """ln m! for m < n in long double: a running sum below 16, Stirling's series above (absolute
-    error ~5e-14 at m = 3e4 with an 80-bit long double; where long double is a double, ~1e-12)."""
+    """ln m! for m < n in long double: a running sum below 16, Stirling's series above. With an
+    80-bit long double (x86) the hi + lo split is within 1.2e-14 of mpmath up to m = 32767
+    (measured once); where long double is a plain double the lo row is 0 and the table has the
+    rounding of a double, half an ulp of ln m! (~2e-12 at m = 4096, where the walks stop)."""
     m = np.arange(n).astype(np.longdouble)
     out = np.empty(n, dtype=np.longdouble)
     out[:16] = np.concatenate(([0.0], np.cumsum(np.log(m[1:16]))))
@@ -114,9 +116,8 @@ def _lnfact_longdouble(n: int) -> np.ndarray:
 @lru_cache(maxsize=1)
 def _tables() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Kernel tables, built once per process: rows -ln m! - ln m and -ln m! as double-doubles
-    (hi row, lo row), 1/m (m < 2^15); the
-    Gauss-Hermite rules (row 2k nodes, row 2k+1 ln weight + x^2); per tolerance level the rows
-    (|c3| limit, rule index, nodes, largest node)."""
+    (hi row, lo row) and 1/m, for m < 2^15; the Gauss-Hermite rules (row 2k nodes, row 2k+1
+    ln weight + x^2); per tolerance level the rows (|c3| limit, rule index, nodes, largest node)."""
     m = np.arange(_NTAB, dtype=float)
     lnfact = _lnfact_longdouble(_NTAB)
     lnm = np.log(np.maximum(m, 1.0).astype(np.longdouble))  # index 0 is never used
