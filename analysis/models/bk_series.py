@@ -98,7 +98,7 @@ def _lnfact_longdouble(n: int) -> np.ndarray:
     """ln m! for m < n in long double: a running sum below 16, Stirling's series above. With an
     80-bit long double (x86) the hi + lo split is within 1.2e-14 of mpmath up to m = 32767
     (measured once); where long double is a plain double the lo row is 0 and the table has the
-    rounding of a double, half an ulp of ln m! (~2e-12 at m = 4096, where the walks stop)."""
+    rounding of a double, half an ulp of ln m! (~2e-12 at m = 4096)."""
     m = np.arange(n).astype(np.longdouble)
     out = np.empty(n, dtype=np.longdouble)
     out[:16] = np.concatenate(([0.0], np.cumsum(np.log(m[1:16]))))
