@@ -139,6 +139,13 @@ def _tables() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     return tabs, gh, rules
 
 
+def _flat(x: np.ndarray) -> np.ndarray:
+    """A writable C-contiguous 1-d view or copy: the one array type the kernel is compiled for
+    (a read-only input would otherwise compile, and cache, a second specialisation)."""
+    f = x.ravel()
+    return f if f.flags.writeable and f.flags.c_contiguous else f.copy()
+
+
 def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bool) -> SeriesResult:
     from .bk_series_kernel import series_kernel  # numba is imported only when a series is evaluated
 
@@ -154,7 +161,7 @@ def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bo
     out = np.empty((3,) + shape)
     nterms = np.empty(shape, dtype=np.int64)
     quad = np.empty(shape, dtype=np.bool_)
-    bad = series_kernel(kind == "gauss", g.ravel(), q.ravel(), float(tol), over_g, tabs, gh, rules[level],
+    bad = series_kernel(kind == "gauss", _flat(g), _flat(q), float(tol), over_g, tabs, gh, rules[level],
                         out.reshape(3, -1), nterms.reshape(-1), quad.reshape(-1))
     if bad:
         raise ValueError("g must be finite and >= 0" if bad == 1 else "vxy_t must be finite and >= 0")

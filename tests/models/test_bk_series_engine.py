@@ -220,3 +220,17 @@ def test_compiled_kernel_is_cached_on_disk() -> None:
 
     gaussian_series(1.0, 1.0)
     assert type(series_kernel._cache).__name__ != "NullCache"
+
+
+def test_one_compiled_specialisation_for_any_input_layout() -> None:
+    """Read-only, broadcast and strided inputs are flattened to one array type, so no call compiles
+    (and caches) a second specialisation of the kernel (~7 s CPU each)."""
+    from analysis.models.bk_series_kernel import series_kernel
+
+    ro = np.geomspace(1e-3, 1e3, 7)
+    ro.setflags(write=False)
+    g, q = np.broadcast_arrays(ro[:, None], np.array([0.0, 2.0]))
+    exponential_series(ro, ro[::-1])
+    gaussian_series(g, q)
+    gaussian_series(np.arange(12.0)[::3], 1.0)
+    assert len(series_kernel.signatures) == 1
