@@ -328,7 +328,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarr
     return lv, b, n
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)  # dask threads of the maps run it in parallel
 def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g: bool, tabs: np.ndarray,
                   gh: np.ndarray, rules: np.ndarray, out: np.ndarray, nterms: np.ndarray,
                   quad: np.ndarray) -> int:

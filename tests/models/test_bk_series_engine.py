@@ -220,6 +220,7 @@ def test_compiled_kernel_is_cached_on_disk() -> None:
 
     gaussian_series(1.0, 1.0)
     assert type(series_kernel._cache).__name__ != "NullCache"
+    assert series_kernel.targetoptions.get("nogil")  # maps evaluate it from several dask threads
 
 
 def test_one_compiled_specialisation_for_any_input_layout() -> None:
