@@ -18,7 +18,8 @@ from numba import njit
 
 LN_2PI = math.log(2.0 * math.pi)
 SQRT2 = math.sqrt(2.0)
-# trapezoidal walks on the ln m! table up to here (rounding of m ln g ~ 4e-12); Gauss-Hermite beyond
+# strided walks on the ln m! tables while the window stays below this m; Gauss-Hermite beyond, where
+# its 6-8 nodes cost less than the ~17 strided terms (and the tables end at 2^15)
 _STRIDE_MAX = 4096.0
 
 
@@ -162,8 +163,9 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     """Sum of the terms at m = mc + j h, times h, walking out from mc until the tails are bounded.
 
     h = 1 is the exact sum. h > 1 is the trapezoidal rule of the smooth summand on integer nodes:
-    by the Poisson summation formula it differs from the integral, as the integer sum does, by about
-    2 exp(-2 pi^2 (w/h)^2) (the caller picks h from the peak width w and the tolerance).
+    h times the sum over one residue class mod h differs from the full sum by the other terms of
+    its discrete Fourier series, the characteristic function of the terms at 2 pi k/h, about
+    exp(-w^2 (1 - cos 2 pi/h)) for a peak of width w (the caller picks h from w and the tolerance).
     Both kinds are log-concave in m (gauss for m >= 2; exp for m >= 4: l'' <= -1/(m+1) + 2/m^2), so
     there the ratio R of the last two terms bounds every later one and the tail is below the
     geometric series e R/(1-R). Below m = 4 the exp walk goes on to m = 1 (left) or past it (right).
