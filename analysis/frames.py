@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-RAW_SUFFIXES = (".dng", ".nef", ".cr2", ".cr3", ".arw", ".orf", ".rw2", ".raf", ".pef", ".raw")
+from analysis.raw_validate import InvalidRawError, is_raw_suffix, opened_raw, phase_black, validate_mosaic
 
 
 @dataclass(frozen=True)
@@ -199,33 +199,24 @@ def linearise_pixels(
 
 
 def read_raw_cfa(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """RAW file -> (signal, saturated, black, cfa) as linear CFA values, no demosaicing.
+    """RAW file -> (signal, saturated, black, colors, cfa) as linear CFA values, no demosaicing.
 
     signal = (v - black_c) / (white - black_c) with the per-channel black level of the CFA
     colour c of each pixel (`raw_colors_visible`), `white_level` from the file. Also returns
-    the raw codes (uint16)."""
-    import rawpy  # lazy: only RAW sessions need LibRaw
-
-    try:
-        with rawpy.imread(str(path)) as raw:
-            codes = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
-            colors = np.array(raw.raw_colors_visible, dtype=np.uint8, copy=True)
-            blacks = np.asarray(raw.black_level_per_channel, dtype=np.float32)
-            white = float(raw.white_level)
-    except (rawpy.LibRawError, ValueError) as exc:  # type: ignore[attr-defined]
-        raise ValueError(f"{path}: not a readable RAW file ({exc})") from None
-    if codes.size == 0:
-        raise ValueError(f"{path}: RAW file holds no pixels")
-    if codes.min() == codes.max():  # LibRaw may decode a zero-filled or cut file as zeros, silently
-        raise ValueError(f"{path}: constant RAW mosaic (every pixel = {int(codes.flat[0])}): damaged file")
-    zero_rows = ~codes.any(axis=1)
-    if zero_rows[-1]:
-        tail = int(np.argmax(~zero_rows[::-1]))
-        if float(codes[: codes.shape[0] - tail].mean()) > 0.5 + 0.5 * float(blacks.min()):
-            raise ValueError(f"{path}: last {tail} of {codes.shape[0]} RAW rows are all zero: truncated file")
+    the raw codes (uint16). Every decode passes `analysis.raw_validate.validate_mosaic` (the check
+    capture applies too); a file LibRaw cannot read or a damaged mosaic raises InvalidRawError
+    (a ValueError) naming the file and the reason."""
+    name = str(path)
+    with opened_raw(path, name) as (raw, visible):
+        if visible.ndim != 2:
+            raise InvalidRawError(f"{name}: not a colour-filter-array raw (shape {visible.shape})")
+        blacks = np.asarray(raw.black_level_per_channel, dtype=np.float32)
+        white = float(raw.white_level)
+        tile = phase_black(raw.raw_pattern, blacks, raw.sizes.top_margin, raw.sizes.left_margin)
+        validate_mosaic(visible, tile, white, name)
+        codes = np.array(visible, dtype=np.uint16, copy=True)
+        colors = np.array(raw.raw_colors_visible, dtype=np.uint8, copy=True)
     black = blacks[np.minimum(colors, len(blacks) - 1)]
-    if np.any(white <= black):
-        raise ValueError(f"{path}: white level {white} not above the black level")
     signal = (codes.astype(np.float32) - black) / (np.float32(white) - black)
     return signal, codes >= white, codes <= 0, colors, codes
 
@@ -241,7 +232,7 @@ def load_frame(
     if not path.exists():
         raise OSError(f"{path}: frame file missing (step {record.step}, {record.angle_deg} deg)")
     fmt = str(record.meta.get("pixel_format", ""))
-    if fmt == "raw" or path.suffix.lower() in RAW_SUFFIXES:
+    if fmt == "raw" or is_raw_suffix(path.suffix):
         signal, sat, blk, cfa, _ = read_raw_cfa(path)
         return LinearFrame(signal, sat, blk, record.exposure_s, record.gain, cfa)
     pixels = read_pixels(path)
@@ -249,6 +240,38 @@ def load_frame(
     if record.exposure_s <= 0 or record.gain <= 0:
         raise ValueError(f"{path}: exposure_s and gain must be positive")
     return LinearFrame(signal, sat, blk, record.exposure_s, record.gain)
+
+
+class FrameError(ValueError):
+    """One frame that cannot be used (unreadable, damaged, wrong shape): the message names the file
+    and the angle; `record` is the frame. The pipeline excludes that frame, not the session."""
+
+    def __init__(self, record: FrameRecord, reason: str) -> None:
+        path = Path(record.path)
+        for prefix in (f"{path}: ", f"{path.name}: "):
+            if reason.startswith(prefix):
+                reason = reason[len(prefix) :]
+        super().__init__(f"{path.name} ({record.kind}, {record.angle_deg:g} deg): {reason}")
+        self.record = record
+        self.reason = reason
+
+
+def load_frame_checked(
+    record: FrameRecord,
+    response: str = "srgb",
+    gamma: float = 2.2,
+    lut: Sequence[float] | None = None,
+    shape: tuple[int, ...] | None = None,
+) -> LinearFrame:
+    """`load_frame`, with every decode failure (and a frame whose shape differs from `shape`, the
+    session's) raised as FrameError naming the file and the angle."""
+    try:
+        frame = load_frame(record, response, gamma, lut)
+    except (ValueError, OSError) as exc:
+        raise FrameError(record, str(exc)) from None
+    if shape is not None and frame.signal.shape != tuple(shape):
+        raise FrameError(record, f"shape {frame.signal.shape} differs from the session's {tuple(shape)}")
+    return frame
 
 
 @dataclass

@@ -29,7 +29,14 @@ import numpy as np
 
 from analysis.config import AnalysisConfig
 from analysis.fit import FitResult, fit_models, rank_by_aic
-from analysis.frames import FrameRecord, LinearFrame, average_frames, dark_rate_image, load_frame
+from analysis.frames import (
+    FrameError,
+    FrameRecord,
+    LinearFrame,
+    average_frames,
+    dark_rate_image,
+    load_frame_checked,
+)
 from analysis.normalise import (
     Drift,
     combine,
@@ -41,6 +48,7 @@ from analysis.normalise import (
 from analysis.window import (
     SampleOutline,
     Window,
+    WindowStats,
     choose_window,
     detect_sample,
     fixed_window,
@@ -128,8 +136,42 @@ def _thumbnail(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndar
     return img.astype(np.float32), msk
 
 
-def _load_visit(recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[LinearFrame]:
-    return [load_frame(r, cfg.response, cfg.gamma, cfg.response_lut) for r in recs]
+class _Excluded:
+    """Frames left out with their reasons (a damaged frame excludes itself, not the session); the
+    first decoded frame fixes the session's frame shape."""
+
+    def __init__(self, warnings: list[str]) -> None:
+        self.warnings = warnings
+        self.shape: tuple[int, ...] | None = None
+        self.reasons: dict[int, list[str]] = {}
+
+    def load(self, recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[LinearFrame]:
+        out = []
+        for r in recs:
+            try:
+                frame = load_frame_checked(r, cfg.response, cfg.gamma, cfg.response_lut, self.shape)
+            except FrameError as exc:
+                self.warnings.append(f"frame excluded: {exc}")
+                self.reasons.setdefault(r.step, []).append(str(exc))
+                continue
+            self.shape = self.shape or frame.signal.shape
+            out.append(frame)
+        return out
+
+
+def _excluded_visit(g: Sequence[FrameRecord], reasons: Sequence[str]) -> Visit:
+    """An invalid visit whose every frame was excluded (zeros, never NaN; the reasons kept)."""
+    why = "every frame excluded: " + "; ".join(reasons)
+    empty = np.zeros((1, 1), dtype=np.float32)
+    st = WindowStats(0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, why)
+    win = Window(np.zeros((1, 1), dtype=bool), (0, 0, 0, 0), "none", why)
+    theta = float(np.mean([r.angle for r in g]))
+    times = [r.t_mid for r in g if r.t_mid is not None]
+    return Visit(
+        step=g[0].step, angle_deg=float(g[0].angle_deg), measured_deg=theta, kind=g[0].kind,
+        sweep=g[0].sweep, t=float(np.mean(times)) if times else None, frames=0, mean=0.0, stderr=0.0,
+        stats=st, window=win, thumb=empty, thumb_mask=np.zeros((1, 1), dtype=bool),
+    )
 
 
 def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
@@ -148,8 +190,11 @@ def measure_visits(
     if not lights:
         raise ValueError("analysis: the session holds no light frames")
     dark_rate = None
+    excluded = _Excluded(warnings)
     if darks:
-        dark_rate = dark_rate_image(_load_visit(darks, cfg))
+        dark_frames = excluded.load(darks, cfg)
+        dark_rate = dark_rate_image(dark_frames) if dark_frames else None
+    if darks and dark_rate is not None:
         warnings.append(f"info: {len(darks)} dark frame(s) averaged and subtracted")
     groups = _group(lights)
     wc = cfg.window
@@ -161,7 +206,10 @@ def measure_visits(
         for i in order:
             if math.cos(math.radians(groups[i][0].angle)) < 0.2:
                 break
-            avg = average_frames(_load_visit(groups[i], cfg), dark_rate)
+            loaded = excluded.load(groups[i], cfg)
+            if not loaded:
+                continue
+            avg = average_frames(loaded, dark_rate)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
@@ -172,7 +220,13 @@ def measure_visits(
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
     visits = []
     for i, g in enumerate(groups):
-        avg = cache.pop(i, None) or average_frames(_load_visit(g, cfg), dark_rate)
+        avg = cache.pop(i, None)
+        if avg is None:
+            loaded = excluded.load(g, cfg) if g[0].step not in excluded.reasons else []
+            if not loaded:
+                visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
+                continue
+            avg = average_frames(loaded, dark_rate)
         theta = float(np.mean([r.angle for r in g]))
         if wc.mode == "fixed":
             assert wc.fixed is not None

@@ -18,7 +18,9 @@ raw frame with mode="wrap"); the colour of visible pixel (y, x) is
 each of the n × n phases of the window (a strided view, one colour) is summed directly. The cost
 is LibRaw's unpack plus O(window) work; see `bench/bench_raw_window.py`.
 
-rawpy is imported lazily (a hardware/format library; analysis of PNG sessions never loads it).
+Every file is validated as a whole first (`analysis.raw_validate`, strip by strip over LibRaw's
+buffer, no full-frame copy): a damaged file never yields a window mean. rawpy is imported lazily
+(a hardware/format library; analysis of PNG sessions never loads it).
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from analysis.raw_validate import opened_raw, phase_black, validate_mosaic
 
 Window = tuple[int, int, int, int]  # x, y, width, height in pixels of the visible image
 
@@ -120,21 +124,20 @@ def raw_window_mean(
     LibRaw's colour description; the second green is "G2").
     saturation_level: raw value at and above which a pixel is saturated (default: the file's white
     level). Raises ValueError naming the file when the window is outside the image or a channel
-    has no unsaturated pixel.
+    has no unsaturated pixel, and InvalidRawError (a ValueError) when LibRaw cannot read the file or
+    the mosaic fails `analysis.raw_validate.validate_mosaic` (the same check capture applies).
     """
-    import rawpy  # lazily: only RAW sessions need LibRaw
-
     name = str(path)
-    try:
-        raw = rawpy.imread(name)
-    except (rawpy.LibRawError, OSError) as exc:  # LibRawIOError is an OSError-like failure
-        raise ValueError(f"{name}: not a RAW file LibRaw can read ({exc})") from exc
-    with raw:
-        visible = raw.raw_image_visible  # unpacks; a view into LibRaw's buffer, not a copy
+    with opened_raw(name, name) as (raw, visible):  # LibRaw's errors -> InvalidRawError (ValueError)
         sizes = raw.sizes
         black = [float(b) for b in raw.black_level_per_channel]
         white = float(raw.white_level)
         sat = white if saturation_level is None else float(saturation_level)
+        if visible.ndim == 3:
+            validate_mosaic(visible, np.asarray(black[: visible.shape[2]]), white, name)
+        else:
+            tile = phase_black(raw.raw_pattern, black, sizes.top_margin, sizes.left_margin)
+            validate_mosaic(visible, tile, white, name)  # the whole mosaic, strip by strip: no copy
         x, y, w, h = _check_window(name, window, visible.shape[0], visible.shape[1])
         win = visible[y : y + h, x : x + w]
         sums: dict[int, float] = {}

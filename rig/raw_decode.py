@@ -9,9 +9,9 @@ file), its layout (`raw_pattern`, `raw_colors_visible`, `color_desc`) and the le
 LibRaw does not always fail on a damaged file (a DNG whose pixel data was cut off or zero-filled can
 decode as zeros with only a printed warning), so every decode is validated:
 - TIFF-based files (DNG, NEF, CR2, ARW, ...): every strip/tile of every IFD must end inside the file;
-- the mosaic must not be constant (all zeros, or one value everywhere: no real sensor does that);
-- no block of all-zero rows may end the image while the rest of it sits above zero (a truncated or
-  zero-filled tail).
+- the mosaic passes `analysis.raw_validate.validate_mosaic`, the one check that analysis applies
+  too: no value above the white level, not constant, not mostly at or below black, no zero block.
+LibRaw's exceptions and its own stderr lines (and tifffile's) are turned into the one error below.
 A file that fails raises `InvalidRawError` (a ValueError) naming the file and the reason.
 """
 
@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.raw_validate import InvalidRawError, captured_stderr, opened_raw, validate_mosaic
+
+__all__ = ["InvalidRawError", "RawImage", "decode_raw", "decode_raw_file", "exif_exposure", "validate"]
+
 TIFF_MAGICS = (b"II*\x00", b"MM\x00*", b"IIRO", b"IIU\x00")  # TIFF LE/BE, Olympus ORF, Panasonic RW2
-
-
-class InvalidRawError(ValueError):
-    """A RAW file that cannot be decoded or whose decoded data fails validation."""
 
 
 @dataclass
@@ -72,20 +72,15 @@ def decode_raw(data: bytes, name: str = "<raw>") -> RawImage:
         raise InvalidRawError(f"{name}: file is zero-filled")
     if data[:4] in TIFF_MAGICS:
         _check_tiff_extents(data, name)
-    try:
-        with rawpy.imread(io.BytesIO(data)) as raw:
-            if raw.raw_type != rawpy.RawType.Flat:
-                raise InvalidRawError(f"{name}: not a colour-filter-array raw ({raw.raw_type.name})")
-            cfa = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
-            colors = np.array(raw.raw_colors_visible, dtype=np.uint8, copy=True)
-            pattern = np.array(raw.raw_pattern, dtype=np.uint8, copy=True)
-            desc = raw.color_desc.decode("ascii", "replace")
-            black = tuple(float(b) for b in raw.black_level_per_channel)
-            white = int(raw.white_level)
-    except InvalidRawError:
-        raise
-    except Exception as exc:  # rawpy.LibRawError and friends
-        raise InvalidRawError(f"{name}: LibRaw cannot decode it: {type(exc).__name__}: {exc}") from None
+    with opened_raw(io.BytesIO(data), name) as (raw, visible):
+        if raw.raw_type != rawpy.RawType.Flat:
+            raise InvalidRawError(f"{name}: not a colour-filter-array raw ({raw.raw_type.name})")
+        cfa = np.array(visible, dtype=np.uint16, copy=True)
+        colors = np.array(raw.raw_colors_visible, dtype=np.uint8, copy=True)
+        pattern = np.array(raw.raw_pattern, dtype=np.uint8, copy=True)
+        desc = raw.color_desc.decode("ascii", "replace")
+        black = tuple(float(b) for b in raw.black_level_per_channel)
+        white = int(raw.white_level)
     image = RawImage(
         cfa=cfa, colors=colors, raw_pattern=pattern, color_desc=desc, black_level=black, white_level=white
     )
@@ -100,7 +95,8 @@ def decode_raw_file(path: str | os.PathLike[str]) -> RawImage:
 
 
 def validate(image: RawImage, name: str = "<raw>") -> None:
-    """Refuse a mosaic that a damaged file decodes to (see the module docstring)."""
+    """Refuse a mosaic that a damaged file decodes to: `analysis.raw_validate.validate_mosaic`, the
+    check every RAW decode shares (values above white, mostly at or below black, zero blocks)."""
     cfa = image.cfa
     if cfa.ndim != 2 or cfa.size == 0:
         raise InvalidRawError(f"{name}: empty or non-2-D mosaic {cfa.shape}")
@@ -110,20 +106,11 @@ def validate(image: RawImage, name: str = "<raw>") -> None:
         raise InvalidRawError(
             f"{name}: {len(image.black_level)} black levels for channel index {int(image.colors.max())}"
         )
-    if not image.white_level > max(image.black_level):
-        raise InvalidRawError(f"{name}: white level {image.white_level} not above black {image.black_level}")
-    lo, hi = int(cfa.min()), int(cfa.max())
-    if lo == hi:
-        raise InvalidRawError(f"{name}: constant mosaic (every pixel = {lo}): zero-filled or truncated data")
-    zero_rows = ~cfa.any(axis=1)
-    if zero_rows[-1]:
-        tail = int(np.argmax(~zero_rows[::-1]))  # length of the all-zero block at the bottom
-        rest = cfa[: cfa.shape[0] - tail]
-        if rest.size and float(rest.mean()) > 0.5 + min(image.black_level) * 0.5:
-            raise InvalidRawError(
-                f"{name}: last {tail} of {cfa.shape[0]} rows are all zero: truncated or "
-                "zero-filled pixel data"
-            )
+    n = image.raw_pattern.shape[0]
+    tile = np.asarray(image.black_level, dtype=np.float64)[image.colors[:n, :n]]
+    if tile.shape != (n, n):  # a mosaic smaller than the CFA tile
+        tile = np.full((1, 1), max(image.black_level))
+    validate_mosaic(cfa, tile, image.white_level, name)
 
 
 def exif_exposure(data: bytes) -> tuple[float | None, float | None]:
@@ -135,7 +122,7 @@ def exif_exposure(data: bytes) -> tuple[float | None, float | None]:
     exposure: float | None = None
     iso: float | None = None
     try:
-        with tifffile.TiffFile(io.BytesIO(data)) as tif:
+        with captured_stderr(), tifffile.TiffFile(io.BytesIO(data)) as tif:
             tags = tif.pages[0].tags
             found: dict[str, object] = {}
             exif = tags.get("ExifTag")
@@ -170,7 +157,7 @@ def _check_tiff_extents(data: bytes, name: str) -> None:
 
     size = len(data)
     try:
-        with tifffile.TiffFile(io.BytesIO(data)) as tif:
+        with captured_stderr(), tifffile.TiffFile(io.BytesIO(data)) as tif:
             pages = list(tif.pages)
             seen = 0
             while pages and seen < 64:

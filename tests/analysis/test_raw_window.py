@@ -10,6 +10,7 @@ import rawpy
 from pidng.core import RAW2DNG, DNGTags, Tag
 from pidng.defs import CalibrationIlluminant, CFAPattern, DNGVersion, Orientation, PhotometricInterpretation
 
+from analysis.raw_validate import InvalidRawError
 from analysis.raw_window import raw_window_mean, raw_window_reference
 
 
@@ -73,14 +74,23 @@ def test_window_mean_equals_full_decode(tmp_path, window, pattern):
 
 
 def test_black_levels_are_per_channel(tmp_path):
-    # a frame that is exactly its own black level everywhere must average to zero in every channel
+    # a frame that is its own black level plus 100 DN everywhere averages to 100 DN in every channel
+    black = (60, 62, 64, 66)
+    raw = np.array([[black[0], black[1]], [black[2], black[3]]], dtype=np.uint16) + 100
+    path = write_dng(tmp_path / "black.dng", np.tile(raw, (40, 50)), black=black)
+    res = raw_window_mean(path, (3, 5, 40, 30))
+    assert all(v == 100.0 for v in res.channel_dn.values())
+    assert res.mean == pytest.approx(np.mean([100 / (4095 - b) for b in black]))
+    assert sorted(res.names.values()) == ["B", "G", "G2", "R"]
+
+
+def test_frame_exactly_at_its_black_levels_is_refused(tmp_path):
+    # what a zero-filled file decodes to: every pixel at (not below) its own channel's black
     black = (60, 62, 64, 66)
     raw = np.array([[black[0], black[1]], [black[2], black[3]]], dtype=np.uint16)
     path = write_dng(tmp_path / "black.dng", np.tile(raw, (40, 50)), black=black)
-    res = raw_window_mean(path, (3, 5, 40, 30))
-    assert all(v == 0.0 for v in res.channel_dn.values())
-    assert res.mean == 0.0
-    assert sorted(res.names.values()) == ["B", "G", "G2", "R"]
+    with pytest.raises(InvalidRawError, match=r"black.dng: 100.0 % of the mosaic at or below the black"):
+        raw_window_mean(path, (3, 5, 40, 30))
 
 
 def test_saturated_pixels_are_left_out_and_counted(tmp_path):
@@ -101,7 +111,9 @@ def test_saturated_pixels_are_left_out_and_counted(tmp_path):
 
 
 def test_fully_saturated_window_is_a_clear_error(tmp_path):
-    path = write_dng(tmp_path / "white.dng", np.full((32, 32), 4095, np.uint16))
+    raw = bayer_scene(32, 32, np.random.default_rng(7))
+    raw[:16, :16] = 4095
+    path = write_dng(tmp_path / "white.dng", raw)
     with pytest.raises(ValueError, match="saturated everywhere"):
         raw_window_mean(path, (0, 0, 16, 16))
 

@@ -31,8 +31,8 @@ def allowed(package: str, module: str) -> bool:
         return module.startswith("analysis.models") or module in ("rig.protocols", "rig.clock")
     if package == "acquisition":
         return module in ("rig.protocols", "rig.clock")
-    if package == "rig":
-        return False
+    if package == "rig":  # the one RAW validation that capture and analysis share
+        return module == "analysis.raw_validate"
     if package == "analysis":
         return False
     return package == "gonio"
