@@ -4,9 +4,10 @@
 `ReplayStage` moves instantly: `move_to(a)` advances to the next recorded visit commanded to `a`
 (within 1e-6 deg) and `angle()` then reports that visit's recorded, verified read-back angle.
 `ReplayCamera` serves the recorded frames of the current visit byte for byte (payload, suffix and
-meta as recorded); with the runner's `frame_key(step, repeat)` hook it serves exactly that planned
-frame. Re-running the original plan on this rig therefore reproduces the original session's
-commanded and measured angles and every frame's SHA-256 (`gonio replay`).
+meta as recorded; every RAW format decoded with rawpy, `is_raw_frame`); with the runner's
+`frame_key(step, repeat)` hook it serves exactly that planned frame. Re-running the original
+plan on this rig therefore reproduces the original session's commanded and measured angles and
+every frame's SHA-256 (`gonio replay`).
 
 Limitation: the stage finds visits by commanded angle in plan order, so a resumed replay whose
 first remaining visit repeats an earlier angle (e.g. a reference at 0 deg) reports the measured
@@ -30,16 +31,33 @@ from rig.protocols import Frame, RigError
 _ANGLE_EPS = 1e-6
 
 
-def decode_pixels(payload: bytes, suffix: str, name: str) -> np.ndarray:
-    """Pixels of a stored frame: PNG/TIFF through OpenCV, DNG through rawpy (raw, no demosaic)."""
-    if suffix.lower() == ".dng":
+# what OpenCV decodes as an ordinary image; every other suffix of a recorded frame is a camera RAW
+# format (LibRaw's .kdc, .crw, .mrw, .x3f, .iiq, .raf, .rw2, .nef, .cr2, .cr3, .dng, ...), which
+# OpenCV would read as its embedded thumbnail
+IMAGE_SUFFIXES = frozenset(
+    ".png .tif .tiff .jpg .jpeg .jpe .jp2 .bmp .dib .pbm .pgm .ppm .pnm .webp .exr".split()
+)
+
+
+def is_raw_frame(suffix: str, meta: dict[str, Any] | None = None) -> bool:
+    """A recorded frame is RAW when its meta says so (pixel_format "raw") or its suffix is not an
+    ordinary image format."""
+    if meta and meta.get("pixel_format") == "raw":
+        return True
+    return suffix.lower() not in IMAGE_SUFFIXES
+
+
+def decode_pixels(payload: bytes, suffix: str, name: str, meta: dict[str, Any] | None = None) -> np.ndarray:
+    """Pixels of a stored frame: PNG/TIFF through OpenCV, every RAW format through rawpy (the CFA
+    mosaic, no demosaic; `is_raw_frame`)."""
+    if is_raw_frame(suffix, meta):
         import rawpy  # lazily: only a replay of RAW sessions needs it
 
         try:
             with rawpy.imread(io.BytesIO(payload)) as raw:
                 return np.array(raw.raw_image_visible, copy=True)
-        except (rawpy.LibRawError, ValueError) as exc:  # type: ignore[attr-defined]
-            raise RigError(f"replay: cannot decode {name} ({exc})", kind="invalid-frame") from None
+        except (rawpy.LibRawError, ValueError, OSError) as exc:  # type: ignore[attr-defined]
+            raise RigError(f"replay: cannot decode {name} as RAW ({exc})", kind="invalid-frame") from None
     import cv2  # lazily: only a replay needs to decode images here
 
     # a damaged file is reported by us, in one line; silence OpenCV's own stderr logging of it
@@ -221,7 +239,7 @@ class ReplayCamera:
         meta = entry.meta
         meta.setdefault("exposure_s", entry.exposure_s)
         meta.setdefault("gain", entry.gain)
-        pixels = decode_pixels(payload, suffix, entry.record["file"])
+        pixels = decode_pixels(payload, suffix, entry.record["file"], meta)
         return Frame(payload=payload, suffix=suffix, pixels=pixels, meta=meta)
 
     def identity(self) -> dict[str, Any]:

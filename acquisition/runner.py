@@ -439,7 +439,7 @@ class Runner:
 
         path, meta = self.recorded_frames[prev.key]
         payload = path.read_bytes()
-        pixels = decode_pixels(payload, path.suffix, path.name)
+        pixels = decode_pixels(payload, path.suffix, path.name, meta)
         self._last_level = (frame_level(Frame(payload, path.suffix, pixels, meta))[0], prev.angle_deg)
 
     def run(self, steps: Sequence[Step], done: Iterable[tuple[int, int]] = ()) -> RunOutcome:

@@ -12,15 +12,26 @@ path reads files; camera properties cannot be set there, so exposure and gain ar
 configured.
 
 Frames are stored as lossless PNG. `pixels` is HxW (mono) or HxWx3 in RGB order.
+
+The frame-grab timeout follows the exposure: `configure` sets CAP_PROP_READ_TIMEOUT_MSEC to
+`grab_timeout_s(exposure_s)` = READ_TIMEOUT_S + 2 x exposure (a frame in flight when the exposure
+changes plus the new one), so a 5 s exposure never times out at OpenCV's 10 s default.
+
+RAW files (every LibRaw suffix, `analysis.raw_validate.RAW_SUFFIXES`) are refused: OpenCV would
+return their embedded thumbnail (96x64 for a Kodak KDC); the raw-folder backend reads the mosaic.
+OpenCV's own log lines (WARN when a device cannot be opened) are silenced: the project reports
+the error itself, in one line.
 """
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from analysis.raw_validate import is_raw_suffix
 from rig.config import OpenCVCameraConfig
 from rig.protocols import Frame, RigError
 
@@ -28,6 +39,12 @@ log = logging.getLogger(__name__)
 
 EXPOSURE_UNIT_S = 100e-6  # V4L2 exposure_time_absolute unit
 MAX_SIDE_PX = 20000
+READ_TIMEOUT_S = 10.0  # OpenCV's V4L2 default select() timeout, kept as the floor
+
+
+def grab_timeout_s(exposure_s: float) -> float:
+    """Seconds to wait for one frame at `exposure_s` (s): READ_TIMEOUT_S + 2 x exposure."""
+    return READ_TIMEOUT_S + 2.0 * float(exposure_s)
 
 
 class OpenCVCamera:
@@ -47,6 +64,15 @@ class OpenCVCamera:
         self.stale_rejected = 0
         device = cfg.device
         self.is_sequence = isinstance(device, str) and "%" in device
+        if isinstance(device, str) and is_raw_suffix(Path(device).suffix):
+            self._closed = True
+            raise RigError(
+                f"camera: {device!r} is a RAW format ({Path(device).suffix}): OpenCV would return its "
+                "embedded thumbnail; use camera.backend = \"raw-folder\"",
+                kind="camera-open",
+            )
+        # the project reports a camera that cannot be opened itself: no OpenCV WARN lines beside it
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
         if self.is_sequence:
             self._cap = cv2.VideoCapture(device, cv2.CAP_IMAGES)
         elif isinstance(device, int) or (isinstance(device, str) and device.isdigit()):
@@ -118,6 +144,9 @@ class OpenCVCamera:
             else:
                 exposure_s = units * EXPOSURE_UNIT_S
             self._set(cv2.CAP_PROP_GAIN, gain, "gain", required=False)
+            timeout = grab_timeout_s(exposure_s)
+            what = f"read timeout {timeout:g} s"
+            self._set(cv2.CAP_PROP_READ_TIMEOUT_MSEC, 1000.0 * timeout, what, required=False)
         self._exposure_s = float(exposure_s)
         self._gain = float(gain)
 
@@ -189,7 +218,12 @@ class OpenCVCamera:
                     kind="dropped-frame",
                     transient=False,
                 )
-            raise RigError(f"camera {self.cfg.device!r}: no frame", kind="dropped-frame", transient=True)
+            raise RigError(
+                f"camera {self.cfg.device!r}: no frame within {grab_timeout_s(self._exposure_s):g} s "
+                f"(exposure {self._exposure_s:g} s)",
+                kind="dropped-frame",
+                transient=True,
+            )
         if image.dtype not in (np.uint8, np.uint16) or image.ndim not in (2, 3) or image.size == 0:
             raise RigError(
                 f"camera {self.cfg.device!r}: unexpected frame {image.dtype} {image.shape}",

@@ -11,6 +11,10 @@ is the RAW file's bytes (suffix: its extension), pixels the CFA mosaic.
 The frame's exposure_s is the file's EXIF ExposureTime when it has one (meta "exposure_source":
 "exif"), else the configured value ("config"); the EXIF ISO is recorded as meta "iso".
 
+Timeouts follow the exposure: a file is awaited for exposure_s + timeout_s and the trigger command
+is given exposure_s + trigger_timeout_s (a 5 s exposure never times out at the default 10 s),
+where exposure_s is the one `configure` set (the camera exposes before it writes anything).
+
 flush() marks every file present as seen, so a file that arrives late from before a move is never
 taken for the frame after it.
 """
@@ -25,7 +29,7 @@ from typing import Any
 
 from rig.config import RawFolderCameraConfig
 from rig.protocols import Clock, Frame, RigError
-from rig.raw_decode import InvalidRawError, decode_raw, exif_exposure
+from rig.raw_decode import InvalidRawError, decode_raw, exif_exposure  # validated: analysis.raw_validate
 
 
 class RawFolderCamera:
@@ -147,12 +151,15 @@ class RawFolderCamera:
         if self._closed:
             raise RigError("camera: raw-folder camera is closed", kind="closed")
 
+    def _trigger_timeout_s(self) -> float:
+        return self._exposure_s + self.cfg.trigger_timeout_s
+
     def _trigger(self) -> None:
         if self._argv is None:
             return
         try:
             done = subprocess.run(
-                self._argv, capture_output=True, timeout=self.cfg.trigger_timeout_s, check=False, shell=False
+                self._argv, capture_output=True, timeout=self._trigger_timeout_s(), check=False, shell=False
             )
         except FileNotFoundError:
             raise RigError(
@@ -160,7 +167,8 @@ class RawFolderCamera:
             ) from None
         except subprocess.TimeoutExpired:
             raise RigError(
-                f"camera: trigger command timed out after {self.cfg.trigger_timeout_s} s",
+                f"camera: trigger command timed out after {self._trigger_timeout_s():g} s (exposure "
+                f"{self._exposure_s:g} s + camera.trigger_timeout_s {self.cfg.trigger_timeout_s:g} s)",
                 kind="trigger-failed",
                 transient=True,
             ) from None
@@ -176,7 +184,8 @@ class RawFolderCamera:
 
     def _wait_for_file(self) -> Path:
         clock, cfg = self._clock, self.cfg
-        deadline = clock.now() + cfg.timeout_s
+        wait_s = self._exposure_s + cfg.timeout_s  # the camera exposes before it writes
+        deadline = clock.now() + wait_s
         stable_since: dict[str, tuple[tuple[int, int], float]] = {}
         while True:
             now = clock.now()
@@ -195,7 +204,8 @@ class RawFolderCamera:
             if now >= deadline:
                 what = "a complete new file" if fresh else "a new file"
                 raise RigError(
-                    f"camera: no {what} matching {cfg.pattern!r} in {self.folder} within {cfg.timeout_s} s",
+                    f"camera: no {what} matching {cfg.pattern!r} in {self.folder} within {wait_s:g} s "
+                    f"(exposure {self._exposure_s:g} s + camera.timeout_s {cfg.timeout_s:g} s)",
                     kind="dropped-frame",
                     transient=True,
                 )

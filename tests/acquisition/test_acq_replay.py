@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -147,3 +148,26 @@ def test_a_simulated_capture_imports_no_hardware_library(toml, tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip().splitlines()[-1] == "0 []", out.stderr
+
+
+KDC = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "raw" / "RAW_KODAK_DC50.KDC"
+
+
+@pytest.mark.parametrize("suffix", [".kdc", ".KDC", ".crw", ".mrw", ".x3f", ".iiq", ".raf", ".rw2", ".nef",
+                                    ".cr2", ".cr3", ".dng", ".arw", ".orf"])
+def test_every_libraw_format_is_a_raw_frame(suffix):
+    from acquisition.replay import is_raw_frame
+
+    assert is_raw_frame(suffix)
+    assert not is_raw_frame(".png") and not is_raw_frame(".tiff")
+    assert is_raw_frame(".bin", {"pixel_format": "raw"})
+
+
+def test_replay_decodes_a_real_kdc_frame_as_its_mosaic_not_its_thumbnail():
+    from acquisition.replay import decode_pixels
+
+    if not KDC.is_file():
+        pytest.skip(f"real RAW file not found: {KDC}")
+    pixels = decode_pixels(KDC.read_bytes(), ".KDC", "000_00_light_0.00deg.kdc", {"pixel_format": "raw"})
+    assert pixels.shape == (512, 768) and pixels.dtype.name == "uint16"  # OpenCV: a 96x64 thumbnail
+    assert decode_pixels(KDC.read_bytes(), ".kdc", "f.kdc").shape == (512, 768)  # by suffix alone

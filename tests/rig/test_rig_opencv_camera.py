@@ -116,3 +116,62 @@ def test_configure_records_and_validates(tmp_path):
     cam.close()
     with pytest.raises(RigError):
         cam.capture()
+
+
+@pytest.mark.parametrize("device", ["frames/f_%03d.kdc", "shot.CR2", "seq_%02d.rw2", "img_%03d.x3f"])
+def test_raw_formats_are_refused_instead_of_read_as_their_thumbnail(device):
+    with pytest.raises(RigError, match="RAW format.*raw-folder") as info:
+        OpenCVCamera(_cfg(device))
+    assert info.value.kind == "camera-open"
+
+
+def test_real_kdc_sequence_is_refused_not_read_as_its_96x64_thumbnail(tmp_path):
+    from pathlib import Path
+
+    kdc = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "raw" / "RAW_KODAK_DC50.KDC"
+    if not kdc.is_file():
+        pytest.skip(f"real RAW file not found: {kdc}")
+    (tmp_path / "f_000.kdc").write_bytes(kdc.read_bytes())
+    with pytest.raises(RigError, match="embedded thumbnail"):
+        OpenCVCamera(_cfg(str(tmp_path / "f_%03d.kdc")))
+
+
+@pytest.mark.parametrize("device", ["/dev/video-goniorig-absent", "none_%03d.png", "97"])
+def test_a_camera_that_cannot_be_opened_prints_no_opencv_warning(tmp_path, capfd, device):
+    if device.startswith("none"):
+        device = str(tmp_path / device)
+    with pytest.raises(RigError) as info:
+        OpenCVCamera(_cfg(device))
+    assert info.value.kind == "camera-open"
+    out, err = capfd.readouterr()
+    assert "WARN" not in err and err == ""
+
+
+class _Device:
+    """Stands in for a V4L2 device (none on this machine): records every property set."""
+
+    def __init__(self) -> None:
+        self.props: dict[int, float] = {}
+
+    def set(self, prop: int, value: float) -> bool:
+        self.props[prop] = value
+        return True
+
+    def get(self, prop: int) -> float:
+        return self.props.get(prop, 0.0)
+
+    def release(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("exposure_s", [0.001, 5.0, 30.0])
+def test_the_read_timeout_follows_the_exposure(tmp_path, exposure_s):
+    from rig.opencv_camera import READ_TIMEOUT_S, grab_timeout_s
+
+    cam = OpenCVCamera(_cfg(_sequence(tmp_path, [np.eye(4, dtype=np.uint16) * 300]), flush_frames=0))
+    cam.is_sequence, cam._cap = False, _Device()  # the device path of configure()
+    cam.configure(exposure_s, 0.0)
+    timeout_s = cam._cap.props[cv2.CAP_PROP_READ_TIMEOUT_MSEC] / 1000.0
+    assert timeout_s == pytest.approx(grab_timeout_s(exposure_s))
+    assert timeout_s >= READ_TIMEOUT_S and timeout_s > 2 * exposure_s  # a 5 s exposure cannot time out
+    assert cam._cap.props[cv2.CAP_PROP_EXPOSURE] == round(exposure_s / 100e-6)

@@ -290,3 +290,74 @@ def test_exif_exposure_and_iso_are_recorded(tmp_path):
     threading.Timer(0.05, lambda: (tmp_path / "IMG_0002.dng").write_bytes(write_dng(raw))).start()
     frame = cam.capture()
     assert frame.meta["exposure_s"] == 0.5 and frame.meta["exposure_source"] == "config"
+
+
+# ---------------------------------------------------------------------------- exposure-long timeouts
+
+class _ExposingCamera:
+    """A simulated clock on which a tethered camera writes its file `exposure_s` after the trigger."""
+
+    def __init__(self, folder: Path, exposure_s: float, payload: bytes) -> None:
+        self.t, self.folder, self.due, self.payload = 0.0, folder, exposure_s + 0.3, payload
+        self.written = False
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+        if not self.written and self.t >= self.due:
+            (self.folder / "IMG_0001.dng").write_bytes(self.payload)
+            self.written = True
+
+
+def test_raw_folder_wait_follows_a_5_s_exposure(tmp_path):
+    """timeout_s = 2 s; the camera writes its file 5.3 s after the trigger (a 5 s exposure)."""
+    raw = mosaic(seed=21)
+    clock = _ExposingCamera(tmp_path, 5.0, write_dng(raw))
+    cfg = RawFolderCameraConfig(backend="raw-folder", folder=str(tmp_path), timeout_s=2.0, settle_s=0.1,
+                                poll_s=0.05)
+    cam = RawFolderCamera(cfg, clock)
+    cam.configure(5.0, 1.0)
+    frame = cam.capture()
+    assert np.array_equal(frame.pixels, raw) and 5.3 <= clock.t <= 7.0
+    # and the wait still ends: nothing arrives within exposure + timeout_s
+    clock2 = _ExposingCamera(tmp_path / "none", 5.0, b"")
+    (tmp_path / "none").mkdir()
+    clock2.written = True
+    cam2 = RawFolderCamera(RawFolderCameraConfig(backend="raw-folder", folder=str(tmp_path / "none"),
+                                                 timeout_s=2.0, poll_s=0.05), clock2)
+    cam2.configure(5.0, 1.0)
+    with pytest.raises(RigError, match=r"within 7 s \(exposure 5 s \+ camera.timeout_s 2 s\)"):
+        cam2.capture()
+    assert 7.0 <= clock2.t <= 7.1
+
+
+def test_raw_folder_trigger_timeout_follows_the_exposure(tmp_path):
+    """A trigger command that blocks for its 1.2 s exposure (gphoto2 --capture-image-and-download
+    does) with trigger_timeout_s = 0.5 s is not killed."""
+    raw = mosaic(seed=22)
+    src = tmp_path / "src.dng"
+    src.write_bytes(write_dng(raw))
+    folder = tmp_path / "cam"
+    folder.mkdir()
+    code = "import sys,time,shutil;time.sleep(1.2);shutil.copy(sys.argv[1], sys.argv[2] + '/IMG_1.dng')"
+    import shlex
+
+    cam = _camera(folder, trigger_command=shlex.join([sys.executable, "-c", code, str(src), str(folder)]),
+                  trigger_timeout_s=0.5)
+    cam.configure(1.2, 1.0)
+    assert np.array_equal(cam.capture().pixels, raw)
+
+
+def test_raw_folder_takes_every_libraw_format_and_reads_its_mosaic_not_the_thumbnail(tmp_path):
+    kdc = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "raw" / "RAW_KODAK_DC50.KDC"
+    if not kdc.is_file():
+        pytest.skip(f"real RAW file not found: {kdc}")
+    folder = tmp_path / "cam"
+    folder.mkdir()
+    cam = _camera(folder, pattern="*.KDC", timeout_s=2.0)
+    threading.Timer(0.05, lambda: (folder / "DC50_0001.KDC").write_bytes(kdc.read_bytes())).start()
+    frame = cam.capture()
+    assert frame.pixels.shape == (512, 768)  # OpenCV would return the 96x64 thumbnail
+    assert frame.suffix == ".kdc" and frame.meta["pixel_format"] == "raw" and frame.meta["white_level"] == 16383
