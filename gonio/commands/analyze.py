@@ -15,6 +15,7 @@ map's median with the single-window fit of the same model (added to --models whe
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -198,8 +199,9 @@ def map_line(report: Any) -> str | None:
 def slope_line(report: Any) -> str:
     """'best model X; slope m [lo, hi] (truth t)' for the terminal."""
     best = report.best_model
-    if best is None:
-        return "no model could be fitted"
+    if best is None:  # say why: every invalid angle with its reason (also in report.json)
+        why = [f"{m.angle_deg:g} deg: {m.reason}" for m in report.measurements if not m.valid]
+        return "no model could be fitted" + (f" ({'; '.join(why)})" if why else "")
     fit = report.fits[best]
     text = f"best model (AIC): {best}"
     p = fit.params.get("slope")
@@ -225,6 +227,9 @@ def run(args: argparse.Namespace) -> int:
         map_block=getattr(args, "map_block", 1),
         scheduler=getattr(args, "scheduler", None),
     )
+    for warning in report.warnings:  # a damaged frame is left out, never silently
+        if warning.startswith("frame excluded: "):
+            print(f"warning: {warning}", file=sys.stderr)
     print(slope_line(report))
     for name, fit in report.fits.items():
         p = fit.params.get("slope")

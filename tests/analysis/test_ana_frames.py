@@ -135,3 +135,42 @@ def test_record_from_mapping_resolves_relative_paths(tmp_path):
     assert r.angle == pytest.approx(5.01) and r.t_mid == pytest.approx(1.25)
     with pytest.raises(ValueError, match="path"):
         FrameRecord.from_mapping({"angle_deg": 0})
+
+
+def test_a_bad_frame_is_a_frame_error_naming_the_file_and_the_angle(tmp_path):
+    from analysis.frames import FrameError, load_frame_checked
+
+    p = tmp_path / "007_00_light_35.00deg.png"
+    p.write_bytes(b"not an image")
+    rec = FrameRecord(path=p, angle_deg=35.0, step=7, meta={"pixel_format": "linear16"})
+    expected = r"^007_00_light_35.00deg.png \(light, 35 deg\): not a decodable"
+    with pytest.raises(FrameError, match=expected) as e:
+        load_frame_checked(rec)
+    assert e.value.record is rec and "\n" not in str(e.value)
+    with pytest.raises(FrameError, match=r"nothere.png \(light, 0 deg\): .*missing"):
+        load_frame_checked(_rec(tmp_path / "nothere.png", {}))
+
+
+def test_a_shape_mismatch_names_the_file_and_the_angle(tmp_path):
+    import cv2
+
+    from analysis.frames import FrameError, load_frame_checked
+
+    p = tmp_path / "003_00_light_15.00deg.png"
+    cv2.imwrite(str(p), np.full((24, 32), 1000, np.uint16))
+    rec = FrameRecord(path=p, angle_deg=15.0, step=3, meta={"pixel_format": "linear16"})
+    assert load_frame_checked(rec, shape=(24, 32)).signal.shape == (24, 32)
+    expected = r"003_00_light_15.00deg.png \(light, 15 deg\): shape \(24, 32\) differs"
+    with pytest.raises(FrameError, match=expected):
+        load_frame_checked(rec, shape=(48, 64))
+
+
+def test_every_libraw_suffix_is_read_as_raw_not_through_opencv(tmp_path):
+    """A Kodak .KDC read through OpenCV gives its 96x64 thumbnail; load_frame reads the mosaic."""
+    kdc = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "raw" / "RAW_KODAK_DC50.KDC"
+    if not kdc.is_file():
+        pytest.skip(f"real RAW file not found: {kdc}")
+    p = tmp_path / "000_00_light_0.00deg.KDC"
+    p.write_bytes(kdc.read_bytes())
+    frame = load_frame(FrameRecord(path=p, angle_deg=0.0, meta={}))  # no pixel_format: by suffix
+    assert frame.signal.shape == (512, 768) and frame.cfa is not None

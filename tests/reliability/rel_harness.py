@@ -396,15 +396,21 @@ BAD_SESSIONS: dict[str, tuple[bool, Any, str, str]] = {
     "unknown-kind": (False, lambda s: edit_record(s, K, kind="bright"), "excluded", "kind"),
     "odd-dimensions": (False, lambda s: replace_frame(s, K, _small_png(32, 24)), "excluded", "15 deg"),
     "not-an-image": (False, lambda s: replace_frame(s, K, b"\x89PNG\r\n\x1a\n" + b"\x00" * 500),
-                     "refused", "not a decodable image"),
+                     "excluded", "not a decodable image"),
     "absurd-dimensions": (False, lambda s: replace_frame(s, K, _png_header_only(200_000, 200_000)),
-                          "refused", "not a decodable image"),
+                          "excluded", "not a decodable image"),
     "raw-truncated": (True, lambda s: replace_frame(s, K, frame_file(s, K).read_bytes()[:-3000]),
-                      "refused", "RAW"),
+                      "excluded", "Unexpected end of file"),
     "raw-zero-filled": (True, lambda s: replace_frame(s, K, bytes(frame_file(s, K).stat().st_size)),
-                        "refused", "RAW"),
+                        "excluded", "LibRaw cannot decode it"),
     "raw-zero-tail": (True, lambda s: replace_frame(s, K, _zero_tail(s, K)),
-                      "refused", "all zero"),
+                      "excluded", "all zero"),
+    "raw-zero-block": (True, lambda s: replace_frame(s, K, _raw_edit(s, K, "zero-block")),
+                       "excluded", "all-zero 16x16 block"),
+    "raw-above-white": (True, lambda s: replace_frame(s, K, _raw_edit(s, K, "above-white")),
+                        "excluded", "above the white level"),
+    "raw-mostly-black": (True, lambda s: replace_frame(s, K, _raw_edit(s, K, "mostly-black")),
+                         "excluded", "at or below the black level"),
     "start-not-json": (False, lambda s: _write_lines(s, [b"{oops", *_lines(s)[1:]]), "refused", "line 1"),
     "start-not-start": (False, lambda s: _write_lines(s, _lines(s)[1:]), "refused", "line 1"),
     "empty-manifest": (False, lambda s: (s / "manifest.jsonl").write_bytes(b""), "refused", "line 1"),
@@ -418,7 +424,11 @@ BAD_SESSIONS: dict[str, tuple[bool, Any, str, str]] = {
                            "refused", "no readable frames"),
 }
 # corruptions that leave frame K readable (a foreign line; a second record; the analysis excludes it)
-KEEPS_FRAME_K = ("line-not-json", "line-not-object", "line-binary", "duplicate-record", "odd-dimensions")
+KEEPS_FRAME_K = ("line-not-json", "line-not-object", "line-binary", "duplicate-record")
+# corruptions the reader cannot see (size and checksum re-recorded): frame K stays in the session and
+# the analysis leaves it out with a "frame excluded: FILE (kind, ANGLE deg): reason" warning
+DECODE_EXCLUDED = ("odd-dimensions", "not-an-image", "absurd-dimensions", "raw-truncated", "raw-zero-filled",
+                   "raw-zero-tail", "raw-zero-block", "raw-above-white", "raw-mostly-black")
 _META = '{"pixel_format":"linear16","black_level":64,"white_level":4095}'
 _ANALYSIS = b'"analysis":{"models":["lambert"],"reference_angle_deg":0.0'
 
@@ -426,6 +436,28 @@ _ANALYSIS = b'"analysis":{"models":["lambert"],"reference_angle_deg":0.0'
 def _zero_tail(session: Path, k: int) -> bytes:
     data = frame_file(session, k).read_bytes()
     return data[:-2000] + bytes(2000)
+
+
+def _raw_edit(session: Path, k: int, damage: str) -> bytes:
+    """Frame k's DNG rewritten with damaged pixels (same levels and pattern; sim.encode)."""
+    import json
+
+    import numpy as np
+    import rawpy
+
+    from sim.encode import encode_dng
+
+    meta = json.loads(_lines(session)[_frame_line_index(session, k)])["meta"]
+    with rawpy.imread(str(frame_file(session, k))) as raw:
+        cfa = raw.raw_image_visible.copy()
+    black, white = int(np.mean(meta["black_level"])), int(meta["white_level"])
+    if damage == "zero-block":
+        cfa[32:64, 48:80] = 0
+    elif damage == "above-white":
+        cfa[5, 7] = white + 1
+    else:
+        cfa[: int(cfa.shape[0] * 0.95)] = black
+    return encode_dng(cfa, black_level=black, white_level=white, cfa_pattern=meta.get("cfa_pattern", "RGGB"))
 
 
 def _append_byte(session: Path, k: int) -> None:
@@ -555,6 +587,10 @@ def check_bad_session(base: Path, work: Path, name: str, cli: bool = False) -> l
     warnings = report.get("warnings") or []
     problems = [] if any(fragment in w for w in warnings) else [f"no warning names {fragment!r}"]
     data = read_session(session)
-    if name not in KEEPS_FRAME_K and K in {f.step for f in data.frames}:
+    if name in DECODE_EXCLUDED:
+        file = frame_file(session, K).name
+        if not any(w.startswith(f"frame excluded: {file} ") and fragment in w for w in warnings):
+            problems.append(f"no 'frame excluded: {file} ...' warning with {fragment!r}: {warnings}")
+    elif name not in KEEPS_FRAME_K and K in {f.step for f in data.frames}:
         problems.append(f"frame {K} was used")
     return problems
