@@ -40,7 +40,7 @@ def test_every_angle_invalid_prints_the_reasons(harness, raw_session, tmp_path):
     rc, out, err = harness.run_cli(["analyze", str(session), "--out", str(tmp_path / "r")])
     assert rc == 0, err
     summary = next(line for line in out.splitlines() if line.startswith("no model could be fitted"))
-    assert summary.startswith("no model could be fitted (0 deg: every frame excluded: 000_00_light_0.00deg.dng "
-                              "(light, 0 deg): LibRaw cannot decode it: "), summary
+    first = "no model could be fitted (0 deg: every frame excluded: 000_00_light_0.00deg.dng (light, 0 deg)"
+    assert summary.startswith(first + ": LibRaw cannot decode it: "), summary
     assert "15 deg: every frame excluded: 003_00_light_15.00deg.dng (light, 15 deg)" in summary
     assert "Traceback" not in err

@@ -360,4 +360,5 @@ def test_raw_folder_takes_every_libraw_format_and_reads_its_mosaic_not_the_thumb
     threading.Timer(0.05, lambda: (folder / "DC50_0001.KDC").write_bytes(kdc.read_bytes())).start()
     frame = cam.capture()
     assert frame.pixels.shape == (512, 768)  # OpenCV would return the 96x64 thumbnail
-    assert frame.suffix == ".kdc" and frame.meta["pixel_format"] == "raw" and frame.meta["white_level"] == 16383
+    assert frame.suffix == ".kdc" and frame.meta["pixel_format"] == "raw"
+    assert frame.meta["white_level"] == 16383
