@@ -7,11 +7,11 @@ Format: docs/architecture.md, "Session format". Writing order (each step complet
    does not exist at all; a target that exists and is not empty is refused (`SessionExistsError`);
 2. a frame: bytes -> `frames/.NAME.tmp`, flushed and fsynced, renamed to `frames/NAME` (never over
    an existing file: a taken name gets an `_aN` suffix);
-3. only then its manifest line is appended and fsynced. The folder itself is not fsynced per frame
-   (it costs as much as the two other fsyncs together): after a power loss that dropped a rename
-   whose manifest line survived, the reader finds the file missing, excludes the record with that
-   reason and a resume re-captures it; no bad frame can pass for a good one, because every record
-   carries the size and SHA-256 of its bytes. A failed or interrupted append is cut back
+3. the frames folder is fsynced, so the rename is on disk before anything refers to it (a power
+   loss can no longer drop a rename whose manifest line survived; should a file still go missing,
+   the reader excludes its record with that reason and a resume re-captures it: every record
+   carries the size and SHA-256 of its bytes, so no bad frame can pass for a good one);
+4. only then its manifest line is appended and fsynced. A failed or interrupted append is cut back
    to the last complete line (ftruncate), so the manifest never holds half a record that a later
    append would bury; if even that fails, the reader ignores a torn last line and `open_existing`
    cuts it off before appending.
@@ -19,8 +19,9 @@ Format: docs/architecture.md, "Session format". Writing order (each step complet
 A frame file without a manifest line is an orphan: ignored by the reader, re-captured on resume.
 One process at a time writes a session (an exclusive `flock` on the manifest).
 
-Every raw file-system operation goes through a `_sys_*` method so that fault-injection tests can
-subclass the writer and raise, e.g., `OSError(errno.ENOSPC, ...)` at any chosen point.
+Every raw file-system operation (open, write, fsync, directory fsync, rename, ftruncate, unlink,
+mkdir) goes through a `_sys_*` method so that fault-injection tests can subclass the writer and
+raise, e.g., `OSError(errno.ENOSPC, ...)` at any chosen point (tests/reliability/test_rel_disk.py).
 """
 
 from __future__ import annotations
@@ -140,6 +141,21 @@ class SessionWriter:
     def _sys_rename(self, src: Path, dst: Path) -> None:
         os.rename(src, dst)
 
+    def _sys_open(self, path: Path, flags: int, mode: int = 0o644) -> int:
+        return os.open(path, flags, mode)
+
+    def _sys_ftruncate(self, fd: int, size: int) -> None:
+        os.ftruncate(fd, size)
+
+    def _sys_unlink(self, path: Path) -> None:
+        os.unlink(path)
+
+    def _sys_mkdir(self, path: Path, parents: bool = False) -> None:
+        if parents:
+            path.mkdir(parents=True, exist_ok=True)
+        else:
+            path.mkdir()
+
     # --- lifecycle -------------------------------------------------------------------------------
     @classmethod
     def create(cls, path: str | Path, start: dict[str, Any], fsync: bool = True) -> SessionWriter:
@@ -148,13 +164,14 @@ class SessionWriter:
         target = self.path
         if target.exists() and (not target.is_dir() or any(target.iterdir())):
             raise SessionExistsError(f"{target}: already exists; a session is never overwritten")
-        target.parent.mkdir(parents=True, exist_ok=True)
+        if not target.parent.is_dir():
+            self._sys_mkdir(target.parent, parents=True)
         tmp = target.parent / f".{target.name}.creating-{os.getpid()}-{secrets.token_hex(4)}"
-        tmp.mkdir()
+        self._sys_mkdir(tmp)
         try:
-            (tmp / FRAMES).mkdir()
+            self._sys_mkdir(tmp / FRAMES)
             data = encode_line(start)
-            fd = os.open(tmp / MANIFEST, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            fd = self._sys_open(tmp / MANIFEST, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
             try:
                 self._sys_write(fd, data)
                 self._sys_fsync(fd)
@@ -193,15 +210,16 @@ class SessionWriter:
                 if not data.endswith(b"\n"):
                     keep = data.rfind(b"\n") + 1
                     torn = len(data) - keep
-                    os.ftruncate(self._fd, keep)
+                    self._sys_ftruncate(self._fd, keep)
                     self._sys_fsync(self._fd)
                     size = keep
             self._size = size
             removed = []
-            self.frames_path.mkdir(exist_ok=True)
+            if not self.frames_path.is_dir():
+                self._sys_mkdir(self.frames_path)
             for tmp in sorted(self.frames_path.glob(".*.tmp")):
                 if tmp.is_file() and not tmp.is_symlink():
-                    tmp.unlink()
+                    self._sys_unlink(tmp)
                     removed.append(tmp.name)
         except BaseException:
             self.close()
@@ -214,7 +232,7 @@ class SessionWriter:
             return fh.read(1) == b"\n"
 
     def _open_manifest(self) -> None:
-        fd = os.open(self.manifest_path, os.O_WRONLY | os.O_APPEND)
+        fd = self._sys_open(self.manifest_path, os.O_WRONLY | os.O_APPEND)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -246,7 +264,7 @@ class SessionWriter:
             self._sys_fsync(self._fd)
         except BaseException:
             try:
-                os.ftruncate(self._fd, self._size)
+                self._sys_ftruncate(self._fd, self._size)
             except OSError:
                 pass  # the reader ignores a torn last line; open_existing cuts it
             raise
@@ -270,8 +288,8 @@ class SessionWriter:
             final = self.frames_path / f"{stem}_a{attempt}{dot}{ext}"
         tmp = self.frames_path / f".{final.name}.tmp"
         if os.path.lexists(tmp):
-            os.unlink(tmp)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            self._sys_unlink(tmp)
+        fd = self._sys_open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         try:
             try:
                 self._sys_write(fd, payload)
@@ -281,10 +299,13 @@ class SessionWriter:
             self._sys_rename(tmp, final)
         except BaseException:
             try:
-                os.unlink(tmp)
+                self._sys_unlink(tmp)
             except OSError:
-                pass
+                pass  # the next open_existing removes a stale temp file
             raise
+        # the rename is on disk before the manifest refers to it (a failure here leaves an orphan:
+        # a complete file without a manifest line, ignored by the reader, re-captured on resume)
+        self._sys_fsync_dir(self.frames_path)
         record = {"type": "frame", **fields}
         record["file"] = f"{FRAMES}/{final.name}"
         record["bytes"] = len(payload)

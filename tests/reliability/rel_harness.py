@@ -594,3 +594,147 @@ def check_bad_session(base: Path, work: Path, name: str, cli: bool = False) -> l
     elif name not in KEEPS_FRAME_K and K in {f.step for f in data.frames}:
         problems.append(f"frame {K} was used")
     return problems
+
+
+# --- disk faults: every raw file-system operation of the session writer ---------------------------
+
+SYSCALLS = ("mkdir", "open", "write", "fsync", "fsync_dir", "rename", "ftruncate", "unlink")
+
+
+def faulty_disk(at: int, err: int, mode: str = "full") -> type:
+    """A SessionWriter class whose raw operation number `at` (0-based, counted over every `_sys_*`
+    call: SYSCALLS) fails with OSError(err). mode "full": that one and every later one fail (a full
+    disk; a failing write first writes half its data) until `free()`; mode "once": only that one.
+
+    `log` records (operation number, syscall, writer operation, failed) for every call; the writer
+    operation is the outermost of create / open_existing / write_frame / append in progress."""
+    import os as _os
+    from contextlib import contextmanager
+
+    from acquisition.session import SessionWriter
+
+    class FaultyDisk(SessionWriter):
+        ops = 0
+        log: list[tuple[int, str, str, bool]] = []
+        phase: list[str] = []
+
+        @classmethod
+        def free(cls) -> None:
+            cls.at = 1 << 30
+
+        @classmethod
+        @contextmanager
+        def _in(cls, name: str) -> Any:
+            cls.phase.append(name)
+            try:
+                yield
+            finally:
+                cls.phase.pop()
+
+        @classmethod
+        def _inject(cls, kind: str) -> bool:
+            n = cls.ops
+            cls.ops += 1
+            fail = n >= cls.at if cls.mode == "full" else n == cls.at
+            cls.log.append((n, kind, cls.phase[0] if cls.phase else "other", fail))
+            return fail
+
+        @classmethod
+        def _raise(cls) -> None:
+            raise OSError(cls.err, f"{_os.strerror(cls.err)} (injected)")
+
+        # writer operations
+        @classmethod
+        def create(cls, path: Any, start: dict[str, Any], fsync: bool = True) -> Any:
+            with cls._in("create"):
+                return super().create(path, start, fsync)
+
+        @classmethod
+        def open_existing(cls, path: Any, fsync: bool = True) -> Any:
+            with cls._in("open_existing"):
+                return super().open_existing(path, fsync)
+
+        def append(self, record: dict[str, Any]) -> None:
+            with type(self)._in("append"):
+                super().append(record)
+
+        def write_frame(self, fields: dict[str, Any], frame: Any, sha256: str | None = None) -> Any:
+            with type(self)._in("write_frame"):
+                return super().write_frame(fields, frame, sha256)
+
+        # raw operations
+        def _sys_write(self, fd: int, data: bytes) -> None:
+            if self._inject("write"):
+                super()._sys_write(fd, bytes(data[: len(data) // 2]))
+                self._raise()
+            super()._sys_write(fd, data)
+
+        def _sys_fsync(self, fd: int) -> None:
+            if self._inject("fsync"):
+                self._raise()
+            super()._sys_fsync(fd)
+
+        def _sys_fsync_dir(self, path: Path) -> None:
+            if self._inject("fsync_dir"):
+                self._raise()
+            super()._sys_fsync_dir(path)
+
+        def _sys_rename(self, src: Path, dst: Path) -> None:
+            if self._inject("rename"):
+                self._raise()
+            super()._sys_rename(src, dst)
+
+        def _sys_open(self, path: Path, flags: int, mode: int = 0o644) -> int:
+            if self._inject("open"):
+                self._raise()
+            return super()._sys_open(path, flags, mode)
+
+        def _sys_ftruncate(self, fd: int, size: int) -> None:
+            if self._inject("ftruncate"):
+                self._raise()
+            super()._sys_ftruncate(fd, size)
+
+        def _sys_unlink(self, path: Path) -> None:
+            if self._inject("unlink"):
+                self._raise()
+            super()._sys_unlink(path)
+
+        def _sys_mkdir(self, path: Path, parents: bool = False) -> None:
+            if self._inject("mkdir"):
+                self._raise()
+            super()._sys_mkdir(path, parents)
+
+    FaultyDisk.at, FaultyDisk.err, FaultyDisk.mode = at, err, mode
+    FaultyDisk.log, FaultyDisk.phase = [], []
+    return FaultyDisk
+
+
+def left_half_written(path: Path) -> list[str]:
+    """What a failed write left that a resume must clean: a hidden creation folder, a torn last
+    manifest line, a temp frame file (empty list = nothing)."""
+    siblings = path.parent.iterdir() if path.parent.is_dir() else []
+    out = [f"creation folder {p.name}" for p in siblings if ".creating-" in p.name]
+    if path.exists():
+        manifest = path / "manifest.jsonl"
+        if manifest.exists() and manifest.stat().st_size and not manifest.read_bytes().endswith(b"\n"):
+            out.append("torn manifest line")
+        out += [f"temp file {p.name}" for p in (path / "frames").glob(".*.tmp")]
+    return out
+
+
+def interrupted_session(cfg: Any, path: Path, at: int) -> Path:
+    """A session cut by a full disk at raw operation `at`, then given a torn last line and a stale
+    temp frame file (what a power cut mid-append and mid-frame leaves): the input of a resume."""
+    import errno
+
+    from acquisition.capture import capture
+    from gonio import backends
+
+    try:
+        capture(cfg, backends.build_rig(cfg), path, writer_cls=faulty_disk(at, errno.ENOSPC))
+    except OSError:
+        pass
+    with open(path / "manifest.jsonl", "ab") as fh:
+        fh.write(b'{"type":"frame","step":9')
+    (path / "frames" / ".009_00_light_90.00deg.png.tmp").write_bytes(b"partial")
+    return path

@@ -1,5 +1,7 @@
-"""Disk faults: out of space (ENOSPC) and a read-only target, injected at every raw file-system
-operation of the session writer and, where this process may mount one, on a real tiny tmpfs.
+"""Disk faults: out of space (ENOSPC), a read-only target (EROFS) and a single failing operation
+(EIO), injected at every raw file-system operation of the session writer (mkdir, open, write,
+fsync, directory fsync, rename, ftruncate, unlink: rel_harness.faulty_disk), in a new session and
+in a resume, and, where this process may mount one, on a real tiny tmpfs.
 
 Expected: the session stays valid up to the last complete frame (every recorded frame verified),
 the error says what happened (OSError; `gonio capture` exits 1 with one line), nothing is
@@ -17,108 +19,126 @@ import uuid
 from pathlib import Path
 
 import pytest
+from rel_harness import faulty_disk, interrupted_session, left_half_written  # noqa: E402 (conftest)
 
 from acquisition.capture import capture
 from acquisition.reader import read_session
-from acquisition.session import SessionWriter
 from gonio import backends
 
 PLAN = {"start": 0, "stop": 20, "step": 10}  # 3 frames
 
 
-class FullDisk(SessionWriter):
-    """A writer whose disk fills up at raw operation number `at` (0-based) and stays full.
-
-    The failing write first writes half its data (what a filling disk does); every later write,
-    fsync and rename fails too, until `free()` is called.
-    """
-
-    at = 0
-    err = errno.ENOSPC
-    ops = 0
-
-    @classmethod
-    def free(cls) -> None:
-        cls.at = 1 << 30
-
-    def _fail(self) -> bool:
-        cls = type(self)
-        n = cls.ops
-        cls.ops += 1
-        return n >= cls.at
-
-    def _raise(self) -> None:
-        raise OSError(self.err, f"{os.strerror(self.err)} (injected)")
-
-    def _sys_write(self, fd: int, data: bytes) -> None:
-        if self._fail():
-            super()._sys_write(fd, bytes(data[: len(data) // 2]))
-            self._raise()
-        super()._sys_write(fd, data)
-
-    def _sys_fsync(self, fd: int) -> None:
-        if self._fail():
-            self._raise()
-        super()._sys_fsync(fd)
-
-    def _sys_fsync_dir(self, path: Path) -> None:
-        if self._fail():
-            self._raise()
-        super()._sys_fsync_dir(path)
-
-    def _sys_rename(self, src: Path, dst: Path) -> None:
-        if self._fail():
-            self._raise()
-        super()._sys_rename(src, dst)
+def _writer(at: int, err: int, mode: str = "full") -> type:
+    return faulty_disk(at, err, mode)
 
 
-def _writer(at: int, err: int) -> type[FullDisk]:
-    return type("Disk", (FullDisk,), {"at": at, "err": err, "ops": 0})
-
-
-def _count_ops(small_config, tmp_path) -> int:
-    cfg = small_config(plan=PLAN)
+def _count_ops(cfg, path: Path) -> int:
     Writer = _writer(1 << 30, errno.ENOSPC)
-    capture(cfg, backends.build_rig(cfg), tmp_path / "count", writer_cls=Writer)
+    capture(cfg, backends.build_rig(cfg), path, writer_cls=Writer)
     return Writer.ops
 
 
 def _nothing_half_written(path: Path) -> None:
-    leftovers = [p.name for p in path.parent.iterdir() if ".creating-" in p.name]
-    assert leftovers == []  # a failed creation leaves no hidden folder behind
+    assert left_half_written(path) == []
+
+
+def _valid_so_far(path: Path, strict: bool) -> None:
+    """Valid up to the last complete frame, every frame verified; a full disk may also have kept the
+    append from cutting its torn line back (the reader ignores it, a resume cuts it)."""
     if not path.exists():
         return
-    assert (path / "manifest.jsonl").read_bytes().endswith(b"\n")  # no torn line
-    assert not list((path / "frames").glob(".*.tmp"))  # no temp file
+    data = read_session(path)
+    problems = [p.reason for p in data.problems]
+    assert problems == [] if strict else set(problems) <= {"torn last line (crash mid-append); ignored"}
+    assert data.status in ("incomplete", "aborted") or (data.status == "complete" and len(data.frames) == 3)
+    assert [f.step for f in data.frames] == list(range(len(data.frames)))
 
 
-@pytest.mark.parametrize("err", [errno.ENOSPC, errno.EROFS], ids=["ENOSPC", "EROFS"])
+# (errno, mode): a full disk (that op and every later one fail), a read-only remount (the same), and
+# a single failing operation (EIO; the cleanup that follows it works)
+CASES = [(errno.ENOSPC, "full"), (errno.EROFS, "full"), (errno.EIO, "once")]
+
+
+@pytest.mark.parametrize(("err", "mode"), CASES, ids=["ENOSPC-full", "EROFS-full", "EIO-once"])
 def test_disk_failing_at_every_operation_leaves_a_valid_session_and_resume_completes(
-    small_config, tmp_path, err
+    small_config, tmp_path, err, mode
 ):
-    total = _count_ops(small_config, tmp_path)
-    assert total > 15
     cfg = small_config(plan=PLAN)
+    total = _count_ops(cfg, tmp_path / "count" / "s")
+    assert total > 20
+    failed: set[tuple[str, str]] = set()
     for at in range(total):
-        path = tmp_path / f"at{at:02d}"
-        Writer = _writer(at, err)
+        path = tmp_path / f"at{at:02d}" / "s"  # the parent does not exist yet: mkdir(parents) is an op
+        Writer = _writer(at, err, mode)
         rig = backends.build_rig(cfg)
         with pytest.raises(OSError) as info:
             capture(cfg, rig, path, writer_cls=Writer)
         assert info.value.errno == err and os.strerror(err) in str(info.value)
         assert rig.stage.servo.torque is False  # torque off on the way out
-        _nothing_half_written(path)
-        if path.exists():
-            data = read_session(path)  # valid up to the last complete frame, every frame verified
-            assert data.problems == [] and data.status in ("incomplete", "aborted")
-            assert [f.step for f in data.frames] == list(range(len(data.frames)))
+        failed |= {(phase, kind) for _, kind, phase, fail in Writer.log if fail}
+        if mode == "once":
+            _nothing_half_written(path)  # the cleanup after the failure worked
+        _valid_so_far(path, strict=mode == "once")
         Writer.free()  # space freed (or the disk remounted read-write)
         resume = path.exists()
         result = capture(cfg, backends.build_rig(cfg), path, resume=resume, writer_cls=Writer)
         assert result.status == "complete", (at, result.reason)
+        _nothing_half_written(path)
         final = read_session(path)
         assert final.status == "complete" and final.problems == []
         assert sorted(f.key for f in final.frames) == [(0, 0), (1, 0), (2, 0)]
+    # every raw operation was made to fail in every writer operation that performs it
+    expected = {
+        ("create", k) for k in ("mkdir", "open", "write", "fsync", "fsync_dir", "rename")
+    } | {("write_frame", k) for k in ("open", "write", "fsync", "rename", "fsync_dir")} | {
+        ("append", k) for k in ("write", "fsync")
+    }
+    if mode == "full":  # the cleanup after a failure fails too
+        expected |= {("write_frame", "unlink"), ("write_frame", "ftruncate"), ("append", "ftruncate")}
+    assert expected <= failed, sorted(expected - failed)
+
+
+@pytest.mark.parametrize(("err", "mode"), CASES, ids=["ENOSPC-full", "EROFS-full", "EIO-once"])
+def test_disk_failing_at_every_operation_of_a_resume(small_config, tmp_path, err, mode):
+    """The resume of a session with a torn last line and a stale temp file: open, ftruncate (the
+    torn line), fsync, unlink (the temp file), then frames and records, each failing in turn."""
+    cfg = small_config(plan=PLAN)
+    base = interrupted_session(cfg, tmp_path / "base", at=18)
+    count = tmp_path / "count"
+    shutil.copytree(base, count)
+    Counter = _writer(1 << 30, err)
+    capture(cfg, backends.build_rig(cfg), count, resume=True, writer_cls=Counter)
+    total = Counter.ops
+    failed: set[tuple[str, str]] = set()
+    for at in range(total):
+        path = tmp_path / f"at{at:02d}"
+        shutil.copytree(base, path)
+        Writer = _writer(at, err, mode)
+        with pytest.raises(OSError) as info:
+            capture(cfg, backends.build_rig(cfg), path, resume=True, writer_cls=Writer)
+        assert info.value.errno == err
+        failed |= {(phase, kind) for _, kind, phase, fail in Writer.log if fail}
+        data = read_session(path)  # still readable: the recorded frames survive
+        assert {p.reason for p in data.problems} <= {"torn last line (crash mid-append); ignored"}
+        Writer.free()
+        result = capture(cfg, backends.build_rig(cfg), path, resume=True, writer_cls=Writer)
+        assert result.status == "complete", (at, result.reason)
+        _nothing_half_written(path)
+        final = read_session(path)
+        assert final.status == "complete" and final.problems == []
+        assert sorted(f.key for f in final.frames) == [(0, 0), (1, 0), (2, 0)]
+    expected = {("open_existing", k) for k in ("open", "ftruncate", "fsync", "unlink")}
+    assert expected <= failed, sorted(expected - failed)
+
+
+def test_the_frames_folder_is_fsynced_after_every_rename(small_config, tmp_path):
+    cfg = small_config(plan=PLAN)
+    Writer = _writer(1 << 30, errno.ENOSPC)
+    capture(cfg, backends.build_rig(cfg), tmp_path / "s", writer_cls=Writer)
+    calls = [kind for _, kind, phase, _ in Writer.log if phase == "write_frame"]
+    renames = [i for i, k in enumerate(calls) if k == "rename"]
+    assert len(renames) == 3
+    assert all(calls[i + 1] == "fsync_dir" for i in renames)  # before the manifest line is written
 
 
 # --- a real, tiny, mounted file system (skipped where this process may not mount) -----------------
