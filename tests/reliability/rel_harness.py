@@ -738,3 +738,131 @@ def interrupted_session(cfg: Any, path: Path, at: int) -> Path:
         fh.write(b'{"type":"frame","step":9')
     (path / "frames" / ".009_00_light_90.00deg.png.tmp").write_bytes(b"partial")
     return path
+
+
+# --- Ctrl-C at every step of a sweep ----------------------------------------------------------------
+
+CTRL_C_PHASES = ("move", "settle", "capture", "write", "manifest-append", "recorded")
+
+
+class _Proxy:
+    """Forwards everything to `inner`, except the method named `hook`, which runs `before(args)`
+    first (move, settle) or `after(args)` once the real call returned (capture)."""
+
+    def __init__(self, inner: Any, hook: str, before: Any = None, after: Any = None) -> None:
+        self._inner, self._hook, self._before, self._after = inner, hook, before, after
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._inner, name)
+        if name != self._hook:
+            return attr
+
+        def hooked(*args: Any, **kw: Any) -> Any:
+            if self._before is not None:
+                self._before(*args)
+            out = attr(*args, **kw)
+            if self._after is not None:
+                self._after(*args)
+            return out
+
+        return hooked
+
+
+@dataclass
+class InterruptOutcome:
+    """What a Ctrl-C (1 or 2 presses) at the n-th occurrence of a sweep phase left, and its resume."""
+
+    phase: str
+    occurrence: int
+    presses: int
+    hit: bool  # the phase occurred n times (the signal was sent)
+    status: str  # the interrupted run's status
+    frames_before: int
+    problems: list[str]  # empty = no frame twice, a valid session, resumed to the uninterrupted one
+
+
+def interrupt_at(
+    cfg: Any, path: Path, phase: str, occurrence: int, presses: int, reference: Any
+) -> InterruptOutcome:
+    """Run `cfg` into `path` with the two-stage Ctrl-C handler installed and SIGINT raised `presses`
+    times (in this process, main thread) at the `occurrence`-th (0-based) instance of `phase`:
+    "move" (stage.move_to called), "settle" (the settle wait), "capture" (the camera returned a
+    frame), "write" (the frame file renamed into place, no manifest line yet), "manifest-append"
+    (its manifest line written and fsynced, not yet acknowledged), "recorded" (write_frame returned).
+    Then check: no (step, repeat) recorded twice, the session reads back without problems, and a
+    `--resume` completes it to the same content as `reference` (an uninterrupted run)."""
+    import signal as _signal
+
+    from acquisition.capture import capture
+    from acquisition.reader import read_session
+    from acquisition.session import SessionWriter
+    from gonio import backends
+    from rig.protocols import Rig
+
+    seen = {"n": 0, "hit": False}
+
+    def press(*_: Any) -> None:
+        n = seen["n"]
+        seen["n"] += 1
+        if n == occurrence:
+            seen["hit"] = True
+            for _ in range(presses):
+                _signal.raise_signal(_signal.SIGINT)
+
+    settle = cfg.plan.settle_s
+
+    class Writer(SessionWriter):
+        _frame_fd: int | None = None
+
+        def _sys_rename(self, src: Path, dst: Path) -> None:
+            super()._sys_rename(src, dst)
+            if phase == "write" and dst.parent == self.frames_path:
+                press()
+
+        def write_frame(self, fields: dict[str, Any], frame: Any, sha256: str | None = None) -> Any:
+            self._in_frame = True
+            try:
+                record = super().write_frame(fields, frame, sha256)
+            finally:
+                self._in_frame = False
+            if phase == "recorded":
+                press()
+            return record
+
+        def _sys_fsync(self, fd: int) -> None:
+            super()._sys_fsync(fd)
+            if phase == "manifest-append" and getattr(self, "_in_frame", False) and fd == self._fd:
+                press()
+
+    rig = backends.build_rig(cfg)
+    stage, camera, clock = rig.stage, rig.camera, rig.clock
+    if phase == "move":
+        stage = _Proxy(stage, "move_to", before=press)
+    elif phase == "capture":
+        camera = _Proxy(camera, "capture", after=press)
+    elif phase == "settle":
+        clock = _Proxy(clock, "sleep", before=lambda s: press() if s == settle else None)
+    hooked = Rig(stage, camera, clock)
+    problems: list[str] = []
+    result = capture(cfg, hooked, path, handle_signals=True, writer_cls=Writer)
+    if getattr(rig.stage, "servo", None) is not None and rig.stage.servo.torque:
+        problems.append("torque left on")
+    data = read_session(path, verify=True)
+    keys = [f.key for f in data.frames]
+    if len(keys) != len(set(keys)):
+        problems.append(f"a frame recorded twice: {keys}")
+    if data.problems:
+        problems.append(f"problems after the interrupt: {[str(p) for p in data.problems]}")
+    finished = result.status == "complete" and len(set(keys)) == len(data.steps)  # it hit the last frame
+    if seen["hit"] and result.status != "interrupted" and not (presses == 1 and finished):
+        problems.append(f"status {result.status!r} after Ctrl-C x{presses}")
+    frames_before = len(keys)
+    resumed = capture(cfg, backends.build_rig(cfg), path, resume=True)
+    final = read_session(path, verify=True)
+    if resumed.status != "complete":
+        problems.append(f"resume: {resumed.status} ({resumed.reason})")
+    problems += check_one_frame_per_step(final)
+    problems += content_diff(reference, final)
+    if list((path / "frames").glob(".*.tmp")):
+        problems.append("temp file left")
+    return InterruptOutcome(phase, occurrence, presses, seen["hit"], result.status, frames_before, problems)
