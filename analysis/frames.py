@@ -210,14 +210,24 @@ def read_raw_cfa(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     with opened_raw(path, name) as (raw, visible):
         if visible.ndim != 2:
             raise InvalidRawError(f"{name}: not a colour-filter-array raw (shape {visible.shape})")
-        blacks = np.asarray(raw.black_level_per_channel, dtype=np.float32)
         white = float(raw.white_level)
-        tile = phase_black(raw.raw_pattern, blacks, raw.sizes.top_margin, raw.sizes.left_margin)
+        sizes = raw.sizes
+        tile = phase_black(raw.raw_pattern, raw.black_level_per_channel, sizes.top_margin, sizes.left_margin)
         validate_mosaic(visible, tile, white, name)
         codes = np.array(visible, dtype=np.uint16, copy=True)
         colors = np.array(raw.raw_colors_visible, dtype=np.uint8, copy=True)
-    black = blacks[np.minimum(colors, len(blacks) - 1)]
-    signal = (codes.astype(np.float32) - black) / (np.float32(white) - black)
+    # (v - black_c) / (white - black_c), in place, one CFA phase at a time (no full-frame black map)
+    signal = codes.astype(np.float32)
+    n = tile.shape[0]
+    if np.all(tile == tile.flat[0]):
+        signal -= np.float32(tile.flat[0])
+        signal *= np.float32(1.0 / (white - float(tile.flat[0])))
+    else:
+        for dy in range(n):
+            for dx in range(n):
+                part = signal[dy::n, dx::n]
+                part -= np.float32(tile[dy, dx])
+                part *= np.float32(1.0 / (white - float(tile[dy, dx])))
     return signal, codes >= white, codes <= 0, colors, codes
 
 

@@ -14,8 +14,8 @@ per pixel; black level b(y, x) of its colour, white level W) is checked, and ref
    all-zero rectangle of at least 32 x 32 pixels, wherever it lies, is found), a run of at least
    two all-zero rows, or all-zero rows at the bottom (a truncated tail).
 
-The checks read the mosaic in strips of BLOCK rows (no full-frame temporary array), so they cost a
-few passes over LibRaw's buffer, far less than the unpack itself (bench/bench_raw_window.py).
+The checks read the mosaic in strips (no full-frame temporary array): four vectorised passes for a
+healthy frame, far less than LibRaw's unpack itself (bench/bench_raw_window.py).
 
 `opened_raw` opens and unpacks a file with rawpy (imported lazily) and turns every LibRaw
 exception, and LibRaw's own stderr lines, into one `InvalidRawError` naming the file and the
@@ -80,6 +80,10 @@ def validate_mosaic(cfa: np.ndarray, black: np.ndarray | float, white_level: flo
     cfa: H x W (one colour per pixel) or H x W x C (one plane per colour) integer codes [DN].
     black: scalar, an n x n per-phase array (`phase_black`) for H x W, or C values for H x W x C.
     Raises InvalidRawError("NAME: reason").
+
+    Cost: a few vectorised passes over row strips (max, min, two counts); the block-wise zero
+    search runs only when the mosaic holds at least BLOCK^2 zeros (never for a healthy frame whose
+    black level is above 0).
     """
     if cfa.ndim == 3:
         blacks = np.broadcast_to(np.asarray(black, dtype=np.float64).ravel(), (cfa.shape[2],))
@@ -95,48 +99,77 @@ def validate_mosaic(cfa: np.ndarray, black: np.ndarray | float, white_level: flo
     if not white_level > phases.max():
         raise InvalidRawError(f"{name}: white level {white_level:g} not above black {phases.max():g}")
     h, w = cfa.shape
-    starts = np.arange(0, w, BLOCK)
-    full_tiles = w // BLOCK
-    vmax, vmin, max_strip = -1, None, 0
-    at_black = 0
-    zero_rows = np.zeros(h, dtype=bool)
-    zero_tile: tuple[int, int] | None = None
-    for r0 in range(0, h, BLOCK):
-        strip = cfa[r0 : r0 + BLOCK]
-        tiles = np.maximum.reduceat(strip, starts, axis=1)  # rows x tiles: max of each row piece
-        row_max = tiles.max(axis=1)
-        zero_rows[r0 : r0 + strip.shape[0]] = row_max == 0
-        if int(row_max.max()) > vmax:
-            vmax, max_strip = int(row_max.max()), r0
+    rows = max(STRIP_PIXELS // w, n) // n * n  # strips of whole CFA tiles: no full-frame temporary
+    vmax, vmin, zeros, at_top_black = 0, None, 0, 0
+    top = float(phases.max())
+    for r0 in range(0, h, rows):
+        strip = cfa[r0 : r0 + rows]
+        vmax = max(vmax, int(strip.max()))
         low = int(strip.min())
         vmin = low if vmin is None else min(vmin, low)
-        if zero_tile is None and strip.shape[0] == BLOCK and full_tiles:
-            empty = np.flatnonzero(tiles.max(axis=0)[:full_tiles] == 0)
-            if empty.size:
-                zero_tile = (int(starts[empty[0]]), r0)
-        for dy in range(n):
-            for dx in range(n):
-                at_black += int(np.count_nonzero(strip[(dy - r0) % n :: n, dx::n] <= phases[dy, dx]))
+        zeros += strip.size - int(np.count_nonzero(strip))
+        at_top_black += int(np.count_nonzero(strip <= top))
     if vmax > white_level:
-        strip = cfa[max_strip : max_strip + BLOCK]
-        y, x = np.unravel_index(int(np.argmax(strip)), strip.shape)
+        y, x = _first(cfa, lambda s: s > white_level)
         raise InvalidRawError(
-            f"{name}: value {vmax} above the white level {white_level:g} (row {max_strip + int(y)}, "
-            f"column {int(x)}): damaged pixel data"
+            f"{name}: value {vmax} above the white level {white_level:g} (row {y}, column {x}): "
+            "damaged pixel data"
         )
     if vmin == vmax:
         raise InvalidRawError(f"{name}: constant mosaic (every pixel = {vmin}): zero-filled or truncated")
-    fraction = at_black / cfa.size
-    if fraction > MOSTLY_BLACK:
-        raise InvalidRawError(
-            f"{name}: {100 * fraction:.1f} % of the mosaic at or below the black level "
-            f"(limit {100 * MOSTLY_BLACK:g} %): zero-filled or stripped pixel data"
-        )
-    if zero_tile is not None:
-        raise InvalidRawError(
-            f"{name}: all-zero {BLOCK}x{BLOCK} block at column {zero_tile[0]}, row {zero_tile[1]}: "
-            "zero-filled or truncated pixel data"
-        )
+    # v <= black_c implies v <= max black: count per phase only when the cheap bound is over the limit
+    if at_top_black > MOSTLY_BLACK * cfa.size:
+        fraction = _fraction_at_black(cfa, phases, rows)
+        if fraction > MOSTLY_BLACK:
+            raise InvalidRawError(
+                f"{name}: {100 * fraction:.1f} % of the mosaic at or below the black level "
+                f"(limit {100 * MOSTLY_BLACK:g} %): zero-filled or stripped pixel data"
+            )
+    if zeros >= min(BLOCK * BLOCK, w):  # enough zeros for a zero tile or a zero row: look for them
+        _check_zero_blocks(cfa, name)
+
+
+STRIP_PIXELS = 1 << 20  # pixels per strip of the validation passes (a 2 MB uint16 slice)
+
+
+def _first(cfa: np.ndarray, test: Any) -> tuple[int, int]:
+    """(row, column) of the first pixel for which test(strip) holds."""
+    rows = max(STRIP_PIXELS // cfa.shape[1], 1)
+    for r0 in range(0, cfa.shape[0], rows):
+        hit = np.argwhere(test(cfa[r0 : r0 + rows]))
+        if hit.size:
+            return r0 + int(hit[0, 0]), int(hit[0, 1])
+    return -1, -1
+
+
+def _fraction_at_black(cfa: np.ndarray, phases: np.ndarray, rows: int) -> float:
+    n = phases.shape[0]
+    count = 0
+    for r0 in range(0, cfa.shape[0], rows):  # rows is a multiple of n: phase dy starts at row dy
+        strip = cfa[r0 : r0 + rows]
+        for dy in range(n):
+            for dx in range(n):
+                count += int(np.count_nonzero(strip[dy::n, dx::n] <= phases[dy, dx]))
+    return count / cfa.size
+
+
+def _check_zero_blocks(cfa: np.ndarray, name: str) -> None:
+    """An aligned BLOCK x BLOCK all-zero tile, then all-zero rows (runs of two or more, or a tail)."""
+    h, w = cfa.shape
+    starts = np.arange(0, w, BLOCK)
+    full_tiles = w // BLOCK
+    zero_rows = np.zeros(h, dtype=bool)
+    for r0 in range(0, h, BLOCK):
+        strip = cfa[r0 : r0 + BLOCK]
+        tiles = np.maximum.reduceat(strip, starts, axis=1)  # rows x tiles: max of each row piece
+        zero_rows[r0 : r0 + strip.shape[0]] = tiles.max(axis=1) == 0
+        if strip.shape[0] == BLOCK and full_tiles:
+            empty = np.flatnonzero(tiles.max(axis=0)[:full_tiles] == 0)
+            if empty.size:
+                raise InvalidRawError(
+                    f"{name}: all-zero {BLOCK}x{BLOCK} block at column {int(starts[empty[0]])}, row {r0}: "
+                    "zero-filled or truncated pixel data"
+                )
     _check_zero_rows(zero_rows, name)
 
 
