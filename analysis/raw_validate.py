@@ -26,6 +26,7 @@ imports this module (the one exception to "rig imports nothing of ours", docs/ar
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import sys
@@ -189,36 +190,38 @@ def _check_zero_rows(zero_rows: np.ndarray, name: str) -> None:
 
 @contextmanager
 def captured_stderr() -> Iterator[list[str]]:
-    """Redirect the process's file descriptor 2 (where LibRaw and tifffile's C code print) into a
-    temporary file for the block; the yielded list receives the captured lines afterwards."""
+    """Capture what is printed to stderr during the block, at both levels: the process's file
+    descriptor 2 (where LibRaw's C code prints) and Python's `sys.stderr` (where tifffile's log
+    warnings go); the yielded list receives the captured lines afterwards."""
     lines: list[str] = []
+    python_level = io.StringIO()
+    previous = sys.stderr
     try:
-        sys.stderr.flush()
+        previous.flush()
     except (AttributeError, ValueError, OSError):
         pass
     try:
         saved = os.dup(2)
-    except OSError:  # no stderr at all: nothing to silence
-        yield lines
-        return
+    except OSError:  # no stderr descriptor at all: capture the Python level only
+        saved = -1
     with tempfile.TemporaryFile() as sink:
-        os.dup2(sink.fileno(), 2)
+        if saved >= 0:
+            os.dup2(sink.fileno(), 2)
+        sys.stderr = python_level
         try:
             yield lines
         finally:
-            try:
-                sys.stderr.flush()
-            except (AttributeError, ValueError, OSError):
-                pass
-            os.dup2(saved, 2)
-            os.close(saved)
+            sys.stderr = previous
+            if saved >= 0:
+                os.dup2(saved, 2)
+                os.close(saved)
             sink.seek(0)
-            text = sink.read().decode("utf-8", "replace")
+            text = sink.read().decode("utf-8", "replace") + python_level.getvalue()
             lines.extend(s.strip() for s in text.splitlines() if s.strip())
 
 
 def _strip_name(line: str, name: str, path: str) -> str:
-    for prefix in (f"{path}: ", f"{name}: "):
+    for prefix in (f"{path}: ", f"{name}: ", "unknown file: "):  # LibRaw names a memory buffer so
         if line.startswith(prefix):
             return line[len(prefix) :]
     return line

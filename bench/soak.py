@@ -516,6 +516,7 @@ def main(argv: list[str] | None = None) -> str:
             results.append(fn())
             print(f"soak: {name}: {time.perf_counter() - t:.0f} s", file=sys.stderr, flush=True)
         text = render(*results, wall_s=time.perf_counter() - t0)
+        text += importlib.import_module("soak_files").markdown(work)  # RAW files, disk syscalls, Ctrl-C
     finally:
         shutil.rmtree(work, ignore_errors=True)
     args.out.write_text(text)

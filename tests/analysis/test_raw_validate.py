@@ -167,3 +167,29 @@ def test_libraw_formats_of_the_real_files_are_raw_suffixes():
     suffixes = {p.suffix.lower() for p in RAW_DIR.iterdir()} - {".tif"}
     assert suffixes <= RAW_SUFFIXES
     assert ".tif" not in RAW_SUFFIXES and ".png" not in RAW_SUFFIXES
+
+
+def test_no_third_party_line_reaches_a_real_terminal_stderr():
+    """In a fresh process (no pytest log capture): LibRaw's C-level lines and tifffile's log
+    warnings ("RAW format 0x0055 not supported") stay out of stderr; our error is all there is."""
+    import subprocess
+    import sys
+
+    _need_raw_dir()
+    code = (
+        "import sys, pathlib\n"
+        "from rig.raw_decode import decode_raw\n"
+        "from analysis.frames import read_raw_cfa\n"
+        "from analysis.raw_window import raw_window_mean\n"
+        "for p in sorted(pathlib.Path(sys.argv[1]).iterdir()):\n"
+        "    for f in (lambda: decode_raw(p.read_bytes(), p.name), lambda: read_raw_cfa(p),\n"
+        "              lambda: raw_window_mean(p)):\n"
+        "        try:\n"
+        "            f()\n"
+        "        except ValueError as exc:\n"
+        "            print(exc)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code, str(RAW_DIR)], capture_output=True, text=True,
+                          timeout=120, cwd=Path(__file__).resolve().parents[2])
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert len(done.stdout.splitlines()) == 3 * (len(STUBS))  # every stub refused by all three paths
