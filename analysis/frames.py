@@ -98,6 +98,8 @@ class LinearFrame:
     exposure_s: float = 1.0
     gain: float = 1.0
     cfa: np.ndarray | None = None
+    origin: tuple[int, int] = (0, 0)  # (x, y) of signal[0, 0] in the file's frame (a box read)
+    full_shape: tuple[int, ...] | None = None  # the file's frame shape when only a box was read
 
     @property
     def radiance(self) -> np.ndarray:
@@ -216,19 +218,55 @@ def read_raw_cfa(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
         validate_mosaic(visible, tile, white, name)
         codes = np.array(visible, dtype=np.uint16, copy=True)
         colors = np.array(raw.raw_colors_visible, dtype=np.uint8, copy=True)
-    # (v - black_c) / (white - black_c), in place, one CFA phase at a time (no full-frame black map)
+    signal = _linearise(codes, tile, white)
+    return signal, codes >= white, codes <= 0, colors, codes
+
+
+def _linearise(codes: np.ndarray, tile: np.ndarray, white: float) -> np.ndarray:
+    """(v - black_c) / (white - black_c) as float32, in place, one CFA phase at a time (no
+    full-frame black map); tile[dy, dx] is the black of the pixels (dy::n, dx::n) of `codes`."""
     signal = codes.astype(np.float32)
     n = tile.shape[0]
     if np.all(tile == tile.flat[0]):
         signal -= np.float32(tile.flat[0])
         signal *= np.float32(1.0 / (white - float(tile.flat[0])))
-    else:
-        for dy in range(n):
-            for dx in range(n):
-                part = signal[dy::n, dx::n]
-                part -= np.float32(tile[dy, dx])
-                part *= np.float32(1.0 / (white - float(tile[dy, dx])))
-    return signal, codes >= white, codes <= 0, colors, codes
+        return signal
+    for dy in range(n):
+        for dx in range(n):
+            part = signal[dy::n, dx::n]
+            part -= np.float32(tile[dy, dx])
+            part *= np.float32(1.0 / (white - float(tile[dy, dx])))
+    return signal
+
+
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive) in pixels of the frame
+
+
+def _clip_box(box: Box, shape: tuple[int, ...]) -> Box:
+    h, w = shape[:2]
+    x0, y0 = min(max(int(box[0]), 0), w), min(max(int(box[1]), 0), h)
+    return x0, y0, min(max(int(box[2]), x0), w), min(max(int(box[3]), y0), h)
+
+
+def read_raw_box(path: Path, box: Box) -> LinearFrame:
+    """The window-only RAW read: the whole mosaic is validated (`validate_mosaic`, strip-wise, on
+    LibRaw's buffer), but only `box` is copied and linearised, as in `read_raw_cfa` (no full-frame
+    array: the cost is LibRaw's unpack plus the validation plus O(box))."""
+    name = str(path)
+    with opened_raw(path, name) as (raw, visible):
+        if visible.ndim != 2:
+            raise InvalidRawError(f"{name}: not a colour-filter-array raw (shape {visible.shape})")
+        white = float(raw.white_level)
+        sizes = raw.sizes
+        tile = phase_black(raw.raw_pattern, raw.black_level_per_channel, sizes.top_margin, sizes.left_margin)
+        validate_mosaic(visible, tile, white, name)
+        x0, y0, x1, y1 = _clip_box(box, visible.shape)
+        codes = np.array(visible[y0:y1, x0:x1], dtype=np.uint16, copy=True)
+        full = tuple(visible.shape)
+    n = tile.shape[0]
+    shifted = tile[(np.arange(n)[:, None] + y0) % n, (np.arange(n)[None, :] + x0) % n]  # the box's phases
+    signal = _linearise(codes, shifted, white)
+    return LinearFrame(signal, codes >= white, codes <= 0, origin=(x0, y0), full_shape=full)
 
 
 def load_frame(
@@ -272,15 +310,32 @@ def load_frame_checked(
     gamma: float = 2.2,
     lut: Sequence[float] | None = None,
     shape: tuple[int, ...] | None = None,
+    box: Box | None = None,
 ) -> LinearFrame:
     """`load_frame`, with every decode failure (and a frame whose shape differs from `shape`, the
-    session's) raised as FrameError naming the file and the angle."""
+    session's) raised as FrameError naming the file and the angle.
+
+    box: only this part of the frame is needed (a fixed window): a RAW file is read window-only
+    (`read_raw_box`), another frame is decoded and cut; `origin` and `full_shape` say where it lies."""
     try:
-        frame = load_frame(record, response, gamma, lut)
+        path = Path(record.path)
+        raw = str(record.meta.get("pixel_format", "")) == "raw" or is_raw_suffix(path.suffix)
+        if box is not None and raw and path.exists():
+            frame = read_raw_box(path, box)
+            frame.exposure_s, frame.gain = record.exposure_s, record.gain
+        else:
+            frame = load_frame(record, response, gamma, lut)
+            if box is not None:
+                x0, y0, x1, y1 = _clip_box(box, frame.signal.shape)
+                cut = (slice(y0, y1), slice(x0, x1))  # copies: the full-frame arrays are freed
+                parts = (frame.signal[cut].copy(), frame.saturated[cut].copy(), frame.black[cut].copy())
+                full = tuple(frame.signal.shape)
+                frame = LinearFrame(*parts, frame.exposure_s, frame.gain, None, (x0, y0), full)
     except (ValueError, OSError) as exc:
         raise FrameError(record, str(exc)) from None
-    if shape is not None and frame.signal.shape != tuple(shape):
-        raise FrameError(record, f"shape {frame.signal.shape} differs from the session's {tuple(shape)}")
+    full = frame.full_shape or frame.signal.shape
+    if shape is not None and tuple(full) != tuple(shape):
+        raise FrameError(record, f"shape {tuple(full)} differs from the session's {tuple(shape)}")
     return frame
 
 

@@ -138,23 +138,27 @@ def _thumbnail(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 class _Excluded:
     """Frames left out with their reasons (a damaged frame excludes itself, not the session); the
-    first decoded frame fixes the session's frame shape."""
+    first decoded frame fixes the session's frame shape. With a fixed window only its box is read
+    (`box`, x0, y0, x1, y1: a RAW file window-only, no full-frame array); `origin` is where it lies."""
 
-    def __init__(self, warnings: list[str]) -> None:
+    def __init__(self, warnings: list[str], box: tuple[int, int, int, int] | None = None) -> None:
         self.warnings = warnings
         self.shape: tuple[int, ...] | None = None
         self.reasons: dict[int, list[str]] = {}
+        self.box = box
+        self.origin = (0, 0)
 
     def load(self, recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[LinearFrame]:
         out = []
         for r in recs:
             try:
-                frame = load_frame_checked(r, cfg.response, cfg.gamma, cfg.response_lut, self.shape)
+                frame = load_frame_checked(r, cfg.response, cfg.gamma, cfg.response_lut, self.shape, self.box)
             except FrameError as exc:
                 self.warnings.append(f"frame excluded: {exc}")
                 self.reasons.setdefault(r.step, []).append(str(exc))
                 continue
-            self.shape = self.shape or frame.signal.shape
+            self.shape = self.shape or (frame.full_shape or frame.signal.shape)
+            self.origin = frame.origin
             out.append(frame)
         return out
 
@@ -190,14 +194,18 @@ def measure_visits(
     if not lights:
         raise ValueError("analysis: the session holds no light frames")
     dark_rate = None
-    excluded = _Excluded(warnings)
+    wc = cfg.window
+    fx = wc.fixed if wc.mode == "fixed" else None
+    # the fixed window's box, its corner on even pixels: the CFA phase and the subwindow grid's
+    # rounding (half to even) stay those of the full frame, so every number is the same
+    box = None if fx is None else (fx[0] // 2 * 2, fx[1] // 2 * 2, fx[0] + fx[2], fx[1] + fx[3])
+    excluded = _Excluded(warnings, box)
     if darks:
         dark_frames = excluded.load(darks, cfg)
         dark_rate = dark_rate_image(dark_frames) if dark_frames else None
     if darks and dark_rate is not None:
         warnings.append(f"info: {len(darks)} dark frame(s) averaged and subtracted")
     groups = _group(lights)
-    wc = cfg.window
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
     if wc.mode == "auto":
@@ -230,7 +238,8 @@ def measure_visits(
         theta = float(np.mean([r.angle for r in g]))
         if wc.mode == "fixed":
             assert wc.fixed is not None
-            win = fixed_window(avg.radiance.shape, wc.fixed, theta)
+            (ox, oy), (x, y, w, h) = excluded.origin, wc.fixed  # only the window's box was read
+            win = fixed_window(avg.radiance.shape, (x - ox, y - oy, w, h), theta)
         elif outline is None:
             win = Window(np.zeros(avg.radiance.shape, dtype=bool), (0, 0, 0, 0), "none", "sample not found")
         else:
@@ -248,6 +257,9 @@ def measure_visits(
         )
         times = [r.t_mid for r in g if r.t_mid is not None]
         thumb, tmask = _thumbnail(avg.radiance, win.mask)
+        if excluded.box is not None and win.mask.any():  # the box's coordinates -> the frame's
+            (ox, oy), b = excluded.origin, win.bbox
+            win = Window(win.mask, (b[0] + ox, b[1] + oy, b[2] + ox, b[3] + oy), win.source, win.note)
         visits.append(
             Visit(
                 step=g[0].step,

@@ -174,3 +174,75 @@ def test_every_libraw_suffix_is_read_as_raw_not_through_opencv(tmp_path):
     p.write_bytes(kdc.read_bytes())
     frame = load_frame(FrameRecord(path=p, angle_deg=0.0, meta={}))  # no pixel_format: by suffix
     assert frame.signal.shape == (512, 768) and frame.cfa is not None
+
+
+def _dng_per_position_black(path: Path, raw: np.ndarray, black=(60, 62, 64, 66), white: int = 4095) -> Path:
+    import io
+
+    import tifffile
+
+    bio = io.BytesIO()
+    tags = [(33421, "H", 2, (2, 2)), (33422, "B", 4, (0, 1, 1, 2)), (50706, "B", 4, (1, 4, 0, 0)),
+            (50707, "B", 4, (1, 2, 0, 0)), (50708, "s", 0, "goniorig test"), (50713, "H", 2, (2, 2)),
+            (50714, "H", 4, tuple(black)), (50717, "H", 1, white),
+            (50721, "2i", 9, (1, 1, 0, 1, 0, 1, 0, 1, 1, 1, 0, 1, 0, 1, 0, 1, 1, 1)), (50778, "H", 1, 21),
+            (50728, "2I", 3, (1, 1, 1, 1, 1, 1))]
+    tifffile.imwrite(bio, raw, photometric=32803, extratags=tags, subfiletype=0)
+    path.write_bytes(bio.getvalue())
+    return path
+
+
+@pytest.mark.parametrize("box", [(0, 0, 64, 48), (7, 3, 40, 30), (13, 10, 14, 11), (50, 40, 99, 99)])
+def test_window_only_raw_read_equals_the_full_decode_cut(tmp_path, box):
+    """read_raw_box: the same values as read_raw_cfa cut to the box, at every CFA phase offset."""
+    from analysis.frames import load_frame_checked, read_raw_box, read_raw_cfa
+
+    rng = np.random.default_rng(9)
+    raw = (66 + rng.integers(0, 3000, size=(48, 64))).astype(np.uint16)
+    raw[0, 0] = 4095  # one saturated pixel
+    path = _dng_per_position_black(tmp_path / "f.dng", raw)
+    signal, sat, blk, _, _ = read_raw_cfa(path)
+    part = read_raw_box(path, box)
+    x0, y0 = box[0], box[1]
+    x1, y1 = min(box[2], 64), min(box[3], 48)
+    assert part.origin == (x0, y0) and part.full_shape == (48, 64)
+    assert np.array_equal(part.signal, signal[y0:y1, x0:x1])
+    assert np.array_equal(part.saturated, sat[y0:y1, x0:x1]) and np.array_equal(part.black, blk[y0:y1, x0:x1])
+    rec = FrameRecord(path=path, angle_deg=10.0, exposure_s=0.02, meta={"pixel_format": "raw"})
+    checked = load_frame_checked(rec, box=box, shape=(48, 64))
+    assert np.array_equal(checked.radiance, signal[y0:y1, x0:x1] / np.float32(0.02))
+
+
+def test_window_only_read_still_validates_the_whole_mosaic(tmp_path):
+    from analysis.frames import InvalidRawError, read_raw_box
+
+    rng = np.random.default_rng(10)
+    raw = (66 + rng.integers(0, 3000, size=(48, 64))).astype(np.uint16)
+    raw[32:48, 48:64] = 0  # a zero block outside the box
+    with pytest.raises(InvalidRawError, match="all-zero 16x16 block at column 48, row 32"):
+        read_raw_box(_dng_per_position_black(tmp_path / "f.dng", raw), (0, 0, 16, 16))
+
+
+@pytest.mark.parametrize("fmt", ["dng", "png16"])
+def test_fixed_window_analysis_reads_only_the_box_and_gives_the_full_frame_numbers(tmp_path, synth, fmt):
+    """measure_visits in fixed mode (box reads) against window_stats on the full decoded frames."""
+    from analysis.config import AnalysisConfig
+    from analysis.frames import average_frames
+    from analysis.pipeline import measure_visits
+    from analysis.window import fixed_window, window_stats
+
+    recs = [FrameRecord.from_mapping(r) for r in
+            synth.make_session(tmp_path, lambda a: 0.5 * np.cos(np.radians(a)), np.arange(0.0, 61.0, 20.0),
+                               frames_per_angle=2, fmt=fmt)]
+    fixed = [21, 17, 60, 40]
+    cfg = AnalysisConfig(window={"mode": "fixed", "fixed": fixed, "min_pixels": 40})
+    visits, _ = measure_visits(recs, cfg, [])
+    full_shape = load_frame(recs[0]).signal.shape
+    for v in visits:
+        frames = [load_frame(r) for r in recs if r.step == v.step]
+        avg = average_frames(frames)
+        win = fixed_window(avg.radiance.shape, fixed, v.measured_deg)
+        ref = window_stats(avg.radiance, avg.frames, avg.saturated, avg.black, win, 40,
+                           cfg.saturation_fraction, cfg.black_fraction, cfg.window.subwindows)
+        assert v.stats == ref and v.window.bbox == win.bbox  # identical numbers, full-frame coordinates
+        assert v.thumb.shape[0] < full_shape[0]  # only the box was kept
