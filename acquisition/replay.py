@@ -16,8 +16,12 @@ angle of the earliest such visit; the frames themselves are still served by (ste
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
+import os
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +58,7 @@ def decode_pixels(payload: bytes, suffix: str, name: str, meta: dict[str, Any] |
         import rawpy  # lazily: only a replay of RAW sessions needs it
 
         try:
-            with rawpy.imread(io.BytesIO(payload)) as raw:
+            with _quiet_stderr(), rawpy.imread(io.BytesIO(payload)) as raw:
                 return np.array(raw.raw_image_visible, copy=True)
         except (rawpy.LibRawError, ValueError, OSError) as exc:  # type: ignore[attr-defined]
             raise RigError(f"replay: cannot decode {name} as RAW ({exc})", kind="invalid-frame") from None
@@ -71,6 +75,23 @@ def decode_pixels(payload: bytes, suffix: str, name: str, meta: dict[str, Any] |
     if image is None:
         raise RigError(f"replay: cannot decode {name}", kind="invalid-frame")
     return image
+
+
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """File descriptor 2 to /dev/null for the block: LibRaw prints "Unexpected end of file" from C
+    beside our own one-line error. (analysis.raw_validate.captured_stderr does the same and keeps the
+    lines; acquisition may not import it.)"""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
 
 
 class ReplaySource:

@@ -171,3 +171,15 @@ def test_replay_decodes_a_real_kdc_frame_as_its_mosaic_not_its_thumbnail():
     pixels = decode_pixels(KDC.read_bytes(), ".KDC", "000_00_light_0.00deg.kdc", {"pixel_format": "raw"})
     assert pixels.shape == (512, 768) and pixels.dtype.name == "uint16"  # OpenCV: a 96x64 thumbnail
     assert decode_pixels(KDC.read_bytes(), ".kdc", "f.kdc").shape == (512, 768)  # by suffix alone
+
+
+def test_replay_of_a_damaged_raw_frame_is_one_error_without_libraw_lines(capfd):
+    from acquisition.replay import decode_pixels
+    from rig.protocols import RigError
+
+    if not KDC.is_file():
+        pytest.skip(f"real RAW file not found: {KDC}")
+    crw = KDC.parent / "exiftool_CanonRaw.crw"  # LibRaw prints "Unexpected end of file" for it
+    with pytest.raises(RigError, match="replay: cannot decode f.crw as RAW"):
+        decode_pixels(crw.read_bytes(), ".crw", "f.crw")
+    assert capfd.readouterr().err == ""
