@@ -225,12 +225,12 @@ def read_raw_cfa(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
 def _linearise(codes: np.ndarray, tile: np.ndarray, white: float) -> np.ndarray:
     """(v - black_c) / (white - black_c) as float32, in place, one CFA phase at a time (no
     full-frame black map); tile[dy, dx] is the black of the pixels (dy::n, dx::n) of `codes`."""
-    signal = codes.astype(np.float32)
     n = tile.shape[0]
-    if np.all(tile == tile.flat[0]):
-        signal -= np.float32(tile.flat[0])
+    if np.all(tile == tile.flat[0]):  # one black level: two passes (subtract into float32, scale)
+        signal = np.subtract(codes, np.float32(tile.flat[0]), dtype=np.float32)
         signal *= np.float32(1.0 / (white - float(tile.flat[0])))
         return signal
+    signal = codes.astype(np.float32)
     for dy in range(n):
         for dx in range(n):
             part = signal[dy::n, dx::n]
