@@ -74,8 +74,6 @@ class OpenCVCamera:
                 "embedded thumbnail; use camera.backend = \"raw-folder\"",
                 kind="camera-open",
             )
-        # the project reports a camera that cannot be opened itself: no OpenCV WARN lines beside it
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
         if self.is_sequence:
             self._cap = cv2.VideoCapture(device, cv2.CAP_IMAGES)
         elif isinstance(device, int) or (isinstance(device, str) and device.isdigit()):
