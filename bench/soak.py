@@ -343,7 +343,7 @@ def late_reply_rows(work: Path, n: int) -> list[dict[str, Any]]:
 
 # Sections that add rows to the table "Faults injected and survived, per kind". Each takes the work
 # folder and the runs per fault kind and returns rows {"kind", "injected", "survived", "expected"}.
-# bench/soak_files.py (RAW files, disk syscalls, Ctrl-C) registers its sections here as well.
+# bench/soak_files.py (RAW files, disk syscalls, Ctrl-C) appends whole sections of its own (main).
 ROW_SECTIONS: list[tuple[str, Callable[[Path, int], list[dict[str, Any]]]]] = [
     ("late replies", late_reply_rows),
 ]
@@ -637,6 +637,7 @@ def main(argv: list[str] | None = None) -> str:
             results.append(fn())
             print(f"soak: {name}: {time.perf_counter() - t:.0f} s", file=sys.stderr, flush=True)
         text = render(*results, wall_s=time.perf_counter() - t0)
+        text += importlib.import_module("soak_files").markdown(work)  # RAW files, disk syscalls, Ctrl-C
     finally:
         shutil.rmtree(work, ignore_errors=True)
     args.out.write_text(text)

@@ -396,15 +396,21 @@ BAD_SESSIONS: dict[str, tuple[bool, Any, str, str]] = {
     "unknown-kind": (False, lambda s: edit_record(s, K, kind="bright"), "excluded", "kind"),
     "odd-dimensions": (False, lambda s: replace_frame(s, K, _small_png(32, 24)), "excluded", "15 deg"),
     "not-an-image": (False, lambda s: replace_frame(s, K, b"\x89PNG\r\n\x1a\n" + b"\x00" * 500),
-                     "refused", "not a decodable image"),
+                     "excluded", "not a decodable image"),
     "absurd-dimensions": (False, lambda s: replace_frame(s, K, _png_header_only(200_000, 200_000)),
-                          "refused", "not a decodable image"),
+                          "excluded", "not a decodable image"),
     "raw-truncated": (True, lambda s: replace_frame(s, K, frame_file(s, K).read_bytes()[:-3000]),
-                      "refused", "RAW"),
+                      "excluded", "Unexpected end of file"),
     "raw-zero-filled": (True, lambda s: replace_frame(s, K, bytes(frame_file(s, K).stat().st_size)),
-                        "refused", "RAW"),
+                        "excluded", "LibRaw cannot decode it"),
     "raw-zero-tail": (True, lambda s: replace_frame(s, K, _zero_tail(s, K)),
-                      "refused", "all zero"),
+                      "excluded", "all zero"),
+    "raw-zero-block": (True, lambda s: replace_frame(s, K, _raw_edit(s, K, "zero-block")),
+                       "excluded", "all-zero 16x16 block"),
+    "raw-above-white": (True, lambda s: replace_frame(s, K, _raw_edit(s, K, "above-white")),
+                        "excluded", "above the white level"),
+    "raw-mostly-black": (True, lambda s: replace_frame(s, K, _raw_edit(s, K, "mostly-black")),
+                         "excluded", "at or below the black level"),
     "start-not-json": (False, lambda s: _write_lines(s, [b"{oops", *_lines(s)[1:]]), "refused", "line 1"),
     "start-not-start": (False, lambda s: _write_lines(s, _lines(s)[1:]), "refused", "line 1"),
     "empty-manifest": (False, lambda s: (s / "manifest.jsonl").write_bytes(b""), "refused", "line 1"),
@@ -418,7 +424,11 @@ BAD_SESSIONS: dict[str, tuple[bool, Any, str, str]] = {
                            "refused", "no readable frames"),
 }
 # corruptions that leave frame K readable (a foreign line; a second record; the analysis excludes it)
-KEEPS_FRAME_K = ("line-not-json", "line-not-object", "line-binary", "duplicate-record", "odd-dimensions")
+KEEPS_FRAME_K = ("line-not-json", "line-not-object", "line-binary", "duplicate-record")
+# corruptions the reader cannot see (size and checksum re-recorded): frame K stays in the session and
+# the analysis leaves it out with a "frame excluded: FILE (kind, ANGLE deg): reason" warning
+DECODE_EXCLUDED = ("odd-dimensions", "not-an-image", "absurd-dimensions", "raw-truncated", "raw-zero-filled",
+                   "raw-zero-tail", "raw-zero-block", "raw-above-white", "raw-mostly-black")
 _META = '{"pixel_format":"linear16","black_level":64,"white_level":4095}'
 _ANALYSIS = b'"analysis":{"models":["lambert"],"reference_angle_deg":0.0'
 
@@ -426,6 +436,28 @@ _ANALYSIS = b'"analysis":{"models":["lambert"],"reference_angle_deg":0.0'
 def _zero_tail(session: Path, k: int) -> bytes:
     data = frame_file(session, k).read_bytes()
     return data[:-2000] + bytes(2000)
+
+
+def _raw_edit(session: Path, k: int, damage: str) -> bytes:
+    """Frame k's DNG rewritten with damaged pixels (same levels and pattern; sim.encode)."""
+    import json
+
+    import numpy as np
+    import rawpy
+
+    from sim.encode import encode_dng
+
+    meta = json.loads(_lines(session)[_frame_line_index(session, k)])["meta"]
+    with rawpy.imread(str(frame_file(session, k))) as raw:
+        cfa = raw.raw_image_visible.copy()
+    black, white = int(np.mean(meta["black_level"])), int(meta["white_level"])
+    if damage == "zero-block":
+        cfa[32:64, 48:80] = 0
+    elif damage == "above-white":
+        cfa[5, 7] = white + 1
+    else:
+        cfa[: int(cfa.shape[0] * 0.95)] = black
+    return encode_dng(cfa, black_level=black, white_level=white, cfa_pattern=meta.get("cfa_pattern", "RGGB"))
 
 
 def _append_byte(session: Path, k: int) -> None:
@@ -555,9 +587,285 @@ def check_bad_session(base: Path, work: Path, name: str, cli: bool = False) -> l
     warnings = report.get("warnings") or []
     problems = [] if any(fragment in w for w in warnings) else [f"no warning names {fragment!r}"]
     data = read_session(session)
-    if name not in KEEPS_FRAME_K and K in {f.step for f in data.frames}:
+    if name in DECODE_EXCLUDED:
+        file = frame_file(session, K).name
+        if not any(w.startswith(f"frame excluded: {file} ") and fragment in w for w in warnings):
+            problems.append(f"no 'frame excluded: {file} ...' warning with {fragment!r}: {warnings}")
+    elif name not in KEEPS_FRAME_K and K in {f.step for f in data.frames}:
         problems.append(f"frame {K} was used")
     return problems
+
+
+# --- disk faults: every raw file-system operation of the session writer ---------------------------
+
+SYSCALLS = ("mkdir", "open", "write", "fsync", "fsync_dir", "rename", "ftruncate", "unlink")
+
+
+def faulty_disk(at: int, err: int, mode: str = "full") -> type:
+    """A SessionWriter class whose raw operation number `at` (0-based, counted over every `_sys_*`
+    call: SYSCALLS) fails with OSError(err). mode "full": that one and every later one fail (a full
+    disk; a failing write first writes half its data) until `free()`; mode "once": only that one.
+
+    `log` records (operation number, syscall, writer operation, failed) for every call; the writer
+    operation is the outermost of create / open_existing / write_frame / append in progress."""
+    import os as _os
+    from contextlib import contextmanager
+
+    from acquisition.session import SessionWriter
+
+    class FaultyDisk(SessionWriter):
+        ops = 0
+        log: list[tuple[int, str, str, bool]] = []
+        phase: list[str] = []
+
+        @classmethod
+        def free(cls) -> None:
+            cls.at = 1 << 30
+
+        @classmethod
+        @contextmanager
+        def _in(cls, name: str) -> Any:
+            cls.phase.append(name)
+            try:
+                yield
+            finally:
+                cls.phase.pop()
+
+        @classmethod
+        def _inject(cls, kind: str) -> bool:
+            n = cls.ops
+            cls.ops += 1
+            fail = n >= cls.at if cls.mode == "full" else n == cls.at
+            cls.log.append((n, kind, cls.phase[0] if cls.phase else "other", fail))
+            return fail
+
+        @classmethod
+        def _raise(cls) -> None:
+            raise OSError(cls.err, f"{_os.strerror(cls.err)} (injected)")
+
+        # writer operations
+        @classmethod
+        def create(cls, path: Any, start: dict[str, Any], fsync: bool = True) -> Any:
+            with cls._in("create"):
+                return super().create(path, start, fsync)
+
+        @classmethod
+        def open_existing(cls, path: Any, fsync: bool = True) -> Any:
+            with cls._in("open_existing"):
+                return super().open_existing(path, fsync)
+
+        def append(self, record: dict[str, Any]) -> None:
+            with type(self)._in("append"):
+                super().append(record)
+
+        def write_frame(self, fields: dict[str, Any], frame: Any, sha256: str | None = None) -> Any:
+            with type(self)._in("write_frame"):
+                return super().write_frame(fields, frame, sha256)
+
+        # raw operations
+        def _sys_write(self, fd: int, data: bytes) -> None:
+            if self._inject("write"):
+                super()._sys_write(fd, bytes(data[: len(data) // 2]))
+                self._raise()
+            super()._sys_write(fd, data)
+
+        def _sys_fsync(self, fd: int) -> None:
+            if self._inject("fsync"):
+                self._raise()
+            super()._sys_fsync(fd)
+
+        def _sys_fsync_dir(self, path: Path) -> None:
+            if self._inject("fsync_dir"):
+                self._raise()
+            super()._sys_fsync_dir(path)
+
+        def _sys_rename(self, src: Path, dst: Path) -> None:
+            if self._inject("rename"):
+                self._raise()
+            super()._sys_rename(src, dst)
+
+        def _sys_open(self, path: Path, flags: int, mode: int = 0o644) -> int:
+            if self._inject("open"):
+                self._raise()
+            return super()._sys_open(path, flags, mode)
+
+        def _sys_ftruncate(self, fd: int, size: int) -> None:
+            if self._inject("ftruncate"):
+                self._raise()
+            super()._sys_ftruncate(fd, size)
+
+        def _sys_unlink(self, path: Path) -> None:
+            if self._inject("unlink"):
+                self._raise()
+            super()._sys_unlink(path)
+
+        def _sys_mkdir(self, path: Path, parents: bool = False) -> None:
+            if self._inject("mkdir"):
+                self._raise()
+            super()._sys_mkdir(path, parents)
+
+    FaultyDisk.at, FaultyDisk.err, FaultyDisk.mode = at, err, mode
+    FaultyDisk.log, FaultyDisk.phase = [], []
+    return FaultyDisk
+
+
+def left_half_written(path: Path) -> list[str]:
+    """What a failed write left that a resume must clean: a hidden creation folder, a torn last
+    manifest line, a temp frame file (empty list = nothing)."""
+    siblings = path.parent.iterdir() if path.parent.is_dir() else []
+    out = [f"creation folder {p.name}" for p in siblings if ".creating-" in p.name]
+    if path.exists():
+        manifest = path / "manifest.jsonl"
+        if manifest.exists() and manifest.stat().st_size and not manifest.read_bytes().endswith(b"\n"):
+            out.append("torn manifest line")
+        out += [f"temp file {p.name}" for p in (path / "frames").glob(".*.tmp")]
+    return out
+
+
+def interrupted_session(cfg: Any, path: Path, at: int) -> Path:
+    """A session cut by a full disk at raw operation `at`, then given a torn last line and a stale
+    temp frame file (what a power cut mid-append and mid-frame leaves): the input of a resume."""
+    import errno
+
+    from acquisition.capture import capture
+    from gonio import backends
+
+    try:
+        capture(cfg, backends.build_rig(cfg), path, writer_cls=faulty_disk(at, errno.ENOSPC))
+    except OSError:
+        pass
+    with open(path / "manifest.jsonl", "ab") as fh:
+        fh.write(b'{"type":"frame","step":9')
+    (path / "frames" / ".009_00_light_90.00deg.png.tmp").write_bytes(b"partial")
+    return path
+
+
+# --- Ctrl-C at every step of a sweep ----------------------------------------------------------------
+
+CTRL_C_PHASES = ("move", "settle", "capture", "write", "manifest-append", "recorded")
+
+
+class _Proxy:
+    """Forwards everything to `inner`, except the method named `hook`, which runs `before(args)`
+    first (move, settle) or `after(args)` once the real call returned (capture)."""
+
+    def __init__(self, inner: Any, hook: str, before: Any = None, after: Any = None) -> None:
+        self._inner, self._hook, self._before, self._after = inner, hook, before, after
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._inner, name)
+        if name != self._hook:
+            return attr
+
+        def hooked(*args: Any, **kw: Any) -> Any:
+            if self._before is not None:
+                self._before(*args)
+            out = attr(*args, **kw)
+            if self._after is not None:
+                self._after(*args)
+            return out
+
+        return hooked
+
+
+@dataclass
+class InterruptOutcome:
+    """What a Ctrl-C (1 or 2 presses) at the n-th occurrence of a sweep phase left, and its resume."""
+
+    phase: str
+    occurrence: int
+    presses: int
+    hit: bool  # the phase occurred n times (the signal was sent)
+    status: str  # the interrupted run's status
+    frames_before: int
+    problems: list[str]  # empty = no frame twice, a valid session, resumed to the uninterrupted one
+
+
+def interrupt_at(
+    cfg: Any, path: Path, phase: str, occurrence: int, presses: int, reference: Any
+) -> InterruptOutcome:
+    """Run `cfg` into `path` with the two-stage Ctrl-C handler installed and SIGINT raised `presses`
+    times (in this process, main thread) at the `occurrence`-th (0-based) instance of `phase`:
+    "move" (stage.move_to called), "settle" (the settle wait), "capture" (the camera returned a
+    frame), "write" (the frame file renamed into place, no manifest line yet), "manifest-append"
+    (its manifest line written and fsynced, not yet acknowledged), "recorded" (write_frame returned).
+    Then check: no (step, repeat) recorded twice, the session reads back without problems, and a
+    `--resume` completes it to the same content as `reference` (an uninterrupted run)."""
+    import signal as _signal
+
+    from acquisition.capture import capture
+    from acquisition.reader import read_session
+    from acquisition.session import SessionWriter
+    from gonio import backends
+    from rig.protocols import Rig
+
+    seen = {"n": 0, "hit": False}
+
+    def press(*_: Any) -> None:
+        n = seen["n"]
+        seen["n"] += 1
+        if n == occurrence:
+            seen["hit"] = True
+            for _ in range(presses):
+                _signal.raise_signal(_signal.SIGINT)
+
+    settle = cfg.plan.settle_s
+
+    class Writer(SessionWriter):
+        _frame_fd: int | None = None
+
+        def _sys_rename(self, src: Path, dst: Path) -> None:
+            super()._sys_rename(src, dst)
+            if phase == "write" and dst.parent == self.frames_path:
+                press()
+
+        def write_frame(self, fields: dict[str, Any], frame: Any, sha256: str | None = None) -> Any:
+            self._in_frame = True
+            try:
+                record = super().write_frame(fields, frame, sha256)
+            finally:
+                self._in_frame = False
+            if phase == "recorded":
+                press()
+            return record
+
+        def _sys_fsync(self, fd: int) -> None:
+            super()._sys_fsync(fd)
+            if phase == "manifest-append" and getattr(self, "_in_frame", False) and fd == self._fd:
+                press()
+
+    rig = backends.build_rig(cfg)
+    stage, camera, clock = rig.stage, rig.camera, rig.clock
+    if phase == "move":
+        stage = _Proxy(stage, "move_to", before=press)
+    elif phase == "capture":
+        camera = _Proxy(camera, "capture", after=press)
+    elif phase == "settle":
+        clock = _Proxy(clock, "sleep", before=lambda s: press() if s == settle else None)
+    hooked = Rig(stage, camera, clock)
+    problems: list[str] = []
+    result = capture(cfg, hooked, path, handle_signals=True, writer_cls=Writer)
+    if getattr(rig.stage, "servo", None) is not None and rig.stage.servo.torque:
+        problems.append("torque left on")
+    data = read_session(path, verify=True)
+    keys = [f.key for f in data.frames]
+    if len(keys) != len(set(keys)):
+        problems.append(f"a frame recorded twice: {keys}")
+    if data.problems:
+        problems.append(f"problems after the interrupt: {[str(p) for p in data.problems]}")
+    finished = result.status == "complete" and len(set(keys)) == len(data.steps)  # it hit the last frame
+    if seen["hit"] and result.status != "interrupted" and not (presses == 1 and finished):
+        problems.append(f"status {result.status!r} after Ctrl-C x{presses}")
+    frames_before = len(keys)
+    resumed = capture(cfg, backends.build_rig(cfg), path, resume=True)
+    final = read_session(path, verify=True)
+    if resumed.status != "complete":
+        problems.append(f"resume: {resumed.status} ({resumed.reason})")
+    problems += check_one_frame_per_step(final)
+    problems += content_diff(reference, final)
+    if list((path / "frames").glob(".*.tmp")):
+        problems.append("temp file left")
+    return InterruptOutcome(phase, occurrence, presses, seen["hit"], result.status, frames_before, problems)
 
 
 # --- the pty Dynamixel: true positions, late replies (servo) ------------------------------------------
