@@ -146,10 +146,11 @@ def load_input(path: str | Path, frames: bool = True) -> ExportInput:
 
 def read_frame_pixels(entry: Any) -> np.ndarray:
     """The stored pixel codes of one frame (PNG/TIFF as decoded, RAW as the CFA mosaic)."""
-    from analysis.frames import RAW_SUFFIXES, read_pixels, read_raw_cfa
+    from analysis.frames import read_pixels, read_raw_cfa
+    from analysis.raw_validate import is_raw_suffix
 
     path = Path(entry.path)
-    if entry.meta.get("pixel_format") == "raw" or path.suffix.lower() in RAW_SUFFIXES:
+    if entry.meta.get("pixel_format") == "raw" or is_raw_suffix(path.suffix):
         return read_raw_cfa(path)[4]
     return read_pixels(path)
 
