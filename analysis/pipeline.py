@@ -11,7 +11,7 @@ acquisition package. Steps:
 4. light drift corrected from repeated references or a return sweep (`analysis.normalise`);
 5. visits at the same commanded angle combined (inverse-variance mean), normalised by the
    reference angle;
-6. every requested model fitted to the valid angles (`analysis.fit`), ranked by AIC;
+6. every requested model fitted to the valid angles (`analysis.fitting`), ranked by AIC;
 7. report.json and report.html written to out_dir (`analysis.report`), with the per-pixel
    roughness map when one is passed in (`roughness_map`, made by `analysis.maps` beforehand).
 """
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from analysis.config import AnalysisConfig
-from analysis.fit import FitResult, fit_models, rank_by_aic
+from analysis.fitting import FitResult, fit_models, rank_by_aic
 from analysis.frames import FrameRecord, LinearFrame, average_frames, dark_rate_image, load_frame
 from analysis.normalise import (
     Drift,
@@ -371,14 +371,14 @@ def analyze(
         fc = config.fit
         fits = fit_models(
             config.models,
-            theta,
             [m.normalized for m in good],
             [m.stderr for m in good],
-            fixed_parameters(config),
-            fc.tolerance,
-            fc.max_evaluations,
-            fc.multistart,
-            fc.correlation_limit,
+            theta,
+            fixed=fixed_parameters(config),
+            tolerance=fc.tolerance,
+            max_evaluations=fc.max_evaluations,
+            multistart=fc.multistart,
+            correlation_limit=fc.correlation_limit,
         )
     else:
         warnings.append(f"only {len(good)} valid angle(s): nothing fitted")

@@ -78,7 +78,7 @@ def main() -> str:
     """The Markdown section."""
     import warnings
 
-    from analysis.fit import fit_model
+    from analysis.fitting import fit_model
 
     rows = []
     t_all = time.perf_counter()
@@ -89,7 +89,7 @@ def main() -> str:
             for seed in range(seeds):
                 y, se = _data(model, truth, rel, seed)
                 t0 = time.perf_counter()
-                fit = fit_model(model, ANGLES, y, se, fixed=fixed)
+                fit = fit_model(model, y, se, ANGLES, fixed=fixed)
                 times.append(time.perf_counter() - t0)
                 p = fit.params.get("slope")
                 if p is not None:
@@ -116,7 +116,7 @@ def main() -> str:
         "",
         f"Machine: {platform.machine()}, {cores} cores, Python {platform.python_version()}; the whole "
         f"benchmark took {wall:.1f} s. Data: the model's own co-located curve at 0..85 deg (18 angles), "
-        "noise sd = rel x (0.15 + f), normalised by the noisy 0 deg value. `analysis.fit.fit_model`: "
+        "noise sd = rel x (0.15 + f), normalised by the noisy 0 deg value. `analysis.fitting.fit_model`: "
         "registry bounds, log-space positive parameters, the scale profiled out, vectorised "
         "finite-difference Jacobians, two-image start + grid multi-start (4). Baseline: "
         "`scipy.optimize.curve_fit` (TRF, registry bounds) from the registry defaults, scale free; a "

@@ -9,6 +9,8 @@ n = (sin theta, 0, cos theta). The camera looks along -d_c with d_c = (sin alpha
   phi_r = 180 deg when light and camera lie on the same side of the normal, else 0 deg;
 - "normal": the camera rides on the sample normal (alpha = theta): theta_r = 0, theta_i = |theta|.
 
+The angles come from `analysis.models.measurement_angles`, the implementation the analysis fits with.
+
 Light, normal and camera all lie in the horizontal plane, so phi_r is 0 or 180 deg exactly (B-K
 convention of models.md: phi_r = 180 deg is back-scatter). The sample's width foreshortens by
 cos(theta - alpha) (G1); it is visible when cos(theta - alpha) > 0 and lit when cos theta > 0
@@ -61,29 +63,23 @@ def frame_geometry(scene: SceneConfig, angle_deg: float) -> FrameGeometry:
     """Angles and projection for the sample at stage angle `angle_deg` (degrees, eq. G1)."""
     if not math.isfinite(angle_deg):
         raise ValueError(f"sample angle must be finite (got {angle_deg!r})")
+    from analysis.models import camera_direction_deg, measurement_angles  # the one implementation
+
     geo = scene.geometry
     theta = float(angle_deg)
-    if geo.rig == "colocated":
-        alpha = 0.0
-    elif geo.rig == "bistatic":
-        alpha = float(geo.camera_angle_deg)
-    else:
-        alpha = theta
+    alpha = float(camera_direction_deg(geo.rig, geo.camera_angle_deg, theta))
+    ti, tr, phi = (float(a) for a in measurement_angles(geo.rig, geo.camera_angle_deg, theta))
     rel = math.radians(theta - alpha)
     cos_p, sin_p = math.cos(rel), math.sin(rel)
     if theta - alpha == 0.0:
         cos_p, sin_p = 1.0, 0.0
     lit = math.cos(math.radians(theta)) > EDGE_ON_COS and abs(theta) < 90.0
     visible = cos_p > EDGE_ON_COS and abs(theta - alpha) < 90.0
-    theta_i = min(abs(theta), 90.0)
-    theta_r = min(abs(theta - alpha), 90.0)
-    # same side of the normal: (0 - theta) and (alpha - theta) have the same sign (or one is 0)
-    same_side = (-theta) * (alpha - theta) >= 0.0
     return FrameGeometry(
         stage_deg=theta,
-        theta_i=theta_i,
-        theta_r=theta_r,
-        phi_r=180.0 if same_side else 0.0,
+        theta_i=ti,
+        theta_r=tr,
+        phi_r=phi,
         camera_deg=alpha,
         cos_proj=cos_p,
         sin_proj=sin_p,

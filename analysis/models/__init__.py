@@ -2,22 +2,50 @@
 Beckmann-Kirchhoff family (series / slightly rough / very rough x bk / vh / fresnel factor x
 Gaussian / exponential correlation), with a registry, ``evaluate`` and ``check_params``.
 
-Angles in degrees, lengths in micrometres. See ``registry`` for the public entry points.
+Angles in degrees, lengths in micrometres. See ``registry`` for the public entry points,
+``prepare`` for a model bound to one geometry and ``geometry.measurement_angles`` for the angles
+of each rig.
 """
 
 from .bk_series import DEFAULT_TOL, SeriesResult, exponential_series, gaussian_series
-from .geometry import Geometry, camera_on_normal, colocated, geometry
-from .registry import ALIASES, REGISTRY, ModelSpec, ParamSpec, check_params, evaluate, resolve
-from .two_image import slope_from_two_images
+from .geometry import (
+    RIGS,
+    Geometry,
+    camera_direction_deg,
+    camera_on_normal,
+    colocated,
+    geometry,
+    is_colocated,
+    measurement_angles,
+)
+from .prepare import PreparedModel, prepare
+from .registry import (
+    ALIASES,
+    REGISTRY,
+    ModelKnowledge,
+    ModelSpec,
+    ParamSpec,
+    Validity,
+    check_params,
+    evaluate,
+    resolve,
+    roughness_g,
+)
+from .two_image import slope_estimate, slope_from_two_images
 
 __all__ = [
     "ALIASES",
     "DEFAULT_TOL",
     "REGISTRY",
     "Geometry",
+    "ModelKnowledge",
     "ModelSpec",
     "ParamSpec",
+    "PreparedModel",
+    "RIGS",
     "SeriesResult",
+    "Validity",
+    "camera_direction_deg",
     "camera_on_normal",
     "check_params",
     "colocated",
@@ -25,6 +53,11 @@ __all__ = [
     "exponential_series",
     "gaussian_series",
     "geometry",
+    "is_colocated",
+    "measurement_angles",
+    "prepare",
     "resolve",
+    "roughness_g",
+    "slope_estimate",
     "slope_from_two_images",
 ]

@@ -122,3 +122,51 @@ def camera_on_normal(theta_i: ArrayLike) -> Geometry:
     """Camera fixed on the sample normal (theta_r = 0), light at theta_i (deg)."""
     ti = check_polar("theta_i", theta_i)
     return geometry(ti, np.zeros_like(ti), 180.0)
+
+
+RIGS = ("colocated", "bistatic", "normal")
+
+
+def camera_direction_deg(rig: str, camera_angle_deg: float, stage_deg: ArrayLike) -> np.ndarray:
+    """The camera's direction alpha in the lab (degrees from the light, in the plane of incidence)
+    at stage angle(s) `stage_deg`: 0 (co-located), `camera_angle_deg` (bistatic, fixed in the lab)
+    or the stage angle itself (normal: the camera rides on the sample normal)."""
+    theta = np.asarray(stage_deg, dtype=float)
+    if rig == "colocated":
+        return np.zeros_like(theta)
+    if rig == "bistatic":
+        return np.full_like(theta, float(camera_angle_deg))
+    if rig == "normal":
+        return theta.copy()
+    raise ValueError(f"geometry.rig must be one of {', '.join(RIGS)} (got {rig!r})")
+
+
+def measurement_angles(
+    rig: str, camera_angle_deg: float, stage_deg: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(theta_i, theta_r, phi_r) in degrees of the measurements at stage angle(s) `stage_deg`.
+
+    Lab frame of sim/scene.py: the light along z, the sample normal n = (sin theta, 0, cos theta) at
+    stage angle theta, the camera along d_c = (sin alpha, 0, cos alpha) with alpha from
+    `camera_direction_deg`. Then theta_i = |theta|, theta_r = |theta - alpha| (both capped at 90),
+    and phi_r = 180 deg (back-scatter, B-K convention) when light and camera lie on the same side of
+    the normal ((-theta)(alpha - theta) >= 0), else 0 deg. The single implementation: the
+    simulator renders with it and the analysis fits with it."""
+    theta = np.asarray(stage_deg, dtype=float)
+    if not np.all(np.isfinite(theta)):
+        raise ValueError("stage angles must be finite")
+    alpha = camera_direction_deg(rig, camera_angle_deg, theta)
+    theta_i = np.minimum(np.abs(theta), 90.0)
+    theta_r = np.minimum(np.abs(theta - alpha), 90.0)
+    phi_r = np.where((-theta) * (alpha - theta) >= 0.0, 180.0, 0.0)
+    return theta_i, theta_r, phi_r
+
+
+def is_colocated(theta_i: ArrayLike, theta_r: ArrayLike | None, phi_r: ArrayLike | None) -> bool:
+    """True when every measurement has theta_r = theta_i and phi_r = 180 deg (or theta_r is None)."""
+    if theta_r is None:
+        return True
+    ti, tr = np.asarray(theta_i, dtype=float), np.asarray(theta_r, dtype=float)
+    phi = np.asarray(180.0 if phi_r is None else phi_r, dtype=float)
+    same = np.all(ti == tr) and np.all((phi == 180.0) | (ti == 0.0))
+    return bool(same)

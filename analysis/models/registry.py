@@ -15,9 +15,11 @@ from typing import Any
 import numpy as np
 
 from . import bk_closed_forms as bk
+from . import prepared_forms as pf
 from .bk_series import DEFAULT_TOL
-from .geometry import Geometry, geometry
+from .geometry import Geometry, geometry, is_colocated
 from .oren_nayar import lambert, oren_nayar
+from .two_image import slope_estimate
 from .wolff import wolff, wolff_nayar_oren
 
 
@@ -31,6 +33,45 @@ class ParamSpec:
     upper: float
     default: float
     description: str
+    starts: tuple[float, ...] = ()  # candidate start values for a fit (besides the default)
+    positive: bool = False  # physically > 0 (a fit keeps it off a lower bound of 0, in log space)
+
+
+@dataclass(frozen=True)
+class Validity:
+    """Where a model holds, as a predicate on parameters and geometry.
+
+    `check(params, cos_i, cos_r)` returns None where the model is valid, else the warning (one
+    line); cos_i, cos_r are the cosines of the measurements the data are informative at. `needs`:
+    the parameters the predicate reads; when the model's own fit lacks them the fitter takes them
+    from the best fit of a model valid everywhere (`ModelKnowledge.universal`), and says
+    `unchecked` when there is none."""
+
+    needs: tuple[str, ...]
+    check: Callable[[Mapping[str, float], np.ndarray, np.ndarray], str | None] = field(repr=False)
+    unchecked: str = ""
+
+
+@dataclass(frozen=True)
+class ModelKnowledge:
+    """What the fitter, the report and the maps know about a model, beyond its equation.
+
+    guess(theta_i, theta_r, phi_r, y): extra start candidates {param: values} from the data (e.g.
+    the two-image slope estimate, co-located only); validity: where the model holds (regime
+    warnings); universal: valid for every roughness (its fit judges the others' regimes);
+    ridge: (sigma, T, slope) names of a sigma-T model fitted as (ln sigma, ln slope) with T = sigma /
+    slope tied; identifiable: the combinations reported when sigma is not identifiable ("slope":
+    sigma / T, "T_eff": sqrt(T^2 - 4 sigma^2) of Eq. 3 co-located); map_solver: the per-pixel solver
+    of analysis.maps ("vh" or "fresnel-bk") or None."""
+
+    guess: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, tuple[float, ...]]] | None = (
+        field(default=None, repr=False)
+    )
+    validity: Validity | None = None
+    universal: bool = False
+    ridge: tuple[str, str, str] | None = None
+    identifiable: tuple[str, ...] = ()
+    map_solver: str | None = None
 
 
 @dataclass(frozen=True)
@@ -51,6 +92,8 @@ class ModelSpec:
     aliases: tuple[str, ...] = ()
     error_bound: float = 5e-13
     error_bound_grazing: float = 1e-12
+    form: Callable[[Geometry], Callable[..., np.ndarray] | None] | None = field(default=None, repr=False)
+    knowledge: ModelKnowledge = field(default_factory=lambda: ModelKnowledge())
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -69,13 +112,61 @@ class ModelSpec:
         raise ValueError(_unknown_param_message(self, name))
 
 
-SIGMA = ParamSpec("sigma", "um", 0.0, 1.0e4, 0.1, "RMS surface height sigma")
-T_CORR = ParamSpec("T", "um", 0.0, 1.0e5, 1.0, "surface correlation length T")
+SIGMA = ParamSpec("sigma", "um", 0.0, 1.0e4, 0.1, "RMS surface height sigma", (0.02, 0.1, 0.5, 2.0, 10.0),
+                  positive=True)
+T_CORR = ParamSpec("T", "um", 0.0, 1.0e5, 1.0, "surface correlation length T", (0.1, 0.5, 2.0, 10.0, 50.0),
+                   positive=True)
 WAVELENGTH = ParamSpec("wavelength", "um", 0.1, 20.0, 0.55, "wavelength lambda of the light")
-N_INDEX = ParamSpec("n", "", 1.0, 10.0, 1.5, "refractive index n of the dielectric (1 = no interface)")
-SLOPE = ParamSpec("slope", "", 1.0e-6, 1.0e6, 0.3, "RMS slope m = sigma / T")
-SIGMA_ALPHA = ParamSpec("sigma_alpha", "deg", 0.0, 90.0, 20.0, "Oren-Nayar facet-slope deviation sigma_alpha")
+N_INDEX = ParamSpec("n", "", 1.0, 10.0, 1.5, "refractive index n of the dielectric (1 = no interface)",
+                    (1.3, 1.5, 1.8, 2.4))
+SLOPE = ParamSpec("slope", "", 1.0e-6, 1.0e6, 0.3, "RMS slope m = sigma / T", (0.1, 0.3, 1.0, 3.0),
+                  positive=True)
+SIGMA_ALPHA = ParamSpec("sigma_alpha", "deg", 0.0, 90.0, 20.0, "Oren-Nayar facet-slope deviation sigma_alpha",
+                        (5.0, 15.0, 30.0, 50.0, 75.0))
 
+SLIGHT_G_MAX = 0.4  # Eq. 3 is the series' first term: relative truncation error about g / 4
+ROUGH_G_MIN = 10.0  # Eqs. 4-6, 13 differ from the series by O(1/g)
+
+
+def roughness_g(params: Mapping[str, float], cos_i: np.ndarray, cos_r: np.ndarray) -> np.ndarray:
+    """g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 (Eq. 1) at each measurement."""
+    return (2.0 * np.pi * params["sigma"] / params["wavelength"]) ** 2 * (cos_i + cos_r) ** 2
+
+
+def _slight_check(params: Mapping[str, float], cos_i: np.ndarray, cos_r: np.ndarray) -> str | None:
+    g = roughness_g(params, cos_i, cos_r)
+    if g.size and float(g.max()) > SLIGHT_G_MAX:
+        return (f"slightly-rough form (Eq. 3) used at g up to {float(g.max()):.3g}; it needs g << 1 "
+                "(its truncation error is about g/4)")
+    return None
+
+
+def _rough_check(params: Mapping[str, float], cos_i: np.ndarray, cos_r: np.ndarray) -> str | None:
+    g = roughness_g(params, cos_i, cos_r)
+    if g.size and float(g.min()) < ROUGH_G_MIN:
+        return (f"very-rough closed form used where g drops to {float(g.min()):.3g} over the informative "
+                "angles (the closed form needs g >> 1)")
+    return None
+
+
+SLIGHT_VALIDITY = Validity(("sigma", "wavelength"), _slight_check)
+ROUGH_VALIDITY = Validity(
+    ("sigma", "wavelength"),
+    _rough_check,
+    "very-rough closed form: its regime (g >> 1) is not checked, and at finite g it differs from the full "
+    "series by O(1/g); fit a series model (e.g. vh-series) to check",
+)
+
+
+def _slope_guess(theta_i: np.ndarray, theta_r: np.ndarray, phi_r: np.ndarray,
+                 y: np.ndarray) -> dict[str, tuple[float, ...]]:
+    """Two-image slope estimate (co-located V-H Eq. 6) as start candidates; only co-located."""
+    if not is_colocated(theta_i, theta_r, phi_r):
+        return {}
+    m = slope_estimate(theta_i, y)
+    return {} if m is None else {"slope": (m, 0.6 * m, 1.6 * m)}
+
+RIDGE = ("sigma", "T", "slope")
 SERIES_ERROR_BOUND = 1e-12  # default tol 1e-15 plus rounding of the log-sum (tests/models)
 
 _FACTOR_TEXT = {
@@ -88,7 +179,7 @@ _FACTOR_TEXT = {
 def _specs() -> dict[str, ModelSpec]:
     specs: list[ModelSpec] = [
         ModelSpec("lambert", "Lambertian diffuse reflector, cos theta_i", "Lambert", (), lambert,
-                  error_bound=2e-15, error_bound_grazing=2e-15),
+                  error_bound=2e-15, error_bound_grazing=2e-15, form=pf.lambert_form),
         ModelSpec(
             "oren-nayar",
             "Oren-Nayar rough diffuse model without interreflections (units rho E0/pi)",
@@ -97,6 +188,7 @@ def _specs() -> dict[str, ModelSpec]:
             lambda geo, sigma_alpha: oren_nayar(geo, sigma_alpha),
             error_bound=2e-15,
             error_bound_grazing=2e-15,
+            form=pf.oren_nayar_form,
         ),
         ModelSpec(
             "wolff",
@@ -106,6 +198,7 @@ def _specs() -> dict[str, ModelSpec]:
             lambda geo, n: wolff(geo, n),
             error_bound=2e-15,
             error_bound_grazing=2e-15,
+            form=pf.wolff_form,
         ),
         ModelSpec(
             "wolff-nayar-oren",
@@ -115,8 +208,11 @@ def _specs() -> dict[str, ModelSpec]:
             lambda geo, sigma_alpha, n: wolff_nayar_oren(geo, sigma_alpha, n),
             error_bound=2e-15,
             error_bound_grazing=2e-15,
+            form=pf.wolff_nayar_oren_form,
         ),
     ]
+    series_knowledge = ModelKnowledge(guess=_slope_guess, universal=True, ridge=RIDGE,
+                                      identifiable=("slope", "T_eff"))
     for factor, (ftext, feq) in _FACTOR_TEXT.items():
         extra = (N_INDEX,) if factor == "fresnel" else ()
         lengths = (SIGMA, T_CORR, WAVELENGTH) + extra
@@ -152,6 +248,7 @@ def _specs() -> dict[str, ModelSpec]:
                 mk_series(factor, "gauss"),
                 error_bound=SERIES_ERROR_BOUND,
                 error_bound_grazing=SERIES_ERROR_BOUND * 10,
+                knowledge=series_knowledge,
             ),
             ModelSpec(
                 f"{factor}-series-exp",
@@ -161,6 +258,7 @@ def _specs() -> dict[str, ModelSpec]:
                 mk_series(factor, "exp"),
                 error_bound=SERIES_ERROR_BOUND,
                 error_bound_grazing=SERIES_ERROR_BOUND * 10,
+                knowledge=series_knowledge,
             ),
             ModelSpec(
                 f"{factor}-slight",
@@ -168,6 +266,9 @@ def _specs() -> dict[str, ModelSpec]:
                 f"Eq. 3 with {feq}",
                 lengths,
                 mk_slight(factor),
+                form=pf.slight_form(factor),
+                knowledge=ModelKnowledge(guess=_slope_guess, validity=SLIGHT_VALIDITY, ridge=RIDGE,
+                                         identifiable=("slope", "T_eff")),
             ),
             ModelSpec(
                 f"{factor}-rough",
@@ -177,6 +278,9 @@ def _specs() -> dict[str, ModelSpec]:
                 (SLOPE,) + extra,
                 mk_rough(factor),
                 aliases=("corrected-bk",) if factor == "fresnel" else (),
+                form=pf.rough_form(factor),
+                knowledge=ModelKnowledge(guess=_slope_guess, validity=ROUGH_VALIDITY,
+                                         map_solver={"vh": "vh", "fresnel": "fresnel-bk"}.get(factor)),
             ),
         ]
     return {s.name: s for s in specs}

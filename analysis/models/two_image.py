@@ -7,6 +7,9 @@ very-rough model (Eq. 6): ln(I1/I2) = ln(cos t2 / cos t1) - (tan^2 t1 - tan^2 t2
 from __future__ import annotations
 
 import math
+from typing import Any
+
+import numpy as np
 
 from .geometry import cosd, sind
 
@@ -34,3 +37,26 @@ def slope_from_two_images(theta1_deg: float, theta2_deg: float, i1: float, i2: f
             "the V-H very-rough model (Eq. 6): the slope estimate is not a positive number"
         )
     return math.sqrt(m2)
+
+
+def slope_estimate(angles_deg: Any, values: Any) -> float | None:
+    """Median two-image slope estimate over the pairs (smallest angle, theta_k) of a co-located
+    curve, using the angles below 85 deg whose value lies in [0.05, 0.95] of the first; None when
+    no pair gives one (e.g. the curve does not fall as Eq. 6 does)."""
+    a = np.asarray(angles_deg, dtype=np.float64)
+    v = np.asarray(values, dtype=np.float64)
+    if a.size < 2:
+        return None
+    i0 = int(np.argmin(a))
+    if not v[i0] > 0:
+        return None
+    out = []
+    for k in range(a.size):
+        if k == i0 or not (0.05 * v[i0] <= v[k] <= 0.95 * v[i0]) or a[k] >= 85.0 or a[k] - a[i0] < 1.0:
+            continue
+        try:
+            m = slope_from_two_images(float(a[i0]), float(a[k]), float(v[i0]), float(v[k]))
+        except ValueError:
+            continue
+        out.append(m)
+    return float(np.median(out)) if out else None

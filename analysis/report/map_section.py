@@ -46,7 +46,7 @@ def _num(x: Any) -> float | None:
 
 
 def _canonical(name: str) -> str:
-    from analysis.fit import canonical_name
+    from analysis.fitting import canonical_name
 
     try:
         return canonical_name(name)

@@ -59,7 +59,7 @@ def analysis_config(recorded: dict[str, Any], overrides: list[str], models: str 
         err = exc.errors(include_url=False)[0]
         key = ".".join(["analysis", *(str(x) for x in err["loc"])])
         raise ConfigError(f"{key}: {err['msg'].removeprefix('Value error, ')}") from None
-    from analysis.fit import model_spec
+    from analysis.fitting import model_spec
 
     for name in cfg.models:
         model_spec(name)  # unknown names: ValueError before any frame is read
@@ -123,7 +123,7 @@ def check_map_args(model: str | None, block: int = 1) -> None:
 def _with_map_model(cfg: Any, model: str) -> tuple[Any, str | None]:
     """cfg with the map's model among the fitted ones (the map is compared with its single-window
     fit); the info line saying so, or None when it was already requested."""
-    from analysis.fit import canonical_name
+    from analysis.fitting import canonical_name
 
     if canonical_name(model) in {canonical_name(m) for m in cfg.models}:
         return cfg, None

@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from analysis.fit import fit_model, fit_models, rank_by_aic, two_image_slope
+from analysis.fitting import fit_model, fit_models, rank_by_aic
 from analysis.models import evaluate
+from analysis.models import slope_estimate as two_image_slope
 
 ANGLES = np.arange(0.0, 86.0, 5.0)
 
@@ -31,7 +32,7 @@ def _coverage(model, params, seeds, **kw):
     hits = 0
     for seed in range(seeds):
         th, y, se = _data(model, params, seed)
-        fit = fit_model(model, th, y, se, multistart=1, **kw)
+        fit = fit_model(model, y, se, th, multistart=1, **kw)
         p = fit.params["slope"]
         hits += p.ci95 is not None and p.ci95[0] <= params["slope"] <= p.ci95[1]
     return hits
@@ -54,7 +55,7 @@ def test_noiseless_data_recovers_exactly():
     th = ANGLES
     y = evaluate("vh-rough", th, slope=0.45)
     y = y / y[0]
-    fit = fit_model("vh-rough", th, y, np.full(th.size, 1e-3))
+    fit = fit_model("vh-rough", y, np.full(th.size, 1e-3), th)
     assert fit.converged
     assert fit.params["slope"].value == pytest.approx(0.45, rel=1e-7)
     assert fit.rmse < 1e-9
@@ -62,7 +63,7 @@ def test_noiseless_data_recovers_exactly():
 
 def test_result_fields_are_complete_and_json_clean():
     th, y, se = _data("corrected-bk", {"slope": 0.63, "n": 1.5}, 3)
-    fit = fit_model("corrected-bk", th, y, se)
+    fit = fit_model("corrected-bk", y, se, th)
     d = fit.to_dict()
     json.dumps(d, allow_nan=False)
     assert set(d["params"]) == {"scale", "slope", "n"}
@@ -86,7 +87,7 @@ def test_two_image_estimate_matches_vh_rough_truth():
 def test_sigma_T_not_identifiable_in_very_rough_regime():
     # sigma = 5 um at lambda 0.4 um: g = (4 pi 5 / 0.4)^2 ~ 2.5e4 at normal incidence
     th, y, se = _data("vh-series", {"sigma": 5.0, "T": 10.0, "wavelength": 0.4}, 1)
-    fit = fit_model("vh-series", th, y, se, fixed={"wavelength": 0.4})
+    fit = fit_model("vh-series", y, se, th, fixed={"wavelength": 0.4})
     assert "sigma" not in fit.params and "T" not in fit.params
     assert set(fit.non_identifiable) == {"sigma", "T"}
     assert any("not separately identifiable" in w for w in fit.warnings)
@@ -98,7 +99,7 @@ def test_sigma_T_identifiable_in_moderate_regime():
     # sigma = 0.05 um: g ~ 2.5 at normal incidence, the series shape depends on sigma and T apart
     truth = {"sigma": 0.05, "T": 0.25, "wavelength": 0.4}
     th, y, se = _data("vh-series", truth, 2, rel=0.002, floor=1e-4)
-    fit = fit_model("vh-series", th, y, se, fixed={"wavelength": 0.4})
+    fit = fit_model("vh-series", y, se, th, fixed={"wavelength": 0.4})
     assert not fit.non_identifiable
     for name in ("sigma", "T", "slope"):
         p = fit.params[name]
@@ -108,14 +109,14 @@ def test_sigma_T_identifiable_in_moderate_regime():
 
 def test_slight_form_outside_its_regime_warns():
     th, y, se = _data("vh-series", {"sigma": 1.0, "T": 2.0, "wavelength": 0.4}, 4)
-    fits = fit_models(["vh-slight", "vh-series", "vh-rough"], th, y, se, fixed={"wavelength": 0.4})
+    fits = fit_models(["vh-slight", "vh-series", "vh-rough"], y, se, th, fixed={"wavelength": 0.4})
     assert any("slightly-rough form" in w for w in fits["vh-slight"].warnings)
     assert not any("very-rough closed form" in w for w in fits["vh-rough"].warnings)
 
 
 def test_ranking_prefers_the_true_model():
     th, y, se = _data("corrected-bk", {"slope": 0.63, "n": 1.5}, 5)
-    fits = fit_models(["lambert", "vh-rough", "corrected-bk", "oren-nayar"], th, y, se)
+    fits = fit_models(["lambert", "vh-rough", "corrected-bk", "oren-nayar"], y, se, th)
     ranking = rank_by_aic(fits)
     assert ranking[0][0] == "corrected-bk" and ranking[0][2] == 0.0
     assert [r[1] for r in ranking] == sorted(r[1] for r in ranking)
@@ -123,15 +124,15 @@ def test_ranking_prefers_the_true_model():
 
 def test_unknown_model_and_bad_input():
     with pytest.raises(ValueError, match="unknown model"):
-        fit_models(["no-such-model"], ANGLES, np.ones(ANGLES.size), np.ones(ANGLES.size))
+        fit_models(["no-such-model"], np.ones(ANGLES.size), np.ones(ANGLES.size), ANGLES)
     with pytest.raises(ValueError, match="positive"):
-        fit_model("lambert", [0.0, 10.0], [1.0, 0.9], [0.1, 0.0])
+        fit_model("lambert", [1.0, 0.9], [0.1, 0.0], [0.0, 10.0])
     with pytest.raises(ValueError, match="non-finite"):
-        fit_model("lambert", [0.0, 10.0], [1.0, float("nan")], [0.1, 0.1])
+        fit_model("lambert", [1.0, float("nan")], [0.1, 0.1], [0.0, 10.0])
 
 
 def test_too_few_points_give_no_interval_not_nan():
-    fit = fit_model("corrected-bk", [0.0, 30.0], [1.0, 0.7], [0.01, 0.01])
+    fit = fit_model("corrected-bk", [1.0, 0.7], [0.01, 0.01], [0.0, 30.0])
     assert fit.dof < 0
     assert all(p.stderr is None and p.ci95 is None for p in fit.params.values())
     assert any("degrees of freedom" in w for w in fit.warnings)
@@ -141,7 +142,7 @@ def test_too_few_points_give_no_interval_not_nan():
 def test_lambert_scale_only_is_linear():
     th = ANGLES
     y = np.cos(np.radians(th)) * 0.8
-    fit = fit_model("lambert", th, y, np.full(th.size, 0.01))
+    fit = fit_model("lambert", y, np.full(th.size, 0.01), th)
     assert fit.params["scale"].value == pytest.approx(0.8, rel=1e-12)
     assert fit.dof == th.size - 1
 
@@ -154,7 +155,7 @@ def test_lambert_scale_only_is_linear():
 )
 def test_any_data_gives_a_json_clean_result(y, se, model):
     th = ANGLES[: len(y)]
-    fit = fit_model(model, th, y, np.full(len(y), se), multistart=1, max_evaluations=200)
+    fit = fit_model(model, y, np.full(len(y), se), th, multistart=1, max_evaluations=200)
     text = json.dumps(fit.to_dict(), allow_nan=False)
     assert "NaN" not in text and "Infinity" not in text
     for p in fit.params.values():
@@ -164,14 +165,16 @@ def test_any_data_gives_a_json_clean_result(y, se, model):
 
 def test_batched_model_calls_match_single_calls_on_the_fit_grid():
     """The fit evaluates many parameter sets in one call; that must equal one call per set."""
-    import analysis.fit as F
+    from analysis.fitting.fit import _grid, _parameters, model_spec
+    from analysis.fitting.problem import Problem
+    from analysis.models import prepare
 
     y = evaluate("vh-series", ANGLES, sigma=2.0, T=4.0, wavelength=0.4)
-    spec = F.model_spec("vh-series")
-    free, held = F._free_params(spec, {"wavelength": 0.4})
-    grid = np.array([[p.to_internal(c[p.name]) for p in free] for c in F._starts(free, 0.5)])
-    prob = F._Problem("vh-series", ANGLES, y / y[0], np.full(ANGLES.size, 0.01), free, held)
+    spec = model_spec("vh-series")
+    ps = _parameters(spec, {"wavelength": 0.4})
+    grid = _grid(ps, spec, {"slope": (0.5,)})
+    prob = Problem(prepare("vh-series", ANGLES[:, None]), y / y[0], np.full(ANGLES.size, 0.01), ps)
     batched = prob.shapes(grid)
-    single = np.column_stack([prob.shape(u) for u in grid])
+    single = np.column_stack([prob.shapes(u[None, :])[:, 0] for u in grid])
     assert np.all(np.isfinite(batched))
     assert np.allclose(batched, single, rtol=1e-12, atol=0.0)

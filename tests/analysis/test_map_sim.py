@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from analysis.fit import fit_model
+from analysis.fitting import fit_model
 from analysis.maps import MAP_FILES, roughness_map
 from sim.config import SceneConfig
 from sim.render import render_radiance
@@ -96,14 +96,14 @@ def test_summary_agrees_with_single_window_fit(model, params):
     assert s["median"] == pytest.approx(win["slope"], rel=0.01)
     assert s["median"] == pytest.approx(params["slope"], rel=0.01)
     assert s["q25"] <= s["median"] <= s["q75"] and s["iqr"] >= 0
-    # independent check with analysis.fit on the plain window means of the frames
+    # independent check with analysis.fitting on the plain window means of the frames
     means = np.array([frames[a][60:120, 100:140].mean() for a in ANGLES[:10]])
     se = np.sqrt(means / 2400.0)
     fit = fit_model(
         model,
-        ANGLES[:10] if model == "vh-rough" else ANGLES[:10],
         means / means[0],
         se / means[0],
+        ANGLES[:10],
         fixed={"n": params["n"]} if "n" in params else None,
     )
     assert fit.params["slope"].value == pytest.approx(s["median"], rel=0.02)

@@ -3,7 +3,7 @@ valid angle (a clear "too few angles" result), and data that no model describes 
 and rising curves: every fit converges or says it did not, the JSON stays clean, and the warnings
 say the fit is poor with its reduced chi^2).
 
-All through `analysis.fit.fit_model` / `fit_models` with the models of `analysis.config.DEFAULT_MODELS`.
+All through `analysis.fitting.fit_model` / `fit_models` with the models of `analysis.config.DEFAULT_MODELS`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from analysis.config import DEFAULT_MODELS
-from analysis.fit import fit_model, fit_models, rank_by_aic
+from analysis.fitting import fit_model, fit_models, rank_by_aic
 from analysis.models import evaluate, resolve
 
 ANGLES = np.arange(0.0, 86.0, 5.0)
@@ -66,7 +66,7 @@ def test_noiseless_data_is_recovered_exactly_with_finite_intervals(
 ) -> None:
     y = _truth_curve(model, truth)
     se = 0.01 * y + 1e-4
-    fit = fit_model(model, ANGLES, y, se, fixed={"wavelength": LAMBDA}, multistart=4)
+    fit = fit_model(model, y, se, ANGLES, fixed={"wavelength": LAMBDA}, multistart=4)
     assert fit.ok and fit.converged, fit.warnings
     assert fit.chi2 < 1e-8 and fit.rmse < 1e-7
     assert not fit.non_identifiable, fit.warnings
@@ -90,7 +90,7 @@ def test_noiseless_slightly_rough_fit_reports_its_degeneracy_and_the_identifiabl
     combination it can know is recovered exactly."""
     model, truth = DEGENERATE
     y = _truth_curve(model, truth)
-    fit = fit_model(model, ANGLES, y, 0.01 * y + 1e-4, fixed={"wavelength": LAMBDA})
+    fit = fit_model(model, y, 0.01 * y + 1e-4, ANGLES, fixed={"wavelength": LAMBDA})
     strict_json(fit.to_dict())
     assert fit.ok and fit.converged and fit.chi2 < 1e-8
     assert "sigma" in fit.non_identifiable
@@ -109,7 +109,7 @@ def test_noiseless_slightly_rough_fit_reports_its_degeneracy_and_the_identifiabl
 @pytest.mark.parametrize("model", DEFAULT_MODELS)
 @pytest.mark.parametrize("angle", [0.0, 40.0])
 def test_a_single_valid_angle_is_a_clear_too_few_angles_result(model: str, angle: float) -> None:
-    fit = fit_model(model, [angle], [0.7], [0.01], fixed={"wavelength": LAMBDA})
+    fit = fit_model(model, [0.7], [0.01], [angle], fixed={"wavelength": LAMBDA})
     d = fit.to_dict()
     strict_json(d)
     assert fit.n_points == 1
@@ -145,7 +145,7 @@ def _rising(theta: np.ndarray) -> np.ndarray:
 def test_data_no_model_describes_give_clean_reports_that_say_the_fit_is_poor(curve: Any) -> None:
     y = curve(ANGLES)
     se = np.full(ANGLES.size, 0.01)
-    fits = fit_models(list(DEFAULT_MODELS), ANGLES, y, se, {"wavelength": LAMBDA}, multistart=2)
+    fits = fit_models(list(DEFAULT_MODELS), y, se, ANGLES, fixed={"wavelength": LAMBDA}, multistart=2)
     assert set(fits) == set(DEFAULT_MODELS)
     for name, fit in fits.items():
         strict_json(fit.to_dict())

@@ -1,0 +1,396 @@
+"""Weighted least-squares fits of the registry's models to normalised radiance at any geometry.
+
+Model:  y_i = s f(theta_i, theta_r, phi_r; p) + e_i,  e_i ~ N(0, sd_i^2),  with a free scale s
+(A, I0, rho, albedo and the normalisation are all in s). Each fit (`fit_model`):
+
+- holds `fixed` parameters (the wavelength: only k sigma and k T are identifiable) and fits the
+  others inside the registry's bounds (parameters.py: log space, ridge parametrisation of sigma-T
+  models with T = sigma / slope tied);
+- profiles the scale out (variable projection, problem.py);
+- starts from a grid: each parameter's default and the registry's `starts`, plus the model's
+  `guess` from the data (the two-image slope estimate, co-located geometry only); the best
+  `multistart` grid points by chi^2 are refined together by Levenberg-Marquardt (problem.solve);
+- covariance from the Jacobian of the weighted residuals in (s, p) at the optimum,
+      C = b (J^T J)^+,  b = max(1, chi^2 / (n - k))  (covariance="scaled", the default)
+  or b = 1 (covariance="unscaled": the stderr taken as true); 95 % intervals with the normal
+  quantile when b = 1, Student's t at n - k degrees of freedom when the errors were inflated;
+- reports RMSE, chi^2, reduced chi^2, AIC = chi^2 + 2k, BIC = chi^2 + k ln n (k counts the scale),
+  convergence, evaluations, wall time and the model's error bound; a chi^2 less probable than
+  POOR_FIT_P warns "poor fit"; fewer measurements than parameters is a failed fit;
+- identifiability (identify.py): |corr| > correlation_limit is reported; for ridge models the
+  registry's identifiable combinations (slope, T_eff) replace sigma and T when sigma is not
+  determined;
+- regime (regime.py, `fit_models`): each model's validity predicate from the registry, with
+  g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 at the measurements.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+from scipy import special
+
+from analysis import models as _models
+from analysis.fitting.identify import identifiable_combinations
+from analysis.fitting.parameters import RIDGE_SLOPE_BOUNDS, Parameter, ParameterSet, Tie, make_parameter
+from analysis.fitting.problem import BAD_COST, Problem, covariance, full_jacobian, solve
+from analysis.fitting.regime import regime_warnings
+from analysis.fitting.result import FitParam, FitResult
+from analysis.models.geometry import cosd
+from analysis.models.registry import SLOPE, roughness_g
+
+INFORMATIVE_FRACTION = 0.05  # measurements whose value is >= 5 % of the peak carry the shape
+POOR_FIT_P = 1e-3
+GRID_LIMIT = 400
+Covariance = Literal["scaled", "unscaled"]
+
+
+def model_spec(name: str) -> _models.ModelSpec:
+    """The registry entry of `name` or its alias; ValueError (with "did you mean") if unknown."""
+    return _models.resolve(name)
+
+
+def canonical_name(name: str) -> str:
+    """The registry's own name of `name` (aliases resolved)."""
+    return model_spec(name).name
+
+
+def _parameters(spec: _models.ModelSpec, fixed: Mapping[str, float]) -> ParameterSet:
+    free: list[Parameter] = []
+    held: dict[str, float] = {}
+    for p in spec.params:
+        if p.name in fixed:
+            held[p.name] = float(fixed[p.name])
+        else:
+            free.append(make_parameter(p.name, p.lower, p.upper, p.default, p.unit, p.positive))
+    ties: list[Tie] = []
+    ridge = spec.knowledge.ridge
+    names = [p.name for p in free]
+    if ridge is not None and ridge[0] in names and ridge[1] in names:
+        sig_name, t_name, slope_name = ridge
+        i = names.index(t_name)
+        t_p, s_p = free[i], free[names.index(sig_name)]
+        start = min(max(s_p.value / max(t_p.value, 1e-300), 1e-3), 1e3)
+        free[i] = Parameter(slope_name, start, RIDGE_SLOPE_BOUNDS[0], RIDGE_SLOPE_BOUNDS[1], True, True, "")
+        ties.append(Tie(t_name, sig_name, slope_name, t_p.lower, t_p.upper, t_p.unit))
+    return ParameterSet(free, held, ties)
+
+
+def _candidates(p: Parameter, spec: _models.ModelSpec, guessed: Mapping[str, Sequence[float]]) -> list[float]:
+    """Start values of one free parameter inside its bounds: default, registry starts, guesses."""
+    cands: list[float] = [p.value, *guessed.get(p.name, ())]
+    own = next((q for q in spec.params if q.name == p.name), None)
+    if own is not None and own.starts:
+        cands += list(own.starts)
+    elif p.name == (spec.knowledge.ridge or ("", "", ""))[2]:
+        cands += list(SLOPE.starts)
+    elif math.isfinite(p.lower) and math.isfinite(p.upper):
+        grid = np.geomspace(p.lower, p.upper, 6) if p.log else np.linspace(p.lower, p.upper, 6)
+        cands += list(grid[1:-1])
+    out: list[float] = []
+    for c in cands:
+        c = float(min(max(float(c), p.lower), p.upper))
+        if (p.log and c <= 0) or c in out:
+            continue
+        out.append(c)
+    return out
+
+
+def _grid(ps: ParameterSet, spec: _models.ModelSpec, guessed: Mapping[str, Sequence[float]]) -> np.ndarray:
+    """Internal coordinates of the start grid (rows), at most GRID_LIMIT, evenly thinned."""
+    axes = [np.asarray(p.to_internal(np.array(_candidates(p, spec, guessed))), dtype=float) for p in ps.free]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    grid = np.column_stack([m.ravel() for m in mesh]) if axes else np.zeros((1, 0))
+    if len(grid) > GRID_LIMIT:
+        idx = np.unique(np.linspace(0, len(grid) - 1, GRID_LIMIT).round().astype(int))
+        grid = grid[idx]
+    return grid
+
+
+def _geometry(theta_i: Any, theta_r: Any, phi_r: Any, n: int, name: str) -> tuple[np.ndarray, ...]:
+    ti = np.asarray(theta_i, dtype=np.float64).ravel()
+    tr = ti.copy() if theta_r is None else np.asarray(theta_r, dtype=np.float64).ravel()
+    phi = (
+        np.full(ti.shape, 180.0)
+        if phi_r is None
+        else np.broadcast_to(np.asarray(phi_r, dtype=np.float64), ti.shape).copy()
+    )
+    if not (ti.size == tr.size == phi.size == n):
+        raise ValueError(f"fit {name}: theta_i, theta_r, phi_r, values and stderr differ in length")
+    if not (np.all(np.isfinite(ti)) and np.all(np.isfinite(tr)) and np.all(np.isfinite(phi))):
+        raise ValueError(f"fit {name}: non-finite input")
+    for label, a in (("theta_i", ti), ("theta_r", tr)):
+        if np.any((a < 0.0) | (a > 90.0)):
+            raise ValueError(
+                f"fit {name}: {label} must be in [0, 90] degrees (got {float(a[(a < 0) | (a > 90)][0])!r})"
+            )
+    return ti, tr, phi
+
+
+def fit_model(
+    model: str,
+    y: Sequence[float] | np.ndarray,
+    stderr: Sequence[float] | np.ndarray,
+    theta_i: Sequence[float] | np.ndarray,
+    theta_r: Sequence[float] | np.ndarray | None = None,
+    phi_r: Sequence[float] | np.ndarray | float | None = None,
+    fixed: Mapping[str, float] | None = None,
+    *,
+    tolerance: float = 1e-10,
+    max_evaluations: int = 1000,
+    multistart: int = 4,
+    correlation_limit: float = 0.995,
+    covariance_mode: Covariance = "scaled",
+) -> FitResult:
+    """Fit one model with a free scale (module docstring) to measurements y +/- stderr taken at
+    (theta_i, theta_r, phi_r) in degrees, one triple per measurement (theta_r None: co-located,
+    theta_r = theta_i; phi_r None: 180 deg, back-scatter). `fixed`: parameters held (names the
+    model lacks are ignored). Raises ValueError for bad input; a fit that fails numerically returns
+    ok=False / converged=False and says why in `warnings`."""
+    t0 = time.perf_counter()
+    yv = np.asarray(y, dtype=np.float64).ravel()
+    sd = np.asarray(stderr, dtype=np.float64).ravel()
+    if yv.shape != sd.shape:
+        raise ValueError(f"fit {model}: values and stderr differ in length")
+    if not (np.all(np.isfinite(yv)) and np.all(np.isfinite(sd))):
+        raise ValueError(f"fit {model}: non-finite input")
+    if np.any(sd <= 0):
+        raise ValueError(f"fit {model}: standard errors must be positive")
+    ti, tr, phi = _geometry(theta_i, theta_r, phi_r, yv.size, model)
+    spec = model_spec(model)
+    ps = _parameters(spec, dict(fixed or {}))
+    n, k = int(yv.size), len(ps.free) + 1
+    base = dict(model=model, spec=spec, ps=ps, n=n, t0=t0, geo=(ti, tr, phi))
+    if n == 0:
+        return _failed(why="no valid angles to fit", **base)
+    if n < k:
+        why = (
+            f"too few angles: {n} valid angle(s) for {k} parameters (scale, "
+            f"{', '.join(ps.names)}); no degrees of freedom, nothing fitted"
+        )
+        return _failed(why=why, **base)
+    prepared = _models.prepare(spec.name, ti[:, None], tr[:, None], phi[:, None])
+    prob = Problem(prepared, yv, sd, ps)
+    warnings: list[str] = []
+    converged, message = True, "linear: scale only"
+    u = np.zeros(0)
+    if ps.free:
+        guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
+        grid = _grid(ps, spec, guessed)
+        cost = prob.costs(prob.shapes(grid))
+        order = np.argsort(cost, kind="stable")
+        order = order[cost[order] < BAD_COST][:multistart]
+        if order.size == 0:
+            return _failed(why="model cannot be evaluated at any start", **base)
+        sol = solve(prob, grid[order], tolerance, max(20, max_evaluations // (2 * len(ps.free) + 1)))
+        if not sol.cost < BAD_COST:
+            return _failed(why=sol.message, **base)
+        u, converged, message = sol.u, sol.converged, sol.message
+    jac, f, s = full_jacobian(prob, u)
+    if not np.all(np.isfinite(f)):
+        return _failed(why="model is not finite at the fitted angles", **base)
+    pred = s * f
+    resid = yv - pred
+    chi2 = float(np.sum((resid / sd) ** 2))
+    dof = n - k
+    birge2 = chi2 / dof if dof > 0 else 1.0
+    inflate = covariance_mode == "scaled" and dof > 0 and birge2 > 1.0
+    s2 = birge2 if inflate else 1.0
+    cov, cond = covariance(jac, s2)
+    sd_int = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = cov / np.outer(sd_int, sd_int)
+    corr = np.clip(np.where(np.isfinite(corr), corr, 0.0), -1.0, 1.0)
+    np.fill_diagonal(corr, 1.0)
+    tq = (
+        (float(special.stdtrit(dof, 0.975)) if inflate else float(special.ndtri(0.975)))
+        if dof > 0
+        else math.inf
+    )
+    if dof <= 0:
+        warnings.append(f"no degrees of freedom ({n} points, {k} parameters): no uncertainties")
+    elif (p_fit := float(special.chdtrc(dof, chi2))) < POOR_FIT_P:
+        warnings.append(
+            f"poor fit: reduced chi^2 {chi2 / dof:.3g} at {dof} degrees of freedom (p = {p_fit:.2g}): "
+            "the model does not describe the data within their errors"
+            + ("; uncertainties inflated by the Birge ratio" if inflate else "")
+        )
+    params: dict[str, FitParam] = {
+        "scale": _param("scale", s, sd_int[0], tq, False, "", -math.inf, math.inf, dof)
+    }
+    coords = {p.name: float(p.to_natural(np.array([u[j]]))[0]) for j, p in enumerate(ps.free)}
+    for j, p in enumerate(ps.free):
+        params[p.name] = _param(p.name, float(u[j]), sd_int[1 + j], tq, p.log, p.unit, p.lower, p.upper, dof)
+        if params[p.name].at_bound:
+            warnings.append(
+                f"{p.name} = {coords[p.name]:.4g} {p.unit} sits at its bound "
+                f"[{p.lower:g}, {p.upper:g}]: its interval is not meaningful"
+            )
+    natural = ps.natural(u)
+    non_ident = identifiable_combinations(
+        spec,
+        ps,
+        params,
+        natural,
+        coords,
+        jac,
+        cov,
+        sd_int,
+        s2,
+        tq,
+        dof,
+        cond,
+        warnings,
+        _models.is_colocated(ti, tr, phi),
+    )
+    corr_names = ["scale", *ps.names]
+    for a in range(len(corr_names)):
+        for b in range(a + 1, len(corr_names)):
+            na, nb = corr_names[a], corr_names[b]
+            if non_ident and spec.knowledge.ridge is not None and spec.knowledge.ridge[0] in (na, nb):
+                continue
+            if abs(corr[a, b]) > correlation_limit:
+                warnings.append(
+                    f"{na} and {nb} are strongly correlated (corr {corr[a, b]:+.4f}): "
+                    "the data constrain mainly a combination of them"
+                )
+    informative = yv >= INFORMATIVE_FRACTION * float(np.max(yv))
+    g_all = _g_range(ti, tr, {**ps.held, **natural})
+    g_inf = _g_range(ti[informative], tr[informative], {**ps.held, **natural})
+    if not converged:
+        warnings.append(f"optimiser did not converge: {message}")
+    return FitResult(
+        model=model,
+        canonical=spec.name,
+        params=params,
+        fixed=dict(ps.held),
+        non_identifiable=non_ident,
+        correlation_names=corr_names,
+        correlation=corr,
+        rmse=float(np.sqrt(np.mean(resid**2))),
+        chi2=chi2,
+        chi2_reduced=chi2 / dof if dof > 0 else None,
+        dof=dof,
+        n_points=n,
+        aic=chi2 + 2 * k,
+        bic=chi2 + k * math.log(max(n, 1)),
+        converged=converged,
+        message=message,
+        evaluations=prob.evaluations,
+        seconds=time.perf_counter() - t0,
+        error_bound=spec.error_bound,
+        g_range=g_all,
+        warnings=warnings,
+        g_informative=g_inf,
+        theta_i=ti,
+        theta_r=tr,
+        phi_r=phi,
+        predicted=pred,
+        residuals=resid,
+        shape_values=natural,
+        covariance_mode=covariance_mode,
+        informative=informative,
+    )
+
+
+def _param(
+    name: str, u: float, se_u: float, tq: float, log: bool, unit: str, lower: float, upper: float, dof: int
+) -> FitParam:
+    """A fitted coordinate u (internal) with its standard error as a FitParam in natural units."""
+    value = math.exp(u) if log else float(u)
+    at_bound = bool(math.isfinite(lower) and abs(value - lower) <= 1e-6 * max(1.0, abs(lower))) or bool(
+        math.isfinite(upper) and abs(value - upper) <= 1e-6 * max(1.0, abs(upper))
+    )
+    if dof <= 0 or not math.isfinite(se_u) or se_u > 1e100:
+        return FitParam(name, value, None, None, unit, log_space=log, at_bound=at_bound)
+    half = tq * se_u
+    if log:
+        lo = math.exp(max(u - half, -700.0))
+        hi = math.exp(u + half) if u + half < 700 else math.inf
+        se = value * se_u
+    else:
+        lo, hi, se = u - half, u + half, se_u
+    lo, hi = max(lo, lower), min(hi, upper)
+    if lo <= lower and hi >= upper:
+        return FitParam(name, value, se, None, unit, log_space=log, at_bound=at_bound)
+    ci = (lo, hi) if math.isfinite(lo) and math.isfinite(hi) else None
+    return FitParam(name, value, se, ci, unit, log_space=log, at_bound=at_bound)
+
+
+def _failed(
+    model: str,
+    spec: _models.ModelSpec,
+    ps: ParameterSet,
+    n: int,
+    t0: float,
+    why: str,
+    geo: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> FitResult:
+    names = ["scale", *ps.names]
+    return FitResult(
+        model=model,
+        canonical=spec.name,
+        params={},
+        fixed=dict(ps.held),
+        non_identifiable={},
+        correlation_names=names,
+        correlation=np.eye(len(names)),
+        rmse=0.0,
+        chi2=0.0,
+        chi2_reduced=None,
+        dof=n - len(names),
+        n_points=n,
+        aic=math.inf,
+        bic=math.inf,
+        converged=False,
+        message=why,
+        evaluations=0,
+        seconds=time.perf_counter() - t0,
+        error_bound=spec.error_bound,
+        g_range=None,
+        warnings=[f"fit failed: {why}"],
+        theta_i=geo[0],
+        theta_r=geo[1],
+        phi_r=geo[2],
+        ok=False,
+    )
+
+
+def _g_range(ti: np.ndarray, tr: np.ndarray, params: Mapping[str, float]) -> tuple[float, float] | None:
+    """(min g, max g) of g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 for a model with sigma and
+    wavelength, else None."""
+    if "sigma" not in params or "wavelength" not in params or ti.size == 0:
+        return None
+    g = roughness_g(params, cosd(ti), cosd(tr))
+    return float(g.min()), float(g.max())
+
+
+def fit_models(
+    models: Sequence[str],
+    y: Sequence[float] | np.ndarray,
+    stderr: Sequence[float] | np.ndarray,
+    theta_i: Sequence[float] | np.ndarray,
+    theta_r: Sequence[float] | np.ndarray | None = None,
+    phi_r: Sequence[float] | np.ndarray | float | None = None,
+    fixed: Mapping[str, float] | None = None,
+    **options: Any,
+) -> dict[str, FitResult]:
+    """Fit every named model (keys as requested; aliases kept) with `fit_model`'s options, then
+    add the regime warnings (regime.py). Unknown names raise ValueError before anything is fitted."""
+    for name in models:
+        model_spec(name)
+    out = {name: fit_model(name, y, stderr, theta_i, theta_r, phi_r, fixed, **options) for name in models}
+    regime_warnings(out)
+    return out
+
+
+def rank_by_aic(results: Mapping[str, FitResult]) -> list[tuple[str, float, float]]:
+    """[(name, AIC, delta AIC)] best first, for the fits that succeeded."""
+    ok = sorted(((n, r.aic) for n, r in results.items() if r.ok and math.isfinite(r.aic)), key=lambda t: t[1])
+    if not ok:
+        return []
+    return [(n, a, a - ok[0][1]) for n, a in ok]

@@ -1,0 +1,125 @@
+"""Fit parameters: value, bounds, log space, vary, and tied expressions.
+
+A `Parameter` is one coordinate the optimiser may move (`vary=True`) or a value held fixed
+(`vary=False`). A parameter whose bounds are positive and span more than a factor of 20 is fitted
+in log space (u = ln p; its 95 % interval is formed there and exponentiated, so it stays inside the
+bounds); a physically positive length or slope whose lower bound is 0 gets a tiny positive lower
+bound instead (1e-9 of the upper). An open upper bound of a log-space parameter is closed at
+FIT_RANGE[1] so that every internal coordinate is finite.
+
+A `Tie` is a model parameter computed from fitted ones: the ridge parametrisation of the
+Beckmann-Kirchhoff sigma-T models fits (ln sigma, ln slope) and ties T = sigma / slope, so that the
+very-rough regime's unidentifiable direction is one coordinate axis (sigma); the tie's value is
+clipped to the model parameter's own bounds.
+
+`ParameterSet` maps internal coordinates u (rows of a matrix: one parameter vector per row) to the
+model's keyword arguments in natural units, vectorised over rows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FIT_RANGE = (1e-6, 1e6)
+LOG_SPAN = 20.0  # bounds wider than this factor (both > 0): fitted in log space
+RIDGE_SLOPE_BOUNDS = (1e-4, 1e4)
+
+
+@dataclass
+class Parameter:
+    """One parameter in natural units: value (the default or start), bounds, log space, vary."""
+
+    name: str
+    value: float
+    lower: float = -math.inf
+    upper: float = math.inf
+    log: bool = False
+    vary: bool = True
+    unit: str = ""
+
+    def to_internal(self, v: float | np.ndarray) -> float | np.ndarray:
+        """Natural -> internal coordinate (ln v in log space)."""
+        return np.log(v) if self.log else v
+
+    def to_natural(self, u: np.ndarray) -> np.ndarray:
+        """Internal -> natural, clipped to the bounds (the log map can round a hair outside)."""
+        v = np.exp(np.clip(u, -700.0, 700.0)) if self.log else u
+        return np.clip(v, self.lower, self.upper)
+
+    def internal_bounds(self) -> tuple[float, float]:
+        """Bounds of the internal coordinate."""
+        if self.log:
+            return math.log(self.lower), (math.log(self.upper) if math.isfinite(self.upper) else math.inf)
+        return self.lower, self.upper
+
+
+@dataclass(frozen=True)
+class Tie:
+    """A model parameter `name` = `numerator` / `denominator` (fitted parameters), kept inside
+    [lower, upper]; T = sigma / slope in the ridge parametrisation."""
+
+    name: str
+    numerator: str
+    denominator: str
+    lower: float
+    upper: float
+    unit: str = ""
+
+    def value(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The tied parameter's value from the fitted ones (natural units), clipped to its bounds."""
+        return np.clip(values[self.numerator] / values[self.denominator], self.lower, self.upper)
+
+
+def make_parameter(
+    name: str, lower: float, upper: float, default: float, unit: str, positive: bool
+) -> Parameter:
+    """A free parameter from a registry ParamSpec: log space where the bounds span decades
+    (module docstring); `positive`: physically > 0 even if the registry's lower bound is 0."""
+    log = lower > 0 and (not math.isfinite(upper) or upper / lower > LOG_SPAN)
+    if lower == 0.0 and positive:
+        lower, log = (1e-9 * upper if math.isfinite(upper) else FIT_RANGE[0]), True
+    if log and not math.isfinite(upper):
+        upper = FIT_RANGE[1]
+    return Parameter(name, max(default, lower), lower, upper, log, True, unit)
+
+
+@dataclass
+class ParameterSet:
+    """The free parameters (in optimiser order), the held values and the ties of one fit."""
+
+    free: list[Parameter]
+    held: dict[str, float]
+    ties: list[Tie] = field(default_factory=list)
+
+    @property
+    def names(self) -> list[str]:
+        """Names of the free (fitted) coordinates."""
+        return [p.name for p in self.free]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) arrays of the internal coordinates."""
+        b = [p.internal_bounds() for p in self.free]
+        return np.array([x[0] for x in b], dtype=float), np.array([x[1] for x in b], dtype=float)
+
+    def coordinates(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """Fitted coordinates in natural units, one entry per free parameter (rows of u)."""
+        u = np.atleast_2d(u)
+        return {p.name: p.to_natural(u[:, j]) for j, p in enumerate(self.free)}
+
+    def model_kwargs(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """The model's own parameters for the rows of u (ties applied, tie inputs that are not
+        model parameters dropped), natural units, one value per row."""
+        values = self.coordinates(u)
+        for t in self.ties:
+            values[t.name] = t.value(values)
+        for t in self.ties:
+            values.pop(t.denominator, None)
+        return values
+
+    def natural(self, u: Sequence[float]) -> dict[str, float]:
+        """model_kwargs of one vector, as floats."""
+        return {k: float(v[0]) for k, v in self.model_kwargs(np.asarray(u, dtype=float)[None, :]).items()}

@@ -1,0 +1,54 @@
+"""`prepare`: a model bound to one measurement geometry, for fits and for repeated evaluation.
+
+    f = prepare("vh-rough", theta_i=[0, 5, ..., 85])     # degrees; theta_r=None: co-located
+    f(slope=0.3)                                          # -> ndarray, same as evaluate(...)
+
+The geometry (sines, cosines and every angle-only term of the closed form) is computed and checked
+once; a call only evaluates the parameter-dependent part, without validation (the fitter keeps its
+parameters inside the registry's bounds; use `evaluate` for checked input). Parameters broadcast
+against the geometry: with theta_i of shape (n, 1) and a parameter of shape (m,), the result is
+(n, m). Omitted parameters take the registry's defaults. Closed forms use the registry entry's
+`form` (prepared_forms.py); the series, and geometries with singular points (theta_i = 90 deg),
+use the model's reference implementation on the precomputed geometry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from .geometry import ArrayLike, Geometry, geometry
+from .registry import ModelSpec, resolve
+
+
+class PreparedModel:
+    """A model bound to one geometry: call it with the model's parameters (natural units)."""
+
+    __slots__ = ("_call", "_defaults", "_names", "geometry", "shape", "spec")
+
+    def __init__(self, spec: ModelSpec, geo: Geometry) -> None:
+        """Bind `spec` to `geo` (use `prepare`)."""
+        self.spec = spec
+        self.geometry = geo
+        self.shape = geo.ci.shape
+        self._names = spec.param_names
+        self._defaults = spec.defaults()
+        fast = spec.form(geo) if spec.form is not None else None
+        func = spec.func
+        self._call: Callable[..., np.ndarray] = fast if fast is not None else (lambda **p: func(geo, **p))
+
+    def __call__(self, **params: Any) -> np.ndarray:
+        """The model's radiance at the bound geometry (A = rho = E0 = 1; no validation)."""
+        if len(params) != len(self._names):
+            params = {**self._defaults, **params}
+        return self._call(**params)
+
+
+def prepare(
+    name: str, theta_i: ArrayLike, theta_r: ArrayLike | None = None, phi_r: ArrayLike = 180.0
+) -> PreparedModel:
+    """Model `name` (or alias) bound to angles in degrees (theta_r=None: co-located, theta_r =
+    theta_i and phi_r = 180 deg); ValueError for an unknown model or angles out of range."""
+    return PreparedModel(resolve(name), geometry(theta_i, theta_r, phi_r))

@@ -1,0 +1,172 @@
+"""Closed forms split into a geometry part, computed once, and a parameter part, computed per call.
+
+Each factory takes a `Geometry` (B-K convention, geometry.py) and returns `f(**params) -> ndarray`
+evaluating the same equation as the model's reference implementation (bk_closed_forms.py,
+oren_nayar.py, wolff.py), or None when the geometry holds one of the singular points that the
+reference implementation treats as a limit (cos theta_i = 0, cos theta_i + cos theta_r = 0); the
+caller then uses the reference implementation. Without validation, for `prepare` (prepare.py).
+
+The product forms used here equal the log forms of bk_closed_forms.py to a few ulps wherever the
+result is a normal double (tests/models/test_models_prepare.py checks both against each other):
+
+    Eq. 3 (slight):  pi T^2 X exp(-(g + k^2 rho^2 T^2 / 4)),  g = (k sigma)^2 s^2,  s = ci + cr,
+                     X = (k sigma num / ci)^2 (bk), ci g (vh), mu ci^2 g (fresnel)
+    Eq. 4 (rough):   (lambda^2 / 4 pi) G_s / m^2 exp(-(rho/s)^2 / (4 m^2)),
+                     G_s = num^2 / (ci^2 s^4) (bk), ci / s^2 (vh), mu ci^2 / s^2 (fresnel)
+    Eq. 7 (Oren-Nayar):  A ci + B max(0, -cos phi_r) sin alpha (ci tan beta)
+    Eq. 9 (Wolff):   ci T(ti, n) T(tr, n)
+
+with mu = T(ti, n) T(tr, n) the Fresnel transmittances of fresnel.py (one when theta_r = theta_i).
+Lengths in micrometres, angles in degrees (sigma_alpha), lambda in micrometres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from .bk_closed_forms import ROUGH_WAVELENGTH_UM
+from .geometry import Geometry
+
+Form = Callable[..., np.ndarray]
+_ROUGH_C = ROUGH_WAVELENGTH_UM**2 / (4.0 * np.pi)
+_DEG = np.pi / 180.0
+
+
+def _regular(geo: Geometry) -> bool:
+    """No point with cos theta_i = 0 or cos theta_i + cos theta_r = 0 (the limits of the reference)."""
+    return bool(np.all(geo.ci > 0.0) and np.all(geo.csum > 0.0))
+
+
+def _transmittance(c: np.ndarray, minus_s2: np.ndarray) -> Callable[[Any], np.ndarray]:
+    """1 - f(theta, n) (Eq. 10, fresnel.py's cancellation-free form) as a function of n, with
+    cos theta and -sin^2 theta precomputed; valid for cos theta > 0."""
+
+    def t(n: Any) -> np.ndarray:
+        ct = np.sqrt(n * n + minus_s2) / n
+        ds = c + n * ct
+        dp = n * c + ct
+        return np.minimum(2.0 * n * c * ct * (1.0 / (ds * ds) + 1.0 / (dp * dp)), 1.0)
+
+    return t
+
+
+def _mu(geo: Geometry) -> Callable[[Any], np.ndarray]:
+    """mu(n) = T(ti, n) T(tr, n); squared once when theta_r = theta_i everywhere."""
+    ti = _transmittance(geo.ci, -(geo.si * geo.si))
+    if np.array_equal(geo.ci, geo.cr):
+
+        def mu_same(n: Any) -> np.ndarray:
+            t = ti(n)
+            return t * t
+
+        return mu_same
+    tr = _transmittance(geo.cr, -(geo.sr * geo.sr))
+    return lambda n: ti(n) * tr(n)
+
+
+def lambert_form(geo: Geometry) -> Form | None:
+    """Lambert: cos theta_i."""
+    ci = np.array(geo.ci, dtype=float)
+    return lambda: ci.copy()
+
+
+def oren_nayar_form(geo: Geometry) -> Form | None:
+    """Eq. 7 with its geometry term max(0, -cos phi_r) sin alpha ci tan beta precomputed."""
+    ti_is_beta = geo.ci >= geo.cr
+    s_alpha = np.where(ti_is_beta, geo.sr, geo.si)
+    c_beta = np.where(ti_is_beta, 1.0, np.where(geo.cr > 0, geo.cr, 1.0))
+    ci_tan_beta = np.where(ti_is_beta, geo.si, geo.ci * geo.sr / c_beta)
+    term = np.maximum(0.0, -geo.cp) * s_alpha * ci_tan_beta
+    ci = geo.ci
+
+    def f(sigma_alpha: Any) -> np.ndarray:
+        s2 = (sigma_alpha * _DEG) ** 2
+        return (1.0 - 0.5 * s2 / (s2 + 0.33)) * ci + (0.45 * s2 / (s2 + 0.09)) * term
+
+    return f
+
+
+def wolff_form(geo: Geometry) -> Form | None:
+    """Eq. 9: ci mu(n)."""
+    if not np.all(geo.ci > 0.0) or not np.all(geo.cr > 0.0):
+        return None
+    mu, ci = _mu(geo), geo.ci
+    return lambda n: ci * mu(n)
+
+
+def wolff_nayar_oren_form(geo: Geometry) -> Form | None:
+    """Oren-Nayar Eq. 7 times both Fresnel factors of Eq. 9."""
+    on = oren_nayar_form(geo)
+    if on is None or not np.all(geo.ci > 0.0) or not np.all(geo.cr > 0.0):
+        return None
+    mu = _mu(geo)
+    return lambda sigma_alpha, n: on(sigma_alpha) * mu(n)
+
+
+def slight_form(factor: str) -> Callable[[Geometry], Form | None]:
+    """Eq. 3 with geometrical factor `factor` ("bk", "vh", "fresnel")."""
+
+    def build(geo: Geometry) -> Form | None:
+        if not _regular(geo):
+            return None
+        s2, rho2, ci = geo.csum**2, geo.rho**2, geo.ci
+        if factor == "bk":
+            x0 = (geo.beckmann_numerator / ci) ** 2
+
+            def f_bk(sigma: Any, T: Any, wavelength: Any) -> np.ndarray:
+                k2 = (2.0 * np.pi / wavelength) ** 2
+                ks2 = k2 * sigma * sigma
+                t2 = T * T
+                return np.pi * t2 * ks2 * x0 * np.exp(-(ks2 * s2 + 0.25 * k2 * rho2 * t2))
+
+            return f_bk
+        if factor == "vh":
+
+            def f_vh(sigma: Any, T: Any, wavelength: Any) -> np.ndarray:
+                k2 = (2.0 * np.pi / wavelength) ** 2
+                g = k2 * sigma * sigma * s2
+                t2 = T * T
+                return np.pi * t2 * ci * g * np.exp(-(g + 0.25 * k2 * rho2 * t2))
+
+            return f_vh
+        mu, ci2 = _mu(geo), ci * ci
+
+        def f_fr(sigma: Any, T: Any, wavelength: Any, n: Any) -> np.ndarray:
+            k2 = (2.0 * np.pi / wavelength) ** 2
+            g = k2 * sigma * sigma * s2
+            t2 = T * T
+            return np.pi * t2 * mu(n) * ci2 * g * np.exp(-(g + 0.25 * k2 * rho2 * t2))
+
+        return f_fr
+
+    return build
+
+
+def rough_form(factor: str) -> Callable[[Geometry], Form | None]:
+    """Eq. 4 with geometrical factor `factor` (co-located bk: Eq. 5, vh: Eq. 6)."""
+
+    def build(geo: Geometry) -> Form | None:
+        if not _regular(geo):
+            return None
+        s, ci = geo.csum, geo.ci
+        q = -0.25 * (geo.rho / s) ** 2  # -tilt^2 / 4
+        if factor in ("bk", "vh"):
+            gs = _ROUGH_C * ((geo.beckmann_numerator / (ci * s * s)) ** 2 if factor == "bk" else ci / (s * s))
+
+            def f(slope: Any) -> np.ndarray:
+                inv = 1.0 / (slope * slope)
+                return gs * inv * np.exp(q * inv)
+
+            return f
+        mu, c0 = _mu(geo), _ROUGH_C * (ci / s) ** 2
+
+        def f_fr(slope: Any, n: Any) -> np.ndarray:
+            inv = 1.0 / (slope * slope)
+            return c0 * mu(n) * inv * np.exp(q * inv)
+
+        return f_fr
+
+    return build
