@@ -1,8 +1,9 @@
-"""Schema of `[analysis]`: which models to fit, the window, the reference angle, linearisation."""
+"""Schemas of `[analysis]` (which models to fit, the window, the reference angle, linearisation)
+and of the top-level `[geometry]` (where light and camera are), which every rig config carries."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import (
     BaseModel,
@@ -13,6 +14,9 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+
+if TYPE_CHECKING:
+    from analysis.models.geometry import RigGeometry
 
 DEFAULT_MODELS = (
     "lambert",
@@ -30,6 +34,32 @@ DEFAULT_MODELS = (
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class RigGeometryConfig(_Strict):
+    """`[geometry]`: rig = "colocated" (light and camera along one direction, the paper's rig),
+    "bistatic" (the camera fixed at `camera_angle_deg` from the light, in the plane of incidence) or
+    "normal" (the camera on the sample normal, theta_r = 0). Sessions store it in their start
+    record; the analysis turns each stage angle into (theta_i, theta_r, phi_r) with it
+    (`analysis.models.measurement_angles`), the simulator renders with it."""
+
+    rig: Literal["colocated", "bistatic", "normal"] = "colocated"
+    camera_angle_deg: float = Field(0.0, ge=0.0, le=90.0)
+
+    @model_validator(mode="after")
+    def _angle_needs_bistatic(self) -> RigGeometryConfig:
+        if self.rig != "bistatic" and self.camera_angle_deg != 0.0:
+            raise ValueError(
+                f"geometry.camera_angle_deg = {self.camera_angle_deg:g} is only used with rig = 'bistatic' "
+                f"(rig is {self.rig!r})"
+            )
+        return self
+
+    def to_geometry(self) -> RigGeometry:
+        """The plain `analysis.models.RigGeometry`."""
+        from analysis.models.geometry import RigGeometry
+
+        return RigGeometry(self.rig, float(self.camera_angle_deg))
 
 
 class WindowConfig(_Strict):

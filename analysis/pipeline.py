@@ -30,6 +30,7 @@ import numpy as np
 from analysis.config import AnalysisConfig
 from analysis.fitting import FitResult, fit_models, rank_by_aic
 from analysis.frames import FrameRecord, LinearFrame, average_frames, dark_rate_image, load_frame
+from analysis.models.geometry import COLOCATED, RigGeometry
 from analysis.normalise import (
     Drift,
     combine,
@@ -93,6 +94,9 @@ class Measurement:
     window_note: str
     visits: int
     drift_factor: float = 1.0
+    theta_i: float = 0.0
+    theta_r: float = 0.0
+    phi_r: float = 180.0
 
 
 @dataclass
@@ -140,9 +144,15 @@ def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
 
 
 def measure_visits(
-    records: Sequence[FrameRecord], cfg: AnalysisConfig, warnings: list[str]
+    records: Sequence[FrameRecord],
+    cfg: AnalysisConfig,
+    warnings: list[str],
+    geometry: RigGeometry = COLOCATED,
 ) -> tuple[list[Visit], SampleOutline | None]:
-    """Steps 1-3 of the module docstring: per-visit window statistics (no NaN; invalid with reason)."""
+    """Steps 1-3 of the module docstring: per-visit window statistics (no NaN; invalid with reason).
+
+    The window's foreshortening follows the view angle theta - alpha between the sample normal and
+    the camera (`geometry.view_deg`): the outline is taken from the most frontal view."""
     darks = [r for r in records if r.kind == "dark"]
     lights = [r for r in records if r.kind != "dark"]
     if not lights:
@@ -156,17 +166,21 @@ def measure_visits(
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
     if wc.mode == "auto":
-        order = sorted(range(len(groups)), key=lambda i: abs(groups[i][0].angle))
+        views = [float(geometry.view_deg(g[0].angle)) for g in groups]
+        lit = [math.cos(math.radians(g[0].angle)) for g in groups]
+        order = sorted(range(len(groups)), key=lambda i: (abs(views[i]), abs(groups[i][0].angle)))
         first_why = ""
         for i in order:
-            if math.cos(math.radians(groups[i][0].angle)) < 0.2:
+            if math.cos(math.radians(views[i])) < 0.2:
                 break
+            if lit[i] < 0.2:  # seen but barely lit (camera on the normal at grazing light)
+                continue
             avg = average_frames(_load_visit(groups[i], cfg), dark_rate)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
             if region.any():
-                outline = outline_of(region, groups[i][0].angle)
+                outline = outline_of(region, views[i])
                 break
         if outline is None:
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
@@ -174,13 +188,14 @@ def measure_visits(
     for i, g in enumerate(groups):
         avg = cache.pop(i, None) or average_frames(_load_visit(g, cfg), dark_rate)
         theta = float(np.mean([r.angle for r in g]))
+        view = float(geometry.view_deg(theta))
         if wc.mode == "fixed":
             assert wc.fixed is not None
-            win = fixed_window(avg.radiance.shape, wc.fixed, theta)
+            win = fixed_window(avg.radiance.shape, wc.fixed, view)
         elif outline is None:
             win = Window(np.zeros(avg.radiance.shape, dtype=bool), (0, 0, 0, 0), "none", "sample not found")
         else:
-            win = choose_window(avg.radiance, theta, outline, wc.margin_px, wc.min_pixels)
+            win = choose_window(avg.radiance, view, outline, wc.margin_px, wc.min_pixels)
         st = window_stats(
             avg.radiance,
             avg.frames,
@@ -262,8 +277,11 @@ def estimate_drift(visits: Sequence[Visit], cfg: AnalysisConfig, warnings: list[
     return Drift()
 
 
-def combine_visits(visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig) -> list[Measurement]:
-    """Step 5: drift-corrected visits of one commanded angle combined, then normalised."""
+def combine_visits(
+    visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig, geometry: RigGeometry = COLOCATED
+) -> list[Measurement]:
+    """Step 5: drift-corrected visits of one commanded angle combined, then normalised; each
+    measurement's (theta_i, theta_r, phi_r) from its measured stage angle and the geometry."""
     by_angle: dict[float, list[Visit]] = {}
     for v in visits:
         if v.kind != "light":
@@ -287,10 +305,12 @@ def combine_visits(visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig) -
             mean, se = float(cv[0]), float(cs[0])
         lead = use[0]
         reason = "" if ok else "; ".join(dict.fromkeys(v.stats.reason for v in vs))
+        measured = float(np.mean([v.measured_deg for v in use]))
+        ti, tr, phi = (float(a) for a in geometry.angles(float(np.clip(measured, -90.0, 90.0))))
         rows.append(
             Measurement(
                 angle_deg=float(angle),
-                measured_deg=float(np.mean([v.measured_deg for v in use])),
+                measured_deg=measured,
                 radiance=float(mean),
                 radiance_stderr=float(se),
                 normalized=0.0,
@@ -307,6 +327,9 @@ def combine_visits(visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig) -
                 window_note=lead.window.note,
                 visits=len(use),
                 drift_factor=dfac,
+                theta_i=ti,
+                theta_r=tr,
+                phi_r=phi,
             )
         )
     return rows
@@ -343,6 +366,7 @@ def analyze(
     *,
     html: bool = True,
     roughness_map: Mapping[str, Any] | None = None,
+    geometry: RigGeometry = COLOCATED,
 ) -> Report:
     """Run the whole analysis (module docstring) and write report.json / report.html into
     out_dir (None: write nothing). session_info: id, created, status, config summary, rig, and
@@ -354,9 +378,9 @@ def analyze(
     t0 = time.perf_counter()
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
-    visits, outline = measure_visits(records, config, warnings)
+    visits, outline = measure_visits(records, config, warnings, geometry)
     drift = estimate_drift(visits, config, warnings)
-    rows = combine_visits(visits, drift, config)
+    rows = combine_visits(visits, drift, config, geometry)
     _normalise_rows(rows, config, warnings)
     invalid = [m for m in rows if not m.valid]
     if invalid:
@@ -367,13 +391,14 @@ def analyze(
     good = [m for m in rows if m.valid]
     fits: dict[str, FitResult] = {}
     if len(good) >= 2:
-        theta = np.clip([m.measured_deg for m in good], 0.0, 90.0)
         fc = config.fit
         fits = fit_models(
             config.models,
             [m.normalized for m in good],
             [m.stderr for m in good],
-            theta,
+            [m.theta_i for m in good],
+            [m.theta_r for m in good],
+            [m.phi_r for m in good],
             fixed=fixed_parameters(config),
             tolerance=fc.tolerance,
             max_evaluations=fc.max_evaluations,
@@ -403,6 +428,7 @@ def analyze(
         visits=visits,
         seconds=seconds,
         roughness_map=roughness_map,
+        geometry=geometry,
     )
     json_path = html_path = None
     if out_dir is not None:

@@ -73,7 +73,8 @@ def _build_camera(cfg: RootConfig, stage: Any, clock: Clock, source: Any) -> Any
         if cfg.scene is None:  # RootConfig already refuses this; keep the message if built by hand
             raise ValueError("camera.backend = 'sim' needs a [scene] section")
         angle_source: Callable[[], float] = getattr(stage, "true_angle", None) or stage.angle
-        return _load("sim.camera", "SimCamera")(cfg.scene, camera_cfg, angle_source, clock)
+        rig = cfg.geometry.to_geometry()
+        return _load("sim.camera", "SimCamera")(cfg.scene, camera_cfg, angle_source, clock, rig)
     if camera_cfg.backend == "opencv":
         return _load("rig.opencv_camera", "OpenCVCamera")(camera_cfg)
     if camera_cfg.backend == "raw-folder":

@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from acquisition.config import PlanConfig, ReplayCameraConfig, ReplayStageConfig
-from analysis.config import AnalysisConfig
+from analysis.config import AnalysisConfig, RigGeometryConfig
 from rig.config import DynamixelStageConfig, OpenCVCameraConfig, RawFolderCameraConfig
 from sim.config import SceneConfig, SimCameraConfig, SimConfig, SimStageConfig
 
@@ -56,6 +56,7 @@ class RootConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
+    geometry: RigGeometryConfig = Field(default_factory=RigGeometryConfig)
     scene: SceneConfig | None = None
     stage: StageConfig = Field(default_factory=SimStageConfig)
     camera: CameraConfig = Field(default_factory=SimCameraConfig)
@@ -167,10 +168,28 @@ def validate_config(data: dict[str, Any], source: str = "<config>") -> RootConfi
     bad = _first_non_finite(data)
     if bad is not None:
         raise ConfigError(f"{source}: {bad[0]}: not a finite number (got {bad[1]!r})")
+    moved = _moved_geometry_key(data)
+    if moved is not None:
+        raise ConfigError(
+            f"{source}: scene.geometry.{moved}: moved to the top-level [geometry] section "
+            f"(write geometry.{moved}; scene.geometry keeps projection, distance_mm, mm_per_px)"
+        )
     try:
         return RootConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(f"{source}: {_describe(exc)}") from None
+
+
+def _moved_geometry_key(data: dict[str, Any]) -> str | None:
+    """'rig' or 'camera_angle_deg' when a config still sets them under scene.geometry (before the
+    top-level [geometry] section existed), else None."""
+    scene = data.get("scene")
+    geo = scene.get("geometry") if isinstance(scene, dict) else None
+    if isinstance(geo, dict):
+        for key in ("rig", "camera_angle_deg"):
+            if key in geo:
+                return key
+    return None
 
 
 def _first_non_finite(data: Any, key: str = "") -> tuple[str, float] | None:

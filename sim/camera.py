@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis.models.geometry import COLOCATED, RigGeometry
 from rig.protocols import Clock, Frame, RigError
 from sim.config import SceneConfig, SimCameraConfig
 from sim.encode import encode_frame
@@ -44,13 +45,20 @@ class SimCamera:
     """A camera rendering `scene` at `angle_source()` degrees; exposure advances `clock`."""
 
     def __init__(
-        self, scene: SceneConfig, cfg: SimCameraConfig, angle_source: Callable[[], float], clock: Clock
+        self,
+        scene: SceneConfig,
+        cfg: SimCameraConfig,
+        angle_source: Callable[[], float],
+        clock: Clock,
+        rig: RigGeometry = COLOCATED,
     ) -> None:
+        """`rig`: where light and camera are (the config's top-level [geometry])."""
         self.scene = scene
+        self.rig = rig
         self.cfg = cfg
         self.angle_source = angle_source
         self.clock = clock
-        self.renderer = Renderer(scene)
+        self.renderer = Renderer(scene, rig)
         self.sensor = Sensor(scene.sensor, scene.seed)
         self.exposure_s = float(cfg.exposure_s)
         self.gain = float(cfg.gain)
@@ -121,7 +129,8 @@ class SimCamera:
         if draws[1] < f.black_frame or not self.light_on:
             if self.light_on:
                 self.fault_log.append((index, "black-frame"))
-            radiance = Radiance(self.sensor.shape, 0.0, 0, 0, None, frame_geometry(self.scene, angle))
+            geom = frame_geometry(self.scene, angle, self.rig)
+            radiance = Radiance(self.sensor.shape, 0.0, 0, 0, None, geom)
         else:
             radiance = self.renderer.radiance(angle)
         dn = self.sensor.expose(radiance, self.exposure_s, self.gain, noise_index)
@@ -171,7 +180,8 @@ class SimCamera:
             "bit_depth": s.bit_depth,
             "output": s.output,
             "projection": g.projection,
-            "rig": g.rig,
+            "rig": self.rig.rig,
+            "camera_angle_deg": self.rig.camera_angle_deg,
             "mm_per_px": g.mm_per_px,
         }
 

@@ -56,16 +56,14 @@ class TextureConfig(_Strict):
 
 
 class GeometryConfig(_Strict):
-    """Where light and camera are (see sim/scene.py).
+    """The picture: how the camera projects the sample (see sim/render.py). Where light and camera
+    are is the top-level `[geometry]` section (rig, camera_angle_deg), passed to the simulator as an
+    `analysis.models.RigGeometry`.
 
-    colocated: light and camera both along z (the paper's rig); bistatic: the camera fixed at
-    `camera_angle_deg` from the light; normal: the camera rides on the sample normal (theta_r = 0).
     orthographic: one model evaluation per frame; pinhole: centre of projection at `distance_mm`
     from the axis, angles per pixel. `mm_per_px` is the pixel pitch on the sample (on the axis).
     """
 
-    rig: Literal["colocated", "bistatic", "normal"] = "colocated"
-    camera_angle_deg: float = Field(0.0, ge=0.0, le=90.0)
     projection: Literal["orthographic", "pinhole"] = "orthographic"
     distance_mm: PositiveFloat = 500.0
     mm_per_px: PositiveFloat = 0.1

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.models.geometry import COLOCATED, RigGeometry
 from sim.config import SceneConfig
 from sim.scene import FrameGeometry, base_slope, frame_geometry, model_factor
 from sim.texture import albedo_texture, slope_multiplier
@@ -79,8 +80,9 @@ class Radiance:
 class Renderer:
     """Precomputes a scene's texture and running integrals; `radiance(angle)` renders a frame."""
 
-    def __init__(self, scene: SceneConfig) -> None:
+    def __init__(self, scene: SceneConfig, rig: RigGeometry = COLOCATED) -> None:
         self.scene = scene
+        self.rig = rig
         sensor, geo = scene.sensor, scene.geometry
         self.h, self.w = sensor.height, sensor.width
         self.p = geo.mm_per_px
@@ -138,7 +140,7 @@ class Renderer:
         self, angle_deg: float, antialias: str | None = None, supersampling: int | None = None
     ) -> Radiance:
         """Render the frame at stage angle `angle_deg` (degrees)."""
-        geom = frame_geometry(self.scene, angle_deg)
+        geom = frame_geometry(self.scene, angle_deg, self.rig)
         if not geom.visible or self.r1 <= self.r0:
             return Radiance((self.h, self.w), self.background, 0, 0, None, geom)
         if self.scene.geometry.projection == "pinhole":
@@ -152,7 +154,7 @@ class Renderer:
 
     def bbox_px(self, angle_deg: float) -> tuple[float, float, float, float] | None:
         """(x_left, x_right, y_top, y_bottom) of the sample in pixel-edge coordinates, None if unseen."""
-        geom = frame_geometry(self.scene, angle_deg)
+        geom = frame_geometry(self.scene, angle_deg, self.rig)
         if not geom.visible:
             return None
         if self.scene.geometry.projection == "pinhole":
@@ -350,24 +352,32 @@ def _check_finite(value: np.ndarray | float, geom: FrameGeometry) -> None:
 
 
 @functools.lru_cache(maxsize=8)
-def _renderer_for(scene_json: str) -> Renderer:
-    return Renderer(SceneConfig.model_validate_json(scene_json))
+def _renderer_for(scene_json: str, rig: RigGeometry) -> Renderer:
+    return Renderer(SceneConfig.model_validate_json(scene_json), rig)
 
 
-def renderer(scene: SceneConfig) -> Renderer:
-    """A (cached) Renderer for `scene`."""
-    return _renderer_for(scene.model_dump_json())
+def renderer(scene: SceneConfig, rig: RigGeometry = COLOCATED) -> Renderer:
+    """A (cached) Renderer for `scene` seen by `rig` (the config's [geometry])."""
+    return _renderer_for(scene.model_dump_json(), rig)
 
 
 def render(
-    scene: SceneConfig, angle_deg: float, antialias: str | None = None, supersampling: int | None = None
+    scene: SceneConfig,
+    angle_deg: float,
+    antialias: str | None = None,
+    supersampling: int | None = None,
+    rig: RigGeometry = COLOCATED,
 ) -> Radiance:
     """The frame at stage angle `angle_deg` (degrees) in sparse form (see `Radiance`)."""
-    return renderer(scene).radiance(angle_deg, antialias, supersampling)
+    return renderer(scene, rig).radiance(angle_deg, antialias, supersampling)
 
 
 def render_radiance(
-    scene: SceneConfig, angle_deg: float, antialias: str | None = None, supersampling: int | None = None
+    scene: SceneConfig,
+    angle_deg: float,
+    antialias: str | None = None,
+    supersampling: int | None = None,
+    rig: RigGeometry = COLOCATED,
 ) -> np.ndarray:
     """Expected photo-electron rate (e-/s) of every pixel at stage angle `angle_deg` (float32, H x W).
 
@@ -375,12 +385,14 @@ def render_radiance(
     the background `light.background_e_per_s` by their exact coverage (eq. R2). At 90 deg (edge-on)
     the frame is background only.
     """
-    return render(scene, angle_deg, antialias, supersampling).to_array()
+    return render(scene, angle_deg, antialias, supersampling, rig).to_array()
 
 
-def sample_bbox_px(scene: SceneConfig, angle_deg: float) -> tuple[float, float, float, float] | None:
+def sample_bbox_px(
+    scene: SceneConfig, angle_deg: float, rig: RigGeometry = COLOCATED
+) -> tuple[float, float, float, float] | None:
     """(x_left, x_right, y_top, y_bottom) of the sample in pixel-edge coordinates; None when unseen."""
-    return renderer(scene).bbox_px(angle_deg)
+    return renderer(scene, rig).bbox_px(angle_deg)
 
 
 def true_slope_map(scene: SceneConfig, shape: tuple[int, int]) -> np.ndarray:

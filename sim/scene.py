@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis.models.geometry import COLOCATED, RigGeometry, camera_direction_deg, measurement_angles
 from sim.config import MaterialConfig, SceneConfig
 
 # Below this projected cosine the sample is edge-on: nothing of it is visible (90 deg frame).
@@ -59,16 +60,14 @@ class FrameGeometry:
         return self.camera_deg == 0.0 and self.theta_r == self.theta_i
 
 
-def frame_geometry(scene: SceneConfig, angle_deg: float) -> FrameGeometry:
-    """Angles and projection for the sample at stage angle `angle_deg` (degrees, eq. G1)."""
+def frame_geometry(scene: SceneConfig, angle_deg: float, rig: RigGeometry = COLOCATED) -> FrameGeometry:
+    """Angles and projection for the sample at stage angle `angle_deg` (degrees, eq. G1) on `rig`
+    (the config's top-level [geometry]); the angles are `analysis.models.measurement_angles`."""
     if not math.isfinite(angle_deg):
         raise ValueError(f"sample angle must be finite (got {angle_deg!r})")
-    from analysis.models import camera_direction_deg, measurement_angles  # the one implementation
-
-    geo = scene.geometry
     theta = float(angle_deg)
-    alpha = float(camera_direction_deg(geo.rig, geo.camera_angle_deg, theta))
-    ti, tr, phi = (float(a) for a in measurement_angles(geo.rig, geo.camera_angle_deg, theta))
+    alpha = float(camera_direction_deg(rig.rig, rig.camera_angle_deg, theta))
+    ti, tr, phi = (float(a) for a in measurement_angles(rig.rig, rig.camera_angle_deg, theta))
     rel = math.radians(theta - alpha)
     cos_p, sin_p = math.cos(rel), math.sin(rel)
     if theta - alpha == 0.0:

@@ -9,8 +9,10 @@ of each rig.
 
 from .bk_series import DEFAULT_TOL, SeriesResult, exponential_series, gaussian_series
 from .geometry import (
+    COLOCATED,
     RIGS,
     Geometry,
+    RigGeometry,
     camera_direction_deg,
     camera_on_normal,
     colocated,
@@ -34,6 +36,7 @@ from .registry import (
 from .two_image import slope_estimate, slope_from_two_images
 
 __all__ = [
+    "COLOCATED",
     "ALIASES",
     "DEFAULT_TOL",
     "REGISTRY",
@@ -43,6 +46,7 @@ __all__ = [
     "ParamSpec",
     "PreparedModel",
     "RIGS",
+    "RigGeometry",
     "SeriesResult",
     "Validity",
     "camera_direction_deg",

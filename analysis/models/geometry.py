@@ -11,7 +11,10 @@ complement, so cos(90 deg) is exactly 0 and cos(89.99999 deg) keeps full relativ
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -170,3 +173,62 @@ def is_colocated(theta_i: ArrayLike, theta_r: ArrayLike | None, phi_r: ArrayLike
     phi = np.asarray(180.0 if phi_r is None else phi_r, dtype=float)
     same = np.all(ti == tr) and np.all((phi == 180.0) | (ti == 0.0))
     return bool(same)
+
+
+@dataclass(frozen=True)
+class RigGeometry:
+    """Where light and camera are: the `[geometry]` section of a rig config, as plain data.
+
+    rig: "colocated" (light and camera both along z, the paper's rig), "bistatic" (the camera fixed
+    at `camera_angle_deg` from the light, in the plane of incidence) or "normal" (the camera rides
+    on the sample normal, theta_r = 0). camera_angle_deg in [0, 90], used by "bistatic" only."""
+
+    rig: str = "colocated"
+    camera_angle_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Reject an unknown rig or a camera angle outside [0, 90] deg."""
+        if self.rig not in RIGS:
+            raise ValueError(f"geometry.rig must be one of {', '.join(RIGS)} (got {self.rig!r})")
+        a = float(self.camera_angle_deg)
+        if not (math.isfinite(a) and 0.0 <= a <= 90.0):
+            raise ValueError(
+                f"geometry.camera_angle_deg must be in [0, 90] degrees (got {self.camera_angle_deg!r})"
+            )
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any] | None) -> RigGeometry:
+        """From a `[geometry]` mapping (a session's recorded config); None or {} is co-located."""
+        if not data:
+            return cls()
+        return cls(str(data.get("rig", "colocated")), float(data.get("camera_angle_deg", 0.0)))
+
+    def angles(self, stage_deg: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(theta_i, theta_r, phi_r) in degrees at stage angle(s) `stage_deg` (measurement_angles)."""
+        return measurement_angles(self.rig, self.camera_angle_deg, stage_deg)
+
+    def view_deg(self, stage_deg: ArrayLike) -> np.ndarray:
+        """theta - alpha: the angle between the sample normal and the camera (foreshortening)."""
+        theta = np.asarray(stage_deg, dtype=float)
+        return theta - camera_direction_deg(self.rig, self.camera_angle_deg, theta)
+
+    @property
+    def colocated(self) -> bool:
+        """Whether every measurement is co-located (theta_r = theta_i, phi_r = 180 deg)."""
+        return self.rig == "colocated" or (self.rig == "bistatic" and self.camera_angle_deg == 0.0)
+
+    def describe(self) -> str:
+        """One line for reports."""
+        if self.rig == "colocated":
+            return "co-located: light and camera along one direction (theta_r = theta_i, phi_r = 180 deg)"
+        if self.rig == "bistatic":
+            return (f"bistatic: camera fixed at {self.camera_angle_deg:g} deg from the light in the plane of "
+                    "incidence (theta_r = |theta - alpha|)")
+        return "camera on the sample normal (theta_r = 0)"
+
+    def to_dict(self) -> dict[str, Any]:
+        """{"rig", "camera_angle_deg"} as recorded in sessions and reports."""
+        return {"rig": self.rig, "camera_angle_deg": float(self.camera_angle_deg)}
+
+
+COLOCATED = RigGeometry()

@@ -48,7 +48,11 @@ def _ci(ci: Any) -> str:
 def _summary(data: Mapping[str, Any]) -> str:
     best = data.get("best_model")
     fits = data.get("fits", {})
-    lines = [f"<p><b>Best model (AIC):</b> {_e(best) if best else 'none fitted'}</p>"]
+    geo = (data.get("analysis") or {}).get("geometry") or {}
+    lines = [
+        f"<p><b>Geometry:</b> {_e(geo.get('description') or 'co-located')}</p>",
+        f"<p><b>Best model (AIC):</b> {_e(best) if best else 'none fitted'}</p>",
+    ]
     if best and best in fits:
         p = fits[best]["params"]
         cells = ", ".join(
@@ -168,13 +172,16 @@ def _measurements(data: Mapping[str, Any]) -> str:
         cls = "" if m["valid"] else " class=bad"
         rows.append(
             f"<tr{cls}><td>{_f(m['angle_deg'])}</td><td>{_f(m['measured_deg'], 5)}</td>"
+            f"<td>{_f(m.get('theta_i_deg'), 5)}</td><td>{_f(m.get('theta_r_deg'), 5)}</td>"
+            f"<td>{_f(m.get('phi_r_deg'), 4)}</td>"
             f"<td>{_f(m['radiance'])}</td><td>{_f(m['normalized'])}</td><td>{_f(m['stderr'], 3)}</td>"
             f"<td>{m['pixels']}</td><td>{m['frames']}</td><td>{_f(m['saturated_fraction'], 3)}</td>"
             f"<td>{_f(m['black_fraction'], 3)}</td><td class=l>{_e(m['window']['source'])}</td>"
             f"<td>{'yes' if m['valid'] else 'no'}</td><td class=l>{_e(m['reason'])}</td></tr>"
         )
     return (
-        "<table><tr><th>θ cmd</th><th>θ meas.</th><th>radiance</th><th>normalised</th><th>s.e.</th>"
+        "<table><tr><th>θ cmd</th><th>θ meas.</th><th>θi</th><th>θr</th><th>φr</th><th>radiance</th>"
+        "<th>normalised</th><th>s.e.</th>"
         "<th>pixels</th><th>frames</th><th>saturated</th><th>black</th><th class=l>window</th><th>valid</th>"
         "<th class=l>reason</th></tr>" + "".join(rows) + "</table>"
     )
@@ -190,10 +197,13 @@ def render_html(
 ) -> str:
     """The whole page as a string. roughness_map: `{summary, files}` of a per-pixel map whose PNGs
     are embedded in the "Roughness map" section (shown only when data["map"] is set)."""
+    from analysis.models.geometry import RigGeometry
     from analysis.report.map_section import map_html
 
     sess = data.get("session", {})
     ranking = data.get("ranking", [])
+    geo = RigGeometry.from_mapping((data.get("analysis") or {}).get("geometry"))
+    stage = [m.measured_deg for m in measurements if m.valid]
     frames = session_info.get("frames") or [
         {"angle_deg": m.angle_deg, "measured_deg": m.measured_deg} for m in measurements
     ]
@@ -217,9 +227,10 @@ def render_html(
         f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
         _summary(data),
         "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
-        f"<img alt='normalised radiance and models' src='{plots.fig7_plot(measurements, fits, ranking)}'>",
+        f"<img alt='normalised radiance and models' "
+        f"src='{plots.fig7_plot(measurements, fits, ranking, geometry=geo)}'>",
         "<h2>Residuals</h2>",
-        f"<img alt='residuals' src='{plots.residual_plot(fits, ranking)}'>",
+        f"<img alt='residuals' src='{plots.residual_plot(fits, ranking, stage, geo)}'>",
         "<h2>Ranking (AIC)</h2>",
         _ranking(data),
         "<h2>Parameters</h2>",

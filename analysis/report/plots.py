@@ -37,8 +37,14 @@ def fig7_plot(
     fits: Mapping[str, Any],
     ranking: Sequence[Mapping[str, Any]],
     title: str = "",
+    geometry: Any = None,
 ) -> str:
-    """Normalised radiance vs angle with error bars and every fitted model (the seed's Fig. 7)."""
+    """Normalised radiance vs stage angle with error bars and every fitted model (the seed's Fig. 7),
+    the models drawn at the geometry's (theta_i, theta_r, phi_r) of each stage angle (`geometry`:
+    an `analysis.models.RigGeometry`, None for co-located)."""
+    from analysis.models.geometry import COLOCATED
+
+    geo = geometry if geometry is not None else COLOCATED
     fig = _figure(8.0, 5.0)
     ax = fig.add_subplot(1, 1, 1)
     good = [m for m in measurements if m.valid]
@@ -49,7 +55,7 @@ def fig7_plot(
     cmap = _cmap(len(fits))
     for i, name in enumerate(_order(fits, ranking)):
         r = fits[name]
-        y = r.predict(dense)
+        y = r.predict(*geo.angles(dense))
         y = np.clip(y, -0.2 * top, 1.5 * top)
         ax.plot(dense, y, "-", lw=1.4, color=cmap(i), label=f"{name} (AIC {r.aic:.1f})")
     if good:
@@ -74,7 +80,7 @@ def fig7_plot(
             label="invalid (left out)",
             zorder=6,
         )
-    ax.set_xlabel("incidence angle θ (deg)")
+    ax.set_xlabel(_angle_label(geo))
     ax.set_ylabel("normalised radiance")
     ax.set_xlim(-2, 92)
     ax.set_ylim(-0.05 * top, 1.15 * top)
@@ -98,8 +104,23 @@ def _cmap(n: int) -> Any:
     return lambda i: base(i % base.N)
 
 
-def residual_plot(fits: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]]) -> str:
-    """Weighted residuals (data - model) / s.e. of every fit against angle."""
+def _angle_label(geo: Any) -> str:
+    if geo.colocated:
+        return "incidence angle θ (deg)"
+    return f"stage angle θ (deg); {geo.rig} geometry: θi, θr, φr per angle in the measurements table"
+
+
+def residual_plot(
+    fits: Mapping[str, Any],
+    ranking: Sequence[Mapping[str, Any]],
+    stage_deg: Sequence[float] | None = None,
+    geometry: Any = None,
+) -> str:
+    """Residuals (data - model) of every fit against the stage angle of the fitted measurements
+    (`stage_deg`, in fit order; None: the fits' incidence angles)."""
+    from analysis.models.geometry import COLOCATED
+
+    geo = geometry if geometry is not None else COLOCATED
     fig = _figure(8.0, 3.6)
     ax = fig.add_subplot(1, 1, 1)
     cmap = _cmap(len(fits))
@@ -107,9 +128,10 @@ def residual_plot(fits: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]])
         r = fits[name]
         if not r.ok or r.angles_deg.size == 0:
             continue
-        ax.plot(r.angles_deg, r.residuals, "o-", ms=3, lw=0.8, color=cmap(i), label=name)
+        x = r.angles_deg if stage_deg is None or len(stage_deg) != r.residuals.size else stage_deg
+        ax.plot(x, r.residuals, "o-", ms=3, lw=0.8, color=cmap(i), label=name)
     ax.axhline(0.0, color="black", lw=0.8)
-    ax.set_xlabel("incidence angle θ (deg)")
+    ax.set_xlabel(_angle_label(geo))
     ax.set_ylabel("residual (normalised units)")
     ax.grid(alpha=0.3)
     _legend(ax, fontsize=7, ncol=2)

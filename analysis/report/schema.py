@@ -107,6 +107,9 @@ def measurement_dict(m: Any) -> dict[str, Any]:
         "saturated_fraction": num(m.saturated_fraction),
         "black_fraction": num(m.black_fraction),
         "drift_factor": num(m.drift_factor),
+        "theta_i_deg": num(m.theta_i),
+        "theta_r_deg": num(m.theta_r),
+        "phi_r_deg": num(m.phi_r),
         "window": {"source": m.window_source, "bbox": list(m.window_bbox), "note": m.window_note},
     }
 
@@ -125,8 +128,10 @@ def build_report_data(
     visits: Sequence[Any] = (),
     seconds: float = 0.0,
     roughness_map: Mapping[str, Any] | None = None,
+    geometry: Any = None,
 ) -> dict[str, Any]:
-    """The report.json document (docs/report-schema.md).
+    """The report.json document (docs/report-schema.md). geometry: the session's
+    `analysis.models.RigGeometry` (None: co-located).
 
     roughness_map: optional `{summary, files}` of a per-pixel map (`analysis.report.map_section`);
     it becomes the `map` object (null without one) and its disagreement lines join `warnings`."""
@@ -141,7 +146,11 @@ def build_report_data(
         "config": clean(session_info.get("config_summary", {})),
         "rig": clean(session_info.get("rig", {})),
     }
+    from analysis.models.geometry import COLOCATED
+
+    geo = geometry if geometry is not None else COLOCATED
     analysis = {
+        "geometry": {**geo.to_dict(), "description": geo.describe()},
         "models": list(config.models),
         "reference_angle_deg": num(config.reference_angle_deg),
         "window_mode": config.window.mode,

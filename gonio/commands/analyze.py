@@ -66,6 +66,28 @@ def analysis_config(recorded: dict[str, Any], overrides: list[str], models: str 
     return cfg
 
 
+def session_geometry(config: dict[str, Any]) -> tuple[Any, str | None]:
+    """The session's `analysis.models.RigGeometry` from its recorded config, and an info line when it
+    was not recorded as the top-level [geometry]: a session recorded before that section existed
+    keeps its scene.geometry.rig (simulated rigs); one without either reads as co-located."""
+    from analysis.models import RigGeometry
+
+    recorded = config.get("geometry")
+    if isinstance(recorded, dict) and recorded:
+        try:
+            return RigGeometry.from_mapping(recorded), None
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"session config: geometry: {exc}") from None
+    scene = config.get("scene")
+    legacy = (scene.get("geometry") or {}) if isinstance(scene, dict) else {}
+    if isinstance(legacy, dict) and "rig" in legacy:
+        rig = str(legacy["rig"])
+        geo = RigGeometry(rig, float(legacy.get("camera_angle_deg", 0.0)) if rig == "bistatic" else 0.0)
+        why = f"geometry taken from scene.geometry.rig ({geo.describe()})"
+        return geo, f"info: session recorded without [geometry]: {why}"
+    return RigGeometry(), "info: session recorded without [geometry]: read as co-located"
+
+
 def session_info(data: Any) -> dict[str, Any]:
     """The plain session summary the report shows (no acquisition types leak into analysis)."""
     cfg = data.config
@@ -157,6 +179,9 @@ def analyze_session(
         raise ValueError(f"{session}: the session holds no readable frames")
     out_dir = out if out is not None else Path(session) / "analysis"
     info = session_info(data)
+    geometry, note = session_geometry(data.config)
+    if note:
+        info["warnings"] = [*info["warnings"], note]
     records = frame_records(data)
     roughness_map: dict[str, Any] | None = None
     failure: ValueError | None = None
@@ -172,7 +197,10 @@ def analyze_session(
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
-    report = analyze(records, cfg, info, data.ground_truth, out_dir, html=html, roughness_map=roughness_map)
+    report = analyze(
+        records, cfg, info, data.ground_truth, out_dir, html=html, roughness_map=roughness_map,
+        geometry=geometry,
+    )
     if failure is not None:
         raise ValueError(f"--map {map_model}: {failure}") from failure
     return report

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from analysis.models import RigGeometry
 from sim.config import SceneConfig
 from sim.render import Renderer, render, render_radiance, sample_bbox_px, true_slope_map
 
@@ -164,23 +165,23 @@ def test_supersampling_converges_to_the_analytic_edges():
 
 def test_bistatic_geometry_uses_theta_minus_alpha():
     alpha = 20.0
-    sc = scene(geometry__rig="bistatic", geometry__camera_angle_deg=alpha)
+    sc, rig = scene(), RigGeometry("bistatic", alpha)
     theta = 50.0
-    frame = render_radiance(sc, theta)
+    frame = render_radiance(sc, theta, rig=rig)
     # Lambert depends on theta_i only; the width on theta - alpha
     value = E * 0.8 * math.cos(math.radians(theta))
     width = sample_width_px(frame, 150, value)
     assert width == pytest.approx(300.0 * math.cos(math.radians(theta - alpha)), rel=1e-5)
     # light and camera on opposite sides of the normal at theta = 10 < alpha: forward scatter
-    g = render(sc, 10.0).geometry
+    g = render(sc, 10.0, rig=rig).geometry
     assert (g.theta_i, g.theta_r, g.phi_r) == (10.0, 10.0, 0.0)
-    g = render(sc, 50.0).geometry
+    g = render(sc, 50.0, rig=rig).geometry
     assert (g.theta_i, g.theta_r, g.phi_r) == (50.0, 30.0, 180.0)
 
 
 def test_camera_on_the_normal_sees_the_full_width():
-    sc = scene(geometry__rig="normal", material__model="oren-nayar", material__params={"sigma_alpha": 20.0})
-    rad = render(sc, 60.0)
+    sc = scene(material__model="oren-nayar", material__params={"sigma_alpha": 20.0})
+    rad = render(sc, 60.0, rig=RigGeometry("normal"))
     assert rad.geometry.theta_r == 0.0 and rad.geometry.theta_i == 60.0
     frame = rad.to_array()
     centre = float(frame[150, 200])
@@ -297,18 +298,17 @@ def test_every_option_combination_gives_finite_frames(projection, rig, slope_map
         texture__slope_map=slope_map,
         texture__slope_map_amplitude=0.3 if slope_map != "none" else 0.0,
         geometry__projection=projection,
-        geometry__rig=rig,
-        geometry__camera_angle_deg=25.0,
         geometry__distance_mm=200.0,
         sensor__width=160,
         sensor__height=120,
         sample__width_mm=10.0,
         sample__height_mm=8.0,
     )
+    geo = RigGeometry(rig, 25.0 if rig == "bistatic" else 0.0)
     for theta in (0.0, 12.5, 45.0, 70.0, 89.9):
-        frame = render_radiance(sc, theta)
+        frame = render_radiance(sc, theta, rig=geo)
         assert frame.shape == (120, 160) and np.all(np.isfinite(frame)) and frame.min() >= 0.0
-    at90 = render_radiance(sc, 90.0)  # grazing light: nothing is lit
+    at90 = render_radiance(sc, 90.0, rig=geo)  # grazing light: nothing is lit
     if rig == "colocated":
         assert np.all(at90 == np.float32(BG))  # and nothing is seen
     else:
@@ -323,11 +323,10 @@ def test_bistatic_radiance_uses_theta_r_and_phi_r(theta):
     sc = scene(
         material__model="oren-nayar",
         material__params=params,
-        geometry__rig="bistatic",
-        geometry__camera_angle_deg=20.0,
     )
-    frame = render_radiance(sc, theta)
-    x0, x1, y0, y1 = sample_bbox_px(sc, theta)
+    rig = RigGeometry("bistatic", 20.0)
+    frame = render_radiance(sc, theta, rig=rig)
+    x0, x1, y0, y1 = sample_bbox_px(sc, theta, rig)
     win = frame[int(y0) + 3 : int(y1) - 3, int(math.ceil(x0)) + 1 : int(x1) - 1].astype(float)
     theta_r = abs(theta - 20.0)
     phi_r = 180.0 if theta >= 20.0 else 0.0  # light and camera on one side of the normal, or not
