@@ -25,9 +25,33 @@ import numpy as np
 
 from analysis.maps.solve_corrected_bk import FresnelTable
 
-VH_MODELS = ("vh-rough",)
-BK_MODELS = ("fresnel-rough", "corrected-bk")
-MAP_MODELS = VH_MODELS + BK_MODELS
+
+def map_solver(model: str) -> str | None:
+    """The per-pixel solver the registry names for `model` ("vh": closed-form V-H, "fresnel-bk":
+    variable projection with the Fresnel table), None for an unknown model or one without."""
+    from analysis.models import resolve
+
+    try:
+        return resolve(model).knowledge.map_solver
+    except ValueError:
+        return None
+
+
+def map_models(solver: str | None = None) -> tuple[str, ...]:
+    """Names and aliases of the registered models with a per-pixel solver (`solver`: only that one)."""
+    from analysis.models import REGISTRY
+
+    out: list[str] = []
+    for spec in REGISTRY.values():
+        s = spec.knowledge.map_solver
+        if s is not None and (solver is None or s == solver):
+            out += [spec.name, *spec.aliases]
+    return tuple(out)
+
+
+VH_MODELS = map_models("vh")
+BK_MODELS = map_models("fresnel-bk")
+MAP_MODELS = map_models()
 
 _M_REF = (2.0, 3.0, 5.0)
 _N_REF = 1.5
@@ -97,12 +121,13 @@ def build_design(
 
     theta_r_deg None: co-located (θr = θi, φr = 180°). Raises ValueError for a model that is not a
     map model or not of the form (D1)."""
-    if model not in MAP_MODELS:
+    solver = map_solver(model)
+    if solver is None:
         raise ValueError(
-            f"--map: model {model!r} has no per-pixel solver (choose from {', '.join(MAP_MODELS)})"
+            f"--map: model {model!r} has no per-pixel solver (choose from {', '.join(map_models())})"
         )
     ang = np.asarray(angles_deg, dtype=np.float64)
-    fits_n = model in BK_MODELS
+    fits_n = solver == "fresnel-bk"
     extra = {"n": _N_REF} if fits_n else {}
     logs = [_log_model(model, ang, theta_r_deg, phi_r_deg, slope=m, **extra) for m in _M_REF]
     usable = np.all([np.isfinite(lg) for lg in logs], axis=0)

@@ -30,8 +30,10 @@ from .registry import (
     Validity,
     check_params,
     evaluate,
+    register,
     resolve,
     roughness_g,
+    unregister,
 )
 from .two_image import slope_estimate, slope_from_two_images
 
@@ -60,8 +62,10 @@ __all__ = [
     "is_colocated",
     "measurement_angles",
     "prepare",
+    "register",
     "resolve",
     "roughness_g",
     "slope_estimate",
     "slope_from_two_images",
+    "unregister",
 ]

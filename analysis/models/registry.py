@@ -350,3 +350,22 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     shape = np.broadcast_shapes(geo.ci.shape, *(a.shape for a in arrays.values()))
     out = spec.func(geo, **arrays)
     return np.array(np.broadcast_to(out, shape), dtype=float)
+
+
+def register(spec: ModelSpec) -> ModelSpec:
+    """Add a model to the registry (its name and aliases must be new): from then on `evaluate`,
+    `prepare`, the fitter (start values, validity, identifiable combinations from its
+    `knowledge`), the report and the configs know it. Returns the spec."""
+    taken = [n for n in (spec.name, *spec.aliases) if n in REGISTRY or n in ALIASES]
+    if taken:
+        raise ValueError(f"register: model name(s) already taken: {', '.join(taken)}")
+    REGISTRY[spec.name] = spec
+    ALIASES.update({alias: spec.name for alias in spec.aliases})
+    return spec
+
+
+def unregister(name: str) -> None:
+    """Remove a registered model and its aliases (KeyError if unknown)."""
+    spec = REGISTRY.pop(name)
+    for alias in spec.aliases:
+        ALIASES.pop(alias, None)

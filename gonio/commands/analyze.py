@@ -133,10 +133,10 @@ def check_map_args(model: str | None, block: int = 1) -> None:
     """Bad --map / --map-block: ValueError before any frame is read (or captured)."""
     if not model:
         return
-    from analysis.maps import MAP_MODELS
+    from analysis.maps.design import map_models, map_solver
 
-    if model not in MAP_MODELS:
-        choices = ", ".join(MAP_MODELS)
+    if map_solver(model) is None:
+        choices = ", ".join(map_models())
         raise ValueError(f"--map: model {model!r} has no per-pixel solver (choose from {choices})")
     if block < 1:
         raise ValueError(f"--map-block {block}: must be >= 1")
