@@ -145,6 +145,11 @@ class AnalysisConfig(_Strict):
                 raise ValueError(f"no model has a parameter {key!r}{hint}; parameters: {', '.join(known)}")
         return params
 
+    def fixed_parameters(self) -> dict[str, float]:
+        """Parameters held fixed in every model that has them: wavelength plus `fixed_params`."""
+        fixed = {k: float(v) for k, v in self.fixed_params.items()}
+        return {"wavelength": float(self.wavelength_um), **fixed}
+
     @model_validator(mode="after")
     def _lut(self) -> AnalysisConfig:
         if self.response == "lut":

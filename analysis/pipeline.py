@@ -1,6 +1,6 @@
-"""Session frames -> per-angle radiance -> normalised curve -> fits -> report.
+"""Session frames -> per-angle radiance -> normalised curve -> fits (an `AnalysisResult`).
 
-`analyze(frames, config, session_info, ground_truth, out_dir)` takes plain frame records
+`analyze(frames, config, session_info, ground_truth, geometry=...)` takes plain frame records
 (`analysis.frames.FrameRecord`, or dicts with the manifest's frame fields plus `path`), never the
 acquisition package. Steps:
 
@@ -12,8 +12,10 @@ acquisition package. Steps:
 5. visits at the same commanded angle combined (inverse-variance mean), normalised by the
    reference angle;
 6. every requested model fitted to the valid angles (`analysis.fitting`), ranked by AIC;
-7. report.json and report.html written to out_dir (`analysis.report`), with the per-pixel
-   roughness map when one is passed in (`roughness_map`, made by `analysis.maps` beforehand).
+Writing report.json and report.html is a separate step: `analysis.report.write_report(result,
+out_dir)`, with the per-pixel roughness map when one was passed in (made by `analysis.maps`).
+Each measurement's (theta_i, theta_r, phi_r) comes from its measured stage angle and the
+session's geometry (`analysis.models.RigGeometry`).
 """
 
 from __future__ import annotations
@@ -21,8 +23,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,6 +39,7 @@ from analysis.normalise import (
     drift_from_return_sweep,
     normalise,
 )
+from analysis.outcome import AnalysisResult, Measurement, Visit
 from analysis.window import (
     SampleOutline,
     Window,
@@ -51,66 +52,6 @@ from analysis.window import (
 
 THUMB_WIDTH = 160
 SAME_ANGLE_DEG = 1e-6
-
-
-@dataclass
-class Visit:
-    """One stop of the stage (a step): its frames' combined statistics and a thumbnail."""
-
-    step: int
-    angle_deg: float
-    measured_deg: float
-    kind: str
-    sweep: str
-    t: float | None
-    frames: int
-    mean: float
-    stderr: float
-    stats: Any
-    window: Window
-    thumb: np.ndarray | None = None
-    thumb_mask: np.ndarray | None = None
-
-
-@dataclass
-class Measurement:
-    """One commanded angle after drift correction, combination and normalisation."""
-
-    angle_deg: float
-    measured_deg: float
-    radiance: float
-    radiance_stderr: float
-    normalized: float
-    stderr: float
-    stderr_with_reference: float
-    pixels: int
-    frames: int
-    valid: bool
-    reason: str
-    saturated_fraction: float
-    black_fraction: float
-    window_source: str
-    window_bbox: tuple[int, int, int, int]
-    window_note: str
-    visits: int
-    drift_factor: float = 1.0
-    theta_i: float = 0.0
-    theta_r: float = 0.0
-    phi_r: float = 180.0
-
-
-@dataclass
-class Report:
-    """What `analyze` returns: the JSON document, the fits, and where the files went."""
-
-    data: dict[str, Any]
-    measurements: list[Measurement]
-    fits: dict[str, FitResult]
-    best_model: str | None
-    json_path: Path | None
-    html_path: Path | None
-    warnings: list[str] = field(default_factory=list)
-    seconds: float = 0.0
 
 
 def _as_records(frames: Sequence[FrameRecord | Mapping[str, Any]]) -> list[FrameRecord]:
@@ -352,29 +293,21 @@ def _normalise_rows(rows: list[Measurement], cfg: AnalysisConfig, warnings: list
         m.normalized, m.stderr, m.stderr_with_reference = float(y), float(s), float(sr)
 
 
-def fixed_parameters(cfg: AnalysisConfig) -> dict[str, float]:
-    """Parameters held fixed in every model that has them: wavelength plus `fixed_params`."""
-    return {"wavelength": float(cfg.wavelength_um), **{k: float(v) for k, v in cfg.fixed_params.items()}}
-
-
 def analyze(
     frames: Sequence[FrameRecord | Mapping[str, Any]],
     config: AnalysisConfig,
     session_info: Mapping[str, Any],
-    ground_truth: Mapping[str, Any] | None,
-    out_dir: Path | str | None,
+    ground_truth: Mapping[str, Any] | None = None,
     *,
-    html: bool = True,
-    roughness_map: Mapping[str, Any] | None = None,
     geometry: RigGeometry = COLOCATED,
-) -> Report:
-    """Run the whole analysis (module docstring) and write report.json / report.html into
-    out_dir (None: write nothing). session_info: id, created, status, config summary, rig, and
+    roughness_map: Mapping[str, Any] | None = None,
+) -> AnalysisResult:
+    """Run the whole analysis (module docstring) and return its data; nothing is written (use
+    `analysis.report.write_report`). session_info: id, created, status, config summary, rig, and
     optional `warnings` (strings) and `frames` (commanded/measured angles) from the reader.
-    html=False writes report.json only (tests, batch runs). roughness_map: optional per-pixel map
-    made beforehand (`{"summary": map_summary.json dict, "files": {key: path}}`, e.g. from
-    `analysis.maps.session.map_records`; or `{"model", "error"}`): it becomes report.json's `map`
-    and report.html's "Roughness map" section, compared with the fit of the same model."""
+    geometry: where light and camera were (the session's [geometry]). roughness_map: optional
+    per-pixel map made beforehand (`{"summary": map_summary.json dict, "files": {key: path}}`, e.g.
+    from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report."""
     t0 = time.perf_counter()
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
@@ -399,7 +332,7 @@ def analyze(
             [m.theta_i for m in good],
             [m.theta_r for m in good],
             [m.phi_r for m in good],
-            fixed=fixed_parameters(config),
+            fixed=config.fixed_parameters(),
             tolerance=fc.tolerance,
             max_evaluations=fc.max_evaluations,
             multistart=fc.multistart,
@@ -410,30 +343,19 @@ def analyze(
     for name, r in fits.items():
         warnings.extend(f"{name}: {w}" for w in r.warnings)
     ranking = rank_by_aic(fits)
-    best = ranking[0][0] if ranking else None
-    from analysis.report import build_report_data, write_report
-
-    seconds = time.perf_counter() - t0
-    data = build_report_data(
-        session_info=session_info,
+    return AnalysisResult(
         config=config,
+        session_info=session_info,
+        ground_truth=ground_truth,
+        visits=visits,
         measurements=rows,
         fits=fits,
         ranking=ranking,
-        best_model=best,
-        warnings=warnings,
-        ground_truth=ground_truth,
+        best_model=ranking[0][0] if ranking else None,
         drift=drift,
         outline=outline,
-        visits=visits,
-        seconds=seconds,
-        roughness_map=roughness_map,
+        warnings=warnings,
         geometry=geometry,
+        roughness_map=roughness_map,
+        seconds=time.perf_counter() - t0,
     )
-    json_path = html_path = None
-    if out_dir is not None:
-        json_path, html_path = write_report(
-            Path(out_dir), data, rows, fits, visits, session_info, html=html, roughness_map=roughness_map
-        )
-    warnings = list(data["warnings"])
-    return Report(data, rows, fits, best, json_path, html_path, warnings, time.perf_counter() - t0)

@@ -7,6 +7,7 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from analysis.outcome import AnalysisResult
 from analysis.report import plots
 
 CSS = """
@@ -45,7 +46,7 @@ def _ci(ci: Any) -> str:
     return f"[{_f(ci[0])}, {_f(ci[1])}]"
 
 
-def _summary(data: Mapping[str, Any]) -> str:
+def _summary(data: Mapping[str, Any], headlines: Sequence[str] = ()) -> str:
     best = data.get("best_model")
     fits = data.get("fits", {})
     geo = (data.get("analysis") or {}).get("geometry") or {}
@@ -83,11 +84,7 @@ def _summary(data: Mapping[str, Any]) -> str:
                 "<table><tr><th class=l>model</th><th class=l>parameter</th><th>truth</th><th>fit</th>"
                 "<th>95 % CI</th><th>truth inside</th></tr>" + "".join(rows) + "</table>"
             )
-    from analysis.report.map_section import map_headline
-
-    headline = map_headline(data.get("map"))
-    if headline:
-        lines.append(headline)
+    lines += [h for h in headlines if h]
     return "<div class=box>" + "\n".join(lines) + "</div>"
 
 
@@ -187,18 +184,16 @@ def _measurements(data: Mapping[str, Any]) -> str:
     )
 
 
-def render_html(
-    data: Mapping[str, Any],
-    measurements: Sequence[Any],
-    fits: Mapping[str, Any],
-    visits: Sequence[Any],
-    session_info: Mapping[str, Any],
-    roughness_map: Mapping[str, Any] | None = None,
-) -> str:
-    """The whole page as a string. roughness_map: `{summary, files}` of a per-pixel map whose PNGs
-    are embedded in the "Roughness map" section (shown only when data["map"] is set)."""
+def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
+    """The whole page as a string: the core parts, then each section of
+    `analysis.report.sections.SECTIONS` (its headline in the summary box, its part after the
+    correlation matrices). `data` is the report.json document of `result`."""
     from analysis.models.geometry import RigGeometry
-    from analysis.report.map_section import map_html
+    from analysis.report.sections import SECTIONS
+
+    measurements, fits, visits = result.measurements, result.fits, result.visits
+    session_info = result.session_info
+    section_data = [data.get(sec.key) if sec.key else None for sec in SECTIONS]
 
     sess = data.get("session", {})
     ranking = data.get("ranking", [])
@@ -225,7 +220,7 @@ def render_html(
         f"<h1>{_e(title)}</h1>",
         f"<p class=small>generated {_e(data.get('generated'))} · status {_e(sess.get('status'))} · "
         f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
-        _summary(data),
+        _summary(data, [sec.headline(d) for sec, d in zip(SECTIONS, section_data, strict=True)]),
         "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
         f"<img alt='normalised radiance and models' "
         f"src='{plots.fig7_plot(measurements, fits, ranking, geometry=geo)}'>",
@@ -239,7 +234,7 @@ def render_html(
         "<p class=small>In the fitted coordinates (log space for positive parameters; sigma-T models use "
         "log sigma and log slope).</p>",
         _correlations(data),
-        map_html(data.get("map"), roughness_map),
+        *[sec.html(d, result) for sec, d in zip(SECTIONS, section_data, strict=True)],
         "<h2>Measurements</h2>",
         _measurements(data),
         "<h2>Frames and detected windows</h2>",

@@ -11,9 +11,12 @@ import json
 import math
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from analysis.outcome import AnalysisResult
 
 SCHEMA_VERSION = "goniorig-report/1"
 
@@ -114,30 +117,13 @@ def measurement_dict(m: Any) -> dict[str, Any]:
     }
 
 
-def build_report_data(
-    session_info: Mapping[str, Any],
-    config: Any,
-    measurements: Sequence[Any],
-    fits: Mapping[str, Any],
-    ranking: Sequence[tuple[str, float, float]],
-    best_model: str | None,
-    warnings: Sequence[str],
-    ground_truth: Mapping[str, Any] | None,
-    drift: Any = None,
-    outline: Any = None,
-    visits: Sequence[Any] = (),
-    seconds: float = 0.0,
-    roughness_map: Mapping[str, Any] | None = None,
-    geometry: Any = None,
-) -> dict[str, Any]:
-    """The report.json document (docs/report-schema.md). geometry: the session's
-    `analysis.models.RigGeometry` (None: co-located).
+def build_report_data(result: AnalysisResult) -> dict[str, Any]:
+    """The report.json document (docs/report-schema.md) of an analysis; each section of
+    `analysis.report.sections.SECTIONS` fills its key and adds its warnings."""
+    from analysis.report.sections import SECTIONS
 
-    roughness_map: optional `{summary, files}` of a per-pixel map (`analysis.report.map_section`);
-    it becomes the `map` object (null without one) and its disagreement lines join `warnings`."""
-    from analysis.pipeline import fixed_parameters
-    from analysis.report.map_section import map_report, map_warnings
-
+    session_info, config, drift, outline = result.session_info, result.config, result.drift, result.outline
+    geo = result.geometry
     session = {
         "id": str(session_info.get("id", "")),
         "path": str(session_info.get("path", "")),
@@ -146,9 +132,6 @@ def build_report_data(
         "config": clean(session_info.get("config_summary", {})),
         "rig": clean(session_info.get("rig", {})),
     }
-    from analysis.models.geometry import COLOCATED
-
-    geo = geometry if geometry is not None else COLOCATED
     analysis = {
         "geometry": {**geo.to_dict(), "description": geo.describe()},
         "models": list(config.models),
@@ -156,7 +139,7 @@ def build_report_data(
         "window_mode": config.window.mode,
         "margin_px": int(config.window.margin_px),
         "response": config.response,
-        "fixed_params": clean(fixed_parameters(config)),
+        "fixed_params": clean(config.fixed_parameters()),
         "drift": None
         if drift is None
         else {
@@ -175,17 +158,15 @@ def build_report_data(
             "y1": int(outline.y1),
             "theta_deg": num(outline.theta_deg),
         },
-        "seconds": round(float(seconds), 4),
+        "seconds": round(float(result.seconds), 4),
     }
-    fits_json = {name: clean(r.to_dict()) for name, r in fits.items()}
-    map_data = clean(map_report(roughness_map, fits_json))
-    data = {
+    data: dict[str, Any] = {
         "schema": SCHEMA_VERSION,
         "generated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "software": clean(session_info.get("software", {"name": "goniorig"})),
         "session": session,
         "analysis": analysis,
-        "measurements": [measurement_dict(m) for m in measurements],
+        "measurements": [measurement_dict(m) for m in result.measurements],
         "visits": [
             {
                 "step": v.step,
@@ -201,16 +182,55 @@ def build_report_data(
                 "reason": v.stats.reason,
                 "window_source": v.window.source,
             }
-            for v in visits
+            for v in result.visits
         ],
-        "fits": fits_json,
-        "ranking": [{"model": n, "aic": num(a), "delta_aic": num(d)} for n, a, d in ranking],
-        "best_model": best_model,
-        "warnings": [str(w) for w in warnings] + map_warnings(map_data),
-        "ground_truth": compare_with_truth(ground_truth, fits),
-        "map": map_data,
+        "fits": {name: clean(r.to_dict()) for name, r in result.fits.items()},
+        "ranking": [{"model": n, "aic": num(a), "delta_aic": num(d)} for n, a, d in result.ranking],
+        "best_model": result.best_model,
+        "warnings": [str(w) for w in result.warnings],
+        "ground_truth": compare_with_truth(result.ground_truth, result.fits),
     }
+    for section in SECTIONS:
+        value = clean(section.data(result, data))
+        if section.key is not None:
+            data[section.key] = value
+        data["warnings"] += [str(w) for w in section.warnings(value)]
     return clean(data)
+
+
+@dataclass
+class Report:
+    """An analysis and its written report: the report.json document and where the files went."""
+
+    result: AnalysisResult
+    data: dict[str, Any]
+    json_path: Path | None = None
+    html_path: Path | None = None
+
+    @property
+    def fits(self) -> dict[str, Any]:
+        """The analysis' fits (`analysis.fitting.FitResult` by requested name)."""
+        return self.result.fits
+
+    @property
+    def best_model(self) -> str | None:
+        """The best model by AIC."""
+        return self.result.best_model
+
+    @property
+    def measurements(self) -> list[Any]:
+        """The analysis' measurements."""
+        return self.result.measurements
+
+    @property
+    def warnings(self) -> list[str]:
+        """Every warning of the report (the analysis' and its sections')."""
+        return list(self.data["warnings"])
+
+    @property
+    def seconds(self) -> float:
+        """Time the analysis took (s), without writing."""
+        return float(self.result.seconds)
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -222,24 +242,19 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_report(
-    out_dir: Path,
-    data: Mapping[str, Any],
-    measurements: Sequence[Any],
-    fits: Mapping[str, Any],
-    visits: Sequence[Any],
-    session_info: Mapping[str, Any],
-    html: bool = True,
-    roughness_map: Mapping[str, Any] | None = None,
-) -> tuple[Path, Path | None]:
-    """Write report.json and (html=True) report.html into out_dir (created); returns the paths.
-    roughness_map: the `{summary, files}` whose PNGs the HTML embeds (data["map"] holds the rest)."""
+def write_report(result: AnalysisResult, out_dir: Path | str | None, html: bool = True) -> Report:
+    """Build the report.json document of `result` and write report.json and (html=True)
+    report.html into out_dir (created; None: write nothing); returns the Report."""
     from analysis.report.html import render_html
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    json_path, html_path = out_dir / "report.json", out_dir / "report.html"
+    data = build_report_data(result)
+    if out_dir is None:
+        return Report(result, data)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path, html_path = out / "report.json", out / "report.html"
     _atomic_write(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
     if not html:
-        return json_path, None
-    _atomic_write(html_path, render_html(data, measurements, fits, visits, session_info, roughness_map))
-    return json_path, html_path
+        return Report(result, data, json_path, None)
+    _atomic_write(html_path, render_html(data, result))
+    return Report(result, data, json_path, html_path)

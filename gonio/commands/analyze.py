@@ -3,7 +3,8 @@
 
 Reads the session with `acquisition.reader` (checksums verified; excluded frames become warnings),
 takes the `[analysis]` section recorded in the session (overridable with --set and --models),
-converts the frames to plain records and runs `analysis.pipeline.analyze`. Writes report.json
+converts the frames to plain records, runs `analysis.pipeline.analyze` at the session's recorded
+[geometry] (co-located when the session has none) and `analysis.report.write_report`: report.json
 and report.html into DIR (default SESSION/analysis) and prints the best model, the slope with its
 95 % interval and the report's path. Exit 2 for a bad session or argument, 1 for I/O failures.
 --map MODEL first fits MODEL at every pixel (analysis.maps: map_*.tif, map_*.png, map_summary.json
@@ -163,7 +164,7 @@ def analyze_session(
     map_block: int = 1,
     scheduler: str | None = None,
 ) -> Any:
-    """Read, analyse and write the report of one session; returns the analysis.pipeline.Report.
+    """Read, analyse and write the report of one session; returns the analysis.report.Report.
 
     map_model: also fit this model at every pixel (K x K block: map_block) first, on `scheduler`
     (None: local threads); the map files go into the report folder and the map into the report
@@ -171,6 +172,7 @@ def analyze_session(
     (e.g. no sample found) leaves a report whose `map` holds the reason, then raises ValueError."""
     from acquisition.reader import read_session
     from analysis.pipeline import analyze
+    from analysis.report import write_report
 
     check_map_args(map_model, map_block)
     data = read_session(session)
@@ -197,10 +199,8 @@ def analyze_session(
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
-    report = analyze(
-        records, cfg, info, data.ground_truth, out_dir, html=html, roughness_map=roughness_map,
-        geometry=geometry,
-    )
+    result = analyze(records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map)
+    report = write_report(result, out_dir, html=html)
     if failure is not None:
         raise ValueError(f"--map {map_model}: {failure}") from failure
     return report

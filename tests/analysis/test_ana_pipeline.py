@@ -13,7 +13,9 @@ import pytest
 
 from analysis.config import AnalysisConfig
 from analysis.models import evaluate
+from analysis.outcome import AnalysisResult
 from analysis.pipeline import analyze
+from analysis.report import write_report
 
 TRUTH = {"model": "vh-rough", "params": {"slope": 0.55}}
 
@@ -41,7 +43,9 @@ def full_report(tmp_path_factory, synth):
     """One synthetic session analysed with report.html (shared by the schema and render tests)."""
     tmp = tmp_path_factory.mktemp("full")
     recs = synth.make_session(tmp / "s", _levels, frames_per_angle=2, dark=2, seed=1)
-    return analyze(recs, _cfg(), {"id": "synthetic-1", "frames": recs}, TRUTH, tmp / "out")
+    result = analyze(recs, _cfg(), {"id": "synthetic-1", "frames": recs}, TRUTH)
+    assert isinstance(result, AnalysisResult) and not (tmp / "out").exists()  # analyze writes nothing
+    return write_report(result, tmp / "out")
 
 
 def test_pipeline_report_schema_and_recovery(full_report):
@@ -82,8 +86,8 @@ def test_pipeline_report_schema_and_recovery(full_report):
 
 def test_return_sweep_drift_is_corrected(tmp_path, synth):
     recs = synth.make_session(tmp_path / "s", _levels, return_sweep=True, drift_per_s=-0.004, seed=2)
-    on = analyze(recs, _cfg(), {"id": "d"}, TRUTH, None)
-    off = analyze(recs, _cfg(drift="none"), {"id": "d"}, TRUTH, None)
+    on = analyze(recs, _cfg(), {"id": "d"}, TRUTH)
+    off = analyze(recs, _cfg(drift="none"), {"id": "d"}, TRUTH)
     assert any("drift corrected" in w for w in on.warnings)
     # a 15 % drop over the sweep biases the uncorrected combination; corrected, the fit finds the truth
     s_on, s_off = on.fits["vh-rough"].params["slope"], off.fits["vh-rough"].params["slope"]
@@ -99,7 +103,7 @@ def test_clipped_reference_is_invalid_and_normalisation_falls_back(tmp_path, syn
         return 2.0 * _levels(theta)  # 0 deg at full scale and beyond: clipped
 
     recs = synth.make_session(tmp_path / "s", bright, seed=3)
-    rep = analyze(recs, _cfg(), {"id": "clip"}, TRUTH, tmp_path / "out", html=False)
+    rep = write_report(analyze(recs, _cfg(), {"id": "clip"}, TRUTH), tmp_path / "out", html=False)
     m0 = rep.measurements[0]
     assert not m0.valid and m0.reason.startswith("clipped")
     assert any("normalised by" in w for w in rep.warnings)
@@ -110,7 +114,7 @@ def test_clipped_reference_is_invalid_and_normalisation_falls_back(tmp_path, syn
 def test_srgb8_and_dng_sessions(tmp_path, synth):
     for fmt in ("srgb8", "dng"):
         recs = synth.make_session(tmp_path / fmt, _levels, fmt=fmt, seed=4, noise=0.002)
-        rep = analyze(recs, _cfg(), {"id": fmt}, TRUTH, None)
+        rep = analyze(recs, _cfg(), {"id": fmt}, TRUTH)
         p = rep.fits["vh-rough"].params["slope"]
         assert abs(p.value - 0.55) < 0.03, fmt
         assert all(np.isfinite([m.normalized, m.stderr]).all() for m in rep.measurements)
@@ -119,7 +123,7 @@ def test_srgb8_and_dng_sessions(tmp_path, synth):
 def test_fixed_window_mode(tmp_path, synth):
     recs = synth.make_session(tmp_path / "s", _levels, seed=5)
     cfg = _cfg(window={"mode": "fixed", "fixed": [20, 25, 120, 70], "min_pixels": 40})
-    rep = analyze(recs, cfg, {"id": "fixed"}, TRUTH, None)
+    rep = analyze(recs, cfg, {"id": "fixed"}, TRUTH)
     assert {m.window_source for m in rep.measurements[:-1]} == {"fixed"}
     p = rep.fits["vh-rough"].params["slope"]
     assert p.ci95[0] <= 0.55 <= p.ci95[1]
@@ -127,7 +131,7 @@ def test_fixed_window_mode(tmp_path, synth):
 
 def test_no_light_frames_is_an_input_error():
     with pytest.raises(ValueError, match="no light frames"):
-        analyze([], _cfg(), {}, None, None)
+        analyze([], _cfg(), {}, None)
 
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -12,6 +12,7 @@ from analysis.config import AnalysisConfig
 from analysis.fitting import fit_models
 from analysis.models import ModelKnowledge, ModelSpec, ParamSpec, Validity, evaluate, register, unregister
 from analysis.pipeline import analyze
+from analysis.report import write_report
 
 POWER = ParamSpec("power", "", 0.1, 50.0, 1.0, "exponent p of the cosine lobe", (0.5, 2.0, 5.0, 15.0))
 
@@ -70,9 +71,8 @@ def test_toy_model_through_the_pipeline_and_report(toy, tmp_path, synth):
     cfg = AnalysisConfig.model_validate(
         {"models": ["toy-lobe", "lambert"], "window": {"margin_px": 3, "min_pixels": 40}}
     )
-    rep = analyze(
-        recs, cfg, {"id": "toy"}, {"model": "toy-lobe", "params": {"power": 2.5}}, tmp_path / "r", html=False
-    )
+    result = analyze(recs, cfg, {"id": "toy"}, {"model": "toy-lobe", "params": {"power": 2.5}})
+    rep = write_report(result, tmp_path / "r", html=False)
     data = json.loads((tmp_path / "r" / "report.json").read_text())
     row = data["fits"]["toy-lobe"]["params"]["power"]
     assert row["ci95"][0] <= 2.5 <= row["ci95"][1]

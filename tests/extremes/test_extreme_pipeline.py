@@ -19,6 +19,7 @@ import pytest
 
 from analysis.config import AnalysisConfig
 from analysis.pipeline import analyze
+from analysis.report import write_report
 
 BLACK, WHITE = 64, 4095
 META = {"pixel_format": "linear16", "black_level": BLACK, "white_level": WHITE}
@@ -55,7 +56,7 @@ def write_session(tmp: Path, codes_at: Callable[[float, int], np.ndarray]) -> li
 def run(tmp: Path, codes_at: Callable[[float, int], np.ndarray]) -> tuple[Any, dict[str, Any]]:
     recs = write_session(tmp / "session", codes_at)
     cfg = AnalysisConfig.model_validate({"window": {"margin_px": 3, "min_pixels": 40}})
-    rep = analyze(recs, cfg, {"id": tmp.name, "frames": recs}, None, tmp / "out", html=False)
+    rep = write_report(analyze(recs, cfg, {"id": tmp.name, "frames": recs}, None), tmp / "out", html=False)
     assert rep.json_path is not None and rep.html_path is None
 
     def reject(token: str) -> None:
