@@ -35,6 +35,9 @@ from analysis.models import PreparedModel
 
 H_REL = 1e-6
 BAD_COST = 1e300
+H2_REL = 1e-4  # second-difference step of the Hessian (internal coordinates)
+EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one to the tolerance
+EXTRA_ITERATIONS = 5  # once one start has converged, the others get this many more iterations
 
 
 class Problem:
@@ -81,6 +84,58 @@ class Problem:
         span = (up - dn).T  # (p, m)
         df = (f[:, 1::2, :] - f[:, 2::2, :]) / np.where(span > 0, span, np.inf)[None, :, :]
         return f[:, 0, :], np.transpose(df, (0, 2, 1))
+
+    def stencil2(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """f (n, m), df/du (n, m, p) and the Hessian (m, p, p) of the projected chi^2, from one model
+        call: the central-difference stencil of `stencil` plus, at step H2_REL max(1, |u|) (shortened
+        at a bound), the axis points and the four diagonal points of every pair, whose projected
+        chi^2 give the second differences."""
+        us = np.atleast_2d(us)
+        m, p = us.shape
+        if p == 0:
+            return self.shapes(us), np.zeros((self.y.size, m, 0)), np.zeros((m, 0, 0))
+        h = H_REL * np.maximum(1.0, np.abs(us))
+        up = np.minimum(us + h, self.upper)
+        dn = np.maximum(us - h, self.lower)
+        room = np.minimum(self.upper - us, us - self.lower)
+        h2 = np.minimum(H2_REL * np.maximum(1.0, np.abs(us)), room)  # symmetric steps inside the box
+        rows = [us]
+        for j in range(p):
+            a, b = us.copy(), us.copy()
+            a[:, j], b[:, j] = up[:, j], dn[:, j]
+            rows += [a, b]
+        for j in range(p):
+            a, b = us.copy(), us.copy()
+            a[:, j] += h2[:, j]
+            b[:, j] -= h2[:, j]
+            rows += [a, b]
+        pairs = [(j, k) for j in range(p) for k in range(j + 1, p)]
+        for j, k in pairs:
+            for sj, sk in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                a = us.copy()
+                a[:, j] += sj * h2[:, j]
+                a[:, k] += sk * h2[:, k]
+                rows.append(a)
+        n_pts = len(rows)
+        f = self.shapes(np.concatenate(rows, axis=0)).reshape(self.y.size, n_pts, m)
+        span = (up - dn).T
+        df = (f[:, 1 : 2 * p + 1 : 2, :] - f[:, 2 : 2 * p + 1 : 2, :]) / np.where(span > 0, span, np.inf)[
+            None
+        ]
+        c = self.costs(f[:, [0, *range(2 * p + 1, n_pts)], :].reshape(self.y.size, -1)).reshape(-1, m)
+        c0, axes, mixed = c[0], c[1 : 2 * p + 1], c[2 * p + 1 :]
+        hh = h2.T  # (p, m)
+        ok = hh > 0
+        hs = np.where(ok, hh, 1.0)
+        hess = np.zeros((m, p, p))
+        diag = (axes[0::2] - 2.0 * c0 + axes[1::2]) / (hs * hs)
+        hess[:, range(p), range(p)] = np.where(ok, diag, np.nan).T
+        for q, (j, k) in enumerate(pairs):
+            pp, pm, mp, mm = mixed[4 * q : 4 * q + 4]
+            v = (pp - pm - mp + mm) / (4.0 * hs[j] * hs[k])
+            v = np.where(ok[j] & ok[k], v, np.nan)
+            hess[:, j, k] = hess[:, k, j] = v
+        return f[:, 0, :], np.transpose(df, (0, 2, 1)), hess
 
     # -------------------------------------------------------------- projection
     def scales(self, f: np.ndarray) -> np.ndarray:
@@ -130,66 +185,110 @@ class Solution:
 
 
 def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
-    """Levenberg-Marquardt on every row of `starts` at once (module docstring); the best result."""
+    """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
+    to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`."""
+    u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
+    explore = max(tol, EXPLORE_TOL)
+    u, cost, conv, it1 = _levenberg_marquardt(prob, u, explore, max_iterations)
+    best = int(np.argmin(cost))
+    if not cost[best] < BAD_COST:
+        return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
+    it2 = 0
+    if explore > tol:
+        u2, cost2, conv2, it2 = _levenberg_marquardt(prob, u[best : best + 1], tol, max_iterations)
+        u, cost, conv, best = u2, cost2, conv2, 0
+    ok = bool(conv[best])
+    msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
+    return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2)
+
+
+def _levenberg_marquardt(
+    prob: Problem, u: np.ndarray, tol: float, max_iterations: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations).
+
+    Per start: solve (J^T J + lam D) d = -J^T r (D = diag(J^T J), coordinates at a bound whose
+    descent points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
+    predicted decrease sets lam (accepted: lam * max(1/3, 1 - (2 rho - 1)^3); rejected: lam * nu,
+    nu doubling; the curvature is the Hessian of the projected chi^2 where it is positive definite,
+    else J^T J). Converged: an accepted step whose actual and predicted relative decreases are
+    both <= tol, a relative step <= tol, a scaled gradient <= tol, or a zero cost. Once one start
+    has converged the others get EXTRA_ITERATIONS more; after that a start goes on only while the
+    minimum of its local quadratic model (cost - g^T A^-1 g) lies below the converged cost."""
     lo, hi = prob.lower, prob.upper
-    u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), lo, hi)
     m, p = u.shape
-    f, df = prob.stencil(u)
+    u = u.copy()
+    f, df, hess = prob.stencil2(u)
     r, jac, cost = prob.residual_jacobian(f, df)
     lam = np.full(m, 1e-3)
+    nu = np.full(m, 2.0)
     active = cost < BAD_COST
     converged = np.zeros(m, dtype=bool)
-    it = 0
     eye = np.eye(p)
+    it = 0
+    first_done: int | None = None
+    bottom = np.full(m, -np.inf)
     while active.any() and it < max_iterations:
         it += 1
         idx = np.flatnonzero(active)
-        J, rr = jac[idx], r[idx]
-        g = np.einsum("mnp,mn->mp", J, rr)  # gradient of cost/2
-        A = np.einsum("mnp,mnq->mpq", J, J)
-        ui = u[idx]
+        J, rr, ui, c0 = jac[idx], r[idx], u[idx], cost[idx]
+        jt = np.swapaxes(J, 1, 2)
+        g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
+        A = _curvature(jt @ J, 0.5 * hess[idx])
         frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
         g = np.where(frozen, 0.0, g)
-        keep = (~frozen)[:, :, None] & (~frozen)[:, None, :]
-        A = np.where(keep, A, 0.0)
+        keep = ~frozen
+        A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
         d = np.diagonal(A, axis1=1, axis2=2)
         dscale = np.maximum(d, 1e-12 * np.maximum(d.max(axis=1, keepdims=True), 1e-300))
-        gnorm = np.max(np.abs(g) / np.sqrt(dscale), axis=1) / np.maximum(np.sqrt(cost[idx]), 1e-300)
-        M = A + (lam[idx, None, None] * dscale[:, :, None]) * eye + np.where(keep, 0.0, eye)
+        gnorm = np.max(np.abs(g) / np.sqrt(dscale), axis=1) / np.sqrt(np.maximum(c0, 1e-300))
+        M = A + (lam[idx, None] * dscale)[:, :, None] * eye + np.where(keep, 0.0, 1.0)[:, :, None] * eye
         try:
             step = -np.linalg.solve(M, g[:, :, None])[:, :, 0]
+            full = -np.linalg.solve(A + np.where(keep, 0.0, 1.0)[:, :, None] * eye, g[:, :, None])[:, :, 0]
+            bottom[idx] = c0 + np.sum(g * full, axis=1)  # the local quadratic model's minimum
         except np.linalg.LinAlgError:
             step = -g / dscale
+            bottom[idx] = -np.inf
         trial = np.clip(ui + step, lo, hi)
-        ft, dft = prob.stencil(trial)
-        rt, jt, ct = prob.residual_jacobian(ft, dft)
-        old = cost[idx]
-        better = ct < old
-        moved = np.max(np.abs(trial - ui) / (np.abs(ui) + tol), axis=1)
-        small_step = moved <= tol
-        small_change = better & ((old - ct) <= tol * old)
-        done = small_step | small_change | (gnorm <= tol) | (old == 0.0)
-        # accept the better trials
+        step = trial - ui
+        pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
+        ft, dft, ht = prob.stencil2(trial)
+        rt, jt_new, ct = prob.residual_jacobian(ft, dft)
+        actual = c0 - ct
+        better = ct < c0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rho = np.where(pred > 0, actual / pred, 0.0)
+        moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
+        small = better & (actual <= tol * c0) & (pred <= tol * c0)
+        done = small | (moved <= tol) | (gnorm <= tol) | (c0 == 0.0)
         acc = idx[better]
-        u[acc], r[acc], jac[acc], cost[acc] = trial[better], rt[better], jt[better], ct[better]
-        lam[acc] = np.maximum(lam[acc] / 5.0, 1e-12)
+        u[acc], r[acc], jac[acc], cost[acc] = trial[better], rt[better], jt_new[better], ct[better]
+        hess[acc] = ht[better]
+        lam[acc] *= np.maximum(0.1, 1.0 - (2.0 * rho[better] - 1.0) ** 3)
+        nu[acc] = 2.0
         rej = idx[~better]
-        lam[rej] = lam[rej] * 8.0
-        done |= lam[idx] > 1e16
+        lam[rej] *= nu[rej]
+        nu[rej] *= 2.0
+        done |= nu[idx] > 2.0**40
         converged[idx[done]] = True
         active[idx[done]] = False
-    best = int(np.argmin(cost))
-    ok = bool(converged[best]) and cost[best] < BAD_COST
-    msg = (
-        "converged"
-        if ok
-        else (
-            f"iteration limit ({max_iterations}) reached"
-            if cost[best] < BAD_COST
-            else "the model is not finite at any start"
-        )
-    )
-    return Solution(u[best].copy(), float(cost[best]), ok, msg, it)
+        if converged.any():  # once one start has converged, the others get a budget
+            first_done = it if first_done is None else first_done
+            if it - first_done >= EXTRA_ITERATIONS:  # then go on only where the local model reaches below
+                best = np.min(np.where(converged, cost, np.inf))
+                active &= bottom < best * (1.0 - 1e-6)
+    return u, cost, converged, it
+
+
+def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray) -> np.ndarray:
+    """Per start, the Hessian of cost / 2 where it is finite and positive definite (Newton steps,
+    quadratic convergence also for non-zero residuals), else J^T J (Gauss-Newton, always >= 0)."""
+    ok = np.all(np.isfinite(hessian), axis=(1, 2))
+    h = np.where(ok[:, None, None], hessian, gauss_newton)
+    ev = np.linalg.eigvalsh(h)
+    pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
+    return np.where(pd[:, None, None], h, gauss_newton)
 
 
 def _inside(u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
