@@ -11,6 +11,7 @@ complement, so cos(90 deg) is exactly 0 and cos(89.99999 deg) keeps full relativ
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -46,6 +47,8 @@ def cosd(x: ArrayLike) -> np.ndarray:
 def check_polar(name: str, theta: ArrayLike) -> np.ndarray:
     """theta as a float array, raising ValueError unless every value is finite and in [0, 90] deg."""
     t = np.asarray(theta, dtype=float)
+    if t.size and t.min() >= 0.0 and t.max() <= 90.0:  # NaN fails both comparisons
+        return t
     bad = ~np.isfinite(t) | (t < 0.0) | (t > 90.0)
     if np.any(bad):
         first = float(t[bad].flat[0]) if t.ndim else float(t)
@@ -79,12 +82,12 @@ class Geometry:
     cp: np.ndarray
     sp: np.ndarray
 
-    @property
+    @functools.cached_property
     def csum(self) -> np.ndarray:
         """-vz / k = cos theta_i + cos theta_r (in [0, 2])."""
         return self.ci + self.cr
 
-    @property
+    @functools.cached_property
     def rho(self) -> np.ndarray:
         """|v_xy| / k = sqrt((si - sr cos phi_r)^2 + (sr sin phi_r)^2) (in [0, 2])."""
         return np.hypot(self.si - self.sr * self.cp, self.sr * self.sp)
@@ -102,18 +105,39 @@ class Geometry:
         return np.where(cs > 0, rho / safe, np.where(rho > 0, np.inf, 0.0))
 
 
+def _polar_cos_sin(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cosd, sind of polar angles already checked to lie in [0, 90] deg, bitwise equal to `cosd` and
+    `sind` there: below 45 deg from the angle itself, above from its exact complement 90 - t."""
+    r = np.deg2rad(t)
+    q = np.deg2rad(90.0 - t)
+    low = t <= 45.0
+    return np.where(low, np.cos(r), np.sin(q)), np.where(low, np.sin(r), np.cos(q))
+
+
+def _azimuth_cos_sin(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cosd, sind of azimuths; the in-plane values 0 and 180 deg (every measurement of the rigs in
+    `RIGS`) without trigonometry."""
+    if phi.ndim == 0 and float(phi) == 180.0:
+        return np.asarray(-1.0), np.asarray(0.0)
+    back = phi == 180.0
+    if np.all(back | (phi == 0.0)):
+        return np.where(back, -1.0, 1.0), np.zeros(phi.shape)
+    return cosd(phi), sind(phi)
+
+
 def geometry(theta_i: ArrayLike, theta_r: ArrayLike | None = None, phi_r: ArrayLike = 180.0) -> Geometry:
     """Geometry from angles in degrees; ``theta_r=None`` is the co-located rig (theta_r = theta_i,
     phi_r = 180 deg). Raises ValueError for polar angles outside [0, 90] deg."""
     ti = check_polar("theta_i", theta_i)
+    ci, si = _polar_cos_sin(ti)
     if theta_r is None:
-        tr = ti
-        phi = np.asarray(180.0)
-    else:
-        tr = check_polar("theta_r", theta_r)
-        phi = check_azimuth("phi_r", phi_r)
-    ti, tr, phi = np.broadcast_arrays(ti, tr, phi)
-    return Geometry(cosd(ti), sind(ti), cosd(tr), sind(tr), cosd(phi), sind(phi))
+        cp, sp = np.asarray(-1.0), np.asarray(0.0)
+        return Geometry(ci, si, ci, si, np.broadcast_to(cp, ci.shape), np.broadcast_to(sp, ci.shape))
+    tr = check_polar("theta_r", theta_r)
+    cr, sr = _polar_cos_sin(tr)
+    cp, sp = _azimuth_cos_sin(check_azimuth("phi_r", phi_r))
+    ci, si, cr, sr, cp, sp = np.broadcast_arrays(ci, si, cr, sr, cp, sp)
+    return Geometry(ci, si, cr, sr, cp, sp)
 
 
 def colocated(theta: ArrayLike) -> Geometry:

@@ -53,8 +53,11 @@ def _transmittance(c: np.ndarray, minus_s2: np.ndarray) -> Callable[[Any], np.nd
     return t
 
 
-def _mu(geo: Geometry) -> Callable[[Any], np.ndarray]:
-    """mu(n) = T(ti, n) T(tr, n); squared once when theta_r = theta_i everywhere."""
+def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
+    """mu(n) = T(ti, n) T(tr, n); squared once when theta_r = theta_i everywhere; None when a
+    direction is grazing (the reference handles the n = 1 limit there)."""
+    if not (np.all(geo.ci > 0.0) and np.all(geo.cr > 0.0)):
+        return None
     ti = _transmittance(geo.ci, -(geo.si * geo.si))
     if np.array_equal(geo.ci, geo.cr):
 
@@ -91,18 +94,17 @@ def oren_nayar_form(geo: Geometry) -> Form | None:
 
 def wolff_form(geo: Geometry) -> Form | None:
     """Eq. 9: ci mu(n)."""
-    if not np.all(geo.ci > 0.0) or not np.all(geo.cr > 0.0):
-        return None
     mu, ci = _mu(geo), geo.ci
+    if mu is None:
+        return None
     return lambda n: ci * mu(n)
 
 
 def wolff_nayar_oren_form(geo: Geometry) -> Form | None:
     """Oren-Nayar Eq. 7 times both Fresnel factors of Eq. 9."""
-    on = oren_nayar_form(geo)
-    if on is None or not np.all(geo.ci > 0.0) or not np.all(geo.cr > 0.0):
+    on, mu = oren_nayar_form(geo), _mu(geo)
+    if on is None or mu is None:
         return None
-    mu = _mu(geo)
     return lambda sigma_alpha, n: on(sigma_alpha) * mu(n)
 
 
@@ -133,6 +135,8 @@ def slight_form(factor: str) -> Callable[[Geometry], Form | None]:
 
             return f_vh
         mu, ci2 = _mu(geo), ci * ci
+        if mu is None:
+            return None
 
         def f_fr(sigma: Any, T: Any, wavelength: Any, n: Any) -> np.ndarray:
             k2 = (2.0 * np.pi / wavelength) ** 2
@@ -162,6 +166,8 @@ def rough_form(factor: str) -> Callable[[Geometry], Form | None]:
 
             return f
         mu, c0 = _mu(geo), _ROUGH_C * (ci / s) ** 2
+        if mu is None:
+            return None
 
         def f_fr(slope: Any, n: Any) -> np.ndarray:
             inv = 1.0 / (slope * slope)

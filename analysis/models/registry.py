@@ -310,6 +310,8 @@ def _unknown_param_message(spec: ModelSpec, key: str) -> str:
 
 
 def _check_value(spec: ModelSpec, p: ParamSpec, value: Any) -> np.ndarray:
+    if type(value) is float and p.lower <= value <= p.upper:  # the common scalar case, NaN excluded
+        return np.asarray(value)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -340,6 +342,8 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     theta_i, theta_r in [0, 90] deg, phi_r in B-K convention (180 = back-scatter); theta_r=None is
     the co-located rig (theta_r = theta_i, phi_r = 180). Angles and parameters broadcast against
     each other; the result has the broadcast shape. Omitted parameters take their defaults.
+    Validates its input, then evaluates the closed form's prepared split (`prepared_forms`) where
+    the geometry has no singular point, the reference implementation otherwise.
     """
     spec = resolve(name)
     values = spec.defaults()
@@ -348,7 +352,12 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     arrays = {p.name: _check_value(spec, p, values[p.name]) for p in spec.params}
     geo = geometry(theta_i, theta_r, phi_r)
     shape = np.broadcast_shapes(geo.ci.shape, *(a.shape for a in arrays.values()))
-    out = spec.func(geo, **arrays)
+    fast = spec.form(geo) if spec.form is not None else None
+    if fast is not None:
+        with np.errstate(over="ignore", under="ignore"):
+            out = fast(**arrays)
+    else:
+        out = spec.func(geo, **arrays)
     return np.array(np.broadcast_to(out, shape), dtype=float)
 
 
