@@ -181,7 +181,8 @@ def fit_model(
     if ps.free:
         guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
         grid = _grid(ps, spec, guessed)
-        cost = prob.costs(prob.shapes(grid))
+        with np.errstate(all="ignore"):
+            cost = prob.costs(prob.shapes(grid))
         order = np.argsort(cost, kind="stable")
         order = order[cost[order] < BAD_COST][:multistart]
         if order.size == 0:

@@ -25,6 +25,7 @@ variance along them), with b = 1 (stderr taken as true) or b = max(1, chi^2 / do
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -58,12 +59,10 @@ class Problem:
     # -------------------------------------------------------------- model values
     def shapes(self, us: np.ndarray) -> np.ndarray:
         """f(x; p) for the rows of `us` (internal coordinates): (n, m); non-finite values kept."""
-        us = np.atleast_2d(us)
         self.evaluations += us.shape[0]
         self.calls += 1
         kwargs = self.params.model_kwargs(us)
-        with np.errstate(all="ignore"):
-            f = self.model(**self._held, **kwargs)
+        f = self.model(**self._held, **kwargs)
         return np.broadcast_to(f, (self.y.size, us.shape[0]))
 
     def stencil(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -90,34 +89,21 @@ class Problem:
         call: the central-difference stencil of `stencil` plus, at step H2_REL max(1, |u|) (shortened
         at a bound), the axis points and the four diagonal points of every pair, whose projected
         chi^2 give the second differences."""
-        us = np.atleast_2d(us)
         m, p = us.shape
         if p == 0:
             return self.shapes(us), np.zeros((self.y.size, m, 0)), np.zeros((m, 0, 0))
-        h = H_REL * np.maximum(1.0, np.abs(us))
+        scale = np.maximum(1.0, np.abs(us))
+        h = H_REL * scale
         up = np.minimum(us + h, self.upper)
         dn = np.maximum(us - h, self.lower)
         room = np.minimum(self.upper - us, us - self.lower)
-        h2 = np.minimum(H2_REL * np.maximum(1.0, np.abs(us)), room)  # symmetric steps inside the box
-        rows = [us]
-        for j in range(p):
-            a, b = us.copy(), us.copy()
-            a[:, j], b[:, j] = up[:, j], dn[:, j]
-            rows += [a, b]
-        for j in range(p):
-            a, b = us.copy(), us.copy()
-            a[:, j] += h2[:, j]
-            b[:, j] -= h2[:, j]
-            rows += [a, b]
+        h2 = np.minimum(H2_REL * scale, room)  # symmetric steps inside the box
+        first, second = _stencil_pattern(p)
+        pts = us[None] + first[:, None, :] * h[None] + second[:, None, :] * h2[None]  # (K, m, p)
+        pts = np.clip(pts, self.lower, self.upper)
+        n_pts = first.shape[0]
         pairs = [(j, k) for j in range(p) for k in range(j + 1, p)]
-        for j, k in pairs:
-            for sj, sk in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-                a = us.copy()
-                a[:, j] += sj * h2[:, j]
-                a[:, k] += sk * h2[:, k]
-                rows.append(a)
-        n_pts = len(rows)
-        f = self.shapes(np.concatenate(rows, axis=0)).reshape(self.y.size, n_pts, m)
+        f = self.shapes(pts.reshape(n_pts * m, p)).reshape(self.y.size, n_pts, m)
         span = (up - dn).T
         df = (f[:, 1 : 2 * p + 1 : 2, :] - f[:, 2 : 2 * p + 1 : 2, :]) / np.where(span > 0, span, np.inf)[
             None
@@ -146,29 +132,28 @@ class Problem:
 
     def costs(self, f: np.ndarray) -> np.ndarray:
         """chi^2 with the scale profiled out, per column; BAD_COST for non-finite models."""
-        with np.errstate(all="ignore"):
-            fz = np.where(np.isfinite(f), f, 0.0)
-            r = self.w[:, None] * (self.y[:, None] - self.scales(fz) * fz)
-            c = np.sum(r * r, axis=0)
-        return np.where(np.all(np.isfinite(f), axis=0) & np.isfinite(c), c, BAD_COST)
+        finite = np.isfinite(f)
+        fz = np.where(finite, f, 0.0)
+        r = self.w[:, None] * (self.y[:, None] - self.scales(fz) * fz)
+        c = np.sum(r * r, axis=0)
+        return np.where(np.all(finite, axis=0) & np.isfinite(c), c, BAD_COST)
 
     def residual_jacobian(self, f: np.ndarray, df: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(r (m, n), J (m, n, p), cost (m,)) of the projected residuals (module docstring)."""
-        with np.errstate(all="ignore"):
-            ok = np.all(np.isfinite(f), axis=0) & np.all(np.isfinite(df), axis=(0, 2))
-            f = np.where(ok[None, :], f, 0.0)
-            df = np.where(ok[None, :, None], df, 0.0)
-            den = self.w2 @ (f * f)
-            den_safe = np.where(den > 0, den, 1.0)
-            s = np.where(den > 0, (self.w2y @ f) / den_safe, 0.0)
-            ds = np.einsum("n,nmp->mp", self.w2y, df) - 2.0 * s[:, None] * np.einsum(
-                "n,nm,nmp->mp", self.w2, f, df
-            )
-            ds = ds / den_safe[:, None]
-            r = (self.w[:, None] * (self.y[:, None] - s[None, :] * f)).T
-            jac = -self.w[:, None, None] * (s[None, :, None] * df + f[:, :, None] * ds[None, :, :])
-            jac = np.transpose(jac, (1, 0, 2))
-            cost = np.sum(r * r, axis=1)
+        ok = np.all(np.isfinite(f), axis=0) & np.all(np.isfinite(df), axis=(0, 2))
+        f = np.where(ok[None, :], f, 0.0)
+        df = np.where(ok[None, :, None], df, 0.0)
+        den = self.w2 @ (f * f)
+        den_safe = np.where(den > 0, den, 1.0)
+        s = np.where(den > 0, (self.w2y @ f) / den_safe, 0.0)
+        ds = np.einsum("n,nmp->mp", self.w2y, df) - 2.0 * s[:, None] * np.einsum(
+            "n,nm,nmp->mp", self.w2, f, df
+        )
+        ds = ds / den_safe[:, None]
+        r = (self.w[:, None] * (self.y[:, None] - s[None, :] * f)).T
+        jac = -self.w[:, None, None] * (s[None, :, None] * df + f[:, :, None] * ds[None, :, :])
+        jac = np.transpose(jac, (1, 0, 2))
+        cost = np.sum(r * r, axis=1)
         cost = np.where(ok & np.isfinite(cost), cost, BAD_COST)
         return r, jac, cost
 
@@ -187,6 +172,11 @@ class Solution:
 def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
     """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
     to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`."""
+    with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
+        return _solve(prob, starts, tol, max_iterations)
+
+
+def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
     u, cost, conv, it1 = _levenberg_marquardt(prob, u, explore, max_iterations)
@@ -257,8 +247,7 @@ def _levenberg_marquardt(
         rt, jt_new, ct = prob.residual_jacobian(ft, dft)
         actual = c0 - ct
         better = ct < c0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rho = np.where(pred > 0, actual / pred, 0.0)
+        rho = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), 0.0)
         moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
         small = better & (actual <= tol * c0) & (pred <= tol * c0)
         done = small | (moved <= tol) | (gnorm <= tol) | (c0 == 0.0)
@@ -281,6 +270,26 @@ def _levenberg_marquardt(
     return u, cost, converged, it
 
 
+@functools.lru_cache(maxsize=8)
+def _stencil_pattern(p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Multipliers of the first-order (H_REL) and second-order (H2_REL) steps of `stencil2`'s
+    points: the centre, +-e_j, then +-e_j and the four (+-e_j +-e_k) of every pair at the larger step."""
+    first, second = [np.zeros(p)], [np.zeros(p)]
+    eye = np.eye(p)
+    for j in range(p):
+        first += [eye[j], -eye[j]]
+        second += [np.zeros(p), np.zeros(p)]
+    for j in range(p):
+        first += [np.zeros(p), np.zeros(p)]
+        second += [eye[j], -eye[j]]
+    for j in range(p):
+        for k in range(j + 1, p):
+            for sj, sk in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                first.append(np.zeros(p))
+                second.append(sj * eye[j] + sk * eye[k])
+    return np.array(first), np.array(second)
+
+
 def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray) -> np.ndarray:
     """Per start, the Hessian of cost / 2 where it is finite and positive definite (Newton steps,
     quadratic convergence also for non-zero residuals), else J^T J (Gauss-Newton, always >= 0)."""
@@ -298,7 +307,8 @@ def _inside(u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
 
 def full_jacobian(prob: Problem, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """(J (n, 1 + p), f (n,), s) of the unprojected weighted residuals w (y - s f(u)) in (s, u)."""
-    f, df = prob.stencil(np.asarray(u, dtype=float)[None, :])
+    with np.errstate(all="ignore"):
+        f, df = prob.stencil(np.asarray(u, dtype=float)[None, :])
     s = float(prob.scales(f)[0])
     f0 = f[:, 0]
     cols = [-prob.w * f0] + [-prob.w * s * df[:, 0, j] for j in range(df.shape[2])]
