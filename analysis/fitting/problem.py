@@ -235,10 +235,13 @@ def _levenberg_marquardt(
         M = A + (lam[idx, None] * dscale)[:, :, None] * eye + np.where(keep, 0.0, 1.0)[:, :, None] * eye
         try:
             step = -np.linalg.solve(M, g[:, :, None])[:, :, 0]
-            full = -np.linalg.solve(A + np.where(keep, 0.0, 1.0)[:, :, None] * eye, g[:, :, None])[:, :, 0]
-            bottom[idx] = c0 + np.sum(g * full, axis=1)  # the local quadratic model's minimum
+        except np.linalg.LinAlgError:  # a singular damped system: a damped gradient step
+            step = -g / (dscale * (1.0 + lam[idx, None]))
+        try:  # the local quadratic model's minimum (the multistart budget)
+            reg = (1e-12 * dscale + np.where(keep, 0.0, 1.0))[:, :, None] * eye
+            full = -np.linalg.solve(A + reg, g[:, :, None])[:, :, 0]
+            bottom[idx] = c0 + np.sum(g * full, axis=1)
         except np.linalg.LinAlgError:
-            step = -g / dscale
             bottom[idx] = -np.inf
         trial = np.clip(ui + step, lo, hi)
         step = trial - ui
