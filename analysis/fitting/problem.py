@@ -171,7 +171,10 @@ class Solution:
 
 def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
     """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
-    to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`."""
+    to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`; both
+    with the Hessian of the projected chi^2 where it is positive definite (quadratic convergence
+    also where the residuals are not small; Gauss-Newton curvature alone lets a start on a ridge
+    look converged before the start in the right basin)."""
     with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
         return _solve(prob, starts, tol, max_iterations)
 
@@ -179,13 +182,15 @@ def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) ->
 def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
-    u, cost, conv, it1 = _levenberg_marquardt(prob, u, explore, max_iterations)
+    u, cost, conv, it1 = _levenberg_marquardt(prob, u, explore, max_iterations, newton=True)
     best = int(np.argmin(cost))
     if not cost[best] < BAD_COST:
         return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
     it2 = 0
     if explore > tol:
-        u2, cost2, conv2, it2 = _levenberg_marquardt(prob, u[best : best + 1], tol, max_iterations)
+        u2, cost2, conv2, it2 = _levenberg_marquardt(
+            prob, u[best : best + 1], tol, max_iterations, newton=True
+        )
         u, cost, conv, best = u2, cost2, conv2, 0
     ok = bool(conv[best])
     msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
@@ -193,13 +198,13 @@ def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -
 
 
 def _levenberg_marquardt(
-    prob: Problem, u: np.ndarray, tol: float, max_iterations: int
+    prob: Problem, u: np.ndarray, tol: float, max_iterations: int, newton: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations).
 
     Per start: solve (J^T J + lam D) d = -J^T r (D = diag(J^T J), coordinates at a bound whose
     descent points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
-    predicted decrease sets lam (accepted: lam * max(1/3, 1 - (2 rho - 1)^3); rejected: lam * nu,
+    predicted decrease sets lam (accepted: lam * max(1/10, 1 - (2 rho - 1)^3); rejected: lam * nu,
     nu doubling; the curvature is the Hessian of the projected chi^2 where it is positive definite,
     else J^T J). Converged: an accepted step whose actual and predicted relative decreases are
     both <= tol, a relative step <= tol, a scaled gradient <= tol, or a zero cost. Once one start
@@ -208,7 +213,10 @@ def _levenberg_marquardt(
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
-    f, df, hess = prob.stencil2(u)
+    evaluate = (
+        prob.stencil2 if newton else (lambda v: (*prob.stencil(v), np.full((v.shape[0], p, p), np.nan)))
+    )
+    f, df, hess = evaluate(u)
     r, jac, cost = prob.residual_jacobian(f, df)
     lam = np.full(m, 1e-3)
     nu = np.full(m, 2.0)
@@ -224,7 +232,7 @@ def _levenberg_marquardt(
         J, rr, ui, c0 = jac[idx], r[idx], u[idx], cost[idx]
         jt = np.swapaxes(J, 1, 2)
         g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
-        A = _curvature(jt @ J, 0.5 * hess[idx])
+        A = _curvature(jt @ J, 0.5 * hess[idx]) if newton else jt @ J
         frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
         g = np.where(frozen, 0.0, g)
         keep = ~frozen
@@ -246,7 +254,7 @@ def _levenberg_marquardt(
         trial = np.clip(ui + step, lo, hi)
         step = trial - ui
         pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
-        ft, dft, ht = prob.stencil2(trial)
+        ft, dft, ht = evaluate(trial)
         rt, jt_new, ct = prob.residual_jacobian(ft, dft)
         actual = c0 - ct
         better = ct < c0
@@ -298,6 +306,8 @@ def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray) -> np.ndarray:
     quadratic convergence also for non-zero residuals), else J^T J (Gauss-Newton, always >= 0)."""
     ok = np.all(np.isfinite(hessian), axis=(1, 2))
     h = np.where(ok[:, None, None], hessian, gauss_newton)
+    if h.shape[1] == 1:
+        return np.where((ok & (h[:, 0, 0] > 0))[:, None, None], h, gauss_newton)
     ev = np.linalg.eigvalsh(h)
     pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
     return np.where(pd[:, None, None], h, gauss_newton)
