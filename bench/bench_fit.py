@@ -1,12 +1,20 @@
-"""Fits: noise level -> error of the fitted slope against the truth -> time per fit, per model.
+"""Fits: noise level -> error of the fitted slope against the truth -> time per fit, per model;
+the cost of a prepared model and of `evaluate` against a bare numpy expression; the demo's fits.
 
-Data: the co-located curve of the model itself (0..85 deg in 5 deg steps), normalised, with
-Gaussian noise sd = rel * (0.15 + f) (a floor plus a part proportional to the signal), divided by
-the noisy 0 deg value, as `analysis.pipeline` hands it to the fits. For each model and noise level
-over several seeds: median |slope - truth| / truth, 95 % interval coverage, median time per fit.
-Baseline measured in the same run on the same data: `scipy.optimize.curve_fit` (TRF inside the
-registry bounds, scale as a free parameter, the registry defaults as start, no profiling, no
-multi-start, one model call per Jacobian column) — the usual first attempt.
+1. Fits. Data: the co-located curve of the model itself (0..85 deg in 5 deg steps), normalised,
+   with Gaussian noise sd = rel * (0.15 + f), divided by the noisy 0 deg value, as
+   `analysis.pipeline` hands it to the fits. For each model and noise level over several seeds:
+   median |slope - truth| / truth, 95 % interval coverage, median time per fit. Baseline measured in
+   the same run on the same data, interleaved seed by seed: `scipy.optimize.curve_fit` around
+   `evaluate` (TRF inside the registry bounds, scale as a free parameter, the registry defaults as
+   start, no profiling, no multi-start) — what a user writes in five lines. Target: >= 3x faster.
+2. Overhead. Every closed-form model on 18 co-located angles: the same closed form written as a
+   bare numpy expression (trigonometry included, checked equal to `evaluate` to 1e-10), the
+   `analysis.models.prepare` callable and `evaluate`; best of 7 repeats. Targets: prepared <= 2x,
+   evaluate <= 10x the bare expression.
+3. Demo. `configs/sim-sandpaper.toml` captured on the simulated rig, then `gonio analyze` of it:
+   the ten fits' total time (report.json fits[*].seconds) and the whole analysis (read, frames,
+   windows, fits, report.json and report.html). Targets: fits <= 0.2 s, analysis <= 1 s.
 """
 
 from __future__ import annotations
@@ -74,6 +82,119 @@ def _baseline(
     return slope, time.perf_counter() - t0
 
 
+_C = 0.55**2 / (4.0 * np.pi)  # the very-rough forms' constant lambda^2 / (4 pi), lambda = 0.55 um
+
+
+def _fresnel_t(c: np.ndarray, s: np.ndarray, n: float) -> np.ndarray:
+    ct = np.sqrt(n * n - s * s) / n
+    rs = ((c - n * ct) / (c + n * ct)) ** 2
+    rp = ((n * c - ct) / (n * c + ct)) ** 2
+    return 1.0 - 0.5 * (rs + rp)
+
+
+def _on_ab(sa: float) -> tuple[float, float]:
+    s2 = np.radians(sa) ** 2
+    return 1.0 - 0.5 * s2 / (s2 + 0.33), 0.45 * s2 / (s2 + 0.09)
+
+
+def _bare(model: str, t_deg: np.ndarray) -> float | np.ndarray:
+    """The co-located closed form of `model` as a user writes it (trig included), parameters fixed."""
+    r = np.radians(t_deg)
+    c, s = np.cos(r), np.sin(r)
+    k = 2.0 * np.pi / 0.4
+    if model == "lambert":
+        return c
+    if model == "oren-nayar":
+        a, b = _on_ab(20.0)
+        return a * c + b * s * s
+    if model == "wolff":
+        return c * _fresnel_t(c, s, 1.5) ** 2
+    if model == "wolff-nayar-oren":
+        a, b = _on_ab(20.0)
+        return (a * c + b * s * s) * _fresnel_t(c, s, 1.5) ** 2
+    if model.endswith("-slight"):
+        sig, T = 0.05, 0.3
+        e = np.exp(-(4.0 * k * k * sig * sig * c * c + k * k * T * T * s * s))
+        if model == "bk-slight":
+            return np.pi * T * T * (2.0 * k * sig / c) ** 2 * e
+        if model == "vh-slight":
+            return np.pi * T * T * 4.0 * k * k * sig * sig * c**3 * e
+        return np.pi * T * T * _fresnel_t(c, s, 1.5) ** 2 * 4.0 * k * k * sig * sig * c**4 * e
+    m = 0.6
+    e = np.exp(-((s / c) ** 2) / (4.0 * m * m))
+    if model == "bk-rough":
+        return _C / (4.0 * m * m * c**6) * e
+    if model == "vh-rough":
+        return _C / (4.0 * m * m * c) * e
+    return _C * _fresnel_t(c, s, 1.5) ** 2 / (4.0 * m * m) * e
+
+
+_BARE_PARAMS = {
+    "oren-nayar": {"sigma_alpha": 20.0},
+    "wolff": {"n": 1.5},
+    "wolff-nayar-oren": {"sigma_alpha": 20.0, "n": 1.5},
+    "bk-rough": {"slope": 0.6},
+    "vh-rough": {"slope": 0.6},
+    "fresnel-rough": {"slope": 0.6, "n": 1.5},
+}
+
+
+def _overhead() -> list[str]:
+    """Rows of the prepare/evaluate overhead table."""
+    import timeit
+
+    from analysis.models import REGISTRY, evaluate, prepare
+
+    rows = []
+    for name, spec in REGISTRY.items():
+        if spec.form is None:
+            continue  # the series are not closed forms
+        params = _BARE_PARAMS.get(name, {"sigma": 0.05, "T": 0.3, "wavelength": 0.4, "n": 1.5})
+        params = {k: v for k, v in params.items() if k in spec.param_names}
+        want = evaluate(name, ANGLES, **params)
+        assert np.allclose(_bare(name, ANGLES), want, rtol=1e-10, atol=0.0), name
+        f = prepare(name, ANGLES)
+
+        def best(fn: object, number: int = 2000) -> float:
+            return min(timeit.repeat(fn, number=number, repeat=7)) / number  # type: ignore[arg-type]
+
+        tb = best(lambda name=name: _bare(name, ANGLES))
+        tp = best(lambda f=f, params=params: f(**params))
+        te = best(lambda name=name, params=params: evaluate(name, ANGLES, **params), 500)
+        rows.append(
+            f"| {name} | {1e6 * tb:.1f} | {1e6 * tp:.1f} | {tp / tb:.2f} "
+            f"({'met' if tp <= 2 * tb else 'MISSED'}) | {1e6 * te:.1f} | {te / tb:.1f} "
+            f"({'met' if te <= 10 * tb else 'MISSED'}) |"
+        )
+    return rows
+
+
+def _demo() -> list[str]:
+    """Rows of the demo table: capture the sandpaper, analyse it with the report."""
+    import tempfile
+
+    from gonio.backends import capture_config
+    from gonio.commands.analyze import analyze_session
+    from gonio.config import load_config
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        session = Path(tmp) / "demo"
+        capture_config(load_config(ROOT / "configs" / "sim-sandpaper.toml"), session)
+        for run in range(2):  # the first run also pays imports (matplotlib) and caches
+            t0 = time.perf_counter()
+            report = analyze_session(session, Path(tmp) / f"report{run}")
+            wall = time.perf_counter() - t0
+            fits = {n: f.seconds for n, f in report.fits.items()}
+            slowest = max(fits, key=lambda n: fits[n])
+            total = sum(fits.values())
+            rows.append(
+                f"| {run + 1} | {len(fits)} | {total:.3f} ({'met' if total <= 0.2 else 'MISSED'}) | "
+                f"{slowest} {fits[slowest]:.3f} | {wall:.2f} ({'met' if wall <= 1.0 else 'MISSED'}) |"
+            )
+    return rows
+
+
 def main() -> str:
     """The Markdown section."""
     import warnings
@@ -103,30 +224,54 @@ def main() -> str:
                     b_fail += 1
                 else:
                     b_errs.append(abs(bs - m_true) / m_true)
+            speedup = float(np.median(b_times) / np.median(times))
             rows.append(
                 f"| {model} | {rel:g} | {seeds} | {np.median(errs):.2e} | {hits}/{seeds} | "
                 f"{1e3 * np.median(times):.1f} | "
                 f"{(f'{np.median(b_errs):.2e}' if b_errs else '–')} | {b_fail}/{seeds} | "
-                f"{1e3 * np.median(b_times):.1f} |"
+                f"{1e3 * np.median(b_times):.1f} | {speedup:.1f} ({'met' if speedup >= 3 else 'MISSED'}) |"
             )
+    overhead = _overhead()
+    demo = _demo()
     wall = time.perf_counter() - t_all
     cores = len(__import__("os").sched_getaffinity(0))
+    load = __import__("os").getloadavg()[0]
     head = [
         "## Fits: noise -> slope error -> time per fit",
         "",
-        f"Machine: {platform.machine()}, {cores} cores, Python {platform.python_version()}; the whole "
-        f"benchmark took {wall:.1f} s. Data: the model's own co-located curve at 0..85 deg (18 angles), "
-        "noise sd = rel x (0.15 + f), normalised by the noisy 0 deg value. `analysis.fitting.fit_model`: "
-        "registry bounds, log-space positive parameters, the scale profiled out, vectorised "
-        "finite-difference Jacobians, two-image start + grid multi-start (4). Baseline: "
-        "`scipy.optimize.curve_fit` (TRF, registry bounds) from the registry defaults, scale free; a "
-        "failure is an exception or a slope off by more than 50 %.",
+        f"Machine: {platform.machine()}, {cores} cores, Python {platform.python_version()}, load average "
+        f"{load:.1f} at the end (a shared machine: every time is an upper bound; the speed-ups compare runs "
+        f"interleaved on the same data); the whole benchmark took {wall:.1f} s. Data: the model's own "
+        "co-located curve at 0..85 deg (18 angles), noise sd = rel x (0.15 + f), normalised by the noisy "
+        "0 deg value. `analysis.fitting.fit_model`: registry bounds, log-space positive parameters, the "
+        "scale profiled out, one batched model call per Levenberg-Marquardt iteration for all starts "
+        "(Newton curvature from second differences where positive definite), two-image start + grid "
+        "multi-start (4). Baseline: `scipy.optimize.curve_fit` around `evaluate` (TRF, registry bounds) "
+        "from the registry defaults, scale free; a failure is an exception or a slope off by more than "
+        "50 %. Target: speed-up >= 3 at equal or better error.",
         "",
         "| model | noise rel | seeds | median rel. slope error | 95 % CI coverage | ms / fit | "
-        "baseline median error | baseline failures | baseline ms / fit |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "baseline median error | baseline failures | baseline ms / fit | speed-up (target 3) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    return "\n".join(head + rows)
+    over = [
+        "",
+        "### Prepared model and `evaluate` against a bare numpy expression (18 co-located angles)",
+        "",
+        "Best of 7 repeats. Targets: `prepare(name, angles)(**params)` <= 2x, `evaluate` (validates its "
+        "input) <= 10x the same closed form as a bare numpy expression (trigonometry included).",
+        "",
+        "| model | bare numpy us | prepared us | prepared / bare | evaluate us | evaluate / bare |",
+        "|---|---|---|---|---|---|",
+    ]
+    dem = [
+        "",
+        "### The demo's analysis (`configs/sim-sandpaper.toml`, 640 x 480, 19 angles, ten models)",
+        "",
+        "| run | fits | fits total s (target 0.2) | slowest fit s | whole analysis s (target 1) |",
+        "|---|---|---|---|---|",
+    ]
+    return "\n".join(head + rows + over + overhead + dem + demo)
 
 
 if __name__ == "__main__":

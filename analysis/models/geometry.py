@@ -11,7 +11,6 @@ complement, so cos(90 deg) is exactly 0 and cos(89.99999 deg) keeps full relativ
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -82,15 +81,23 @@ class Geometry:
     cp: np.ndarray
     sp: np.ndarray
 
-    @functools.cached_property
+    @property
     def csum(self) -> np.ndarray:
-        """-vz / k = cos theta_i + cos theta_r (in [0, 2])."""
-        return self.ci + self.cr
+        """-vz / k = cos theta_i + cos theta_r (in [0, 2]); computed once."""
+        cached = self.__dict__.get("_csum")
+        if cached is None:
+            cached = self.ci + self.cr
+            object.__setattr__(self, "_csum", cached)
+        return cached
 
-    @functools.cached_property
+    @property
     def rho(self) -> np.ndarray:
-        """|v_xy| / k = sqrt((si - sr cos phi_r)^2 + (sr sin phi_r)^2) (in [0, 2])."""
-        return np.hypot(self.si - self.sr * self.cp, self.sr * self.sp)
+        """|v_xy| / k = sqrt((si - sr cos phi_r)^2 + (sr sin phi_r)^2) (in [0, 2]); computed once."""
+        cached = self.__dict__.get("_rho")
+        if cached is None:
+            cached = np.hypot(self.si - self.sr * self.cp, self.sr * self.sp)
+            object.__setattr__(self, "_rho", cached)
+        return cached
 
     @property
     def beckmann_numerator(self) -> np.ndarray:
@@ -131,8 +138,7 @@ def geometry(theta_i: ArrayLike, theta_r: ArrayLike | None = None, phi_r: ArrayL
     ti = check_polar("theta_i", theta_i)
     ci, si = _polar_cos_sin(ti)
     if theta_r is None:
-        cp, sp = np.asarray(-1.0), np.asarray(0.0)
-        return Geometry(ci, si, ci, si, np.broadcast_to(cp, ci.shape), np.broadcast_to(sp, ci.shape))
+        return Geometry(ci, si, ci, si, np.full(ci.shape, -1.0), np.zeros(ci.shape))
     tr = check_polar("theta_r", theta_r)
     cr, sr = _polar_cos_sin(tr)
     cp, sp = _azimuth_cos_sin(check_azimuth("phi_r", phi_r))

@@ -37,7 +37,7 @@ _DEG = np.pi / 180.0
 
 def _regular(geo: Geometry) -> bool:
     """No point with cos theta_i = 0 or cos theta_i + cos theta_r = 0 (the limits of the reference)."""
-    return bool(np.all(geo.ci > 0.0) and np.all(geo.csum > 0.0))
+    return bool(geo.ci.size == 0 or (geo.ci.min() > 0.0 and geo.csum.min() > 0.0))
 
 
 def _transmittance(c: np.ndarray, minus_s2: np.ndarray) -> Callable[[Any], np.ndarray]:
@@ -56,7 +56,7 @@ def _transmittance(c: np.ndarray, minus_s2: np.ndarray) -> Callable[[Any], np.nd
 def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
     """mu(n) = T(ti, n) T(tr, n); squared once when theta_r = theta_i everywhere; None when a
     direction is grazing (the reference handles the n = 1 limit there)."""
-    if not (np.all(geo.ci > 0.0) and np.all(geo.cr > 0.0)):
+    if geo.ci.size and not (geo.ci.min() > 0.0 and geo.cr.min() > 0.0):
         return None
     ti = _transmittance(geo.ci, -(geo.si * geo.si))
     if np.array_equal(geo.ci, geo.cr):

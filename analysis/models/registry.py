@@ -358,6 +358,8 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
             out = fast(**arrays)
     else:
         out = spec.func(geo, **arrays)
+    if np.shape(out) == shape:
+        return np.array(out, dtype=float)
     return np.array(np.broadcast_to(out, shape), dtype=float)
 
 

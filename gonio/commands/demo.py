@@ -63,8 +63,10 @@ def run(args: argparse.Namespace) -> int:
     if result.status != "complete":
         print(f"gonio demo: capture {result.status} ({result.reason})", file=sys.stderr)
         return result.exit_code
+    t_a0 = time.perf_counter()
     report = analyze_session(session, map_model=map_model, map_block=map_block)
     t_total = time.perf_counter() - t0
+    t_analysis = time.perf_counter() - t_a0
     print(f"session: {session} ({result.frames_written} frames, captured in {t_capture:.1f} s)")
     print(slope_line(report))
     rows = [(n, f) for n, f in report.fits.items() if f.ok]
@@ -82,5 +84,9 @@ def run(args: argparse.Namespace) -> int:
     m = report.data.get("map") or {}
     t_map = sum(float(v) for v in (m.get("timings") or {}).values() if v is not None)
     extra = f", map {t_map:.1f} s" if m and not m.get("error") else ""
-    print(f"demo took {t_total:.1f} s (capture {t_capture:.1f} s, analysis {report.seconds:.1f} s{extra})")
+    t_fits = sum(f.seconds for f in report.fits.values())
+    print(
+        f"demo took {t_total:.1f} s (capture {t_capture:.1f} s, analysis {t_analysis:.1f} s"
+        f" of which {len(report.fits)} fits {t_fits:.2f} s{extra})"
+    )
     return 0
