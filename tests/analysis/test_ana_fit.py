@@ -178,3 +178,44 @@ def test_batched_model_calls_match_single_calls_on_the_fit_grid():
     single = np.column_stack([prob.shapes(u[None, :])[:, 0] for u in grid])
     assert np.all(np.isfinite(batched))
     assert np.allclose(batched, single, rtol=1e-12, atol=0.0)
+
+
+def test_bidirectional_noiseless_fit_is_exact_and_predict_follows_the_geometry():
+    from analysis.models import measurement_angles
+
+    ti, tr, phi = measurement_angles("bistatic", 30.0, ANGLES)
+    y = evaluate("corrected-bk", ti, tr, phi, slope=0.5, n=1.6)
+    fit = fit_model("corrected-bk", y / y[0], np.full(ANGLES.size, 1e-3), ti, tr, phi)
+    assert fit.params["slope"].value == pytest.approx(0.5, rel=1e-7)
+    assert fit.params["n"].value == pytest.approx(1.6, rel=1e-6)
+    np.testing.assert_allclose(fit.predict(ti, tr, phi), fit.predicted, rtol=1e-12)
+    assert not fit.colocated and fit.to_dict()["theta_r_deg"] == pytest.approx(tr.tolist())
+    # the co-located prediction is a different curve: the geometry matters
+    assert not np.allclose(fit.predict(ti), fit.predicted, rtol=1e-3)
+
+
+def test_unscaled_covariance_takes_the_stderr_as_true():
+    th, y, se = _data("vh-rough", {"slope": 0.6}, 7)
+    big = fit_model("vh-rough", y, se / 3.0, th)  # errors claimed 3x too small: chi^2/dof ~ 9
+    unscaled = fit_model("vh-rough", y, se / 3.0, th, covariance_mode="unscaled")
+    assert big.chi2_reduced > 3.0
+    w_scaled = big.params["slope"].ci95[1] - big.params["slope"].ci95[0]
+    w_unscaled = unscaled.params["slope"].ci95[1] - unscaled.params["slope"].ci95[0]
+    assert w_unscaled < w_scaled / 2.0
+    assert unscaled.to_dict()["covariance"] == "unscaled"
+
+
+def test_fit_report_is_plain_text_with_every_parameter():
+    th, y, se = _data("corrected-bk", {"slope": 0.63, "n": 1.5}, 3)
+    text = fit_model("corrected-bk", y, se, th).fit_report()
+    assert text.startswith("[[Model]] fresnel-rough (as corrected-bk)")
+    for token in (
+        "[[Fit Statistics]]",
+        "[[Variables]]",
+        "slope",
+        "n ",
+        "scale",
+        "reduced chi-sq",
+        "co-located",
+    ):
+        assert token in text
