@@ -182,14 +182,15 @@ def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) ->
 def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
-    u, cost, conv, it1 = _levenberg_marquardt(prob, u, explore, max_iterations, newton=True)
+    u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
     best = int(np.argmin(cost))
     if not cost[best] < BAD_COST:
         return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
     it2 = 0
     if explore > tol:
-        u2, cost2, conv2, it2 = _levenberg_marquardt(
-            prob, u[best : best + 1], tol, max_iterations, newton=True
+        keep = slice(best, best + 1)
+        u2, cost2, conv2, it2, _ = _levenberg_marquardt(
+            prob, u[keep], tol, max_iterations, tuple(x[keep] for x in state)
         )
         u, cost, conv, best = u2, cost2, conv2, 0
     ok = bool(conv[best])
@@ -198,9 +199,14 @@ def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -
 
 
 def _levenberg_marquardt(
-    prob: Problem, u: np.ndarray, tol: float, max_iterations: int, newton: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations).
+    prob: Problem,
+    u: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    state: tuple[np.ndarray, ...] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
+    """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
+    state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
 
     Per start: solve (J^T J + lam D) d = -J^T r (D = diag(J^T J), coordinates at a bound whose
     descent points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
@@ -213,11 +219,11 @@ def _levenberg_marquardt(
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
-    evaluate = (
-        prob.stencil2 if newton else (lambda v: (*prob.stencil(v), np.full((v.shape[0], p, p), np.nan)))
-    )
-    f, df, hess = evaluate(u)
-    r, jac, cost = prob.residual_jacobian(f, df)
+    if state is None:
+        f, df, hess = prob.stencil2(u)
+        r, jac, cost = prob.residual_jacobian(f, df)
+    else:  # (r, jac, cost, hess) at u from a previous run
+        r, jac, cost, hess = (x.copy() for x in state)
     lam = np.full(m, 1e-3)
     nu = np.full(m, 2.0)
     active = cost < BAD_COST
@@ -232,7 +238,7 @@ def _levenberg_marquardt(
         J, rr, ui, c0 = jac[idx], r[idx], u[idx], cost[idx]
         jt = np.swapaxes(J, 1, 2)
         g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
-        A = _curvature(jt @ J, 0.5 * hess[idx]) if newton else jt @ J
+        A = _curvature(jt @ J, 0.5 * hess[idx])
         frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
         g = np.where(frozen, 0.0, g)
         keep = ~frozen
@@ -254,7 +260,7 @@ def _levenberg_marquardt(
         trial = np.clip(ui + step, lo, hi)
         step = trial - ui
         pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
-        ft, dft, ht = evaluate(trial)
+        ft, dft, ht = prob.stencil2(trial)
         rt, jt_new, ct = prob.residual_jacobian(ft, dft)
         actual = c0 - ct
         better = ct < c0
@@ -278,7 +284,7 @@ def _levenberg_marquardt(
             if it - first_done >= EXTRA_ITERATIONS:  # then go on only where the local model reaches below
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
-    return u, cost, converged, it
+    return u, cost, converged, it, (r, jac, cost, hess)
 
 
 @functools.lru_cache(maxsize=8)

@@ -42,21 +42,23 @@ def slope_from_two_images(theta1_deg: float, theta2_deg: float, i1: float, i2: f
 def slope_estimate(angles_deg: Any, values: Any) -> float | None:
     """Median two-image slope estimate over the pairs (smallest angle, theta_k) of a co-located
     curve, using the angles below 85 deg whose value lies in [0.05, 0.95] of the first; None when
-    no pair gives one (e.g. the curve does not fall as Eq. 6 does)."""
+    no pair gives one (e.g. the curve does not fall as Eq. 6 does). The pairs are evaluated at once
+    with the formula of `slope_from_two_images`."""
     a = np.asarray(angles_deg, dtype=np.float64)
     v = np.asarray(values, dtype=np.float64)
     if a.size < 2:
         return None
     i0 = int(np.argmin(a))
-    if not v[i0] > 0:
+    v0, a0 = float(v[i0]), float(a[i0])
+    if not (v0 > 0 and math.isfinite(v0) and 0.0 <= a0 < 90.0):
         return None
-    out = []
-    for k in range(a.size):
-        if k == i0 or not (0.05 * v[i0] <= v[k] <= 0.95 * v[i0]) or a[k] >= 85.0 or a[k] - a[i0] < 1.0:
-            continue
-        try:
-            m = slope_from_two_images(float(a[i0]), float(a[k]), float(v[i0]), float(v[k]))
-        except ValueError:
-            continue
-        out.append(m)
-    return float(np.median(out)) if out else None
+    use = (np.arange(a.size) != i0) & (v >= 0.05 * v0) & (v <= 0.95 * v0) & (a < 85.0) & (a - a0 >= 1.0)
+    if not use.any():
+        return None
+    ak, vk = a[use], v[use]
+    c1, c2 = float(cosd(a0)), cosd(ak)
+    t1, t2 = float(sind(a0)) / c1, sind(ak) / c2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m2 = (t1 - t2) * (t1 + t2) / (4.0 * (np.log(c2 / c1) + np.log(vk) - math.log(v0)))
+    m2 = m2[np.isfinite(m2) & (m2 > 0.0)]
+    return float(np.median(np.sqrt(m2))) if m2.size else None
