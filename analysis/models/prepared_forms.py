@@ -40,12 +40,12 @@ def _regular(geo: Geometry) -> bool:
     return bool(geo.ci.size == 0 or (geo.ci.min() > 0.0 and geo.csum.min() > 0.0))
 
 
-def _transmittance(c: np.ndarray, minus_s2: np.ndarray) -> Callable[[Any], np.ndarray]:
+def _transmittance(c: np.ndarray, c2: np.ndarray) -> Callable[[Any], np.ndarray]:
     """1 - f(theta, n) (Eq. 10, fresnel.py's cancellation-free form) as a function of n, with
-    cos theta and -sin^2 theta precomputed; valid for cos theta > 0."""
+    cos theta and cos^2 theta precomputed; valid for cos theta > 0."""
 
     def t(n: Any) -> np.ndarray:
-        ct = np.sqrt(n * n + minus_s2) / n
+        ct = np.sqrt((n - 1.0) * (n + 1.0) + c2) / n
         ds = c + n * ct
         dp = n * c + ct
         return np.minimum(2.0 * n * c * ct * (1.0 / (ds * ds) + 1.0 / (dp * dp)), 1.0)
@@ -58,7 +58,7 @@ def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
     direction is grazing (the reference handles the n = 1 limit there)."""
     if geo.ci.size and not (geo.ci.min() > 0.0 and geo.cr.min() > 0.0):
         return None
-    ti = _transmittance(geo.ci, -(geo.si * geo.si))
+    ti = _transmittance(geo.ci, geo.ci * geo.ci)
     if np.array_equal(geo.ci, geo.cr):
 
         def mu_same(n: Any) -> np.ndarray:
@@ -66,7 +66,7 @@ def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
             return t * t
 
         return mu_same
-    tr = _transmittance(geo.cr, -(geo.sr * geo.sr))
+    tr = _transmittance(geo.cr, geo.cr * geo.cr)
     return lambda n: ti(n) * tr(n)
 
 

@@ -342,8 +342,8 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     theta_i, theta_r in [0, 90] deg, phi_r in B-K convention (180 = back-scatter); theta_r=None is
     the co-located rig (theta_r = theta_i, phi_r = 180). Angles and parameters broadcast against
     each other; the result has the broadcast shape. Omitted parameters take their defaults.
-    Validates its input, then evaluates the closed form's prepared split (`prepared_forms`) where
-    the geometry has no singular point, the reference implementation otherwise.
+    Validates its input and evaluates the reference implementation (the one whose error bound is
+    checked against mpmath; `prepare` gives the faster split for repeated calls at one geometry).
     """
     spec = resolve(name)
     values = spec.defaults()
@@ -352,12 +352,7 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     arrays = {p.name: _check_value(spec, p, values[p.name]) for p in spec.params}
     geo = geometry(theta_i, theta_r, phi_r)
     shape = np.broadcast_shapes(geo.ci.shape, *(a.shape for a in arrays.values()))
-    fast = spec.form(geo) if spec.form is not None else None
-    if fast is not None:
-        with np.errstate(over="ignore", under="ignore"):
-            out = fast(**arrays)
-    else:
-        out = spec.func(geo, **arrays)
+    out = spec.func(geo, **arrays)
     if np.shape(out) == shape:
         return np.array(out, dtype=float)
     return np.array(np.broadcast_to(out, shape), dtype=float)
