@@ -1,6 +1,6 @@
-"""Session frames -> per-angle radiance -> normalised curve -> fits -> report.
+"""Session frames -> per-angle radiance -> normalised curve -> fits (an `AnalysisResult`).
 
-`analyze(frames, config, session_info, ground_truth, out_dir)` takes plain frame records
+`analyze(frames, config, session_info, ground_truth, geometry=...)` takes plain frame records
 (`analysis.frames.FrameRecord`, or dicts with the manifest's frame fields plus `path`), never the
 acquisition package. Steps:
 
@@ -11,9 +11,11 @@ acquisition package. Steps:
 4. light drift corrected from repeated references or a return sweep (`analysis.normalise`);
 5. visits at the same commanded angle combined (inverse-variance mean), normalised by the
    reference angle;
-6. every requested model fitted to the valid angles (`analysis.fit`), ranked by AIC;
-7. report.json and report.html written to out_dir (`analysis.report`), with the per-pixel
-   roughness map when one is passed in (`roughness_map`, made by `analysis.maps` beforehand).
+6. every requested model fitted to the valid angles (`analysis.fitting`), ranked by AIC;
+Writing report.json and report.html is a separate step: `analysis.report.write_report(result,
+out_dir)`, with the per-pixel roughness map when one was passed in (made by `analysis.maps`).
+Each measurement's (theta_i, theta_r, phi_r) comes from its measured stage angle and the
+session's geometry (`analysis.models.RigGeometry`).
 """
 
 from __future__ import annotations
@@ -21,14 +23,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from analysis.config import AnalysisConfig
-from analysis.fit import FitResult, fit_models, rank_by_aic
+from analysis.fitting import FitResult, fit_models, rank_by_aic
 from analysis.frames import (
     FrameError,
     FrameRecord,
@@ -37,6 +37,7 @@ from analysis.frames import (
     dark_rate_image,
     load_frame_checked,
 )
+from analysis.models.geometry import COLOCATED, RigGeometry
 from analysis.normalise import (
     Drift,
     combine,
@@ -45,6 +46,7 @@ from analysis.normalise import (
     drift_from_return_sweep,
     normalise,
 )
+from analysis.outcome import AnalysisResult, Measurement, Visit
 from analysis.window import (
     SampleOutline,
     Window,
@@ -58,63 +60,6 @@ from analysis.window import (
 
 THUMB_WIDTH = 160
 SAME_ANGLE_DEG = 1e-6
-
-
-@dataclass
-class Visit:
-    """One stop of the stage (a step): its frames' combined statistics and a thumbnail."""
-
-    step: int
-    angle_deg: float
-    measured_deg: float
-    kind: str
-    sweep: str
-    t: float | None
-    frames: int
-    mean: float
-    stderr: float
-    stats: Any
-    window: Window
-    thumb: np.ndarray | None = None
-    thumb_mask: np.ndarray | None = None
-
-
-@dataclass
-class Measurement:
-    """One commanded angle after drift correction, combination and normalisation."""
-
-    angle_deg: float
-    measured_deg: float
-    radiance: float
-    radiance_stderr: float
-    normalized: float
-    stderr: float
-    stderr_with_reference: float
-    pixels: int
-    frames: int
-    valid: bool
-    reason: str
-    saturated_fraction: float
-    black_fraction: float
-    window_source: str
-    window_bbox: tuple[int, int, int, int]
-    window_note: str
-    visits: int
-    drift_factor: float = 1.0
-
-
-@dataclass
-class Report:
-    """What `analyze` returns: the JSON document, the fits, and where the files went."""
-
-    data: dict[str, Any]
-    measurements: list[Measurement]
-    fits: dict[str, FitResult]
-    best_model: str | None
-    json_path: Path | None
-    html_path: Path | None
-    warnings: list[str] = field(default_factory=list)
-    seconds: float = 0.0
 
 
 def _as_records(frames: Sequence[FrameRecord | Mapping[str, Any]]) -> list[FrameRecord]:
@@ -186,9 +131,15 @@ def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
 
 
 def measure_visits(
-    records: Sequence[FrameRecord], cfg: AnalysisConfig, warnings: list[str]
+    records: Sequence[FrameRecord],
+    cfg: AnalysisConfig,
+    warnings: list[str],
+    geometry: RigGeometry = COLOCATED,
 ) -> tuple[list[Visit], SampleOutline | None]:
-    """Steps 1-3 of the module docstring: per-visit window statistics (no NaN; invalid with reason)."""
+    """Steps 1-3 of the module docstring: per-visit window statistics (no NaN; invalid with reason).
+
+    The window's foreshortening follows the view angle theta - alpha between the sample normal and
+    the camera (`geometry.view_deg`): the outline is taken from the most frontal view."""
     darks = [r for r in records if r.kind == "dark"]
     lights = [r for r in records if r.kind != "dark"]
     if not lights:
@@ -209,11 +160,15 @@ def measure_visits(
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
     if wc.mode == "auto":
-        order = sorted(range(len(groups)), key=lambda i: abs(groups[i][0].angle))
+        views = [float(geometry.view_deg(g[0].angle)) for g in groups]
+        lit = [math.cos(math.radians(g[0].angle)) for g in groups]
+        order = sorted(range(len(groups)), key=lambda i: (abs(views[i]), abs(groups[i][0].angle)))
         first_why = ""
         for i in order:
-            if math.cos(math.radians(groups[i][0].angle)) < 0.2:
+            if math.cos(math.radians(views[i])) < 0.2:
                 break
+            if lit[i] < 0.2:  # seen but barely lit (camera on the normal at grazing light)
+                continue
             loaded = excluded.load(groups[i], cfg)
             if not loaded:
                 continue
@@ -222,7 +177,7 @@ def measure_visits(
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
             if region.any():
-                outline = outline_of(region, groups[i][0].angle)
+                outline = outline_of(region, views[i])
                 break
         if outline is None:
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
@@ -236,14 +191,15 @@ def measure_visits(
                 continue
             avg = average_frames(loaded, dark_rate)
         theta = float(np.mean([r.angle for r in g]))
+        view = float(geometry.view_deg(theta))
         if wc.mode == "fixed":
             assert wc.fixed is not None
             (ox, oy), (x, y, w, h) = excluded.origin, wc.fixed  # only the window's box was read
-            win = fixed_window(avg.radiance.shape, (x - ox, y - oy, w, h), theta)
+            win = fixed_window(avg.radiance.shape, (x - ox, y - oy, w, h), view)
         elif outline is None:
             win = Window(np.zeros(avg.radiance.shape, dtype=bool), (0, 0, 0, 0), "none", "sample not found")
         else:
-            win = choose_window(avg.radiance, theta, outline, wc.margin_px, wc.min_pixels)
+            win = choose_window(avg.radiance, view, outline, wc.margin_px, wc.min_pixels)
         st = window_stats(
             avg.radiance,
             avg.frames,
@@ -328,8 +284,11 @@ def estimate_drift(visits: Sequence[Visit], cfg: AnalysisConfig, warnings: list[
     return Drift()
 
 
-def combine_visits(visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig) -> list[Measurement]:
-    """Step 5: drift-corrected visits of one commanded angle combined, then normalised."""
+def combine_visits(
+    visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig, geometry: RigGeometry = COLOCATED
+) -> list[Measurement]:
+    """Step 5: drift-corrected visits of one commanded angle combined, then normalised; each
+    measurement's (theta_i, theta_r, phi_r) from its measured stage angle and the geometry."""
     by_angle: dict[float, list[Visit]] = {}
     for v in visits:
         if v.kind != "light":
@@ -353,10 +312,12 @@ def combine_visits(visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig) -
             mean, se = float(cv[0]), float(cs[0])
         lead = use[0]
         reason = "" if ok else "; ".join(dict.fromkeys(v.stats.reason for v in vs))
+        measured = float(np.mean([v.measured_deg for v in use]))
+        ti, tr, phi = (float(a) for a in geometry.angles(float(np.clip(measured, -90.0, 90.0))))
         rows.append(
             Measurement(
                 angle_deg=float(angle),
-                measured_deg=float(np.mean([v.measured_deg for v in use])),
+                measured_deg=measured,
                 radiance=float(mean),
                 radiance_stderr=float(se),
                 normalized=0.0,
@@ -373,6 +334,9 @@ def combine_visits(visits: Sequence[Visit], drift: Drift, cfg: AnalysisConfig) -
                 window_note=lead.window.note,
                 visits=len(use),
                 drift_factor=dfac,
+                theta_i=ti,
+                theta_r=tr,
+                phi_r=phi,
             )
         )
     return rows
@@ -395,34 +359,27 @@ def _normalise_rows(rows: list[Measurement], cfg: AnalysisConfig, warnings: list
         m.normalized, m.stderr, m.stderr_with_reference = float(y), float(s), float(sr)
 
 
-def fixed_parameters(cfg: AnalysisConfig) -> dict[str, float]:
-    """Parameters held fixed in every model that has them: wavelength plus `fixed_params`."""
-    return {"wavelength": float(cfg.wavelength_um), **{k: float(v) for k, v in cfg.fixed_params.items()}}
-
-
 def analyze(
     frames: Sequence[FrameRecord | Mapping[str, Any]],
     config: AnalysisConfig,
     session_info: Mapping[str, Any],
-    ground_truth: Mapping[str, Any] | None,
-    out_dir: Path | str | None,
+    ground_truth: Mapping[str, Any] | None = None,
     *,
-    html: bool = True,
+    geometry: RigGeometry = COLOCATED,
     roughness_map: Mapping[str, Any] | None = None,
-) -> Report:
-    """Run the whole analysis (module docstring) and write report.json / report.html into
-    out_dir (None: write nothing). session_info: id, created, status, config summary, rig, and
+) -> AnalysisResult:
+    """Run the whole analysis (module docstring) and return its data; nothing is written (use
+    `analysis.report.write_report`). session_info: id, created, status, config summary, rig, and
     optional `warnings` (strings) and `frames` (commanded/measured angles) from the reader.
-    html=False writes report.json only (tests, batch runs). roughness_map: optional per-pixel map
-    made beforehand (`{"summary": map_summary.json dict, "files": {key: path}}`, e.g. from
-    `analysis.maps.session.map_records`; or `{"model", "error"}`): it becomes report.json's `map`
-    and report.html's "Roughness map" section, compared with the fit of the same model."""
+    geometry: where light and camera were (the session's [geometry]). roughness_map: optional
+    per-pixel map made beforehand (`{"summary": map_summary.json dict, "files": {key: path}}`, e.g.
+    from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report."""
     t0 = time.perf_counter()
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
-    visits, outline = measure_visits(records, config, warnings)
+    visits, outline = measure_visits(records, config, warnings, geometry)
     drift = estimate_drift(visits, config, warnings)
-    rows = combine_visits(visits, drift, config)
+    rows = combine_visits(visits, drift, config, geometry)
     _normalise_rows(rows, config, warnings)
     invalid = [m for m in rows if not m.valid]
     if invalid:
@@ -433,47 +390,38 @@ def analyze(
     good = [m for m in rows if m.valid]
     fits: dict[str, FitResult] = {}
     if len(good) >= 2:
-        theta = np.clip([m.measured_deg for m in good], 0.0, 90.0)
         fc = config.fit
         fits = fit_models(
             config.models,
-            theta,
             [m.normalized for m in good],
             [m.stderr for m in good],
-            fixed_parameters(config),
-            fc.tolerance,
-            fc.max_evaluations,
-            fc.multistart,
-            fc.correlation_limit,
+            [m.theta_i for m in good],
+            [m.theta_r for m in good],
+            [m.phi_r for m in good],
+            fixed=config.fixed_parameters(),
+            tolerance=fc.tolerance,
+            max_evaluations=fc.max_evaluations,
+            multistart=fc.multistart,
+            correlation_limit=fc.correlation_limit,
         )
     else:
         warnings.append(f"only {len(good)} valid angle(s): nothing fitted")
     for name, r in fits.items():
         warnings.extend(f"{name}: {w}" for w in r.warnings)
     ranking = rank_by_aic(fits)
-    best = ranking[0][0] if ranking else None
-    from analysis.report import build_report_data, write_report
-
-    seconds = time.perf_counter() - t0
-    data = build_report_data(
-        session_info=session_info,
+    return AnalysisResult(
         config=config,
+        session_info=session_info,
+        ground_truth=ground_truth,
+        visits=visits,
         measurements=rows,
         fits=fits,
         ranking=ranking,
-        best_model=best,
-        warnings=warnings,
-        ground_truth=ground_truth,
+        best_model=ranking[0][0] if ranking else None,
         drift=drift,
         outline=outline,
-        visits=visits,
-        seconds=seconds,
+        warnings=warnings,
+        geometry=geometry,
         roughness_map=roughness_map,
+        seconds=time.perf_counter() - t0,
     )
-    json_path = html_path = None
-    if out_dir is not None:
-        json_path, html_path = write_report(
-            Path(out_dir), data, rows, fits, visits, session_info, html=html, roughness_map=roughness_map
-        )
-    warnings = list(data["warnings"])
-    return Report(data, rows, fits, best, json_path, html_path, warnings, time.perf_counter() - t0)

@@ -1,0 +1,362 @@
+"""The least-squares problem of one fit: the scale profiled out, one Jacobian, the covariance.
+
+Model:  y_i = s f(x_i; p) + e_i,  e_i ~ N(0, sd_i^2),  w_i = 1 / sd_i.
+
+Variable projection: for given shape parameters p the best scale is linear,
+    s*(p) = sum(w^2 f y) / sum(w^2 f^2),
+so the optimiser only sees r(p) = w (y - s*(p) f(p)). Its Jacobian follows from f and df/dp alone:
+    dr/dp = -w (s* df/dp + f ds*/dp),  ds*/dp = (sum(w^2 y df) - 2 s* sum(w^2 f df)) / sum(w^2 f^2).
+
+One Jacobian: df/dp comes from central differences (step 1e-6 max(1, |u|) in the internal
+coordinates, shortened at a bound), computed for every parameter vector of a batch in one call of
+the prepared model (`analysis.models.prepare`), with the parameter vectors as a trailing axis. The
+same routine serves the optimiser and the covariance.
+
+Optimiser (`solve`): Levenberg-Marquardt with Marquardt's diagonal scaling, run on all starts of the
+multistart at once (one model call per iteration for the whole batch), box bounds by projection
+with an active set (a coordinate at its bound whose descent direction points outwards is frozen
+for that step). A start stops when a step changes the cost by less than `tol` relative, moves the
+coordinates by less than `tol` relative, or the gradient's scaled norm falls below `tol`.
+
+Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
+residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
+variance along them), with b = 1 (stderr taken as true) or b = max(1, chi^2 / dof) (Birge ratio).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from analysis.fitting.parameters import ParameterSet
+from analysis.models import PreparedModel
+
+H_REL = 1e-6
+BAD_COST = 1e300
+H2_REL = 1e-4  # second-difference step of the Hessian (internal coordinates)
+EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one to the tolerance
+EXTRA_ITERATIONS = 5  # once one start has converged, the others get this many more iterations
+
+
+class Problem:
+    """Weighted residuals of one model at one geometry with the scale profiled out."""
+
+    def __init__(self, model: PreparedModel, y: np.ndarray, sd: np.ndarray, params: ParameterSet) -> None:
+        """model: prepared at the measurement geometry with shape (n, 1); y, sd: (n,)."""
+        self.model, self.params = model, params
+        self.y, self.w = y, 1.0 / sd
+        self.w2 = self.w * self.w
+        self.w2y = self.w2 * y
+        self.evaluations = 0
+        self.calls = 0
+        self.lower, self.upper = params.bounds()
+        held = params.held
+        self._held = {k: v for k, v in held.items()}
+
+    # -------------------------------------------------------------- model values
+    def shapes(self, us: np.ndarray) -> np.ndarray:
+        """f(x; p) for the rows of `us` (internal coordinates): (n, m); non-finite values kept."""
+        self.evaluations += us.shape[0]
+        self.calls += 1
+        kwargs = self.params.model_kwargs(us)
+        f = self.model(**self._held, **kwargs)
+        return np.broadcast_to(f, (self.y.size, us.shape[0]))
+
+    def stencil(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f (n, m) and df/du (n, m, p) by central differences, one model call for the batch."""
+        us = np.atleast_2d(us)
+        m, p = us.shape
+        if p == 0:
+            return self.shapes(us), np.zeros((self.y.size, m, 0))
+        h = H_REL * np.maximum(1.0, np.abs(us))
+        up = np.minimum(us + h, self.upper)
+        dn = np.maximum(us - h, self.lower)
+        rows = [us]
+        for j in range(p):
+            a, b = us.copy(), us.copy()
+            a[:, j], b[:, j] = up[:, j], dn[:, j]
+            rows += [a, b]
+        f = self.shapes(np.concatenate(rows, axis=0)).reshape(self.y.size, 2 * p + 1, m)
+        span = (up - dn).T  # (p, m)
+        df = (f[:, 1::2, :] - f[:, 2::2, :]) / np.where(span > 0, span, np.inf)[None, :, :]
+        return f[:, 0, :], np.transpose(df, (0, 2, 1))
+
+    def stencil2(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """f (n, m), df/du (n, m, p) and the Hessian (m, p, p) of the projected chi^2, from one model
+        call: the central-difference stencil of `stencil` plus, at step H2_REL max(1, |u|) (shortened
+        at a bound), the axis points and the four diagonal points of every pair, whose projected
+        chi^2 give the second differences."""
+        m, p = us.shape
+        if p == 0:
+            return self.shapes(us), np.zeros((self.y.size, m, 0)), np.zeros((m, 0, 0))
+        scale = np.maximum(1.0, np.abs(us))
+        h = H_REL * scale
+        up = np.minimum(us + h, self.upper)
+        dn = np.maximum(us - h, self.lower)
+        room = np.minimum(self.upper - us, us - self.lower)
+        h2 = np.minimum(H2_REL * scale, room)  # symmetric steps inside the box
+        first, second = _stencil_pattern(p)
+        pts = us[None] + first[:, None, :] * h[None] + second[:, None, :] * h2[None]  # (K, m, p)
+        pts = np.clip(pts, self.lower, self.upper)
+        n_pts = first.shape[0]
+        pairs = [(j, k) for j in range(p) for k in range(j + 1, p)]
+        f = self.shapes(pts.reshape(n_pts * m, p)).reshape(self.y.size, n_pts, m)
+        span = (up - dn).T
+        df = (f[:, 1 : 2 * p + 1 : 2, :] - f[:, 2 : 2 * p + 1 : 2, :]) / np.where(span > 0, span, np.inf)[
+            None
+        ]
+        c = self.costs(f[:, [0, *range(2 * p + 1, n_pts)], :].reshape(self.y.size, -1)).reshape(-1, m)
+        c0, axes, mixed = c[0], c[1 : 2 * p + 1], c[2 * p + 1 :]
+        hh = h2.T  # (p, m)
+        ok = hh > 0
+        hs = np.where(ok, hh, 1.0)
+        hess = np.zeros((m, p, p))
+        diag = (axes[0::2] - 2.0 * c0 + axes[1::2]) / (hs * hs)
+        hess[:, range(p), range(p)] = np.where(ok, diag, np.nan).T
+        for q, (j, k) in enumerate(pairs):
+            pp, pm, mp, mm = mixed[4 * q : 4 * q + 4]
+            v = (pp - pm - mp + mm) / (4.0 * hs[j] * hs[k])
+            v = np.where(ok[j] & ok[k], v, np.nan)
+            hess[:, j, k] = hess[:, k, j] = v
+        return f[:, 0, :], np.transpose(df, (0, 2, 1)), hess
+
+    # -------------------------------------------------------------- projection
+    def scales(self, f: np.ndarray) -> np.ndarray:
+        """Profiled scale per column of f (n, m)."""
+        den = self.w2 @ (f * f)
+        num = self.w2y @ f
+        return np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+
+    def costs(self, f: np.ndarray) -> np.ndarray:
+        """chi^2 with the scale profiled out, per column; BAD_COST for non-finite models."""
+        finite = np.isfinite(f)
+        fz = np.where(finite, f, 0.0)
+        r = self.w[:, None] * (self.y[:, None] - self.scales(fz) * fz)
+        c = np.sum(r * r, axis=0)
+        return np.where(np.all(finite, axis=0) & np.isfinite(c), c, BAD_COST)
+
+    def residual_jacobian(self, f: np.ndarray, df: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r (m, n), J (m, n, p), cost (m,)) of the projected residuals (module docstring)."""
+        ok = np.all(np.isfinite(f), axis=0) & np.all(np.isfinite(df), axis=(0, 2))
+        f = np.where(ok[None, :], f, 0.0)
+        df = np.where(ok[None, :, None], df, 0.0)
+        den = self.w2 @ (f * f)
+        den_safe = np.where(den > 0, den, 1.0)
+        s = np.where(den > 0, (self.w2y @ f) / den_safe, 0.0)
+        ds = np.einsum("n,nmp->mp", self.w2y, df) - 2.0 * s[:, None] * np.einsum(
+            "n,nm,nmp->mp", self.w2, f, df
+        )
+        ds = ds / den_safe[:, None]
+        r = (self.w[:, None] * (self.y[:, None] - s[None, :] * f)).T
+        jac = -self.w[:, None, None] * (s[None, :, None] * df + f[:, :, None] * ds[None, :, :])
+        jac = np.transpose(jac, (1, 0, 2))
+        cost = np.sum(r * r, axis=1)
+        cost = np.where(ok & np.isfinite(cost), cost, BAD_COST)
+        return r, jac, cost
+
+
+@dataclass
+class Solution:
+    """The best start's optimum: internal coordinates, chi^2, convergence and a message."""
+
+    u: np.ndarray
+    cost: float
+    converged: bool
+    message: str
+    iterations: int
+
+
+def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
+    """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
+    to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`; both
+    with the Hessian of the projected chi^2 where it is positive definite (quadratic convergence
+    also where the residuals are not small; Gauss-Newton curvature alone lets a start on a ridge
+    look converged before the start in the right basin)."""
+    with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
+        return _solve(prob, starts, tol, max_iterations)
+
+
+def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
+    u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
+    explore = max(tol, EXPLORE_TOL)
+    u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
+    best = int(np.argmin(cost))
+    if not cost[best] < BAD_COST:
+        return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
+    it2 = 0
+    if explore > tol:
+        keep = slice(best, best + 1)
+        u2, cost2, conv2, it2, _ = _levenberg_marquardt(
+            prob, u[keep], tol, max_iterations, tuple(x[keep] for x in state)
+        )
+        u, cost, conv, best = u2, cost2, conv2, 0
+    ok = bool(conv[best])
+    msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
+    return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2)
+
+
+def _levenberg_marquardt(
+    prob: Problem,
+    u: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    state: tuple[np.ndarray, ...] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
+    """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
+    state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
+
+    Per start: solve (J^T J + lam D) d = -J^T r (D = diag(J^T J), coordinates at a bound whose
+    descent points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
+    predicted decrease sets lam (accepted: lam * max(1/10, 1 - (2 rho - 1)^3); rejected: lam * nu,
+    nu doubling; the curvature is the Hessian of the projected chi^2 where it is positive definite,
+    else J^T J). Converged: an accepted step whose actual and predicted relative decreases are
+    both <= tol, a relative step <= tol, a scaled gradient <= tol, or a zero cost. Once one start
+    has converged the others get EXTRA_ITERATIONS more; after that a start goes on only while the
+    minimum of its local quadratic model (cost - g^T A^-1 g) lies below the converged cost."""
+    lo, hi = prob.lower, prob.upper
+    m, p = u.shape
+    u = u.copy()
+    if state is None:
+        f, df, hess = prob.stencil2(u)
+        r, jac, cost = prob.residual_jacobian(f, df)
+    else:  # (r, jac, cost, hess) at u from a previous run
+        r, jac, cost, hess = (x.copy() for x in state)
+    lam = np.full(m, 1e-3)
+    nu = np.full(m, 2.0)
+    active = cost < BAD_COST
+    converged = np.zeros(m, dtype=bool)
+    eye = np.eye(p)
+    it = 0
+    first_done: int | None = None
+    bottom = np.full(m, -np.inf)
+    while active.any() and it < max_iterations:
+        it += 1
+        idx = np.flatnonzero(active)
+        J, rr, ui, c0 = jac[idx], r[idx], u[idx], cost[idx]
+        jt = np.swapaxes(J, 1, 2)
+        g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
+        A = _curvature(jt @ J, 0.5 * hess[idx])
+        frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
+        g = np.where(frozen, 0.0, g)
+        keep = ~frozen
+        A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
+        d = np.diagonal(A, axis1=1, axis2=2)
+        dscale = np.maximum(d, 1e-12 * np.maximum(d.max(axis=1, keepdims=True), 1e-300))
+        gnorm = np.max(np.abs(g) / np.sqrt(dscale), axis=1) / np.sqrt(np.maximum(c0, 1e-300))
+        M = A + (lam[idx, None] * dscale)[:, :, None] * eye + np.where(keep, 0.0, 1.0)[:, :, None] * eye
+        try:
+            step = -np.linalg.solve(M, g[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # a singular damped system: a damped gradient step
+            step = -g / (dscale * (1.0 + lam[idx, None]))
+        try:  # the local quadratic model's minimum (the multistart budget)
+            reg = (1e-12 * dscale + np.where(keep, 0.0, 1.0))[:, :, None] * eye
+            full = -np.linalg.solve(A + reg, g[:, :, None])[:, :, 0]
+            bottom[idx] = c0 + np.sum(g * full, axis=1)
+        except np.linalg.LinAlgError:
+            bottom[idx] = -np.inf
+        trial = np.clip(ui + step, lo, hi)
+        step = trial - ui
+        pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
+        ft, dft, ht = prob.stencil2(trial)
+        rt, jt_new, ct = prob.residual_jacobian(ft, dft)
+        actual = c0 - ct
+        better = ct < c0
+        rho = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), 0.0)
+        moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
+        small = better & (actual <= tol * c0) & (pred <= tol * c0)
+        done = small | (moved <= tol) | (gnorm <= tol) | (c0 == 0.0)
+        acc = idx[better]
+        u[acc], r[acc], jac[acc], cost[acc] = trial[better], rt[better], jt_new[better], ct[better]
+        hess[acc] = ht[better]
+        lam[acc] *= np.maximum(0.1, 1.0 - (2.0 * rho[better] - 1.0) ** 3)
+        nu[acc] = 2.0
+        rej = idx[~better]
+        lam[rej] *= nu[rej]
+        nu[rej] *= 2.0
+        done |= nu[idx] > 2.0**40
+        converged[idx[done]] = True
+        active[idx[done]] = False
+        if converged.any():  # once one start has converged, the others get a budget
+            first_done = it if first_done is None else first_done
+            if it - first_done >= EXTRA_ITERATIONS:  # then go on only where the local model reaches below
+                best = np.min(np.where(converged, cost, np.inf))
+                active &= bottom < best * (1.0 - 1e-6)
+    return u, cost, converged, it, (r, jac, cost, hess)
+
+
+@functools.lru_cache(maxsize=8)
+def _stencil_pattern(p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Multipliers of the first-order (H_REL) and second-order (H2_REL) steps of `stencil2`'s
+    points: the centre, +-e_j, then +-e_j and the four (+-e_j +-e_k) of every pair at the larger step."""
+    first, second = [np.zeros(p)], [np.zeros(p)]
+    eye = np.eye(p)
+    for j in range(p):
+        first += [eye[j], -eye[j]]
+        second += [np.zeros(p), np.zeros(p)]
+    for j in range(p):
+        first += [np.zeros(p), np.zeros(p)]
+        second += [eye[j], -eye[j]]
+    for j in range(p):
+        for k in range(j + 1, p):
+            for sj, sk in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                first.append(np.zeros(p))
+                second.append(sj * eye[j] + sk * eye[k])
+    return np.array(first), np.array(second)
+
+
+def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray) -> np.ndarray:
+    """Per start, the Hessian of cost / 2 where it is finite and positive definite (Newton steps,
+    quadratic convergence also for non-zero residuals), else J^T J (Gauss-Newton, always >= 0)."""
+    ok = np.all(np.isfinite(hessian), axis=(1, 2))
+    h = np.where(ok[:, None, None], hessian, gauss_newton)
+    if h.shape[1] == 1:
+        return np.where((ok & (h[:, 0, 0] > 0))[:, None, None], h, gauss_newton)
+    ev = np.linalg.eigvalsh(h)
+    pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
+    return np.where(pd[:, None, None], h, gauss_newton)
+
+
+def _inside(u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """u clipped into [lb, ub]."""
+    return np.minimum(np.maximum(u, lb), ub)
+
+
+def full_jacobian(prob: Problem, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(J (n, 1 + p), f (n,), s) of the unprojected weighted residuals w (y - s f(u)) in (s, u)."""
+    with np.errstate(all="ignore"):
+        f, df = prob.stencil(np.asarray(u, dtype=float)[None, :])
+    s = float(prob.scales(f)[0])
+    f0 = f[:, 0]
+    cols = [-prob.w * f0] + [-prob.w * s * df[:, 0, j] for j in range(df.shape[2])]
+    return np.column_stack(cols), f0, s
+
+
+def covariance(jac: np.ndarray, s2: float) -> tuple[np.ndarray, float]:
+    """s2 (J^T J)^+ by SVD (module docstring) and the condition number of J."""
+    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    k = jac.shape[1]
+    if sv.size == 0 or not sv[0] > 0:
+        return np.full((k, k), np.inf), math.inf
+    keep = sv > 1e-12 * sv[0]
+    inv = np.where(keep, 1.0 / np.where(keep, sv, 1.0) ** 2, 0.0)
+    cov = (vt.T * inv) @ vt * s2
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    if not keep.all():
+        null = vt[~keep]
+        cov = cov + (null.T @ null) * 1e300
+    return cov, cond
+
+
+def combination_variance(jac: np.ndarray, grad: np.ndarray, s2: float, rcond: float = 1e-8) -> float:
+    """s2 g^T (J^T J)^+ g of an identifiable combination with gradient g; directions with singular
+    values below rcond of the largest carry no information and are dropped (an identifiable
+    combination is orthogonal to them)."""
+    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    if sv.size == 0 or not sv[0] > 0:
+        return math.inf
+    keep = sv > rcond * sv[0]
+    proj = vt[keep] @ grad
+    return float(np.sum((proj / sv[keep]) ** 2)) * s2
