@@ -163,6 +163,7 @@ def _capture(
         summary = dry_run(
             steps, (limits[0], limits[1]), speed, plan_cfg,
             has_light_control=callable(getattr(rig.camera, "set_light", None)),
+            has_target_control=callable(getattr(rig.camera, "set_target", None)),
         )
         if not summary.ok:
             more = f" (and {len(summary.problems) - 1} more)" if len(summary.problems) > 1 else ""

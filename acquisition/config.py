@@ -29,6 +29,35 @@ class ExposureConfig(_Strict):
         return self
 
 
+class BracketConfig(_Strict):
+    """HDR exposure bracket: every frame of a light, reference or white visit is taken at each of
+    `stops` (exposure = base * 2**stop, base = the auto-exposure, else `base_s`, else the camera's
+    configured exposure)."""
+
+    stops: list[float]
+    base_s: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _stops(self) -> BracketConfig:
+        import math
+
+        if not self.stops:
+            raise ValueError("bracket.stops: give at least one stop (e.g. [-2, 0, 2])")
+        if any(not math.isfinite(x) or abs(x) > 20 for x in self.stops):
+            raise ValueError(f"bracket.stops: every stop must be finite and within +-20 (got {self.stops})")
+        if len(set(self.stops)) != len(self.stops):
+            raise ValueError(f"bracket.stops: stops must be distinct (got {self.stops})")
+        return self
+
+
+class WhiteReferenceConfig(_Strict):
+    """A visit of the white reflectance standard (the camera's `set_target("reference")`) at
+    `angle_deg`, after the forward sweep, with `frames` frames (each bracketed when a bracket is on)."""
+
+    angle_deg: float = 0.0
+    frames: PositiveInt = 4
+
+
 class PlanConfig(_Strict):
     """A sweep: start..stop (stop included) in `step` increments.
 
@@ -41,7 +70,8 @@ class PlanConfig(_Strict):
     blank); `confirm_black` re-captures (twice) a light frame far darker than the previous one at
     a nearby angle before accepting it (a missing light). `fsync = false` keeps crash safety against
     process death but not against power loss. `reference_every = N` inserts a reference step at
-    `reference_angle_deg` after every N angles.
+    `reference_angle_deg` after every N angles. `bracket` takes every light, reference and white
+    frame at several exposures (HDR); `white_reference` adds a visit of the reflectance standard.
     """
 
     start: float = 0.0
@@ -66,6 +96,8 @@ class PlanConfig(_Strict):
     reject_constant: bool = True
     confirm_black: bool = True
     fsync: bool = True
+    bracket: BracketConfig | None = None
+    white_reference: WhiteReferenceConfig | None = None
 
     @model_validator(mode="after")
     def _order(self) -> PlanConfig:

@@ -8,11 +8,16 @@ A plan is a list of `Step`s; one `Step` is one planned frame, identified by (`st
 2. a reference visit at `reference_angle_deg` (kind "reference") after every `reference_every`
    light angles of either sweep (counted across both), unless that light angle is the reference
    angle itself;
-3. `dark_frames` dark frames at the stop angle (kind "dark", no move);
+3. with `white_reference`, a visit of the reflectance standard at its angle (kind "white");
+   then `dark_frames` dark frames at the stop angle (kind "dark", no move);
 4. optional return sweep stop .. start (kind "light", sweep "return").
 
 `dry_run` checks every angle against the stage limits and estimates the time, so that a plan that
 cannot run fails before the stage is even enabled. Angles in degrees, times in seconds.
+
+With `bracket = {stops = [s_0, ..., s_{n-1}]}` a light, reference or white visit of F frames holds
+F * n frames: repeat r is taken at exposure base * 2**s_(r mod n) (`Step.exposure_scale`), so the
+repeats k n .. k n + n - 1 form the k-th bracket. Dark frames are not bracketed.
 """
 
 from __future__ import annotations
@@ -24,9 +29,9 @@ from typing import Any, Literal
 
 from acquisition.config import PlanConfig
 
-Kind = Literal["light", "dark", "reference"]
+Kind = Literal["light", "dark", "reference", "white"]
 Sweep = Literal["forward", "return"]
-KINDS = ("light", "dark", "reference")
+KINDS = ("light", "dark", "reference", "white")
 SWEEPS = ("forward", "return")
 
 
@@ -39,6 +44,7 @@ class Step:
     kind: Kind
     sweep: Sweep
     repeat: int
+    exposure_scale: float = 1.0  # bracket: exposure = base * exposure_scale
 
     @property
     def key(self) -> tuple[int, int]:
@@ -46,8 +52,11 @@ class Step:
         return (self.step, self.repeat)
 
     def to_record(self) -> dict[str, Any]:
-        """The step as recorded in the session's start record."""
-        return asdict(self)
+        """The step as recorded in the session's start record (exposure_scale only when bracketed)."""
+        rec = asdict(self)
+        if self.exposure_scale == 1.0:
+            del rec["exposure_scale"]
+        return rec
 
     @classmethod
     def from_record(cls, rec: dict[str, Any]) -> Step:
@@ -63,7 +72,11 @@ class Step:
             raise ValueError(f"planned step {rec!r}: angle_deg must be a finite number")
         if kind not in KINDS or sweep not in SWEEPS:
             raise ValueError(f"planned step {rec!r}: unknown kind or sweep")
-        return cls(step=step, angle_deg=float(angle), kind=kind, sweep=sweep, repeat=repeat)
+        scale = rec.get("exposure_scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not (0 < scale < math.inf):
+            raise ValueError(f"planned step {rec!r}: exposure_scale must be a positive finite number")
+        return cls(step=step, angle_deg=float(angle), kind=kind, sweep=sweep, repeat=repeat,
+                   exposure_scale=float(scale))
 
 
 def sweep_angles(start: float, stop: float, step: float) -> list[float]:
@@ -94,16 +107,20 @@ def build_plan(cfg: PlanConfig) -> list[Step]:
     forward = sweep_angles(cfg.start, cfg.stop, cfg.step)
     for angle in forward:
         light(angle, "forward")
+    if cfg.white_reference is not None:
+        visits.append((cfg.white_reference.angle_deg, "white", "forward", cfg.white_reference.frames))
     if cfg.dark_frames:
         visits.append((forward[-1], "dark", "forward", cfg.dark_frames))
     if cfg.return_sweep:
         for angle in reversed(forward):
             light(angle, "return")
-    return [
-        Step(step=i, angle_deg=angle, kind=kind, sweep=sweep, repeat=r)
-        for i, (angle, kind, sweep, count) in enumerate(visits)
-        for r in range(count)
-    ]
+    scales = [1.0] if cfg.bracket is None else [2.0 ** float(x) for x in cfg.bracket.stops]
+    steps = []
+    for i, (angle, kind, sweep, count) in enumerate(visits):
+        per = [1.0] if kind == "dark" else scales
+        for r in range(count * len(per)):
+            steps.append(Step(i, angle, kind, sweep, r, per[r % len(per)]))
+    return steps
 
 
 def visits(steps: Iterable[Step]) -> list[list[Step]]:
@@ -138,12 +155,14 @@ def dry_run(
     exposure_s: float = 0.0,
     start_deg: float | None = None,
     has_light_control: bool = True,
+    has_target_control: bool = True,
 ) -> DryRun:
     """Check every planned angle against `limits` (deg) without moving anything.
 
     Estimated time = sum over visits of (distance / speed + settle_s) + frames * exposure_s.
     Problems (one line each): angles outside the limits, non-finite angles, dark frames on a
-    camera without light control, an empty plan.
+    camera without light control, a white-reference visit on a camera that cannot show the
+    standard (no `set_target`), an empty plan.
     """
     lo, hi = limits
     problems: list[str] = []
@@ -160,6 +179,11 @@ def dry_run(
             problems.append(
                 f"plan step {s.step}: dark frames need a camera that can switch the light (set_light); "
                 "this camera cannot: set plan.dark_frames = 0"
+            )
+        if s.kind == "white" and not has_target_control:
+            problems.append(
+                f"plan step {s.step}: a white-reference visit needs a camera that can put the standard "
+                "in view (set_target); this camera cannot: remove plan.white_reference"
             )
     travel = 0.0
     here = start_deg if start_deg is not None else (steps[0].angle_deg if steps else 0.0)

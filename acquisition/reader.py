@@ -175,7 +175,7 @@ def _check_frame_fields(rec: dict[str, Any]) -> str | None:
             return f"frame record: {key} must be a number (got {v!r})"
         if not math.isfinite(v):
             return f"frame record: {key} is not finite"
-    if rec.get("kind") not in ("light", "dark", "reference"):
+    if rec.get("kind") not in ("light", "dark", "reference", "white"):
         return f"frame record: unknown kind {rec.get('kind')!r}"
     if rec.get("sweep") not in ("forward", "return"):
         return f"frame record: unknown sweep {rec.get('sweep')!r}"

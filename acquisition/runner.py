@@ -27,7 +27,13 @@ Optional camera hooks (duck-typed, not in rig.protocols): `set_light(on: bool)` 
 for dark frames (a plan with dark frames needs it: the dry run refuses otherwise);
 `frame_key(step: int, repeat: int)` tells the camera which planned frame comes next (the replay
 camera serves exactly that frame; a simulated camera may seed its noise with it so that a resumed
-session is identical to an uninterrupted one).
+session is identical to an uninterrupted one); `set_target(name: str)` puts "reference" (the
+white standard) in view for a white-reference visit and "sample" back after it (the dry run
+refuses a white visit otherwise).
+
+Bracket (`plan.bracket`): before each frame of a light, reference or white visit the camera is
+configured to base * `Step.exposure_scale` (`bracket_exposure`), and set back to the base after
+the visit; the dark check compares levels divided by the scale.
 """
 
 from __future__ import annotations
@@ -161,8 +167,10 @@ class Runner:
         # resume: (step, repeat) -> (frame file, meta) of frames recorded before, for the dark check
         self.recorded_frames: dict[tuple[int, int], tuple[Path, dict[str, Any]]] = {}
         self._speed: float | None = None
+        self._bracket_start: tuple[float, Any] | None = None
         self._frame_key = getattr(rig.camera, "frame_key", None)
         self._set_light = getattr(rig.camera, "set_light", None)
+        self._set_target = getattr(rig.camera, "set_target", None)
 
     # --- events and retries ----------------------------------------------------------------------
     def event(self, level: str, kind: str, message: str, **extra: Any) -> None:
@@ -270,6 +278,15 @@ class Runner:
             )
         return None
 
+    def _checks_dark(self, s: Step) -> bool:
+        """The dark check judges light frames; of a bracket only the shortest exposure (the others
+        may saturate, and a saturated level divided by its scale looks like a missing light)."""
+        if s.kind == "dark":
+            return False
+        if self.cfg.bracket is None:
+            return True
+        return s.exposure_scale == 2.0 ** float(min(self.cfg.bracket.stops))
+
     def grab(self, what: str, s: Step | None = None) -> tuple[Frame, str, int]:
         """Capture one valid frame: (frame, sha256, attempts); invalid frames are re-captured."""
         camera = self.rig.camera
@@ -286,8 +303,8 @@ class Runner:
             level = math.nan
             confirming = False
             dark: str | None = None
-            if problem is None and s is not None and self.cfg.confirm_black and s.kind != "dark":
-                level = frame_level(frame)[0]
+            if problem is None and s is not None and self.cfg.confirm_black and self._checks_dark(s):
+                level = frame_level(frame)[0] / s.exposure_scale
                 dark = self._black_drop(level, s)
                 if dark is not None and confirmations < min(_BLACK_CONFIRMATIONS, retries - attempt):
                     confirmations += 1
@@ -386,8 +403,38 @@ class Runner:
             exposure_s=e,
         )
 
+    def bracket_base(self) -> tuple[float, float]:
+        """(base exposure s, gain) of a bracket: auto-exposure's, else plan.bracket.base_s, else the
+        camera's `exposure_s` / `gain` attributes; RigError(kind="invalid-config") when unknown."""
+        assert self.cfg.bracket is not None
+        cam = self.rig.camera
+        gain = self._gain if self._gain is not None else getattr(cam, "gain", None)
+        base = self._exposure
+        if base is None:
+            base = self.cfg.bracket.base_s or getattr(cam, "exposure_s", None)
+            if self._bracket_start is None and isinstance(base, int | float):
+                self._bracket_start = (float(base), gain)
+            if self._bracket_start is not None:
+                base, gain = self._bracket_start
+        if not isinstance(base, int | float) or not isinstance(gain, int | float):
+            raise RigError(
+                "plan.bracket: the base exposure or gain of this camera is unknown; set "
+                "plan.bracket.base_s or plan.exposure.mode = 'auto'",
+                kind="invalid-config",
+            )
+        return float(base), float(gain)
+
+    def bracket_exposure(self, s: Step) -> None:
+        """Configure the camera for frame `s` of a bracketed visit (exposure = base * scale)."""
+        if self.cfg.bracket is None or s.kind == "dark":
+            return
+        base, gain = self.bracket_base()
+        e = base * s.exposure_scale
+        self.call("configure camera", lambda: self.rig.camera.configure(e, gain))
+
     def record(self, s: Step, measured: float) -> None:
         """Capture and store the planned frame `s`."""
+        self.bracket_exposure(s)
         clock = self.rig.clock
         t_start = clock.now()
         frame, sha, attempts = self.grab(f"step {s.step} repeat {s.repeat} ({s.angle_deg:g} deg)", s)
@@ -432,7 +479,7 @@ class Runner:
         """
         if not self.cfg.confirm_black or not self.recorded_frames:
             return
-        prev = next((s for s in reversed(before) if s.kind != "dark"), None)
+        prev = next((s for s in reversed(before) if self._checks_dark(s)), None)
         if prev is None or prev.key not in done or prev.key not in self.recorded_frames:
             return
         from acquisition.replay import decode_pixels
@@ -440,7 +487,8 @@ class Runner:
         path, meta = self.recorded_frames[prev.key]
         payload = path.read_bytes()
         pixels = decode_pixels(payload, path.suffix, path.name)
-        self._last_level = (frame_level(Frame(payload, path.suffix, pixels, meta))[0], prev.angle_deg)
+        level = frame_level(Frame(payload, path.suffix, pixels, meta))[0] / prev.exposure_scale
+        self._last_level = (level, prev.angle_deg)
 
     def run(self, steps: Sequence[Step], done: Iterable[tuple[int, int]] = ()) -> RunOutcome:
         """Record every planned frame not in `done`; RigError on a fault (the caller aborts)."""
@@ -457,6 +505,13 @@ class Runner:
             measured = self.move(first.step, first.angle_deg)
             self.call("flush camera", self.rig.camera.flush)
             dark = first.kind == "dark"
+            white = first.kind == "white"
+            if white:
+                if self._set_target is None:
+                    raise RigError("a white-reference visit needs a camera with set_target()",
+                                   kind="invalid-config")
+                self.call("show the white standard", lambda: self._set_target("reference"))
+                self.call("flush camera", self.rig.camera.flush)
             if dark:
                 if self._set_light is None:
                     raise RigError("dark frames need a camera with set_light()", kind="invalid-config")
@@ -473,4 +528,9 @@ class Runner:
             finally:
                 if dark:
                     self._light_on()
+                if white:
+                    self.call("show the sample", lambda: self._set_target("sample"))
+                if self.cfg.bracket is not None and not dark:
+                    base, gain = self.bracket_base()
+                    self.call("configure camera", lambda b=base, g=gain: self.rig.camera.configure(b, g))
         return RunOutcome("complete", "all planned frames recorded", written, self.retries)

@@ -17,6 +17,12 @@ Faults (probabilities per capture, `SimCameraConfig.faults`), drawn in this orde
 - stale_frame: the previously delivered frame again, byte for byte (flush() does not cure it: the
   worst kind of driver; the runner must notice the unchanged payload or the wrong angle).
 `fault_log` records (frame index, kind) for the reliability tests; frames carry no fault marker.
+
+Targets (`set_target`, the runner's and `gonio calibrate`'s duck-typed hook): "sample" (default);
+"reference": the white standard of `scene.reference` (a Lambertian panel of reflectance R in the
+sample's place, so its radiance is E R cos(theta_i), eq. G2 with the Lambert model); "flat": a
+uniform diffuser filling the frame (E * flat_reflectance everywhere, before vignetting and PRNU).
+The sensor's tone curve (`scene.sensor.response`) is applied by the encoder (sim.sensor.tone_table).
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from sim.config import SceneConfig, SimCameraConfig
 from sim.encode import encode_frame
 from sim.render import Radiance, Renderer
 from sim.scene import frame_geometry
-from sim.sensor import Sensor
+from sim.sensor import Sensor, tone_table
 
 MAX_EXPOSURE_S = 60.0
 MAX_GAIN = 64.0
@@ -62,6 +68,40 @@ class SimCamera:
         self._key: tuple[int, int] | None = None
         self._key_captures: dict[tuple[int, int], int] = {}
         self.light_on = True
+        self.target = "sample"
+        self._reference_renderer: Renderer | None = None
+        self.tone, self.transfer = _tone(scene)
+
+    def set_target(self, name: str) -> None:
+        """What is in view: "sample", "reference" (the white standard) or "flat" (uniform diffuser)."""
+        if name not in ("sample", "reference", "flat"):
+            raise RigError(f"sim camera: unknown target {name!r}", kind="invalid-config")
+        if name != "sample" and self.scene.reference is None:
+            raise RigError(
+                f"sim camera: target {name!r} needs a [scene.reference] section (the simulated standard)",
+                kind="invalid-config",
+            )
+        self.target = name
+
+    def _render(self, angle: float) -> Radiance:
+        """The radiance of whatever target is in view at stage angle `angle` (deg)."""
+        if self.target == "sample":
+            return self.renderer.radiance(angle)
+        ref = self.scene.reference
+        assert ref is not None
+        if self.target == "flat":
+            level = self.scene.light.electrons_per_s * ref.flat_reflectance
+            return Radiance(self.sensor.shape, level, 0, 0, None, frame_geometry(self.scene, angle))
+        if self._reference_renderer is None:
+            white = self.scene.model_copy(
+                update={
+                    "sample": self.scene.sample.model_copy(update={"albedo": ref.reflectance}),
+                    "material": self.scene.material.model_construct(model="lambert", params={}),
+                    "texture": self.scene.texture.model_construct(kind="none", slope_map="none"),
+                }
+            )
+            self._reference_renderer = Renderer(white)
+        return self._reference_renderer.radiance(angle)
 
     def configure(self, exposure_s: float, gain: float) -> None:
         """Set exposure (s) and linear gain; RigError(kind="out-of-range") if the sensor refuses."""
@@ -123,11 +163,12 @@ class SimCamera:
                 self.fault_log.append((index, "black-frame"))
             radiance = Radiance(self.sensor.shape, 0.0, 0, 0, None, frame_geometry(self.scene, angle))
         else:
-            radiance = self.renderer.radiance(angle)
+            radiance = self._render(angle)
         dn = self.sensor.expose(radiance, self.exposure_s, self.gain, noise_index)
         s = self.scene.sensor
         payload, suffix, pixels, meta = encode_frame(
-            dn, s.output, s.bit_depth, s.black_level, s.cfa_pattern, s.png_compression
+            dn, s.output, s.bit_depth, s.black_level, s.cfa_pattern, s.png_compression,
+            self.tone, self.transfer,
         )
         meta.update(
             {
@@ -139,6 +180,7 @@ class SimCamera:
                 "t_start": t_start,
                 "camera": "sim",
                 "light": self.light_on,
+                **({"target": self.target} if self.target != "sample" else {}),
                 "saturation_level": self._saturation_level(meta),
             }
         )
@@ -156,6 +198,8 @@ class SimCamera:
         g = self.gain / s.gain_e_per_dn
         white = 2**s.bit_depth - 1
         dn = min(white, int(math.floor(s.black_level + g * (s.full_well_e - 4.0 * s.dsnu_e))))
+        if self.tone is not None and meta["pixel_format"] in ("srgb8", "encoded16"):
+            return int(self.tone[max(dn, 0)])
         if meta["pixel_format"] == "srgb8":
             from sim.encode import srgb_table
 
@@ -178,3 +222,18 @@ class SimCamera:
     def close(self) -> None:
         """Release the camera (idempotent)."""
         self._closed = True
+
+
+def _tone(scene: SceneConfig) -> tuple[np.ndarray | None, str]:
+    """(DN -> code table, transfer name) of the sensor's tone curve; (None, ...) for the format's
+    own curve (sRGB for png8, linear for 16-bit files: the bytes of a camera without `response`)."""
+    s = scene.sensor
+    r = s.response
+    name = r if isinstance(r, str) else ("gamma" if hasattr(r, "gamma") else "curve")
+    if s.output == "dng" or r is None:
+        return None, "srgb" if s.output == "png8" else "linear"
+    if s.output == "png8":
+        return (None, "srgb") if r == "srgb" else (tone_table(r, s.bit_depth, s.black_level, 8), str(name))
+    if r == "linear":
+        return None, "linear"
+    return tone_table(r, s.bit_depth, s.black_level, 16), str(name)

@@ -6,6 +6,7 @@ Angles in degrees, lengths of the sample in millimetres, roughness lengths in mi
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, model_validator
@@ -71,6 +72,39 @@ class GeometryConfig(_Strict):
     mm_per_px: PositiveFloat = 0.1
 
 
+class GammaResponse(_Strict):
+    """A power-law tone curve: encoded = linear ** (1 / gamma)."""
+
+    gamma: PositiveFloat
+
+
+class CurveResponse(_Strict):
+    """A tabulated tone curve: encoded output in [0, 1] at evenly spaced linear inputs 0 .. 1
+    (piecewise linear in between); at least 2 values, strictly increasing."""
+
+    curve: list[float]
+
+    @model_validator(mode="after")
+    def _increasing(self) -> CurveResponse:
+        c = self.curve
+        if len(c) < 2:
+            raise ValueError(f"response.curve needs at least 2 values (got {len(c)})")
+        bad = [i for i, v in enumerate(c) if not (math.isfinite(v) and 0.0 <= v <= 1.0)]
+        if bad:
+            raise ValueError(f"response.curve[{bad[0]}] = {c[bad[0]]!r} lies outside [0, 1]")
+        drop = [i for i in range(1, len(c)) if c[i] <= c[i - 1]]
+        if drop:
+            i = drop[0]
+            raise ValueError(
+                f"response.curve must increase: value {i} ({c[i]!r}) is not above "
+                f"value {i - 1} ({c[i - 1]!r})"
+            )
+        return self
+
+
+Response = Literal["linear", "srgb"] | GammaResponse | CurveResponse
+
+
 class SensorConfig(_Strict):
     """The camera sensor and the file format it delivers (see sim/sensor.py, sim/encode.py).
 
@@ -78,6 +112,11 @@ class SensorConfig(_Strict):
     relative (rms); gain_e_per_dn is the conversion at unity camera gain. antialias: "analytic"
     (exact edge coverage) or "supersample" (N x N point samples per pixel, N = supersampling).
     cfa_pattern: the Bayer layout written into DNG output (the scene is grey: all channels alike).
+    response: the camera's tone curve from linear signal to encoded output, applied before the
+    file's quantisation (sim/sensor.py `tone_table`): "linear", "srgb", {gamma = G} or
+    {curve = [...]}; unset = the format's own (sRGB for png8, linear for 16-bit files). It is
+    ignored for DNG (RAW is linear). vignetting: relative fall-off of the collected signal at the
+    frame corner (cos^4 law, eq. V1 of sim/sensor.py); 0 = none.
     """
 
     width: PositiveInt = 640
@@ -95,6 +134,8 @@ class SensorConfig(_Strict):
     supersampling: int = Field(4, ge=1, le=64)
     cfa_pattern: Literal["RGGB", "BGGR", "GRBG", "GBRG"] = "RGGB"
     png_compression: int = Field(1, ge=0, le=9)
+    response: Response | None = None
+    vignetting: float = Field(0.0, ge=0.0, lt=1.0)
 
     @model_validator(mode="after")
     def _levels(self) -> SensorConfig:
@@ -114,6 +155,16 @@ class LightConfig(_Strict):
     background_e_per_s: float = Field(50.0, ge=0.0)
 
 
+class ReferenceConfig(_Strict):
+    """A white reflectance standard: a Lambertian panel of reflectance factor `reflectance`, as
+    large as the sample and mounted in its place, that a plan's white-reference visit puts in view
+    (the camera's `set_target("reference")`). `flat_reflectance` is the frame-filling uniform
+    diffuser of `gonio calibrate flat` (`set_target("flat")`)."""
+
+    reflectance: float = Field(0.99, gt=0.0, le=1.0)
+    flat_reflectance: float = Field(0.5, gt=0.0, le=1.0)
+
+
 class SceneConfig(_Strict):
     """A simulated scene; what it leaves out is neither built nor computed."""
 
@@ -124,6 +175,7 @@ class SceneConfig(_Strict):
     geometry: GeometryConfig = Field(default_factory=GeometryConfig)
     sensor: SensorConfig = Field(default_factory=SensorConfig)
     light: LightConfig = Field(default_factory=LightConfig)
+    reference: ReferenceConfig | None = None
 
 
 class MotorConfig(_Strict):
@@ -200,4 +252,12 @@ class SimConfig(_Strict):
 
 def scene_summary(scene: SceneConfig) -> dict[str, Any]:
     """Ground truth of a scene, as recorded in sessions and reports."""
-    return {"model": scene.material.model, "params": dict(scene.material.params), "seed": scene.seed}
+    out: dict[str, Any] = {
+        "model": scene.material.model,
+        "params": dict(scene.material.params),
+        "seed": scene.seed,
+    }
+    if scene.reference is not None:  # absolute truth: sample albedo and the standard's reflectance
+        out["albedo"] = scene.sample.albedo
+        out["reference_reflectance"] = scene.reference.reflectance
+    return out

@@ -148,20 +148,38 @@ def encode_frame(
     black_level: int,
     cfa_pattern: str = "RGGB",
     png_level: int = 1,
+    tone: np.ndarray | None = None,
+    transfer: str = "srgb",
 ) -> tuple[bytes, str, np.ndarray, dict[str, Any]]:
     """Encode sensor DN as the configured file: (payload, suffix, pixels, meta).
 
     meta holds pixel_format, bit_depth, black_level and white_level of the *file's* pixels.
+    tone: a DN -> code table (sim.sensor.tone_table) replacing the sRGB curve of png8 (uint8) or
+    encoding 16-bit files (uint16: pixel_format "encoded16", levels 0 / 65535); `transfer` names it.
     """
     white = 2**bit_depth - 1
+    if tone is not None and output in ("png16", "tiff16"):
+        pixels = tone[dn]
+        meta = {
+            "pixel_format": "encoded16",
+            "bit_depth": 16,
+            "black_level": 0,
+            "white_level": 65535,
+            "transfer": transfer,
+            "sensor_black_level": black_level,
+            "sensor_white_level": white,
+        }
+        if output == "png16":
+            return encode_png(pixels, level=png_level), ".png", pixels, meta
+        return encode_tiff(pixels), ".tiff", pixels, meta
     if output == "png8":
-        pixels = srgb_table(black_level, white, white)[dn]
+        pixels = (tone if tone is not None else srgb_table(black_level, white, white))[dn]
         meta = {
             "pixel_format": "srgb8",
             "bit_depth": 8,
             "black_level": 0,
             "white_level": 255,
-            "transfer": "srgb",
+            "transfer": transfer if tone is not None else "srgb",
             "sensor_black_level": black_level,
             "sensor_white_level": white,
         }

@@ -13,6 +13,21 @@ photon-transfer curve is therefore (EMVA 1288 form, used by the tests)
 
     var(DN) = (g / gain_e_per_dn)^2 (lambda + read_noise^2) + 1/12        (temporal noise)    (N4)
 
+Vignetting (`vignetting` = v, the relative fall-off at the frame corner): the collected charge of
+eq. N1 is multiplied by the cos^4 law of a lens of focal length f (pixels)
+
+    V(r) = cos^4(atan(r / f)) = (1 + (r / f)^2)^-2,   (r_c / f)^2 = (1 - v)^-1/2 - 1          (V1)
+
+with r the distance of a pixel centre from the frame centre and r_c the half diagonal, so that
+V(r_c) = 1 - v. It is folded into the PRNU map (a fixed per-pixel gain); the sub-electron background
+drawn from the Poisson table is not vignetted (as with PRNU, at most v * lambda_bg e- in the mean).
+
+Tone curve (`response`, `tone_table`): the file's code is C(s) quantised to the file's depth, with
+s = (DN - black) / (white - black) clipped to [0, 1] and C the configured curve:
+
+    linear: C(s) = s;  srgb: eq. E1 of sim/encode.py;  gamma G: C(s) = s^(1/G);
+    curve [c_0 .. c_{n-1}]: C piecewise linear through (k / (n - 1), c_k)                     (T1)
+
 How the noise is drawn (the fast part; the error each approximation costs is in bench_render):
 - z comes from a 65 536-entry inverse-normal table indexed by uniform 16-bit integers (one table
   look-up instead of a Ziggurat draw, several times faster here). The table holds the midpoint
@@ -33,7 +48,7 @@ import functools
 
 import numpy as np
 
-from sim.config import SensorConfig
+from sim.config import CurveResponse, GammaResponse, Response, SensorConfig
 from sim.render import Radiance
 
 LAMBDA_EXACT = 20.0  # e-: below it shot noise is drawn exactly from Poisson
@@ -80,6 +95,44 @@ def poisson_gauss_table(lam: float, read_noise: float) -> np.ndarray:
     return np.interp(p, cdf, x).astype(np.float32)
 
 
+def tone_curve(response: Response | None, s: np.ndarray) -> np.ndarray:
+    """C(s) of eq. T1 for linear signal s in [0, 1] (clipped); None and "linear" are the identity."""
+    s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
+    if response is None or response == "linear":
+        return s
+    if response == "srgb":
+        return np.where(s <= 0.0031308, 12.92 * s, 1.055 * np.power(s, 1.0 / 2.4) - 0.055)
+    if isinstance(response, GammaResponse):
+        return np.power(s, 1.0 / response.gamma)
+    if isinstance(response, CurveResponse):
+        knots = np.linspace(0.0, 1.0, len(response.curve))
+        return np.interp(s, knots, np.asarray(response.curve, dtype=np.float64))
+    raise ValueError(f"scene.sensor.response: unknown response {response!r}")
+
+
+def tone_table(response: Response | None, bit_depth: int, black_level: int, out_bits: int) -> np.ndarray:
+    """File code (uint8 for out_bits 8, else uint16) of every sensor DN 0 .. 2**bit_depth - 1 (T1)."""
+    white = 2**bit_depth - 1
+    dn = np.arange(white + 1, dtype=np.float64)
+    s = (dn - black_level) / float(white - black_level)
+    full = 2**out_bits - 1
+    code = np.rint(full * tone_curve(response, s))
+    return code.astype(np.uint8 if out_bits == 8 else np.uint16)
+
+
+def vignetting_map(shape: tuple[int, int], fall_off: float) -> np.ndarray:
+    """V(r) of eq. V1 at every pixel centre (float32, H x W); all ones when fall_off is 0."""
+    h, w = shape
+    if fall_off <= 0.0:
+        return np.ones(shape, dtype=np.float32)
+    k2 = (1.0 - fall_off) ** -0.5 - 1.0  # (r_c / f)^2
+    rc2 = (0.5 * w) ** 2 + (0.5 * h) ** 2
+    y = (np.arange(h, dtype=np.float64) + 0.5 - 0.5 * h) ** 2
+    x = (np.arange(w, dtype=np.float64) + 0.5 - 0.5 * w) ** 2
+    q = (y[:, None] + x[None, :]) * (k2 / rc2)
+    return (1.0 / (1.0 + q) ** 2).astype(np.float32)
+
+
 def uniform16(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     """Uniform 16-bit integers (the raw 64-bit output of the generator, split in four)."""
     n = int(np.prod(shape))
@@ -116,6 +169,8 @@ class Sensor:
             prnu = rng.standard_normal(self.shape, dtype=np.float32)
             prnu *= np.float32(self.cfg.prnu)
             prnu += np.float32(1.0)
+            if self.cfg.vignetting > 0.0:
+                prnu *= vignetting_map(self.shape, self.cfg.vignetting)
             dsnu = rng.standard_normal(self.shape, dtype=np.float32)
             dsnu *= np.float32(self.cfg.dsnu_e)
             self._prnu, self._dsnu = prnu, dsnu
