@@ -65,11 +65,22 @@ class FitConfig(_Strict):
     correlation_limit: float = Field(0.995, gt=0.0, lt=1.0)
 
 
+class WhiteStandardConfig(_Strict):
+    """The white reflectance standard of the plan's white-reference visit: its certified
+    reflectance factor (0..1] and that value's standard uncertainty (analysis.radiometry.white)."""
+
+    reflectance: float = Field(gt=0.0, le=1.0)
+    uncertainty: float = Field(0.0, ge=0.0, lt=1.0)
+
+
 class AnalysisConfig(_Strict):
     """What `gonio analyze` computes; nothing that is not listed is fitted.
 
     response: how 8-bit gamma frames ("srgb8") are linearised: the sRGB curve, identity, a power
-    law (`gamma`) or a 256-entry lookup table (`response_lut`, code -> linear value in [0, 1]).
+    law (`gamma`), a 256-entry lookup table (`response_lut`, code -> linear value in [0, 1]) or
+    "file:PATH", a response file of `gonio calibrate response` (analysis.radiometry.response).
+    flat: "file:PATH" of `gonio calibrate flat`: every frame is divided by it. white_reference:
+    the reflectance standard a white-reference visit shows (absolute reflectance factor).
     wavelength_um: the light's wavelength, held fixed in every model that has a `wavelength`
     parameter (only k*sigma and k*T are identifiable, so it cannot be fitted).
     fixed_params: further parameters held fixed, by name, in every model that has them.
@@ -81,9 +92,11 @@ class AnalysisConfig(_Strict):
     models: list[str] = Field(default_factory=lambda: list(DEFAULT_MODELS))
     reference_angle_deg: float = 0.0
     window: WindowConfig = Field(default_factory=WindowConfig)
-    response: Literal["srgb", "linear", "gamma", "lut"] = "srgb"
+    response: Literal["srgb", "linear", "gamma", "lut"] | str = "srgb"
     gamma: PositiveFloat = 2.2
     response_lut: list[float] | None = None
+    flat: str | None = None
+    white_reference: WhiteStandardConfig | None = None
     saturation_fraction: float = Field(0.001, ge=0.0, le=1.0)
     black_fraction: float = Field(0.01, ge=0.0, le=1.0)
     wavelength_um: PositiveFloat = 0.4
@@ -114,6 +127,20 @@ class AnalysisConfig(_Strict):
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 raise ValueError(f"no model has a parameter {key!r}{hint}; parameters: {', '.join(known)}")
         return params
+
+    @field_validator("response")
+    @classmethod
+    def _response_value(cls, value: str) -> str:
+        if value in ("srgb", "linear", "gamma", "lut") or (value.startswith("file:") and value[5:].strip()):
+            return value
+        raise ValueError(f"expected srgb, linear, gamma, lut or 'file:PATH' (got {value!r})")
+
+    @field_validator("flat")
+    @classmethod
+    def _flat_value(cls, value: str | None) -> str | None:
+        if value is None or (value.startswith("file:") and value[5:].strip()):
+            return value
+        raise ValueError(f"expected 'file:PATH' of a flat-field file (got {value!r})")
 
     @model_validator(mode="after")
     def _lut(self) -> AnalysisConfig:

@@ -113,7 +113,8 @@ def srgb_to_linear(v: np.ndarray) -> np.ndarray:
 
 
 def response_lut(response: str, gamma: float = 2.2, lut: Sequence[float] | None = None) -> np.ndarray:
-    """256-entry table code -> linear value in [0, 1] for 8-bit gamma frames."""
+    """256-entry table code -> linear value in [0, 1] for 8-bit gamma frames; "file:PATH" reads a
+    response file (256 x C for a colour camera, one column per channel, in OpenCV's BGR order)."""
     codes = np.arange(256, dtype=np.float64) / 255.0
     if response == "srgb":
         return srgb_to_linear(codes)
@@ -121,6 +122,13 @@ def response_lut(response: str, gamma: float = 2.2, lut: Sequence[float] | None 
         return codes
     if response == "gamma":
         return codes**gamma
+    if response.startswith("file:"):  # a recovered response (analysis.radiometry.response)
+        from analysis.radiometry.files import file_path
+        from analysis.radiometry.response import read_response, table
+
+        curve, _ = read_response(file_path(response, "analysis.response"))
+        t = table(curve).astype(np.float64)
+        return t[:, 0] if t.shape[1] == 1 else t
     if response == "lut":
         if lut is None or len(lut) != 256:
             raise ValueError("response 'lut' needs a 256-entry response_lut")
@@ -170,7 +178,8 @@ def linearise_pixels(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(signal, saturated, black) for decoded PNG/TIFF pixels according to meta["pixel_format"].
 
-    srgb8: the 8-bit codes through the response table; linear8/linear16: (v - black)/(white -
+    srgb8: the 8-bit codes through the response table; encoded16: 16-bit tone-mapped codes through
+    the same table, interpolated; linear8/linear16: (v - black)/(white -
     black). Colour pixels are linearised per channel and averaged; a pixel is saturated when any
     channel is clipped, black when every channel sits at the floor.
     """
@@ -179,8 +188,20 @@ def linearise_pixels(
         if pixels.dtype != np.uint8:
             raise ValueError(f"{name}: pixel_format srgb8 needs 8-bit pixels, got {pixels.dtype}")
         table = response_lut(response, gamma, lut).astype(np.float32)
-        lin = table[pixels]
+        if table.ndim == 2 and pixels.ndim == 3 and pixels.shape[2] == table.shape[1]:
+            lin = table[pixels, np.arange(table.shape[1])]  # one curve per channel
+        else:
+            lin = (table if table.ndim == 1 else table.mean(axis=1))[pixels]
         sat = pixels >= 255
+        blk = pixels <= 0
+    elif fmt == "encoded16":  # 16-bit tone-mapped: the 256-entry response, interpolated
+        if pixels.dtype != np.uint16:
+            raise ValueError(f"{name}: pixel_format encoded16 needs 16-bit pixels, got {pixels.dtype}")
+        table = response_lut(response, gamma, lut)
+        table = table if table.ndim == 1 else table.mean(axis=1)
+        fine = np.interp(np.arange(65536) * (255.0 / 65535.0), np.arange(256), table).astype(np.float32)
+        lin = fine[pixels]
+        sat = pixels >= 65535
         blk = pixels <= 0
     elif fmt in ("linear8", "linear16"):
         black, white = _levels(meta, pixels.dtype)

@@ -129,7 +129,23 @@ def _thumbnail(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def _load_visit(recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[LinearFrame]:
-    return [load_frame(r, cfg.response, cfg.gamma, cfg.response_lut) for r in recs]
+    frames = [load_frame(r, cfg.response, cfg.gamma, cfg.response_lut) for r in recs]
+    if cfg.flat is not None:  # flat-field correction (analysis.radiometry.flat)
+        from analysis.radiometry.files import file_path
+        from analysis.radiometry.flat import apply_flat, read_flat
+
+        flat, _ = read_flat(file_path(cfg.flat, "analysis.flat"))
+        frames = [apply_flat(f, flat, str(r.path)) for f, r in zip(frames, recs, strict=True)]
+    return frames
+
+
+def _average(frames: Sequence[LinearFrame], dark_rate: np.ndarray | None) -> Any:
+    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr)."""
+    from analysis.radiometry.hdr import is_bracketed, merge_visit
+
+    if is_bracketed(frames):
+        return merge_visit(frames, dark_rate)
+    return average_frames(frames, dark_rate)
 
 
 def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
@@ -161,7 +177,7 @@ def measure_visits(
         for i in order:
             if math.cos(math.radians(groups[i][0].angle)) < 0.2:
                 break
-            avg = average_frames(_load_visit(groups[i], cfg), dark_rate)
+            avg = _average(_load_visit(groups[i], cfg), dark_rate)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
@@ -172,7 +188,7 @@ def measure_visits(
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
     visits = []
     for i, g in enumerate(groups):
-        avg = cache.pop(i, None) or average_frames(_load_visit(g, cfg), dark_rate)
+        avg = cache.pop(i, None) or _average(_load_visit(g, cfg), dark_rate)
         theta = float(np.mean([r.angle for r in g]))
         if wc.mode == "fixed":
             assert wc.fixed is not None
@@ -404,6 +420,9 @@ def analyze(
         seconds=seconds,
         roughness_map=roughness_map,
     )
+    from analysis.report.radiometry_section import radiometry_report
+
+    data["radiometry"] = radiometry_report(config, records, visits, rows, data["warnings"])
     json_path = html_path = None
     if out_dir is not None:
         json_path, html_path = write_report(

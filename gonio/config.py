@@ -74,7 +74,9 @@ class RootConfig(BaseModel):
                 raise ValueError(f"plan.{key} = {value} lies outside the stage limits [{lo}, {hi}] deg")
         plan = self.plan
         angles = math.floor((plan.stop - plan.start) / plan.step + 1e-9) + 2
-        frames = angles * plan.frames_per_angle * (2 if plan.return_sweep else 1) + plan.dark_frames
+        per_frame = len(plan.bracket.stops) if plan.bracket is not None else 1
+        sweeps = 2 if plan.return_sweep else 1
+        frames = angles * plan.frames_per_angle * per_frame * sweeps + plan.dark_frames
         if plan.reference_every:
             frames += frames // plan.reference_every
         if frames > MAX_PLANNED_FRAMES:

@@ -191,6 +191,7 @@ def render_html(
     """The whole page as a string. roughness_map: `{summary, files}` of a per-pixel map whose PNGs
     are embedded in the "Roughness map" section (shown only when data["map"] is set)."""
     from analysis.report.map_section import map_html
+    from analysis.report.radiometry_section import radiometry_html
 
     sess = data.get("session", {})
     ranking = data.get("ranking", [])
@@ -229,6 +230,7 @@ def render_html(
         "log sigma and log slope).</p>",
         _correlations(data),
         map_html(data.get("map"), roughness_map),
+        radiometry_html(data.get("radiometry")),
         "<h2>Measurements</h2>",
         _measurements(data),
         "<h2>Frames and detected windows</h2>",

@@ -1,0 +1,285 @@
+"""The camera's inverse response g(z): 8-bit code z -> linear signal, recovered from a bracket.
+
+Recovery (`recover_response`): K frames of a static scene at exposures t_k (s) go to OpenCV's
+`createCalibrateRobertson` (Robertson, Borman & Stevenson 1999: g(z) = mean over the samples
+with code z of E_i t_k, alternated with E_i = sum_k w(z_ik) t_k g(z_ik) / sum_k w(z_ik) t_k^2) or
+`createCalibrateDebevec` (Debevec & Malik 1997: least squares for ln g with a smoothness term),
+per channel. g is known up to one factor per channel; it is normalised to g(NORM_CODE) = 1:
+
+    g_norm(z) = g(z) / g(NORM_CODE)                                                        (R1)
+
+Uncertainty: the pixels are split into `subsets` interleaved column sets, the method is run on
+each, and the standard error of the full-data curve is the spread of the subset curves,
+
+    u(z) = k * sd_j(g_j(z)) / sqrt(J)    (J subsets, each with 1/J of the samples)         (R2)
+
+(the full estimate behaves like the mean of J independent ones). The subsets share the exposures,
+so the part of the error common to every pixel (a ripple with the period of the exposure ladder,
+where the scene's spread of radiance does not bridge two neighbouring exposures) is not in the
+spread; k = SUBSET_INFLATION = 2.0 covers it: on configs/sim-webcam.toml (seed 3, 53 exposures over
+-10..+3 stops) the rms of (g - g_true) / (sd / sqrt(J)) over codes 15..250 was 2.08. It was
+checked on other seeds (tests/radiometry/test_response_recovery.py). Codes with fewer than
+MIN_SAMPLES samples are outside the valid range; there the curve is interpolated monotonically
+between valid neighbours (0 at code 0, linear extrapolation to 255) and u is set to the value
+itself (100 %). The curve is made non-decreasing.
+
+File (`write_response` / `read_response`, JSON, format RESPONSE_FORMAT): method, channels (each
+`linear`, `uncertainty`, `samples`: 256 values), `valid_codes` [lo, hi], `norm_code`,
+`exposures_s`, `camera` (identity), `capture` (angle, frames, ...). `[analysis] response =
+"file:PATH"` linearises 8-bit frames with `table(...)` (codes -> g_norm, per channel).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from analysis.radiometry.files import sha256_of, write_new
+
+RESPONSE_FORMAT = "goniorig-response/1"
+NORM_CODE = 128
+MIN_SAMPLES = 20
+SUBSET_INFLATION = 2.0  # k of eq. R2 (module docstring)
+METHODS = ("robertson", "debevec")
+LEVELS = 256
+
+
+@dataclass
+class ResponseCurve:
+    """An inverse response per channel (arrays LEVELS x C, normalised by eq. R1)."""
+
+    method: str
+    linear: np.ndarray
+    uncertainty: np.ndarray
+    samples: np.ndarray
+    valid_codes: tuple[int, int]
+    exposures_s: list[float]
+    camera: dict[str, Any] = field(default_factory=dict)
+    capture: dict[str, Any] = field(default_factory=dict)
+    norm_code: int = NORM_CODE
+
+    @property
+    def channels(self) -> int:
+        """Number of colour channels (1 for a grey camera)."""
+        return int(self.linear.shape[1])
+
+    def to_json(self) -> dict[str, Any]:
+        """The file's JSON document."""
+        return {
+            "format": RESPONSE_FORMAT,
+            "method": self.method,
+            "norm_code": int(self.norm_code),
+            "valid_codes": [int(self.valid_codes[0]), int(self.valid_codes[1])],
+            "exposures_s": [float(t) for t in self.exposures_s],
+            "camera": self.camera,
+            "capture": self.capture,
+            "channels": [
+                {
+                    "linear": [float(v) for v in self.linear[:, c]],
+                    "uncertainty": [float(v) for v in self.uncertainty[:, c]],
+                    "samples": [int(v) for v in self.samples[:, c]],
+                }
+                for c in range(self.channels)
+            ],
+        }
+
+
+def _as_bgr(image: np.ndarray) -> np.ndarray:
+    """OpenCV's calibrators need 3-channel 8-bit images (grey input crashes some builds)."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise ValueError(f"response recovery needs 8-bit frames (got {img.dtype})")
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"response recovery: unsupported frame shape {img.shape}")
+    return np.ascontiguousarray(img)
+
+
+def _run(method: str, images: Sequence[np.ndarray], times: np.ndarray) -> np.ndarray:
+    """The method's raw inverse response (LEVELS x 3, float64, arbitrary scale)."""
+    import cv2  # lazy: only response calibration needs OpenCV's calibrators
+
+    if method == "robertson":
+        calib = cv2.createCalibrateRobertson()
+    elif method == "debevec":
+        calib = cv2.createCalibrateDebevec()
+    else:
+        raise ValueError(f"response method {method!r}: choose from {', '.join(METHODS)}")
+    out = calib.process(list(images), times.astype(np.float32))
+    return np.asarray(out, dtype=np.float64).reshape(LEVELS, -1)
+
+
+def _normalise(g: np.ndarray, norm_code: int) -> np.ndarray:
+    ref = g[norm_code]
+    ok = np.isfinite(ref) & (ref > 0)
+    out = np.full_like(g, np.nan)
+    out[:, ok] = g[:, ok] / ref[ok]
+    return out
+
+
+def _fill(g: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Monotone fill outside the valid codes: interpolation between valid neighbours, 0 at code 0,
+    linear extrapolation of the last two valid codes towards 255."""
+    z = np.arange(LEVELS, dtype=np.float64)
+    vz = z[valid]
+    vg = np.maximum.accumulate(g[valid])
+    if vz.size < 2:
+        raise ValueError("response recovery: fewer than 2 codes have enough samples")
+    out = np.interp(z, np.concatenate([[0.0], vz]), np.concatenate([[0.0], vg]))
+    top = z > vz[-1]
+    slope = (vg[-1] - vg[-2]) / (vz[-1] - vz[-2])
+    out[top] = vg[-1] + max(slope, 0.0) * (z[top] - vz[-1])
+    out[valid] = vg
+    return np.maximum.accumulate(np.maximum(out, 0.0))
+
+
+def recover_response(
+    images: Sequence[np.ndarray],
+    exposures_s: Sequence[float],
+    method: str = "robertson",
+    subsets: int = 8,
+    norm_code: int = NORM_CODE,
+) -> ResponseCurve:
+    """Inverse response of 8-bit frames `images` (grey H x W or H x W x 3) taken at `exposures_s`
+    (s) of a static scene; uncertainty by eq. R2 with `subsets` column subsets (>= 2)."""
+    if len(images) != len(exposures_s) or len(images) < 2:
+        raise ValueError(
+            f"response recovery needs >= 2 frames with one exposure each "
+            f"(got {len(images)} frames, {len(exposures_s)} exposures)"
+        )
+    times = np.asarray(exposures_s, dtype=np.float64)
+    if not np.all(np.isfinite(times) & (times > 0)) or np.unique(times).size < 2:
+        raise ValueError(f"response recovery: exposures must be positive, finite and not all equal ({times})")
+    if subsets < 2:
+        raise ValueError(f"response recovery: subsets must be >= 2 (got {subsets})")
+    grey = np.asarray(images[0]).ndim == 2
+    bgr = [_as_bgr(im) for im in images]
+    shape = bgr[0].shape
+    if any(im.shape != shape for im in bgr):
+        raise ValueError("response recovery: frames differ in shape")
+    if shape[1] < 2 * subsets:
+        raise ValueError(f"response recovery: frames of {shape[1]} columns cannot be split {subsets} ways")
+    n_ch = 1 if grey else 3
+    full = _normalise(_run(method, bgr, times), norm_code)[:, :n_ch]
+    parts = np.stack(
+        [
+            _normalise(
+                _run(method, [np.ascontiguousarray(im[:, j::subsets]) for im in bgr], times), norm_code
+            )[:, :n_ch]
+            for j in range(subsets)
+        ]
+    )
+    stack = np.stack(bgr)
+    samples = np.stack([np.bincount(stack[..., c].ravel(), minlength=LEVELS) for c in range(n_ch)], axis=1)
+    linear = np.empty((LEVELS, n_ch))
+    unc = np.empty((LEVELS, n_ch))
+    lo_hi = []
+    for c in range(n_ch):
+        finite = np.all(np.isfinite(parts[:, :, c]), axis=0) & np.isfinite(full[:, c]) & (full[:, c] > 0)
+        valid = finite & (samples[:, c] >= MIN_SAMPLES)
+        valid[0] = valid[-1] = False  # clipped codes: the value of a clipped pixel is unknown
+        if int(valid.sum()) < 2:
+            raise ValueError(
+                "response recovery: fewer than 2 codes have enough samples; widen the exposure bracket"
+            )
+        linear[:, c] = _fill(full[:, c], valid)
+        spread = np.zeros(LEVELS)
+        spread[valid] = SUBSET_INFLATION * np.std(parts[:, valid, c], axis=0, ddof=1) / np.sqrt(subsets)
+        unc[:, c] = np.where(valid, spread, linear[:, c])
+        idx = np.flatnonzero(valid)
+        lo_hi.append((int(idx[0]), int(idx[-1])))
+    lo = max(v[0] for v in lo_hi)
+    hi = min(v[1] for v in lo_hi)
+    return ResponseCurve(
+        method, linear, unc, samples, (lo, hi), [float(t) for t in times], norm_code=norm_code
+    )
+
+
+def write_response(path: Path, curve: ResponseCurve) -> str:
+    """Write the response file (JSON; never overwrites); returns its SHA-256."""
+    text = json.dumps(curve.to_json(), indent=1, allow_nan=False) + "\n"
+    write_new(Path(path), text.encode("utf-8"))
+    return sha256_of(Path(path))
+
+
+def _array(doc: Mapping[str, Any], key: str, name: str) -> np.ndarray:
+    values = doc.get(key)
+    if not isinstance(values, list) or len(values) != LEVELS:
+        raise ValueError(f"{name}: {key} must hold {LEVELS} numbers")
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: {key} must hold numbers") from None
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"{name}: {key} must be finite and non-negative")
+    return arr
+
+
+def parse_response(doc: Any, name: str) -> ResponseCurve:
+    """A ResponseCurve from the file's JSON document; ValueError "NAME: key: reason"."""
+    if not isinstance(doc, dict) or doc.get("format") != RESPONSE_FORMAT:
+        raise ValueError(f"{name}: not a response file (format must be {RESPONSE_FORMAT!r})")
+    channels = doc.get("channels")
+    if not isinstance(channels, list) or not channels or len(channels) > 4:
+        raise ValueError(f"{name}: channels must be a list of 1 to 4 curves")
+    lin, unc, smp = [], [], []
+    for c, ch in enumerate(channels):
+        if not isinstance(ch, dict):
+            raise ValueError(f"{name}: channels[{c}] must be an object")
+        g = _array(ch, "linear", f"{name}: channels[{c}]")
+        if np.any(np.diff(g) < 0):
+            raise ValueError(f"{name}: channels[{c}].linear must be non-decreasing")
+        if g[-1] <= 0:
+            raise ValueError(f"{name}: channels[{c}].linear is zero everywhere")
+        lin.append(g)
+        unc.append(_array(ch, "uncertainty", f"{name}: channels[{c}]"))
+        smp.append(_array(ch, "samples", f"{name}: channels[{c}]"))
+    valid = doc.get("valid_codes")
+    if (
+        not isinstance(valid, list)
+        or len(valid) != 2
+        or not all(isinstance(v, int) for v in valid)
+        or not 0 <= valid[0] < valid[1] < LEVELS
+    ):
+        raise ValueError(f"{name}: valid_codes must be [lo, hi] with 0 <= lo < hi < {LEVELS}")
+    exposures = doc.get("exposures_s") or []
+    return ResponseCurve(
+        method=str(doc.get("method", "")),
+        linear=np.stack(lin, axis=1),
+        uncertainty=np.stack(unc, axis=1),
+        samples=np.stack(smp, axis=1).astype(np.int64),
+        valid_codes=(int(valid[0]), int(valid[1])),
+        exposures_s=[float(t) for t in exposures],
+        camera=dict(doc.get("camera") or {}),
+        capture=dict(doc.get("capture") or {}),
+        norm_code=int(doc.get("norm_code", NORM_CODE)),
+    )
+
+
+def read_response(path: Path) -> tuple[ResponseCurve, str]:
+    """(curve, sha256) of a response file; OSError when unreadable, ValueError when malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise OSError(f"{path}: response file not found")
+    return _read_cached(str(path.resolve()), path.stat().st_mtime_ns, path.stat().st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_cached(path: str, mtime_ns: int, size: int) -> tuple[ResponseCurve, str]:
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a JSON response file ({exc})") from None
+    return parse_response(doc, path), sha256_of(Path(path))
+
+
+def table(curve: ResponseCurve) -> np.ndarray:
+    """Code -> linear signal (g_norm of eq. R1), float32, LEVELS x C."""
+    return curve.linear.astype(np.float32)

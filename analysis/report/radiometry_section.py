@@ -1,0 +1,261 @@
+"""Radiometry in the report: the `radiometry` object of report.json and the "Radiometry" section
+of report.html.
+
+report.json `radiometry` (null when the analysis used no calibration, bracket or white standard):
+- `response`: the linearisation: `mode` (srgb | linear | gamma | lut | file), for a file its
+  `path`, `sha256`, `method`, `valid_codes`, `norm_code`, `exposures_s`, `camera`, `channels`;
+- `flat`: `path`, `sha256`, `shape`, `frames`, and `correction`: per angle the mean of the flat
+  field over that angle's window (the factor the window radiance was divided by);
+- `hdr`: the bracketed visits: `visits`, `exposures_per_visit` (distinct exposure x gain);
+- `white_reference`: `reflectance`, `uncertainty`, `angle_deg`, `radiance`, `stderr`, `visits`,
+  `factors` (per angle: reflectance_factor, stderr, ci95, brdf_sr; analysis.radiometry.white
+  eqs. W1-W2) and `at_reference_angle`, the factor at the normalisation angle.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from analysis.radiometry.files import file_path
+
+
+def _response(cfg: Any) -> dict[str, Any]:
+    mode = "file" if str(cfg.response).startswith("file:") else str(cfg.response)
+    out: dict[str, Any] = {"mode": mode}
+    if mode == "gamma":
+        out["gamma"] = float(cfg.gamma)
+    if mode != "file":
+        return out
+    from analysis.radiometry.response import read_response
+
+    path = file_path(cfg.response, "analysis.response")
+    curve, sha = read_response(path)
+    out.update(
+        path=str(path),
+        sha256=sha,
+        method=curve.method,
+        valid_codes=list(curve.valid_codes),
+        norm_code=curve.norm_code,
+        exposures_s=curve.exposures_s,
+        camera=curve.camera,
+        channels=[
+            {"linear": curve.linear[:, c].tolist(), "uncertainty": curve.uncertainty[:, c].tolist()}
+            for c in range(curve.channels)
+        ],
+    )
+    return out
+
+
+def _flat(cfg: Any, visits: Sequence[Any]) -> dict[str, Any] | None:
+    if cfg.flat is None:
+        return None
+    from analysis.radiometry.flat import read_flat, window_correction
+
+    path = file_path(cfg.flat, "analysis.flat")
+    flat, sha = read_flat(path)
+    correction = []
+    for v in visits:
+        if v.kind != "light":
+            continue
+        f = window_correction(flat, v.window.mask)
+        correction.append({"angle_deg": float(v.angle_deg), "sweep": v.sweep, "factor": f})
+    small = flat.flat[:: max(1, flat.shape[0] // 60), :: max(1, flat.shape[1] // 80)]
+    return {
+        "path": str(path),
+        "sha256": sha,
+        "shape": list(flat.shape),
+        "frames": flat.meta.get("frames"),
+        "min": float(flat.flat.min()),
+        "max": float(flat.flat.max()),
+        "median_stderr": float(np.median(flat.stderr)),
+        "correction": correction,
+        "thumbnail": np.round(small, 4).tolist(),
+    }
+
+
+def _hdr(records: Sequence[Any]) -> dict[str, Any] | None:
+    by_step: dict[int, set[float]] = {}
+    for r in records:
+        if r.kind != "dark":
+            by_step.setdefault(r.step, set()).add(round(float(r.exposure_s) * float(r.gain), 12))
+    counts = [len(v) for v in by_step.values() if len(v) > 1]
+    if not counts:
+        return None
+    return {"visits": len(counts), "exposures_per_visit": max(counts)}
+
+
+def _white(
+    cfg: Any, visits: Sequence[Any], rows: Sequence[Any], warnings: list[str]
+) -> dict[str, Any] | None:
+    whites = [v for v in visits if v.kind == "white"]
+    if not whites:
+        return None
+    std = cfg.white_reference
+    if std is None:
+        warnings.append(
+            "white-reference visits recorded but analysis.white_reference.reflectance is not set: "
+            "no absolute reflectance factor"
+        )
+        return None
+    from analysis.radiometry.white import reflectance_factors, white_radiance
+
+    ok = [v for v in whites if v.stats.valid]
+    if not ok:
+        reasons = "; ".join(dict.fromkeys(v.stats.reason for v in whites))
+        warnings.append(f"white reference: no valid visit ({reasons}): no absolute reflectance factor")
+        return None
+    mean, se = white_radiance([v.mean for v in ok], [v.stderr for v in ok])
+    angle = float(np.mean([v.measured_deg for v in ok]))
+    factors = reflectance_factors(rows, mean, se, angle, std.reflectance, std.uncertainty)
+    ref = min(factors, key=lambda f: abs(f["angle_deg"] - cfg.reference_angle_deg), default=None)
+    return {
+        "reflectance": float(std.reflectance),
+        "uncertainty": float(std.uncertainty),
+        "angle_deg": angle,
+        "radiance": mean,
+        "stderr": se,
+        "visits": len(ok),
+        "factors": factors,
+        "at_reference_angle": ref,
+    }
+
+
+def radiometry_report(
+    cfg: Any, records: Sequence[Any], visits: Sequence[Any], rows: Sequence[Any], warnings: list[str]
+) -> dict[str, Any] | None:
+    """report.json's `radiometry` (module docstring); notes go to `warnings`."""
+    from analysis.report.schema import clean
+
+    response = _response(cfg)
+    flat = _flat(cfg, visits)
+    hdr = _hdr(records)
+    white = _white(cfg, visits, rows, warnings)
+    if response["mode"] != "file" and flat is None and hdr is None and white is None:
+        return None
+    return clean({"response": response, "flat": flat, "hdr": hdr, "white_reference": white})
+
+
+# ------------------------------------------------------------------------------------------ html
+def _figure(w: float, h: float) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _uri(fig: Any) -> str:
+    import base64
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def response_plot(response: Mapping[str, Any]) -> str:
+    """The recovered inverse response per channel with its 95 % band (log scale)."""
+    fig = _figure(7.0, 4.0)
+    ax = fig.add_subplot(1, 1, 1)
+    z = np.arange(256)
+    lo, hi = response.get("valid_codes") or [0, 255]
+    for c, ch in enumerate(response.get("channels") or []):
+        g = np.asarray(ch["linear"], dtype=float)
+        u = np.asarray(ch["uncertainty"], dtype=float)
+        sel = (z >= lo) & (z <= hi) & (g > 0)
+        ax.plot(z[sel], g[sel], "-", lw=1.2, label=f"channel {c}")
+        ax.fill_between(z[sel], np.maximum(g[sel] - 1.96 * u[sel], 1e-6), g[sel] + 1.96 * u[sel], alpha=0.3)
+    ax.set_yscale("log")
+    ax.set_xlabel("code")
+    ax.set_ylabel(f"linear signal (1 at code {response.get('norm_code')})")
+    ax.set_title(f"inverse response ({response.get('method')}), valid codes {lo}..{hi}")
+    ax.legend(fontsize=8)
+    return _uri(fig)
+
+
+def flat_plot(flat: Mapping[str, Any]) -> str:
+    """The flat field (thumbnail) and the correction factor at each angle's window."""
+    fig = _figure(10.0, 3.6)
+    ax = fig.add_subplot(1, 2, 1)
+    im = ax.imshow(np.asarray(flat["thumbnail"], dtype=float), cmap="viridis")
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    ax.set_title("flat field (1 at the centre)")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax2 = fig.add_subplot(1, 2, 2)
+    pts = [(c["angle_deg"], c["factor"]) for c in flat.get("correction") or [] if c.get("factor") is not None]
+    if pts:
+        ax2.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3)
+    ax2.set_xlabel("angle (deg)")
+    ax2.set_ylabel("mean flat over the window")
+    ax2.set_title("correction at the window")
+    return _uri(fig)
+
+
+def reflectance_plot(white: Mapping[str, Any]) -> str:
+    """Absolute reflectance factor per angle with 95 % intervals."""
+    fig = _figure(7.0, 4.0)
+    ax = fig.add_subplot(1, 1, 1)
+    pts = [f for f in white.get("factors") or [] if f.get("reflectance_factor") is not None]
+    if pts:
+        x = [f["measured_deg"] for f in pts]
+        y = [f["reflectance_factor"] for f in pts]
+        e = [1.959963984540054 * f["stderr"] for f in pts]
+        ax.errorbar(x, y, yerr=e, fmt="o", ms=3, capsize=2)
+    ax.set_xlabel("angle (deg)")
+    ax.set_ylabel("reflectance factor")
+    ax.set_title(f"against the white standard (R = {white.get('reflectance')})")
+    return _uri(fig)
+
+
+def _f(x: Any) -> str:
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.4g}"
+
+
+def radiometry_html(section: Mapping[str, Any] | None) -> str:
+    """The "Radiometry" section of report.html ('' without radiometry)."""
+    if not section:
+        return ""
+    parts = ["<h2>Radiometry</h2>"]
+    resp = section.get("response") or {}
+    if resp.get("mode") == "file":
+        parts.append(
+            f"<p>Response file {html.escape(str(resp.get('path')))} (sha256 "
+            f"<code>{html.escape(str(resp.get('sha256')))}</code>), "
+            f"method {html.escape(str(resp.get('method')))}, "
+            f"{len(resp.get('exposures_s') or [])} exposures.</p>"
+        )
+        parts.append(f"<img alt='response curve' src='{response_plot(resp)}'>")
+    else:
+        parts.append(f"<p>Linearisation: {html.escape(str(resp.get('mode')))} (assumed, not measured).</p>")
+    flat = section.get("flat")
+    if flat:
+        parts.append(
+            f"<p>Flat field {html.escape(str(flat['path']))} (sha256 <code>{html.escape(str(flat['sha256']))}"
+            f"</code>), {flat.get('frames')} frames, range {_f(flat.get('min'))}..{_f(flat.get('max'))}.</p>"
+        )
+        parts.append(f"<img alt='flat field' src='{flat_plot(flat)}'>")
+    hdr = section.get("hdr")
+    if hdr:
+        parts.append(
+            f"<p>HDR: {hdr['visits']} bracketed visits, up to {hdr['exposures_per_visit']} exposures each, "
+            "merged in linear space.</p>"
+        )
+    white = section.get("white_reference")
+    if white:
+        ref = white.get("at_reference_angle") or {}
+        ci = ref.get("ci95") or [None, None]
+        parts.append(
+            f"<p>White standard R = {_f(white['reflectance'])} ± {_f(white['uncertainty'])} at "
+            f"{_f(white['angle_deg'])} deg ({white['visits']} visit(s)). Reflectance factor at "
+            f"{_f(ref.get('angle_deg'))} deg: {_f(ref.get('reflectance_factor'))} "
+            f"(95 % CI {_f(ci[0])} .. {_f(ci[1])}), BRDF {_f(ref.get('brdf_sr'))} sr⁻¹.</p>"
+        )
+        parts.append(f"<img alt='reflectance factor' src='{reflectance_plot(white)}'>")
+    return "\n".join(parts)
