@@ -4,9 +4,11 @@ Recovery (`recover_response`): K frames of a static scene at exposures t_k (s) g
 `createCalibrateRobertson` (Robertson, Borman & Stevenson 1999: g(z) = mean over the samples
 with code z of E_i t_k, alternated with E_i = sum_k w(z_ik) t_k g(z_ik) / sum_k w(z_ik) t_k^2) or
 `createCalibrateDebevec` (Debevec & Malik 1997: least squares for ln g with a smoothness term),
-per channel. g is known up to one factor per channel; it is normalised to g(NORM_CODE) = 1:
+per channel. g is known up to one factor per channel; it is normalised to g(z_n) = 1,
 
-    g_norm(z) = g(z) / g(NORM_CODE)                                                        (R1)
+    g_norm(z) = g(z) / g(z_n)                                                               (R1)
+
+with z_n the code nearest NORM_CODE that every pixel subset measured (recorded as `norm_code`).
 
 Uncertainty: the pixels are split into `subsets` interleaved column sets, the method is run on
 each, and the standard error of the full-data curve is the spread of the subset curves,
@@ -16,12 +18,24 @@ each, and the standard error of the full-data curve is the spread of the subset 
 (the full estimate behaves like the mean of J independent ones). The subsets share the exposures,
 so the part of the error common to every pixel (a ripple with the period of the exposure ladder,
 where the scene's spread of radiance does not bridge two neighbouring exposures) is not in the
-spread; k = SUBSET_INFLATION = 2.0 covers it: on configs/sim-webcam.toml (seed 3, 53 exposures over
+spread; k = COVERAGE_BIN_STOPS = 0.05
+FULL_COVERAGE = 0.5
+SUBSET_INFLATION = 2.0 covers it: on configs/sim-webcam.toml (seed 3, 53 exposures over
 -10..+3 stops) the rms of (g - g_true) / (sd / sqrt(J)) over codes 15..250 was 2.08. It was
 checked on other seeds (tests/radiometry/test_response_recovery.py). Codes with fewer than
 MIN_SAMPLES samples are outside the valid range; there the curve is interpolated monotonically
 between valid neighbours (0 at code 0, linear extrapolation to 255) and u is set to the value
 itself (100 %). The curve is made non-decreasing.
+
+Coverage (`coverage`): the subsets share the exposure ladder, so eq. R2 holds only where the
+ladder and the scene's spread of radiance together sample the exposure levels evenly. With E_i
+the pixel's radiance (least squares over its unclipped codes, E_i = sum_k t_k g(z_ik) /
+sum_k t_k^2) the levels sampled are log2(E_i t_k); `coverage` is the 5th over the 95th
+percentile of their histogram in COVERAGE_BIN_STOPS-wide bins between the valid codes' levels
+(1 = even). An uneven ladder leaves a ripple of its period that u does not cover: on
+configs/sim-webcam.toml, 0.5-stop spacing gave coverage 0.25 and 1.3 % median error with only
+11 % of the codes within 1.96 u; 0.25-stop spacing gave 0.8, 0.06 % and 95 % (bench_response).
+Below FULL_COVERAGE `gonio calibrate response` warns; the file records the value.
 
 File (`write_response` / `read_response`, JSON, format RESPONSE_FORMAT): method, channels (each
 `linear`, `uncertainty`, `samples`: 256 values), `valid_codes` [lo, hi], `norm_code`,
@@ -45,6 +59,8 @@ from analysis.radiometry.files import sha256_of, write_new
 RESPONSE_FORMAT = "goniorig-response/1"
 NORM_CODE = 128
 MIN_SAMPLES = 20
+COVERAGE_BIN_STOPS = 0.05
+FULL_COVERAGE = 0.5
 SUBSET_INFLATION = 2.0  # k of eq. R2 (module docstring)
 METHODS = ("robertson", "debevec")
 LEVELS = 256
@@ -63,6 +79,7 @@ class ResponseCurve:
     camera: dict[str, Any] = field(default_factory=dict)
     capture: dict[str, Any] = field(default_factory=dict)
     norm_code: int = NORM_CODE
+    coverage: float | None = None
 
     @property
     def channels(self) -> int:
@@ -75,6 +92,7 @@ class ResponseCurve:
             "format": RESPONSE_FORMAT,
             "method": self.method,
             "norm_code": int(self.norm_code),
+            "coverage": self.coverage,
             "valid_codes": [int(self.valid_codes[0]), int(self.valid_codes[1])],
             "exposures_s": [float(t) for t in self.exposures_s],
             "camera": self.camera,
@@ -112,8 +130,13 @@ def _run(method: str, images: Sequence[np.ndarray], times: np.ndarray) -> np.nda
         calib = cv2.createCalibrateDebevec()
     else:
         raise ValueError(f"response method {method!r}: choose from {', '.join(METHODS)}")
-    out = calib.process(list(images), times.astype(np.float32))
-    return np.asarray(out, dtype=np.float64).reshape(LEVELS, -1)
+    out = np.asarray(calib.process(list(images), times.astype(np.float32)), dtype=np.float64)
+    if not np.isfinite(out).any():  # Robertson divides by its value at code 128: NaN when unmeasured
+        raise ValueError(
+            f"response recovery ({method}): the method returned no finite value (a code it normalises "
+            "at was never measured); use more exposures or --method debevec"
+        )
+    return out.reshape(LEVELS, -1)
 
 
 def _normalise(g: np.ndarray, norm_code: int) -> np.ndarray:
@@ -167,17 +190,27 @@ def recover_response(
     if shape[1] < 2 * subsets:
         raise ValueError(f"response recovery: frames of {shape[1]} columns cannot be split {subsets} ways")
     n_ch = 1 if grey else 3
-    full = _normalise(_run(method, bgr, times), norm_code)[:, :n_ch]
-    parts = np.stack(
+    raw_full = _run(method, bgr, times)[:, :n_ch]
+    raw_parts = np.stack(
         [
-            _normalise(
-                _run(method, [np.ascontiguousarray(im[:, j::subsets]) for im in bgr], times), norm_code
-            )[:, :n_ch]
+            _run(method, [np.ascontiguousarray(im[:, j::subsets]) for im in bgr], times)[:, :n_ch]
             for j in range(subsets)
         ]
     )
     stack = np.stack(bgr)
     samples = np.stack([np.bincount(stack[..., c].ravel(), minlength=LEVELS) for c in range(n_ch)], axis=1)
+    usable = (
+        np.all(np.isfinite(raw_parts) & (raw_parts > 0), axis=(0, 2))
+        & np.all(np.isfinite(raw_full) & (raw_full > 0), axis=1)
+        & np.all(samples >= MIN_SAMPLES, axis=1)
+    )
+    usable[0] = usable[-1] = False
+    if not usable.any():
+        raise ValueError("response recovery: no code is measured in every pixel subset; widen the bracket")
+    candidates = np.flatnonzero(usable)
+    norm_code = int(candidates[np.argmin(np.abs(candidates - norm_code))])  # nearest measured code
+    full = _normalise(raw_full, norm_code)
+    parts = np.stack([_normalise(p, norm_code) for p in raw_parts])
     linear = np.empty((LEVELS, n_ch))
     unc = np.empty((LEVELS, n_ch))
     lo_hi = []
@@ -197,9 +230,31 @@ def recover_response(
         lo_hi.append((int(idx[0]), int(idx[-1])))
     lo = max(v[0] for v in lo_hi)
     hi = min(v[1] for v in lo_hi)
-    return ResponseCurve(
+    curve = ResponseCurve(
         method, linear, unc, samples, (lo, hi), [float(t) for t in times], norm_code=norm_code
     )
+    curve.coverage = coverage(stack[..., 0], times, curve)
+    return curve
+
+
+def coverage(codes: np.ndarray, times: np.ndarray, curve: ResponseCurve) -> float:
+    """Fraction of the exposure levels between the valid codes that the bracket sampled (module
+    docstring); codes: N x H x W (channel 0), times: N exposures (s)."""
+    g = curve.linear[:, 0]
+    lo, hi = curve.valid_codes
+    ok = (codes >= lo) & (codes <= hi)
+    t = times.reshape(-1, 1, 1)
+    num = np.sum(np.where(ok, t * g[codes], 0.0), axis=0)
+    den = np.sum(np.where(ok, t * t, 0.0), axis=0)
+    seen = den > 0
+    if not seen.any() or g[lo] <= 0:
+        return 0.0
+    e = num[seen] / den[seen]
+    levels = np.log2(e[None, :] * times[:, None]).ravel()
+    a, b = float(np.log2(g[lo])), float(np.log2(g[hi]))
+    n_bins = max(1, int(np.ceil((b - a) / COVERAGE_BIN_STOPS)))
+    hist, _ = np.histogram(levels[(levels >= a) & (levels <= b)], bins=n_bins, range=(a, b))
+    return float(np.percentile(hist, 5) / max(np.percentile(hist, 95), 1.0))
 
 
 def write_response(path: Path, curve: ResponseCurve) -> str:
@@ -260,6 +315,7 @@ def parse_response(doc: Any, name: str) -> ResponseCurve:
         camera=dict(doc.get("camera") or {}),
         capture=dict(doc.get("capture") or {}),
         norm_code=int(doc.get("norm_code", NORM_CODE)),
+        coverage=None if doc.get("coverage") is None else float(doc["coverage"]),
     )
 
 

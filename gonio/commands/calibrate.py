@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -240,6 +241,15 @@ def run_response(args: argparse.Namespace) -> int:
     out = args.out or _default(args.config, "response", ".json")
     s = calibrate_response(cfg, out, args.method, args.exposures, tuple(args.stops), args.angle, args.subsets)
     print(s["path"])
+    from analysis.radiometry.response import FULL_COVERAGE
+
+    if s["coverage"] is not None and s["coverage"] < FULL_COVERAGE:
+        print(
+            f"gonio calibrate response: warning: the exposure ladder samples the levels unevenly (coverage "
+            f"{s['coverage']:.2f} < {FULL_COVERAGE}); the curve may ripple beyond its stated uncertainty: "
+            "use more exposures (a smaller stop spacing)",
+            file=sys.stderr,
+        )
     print(
         f"gonio calibrate response: valid codes {s['valid_codes'][0]}..{s['valid_codes'][1]}, "
         f"median relative uncertainty {100 * s['median_rel_uncertainty']:.2f} %, "
