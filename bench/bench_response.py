@@ -7,9 +7,10 @@ N: the capture time, the recovery time (OpenCV Robertson on all pixels plus 8 pi
 the uncertainty, analysis.radiometry.response), and against the exact inverse of the simulated
 tone curve (normalised at code 128 like the recovered one) over codes 15..250: the median and
 maximum relative error, and the fraction of codes whose error lies within 1.96 stated standard
-uncertainties (0.95 expected). Debevec (least squares with smoothing, OpenCV defaults) for comparison at two N. Target
-(Robertson): median relative error <= 0.1 % (well below the 8-bit code
-step, 0.4 % to 3 % of the signal at codes 15..250). Run as a script it writes bench/results/response.md.
+uncertainties (0.95 expected), and the bracket's coverage. Debevec (least squares with smoothing,
+OpenCV defaults) for comparison at two N. Target (Robertson): median relative error <= 0.1 % (well
+below the 8-bit code step, 0.4 % to 3 % of the signal at codes 15..250). Run as a script it writes
+bench/results/response.md.
 """
 
 from __future__ import annotations
@@ -24,8 +25,15 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
-RUNS = (("robertson", 7), ("robertson", 14), ("robertson", 27), ("robertson", 53), ("robertson", 79),
-        ("debevec", 27), ("debevec", 53))
+RUNS = (
+    ("robertson", 7),
+    ("robertson", 14),
+    ("robertson", 27),
+    ("robertson", 53),
+    ("robertson", 79),
+    ("debevec", 27),
+    ("debevec", 53),
+)
 
 CODES = np.arange(15, 251)
 TARGET_MEDIAN = 1e-3
@@ -68,7 +76,17 @@ def main() -> str:
         keep = u[CODES] > 0
         inside = float(np.mean(np.abs(g[CODES] - truth_n[CODES])[keep] <= 1.96 * u[CODES][keep]))
         rows.append(
-            (method, n, t1 - t0, t2 - t1, float(np.median(rel)), float(np.max(rel)), inside, "", curve.coverage)
+            (
+                method,
+                n,
+                t1 - t0,
+                t2 - t1,
+                float(np.median(rel)),
+                float(np.max(rel)),
+                inside,
+                "",
+                curve.coverage,
+            )
         )
     ok = [r for r in rows if r[4] is not None]
     best = min(r[4] for r in ok) if ok else float("nan")
@@ -87,15 +105,15 @@ def main() -> str:
     ]
     for method, n, tc, tr, med, mx, inside, why, cov in rows:
         if med is None:
-            lines.append(f"| {method} | {n} | {13.0 / (n - 1):.2f} | {tc:.2f} | {tr:.2f} | failed: {why} | | | |")
+            lines.append(
+                f"| {method} | {n} | {13.0 / (n - 1):.2f} | {tc:.2f} | {tr:.2f} | failed: {why} | | | |"
+            )
             continue
         lines.append(
             f"| {method} | {n} | {13.0 / (n - 1):.2f} | {tc:.2f} | {tr:.2f} | {100 * med:.3f} % "
             f"| {100 * mx:.2f} % | {100 * inside:.1f} % | {cov:.2f} |"
         )
-    verdict = (
-        f"met from N = {min(met)} on" if met else f"not met (best median {100 * best:.3f} %)"
-    )
+    verdict = f"met from N = {min(met)} on" if met else f"not met (best median {100 * best:.3f} %)"
     lines += [
         "",
         f"Target median relative error <= {100 * TARGET_MEDIAN:.1f} %: {verdict}. A stop spacing wider than",
