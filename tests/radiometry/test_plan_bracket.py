@@ -1,0 +1,69 @@
+"""Plans with an HDR bracket and a white-reference visit; the runner sets the exposures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from acquisition.config import PlanConfig
+from acquisition.plan import Step, build_plan, dry_run
+
+
+def test_a_bracket_multiplies_every_light_frame_by_its_stops():
+    cfg = PlanConfig(start=0, stop=10, step=5, frames_per_angle=2, dark_frames=3,
+                     bracket={"stops": [-1, 0, 2]})
+    steps = build_plan(cfg)
+    light = [s for s in steps if s.kind == "light"]
+    assert len(light) == 3 * 2 * 3 and len([s for s in steps if s.kind == "dark"]) == 3
+    first = [s for s in light if s.step == 0]
+    assert [s.exposure_scale for s in first] == [0.5, 1.0, 4.0, 0.5, 1.0, 4.0]
+    assert all(s.exposure_scale == 1.0 for s in steps if s.kind == "dark")
+    rec = first[0].to_record()
+    assert rec["exposure_scale"] == 0.5 and Step.from_record(rec) == first[0]
+
+
+def test_without_a_bracket_the_records_are_unchanged():
+    steps = build_plan(PlanConfig(start=0, stop=5, step=5))
+    assert all("exposure_scale" not in s.to_record() for s in steps)
+
+
+@pytest.mark.parametrize("stops", [[], [0, 0], [float("nan")], [30]])
+def test_bad_stops_are_refused(stops):
+    with pytest.raises(ValidationError, match="bracket.stops"):
+        PlanConfig(bracket={"stops": stops})
+
+
+def test_the_white_visit_comes_after_the_forward_sweep_and_needs_a_target_hook():
+    cfg = PlanConfig(start=0, stop=10, step=5, dark_frames=1, white_reference={"angle_deg": 60, "frames": 2})
+    steps = build_plan(cfg)
+    kinds = [s.kind for s in steps]
+    assert kinds == ["light", "light", "light", "white", "white", "dark"]
+    assert {s.angle_deg for s in steps if s.kind == "white"} == {60.0}
+    ok = dry_run(steps, (0, 90), 60.0, cfg)
+    assert ok.ok
+    bad = dry_run(steps, (0, 90), 60.0, cfg, has_target_control=False)
+    assert not bad.ok and "set_target" in bad.problems[0]
+
+
+def test_a_bracketed_session_records_the_exposures(tmp_path):
+    from acquisition.reader import read_session
+    from gonio import backends
+    from gonio.config import load_config
+
+    cfg = load_config(
+        Path(__file__).resolve().parents[2] / "configs" / "sim-webcam.toml",
+        ["plan.stop=10.0", "plan.frames_per_angle=1", "plan.bracket={stops=[-2,0,3]}"],
+    )
+    res = backends.capture_config(cfg, tmp_path / "s")
+    assert res.status == "complete"
+    data = read_session(tmp_path / "s")
+    light = [f.record for f in data.frames if f.record["kind"] == "light" and f.record["step"] == 1]
+    assert [r["exposure_s"] for r in light] == pytest.approx([0.0025, 0.01, 0.08])
+    white = [f.record for f in data.frames if f.record["kind"] == "white"]
+    assert len(white) == 2 * 3 and white[0]["meta"]["target"] == "reference"
+    after = [f.record for f in data.frames if f.record["step"] > white[0]["step"]]
+    assert all("target" not in r["meta"] for r in after)
+    events = [e for e in data.events if e.get("kind") in ("dark-check", "invalid-frame")]
+    assert not events  # the dark check judges only the shortest exposure of a bracket
