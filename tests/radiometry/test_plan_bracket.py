@@ -12,8 +12,9 @@ from acquisition.plan import Step, build_plan, dry_run
 
 
 def test_a_bracket_multiplies_every_light_frame_by_its_stops():
-    cfg = PlanConfig(start=0, stop=10, step=5, frames_per_angle=2, dark_frames=3,
-                     bracket={"stops": [-1, 0, 2]})
+    cfg = PlanConfig(
+        start=0, stop=10, step=5, frames_per_angle=2, dark_frames=3, bracket={"stops": [-1, 0, 2]}
+    )
     steps = build_plan(cfg)
     light = [s for s in steps if s.kind == "light"]
     assert len(light) == 3 * 2 * 3 and len([s for s in steps if s.kind == "dark"]) == 3

@@ -58,8 +58,9 @@ def test_a_pixel_no_exposure_measures_is_flagged():
 def test_flat_field_round_trip_and_correction(tmp_path):
     rng = np.random.default_rng(1)
     truth = 1.0 - 0.2 * np.linspace(0, 1, 40)[None, :] * np.ones((30, 1))
-    flat = make_flat([truth * 3.0 * (1 + 0.001 * rng.standard_normal(truth.shape)) for _ in range(8)],
-                     {"frames": 8})
+    flat = make_flat(
+        [truth * 3.0 * (1 + 0.001 * rng.standard_normal(truth.shape)) for _ in range(8)], {"frames": 8}
+    )
     centre = truth[13:17, 18:22].mean()
     assert np.allclose(flat.flat, truth / centre, rtol=0.003)
     path = tmp_path / "flat.npz"
@@ -68,15 +69,20 @@ def test_flat_field_round_trip_and_correction(tmp_path):
     assert sha == sha2 and np.array_equal(back.flat, flat.flat) and back.meta["frames"] == 8
     with pytest.raises(ValueError, match="never overwritten"):
         write_flat(path, flat)
-    frame = LinearFrame((truth * 0.5).astype(np.float32), np.zeros_like(truth, bool), np.zeros_like(truth, bool))
+    frame = LinearFrame(
+        (truth * 0.5).astype(np.float32), np.zeros_like(truth, bool), np.zeros_like(truth, bool)
+    )
     out = apply_flat(frame, back)
     assert np.allclose(out.signal, 0.5 * centre, rtol=0.003)
     mask = np.zeros(truth.shape, bool)
     mask[:, -5:] = True
     assert window_correction(back, mask) == pytest.approx(float((truth / centre)[mask].mean()), rel=0.003)
     with pytest.raises(ValueError, match="differs from the flat"):
-        apply_flat(LinearFrame(np.zeros((3, 3), np.float32), np.zeros((3, 3), bool), np.zeros((3, 3), bool)),
-                   back, "f.png")
+        apply_flat(
+            LinearFrame(np.zeros((3, 3), np.float32), np.zeros((3, 3), bool), np.zeros((3, 3), bool)),
+            back,
+            "f.png",
+        )
 
 
 def test_a_bad_flat_file_is_refused(tmp_path):
@@ -91,8 +97,15 @@ def test_a_bad_flat_file_is_refused(tmp_path):
 def _curve() -> ResponseCurve:
     z = np.arange(256, dtype=float)
     g = (z / 128.0) ** 2.2
-    return ResponseCurve("robertson", g[:, None], 0.01 * g[:, None], np.full((256, 1), 100), (1, 254),
-                         [0.01, 0.02], {"model": "test"})
+    return ResponseCurve(
+        "robertson",
+        g[:, None],
+        0.01 * g[:, None],
+        np.full((256, 1), 100),
+        (1, 254),
+        [0.01, 0.02],
+        {"model": "test"},
+    )
 
 
 def test_response_file_round_trip_and_linearisation(tmp_path):
@@ -128,10 +141,15 @@ def test_white_reference_factor_follows_w1_and_w2():
     mean, se = white_radiance([100.0, 100.0], [1.0, 1.0])
     assert mean == 100.0 and se == pytest.approx(1 / math.sqrt(2))
     rows = [
-        SimpleNamespace(angle_deg=0.0, measured_deg=0.0, radiance=50.0, radiance_stderr=0.5, valid=True, reason=""),
-        SimpleNamespace(angle_deg=60.0, measured_deg=60.0, radiance=10.0, radiance_stderr=0.1, valid=True,
-                        reason=""),
-        SimpleNamespace(angle_deg=89.0, measured_deg=89.0, radiance=1.0, radiance_stderr=0.1, valid=True, reason=""),
+        SimpleNamespace(
+            angle_deg=0.0, measured_deg=0.0, radiance=50.0, radiance_stderr=0.5, valid=True, reason=""
+        ),
+        SimpleNamespace(
+            angle_deg=60.0, measured_deg=60.0, radiance=10.0, radiance_stderr=0.1, valid=True, reason=""
+        ),
+        SimpleNamespace(
+            angle_deg=89.0, measured_deg=89.0, radiance=1.0, radiance_stderr=0.1, valid=True, reason=""
+        ),
     ]
     f = reflectance_factors(rows, 100.0, 1.0, 60.0, 0.99, 0.0099)
     assert f[0]["reflectance_factor"] == pytest.approx(0.5 * 0.99 * 0.5)
