@@ -90,10 +90,10 @@ def write_flat(path: Path, flat: FlatField) -> str:
 
 
 def read_flat(path: Path) -> tuple[FlatField, str]:
-    """(flat, sha256) of a flat-field file; OSError when missing, ValueError when malformed."""
+    """(flat, sha256) of a flat-field file; ValueError (bad input) when missing or malformed."""
     path = Path(path)
     if not path.is_file():
-        raise OSError(f"{path}: flat-field file not found")
+        raise ValueError(f"{path}: flat-field file not found")
     return _read_cached(str(path.resolve()), path.stat().st_mtime_ns, path.stat().st_size)
 
 

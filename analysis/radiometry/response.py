@@ -320,10 +320,10 @@ def parse_response(doc: Any, name: str) -> ResponseCurve:
 
 
 def read_response(path: Path) -> tuple[ResponseCurve, str]:
-    """(curve, sha256) of a response file; OSError when unreadable, ValueError when malformed."""
+    """(curve, sha256) of a response file; ValueError (bad input) when missing or malformed."""
     path = Path(path)
     if not path.is_file():
-        raise OSError(f"{path}: response file not found")
+        raise ValueError(f"{path}: response file not found")
     return _read_cached(str(path.resolve()), path.stat().st_mtime_ns, path.stat().st_size)
 
 

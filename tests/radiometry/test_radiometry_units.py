@@ -90,7 +90,7 @@ def test_a_bad_flat_file_is_refused(tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a flat-field file"):
         read_flat(bad)
-    with pytest.raises(OSError, match="not found"):
+    with pytest.raises(ValueError, match="not found"):
         read_flat(tmp_path / "missing.npz")
 
 

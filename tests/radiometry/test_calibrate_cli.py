@@ -1,0 +1,68 @@
+"""`gonio calibrate` and the calibration keys of `[analysis]` on bad input: one line, exit 2,
+nothing recorded is overwritten."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gonio.cli import main
+
+CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "sim-webcam.toml")
+SMALL = [
+    "--set",
+    "scene.sensor.width=64",
+    "--set",
+    "scene.sensor.height=48",
+    "--set",
+    "scene.geometry.mm_per_px=1.0",
+]
+
+
+def test_calibrate_flat_writes_once_and_refuses_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "flat.npz"
+    assert main(["calibrate", "flat", CONFIG, *SMALL, "--frames", "4", "--out", str(out)]) == 0
+    before = out.read_bytes()
+    assert "gonio calibrate flat: flat" in capsys.readouterr().out
+    assert main(["calibrate", "flat", CONFIG, *SMALL, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "never overwritten" in err and len(err.strip().splitlines()) == 1
+    assert out.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--exposures", "1"], "--exposures 1"),
+        (["--stops", "2", "1"], "LO < HI"),
+        (["--set", 'scene.sensor.output="png16"'], "8-bit encoded"),
+    ],
+)
+def test_calibrate_response_bad_input_exits_2(tmp_path, capsys, args, needle):
+    out = tmp_path / "r.json"
+    assert main(["calibrate", "response", CONFIG, *SMALL, *args, "--out", str(out)]) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_analyze_with_a_broken_response_file_exits_2(tmp_path, capsys):
+    from gonio import backends
+    from gonio.config import load_config
+
+    session = tmp_path / "s"
+    cfg = load_config(
+        CONFIG,
+        ["scene.sensor.width=64", "scene.sensor.height=48", "scene.geometry.mm_per_px=1.0", "plan.stop=10.0"],
+    )
+    backends.capture_config(cfg, session)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "goniorig-response/1", "channels": []}')
+    code = main(
+        ["analyze", str(session), "--set", f'analysis.response="file:{bad}"', "--out", str(tmp_path / "a")]
+    )
+    assert code == 2
+    assert "channels must be a list" in capsys.readouterr().err
+    code = main(["analyze", str(session), "--set", 'analysis.flat="flat.npz"', "--out", str(tmp_path / "a")])
+    assert code == 2
+    assert "analysis.flat" in capsys.readouterr().err
