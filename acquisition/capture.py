@@ -214,8 +214,11 @@ def _capture(
             writer = writer_cls.create(out, start, fsync=plan_cfg.fsync)
         runner = Runner(rig, plan_cfg, writer, progress, stop)
         if resume:
+            scale = {s.key: s.exposure_scale for s in steps}  # a bracket's base = exposure / scale
             runner.recorded_exposures = {
-                f.step: (f.exposure_s, f.gain) for f in state.data.frames if f.key in done
+                f.step: (f.exposure_s / scale.get(f.key, 1.0), f.gain)
+                for f in state.data.frames
+                if f.key in done
             }
             runner.recorded_frames = {f.key: (f.path, f.meta) for f in state.data.frames if f.key in done}
         t_rig = rig.clock.now()

@@ -68,3 +68,33 @@ def test_a_bracketed_session_records_the_exposures(tmp_path):
     assert all("target" not in r["meta"] for r in after)
     events = [e for e in data.events if e.get("kind") in ("dark-check", "invalid-frame")]
     assert not events  # the dark check judges only the shortest exposure of a bracket
+
+
+@pytest.mark.parametrize("mode", ["fixed", "auto"])
+def test_a_resumed_bracketed_session_holds_the_same_bytes(tmp_path, mode):
+    import json
+
+    from acquisition.reader import read_session
+    from gonio import backends
+    from gonio.config import load_config
+
+    cfg = load_config(
+        Path(__file__).resolve().parents[2] / "configs" / "sim-webcam.toml",
+        [
+            "plan.stop=15.0",
+            "plan.frames_per_angle=1",
+            "plan.bracket={stops=[-1,0,2]}",
+            f'plan.exposure.mode="{mode}"',
+        ],
+    )
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert backends.capture_config(cfg, full).status == "complete"
+    assert backends.capture_config(cfg, part).status == "complete"
+    lines = (part / "manifest.jsonl").read_text().splitlines()
+    frames = [i for i, ln in enumerate(lines) if json.loads(ln)["type"] == "frame"]
+    keep = lines[: frames[3] + 1]  # interrupted after 4 frames: after the first stop of the second bracket
+    (part / "manifest.jsonl").write_text("\n".join(keep) + "\n")
+    assert backends.capture_config(cfg, part, resume=True).status == "complete"
+    a = {(f.record["step"], f.record["repeat"]): f.record["sha256"] for f in read_session(full).frames}
+    b = {(f.record["step"], f.record["repeat"]): f.record["sha256"] for f in read_session(part).frames}
+    assert a == b
