@@ -217,6 +217,8 @@ class SimCamera:
             "projection": g.projection,
             "rig": g.rig,
             "mm_per_px": g.mm_per_px,
+            **({"transfer": self.transfer} if s.response is not None else {}),
+            **({"vignetting": s.vignetting} if s.vignetting > 0 else {}),
         }
 
     def close(self) -> None:

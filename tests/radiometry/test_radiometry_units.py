@@ -157,3 +157,14 @@ def test_white_reference_factor_follows_w1_and_w2():
     assert f[0]["stderr"] / f[0]["reflectance_factor"] == pytest.approx(math.sqrt(3) * 0.01)
     assert f[0]["brdf_sr"] == pytest.approx(f[0]["reflectance_factor"] / math.pi)
     assert f[2]["reflectance_factor"] is None  # grazing: cos < MIN_COS
+
+
+def test_a_colour_response_linearises_each_channel_with_its_curve(tmp_path):
+    z = np.arange(256, dtype=float)
+    g = np.stack([(z / 128.0) ** p for p in (1.0, 2.0, 3.0)], axis=1)
+    curve = ResponseCurve("robertson", g, 0.01 * g, np.full((256, 3), 100), (1, 254), [0.01, 0.02])
+    path = tmp_path / "rgb.json"
+    write_response(path, curve)
+    px = np.full((1, 1, 3), 64, dtype=np.uint8)
+    lin, _, _ = linearise_pixels(px, {"pixel_format": "srgb8"}, f"file:{path}")
+    assert lin[0, 0] == pytest.approx((0.5 + 0.25 + 0.125) / 3, rel=1e-6)
