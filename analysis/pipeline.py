@@ -422,7 +422,8 @@ def analyze(
     )
     from analysis.report.radiometry_section import radiometry_report
 
-    data["radiometry"] = radiometry_report(config, records, visits, rows, data["warnings"])
+    camera = (session_info.get("rig") or {}).get("camera")
+    data["radiometry"] = radiometry_report(config, records, visits, rows, data["warnings"], camera)
     json_path = html_path = None
     if out_dir is not None:
         json_path, html_path = write_report(

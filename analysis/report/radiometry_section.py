@@ -24,7 +24,7 @@ import numpy as np
 from analysis.radiometry.files import file_path
 
 
-def _response(cfg: Any) -> dict[str, Any]:
+def _response(cfg: Any, camera: Mapping[str, Any] | None, warnings: list[str]) -> dict[str, Any]:
     mode = "file" if str(cfg.response).startswith("file:") else str(cfg.response)
     out: dict[str, Any] = {"mode": mode}
     if mode == "gamma":
@@ -35,6 +35,12 @@ def _response(cfg: Any) -> dict[str, Any]:
 
     path = file_path(cfg.response, "analysis.response")
     curve, sha = read_response(path)
+    if camera and curve.camera and dict(camera) != dict(curve.camera):
+        differ = sorted(k for k in set(camera) | set(curve.camera) if camera.get(k) != curve.camera.get(k))
+        warnings.append(
+            f"response file {path} was recovered on another camera (identity differs in: "
+            f"{', '.join(differ)}); its curve may not apply"
+        )
     out.update(
         path=str(path),
         sha256=sha,
@@ -126,12 +132,18 @@ def _white(
 
 
 def radiometry_report(
-    cfg: Any, records: Sequence[Any], visits: Sequence[Any], rows: Sequence[Any], warnings: list[str]
+    cfg: Any,
+    records: Sequence[Any],
+    visits: Sequence[Any],
+    rows: Sequence[Any],
+    warnings: list[str],
+    camera: Mapping[str, Any] | None = None,
 ) -> dict[str, Any] | None:
-    """report.json's `radiometry` (module docstring); notes go to `warnings`."""
+    """report.json's `radiometry` (module docstring); notes go to `warnings`. camera: the
+    session's camera identity, compared with the response file's."""
     from analysis.report.schema import clean
 
-    response = _response(cfg)
+    response = _response(cfg, camera, warnings)
     flat = _flat(cfg, visits)
     hdr = _hdr(records)
     white = _white(cfg, visits, rows, warnings)

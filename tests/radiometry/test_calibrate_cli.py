@@ -66,3 +66,38 @@ def test_analyze_with_a_broken_response_file_exits_2(tmp_path, capsys):
     code = main(["analyze", str(session), "--set", 'analysis.flat="flat.npz"', "--out", str(tmp_path / "a")])
     assert code == 2
     assert "analysis.flat" in capsys.readouterr().err
+
+
+def test_a_response_file_of_another_camera_is_warned_about(tmp_path):
+    import json
+
+    import numpy as np
+
+    from analysis.radiometry.response import ResponseCurve, write_response
+    from gonio import backends
+    from gonio.commands.analyze import analyze_session
+    from gonio.config import load_config
+
+    session = tmp_path / "s"
+    cfg = load_config(
+        CONFIG,
+        ["scene.sensor.width=64", "scene.sensor.height=48", "scene.geometry.mm_per_px=1.0", "plan.stop=10.0"],
+    )
+    backends.capture_config(cfg, session)
+    z = np.arange(256, dtype=float)
+    g = (z / 128.0) ** 2.2
+    other = ResponseCurve(
+        "robertson",
+        g[:, None],
+        0.01 * g[:, None],
+        np.full((256, 1), 100),
+        (1, 254),
+        [0.01, 0.02],
+        {"model": "another webcam"},
+    )
+    write_response(tmp_path / "r.json", other)
+    analyze_session(
+        session, tmp_path / "a", overrides=[f'analysis.response="file:{tmp_path / "r.json"}"'], html=False
+    )
+    warnings = json.loads((tmp_path / "a" / "report.json").read_text())["warnings"]
+    assert any("recovered on another camera" in w and "model" in w for w in warnings)

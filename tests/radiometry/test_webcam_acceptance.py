@@ -105,6 +105,7 @@ def test_the_report_records_the_calibration_files(cal):
     assert r["flat"]["sha256"] == sha256_of(cal["flat"])
     factors = [c["factor"] for c in r["flat"]["correction"] if c["factor"] is not None]
     assert 0.85 < min(factors) < max(factors) < 1.0  # vignetting: the window loses up to 15 %
+    assert not any("another camera" in w for w in data["warnings"])
     html = (out / "report.html").read_text()
     assert "<h2>Radiometry</h2>" in html and "response curve" in html and "flat field" in html
 
