@@ -159,6 +159,7 @@ def calibrate_response(
         "sha256": sha,
         "valid_codes": [lo_c, hi_c],
         "median_rel_uncertainty": float(np.median(rel)),
+        "coverage": curve.coverage,
         "capture_s": t_capture,
         "total_s": time.perf_counter() - t0,
     }

@@ -101,3 +101,13 @@ def test_a_response_file_of_another_camera_is_warned_about(tmp_path):
     )
     warnings = json.loads((tmp_path / "a" / "report.json").read_text())["warnings"]
     assert any("recovered on another camera" in w and "model" in w for w in warnings)
+
+
+def test_a_coarse_exposure_ladder_is_warned_about(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["calibrate", "response", CONFIG, "--exposures", "27", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.splitlines()[0] == str(out)
+    assert "samples the levels unevenly" in captured.err
+    assert main(["calibrate", "response", CONFIG, "--out", str(tmp_path / "fine.json")]) == 0
+    assert "unevenly" not in capsys.readouterr().err
