@@ -30,6 +30,7 @@ from gonio.commands import add_set_option
 
 DEFAULT_STOPS = (-10.0, 3.0)
 DEFAULT_EXPOSURES = 53
+FLAT_SATURATION = 0.001  # largest saturated fraction of a flat frame
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -201,9 +202,14 @@ def calibrate_flat(cfg: Any, out: Path, n_frames: int = 16) -> dict[str, Any]:
     def rate(frame: Any) -> np.ndarray:
         if frame.meta.get("pixel_format") == "raw":
             raise ValueError("flat field from RAW frames is not supported (use a PNG/TIFF output)")
-        signal, _, _ = linearise_pixels(
+        signal, sat, _ = linearise_pixels(
             frame.pixels, frame.meta, a.response, a.gamma, a.response_lut, "flat frame"
         )
+        if float(np.mean(sat)) > FLAT_SATURATION:
+            raise ValueError(
+                f"flat field: {100 * float(np.mean(sat)):.1f} % of a frame's pixels are saturated; "
+                "lower camera.exposure_s (or the light) and record it again"
+            )
         return signal / np.float32(
             float(frame.meta.get("exposure_s", 1.0)) * float(frame.meta.get("gain", 1.0))
         )

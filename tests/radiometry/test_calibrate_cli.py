@@ -111,3 +111,11 @@ def test_a_coarse_exposure_ladder_is_warned_about(tmp_path, capsys):
     assert "samples the levels unevenly" in captured.err
     assert main(["calibrate", "response", CONFIG, "--out", str(tmp_path / "fine.json")]) == 0
     assert "unevenly" not in capsys.readouterr().err
+
+
+def test_a_saturated_flat_is_refused(tmp_path, capsys):
+    out = tmp_path / "flat.npz"
+    assert (
+        main(["calibrate", "flat", CONFIG, *SMALL, "--set", "camera.exposure_s=0.05", "--out", str(out)]) == 2
+    )
+    assert "saturated" in capsys.readouterr().err and not out.exists()
