@@ -163,6 +163,7 @@ def _capture(
         summary = dry_run(
             steps, (limits[0], limits[1]), speed, plan_cfg,
             has_light_control=callable(getattr(rig.camera, "set_light", None)),
+            has_target_control=callable(getattr(rig.camera, "set_target", None)),
         )
         if not summary.ok:
             more = f" (and {len(summary.problems) - 1} more)" if len(summary.problems) > 1 else ""
@@ -213,8 +214,11 @@ def _capture(
             writer = writer_cls.create(out, start, fsync=plan_cfg.fsync)
         runner = Runner(rig, plan_cfg, writer, progress, stop)
         if resume:
+            scale = {s.key: s.exposure_scale for s in steps}  # a bracket's base = exposure / scale
             runner.recorded_exposures = {
-                f.step: (f.exposure_s, f.gain) for f in state.data.frames if f.key in done
+                f.step: (f.exposure_s / scale.get(f.key, 1.0), f.gain)
+                for f in state.data.frames
+                if f.key in done
             }
             runner.recorded_frames = {f.key: (f.path, f.meta) for f in state.data.frames if f.key in done}
         t_rig = rig.clock.now()

@@ -17,6 +17,7 @@ import numpy as np
 
 from analysis.config import AnalysisConfig
 from analysis.fitting import FitResult
+from analysis.frames import FrameRecord
 from analysis.models.geometry import COLOCATED, RigGeometry
 from analysis.normalise import Drift
 from analysis.window import SampleOutline, Window
@@ -85,4 +86,5 @@ class AnalysisResult:
     warnings: list[str] = field(default_factory=list)
     geometry: RigGeometry = COLOCATED
     roughness_map: Mapping[str, Any] | None = None
+    records: list[FrameRecord] = field(default_factory=list)  # the frames analysed (plain data)
     seconds: float = 0.0

@@ -92,6 +92,7 @@ class _Excluded:
         self.reasons: dict[int, list[str]] = {}
         self.box = box
         self.origin = (0, 0)
+        self._flat: np.ndarray | None = None  # the flat field, read once (analysis.radiometry.flat)
 
     def load(self, recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[LinearFrame]:
         out = []
@@ -104,8 +105,19 @@ class _Excluded:
                 continue
             self.shape = self.shape or (frame.full_shape or frame.signal.shape)
             self.origin = frame.origin
+            if cfg.flat is not None:
+                frame = self._flat_corrected(frame, r, cfg.flat)
             out.append(frame)
         return out
+
+    def _flat_corrected(self, frame: LinearFrame, r: FrameRecord, flat_spec: str) -> LinearFrame:
+        """`frame` divided by the flat field (analysis.radiometry.flat), the file read once."""
+        from analysis.radiometry.files import file_path
+        from analysis.radiometry.flat import apply_flat, read_flat
+
+        if self._flat is None:
+            self._flat, _ = read_flat(file_path(flat_spec, "analysis.flat"))
+        return apply_flat(frame, self._flat, str(r.path))
 
 
 def _excluded_visit(g: Sequence[FrameRecord], reasons: Sequence[str]) -> Visit:
@@ -121,6 +133,15 @@ def _excluded_visit(g: Sequence[FrameRecord], reasons: Sequence[str]) -> Visit:
         sweep=g[0].sweep, t=float(np.mean(times)) if times else None, frames=0, mean=0.0, stderr=0.0,
         stats=st, window=win, thumb=empty, thumb_mask=np.zeros((1, 1), dtype=bool),
     )
+
+
+def _average(frames: Sequence[LinearFrame], dark_rate: np.ndarray | None) -> Any:
+    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr)."""
+    from analysis.radiometry.hdr import is_bracketed, merge_visit
+
+    if is_bracketed(frames):
+        return merge_visit(frames, dark_rate)
+    return average_frames(frames, dark_rate)
 
 
 def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
@@ -172,7 +193,7 @@ def measure_visits(
             loaded = excluded.load(groups[i], cfg)
             if not loaded:
                 continue
-            avg = average_frames(loaded, dark_rate)
+            avg = _average(loaded, dark_rate)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
@@ -189,7 +210,7 @@ def measure_visits(
             if not loaded:
                 visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
                 continue
-            avg = average_frames(loaded, dark_rate)
+            avg = _average(loaded, dark_rate)
         theta = float(np.mean([r.angle for r in g]))
         view = float(geometry.view_deg(theta))
         if wc.mode == "fixed":
@@ -423,5 +444,6 @@ def analyze(
         warnings=warnings,
         geometry=geometry,
         roughness_map=roughness_map,
+        records=list(records),
         seconds=time.perf_counter() - t0,
     )

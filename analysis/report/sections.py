@@ -10,6 +10,7 @@ from typing import Any
 
 from analysis.outcome import AnalysisResult
 from analysis.report.map_section import map_headline, map_html, map_report, map_warnings
+from analysis.report.radiometry_section import radiometry_html, radiometry_report
 from analysis.report.section import Section
 
 
@@ -36,4 +37,32 @@ class MapSection(Section):
         return map_html(data, result.roughness_map)
 
 
-SECTIONS: list[Section] = [MapSection()]
+class RadiometrySection(Section):
+    """Response curve, flat field, HDR brackets and the white reference
+    (`analysis.report.radiometry_section`): report.json `radiometry` (null when the analysis used
+    none of them) and the "Radiometry" part of report.html."""
+
+    key = "radiometry"
+
+    def data(self, result: AnalysisResult, document: Mapping[str, Any]) -> Any:
+        """The `radiometry` object; its notes (e.g. a response file from another camera) are kept
+        under `notes` and become report warnings."""
+        notes: list[str] = []
+        camera = (result.session_info.get("rig") or {}).get("camera")
+        out = radiometry_report(
+            result.config, result.records, result.visits, result.measurements, notes, camera
+        )
+        if out is not None:
+            out["notes"] = notes
+        return out
+
+    def warnings(self, data: Any) -> list[str]:
+        """The notes gathered while building the section."""
+        return list((data or {}).get("notes") or [])
+
+    def html(self, data: Any, result: AnalysisResult) -> str:
+        """The "Radiometry" section (response, flat field, reflectance factor plots)."""
+        return radiometry_html(data)
+
+
+SECTIONS: list[Section] = [MapSection(), RadiometrySection()]
