@@ -15,7 +15,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-COMMANDS = ("model", "check_rig", "capture", "replay", "sim_dxl", "analyze", "demo")
+COMMANDS = ("model", "check_rig", "capture", "replay", "sim_dxl", "analyze", "fit", "demo")
 
 EXIT_OK, EXIT_IO, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 

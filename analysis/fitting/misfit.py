@@ -1,0 +1,299 @@
+"""An error model that admits misfit: fits that stay fair when no model describes the data.
+
+Error model (per measurement i, in the units of the data):
+
+    sd_i^2 = se_i^2 + (rel * yhat_i)^2 + abs^2
+
+se_i: the given standard errors (0 when the table has none); yhat_i: the fitted model; rel: a
+relative misfit (the model's shape is wrong by about rel of the signal, e.g. texture, shadowing,
+interreflections, calibration); abs: an absolute floor (background, read noise, quantisation).
+
+Estimation, iteratively reweighted generalised least squares with the variance parameters by
+maximum likelihood (pseudo-likelihood; Carroll & Ruppert, "Transformation and Weighting in
+Regression", 1988, ch. 2-3):
+
+  0. sd = se (given), or sd = 1 (none: ordinary least squares);
+  1. fit the model with these sd (analysis.fitting.fit_model) -> yhat, r = y - yhat;
+  2. (rel, abs) = argmin over rel, abs >= 0 of
+         NLL = 1/2 sum_i [ log(v_i) + r_i^2 / v_i ],   v_i = se_i^2 + rel^2 yhat_i^2 + abs^2
+     with yhat held fixed (L-BFGS-B on rel^2, abs^2 with the analytic gradient);
+  3. sd from (rel, abs); back to 1 until rel and abs move by less than RTOL (relative, or
+     ABS_TOL of the data's scale), at most MAX_ITER fits.
+
+Why it makes a wrong model's fit fair: with se alone, measurements at grazing angles (tiny values,
+tiny se) carry almost all the weight, and a model of the wrong shape is pulled to a flat line
+near zero. The misfit term (rel * yhat)^2 gives every measurement a standard deviation of at
+least its share of the misfit, so no handful of points can dominate. When the model does describe
+the data within se, the maximum likelihood puts rel and abs at (or near) zero and the fit is the
+ordinary weighted one.
+
+Intervals: the last fit's covariance is computed with these sd, so its standard errors and 95 %
+intervals include the misfit (the fitter's Birge-ratio inflation, chi^2 / dof ~ n / (n - k) at the
+likelihood optimum, supplies the degrees-of-freedom correction). Not included: the uncertainty of
+rel and abs themselves (a second-order effect for n >> 3).
+
+Model comparison: every model gets its own error model, so chi^2 is ~ n for all and a chi^2-based
+AIC says nothing. `aic`/`bic` here use the full Gaussian likelihood,
+
+    -2 log L = sum_i [ log(2 pi sd_i^2) + r_i^2 / sd_i^2 ],
+    AIC = -2 log L + 2 k,  BIC = -2 log L + k ln n,
+
+with k = the fitted parameters (scale included) + the estimated error parameters (2, or 0 when
+the error model is not estimated); these are comparable across models fitted to the same data.
+
+`relative_rms` = sqrt(mean(((y_i - yhat_i) / y_i)^2)): the misfit as a fraction of the measured
+value (y > 0: table readers exclude non-positive values).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import optimize
+
+MAX_ITER = 12
+RTOL = 1e-3  # relative change of rel and abs between two reweighted fits that counts as converged
+ABS_TOL = 1e-6  # ... or an absolute change below this fraction of max |y|
+FLOOR = 1e-9  # sd never below FLOOR * max |y| (keeps the likelihood finite on exact data)
+FORM = "sd_i^2 = se_i^2 + (rel * yhat_i)^2 + abs^2"
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """The error model of one fit (module docstring). abs is in the units of the data."""
+
+    rel: float
+    abs: float
+    stderr_given: bool
+    estimated: bool
+    iterations: int
+    converged: bool
+
+    def sd(self, se: np.ndarray | None, yhat: np.ndarray, scale: float) -> np.ndarray:
+        """sd_i = sqrt(se_i^2 + (rel yhat_i)^2 + abs^2), never below FLOOR * scale."""
+        se2 = 0.0 if se is None else np.asarray(se, dtype=float) ** 2
+        v = se2 + (self.rel * np.asarray(yhat, dtype=float)) ** 2 + self.abs**2
+        return np.sqrt(np.maximum(v, (FLOOR * scale) ** 2))
+
+    def describe(self) -> str:
+        """One line for the report."""
+        if not self.estimated:
+            return "sd_i = se_i (given standard errors, no misfit term)"
+        se = "se_i (given) " if self.stderr_given else "no se_i, "
+        return (
+            f"{FORM}: {se}rel = {self.rel:.4g} ({100 * self.rel:.3g} % of the model), abs = {self.abs:.4g} "
+            f"(maximum likelihood, {self.iterations} reweighted fits"
+            f"{'' if self.converged else ', NOT converged'})"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The `error_model` object of report.json."""
+        return {
+            "form": FORM if self.estimated else "sd_i = se_i",
+            "rel": _num(self.rel),
+            "abs": _num(self.abs),
+            "stderr_given": self.stderr_given,
+            "estimated": self.estimated,
+            "method": "maximum likelihood of rel, abs with the fit held; iteratively reweighted fits"
+            if self.estimated
+            else "given standard errors",
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "intervals_include_misfit": self.estimated,
+            "description": self.describe(),
+        }
+
+
+def _num(x: float | None) -> float | None:
+    if x is None:
+        return None
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+def estimate_error_model(
+    residuals: np.ndarray, yhat: np.ndarray, se: np.ndarray | None, start: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """(rel, abs) >= 0 maximising the Gaussian likelihood of the residuals with
+    v_i = se_i^2 + rel^2 yhat_i^2 + abs^2 (module docstring, step 2); abs in the data's units."""
+    r = np.asarray(residuals, dtype=float)
+    f = np.asarray(yhat, dtype=float)
+    scale = float(max(np.max(np.abs(f)), np.max(np.abs(r)), 1e-300))
+    rn, fn = r / scale, f / scale
+    se2 = np.zeros_like(rn) if se is None else (np.asarray(se, dtype=float) / scale) ** 2
+    floor2 = FLOOR**2
+    f2 = fn * fn
+
+    def nll(p: np.ndarray) -> tuple[float, np.ndarray]:
+        v = se2 + p[0] * f2 + p[1] + floor2
+        q = rn * rn / v
+        d = 0.5 * (1.0 / v - q / v)
+        return 0.5 * float(np.sum(np.log(v) + q)), np.array([np.sum(d * f2), np.sum(d)])
+
+    if start is not None:
+        p0 = [start[0] ** 2, (start[1] / scale) ** 2]
+    else:
+        m2 = float(np.mean(rn * rn))
+        p0 = [0.5 * m2 / max(float(np.mean(f2)), 1e-300), 0.5 * m2]
+    best = None
+    for x0 in (p0, [p0[0] * 2.0, 0.0], [0.0, p0[1] * 2.0 + 1e-12]):
+        res = optimize.minimize(
+            nll,
+            np.array(x0, dtype=float),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=[(0.0, None), (0.0, None)],
+            options={"ftol": 1e-14, "gtol": 1e-12},
+        )
+        if best is None or res.fun < best.fun:
+            best = res
+    p = np.maximum(best.x, 0.0)
+    return math.sqrt(p[0]), math.sqrt(p[1]) * scale
+
+
+@dataclass
+class MisfitFit:
+    """One model fitted with the misfit error model: the fitter's result (`fit`, its intervals
+    computed with `sd`), the error model and the likelihood-based comparison numbers."""
+
+    fit: Any
+    error_model: ErrorModel
+    sd: np.ndarray
+    y: np.ndarray
+    log_likelihood: float
+    aic: float
+    bic: float
+    relative_rms: float
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        """The fit succeeded."""
+        return bool(self.fit.ok)
+
+    @property
+    def model(self) -> str:
+        """The model's canonical name."""
+        return str(self.fit.canonical)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fitter's `to_dict()` with `aic`/`bic` from the full likelihood (the fitter's
+        chi^2-based ones kept as `aic_chi2`/`bic_chi2`), `log_likelihood`, `relative_rms`,
+        `error_model` and each measurement's `sd`."""
+        d = dict(self.fit.to_dict())
+        d["aic_chi2"], d["bic_chi2"] = d.get("aic"), d.get("bic")
+        d["aic"], d["bic"] = _num(self.aic), _num(self.bic)
+        d["log_likelihood"] = _num(self.log_likelihood)
+        d["relative_rms"] = _num(self.relative_rms)
+        d["error_model"] = self.error_model.to_dict()
+        d["sd"] = [_num(x) for x in self.sd]
+        d["seconds"] = round(float(self.seconds), 6)
+        return d
+
+
+def _fit_once(
+    model: str,
+    y: np.ndarray,
+    sd: np.ndarray,
+    theta_i: np.ndarray,
+    theta_r: np.ndarray | None,
+    phi_r: np.ndarray | None,
+    fixed: Mapping[str, float] | None,
+    options: Mapping[str, Any],
+) -> Any:
+    from analysis.fitting import fit_model
+
+    return fit_model(model, y, sd, theta_i, theta_r=theta_r, phi_r=phi_r, fixed=fixed, **options)
+
+
+def fit_with_misfit(
+    model: str,
+    y: Sequence[float],
+    stderr: Sequence[float] | None,
+    theta_i: Sequence[float],
+    theta_r: Sequence[float] | None = None,
+    phi_r: Sequence[float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    estimate: bool = True,
+    max_iter: int = MAX_ITER,
+    **options: Any,
+) -> MisfitFit:
+    """Fit `model` (analysis.fitting.fit_model; degrees, phi_r in B-K convention) with the error
+    model of the module docstring. estimate=False uses the given stderr alone (then required).
+    `options` go to fit_model unchanged. Never raises for a fit that fails numerically."""
+    import time
+
+    t0 = time.perf_counter()
+    yv = np.asarray(y, dtype=float)
+    se = None if stderr is None else np.asarray(stderr, dtype=float)
+    ti = np.asarray(theta_i, dtype=float)
+    tr = None if theta_r is None else np.asarray(theta_r, dtype=float)
+    pr = None if phi_r is None else np.asarray(phi_r, dtype=float)
+    if se is None and not estimate:
+        raise ValueError(f"fit {model}: no standard errors given and the error model is not estimated")
+    scale = float(np.max(np.abs(yv))) if yv.size else 1.0
+    sd = se.copy() if se is not None else np.ones_like(yv)
+    rel = ab = 0.0
+    iterations, converged = 1, not estimate
+    fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, options)
+    if estimate and fit.ok:
+        start = None
+        for iterations in range(1, max_iter + 1):
+            yhat = np.asarray(fit.predicted, dtype=float)
+            new_rel, new_abs = estimate_error_model(yv - yhat, yhat, se, start)
+            start = (new_rel, new_abs)
+            done = (abs(new_rel - rel) <= RTOL * max(new_rel, 1e-300) or abs(new_rel - rel) < ABS_TOL) and (
+                abs(new_abs - ab) <= RTOL * max(new_abs, 1e-300) or abs(new_abs - ab) < ABS_TOL * scale
+            )
+            rel, ab = new_rel, new_abs
+            sd = ErrorModel(rel, ab, se is not None, True, iterations, False).sd(se, yhat, scale)
+            if done and iterations > 1:
+                converged = True
+                break
+            fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, options)
+            if not fit.ok:
+                break
+    em = ErrorModel(rel, ab, se is not None, estimate, iterations, converged)
+    if fit.ok:
+        yhat = np.asarray(fit.predicted, dtype=float)
+        r = yv - yhat
+        n = yv.size
+        k = len(getattr(fit, "correlation_names", ())) + (2 if estimate else 0)
+        m2ll = float(np.sum(np.log(2.0 * math.pi * sd * sd) + (r / sd) ** 2))
+        ll, aic, bic = -0.5 * m2ll, m2ll + 2 * k, m2ll + k * math.log(max(n, 1))
+        rel_rms = float(np.sqrt(np.mean((r / yv) ** 2))) if n else math.inf
+    else:
+        ll, aic, bic, rel_rms = -math.inf, math.inf, math.inf, math.inf
+    return MisfitFit(fit, em, sd, yv, ll, aic, bic, rel_rms, time.perf_counter() - t0)
+
+
+def fit_models_with_misfit(
+    names: Sequence[str],
+    y: Sequence[float],
+    stderr: Sequence[float] | None,
+    theta_i: Sequence[float],
+    theta_r: Sequence[float] | None = None,
+    phi_r: Sequence[float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    estimate: bool = True,
+    **options: Any,
+) -> dict[str, MisfitFit]:
+    """fit_with_misfit for every named model (names kept as keys)."""
+    return {
+        nm: fit_with_misfit(nm, y, stderr, theta_i, theta_r, phi_r, fixed, estimate, **options)
+        for nm in names
+    }
+
+
+def rank(results: Mapping[str, MisfitFit], key: str = "aic") -> list[tuple[str, float, float]]:
+    """[(name, criterion, delta)] best first by `aic` or `bic` (likelihood-based), fits that succeeded."""
+    ok = [(n, float(getattr(r, key))) for n, r in results.items() if r.ok and math.isfinite(getattr(r, key))]
+    ok.sort(key=lambda t: t[1])
+    if not ok:
+        return []
+    best = ok[0][1]
+    return [(n, a, a - best) for n, a in ok]

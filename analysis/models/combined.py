@@ -1,0 +1,84 @@
+"""Combined models for real, near-Lambertian samples: a diffuse term plus a Beckmann-Kirchhoff
+lobe, the usual choice of users of measured data (e.g. Torrance-Sparrow-like diffuse + specular
+decompositions; CUReT's own parameter files fit Oren-Nayar plus a lobe).
+
+    f(geo) = d * D(geo) / D_0 + (1 - d) * L(geo; m) / L_0(m)
+
+- D: Lambert (cos theta_i) or Oren-Nayar (Eq. 7, units rho E0 / pi), D_0 its value with light and
+  camera on the normal (1 for Lambert, A(sigma_alpha) for Oren-Nayar);
+- L: the very-rough B-K lobe with the Vernold-Harvey factor (Eq. 4 with V-H; co-located Eq. 6),
+  L_0(m) = (lambda^2 / 4 pi) / (4 m^2) its value on the normal, so that
+      L / L_0 = 4 cos theta_i / (cos theta_i + cos theta_r)^2 * exp(-tan^2 theta_h / (4 m^2)),
+  tan theta_h = |v_xy| / |v_z| (the tilt of the bisector), dimensionless;
+- d in [0, 1] (`diffuse_fraction`): the diffuse share of the radiance with light and camera on the
+  normal; m (`slope`) the lobe's RMS slope; the overall scale is the fit's free scale.
+
+Identifiability (see `identifiability_warnings`): the lobe's slope is unknown when d -> 1 (no
+lobe), sigma_alpha when d -> 0 (no diffuse term); and a broad lobe (m >~ 1) has nearly the
+diffuse term's shape, so d and m trade off (strong correlation). tests/tables show on synthetic
+data where the parameters are recovered.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from . import bk_closed_forms as bk
+from .geometry import Geometry
+from .oren_nayar import lambert, oren_nayar, oren_nayar_ab
+
+FRACTION_EDGE = 0.02  # an interval of d reaching within this of 0 or 1: one term may be absent
+BROAD_SLOPE = 1.0  # lobe slopes above this are nearly diffuse in shape
+
+
+def vh_lobe(geo: Geometry, slope: np.ndarray) -> np.ndarray:
+    """The V-H very-rough lobe divided by its value on the normal (module docstring); 1 there."""
+    m = np.asarray(slope, dtype=float)
+    norm = (bk.ROUGH_WAVELENGTH_UM**2 / (4.0 * np.pi)) / (4.0 * m * m)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return bk.rough(geo, "vh", m) / norm
+
+
+def lambert_lobe(geo: Geometry, diffuse_fraction: np.ndarray, slope: np.ndarray) -> np.ndarray:
+    """d cos theta_i + (1 - d) L / L_0 (module docstring)."""
+    d = np.asarray(diffuse_fraction, dtype=float)
+    return d * lambert(geo) + (1.0 - d) * vh_lobe(geo, slope)
+
+
+def oren_nayar_lobe(
+    geo: Geometry, sigma_alpha: np.ndarray, diffuse_fraction: np.ndarray, slope: np.ndarray
+) -> np.ndarray:
+    """d ON(sigma_alpha) / A(sigma_alpha) + (1 - d) L / L_0 (module docstring)."""
+    d = np.asarray(diffuse_fraction, dtype=float)
+    a, _ = oren_nayar_ab(sigma_alpha)
+    return d * oren_nayar(geo, sigma_alpha) / a + (1.0 - d) * vh_lobe(geo, slope)
+
+
+def identifiability_warnings(params: Mapping[str, Any]) -> list[str]:
+    """Warnings for a combined fit from its parameters ({name: FitParam-like with value, ci95})."""
+    out: list[str] = []
+    d = params.get("diffuse_fraction")
+    m = params.get("slope")
+    if d is None:
+        return out
+    ci = getattr(d, "ci95", None)
+    lo, hi = ci if ci is not None else (0.0, 1.0)
+    if hi >= 1.0 - FRACTION_EDGE:
+        out.append(
+            f"diffuse_fraction {d.value:.3g} (95 % CI up to {hi:.3g}): the data do not need the lobe; "
+            "its slope is not identified"
+        )
+    if lo <= FRACTION_EDGE:
+        out.append(
+            f"diffuse_fraction {d.value:.3g} (95 % CI down to {lo:.3g}): the data do not need the diffuse "
+            "term; its parameters are not identified"
+        )
+    if m is not None and m.value > BROAD_SLOPE:
+        out.append(
+            f"lobe slope {m.value:.3g} > {BROAD_SLOPE:g}: a lobe this broad is nearly diffuse in shape, "
+            "so the diffuse fraction and the slope trade off"
+        )
+    return out
