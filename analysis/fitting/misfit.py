@@ -17,8 +17,10 @@ Regression", 1988, ch. 2-3):
   2. (rel, abs) = argmin over rel, abs >= 0 of
          NLL = 1/2 sum_i [ log(v_i) + r_i^2 / v_i ],   v_i = se_i^2 + rel^2 yhat_i^2 + abs^2
      with yhat held fixed (L-BFGS-B on rel^2, abs^2 with the analytic gradient);
-  3. sd from (rel, abs); back to 1 until rel and abs move by less than RTOL (relative, or
-     ABS_TOL of the data's scale), at most MAX_ITER fits.
+  3. sd from (rel, abs); back to 1 until -2 log L (below) changes by less than M2LL_TOL between
+     two reweighted fits (0.1: immaterial for an AIC comparison), at most MAX_ITER reweighted fits.
+     From the third reweighting on, rel and abs move half-way to their new estimates (damping: an
+     undamped reweighting can settle into a 2-cycle); the visited fit of highest likelihood is kept.
 
 Why it makes a wrong model's fit fair: with se alone, measurements at grazing angles (tiny values,
 tiny se) carry almost all the weight, and a model of the wrong shape is pulled to a flat line
@@ -55,9 +57,10 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
-MAX_ITER = 12
-RTOL = 1e-3  # relative change of rel and abs between two reweighted fits that counts as converged
-ABS_TOL = 1e-6  # ... or an absolute change below this fraction of max |y|
+MAX_ITER = 8
+REFIT_OPTIONS = {"multistart": 1}  # reweighted refits: the best grid start under the new weights
+M2LL_TOL = 0.1  # -2 log L changing by less than this between two reweighted fits: converged
+DAMP_AFTER = 2  # from the third reweighting on, rel and abs move half-way to their new estimates
 FLOOR = 1e-9  # sd never below FLOOR * max |y| (keeps the likelihood finite on exact data)
 FORM = "sd_i^2 = se_i^2 + (rel * yhat_i)^2 + abs^2"
 
@@ -220,11 +223,15 @@ def fit_with_misfit(
     fixed: Mapping[str, float] | None = None,
     estimate: bool = True,
     max_iter: int = MAX_ITER,
+    refit: Mapping[str, Any] | None = None,
     **options: Any,
 ) -> MisfitFit:
     """Fit `model` (analysis.fitting.fit_model; degrees, phi_r in B-K convention) with the error
     model of the module docstring. estimate=False uses the given stderr alone (then required).
-    `options` go to fit_model unchanged. Never raises for a fit that fails numerically."""
+    `options` go to fit_model unchanged; the reweighted refits use REFIT_OPTIONS (one start: the
+    best grid point under the new weights) updated by `refit`. Never raises for a fit that fails
+    numerically."""
+    refit = dict(refit or {})
     import time
 
     t0 = time.perf_counter()
@@ -241,34 +248,49 @@ def fit_with_misfit(
     iterations, converged = 1, not estimate
     fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, options)
     if estimate and fit.ok:
-        start = None
-        for iterations in range(1, max_iter + 1):
+        visited = []  # (-2 log L, iteration, fit, sd, rel, abs) of every reweighted fit
+        prev = None
+        for it in range(1, max_iter + 1):
             yhat = np.asarray(fit.predicted, dtype=float)
-            new_rel, new_abs = estimate_error_model(yv - yhat, yhat, se, start)
-            start = (new_rel, new_abs)
-            done = (abs(new_rel - rel) <= RTOL * max(new_rel, 1e-300) or abs(new_rel - rel) < ABS_TOL) and (
-                abs(new_abs - ab) <= RTOL * max(new_abs, 1e-300) or abs(new_abs - ab) < ABS_TOL * scale
-            )
+            new_rel, new_abs = estimate_error_model(yv - yhat, yhat, se, (rel, ab) if it > 1 else None)
+            if it > DAMP_AFTER:  # damped: half a step, so that a 2-cycle of reweighting contracts
+                new_rel, new_abs = 0.5 * (rel + new_rel), 0.5 * (ab + new_abs)
             rel, ab = new_rel, new_abs
-            sd = ErrorModel(rel, ab, se is not None, True, iterations, False).sd(se, yhat, scale)
-            if done and iterations > 1:
-                converged = True
-                break
-            fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, options)
+            sd = ErrorModel(rel, ab, se is not None, True, it, False).sd(se, yhat, scale)
+            fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, {**options, **REFIT_OPTIONS, **refit})
             if not fit.ok:
                 break
+            m2ll = _minus_2_log_l(yv, np.asarray(fit.predicted, dtype=float), sd)
+            visited.append((m2ll, it, fit, sd, rel, ab))
+            if prev is not None and abs(m2ll - prev) < M2LL_TOL:
+                converged = True
+                break
+            prev = m2ll
+        if visited:
+            # the highest likelihood visited (a 2-cycle of reweighting cannot leave a worse fit)
+            _, _, fit, sd, rel, ab = min(visited, key=lambda v: v[0])
+            iterations = len(visited)
     em = ErrorModel(rel, ab, se is not None, estimate, iterations, converged)
+    if fit.ok and "diffuse_fraction" in fit.params:  # a diffuse + lobe model (models/combined.py)
+        from analysis.models.combined import identifiability_warnings
+
+        fit.warnings.extend(identifiability_warnings(fit.params))
     if fit.ok:
         yhat = np.asarray(fit.predicted, dtype=float)
         r = yv - yhat
         n = yv.size
         k = len(getattr(fit, "correlation_names", ())) + (2 if estimate else 0)
-        m2ll = float(np.sum(np.log(2.0 * math.pi * sd * sd) + (r / sd) ** 2))
+        m2ll = _minus_2_log_l(yv, yhat, sd)
         ll, aic, bic = -0.5 * m2ll, m2ll + 2 * k, m2ll + k * math.log(max(n, 1))
         rel_rms = float(np.sqrt(np.mean((r / yv) ** 2))) if n else math.inf
     else:
         ll, aic, bic, rel_rms = -math.inf, math.inf, math.inf, math.inf
     return MisfitFit(fit, em, sd, yv, ll, aic, bic, rel_rms, time.perf_counter() - t0)
+
+
+def _minus_2_log_l(y: np.ndarray, yhat: np.ndarray, sd: np.ndarray) -> float:
+    """-2 log L = sum log(2 pi sd^2) + ((y - yhat) / sd)^2 (module docstring)."""
+    return float(np.sum(np.log(2.0 * math.pi * sd * sd) + ((y - yhat) / sd) ** 2))
 
 
 def fit_models_with_misfit(

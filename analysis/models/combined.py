@@ -21,7 +21,7 @@ data where the parameters are recovered.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -82,3 +82,37 @@ def identifiability_warnings(params: Mapping[str, Any]) -> list[str]:
             "so the diffuse fraction and the slope trade off"
         )
     return out
+
+
+def lambert_lobe_form(geo: Geometry) -> Callable[..., np.ndarray] | None:
+    """`lambert_lobe` with its geometry precomputed (analysis.models.prepare); None where the lobe
+    has singular points (cos theta_i = 0 or cos theta_i + cos theta_r = 0)."""
+    if not (np.all(geo.ci > 0.0) and np.all(geo.csum > 0.0)):
+        return None
+    diffuse = np.array(geo.ci, dtype=float)
+    shape, q = 4.0 * geo.ci / (geo.csum * geo.csum), -0.25 * (geo.rho / geo.csum) ** 2
+
+    def f(diffuse_fraction: Any, slope: Any) -> np.ndarray:
+        return diffuse_fraction * diffuse + (1.0 - diffuse_fraction) * shape * np.exp(q / (slope * slope))
+
+    return f
+
+
+def oren_nayar_lobe_form(geo: Geometry) -> Callable[..., np.ndarray] | None:
+    """`oren_nayar_lobe` with its geometry precomputed; None where the lobe has singular points."""
+    if not (np.all(geo.ci > 0.0) and np.all(geo.csum > 0.0)):
+        return None
+    ti_is_beta = geo.ci >= geo.cr
+    s_alpha = np.where(ti_is_beta, geo.sr, geo.si)
+    c_beta = np.where(ti_is_beta, 1.0, np.where(geo.cr > 0, geo.cr, 1.0))
+    term = np.maximum(0.0, -geo.cp) * s_alpha * np.where(ti_is_beta, geo.si, geo.ci * geo.sr / c_beta)
+    ci = np.array(geo.ci, dtype=float)
+    shape, q = 4.0 * geo.ci / (geo.csum * geo.csum), -0.25 * (geo.rho / geo.csum) ** 2
+
+    def f(sigma_alpha: Any, diffuse_fraction: Any, slope: Any) -> np.ndarray:
+        s2 = (sigma_alpha * (np.pi / 180.0)) ** 2
+        a, b = 1.0 - 0.5 * s2 / (s2 + 0.33), 0.45 * s2 / (s2 + 0.09)
+        lobe = shape * np.exp(q / (slope * slope))
+        return diffuse_fraction * (ci + (b / a) * term) + (1.0 - diffuse_fraction) * lobe
+
+    return f

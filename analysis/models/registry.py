@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from . import bk_closed_forms as bk
+from . import combined
 from . import prepared_forms as pf
 from .bk_series import DEFAULT_TOL
 from .geometry import Geometry, geometry, is_colocated
@@ -124,6 +125,12 @@ SLOPE = ParamSpec("slope", "", 1.0e-6, 1.0e6, 0.3, "RMS slope m = sigma / T", (0
 SIGMA_ALPHA = ParamSpec("sigma_alpha", "deg", 0.0, 90.0, 20.0, "Oren-Nayar facet-slope deviation sigma_alpha",
                         (5.0, 15.0, 30.0, 50.0, 75.0))
 
+DIFFUSE_FRACTION = ParamSpec("diffuse_fraction", "", 0.0, 1.0, 0.5,
+                             "diffuse share of the radiance with light and camera on the normal",
+                             (0.1, 0.3, 0.7, 0.9))
+LOBE_SLOPE = ParamSpec("slope", "", 1.0e-3, 10.0, 0.3, "RMS slope m of the B-K lobe (no lobe beyond ~3)",
+                       (0.1, 0.3, 1.0, 3.0), positive=True)
+
 SLIGHT_G_MAX = 0.4  # Eq. 3 is the series' first term: relative truncation error about g / 4
 ROUGH_G_MIN = 10.0  # Eqs. 4-6, 13 differ from the series by O(1/g)
 
@@ -210,6 +217,16 @@ def _specs() -> dict[str, ModelSpec]:
             error_bound_grazing=2e-15,
             form=pf.wolff_nayar_oren_form,
         ),
+    ]
+    specs += [  # diffuse + B-K lobe for near-Lambertian real samples (combined.py)
+        ModelSpec("lambert+vh-rough", "Lambert plus a very-rough V-H lobe, d cos ti + (1 - d) L/L0",
+                  "combined.py (Lambert + Eq. 4 with V-H)", (DIFFUSE_FRACTION, LOBE_SLOPE),
+                  combined.lambert_lobe, form=combined.lambert_lobe_form,
+                  knowledge=ModelKnowledge(guess=_slope_guess)),
+        ModelSpec("oren-nayar+vh-rough", "Oren-Nayar plus a very-rough V-H lobe, d ON/A + (1 - d) L/L0",
+                  "combined.py (Eq. 7 + Eq. 4 with V-H)", (SIGMA_ALPHA, DIFFUSE_FRACTION, LOBE_SLOPE),
+                  combined.oren_nayar_lobe, form=combined.oren_nayar_lobe_form,
+                  knowledge=ModelKnowledge(guess=_slope_guess)),
     ]
     series_knowledge = ModelKnowledge(guess=_slope_guess, universal=True, ridge=RIDGE,
                                       identifiable=("slope", "T_eff"))

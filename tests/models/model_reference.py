@@ -78,6 +78,13 @@ def model(name, ti_deg, tr_deg, phi_deg, params):
             return mp.cos(ti) * wolff_factors(ti, tr, params["n"])
         if name == "wolff-nayar-oren":
             return oren_nayar(ti, tr, phi, params["sigma_alpha"]) * wolff_factors(ti, tr, params["n"])
+        if name.endswith("+vh-rough"):  # diffuse + normalised V-H lobe (analysis/models/combined.py)
+            d, m = mp.mpf(params.get("diffuse_fraction", 0.5)), {"slope": params["slope"]}
+            lobe = model("vh-rough", ti_deg, tr_deg, phi_deg, m) / model("vh-rough", 0.0, 0.0, 180.0, m)
+            if name.startswith("lambert"):
+                return d * mp.cos(ti) + (1 - d) * lobe
+            sa = params["sigma_alpha"]
+            return d * oren_nayar(ti, tr, phi, sa) / oren_nayar(0, 0, mp.pi, sa) + (1 - d) * lobe
         kind, form = name.split("-", 1)
         n = params.get("n")
         if form == "rough":

@@ -45,6 +45,9 @@ def _params(name: str, rng: np.random.Generator, ti, tr, phi, n: int) -> dict[st
     if "n" in names:
         out["n"] = rng.uniform(1.0001, 3.0, n)
         out["n"][:2] = [1.5, 1.0001]
+    if "diffuse_fraction" in names:
+        out["diffuse_fraction"] = rng.uniform(0.0, 1.0, n)
+        out["diffuse_fraction"][:2] = [0.0, 1.0]
     if "slope" in names:
         out["slope"] = 10 ** rng.uniform(-2.0, 1.0, n)
     if "sigma" in names:

@@ -13,6 +13,7 @@ from gonio.cli import main
 EXPECTED = {
     "lambert", "oren-nayar", "wolff", "wolff-nayar-oren",
     *(f"{f}-{form}" for f in ("bk", "vh", "fresnel") for form in ("series", "series-exp", "slight", "rough")),
+    "lambert+vh-rough", "oren-nayar+vh-rough",
 }
 
 
@@ -25,7 +26,8 @@ def test_registry_lists_every_model_with_units_and_bounds() -> None:
         for p in spec.params:
             assert p.lower <= p.default <= p.upper and p.description
     units = {p.name: p.unit for s in REGISTRY.values() for p in s.params}
-    assert units == {"sigma_alpha": "deg", "n": "", "sigma": "um", "T": "um", "wavelength": "um", "slope": ""}
+    assert units == {"sigma_alpha": "deg", "n": "", "sigma": "um", "T": "um", "wavelength": "um", "slope": "",
+                     "diffuse_fraction": ""}
     assert REGISTRY["fresnel-series"].param_names == ("sigma", "T", "wavelength", "n")
     assert REGISTRY["vh-rough"].param_names == ("slope",)
 
