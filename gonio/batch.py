@@ -269,3 +269,20 @@ def _unique(keys: Sequence[str]) -> list[str]:
             c, i = f"{k}-{i}", i + 1
         out.append(c)
     return out
+
+
+def analyze_sessions_command(args: Any) -> int:
+    """`gonio analyze S1 S2 ... [--out DIR] [--scheduler ADDRESS]`: every session in parallel,
+    reports in DIR/<session>/ (DIR default ./batch-analysis), DIR/summary.json, DIR/index.html."""
+    if getattr(args, "map", None):
+        raise ValueError("--map applies to one session at a time")
+    for s in args.session:
+        if not (Path(s) / "manifest.jsonl").exists():
+            raise ValueError(f"{s}: not a session folder (no manifest.jsonl)")
+    out = args.out if args.out is not None else Path.cwd() / "batch-analysis"
+    rows = analyze_sessions(args.session, out, args.models, list(args.overrides), args.scheduler)
+    for r in rows:
+        print(f"{r['sample']}: best (AIC) {r['best_model']}")
+    print(f"summary: {out / 'summary.json'}")
+    print(f"index: {out / 'index.html'}")
+    return 0

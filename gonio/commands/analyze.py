@@ -26,13 +26,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "analyze", help="fit the models to a session and write the report", description=__doc__
     )
-    p.add_argument("session", type=Path, help="session folder (holds manifest.jsonl)")
+    p.add_argument("session", type=Path, nargs="+",
+                   help="session folder (holds manifest.jsonl); several: analysed in parallel (gonio.batch)")
     p.add_argument("--models", help="comma-separated model names (default: the session's [analysis].models)")
     p.add_argument("--out", type=Path, help="report folder (default SESSION/analysis)")
     add_set_option(p, "override an analysis key, e.g. analysis.window.margin_px=4; repeatable")
     p.add_argument("--map", metavar="MODEL", help="also fit MODEL at every pixel: vh-rough, corrected-bk")
     p.add_argument("--map-block", type=int, default=1, metavar="K", help="fit K x K pixel blocks (default 1)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler for --map")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask.distributed scheduler for --map or several sessions")
     p.set_defaults(run=run)
 
 
@@ -215,7 +217,12 @@ def slope_line(report: Any) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Analyse SESSION and print the summary."""
+    """Analyse SESSION and print the summary (several sessions: gonio.batch)."""
+    if len(args.session) > 1:
+        from gonio.batch import analyze_sessions_command
+
+        return analyze_sessions_command(args)
+    args.session = args.session[0]
     report = analyze_session(
         args.session,
         args.out,

@@ -1,0 +1,138 @@
+"""`gonio fit`: CSV and CUReT tables end to end (report.json schema, report.html sections),
+bad input refused with exit 2 and one line naming the file and reason."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis.models import evaluate
+from analysis.report import SCHEMA_VERSION
+from gonio.cli import main
+
+
+def synthetic_csv(
+    path: Path, model: str = "lambert+vh-rough", seed: int = 0, lab: bool = False, **truth
+) -> Path:
+    """A bidirectional table of `model` with 3 % + floor noise and no stderr column."""
+    truth = truth or {"diffuse_fraction": 0.6, "slope": 0.3}
+    rng = np.random.default_rng(seed)
+    rows = []
+    for ti in (0.0, 20.0, 40.0, 60.0, 75.0):
+        for tr in (0.0, 15.0, 30.0, 45.0, 60.0, 75.0):
+            for pr in (0.0, 60.0, 120.0, 180.0):
+                f = float(evaluate(model, ti, tr, pr, **truth))
+                y = f * (1 + 0.03 * rng.standard_normal()) + 0.002 * rng.standard_normal()
+                if lab:  # light at azimuth 30, camera at phi_v = phi_r - 180 + 30
+                    rows.append(f"{ti},30,{tr},{pr - 180 + 30},{y / math.cos(math.radians(ti))}")
+                else:
+                    rows.append(f"{ti},{tr},{pr},{y}")
+    head = "theta_i,phi_i,theta_v,phi_v,brdf" if lab else "theta_i,theta_r,phi_r,radiance"
+    path.write_text(head + "\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def test_csv_end_to_end(tmp_path, capsys):
+    table = synthetic_csv(tmp_path / "lab.csv")
+    out = tmp_path / "out"
+    assert main(["fit", str(table), "--models", "lambert,lambert+vh-rough", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "best model (AIC): lambert+vh-rough" in printed
+    data = json.loads((out / "report.json").read_text())
+    assert data["schema"] == SCHEMA_VERSION
+    ms = [m for m in data["measurements"] if m["valid"]]
+    assert ms and all({"theta_i", "theta_r", "phi_r", "value", "row"} <= set(m) for m in ms)
+    assert data["best_model"] == "lambert+vh-rough"
+    fit = data["fits"]["lambert+vh-rough"]
+    assert fit["error_model"]["estimated"] and not fit["error_model"]["stderr_given"]
+    assert 0.01 < fit["error_model"]["rel"] < 0.1
+    d = fit["params"]["diffuse_fraction"]
+    assert d["ci95"][0] <= 0.6 <= d["ci95"][1]
+    assert set(data["error_model"]) == {"lambert", "lambert+vh-rough"}
+    page = (out / "report.html").read_text()
+    for section in (
+        "Bidirectional measurements",
+        "In the plane of incidence",
+        "Measured against predicted",
+        "Residuals against θi and θr",
+        "Ranking",
+        "Error model",
+    ):
+        assert section in page
+    assert "NaN" not in (out / "report.json").read_text()
+
+
+def test_lab_geometry_gives_the_same_fit(tmp_path):
+    a = synthetic_csv(tmp_path / "a.csv")
+    b = synthetic_csv(tmp_path / "b.csv", lab=True)
+    for p in (a, b):
+        assert (
+            main(
+                ["fit", str(p), "--models", "lambert+vh-rough", "--out", str(tmp_path / p.stem), "--no-html"]
+            )
+            == 0
+        )
+    fa, fb = (
+        json.loads((tmp_path / s / "report.json").read_text())["fits"]["lambert+vh-rough"] for s in "ab"
+    )
+    assert fb["params"]["slope"]["value"] == pytest.approx(fa["params"]["slope"]["value"], rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["--models", "lamberd"], "did you mean 'lambert'"),
+        (["--sample", "3"], "--sample and --table apply to --format curet only"),
+        (["--error-model", "given"], "needs a stderr column"),
+    ],
+)
+def test_bad_arguments_exit_2(tmp_path, capsys, args, expect):
+    table = synthetic_csv(tmp_path / "t.csv")
+    assert main(["fit", str(table), "--out", str(tmp_path / "o"), *args]) == 2
+    err = capsys.readouterr().err
+    assert expect in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o" / "report.json").exists()
+
+
+def test_bad_table_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("theta_i,theta_r,phi_r,radiance\n10,10,180,1\n10,100,180,1\n")
+    assert main(["fit", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "line 3 (data row 2): theta_r = 100" in err
+    assert main(["fit", str(tmp_path / "missing.csv")]) == 2
+    assert main(["fit", str(tmp_path / "t.txt")]) == 2
+
+
+def test_curet_one_sample(curet_dir, tmp_path, capsys):
+    out = tmp_path / "s4"
+    code = main(
+        [
+            "fit",
+            str(curet_dir / "abrdf.dat"),
+            "--sample",
+            "4",
+            "--models",
+            "lambert,oren-nayar",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    data = json.loads((out / "report.json").read_text())
+    assert data["source"]["name"] == "Rough plastic" and data["source"]["sample"] == 4
+    bad = [m for m in data["measurements"] if not m["valid"]]
+    assert bad and all("non-positive" in m["reason"] for m in bad)
+    assert len(data["measurements"]) == 205
+    assert any("saturation not checked" in w for w in data["warnings"])
+    plane = [m for m in data["measurements"] if m.get("in_plane")]
+    assert len(plane) >= 8
+
+
+def test_curet_needs_a_sample(curet_dir, capsys):
+    assert main(["fit", str(curet_dir / "abrdf.dat")]) == 2
+    assert "--sample" in capsys.readouterr().err
