@@ -9,8 +9,10 @@ of each rig.
 
 from .bk_series import DEFAULT_TOL, SeriesResult, exponential_series, gaussian_series
 from .geometry import (
+    COLOCATED,
     RIGS,
     Geometry,
+    RigGeometry,
     camera_direction_deg,
     camera_on_normal,
     colocated,
@@ -28,12 +30,15 @@ from .registry import (
     Validity,
     check_params,
     evaluate,
+    register,
     resolve,
     roughness_g,
+    unregister,
 )
 from .two_image import slope_estimate, slope_from_two_images
 
 __all__ = [
+    "COLOCATED",
     "ALIASES",
     "DEFAULT_TOL",
     "REGISTRY",
@@ -43,6 +48,7 @@ __all__ = [
     "ParamSpec",
     "PreparedModel",
     "RIGS",
+    "RigGeometry",
     "SeriesResult",
     "Validity",
     "camera_direction_deg",
@@ -56,8 +62,10 @@ __all__ = [
     "is_colocated",
     "measurement_angles",
     "prepare",
+    "register",
     "resolve",
     "roughness_g",
     "slope_estimate",
     "slope_from_two_images",
+    "unregister",
 ]

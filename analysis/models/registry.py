@@ -327,6 +327,8 @@ def _unknown_param_message(spec: ModelSpec, key: str) -> str:
 
 
 def _check_value(spec: ModelSpec, p: ParamSpec, value: Any) -> np.ndarray:
+    if type(value) is float and p.lower <= value <= p.upper:  # the common scalar case, NaN excluded
+        return np.asarray(value)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -357,6 +359,8 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     theta_i, theta_r in [0, 90] deg, phi_r in B-K convention (180 = back-scatter); theta_r=None is
     the co-located rig (theta_r = theta_i, phi_r = 180). Angles and parameters broadcast against
     each other; the result has the broadcast shape. Omitted parameters take their defaults.
+    Validates its input, then evaluates the closed form's prepared split (`prepared_forms`) where
+    the geometry has no singular point, the reference implementation otherwise.
     """
     spec = resolve(name)
     values = spec.defaults()
@@ -365,5 +369,29 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     arrays = {p.name: _check_value(spec, p, values[p.name]) for p in spec.params}
     geo = geometry(theta_i, theta_r, phi_r)
     shape = np.broadcast_shapes(geo.ci.shape, *(a.shape for a in arrays.values()))
-    out = spec.func(geo, **arrays)
+    fast = spec.form(geo) if spec.form is not None else None
+    if fast is not None:
+        with np.errstate(over="ignore", under="ignore"):
+            out = fast(**arrays)
+    else:
+        out = spec.func(geo, **arrays)
     return np.array(np.broadcast_to(out, shape), dtype=float)
+
+
+def register(spec: ModelSpec) -> ModelSpec:
+    """Add a model to the registry (its name and aliases must be new): from then on `evaluate`,
+    `prepare`, the fitter (start values, validity, identifiable combinations from its
+    `knowledge`), the report and the configs know it. Returns the spec."""
+    taken = [n for n in (spec.name, *spec.aliases) if n in REGISTRY or n in ALIASES]
+    if taken:
+        raise ValueError(f"register: model name(s) already taken: {', '.join(taken)}")
+    REGISTRY[spec.name] = spec
+    ALIASES.update({alias: spec.name for alias in spec.aliases})
+    return spec
+
+
+def unregister(name: str) -> None:
+    """Remove a registered model and its aliases (KeyError if unknown)."""
+    spec = REGISTRY.pop(name)
+    for alias in spec.aliases:
+        ALIASES.pop(alias, None)

@@ -7,6 +7,7 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from analysis.outcome import AnalysisResult
 from analysis.report import plots
 
 CSS = """
@@ -45,10 +46,14 @@ def _ci(ci: Any) -> str:
     return f"[{_f(ci[0])}, {_f(ci[1])}]"
 
 
-def _summary(data: Mapping[str, Any]) -> str:
+def _summary(data: Mapping[str, Any], headlines: Sequence[str] = ()) -> str:
     best = data.get("best_model")
     fits = data.get("fits", {})
-    lines = [f"<p><b>Best model (AIC):</b> {_e(best) if best else 'none fitted'}</p>"]
+    geo = (data.get("analysis") or {}).get("geometry") or {}
+    lines = [
+        f"<p><b>Geometry:</b> {_e(geo.get('description') or 'co-located')}</p>",
+        f"<p><b>Best model (AIC):</b> {_e(best) if best else 'none fitted'}</p>",
+    ]
     if best and best in fits:
         p = fits[best]["params"]
         cells = ", ".join(
@@ -79,11 +84,7 @@ def _summary(data: Mapping[str, Any]) -> str:
                 "<table><tr><th class=l>model</th><th class=l>parameter</th><th>truth</th><th>fit</th>"
                 "<th>95 % CI</th><th>truth inside</th></tr>" + "".join(rows) + "</table>"
             )
-    from analysis.report.map_section import map_headline
-
-    headline = map_headline(data.get("map"))
-    if headline:
-        lines.append(headline)
+    lines += [h for h in headlines if h]
     return "<div class=box>" + "\n".join(lines) + "</div>"
 
 
@@ -168,32 +169,36 @@ def _measurements(data: Mapping[str, Any]) -> str:
         cls = "" if m["valid"] else " class=bad"
         rows.append(
             f"<tr{cls}><td>{_f(m['angle_deg'])}</td><td>{_f(m['measured_deg'], 5)}</td>"
+            f"<td>{_f(m.get('theta_i_deg'), 5)}</td><td>{_f(m.get('theta_r_deg'), 5)}</td>"
+            f"<td>{_f(m.get('phi_r_deg'), 4)}</td>"
             f"<td>{_f(m['radiance'])}</td><td>{_f(m['normalized'])}</td><td>{_f(m['stderr'], 3)}</td>"
             f"<td>{m['pixels']}</td><td>{m['frames']}</td><td>{_f(m['saturated_fraction'], 3)}</td>"
             f"<td>{_f(m['black_fraction'], 3)}</td><td class=l>{_e(m['window']['source'])}</td>"
             f"<td>{'yes' if m['valid'] else 'no'}</td><td class=l>{_e(m['reason'])}</td></tr>"
         )
     return (
-        "<table><tr><th>θ cmd</th><th>θ meas.</th><th>radiance</th><th>normalised</th><th>s.e.</th>"
+        "<table><tr><th>θ cmd</th><th>θ meas.</th><th>θi</th><th>θr</th><th>φr</th><th>radiance</th>"
+        "<th>normalised</th><th>s.e.</th>"
         "<th>pixels</th><th>frames</th><th>saturated</th><th>black</th><th class=l>window</th><th>valid</th>"
         "<th class=l>reason</th></tr>" + "".join(rows) + "</table>"
     )
 
 
-def render_html(
-    data: Mapping[str, Any],
-    measurements: Sequence[Any],
-    fits: Mapping[str, Any],
-    visits: Sequence[Any],
-    session_info: Mapping[str, Any],
-    roughness_map: Mapping[str, Any] | None = None,
-) -> str:
-    """The whole page as a string. roughness_map: `{summary, files}` of a per-pixel map whose PNGs
-    are embedded in the "Roughness map" section (shown only when data["map"] is set)."""
-    from analysis.report.map_section import map_html
+def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
+    """The whole page as a string: the core parts, then each section of
+    `analysis.report.sections.SECTIONS` (its headline in the summary box, its part after the
+    correlation matrices). `data` is the report.json document of `result`."""
+    from analysis.models.geometry import RigGeometry
+    from analysis.report.sections import SECTIONS
+
+    measurements, fits, visits = result.measurements, result.fits, result.visits
+    session_info = result.session_info
+    section_data = [data.get(sec.key) if sec.key else None for sec in SECTIONS]
 
     sess = data.get("session", {})
     ranking = data.get("ranking", [])
+    geo = RigGeometry.from_mapping((data.get("analysis") or {}).get("geometry"))
+    stage = [m.measured_deg for m in measurements if m.valid]
     frames = session_info.get("frames") or [
         {"angle_deg": m.angle_deg, "measured_deg": m.measured_deg} for m in measurements
     ]
@@ -215,11 +220,12 @@ def render_html(
         f"<h1>{_e(title)}</h1>",
         f"<p class=small>generated {_e(data.get('generated'))} · status {_e(sess.get('status'))} · "
         f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
-        _summary(data),
+        _summary(data, [sec.headline(d) for sec, d in zip(SECTIONS, section_data, strict=True)]),
         "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
-        f"<img alt='normalised radiance and models' src='{plots.fig7_plot(measurements, fits, ranking)}'>",
+        f"<img alt='normalised radiance and models' "
+        f"src='{plots.fig7_plot(measurements, fits, ranking, geometry=geo)}'>",
         "<h2>Residuals</h2>",
-        f"<img alt='residuals' src='{plots.residual_plot(fits, ranking)}'>",
+        f"<img alt='residuals' src='{plots.residual_plot(fits, ranking, stage, geo)}'>",
         "<h2>Ranking (AIC)</h2>",
         _ranking(data),
         "<h2>Parameters</h2>",
@@ -228,7 +234,7 @@ def render_html(
         "<p class=small>In the fitted coordinates (log space for positive parameters; sigma-T models use "
         "log sigma and log slope).</p>",
         _correlations(data),
-        map_html(data.get("map"), roughness_map),
+        *[sec.html(d, result) for sec, d in zip(SECTIONS, section_data, strict=True)],
         "<h2>Measurements</h2>",
         _measurements(data),
         "<h2>Frames and detected windows</h2>",

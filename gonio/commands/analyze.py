@@ -3,7 +3,8 @@
 
 Reads the session with `acquisition.reader` (checksums verified; excluded frames become warnings),
 takes the `[analysis]` section recorded in the session (overridable with --set and --models),
-converts the frames to plain records and runs `analysis.pipeline.analyze`. Writes report.json
+converts the frames to plain records, runs `analysis.pipeline.analyze` at the session's recorded
+[geometry] (co-located when the session has none) and `analysis.report.write_report`: report.json
 and report.html into DIR (default SESSION/analysis) and prints the best model, the slope with its
 95 % interval and the report's path. Exit 2 for a bad session or argument, 1 for I/O failures.
 --map MODEL first fits MODEL at every pixel (analysis.maps: map_*.tif, map_*.png, map_summary.json
@@ -68,6 +69,28 @@ def analysis_config(recorded: dict[str, Any], overrides: list[str], models: str 
     return cfg
 
 
+def session_geometry(config: dict[str, Any]) -> tuple[Any, str | None]:
+    """The session's `analysis.models.RigGeometry` from its recorded config, and an info line when it
+    was not recorded as the top-level [geometry]: a session recorded before that section existed
+    keeps its scene.geometry.rig (simulated rigs); one without either reads as co-located."""
+    from analysis.models import RigGeometry
+
+    recorded = config.get("geometry")
+    if isinstance(recorded, dict) and recorded:
+        try:
+            return RigGeometry.from_mapping(recorded), None
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"session config: geometry: {exc}") from None
+    scene = config.get("scene")
+    legacy = (scene.get("geometry") or {}) if isinstance(scene, dict) else {}
+    if isinstance(legacy, dict) and "rig" in legacy:
+        rig = str(legacy["rig"])
+        geo = RigGeometry(rig, float(legacy.get("camera_angle_deg", 0.0)) if rig == "bistatic" else 0.0)
+        why = f"geometry taken from scene.geometry.rig ({geo.describe()})"
+        return geo, f"info: session recorded without [geometry]: {why}"
+    return RigGeometry(), "info: session recorded without [geometry]: read as co-located"
+
+
 def session_info(data: Any) -> dict[str, Any]:
     """The plain session summary the report shows (no acquisition types leak into analysis)."""
     cfg = data.config
@@ -113,10 +136,10 @@ def check_map_args(model: str | None, block: int = 1) -> None:
     """Bad --map / --map-block: ValueError before any frame is read (or captured)."""
     if not model:
         return
-    from analysis.maps import MAP_MODELS
+    from analysis.maps.design import map_models, map_solver
 
-    if model not in MAP_MODELS:
-        choices = ", ".join(MAP_MODELS)
+    if map_solver(model) is None:
+        choices = ", ".join(map_models())
         raise ValueError(f"--map: model {model!r} has no per-pixel solver (choose from {choices})")
     if block < 1:
         raise ValueError(f"--map-block {block}: must be >= 1")
@@ -143,7 +166,7 @@ def analyze_session(
     map_block: int = 1,
     scheduler: str | None = None,
 ) -> Any:
-    """Read, analyse and write the report of one session; returns the analysis.pipeline.Report.
+    """Read, analyse and write the report of one session; returns the analysis.report.Report.
 
     map_model: also fit this model at every pixel (K x K block: map_block) first, on `scheduler`
     (None: local threads); the map files go into the report folder and the map into the report
@@ -151,6 +174,7 @@ def analyze_session(
     (e.g. no sample found) leaves a report whose `map` holds the reason, then raises ValueError."""
     from acquisition.reader import read_session
     from analysis.pipeline import analyze
+    from analysis.report import write_report
 
     check_map_args(map_model, map_block)
     data = read_session(session)
@@ -159,6 +183,9 @@ def analyze_session(
         raise ValueError(f"{session}: the session holds no readable frames")
     out_dir = out if out is not None else Path(session) / "analysis"
     info = session_info(data)
+    geometry, note = session_geometry(data.config)
+    if note:
+        info["warnings"] = [*info["warnings"], note]
     records = frame_records(data)
     roughness_map: dict[str, Any] | None = None
     failure: ValueError | None = None
@@ -174,7 +201,8 @@ def analyze_session(
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
-    report = analyze(records, cfg, info, data.ground_truth, out_dir, html=html, roughness_map=roughness_map)
+    result = analyze(records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map)
+    report = write_report(result, out_dir, html=html)
     if failure is not None:
         raise ValueError(f"--map {map_model}: {failure}") from failure
     return report
