@@ -1,8 +1,8 @@
 """The "Bidirectional measurements" section of report.html: plots a person can read for data
 measured at many (theta_i, theta_r, phi_r), from report.json alone (plain dicts).
 
-Input: the report document (`data`): `measurements` (each with `theta_i`, `theta_r`, `phi_r`,
-`value`, `valid`, `in_plane`) and `fits` (each with `predicted` and `sd`, one entry per valid
+Input: the report document (`data`): `measurements` (each with `theta_i_deg`, `theta_r_deg`,
+`phi_r_deg`, `value`, `valid`, `in_plane`) and `fits` (each with `predicted` and `sd`, one entry per valid
 measurement in order, and the likelihood `aic`), `ranking` (best first).
 
 Figures (inline PNG):
@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from analysis.report.section import Section
+
 MAX_PANELS = 4
 PHASE_ROUND_DEG = 0.5  # in-plane phase angles within this are one curve
 
@@ -47,7 +49,8 @@ def _uri(fig: Any) -> str:
 
 def _valid(data: Mapping[str, Any]) -> dict[str, np.ndarray]:
     ms = [m for m in data.get("measurements", []) if m.get("valid")]
-    cols = {k: np.array([float(m[k]) for m in ms]) for k in ("theta_i", "theta_r", "phi_r", "value")}
+    cols = {k: np.array([float(m[f"{k}_deg"]) for m in ms]) for k in ("theta_i", "theta_r", "phi_r")}
+    cols["value"] = np.array([float(m["value"]) for m in ms])
     cols["in_plane"] = np.array([bool(m.get("in_plane")) for m in ms], dtype=bool)
     return cols
 
@@ -183,7 +186,7 @@ def _img(title: str, uri: str | None, note: str) -> str:
 def bidirectional_html(data: Mapping[str, Any], heading: str = "Bidirectional measurements") -> str:
     """The section (empty string when the report holds no bidirectional measurement)."""
     ms: Sequence[Mapping[str, Any]] = data.get("measurements", [])
-    if not ms or "theta_r" not in ms[0]:
+    if not ms or "theta_r_deg" not in ms[0]:
         return ""
     v = _valid(data)
     parts = [
@@ -195,3 +198,61 @@ def bidirectional_html(data: Mapping[str, Any], heading: str = "Bidirectional me
         _img("Residuals against θi and θr", residual_plot(data), "no successful fit"),
     ]
     return "\n".join(parts)
+
+
+def _colocated(m: Mapping[str, Any]) -> bool:
+    return (
+        abs(float(m["theta_r_deg"]) - float(m["theta_i_deg"])) < 1e-9
+        and abs(math.cos(math.radians(float(m["phi_r_deg"]))) + 1.0) < 1e-12
+    )
+
+
+def session_data(document: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The section's input from a session's report document: its valid measurements (normalised
+    radiance as `value`, stderr as every fit's `sd`) and fits; None when every measurement is
+    co-located (the session report's own plots show those)."""
+    valid = [
+        m for m in document.get("measurements") or [] if m.get("valid") and m.get("theta_r_deg") is not None
+    ]
+    if not valid or all(_colocated(m) for m in valid):
+        return None
+    tol = math.sin(math.radians(0.001))
+    meas = []
+    for m in valid:
+        ti, tr, pr = (float(m[k]) for k in ("theta_i_deg", "theta_r_deg", "phi_r_deg"))
+        plane = abs(math.sin(math.radians(pr))) <= tol or ti == 0.0 or tr == 0.0
+        meas.append(
+            {
+                "theta_i_deg": ti,
+                "theta_r_deg": tr,
+                "phi_r_deg": pr,
+                "value": m.get("normalized"),
+                "valid": True,
+                "in_plane": plane,
+            }
+        )
+    if any(m["value"] is None for m in meas):
+        return None
+    sd = [m.get("stderr") for m in valid]
+    fits = {
+        name: {"predicted": f.get("predicted"), "sd": sd}
+        for name, f in (document.get("fits") or {}).items()
+        if f.get("predicted") and len(f["predicted"]) == len(meas)
+    }
+    return {"measurements": meas, "fits": fits, "ranking": list(document.get("ranking") or [])}
+
+
+class BidirectionalSection(Section):
+    """The "Bidirectional measurements" part of a session report (bistatic or camera-on-normal
+    rigs): report.json `bidirectional` holds the plotted values, null for co-located sessions.
+    Table reports (`gonio fit`) call `bidirectional_html` on their whole document."""
+
+    key = "bidirectional"
+
+    def data(self, result: Any, document: Mapping[str, Any]) -> Any:
+        """The plotted measurements and fits, or None (co-located)."""
+        return session_data(document)
+
+    def html(self, data: Any, result: Any) -> str:
+        """The plots, or "" for a co-located session."""
+        return bidirectional_html(data) if data else ""

@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from analysis.outcome import AnalysisResult
+from analysis.report.bidirectional import BidirectionalSection
 from analysis.report.map_section import map_headline, map_html, map_report, map_warnings
 from analysis.report.section import Section
 
@@ -36,4 +37,4 @@ class MapSection(Section):
         return map_html(data, result.roughness_map)
 
 
-SECTIONS: list[Section] = [MapSection()]
+SECTIONS: list[Section] = [MapSection(), BidirectionalSection()]

@@ -75,14 +75,15 @@ class Table:
         return np.where(np.cos(np.radians(self.phi_r)) < 0.0, self.theta_r, -self.theta_r)
 
     def measurement_dicts(self) -> list[dict[str, Any]]:
-        """Every kept measurement as a report row: row, theta_i, theta_r, phi_r, value, stderr."""
+        """Every kept measurement as a report row: row, theta_i_deg, theta_r_deg, phi_r_deg (the
+        session report's keys), value, stderr, in_plane."""
         se, plane = self.stderr, self.in_plane()
         return [
             {
                 "row": int(self.rows[k]),
-                "theta_i": float(self.theta_i[k]),
-                "theta_r": float(self.theta_r[k]),
-                "phi_r": float(self.phi_r[k]),
+                "theta_i_deg": float(self.theta_i[k]),
+                "theta_r_deg": float(self.theta_r[k]),
+                "phi_r_deg": float(self.phi_r[k]),
                 "value": float(self.value[k]),
                 "stderr": None if se is None else float(se[k]),
                 "in_plane": bool(plane[k]),

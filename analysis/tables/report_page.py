@@ -120,8 +120,8 @@ def _measurements(data: Mapping[str, Any]) -> str:
     for m in data.get("measurements", []):
         if m.get("valid"):
             rows.append(
-                f"<tr><td>{m['row']}</td><td>{_f(m['theta_i'])}</td><td>{_f(m['theta_r'])}</td>"
-                f"<td>{_f(m['phi_r'])}</td><td>{_f(m['value'])}</td><td>{_f(m.get('stderr'), 3)}</td>"
+                f"<tr><td>{m['row']}</td><td>{_f(m['theta_i_deg'])}</td><td>{_f(m['theta_r_deg'])}</td>"
+                f"<td>{_f(m['phi_r_deg'])}</td><td>{_f(m['value'])}</td><td>{_f(m.get('stderr'), 3)}</td>"
                 f"<td>{'yes' if m.get('in_plane') else ''}</td><td class=l></td></tr>"
             )
         else:

@@ -45,7 +45,7 @@ def test_csv_end_to_end(tmp_path, capsys):
     data = json.loads((out / "report.json").read_text())
     assert data["schema"] == SCHEMA_VERSION
     ms = [m for m in data["measurements"] if m["valid"]]
-    assert ms and all({"theta_i", "theta_r", "phi_r", "value", "row"} <= set(m) for m in ms)
+    assert ms and all({"theta_i_deg", "theta_r_deg", "phi_r_deg", "value", "row"} <= set(m) for m in ms)
     assert data["best_model"] == "lambert+vh-rough"
     fit = data["fits"]["lambert+vh-rough"]
     assert fit["error_model"]["estimated"] and not fit["error_model"]["stderr_given"]
@@ -136,3 +136,24 @@ def test_curet_one_sample(curet_dir, tmp_path, capsys):
 def test_curet_needs_a_sample(curet_dir, capsys):
     assert main(["fit", str(curet_dir / "abrdf.dat")]) == 2
     assert "--sample" in capsys.readouterr().err
+
+
+def test_session_reports_get_the_section_only_when_bidirectional(tmp_path, capture_scene_for_batch):
+    bistatic = capture_scene_for_batch(
+        "sim-sandpaper.toml", tmp_path / "b", ['geometry.rig="bistatic"', "geometry.camera_angle_deg=22.5"]
+    )
+    colocated = capture_scene_for_batch("sim-sandpaper.toml", tmp_path / "c", [])
+    for session, shown in ((bistatic, True), (colocated, False)):
+        assert (
+            main(["analyze", str(session), "--models", "corrected-bk,lambert", "--out", str(session / "r")])
+            == 0
+        )
+        data = json.loads((session / "r" / "report.json").read_text())
+        page = (session / "r" / "report.html").read_text()
+        assert (data["bidirectional"] is not None) is shown
+        assert ("Measured against predicted, every geometry" in page) is shown
+        if shown:
+            ms = data["bidirectional"]["measurements"]
+            assert ms and all(
+                abs(m["theta_i_deg"] - m["theta_r_deg"]) > 1.0 or m["theta_i_deg"] < 12 for m in ms
+            )
