@@ -26,35 +26,75 @@ from typing import Any
 
 import numpy as np
 
-from . import bk_closed_forms as bk
 from .geometry import Geometry
-from .oren_nayar import lambert, oren_nayar, oren_nayar_ab
 
 FRACTION_EDGE = 0.02  # an interval of d reaching within this of 0 or 1: one term may be absent
 BROAD_SLOPE = 1.0  # lobe slopes above this are nearly diffuse in shape
 
 
-def vh_lobe(geo: Geometry, slope: np.ndarray) -> np.ndarray:
-    """The V-H very-rough lobe divided by its value on the normal (module docstring); 1 there."""
-    m = np.asarray(slope, dtype=float)
-    norm = (bk.ROUGH_WAVELENGTH_UM**2 / (4.0 * np.pi)) / (4.0 * m * m)
-    with np.errstate(over="ignore", invalid="ignore"):
-        return bk.rough(geo, "vh", m) / norm
+def _lobe_parts(geo: Geometry) -> tuple[np.ndarray, np.ndarray]:
+    """(4 cos ti / (cos ti + cos tr)^2, -tan^2 theta_h / 4) of the normalised lobe, with its limits
+    where cos ti + cos tr = 0 (theta_i = theta_r = 90 deg): 0 away from the forward-grazing
+    specular direction (the exponential wins), inf on it (the V-H Eq. 4 divergence, bk_closed_forms)."""
+    s, rho = geo.csum, geo.rho
+    pos = s > 0.0
+    s_safe = np.where(pos, s, 1.0)
+    shape = np.where(pos, 4.0 * geo.ci / (s_safe * s_safe), np.where(rho > 0.0, 0.0, np.inf))
+    q = np.where(pos, -0.25 * (rho / s_safe) ** 2, 0.0)
+    return shape, q
+
+
+def _diffuse_parts(geo: Geometry) -> tuple[np.ndarray, np.ndarray]:
+    """(cos ti, max(0, -cos phi_r) sin alpha cos ti tan beta): Eq. 7 = A cos ti + B term."""
+    ti_is_beta = geo.ci >= geo.cr
+    s_alpha = np.where(ti_is_beta, geo.sr, geo.si)
+    c_beta = np.where(ti_is_beta, 1.0, np.where(geo.cr > 0, geo.cr, 1.0))
+    term = np.maximum(0.0, -geo.cp) * s_alpha * np.where(ti_is_beta, geo.si, geo.ci * geo.sr / c_beta)
+    return np.array(geo.ci, dtype=float), term
+
+
+def lambert_lobe_form(geo: Geometry) -> Callable[..., np.ndarray]:
+    """d cos theta_i + (1 - d) L / L_0 (module docstring) bound to `geo` (analysis.models.prepare)."""
+    diffuse = np.array(geo.ci, dtype=float)
+    shape, q = _lobe_parts(geo)
+
+    def f(diffuse_fraction: Any, slope: Any) -> np.ndarray:
+        with np.errstate(invalid="ignore"):  # inf * exp(0) on the documented divergence only
+            lobe = shape * np.exp(q / (slope * slope))
+        return diffuse_fraction * diffuse + (1.0 - diffuse_fraction) * lobe
+
+    return f
+
+
+def oren_nayar_lobe_form(geo: Geometry) -> Callable[..., np.ndarray]:
+    """d ON(sigma_alpha) / A(sigma_alpha) + (1 - d) L / L_0 bound to `geo`."""
+    ci, term = _diffuse_parts(geo)
+    shape, q = _lobe_parts(geo)
+
+    def f(sigma_alpha: Any, diffuse_fraction: Any, slope: Any) -> np.ndarray:
+        s2 = (sigma_alpha * (np.pi / 180.0)) ** 2
+        a, b = 1.0 - 0.5 * s2 / (s2 + 0.33), 0.45 * s2 / (s2 + 0.09)
+        with np.errstate(invalid="ignore"):
+            lobe = shape * np.exp(q / (slope * slope))
+        return diffuse_fraction * (ci + (b / a) * term) + (1.0 - diffuse_fraction) * lobe
+
+    return f
 
 
 def lambert_lobe(geo: Geometry, diffuse_fraction: np.ndarray, slope: np.ndarray) -> np.ndarray:
-    """d cos theta_i + (1 - d) L / L_0 (module docstring)."""
-    d = np.asarray(diffuse_fraction, dtype=float)
-    return d * lambert(geo) + (1.0 - d) * vh_lobe(geo, slope)
+    """d cos theta_i + (1 - d) L / L_0 (module docstring); the same arithmetic as its form."""
+    return lambert_lobe_form(geo)(np.asarray(diffuse_fraction, dtype=float), np.asarray(slope, dtype=float))
 
 
 def oren_nayar_lobe(
     geo: Geometry, sigma_alpha: np.ndarray, diffuse_fraction: np.ndarray, slope: np.ndarray
 ) -> np.ndarray:
     """d ON(sigma_alpha) / A(sigma_alpha) + (1 - d) L / L_0 (module docstring)."""
-    d = np.asarray(diffuse_fraction, dtype=float)
-    a, _ = oren_nayar_ab(sigma_alpha)
-    return d * oren_nayar(geo, sigma_alpha) / a + (1.0 - d) * vh_lobe(geo, slope)
+    return oren_nayar_lobe_form(geo)(
+        np.asarray(sigma_alpha, dtype=float),
+        np.asarray(diffuse_fraction, dtype=float),
+        np.asarray(slope, dtype=float),
+    )
 
 
 def identifiability_warnings(params: Mapping[str, Any]) -> list[str]:
@@ -82,37 +122,3 @@ def identifiability_warnings(params: Mapping[str, Any]) -> list[str]:
             "so the diffuse fraction and the slope trade off"
         )
     return out
-
-
-def lambert_lobe_form(geo: Geometry) -> Callable[..., np.ndarray] | None:
-    """`lambert_lobe` with its geometry precomputed (analysis.models.prepare); None where the lobe
-    has singular points (cos theta_i = 0 or cos theta_i + cos theta_r = 0)."""
-    if not (np.all(geo.ci > 0.0) and np.all(geo.csum > 0.0)):
-        return None
-    diffuse = np.array(geo.ci, dtype=float)
-    shape, q = 4.0 * geo.ci / (geo.csum * geo.csum), -0.25 * (geo.rho / geo.csum) ** 2
-
-    def f(diffuse_fraction: Any, slope: Any) -> np.ndarray:
-        return diffuse_fraction * diffuse + (1.0 - diffuse_fraction) * shape * np.exp(q / (slope * slope))
-
-    return f
-
-
-def oren_nayar_lobe_form(geo: Geometry) -> Callable[..., np.ndarray] | None:
-    """`oren_nayar_lobe` with its geometry precomputed; None where the lobe has singular points."""
-    if not (np.all(geo.ci > 0.0) and np.all(geo.csum > 0.0)):
-        return None
-    ti_is_beta = geo.ci >= geo.cr
-    s_alpha = np.where(ti_is_beta, geo.sr, geo.si)
-    c_beta = np.where(ti_is_beta, 1.0, np.where(geo.cr > 0, geo.cr, 1.0))
-    term = np.maximum(0.0, -geo.cp) * s_alpha * np.where(ti_is_beta, geo.si, geo.ci * geo.sr / c_beta)
-    ci = np.array(geo.ci, dtype=float)
-    shape, q = 4.0 * geo.ci / (geo.csum * geo.csum), -0.25 * (geo.rho / geo.csum) ** 2
-
-    def f(sigma_alpha: Any, diffuse_fraction: Any, slope: Any) -> np.ndarray:
-        s2 = (sigma_alpha * (np.pi / 180.0)) ** 2
-        a, b = 1.0 - 0.5 * s2 / (s2 + 0.33), 0.45 * s2 / (s2 + 0.09)
-        lobe = shape * np.exp(q / (slope * slope))
-        return diffuse_fraction * (ci + (b / a) * term) + (1.0 - diffuse_fraction) * lobe
-
-    return f

@@ -38,6 +38,7 @@ T_UM = (1.0, 30.0)
 SLOPES = (0.01, 10.0)
 NS = (1.0001, 1.5)
 SIGMA_ALPHAS = (0.0, 30.0)
+DIFFUSE_FRACTIONS = (0.0, 0.5, 1.0)  # diffuse + lobe models (analysis/models/combined.py)
 RTOL = 1e-9  # the models' documented bounds are ~1e-12; the float references here are ~1e-11
 
 
@@ -60,6 +61,8 @@ def _corners(name: str) -> list[dict[str, float]]:
         axes["n"] = NS
     if "sigma_alpha" in names:
         axes["sigma_alpha"] = SIGMA_ALPHAS
+    if "diffuse_fraction" in names:
+        axes["diffuse_fraction"] = DIFFUSE_FRACTIONS
     keys = list(axes)
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*axes.values())]
 
@@ -121,6 +124,12 @@ def _reference(name: str, p: dict[str, float]) -> float:
         return on if name == "oren-nayar" else on * (1.0 - _fresnel_f(th, n)) ** 2
     if name == "wolff":
         return c * (1.0 - _fresnel_f(th, n)) ** 2  # Eq. 12
+    if name.endswith("+vh-rough"):  # d D / D(0) + (1 - d) L / L(0): both terms normalised at theta = 0
+        diffuse = name.removesuffix("+vh-rough")
+        normal = {**p, "theta": 0.0}
+        d = p["diffuse_fraction"]
+        return (d * _reference(diffuse, p) / _reference(diffuse, normal)
+                + (1.0 - d) * _reference("vh-rough", p) / _reference("vh-rough", normal))
     factor, form = name.split("-", 1)
     if form == "rough":
         if th == 90.0:

@@ -46,7 +46,9 @@ def test_every_model_is_finite_or_a_documented_inf(inp) -> None:
         # specular point (1/(4 m^2 cos ti) along the specular direction), see bk_closed_forms
         bk = name.startswith("bk-") and ti == 90.0
         forward = float(cosd(phi)) == 1.0  # phi_r = 0 to double precision (e.g. -1e-100 deg)
-        grazing = name == "vh-rough" and ti == 90.0 and tr == 90.0 and forward
+        # the diffuse + V-H lobe models inherit the lobe's divergence there (unless d = 1)
+        lobe = name == "vh-rough" or (name.endswith("+vh-rough") and params["diffuse_fraction"] < 1.0)
+        grazing = lobe and ti == 90.0 and tr == 90.0 and forward
         assert bk or grazing, (name, ti, tr, phi, params)
 
 
