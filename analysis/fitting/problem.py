@@ -171,7 +171,10 @@ class Solution:
 
 def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
     """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
-    to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`."""
+    to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`; both
+    with the Hessian of the projected chi^2 where it is positive definite (quadratic convergence
+    also where the residuals are not small; Gauss-Newton curvature alone lets a start on a ridge
+    look converged before the start in the right basin)."""
     with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
         return _solve(prob, starts, tol, max_iterations)
 
@@ -179,13 +182,16 @@ def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) ->
 def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
-    u, cost, conv, it1 = _levenberg_marquardt(prob, u, explore, max_iterations)
+    u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
     best = int(np.argmin(cost))
     if not cost[best] < BAD_COST:
         return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
     it2 = 0
     if explore > tol:
-        u2, cost2, conv2, it2 = _levenberg_marquardt(prob, u[best : best + 1], tol, max_iterations)
+        keep = slice(best, best + 1)
+        u2, cost2, conv2, it2, _ = _levenberg_marquardt(
+            prob, u[keep], tol, max_iterations, tuple(x[keep] for x in state)
+        )
         u, cost, conv, best = u2, cost2, conv2, 0
     ok = bool(conv[best])
     msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
@@ -193,13 +199,18 @@ def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -
 
 
 def _levenberg_marquardt(
-    prob: Problem, u: np.ndarray, tol: float, max_iterations: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations).
+    prob: Problem,
+    u: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    state: tuple[np.ndarray, ...] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
+    """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
+    state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
 
     Per start: solve (J^T J + lam D) d = -J^T r (D = diag(J^T J), coordinates at a bound whose
     descent points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
-    predicted decrease sets lam (accepted: lam * max(1/3, 1 - (2 rho - 1)^3); rejected: lam * nu,
+    predicted decrease sets lam (accepted: lam * max(1/10, 1 - (2 rho - 1)^3); rejected: lam * nu,
     nu doubling; the curvature is the Hessian of the projected chi^2 where it is positive definite,
     else J^T J). Converged: an accepted step whose actual and predicted relative decreases are
     both <= tol, a relative step <= tol, a scaled gradient <= tol, or a zero cost. Once one start
@@ -208,8 +219,11 @@ def _levenberg_marquardt(
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
-    f, df, hess = prob.stencil2(u)
-    r, jac, cost = prob.residual_jacobian(f, df)
+    if state is None:
+        f, df, hess = prob.stencil2(u)
+        r, jac, cost = prob.residual_jacobian(f, df)
+    else:  # (r, jac, cost, hess) at u from a previous run
+        r, jac, cost, hess = (x.copy() for x in state)
     lam = np.full(m, 1e-3)
     nu = np.full(m, 2.0)
     active = cost < BAD_COST
@@ -270,7 +284,7 @@ def _levenberg_marquardt(
             if it - first_done >= EXTRA_ITERATIONS:  # then go on only where the local model reaches below
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
-    return u, cost, converged, it
+    return u, cost, converged, it, (r, jac, cost, hess)
 
 
 @functools.lru_cache(maxsize=8)
@@ -298,6 +312,8 @@ def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray) -> np.ndarray:
     quadratic convergence also for non-zero residuals), else J^T J (Gauss-Newton, always >= 0)."""
     ok = np.all(np.isfinite(hessian), axis=(1, 2))
     h = np.where(ok[:, None, None], hessian, gauss_newton)
+    if h.shape[1] == 1:
+        return np.where((ok & (h[:, 0, 0] > 0))[:, None, None], h, gauss_newton)
     ev = np.linalg.eigvalsh(h)
     pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
     return np.where(pd[:, None, None], h, gauss_newton)

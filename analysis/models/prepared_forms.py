@@ -37,15 +37,15 @@ _DEG = np.pi / 180.0
 
 def _regular(geo: Geometry) -> bool:
     """No point with cos theta_i = 0 or cos theta_i + cos theta_r = 0 (the limits of the reference)."""
-    return bool(np.all(geo.ci > 0.0) and np.all(geo.csum > 0.0))
+    return bool(geo.ci.size == 0 or (geo.ci.min() > 0.0 and geo.csum.min() > 0.0))
 
 
-def _transmittance(c: np.ndarray, minus_s2: np.ndarray) -> Callable[[Any], np.ndarray]:
+def _transmittance(c: np.ndarray, c2: np.ndarray) -> Callable[[Any], np.ndarray]:
     """1 - f(theta, n) (Eq. 10, fresnel.py's cancellation-free form) as a function of n, with
-    cos theta and -sin^2 theta precomputed; valid for cos theta > 0."""
+    cos theta and cos^2 theta precomputed; valid for cos theta > 0."""
 
     def t(n: Any) -> np.ndarray:
-        ct = np.sqrt(n * n + minus_s2) / n
+        ct = np.sqrt((n - 1.0) * (n + 1.0) + c2) / n
         ds = c + n * ct
         dp = n * c + ct
         return np.minimum(2.0 * n * c * ct * (1.0 / (ds * ds) + 1.0 / (dp * dp)), 1.0)
@@ -56,9 +56,9 @@ def _transmittance(c: np.ndarray, minus_s2: np.ndarray) -> Callable[[Any], np.nd
 def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
     """mu(n) = T(ti, n) T(tr, n); squared once when theta_r = theta_i everywhere; None when a
     direction is grazing (the reference handles the n = 1 limit there)."""
-    if not (np.all(geo.ci > 0.0) and np.all(geo.cr > 0.0)):
+    if geo.ci.size and not (geo.ci.min() > 0.0 and geo.cr.min() > 0.0):
         return None
-    ti = _transmittance(geo.ci, -(geo.si * geo.si))
+    ti = _transmittance(geo.ci, geo.ci * geo.ci)
     if np.array_equal(geo.ci, geo.cr):
 
         def mu_same(n: Any) -> np.ndarray:
@@ -66,7 +66,7 @@ def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
             return t * t
 
         return mu_same
-    tr = _transmittance(geo.cr, -(geo.sr * geo.sr))
+    tr = _transmittance(geo.cr, geo.cr * geo.cr)
     return lambda n: ti(n) * tr(n)
 
 
