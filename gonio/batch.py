@@ -21,7 +21,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,17 +35,6 @@ def fit_table_task(table: Any, models: Sequence[str], error_model: str, page: bo
 
     result = fit_table(table, models, error_model=error_model)
     return {"data": result.data, "html": render_table_html(result.data) if page else None}
-
-
-def analyze_session_task(
-    session: str, out: str, models: str | None, overrides: Sequence[str]
-) -> dict[str, Any]:
-    """Analyse one session (gonio.commands.analyze.analyze_session), writing its report into `out`;
-    returns {"data": the report document, "html": None} (the files are already written)."""
-    from gonio.commands.analyze import analyze_session
-
-    report = analyze_session(Path(session), Path(out), models, list(overrides))
-    return {"data": report.data, "html": None}
 
 
 def compute(tasks: Sequence[Any], scheduler: str | None = None, workers: int | None = None) -> list[Any]:
@@ -228,18 +217,21 @@ def fit_tables(
 def analyze_sessions(
     sessions: Sequence[Path],
     out: Path,
+    session_task: Callable[[str, str, str | None, list[str]], dict[str, Any]],
     models: str | None = None,
     overrides: Sequence[str] = (),
     scheduler: str | None = None,
     workers: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Analyse several sessions in parallel; reports into out/<session folder name>/, then
-    out/summary.json and out/index.html; return the summary rows."""
+    """Analyse several sessions in parallel with `session_task(session, out_dir, models, overrides)
+    -> {"data": report document}` (gonio.commands.analyze.session_task: it writes the report into
+    out_dir); reports into out/<session folder name>/, then out/summary.json and out/index.html;
+    return the summary rows."""
     import dask
 
     keys = _unique([Path(s).resolve().name or "session" for s in sessions])
     t0 = time.perf_counter()
-    task = dask.delayed(analyze_session_task, pure=True)
+    task = dask.delayed(session_task, pure=True)
     results = compute(
         [
             task(str(Path(s).resolve()), str((out / k).resolve()), models, list(overrides))
@@ -271,7 +263,9 @@ def _unique(keys: Sequence[str]) -> list[str]:
     return out
 
 
-def analyze_sessions_command(args: Any) -> int:
+def analyze_sessions_command(
+    args: Any, session_task: Callable[[str, str, str | None, list[str]], dict[str, Any]]
+) -> int:
     """`gonio analyze S1 S2 ... [--out DIR] [--scheduler ADDRESS]`: every session in parallel,
     reports in DIR/<session>/ (DIR default ./batch-analysis), DIR/summary.json, DIR/index.html."""
     if getattr(args, "map", None):
@@ -280,7 +274,9 @@ def analyze_sessions_command(args: Any) -> int:
         if not (Path(s) / "manifest.jsonl").exists():
             raise ValueError(f"{s}: not a session folder (no manifest.jsonl)")
     out = args.out if args.out is not None else Path.cwd() / "batch-analysis"
-    rows = analyze_sessions(args.session, out, args.models, list(args.overrides), args.scheduler)
+    rows = analyze_sessions(
+        args.session, out, session_task, args.models, list(args.overrides), args.scheduler
+    )
     for r in rows:
         print(f"{r['sample']}: best (AIC) {r['best_model']}")
     print(f"summary: {out / 'summary.json'}")

@@ -244,12 +244,19 @@ def slope_line(report: Any) -> str:
     return text
 
 
+def session_task(session: str, out: str, models: str | None, overrides: list[str]) -> dict[str, Any]:
+    """One session of a batch (gonio.batch): analyse it, write its report into `out`, return
+    {"data": the report document, "html": None}."""
+    report = analyze_session(Path(session), Path(out), models, list(overrides))
+    return {"data": report.data, "html": None}
+
+
 def run(args: argparse.Namespace) -> int:
     """Analyse SESSION and print the summary (several sessions: gonio.batch)."""
     if len(args.session) > 1:
         from gonio.batch import analyze_sessions_command
 
-        return analyze_sessions_command(args)
+        return analyze_sessions_command(args, session_task)
     args.session = args.session[0]
     report = analyze_session(
         args.session,
