@@ -16,7 +16,8 @@ import sys
 from collections.abc import Sequence
 
 COMMANDS = (
-    "model", "check_rig", "capture", "replay", "sim_dxl", "analyze", "demo", "live", "export", "calibrate",
+    "model", "check_rig", "capture", "replay", "sim_dxl", "analyze", "fit", "demo", "live", "export",
+    "calibrate",
 )
 
 EXIT_OK, EXIT_IO, EXIT_INPUT, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130

@@ -9,6 +9,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from analysis.outcome import AnalysisResult
+from analysis.report.bidirectional import BidirectionalSection
 from analysis.report.map_section import map_headline, map_html, map_report, map_warnings
 from analysis.report.radiometry_section import radiometry_html, radiometry_report
 from analysis.report.section import Section
@@ -65,4 +66,4 @@ class RadiometrySection(Section):
         return radiometry_html(data)
 
 
-SECTIONS: list[Section] = [MapSection(), RadiometrySection()]
+SECTIONS: list[Section] = [MapSection(), RadiometrySection(), BidirectionalSection()]

@@ -28,13 +28,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "analyze", help="fit the models to a session and write the report", description=__doc__
     )
-    p.add_argument("session", type=Path, help="session folder (holds manifest.jsonl)")
+    p.add_argument("session", type=Path, nargs="+",
+                   help="session folder (holds manifest.jsonl); several: analysed in parallel (gonio.batch)")
     p.add_argument("--models", help="comma-separated model names (default: the session's [analysis].models)")
     p.add_argument("--out", type=Path, help="report folder (default SESSION/analysis)")
     add_set_option(p, "override an analysis key, e.g. analysis.window.margin_px=4; repeatable")
     p.add_argument("--map", metavar="MODEL", help="also fit MODEL at every pixel: vh-rough, corrected-bk")
     p.add_argument("--map-block", type=int, default=1, metavar="K", help="fit K x K pixel blocks (default 1)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler for --map")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask.distributed scheduler for --map or several sessions")
     p.set_defaults(run=run)
 
 
@@ -244,8 +246,20 @@ def slope_line(report: Any) -> str:
     return text
 
 
+def session_task(session: str, out: str, models: str | None, overrides: list[str]) -> dict[str, Any]:
+    """One session of a batch (gonio.batch): analyse it, write its report into `out`, return
+    {"data": the report document, "html": None}."""
+    report = analyze_session(Path(session), Path(out), models, list(overrides))
+    return {"data": report.data, "html": None}
+
+
 def run(args: argparse.Namespace) -> int:
-    """Analyse SESSION and print the summary."""
+    """Analyse SESSION and print the summary (several sessions: gonio.batch)."""
+    if len(args.session) > 1:
+        from gonio.batch import analyze_sessions_command
+
+        return analyze_sessions_command(args, session_task)
+    args.session = args.session[0]
     report = analyze_session(
         args.session,
         args.out,
