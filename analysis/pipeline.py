@@ -41,6 +41,7 @@ from analysis.normalise import (
 from analysis.window import (
     SampleOutline,
     Window,
+    add_texture_sampling,
     choose_window,
     detect_sample,
     fixed_window,
@@ -211,6 +212,11 @@ def measure_visits(
                 thumb_mask=tmask,
             )
         )
+    # eq. W1 of analysis.window: each window's texture-sampling error against the reference's
+    sampled = add_texture_sampling([v.stats for v in visits], [v.measured_deg for v in visits],
+                                   cfg.reference_angle_deg)
+    for v, st in zip(visits, sampled, strict=True):
+        v.stats, v.mean, v.stderr = st, st.mean, st.stderr
     return visits, outline
 
 

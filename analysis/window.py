@@ -9,18 +9,52 @@ samples at grazing angles) or where the detection disagrees with that geometry g
 window; 90 deg gets an empty window. A configured fixed window shrinks the same way
 (`fixed_window`).
 
-Statistics (`window_stats`): mean, standard deviation, pixel count, clip fractions, and a
-standard error that accounts for texture: the largest of
-    std / sqrt(N)                          (independent pixels),
-    std(sub-window means) / sqrt(n_sub)    (spatially correlated texture, fixed-pattern noise),
-    std(frame means) / sqrt(n_frames)      (temporal noise, when several frames were taken).
-An angle with too few pixels or with clipped pixels is invalid, with its reason.
+Statistics (`window_stats`, `add_texture_sampling`): mean, standard deviation, pixel count, clip
+fractions, and a standard error from a stated noise model. The sample's texture is a fixed
+multiplicative pattern attached to the sample: every angle sees (nearly) the same texels, so the
+window mean is f(theta) * T(theta) with T(theta) the texture's mean over the texels in the window,
+a common factor that the normalisation and the fits' free scale remove. It is not noise. What is
+noise (eq. W1, relative to the reference angle's window):
+
+    se^2(theta) = se_t^2(theta) + se_T^2(theta)                                            (W1)
+
+- se_t, the temporal noise of the mean (shot, read, quantisation; independent between pixels and
+  frames): with one frame, the per-pixel variance is measured by a vertical 8th-order binomial
+  high-pass, h = binomial(8) with alternating signs, var = mean((h * x)^2) / sum(h^2): white noise
+  passes at gain 1 while a texture smoother than ~1 px (no power near the Nyquist frequency) does
+  not; the rotation axis is vertical, so the texture never foreshortens along columns. se_t =
+  sqrt(var / N). With several frames, the larger of the pooled per-pixel variance across frames
+  over N * n_frames and std(frame means) / sqrt(n_frames) (which also sees flicker).
+- the texture: the window at theta covers a subset of the reference window's texels. The margin
+  is fixed in pixels, so it covers 1 / cos theta texels, and the texels lost are two strips at
+  the sample's left and right edges, d = (A_ref - A(theta)) / (2 rows_ref) reference columns
+  each (areas in reference pixels: A = pixels * cos(theta_ref) / cos theta). With c_j the
+  reference window's column means relative to its mean, the texture mean of the texels kept is
+  1 + delta(theta), delta = mean of c_j without d columns at either end, and the window mean is
+  divided by it (`add_texture_sampling`):
+
+      mean(theta) <- mean(theta) / (1 + delta(theta))                                      (W2)
+
+  What remains is the edge quantisation: a window edge lies on whole pixels, the sample's edge
+  anywhere, so each edge is off by U(-1/2, 1/2) px of its own frame (variance 1/12), in both the
+  window and the reference, at both edges. A column of texture has variance var(c_j), so
+
+      se_T^2(theta) / mean^2 = 2 (1 + cos^2 theta_ref / cos^2 theta) / 12 * var(c_j) / N_col^2   (W3)
+
+  with N_col = A_ref / rows_ref (and, if a window holds texels the reference lacks, d^2 more in
+  the bracket). se_T is of the order of the temporal term at small angles and dominates the
+  oblique ones; without it the true model's reduced chi^2 on simulated sandpaper was 1.7,
+  with the texture counted as pixel noise (the old estimators) 0.25 (median of seeds 30-38).
+
+The old estimators are kept in the statistics for the report: std / sqrt(N) (`stderr_pixels`),
+std(sub-window means) / sqrt(n_sub) (`stderr_subwindows`), std(frame means) / sqrt(n_frames)
+(`stderr_frames`). An angle with too few pixels or with clipped pixels is invalid, with its reason.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -279,12 +313,22 @@ def subwindow_means(image: np.ndarray, window: Window, n: int = 4, min_block_px:
     return np.asarray(means, dtype=np.float64)
 
 
+# Vertical high-pass for the temporal noise (eq. W1): the 8th difference, binomial(8) with
+# alternating signs; its response (2 sin(k/2))^8 is 256 at the Nyquist frequency and ~k^8 below.
+HIGHPASS = np.array([1.0, -8.0, 28.0, -56.0, 70.0, -56.0, 28.0, -8.0, 1.0])
+
+
 @dataclass
 class WindowStats:
     """Statistics of one angle's window (radiance in full-scale units per second).
 
-    stderr is the texture-aware standard error of `mean` (module docstring); its three
-    ingredients are kept. `valid` is False with a `reason` when the angle must not be fitted."""
+    stderr = sqrt(stderr_temporal^2 + stderr_texture^2) is the standard error of `mean` under the
+    noise model W1 (module docstring); stderr_texture is 0 and `mean` uncorrected until
+    `add_texture_sampling` (eqs. W2-W3) has compared the window with the reference's.
+    column_profile holds this window's relative column means c_j and rows its row count (the
+    reference's enter eqs. W2-W3).
+    stderr_pixels / _subwindows / _frames are the naive estimators, kept for the report.
+    `valid` is False with a `reason` when the angle must not be fitted."""
 
     mean: float
     std: float
@@ -298,6 +342,121 @@ class WindowStats:
     black_fraction: float
     valid: bool
     reason: str
+    stderr_temporal: float = 0.0
+    stderr_texture: float = 0.0
+    column_profile: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rows: int = 0
+
+
+def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
+    """Per-pixel temporal noise variance of a single frame over `mask` (eq. W1): the mean of
+    (h * x)^2 / sum(h^2) along columns, over the outputs whose whole 9-row support lies in the
+    mask; and that number of outputs (0: the window is too short, variance 0)."""
+    x0, y0, x1, y1 = _bbox(mask)
+    k = HIGHPASS.size
+    if y1 - y0 < k:
+        return 0.0, 0
+    m = mask[y0:y1, x0:x1]
+    img = image[y0:y1, x0:x1]
+    acc = np.zeros((y1 - y0 - k + 1, x1 - x0), dtype=np.float64)
+    inside = np.ones(acc.shape, dtype=bool)
+    for j, c in enumerate(HIGHPASS):
+        acc += c * img[j : j + acc.shape[0]]
+        inside &= m[j : j + acc.shape[0]]
+    count = int(np.count_nonzero(inside))
+    if count == 0:
+        return 0.0, 0
+    r = acc[inside]
+    return float(np.dot(r, r) / (count * float(np.dot(HIGHPASS, HIGHPASS)))), count
+
+
+def temporal_stderr(
+    radiance: np.ndarray, frame_images: Sequence[np.ndarray], window: Window, se_frames: float
+) -> float:
+    """se_t of eq. W1: the temporal standard error of the window mean (module docstring)."""
+    n = window.pixels
+    nf = len(frame_images)
+    if nf >= 2:
+        x0, y0, x1, y1 = window.bbox
+        m = window.mask[y0:y1, x0:x1]
+        stack = np.stack([np.asarray(f[y0:y1, x0:x1], dtype=np.float64)[m] for f in frame_images])
+        var_pix = float(np.mean(stack.var(axis=0, ddof=1)))
+        return max(float(np.sqrt(var_pix / (n * nf))), se_frames)
+    var_pix, count = highpass_noise_variance(radiance, window.mask)
+    if count == 0:  # too short for the high-pass: the pixel spread is an upper bound
+        vals = radiance[window.mask].astype(np.float64)
+        var_pix = float(vals.var(ddof=1)) if n > 1 else 0.0
+    return float(np.sqrt(var_pix / n))
+
+
+def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[np.ndarray, int]:
+    """(c_j, rows) of eqs. W2-W3: the window's column means relative to `mean` (columns with at least
+    half the window's rows; float64) and the window's height in rows."""
+    x0, y0, x1, y1 = window.bbox
+    m = window.mask[y0:y1, x0:x1]
+    counts = m.sum(axis=0)
+    rows = int(counts.max()) if counts.size else 0
+    if rows == 0 or mean <= 0.0:
+        return np.zeros(0), rows
+    sums = np.where(m, radiance[y0:y1, x0:x1], 0.0).sum(axis=0, dtype=np.float64)
+    keep = counts >= 0.5 * rows
+    return sums[keep] / counts[keep] / mean - 1.0, rows
+
+
+def _kept_mean(cums: np.ndarray, trim: float) -> float:
+    """Mean of the profile whose cumulative sums are `cums` without `trim` columns (fractional)
+    at each end."""
+    n = cums.size - 1
+    trim = min(max(trim, 0.0), 0.5 * (n - 1))
+    x = np.arange(n + 1, dtype=np.float64)
+    lo, hi = trim, n - trim
+    return float((np.interp(hi, x, cums) - np.interp(lo, x, cums)) / (hi - lo))
+
+
+def add_texture_sampling(
+    stats: Sequence[WindowStats], angles_deg: Sequence[float], reference_angle_deg: float = 0.0
+) -> list[WindowStats]:
+    """Eqs. W2-W3 across angles: every window's mean divided by 1 + delta (the reference's texels
+    it lost) and its stderr given the edge-quantisation term, against the valid window nearest the
+    reference angle. Returns new statistics (the input is not changed); without a valid
+    reference, or for empty windows, they come back as they are."""
+    ang = np.asarray(angles_deg, dtype=np.float64)
+    if len(stats) != ang.size:
+        raise ValueError("add_texture_sampling: stats and angles differ in length")
+    ok = [i for i, s in enumerate(stats) if s.valid and s.pixels > 0 and s.mean > 0]
+    if not ok:
+        return list(stats)
+    ref = min(ok, key=lambda i: (abs(ang[i] - reference_angle_deg), i))
+    c_ref = max(float(np.cos(np.radians(ang[ref]))), 1e-12)
+    prof, rows = stats[ref].column_profile, stats[ref].rows
+    if prof.size < 2 or rows <= 0:
+        return list(stats)
+    n_col = stats[ref].pixels / rows
+    cums = np.concatenate(([0.0], np.cumsum(prof)))
+    var_col = float(prof.var())
+    out = []
+    for s, a in zip(stats, ang, strict=True):
+        c = float(np.cos(np.radians(a)))
+        if s.pixels == 0 or c <= 0.0:
+            out.append(s)
+            continue
+        d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
+        fac = 1.0 / (1.0 + _kept_mean(cums, d)) if d > 0 else 1.0
+        q = (1.0 + (c_ref / c) ** 2) / 12.0  # edge quantisation (ref columns^2), both windows
+        if d < 0:  # the window holds texels the reference does not: their spread instead (W2)
+            q += abs(d) ** 2
+        se_tex = abs(s.mean) * fac * float(np.sqrt(2.0 * q * var_col)) / n_col
+        se_t = s.stderr_temporal * fac
+        out.append(
+            replace(
+                s,
+                mean=s.mean * fac,
+                stderr_temporal=se_t,
+                stderr_texture=se_tex,
+                stderr=float(np.hypot(se_t, se_tex)),
+            )
+        )
+    return out
 
 
 def window_stats(
@@ -318,8 +477,10 @@ def window_stats(
     if n == 0:
         reason = window.note or "empty window"
         # no window to judge: say when the whole frame is clipped, the likely cause
-        for mask, limit, what in ((saturated, saturation_limit, "saturated"),
-                                  (black, black_limit, "at the sensor floor")):
+        for mask, limit, what in (
+            (saturated, saturation_limit, "saturated"),
+            (black, black_limit, "at the sensor floor"),
+        ):
             frac = float(np.count_nonzero(mask) / mask.size) if mask.size else 0.0
             if frac > limit:
                 reason += f"; {100 * frac:.1f} % of the frame {what}"
@@ -339,9 +500,11 @@ def window_stats(
         se_fr = float(fm.std(ddof=1) / np.sqrt(nf))
     else:
         se_fr = 0.0
+    se_t = temporal_stderr(radiance, frame_images, window, se_fr)
+    profile, rows = column_profile(radiance, window, mean)
     sat = float(np.count_nonzero(saturated[window.mask]) / n)
     blk = float(np.count_nonzero(black[window.mask]) / n)
-    se = max(se_pix, se_sub, se_fr)
+    se = se_t
     valid, reason = True, ""
     if n < min_pixels:
         valid, reason = False, f"too few sample pixels ({n} < {min_pixels}): {window.note}"
@@ -358,4 +521,6 @@ def window_stats(
         )
     elif se <= 0.0:
         valid, reason = False, "zero spread: standard error cannot be estimated"
-    return WindowStats(mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason)
+    return WindowStats(
+        mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows
+    )

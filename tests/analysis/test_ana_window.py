@@ -1,4 +1,5 @@
-"""Sample detection, the cos(theta) window, statistics and invalid angles with reasons."""
+"""Sample detection, the cos(theta) window, statistics (noise model W1-W3 of analysis.window, and
+its calibration on simulated sessions) and invalid angles with reasons."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from analysis.window import (
+    add_texture_sampling,
     detect_sample,
     erode,
     fixed_window,
@@ -70,18 +72,98 @@ def _stats(img, win, **kw):
     return window_stats(img, [img], np.zeros(img.shape, bool), np.zeros(img.shape, bool), win, **kw)
 
 
-def test_stats_mean_and_texture_aware_stderr(synth):
+def test_stats_mean_and_temporal_stderr(synth):
     rng = np.random.default_rng(4)
     img = synth.render(0.0, 0.5, rng, texture=0.0, noise=0.01)
     wins, _ = locate_windows([img], [0.0], margin_px=4, min_pixels=20)
     s = _stats(img, wins[0], min_pixels=20)
     assert s.valid and abs(s.mean - 0.502) < 0.002
     assert s.stderr_pixels == pytest.approx(0.01 / np.sqrt(s.pixels), rel=0.1)
-    # a smooth illumination gradient across the window: block means differ, pixel SE does not see it
-    grad = img + np.linspace(0, 0.05, img.shape[1])[None, :]
-    s2 = _stats(grad, wins[0], min_pixels=20)
-    assert s2.stderr_subwindows > 5 * s2.stderr_pixels
-    assert s2.stderr == s2.stderr_subwindows
+    assert s.stderr_temporal == pytest.approx(0.01 / np.sqrt(s.pixels), rel=0.1)
+    assert s.stderr == s.stderr_temporal and s.stderr_texture == 0.0
+
+
+def test_temporal_stderr_ignores_a_smooth_texture_and_gradients():
+    """A fixed texture (grain 2 px, 10 %) and an illumination gradient are not temporal noise:
+    the high-pass estimate stays at noise / sqrt(N) while the pixel spread grows 10-fold."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(41)
+    h, w = 120, 160
+    grain = gaussian_filter(rng.standard_normal((h, w)), 2.0)
+    grain *= 0.1 / grain.std()
+    img = np.full((h, w), 0.002)
+    img[15:105, 10:150] = 0.5 * (1.0 + grain[15:105, 10:150]) + np.linspace(0, 0.05, 140)[None, :]
+    noise = 0.004
+    img = img + noise * rng.standard_normal((h, w))
+    wins, _ = locate_windows([img], [0.0], margin_px=4, min_pixels=20)
+    s = _stats(img, wins[0], min_pixels=20)
+    expect = noise / np.sqrt(s.pixels)
+    assert s.stderr_temporal == pytest.approx(expect, rel=0.1)
+    assert s.stderr_pixels > 10 * expect
+
+
+def _box_filtered(theta, tex, shape=(120, 200), level=0.5, background=0.002):
+    """A sample of tex.shape[1] texels (1 px each at 0 deg) turning about the centre column: each
+    pixel the exact mean of the texels under it (eq. R2 of sim.render), edges blended."""
+    h, w = shape
+    rows, n = tex.shape
+    c = np.cos(np.radians(theta))
+    s = np.clip((np.arange(w + 1) - w / 2) / c + n / 2, 0.0, n)
+    cums = np.concatenate([np.zeros((rows, 1)), np.cumsum(tex, axis=1)], axis=1)
+    k = np.arange(n + 1)
+    integ = np.array([np.interp(s, k, row) for row in cums])
+    width = np.diff(s)
+    cover = c * width
+    sample = np.divide(np.diff(integ, axis=1), width, out=np.zeros((rows, w)), where=width > 0)
+    img = np.full(shape, background)
+    r0 = (h - rows) // 2
+    img[r0 : r0 + rows] = level * sample * cover + background * (1.0 - cover)
+    return img
+
+
+def test_texture_sampling_corrects_nested_windows():
+    """The same sample texture (grain 2 texels, 10 %) at every angle, noise-free: the window at
+    theta loses the edge texels of the reference's window; eq. W2 takes their texture out of the
+    mean (the error shrinks several-fold), eq. W3 leaves an error bar of the size of what remains."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(8)
+    grain = gaussian_filter(rng.standard_normal((90, 150)), 2.0, mode="wrap")
+    tex = 1.0 + 0.1 * grain / grain.std()
+    angles = np.arange(0.0, 71.0, 10.0)
+    stats = []
+    for a in angles:
+        img = _box_filtered(a, tex)
+        z = np.zeros(img.shape, bool)
+        win = locate_windows([img], [a], margin_px=6, min_pixels=20)[0][0]
+        stats.append(window_stats(img, [img], z, z, win, min_pixels=20))
+    out = add_texture_sampling(stats, angles, 0.0)
+    assert out[0].mean == stats[0].mean and out[0].stderr_texture > 0.0
+    raw = np.array([s.mean for s in stats]) / stats[0].mean - 1.0
+    fixed = np.array([s.mean for s in out]) / out[0].mean - 1.0
+    ses = np.array([s.stderr for s in out]) / out[0].mean
+    assert np.sqrt(np.mean(fixed**2)) < 0.5 * np.sqrt(np.mean(raw**2)), (raw, fixed)
+    pulls = fixed[1:] / ses[1:]
+    assert 0.2 < np.sqrt(np.mean(pulls**2)) < 3.0, pulls
+
+
+def _true_model_chi2(capture_scene, tmp, seed):
+    from gonio.commands.analyze import analyze_session
+
+    sess = capture_scene("sim-sandpaper.toml", tmp / f"s{seed}", [f"scene.seed={seed}"])
+    rep = analyze_session(sess, tmp / f"a{seed}", models="corrected-bk", html=False)
+    return float(rep.data["fits"]["corrected-bk"]["chi2_reduced"])
+
+
+def test_true_model_reduced_chi2_is_calibrated_over_seeds(capture_scene, tmp_path):
+    """Noise model W1-W3 on simulated sandpaper sessions (texture 15 %, one frame per angle): the
+    true model's (corrected-bk) reduced chi^2 has its median over 9 seeds in [0.7, 1.4] (the
+    median of chi^2_15 / 15 is 0.96). Seeds 30-38 were not among those looked at while building
+    the model (2-10, 20-26). Measured: 0.90; before (texture counted as pixel noise) 0.25."""
+    chi2 = [_true_model_chi2(capture_scene, tmp_path, seed) for seed in range(30, 39)]
+    med = float(np.median(chi2))
+    assert 0.7 <= med <= 1.4, chi2
 
 
 def test_frame_spread_enters_stderr(synth):
