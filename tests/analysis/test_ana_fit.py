@@ -37,17 +37,31 @@ def _coverage(model, params, seeds, **kw):
     return hits
 
 
-def test_calibration_vh_rough_95_percent_over_120_seeds():
+def _assert_coverage(hits, n, p=0.95, alpha=0.01):
+    """Equal-tailed exact binomial test of hits/n against p at level alpha: fails on intervals too
+    narrow (P(X <= hits) < alpha/2) and too wide (P(X >= hits) < alpha/2). n is large enough that
+    full coverage (hits = n) fails."""
+    assert stats.binom.sf(n - 1, n, p) < alpha / 2, f"{n} trials cannot reject 100 % coverage"
+    low, high = stats.binom.cdf(hits, n, p), stats.binom.sf(hits - 1, n, p)
+    assert low >= alpha / 2, f"coverage {hits}/{n}: intervals too narrow (P(X <= hits) = {low:.2g})"
+    assert high >= alpha / 2, f"coverage {hits}/{n}: intervals too wide (P(X >= hits) = {high:.2g})"
+
+
+def test_coverage_check_fails_both_ways():
+    for hits in (200, 198, 175):
+        with pytest.raises(AssertionError):
+            _assert_coverage(hits, 200)
+    _assert_coverage(190, 200)
+
+
+def test_calibration_vh_rough_95_percent_over_200_seeds():
+    n = 200
+    _assert_coverage(_coverage("vh-rough", {"slope": 0.6}, n), n)
+
+
+def test_calibration_corrected_bk_95_percent_over_120_seeds():
     n = 120
-    hits = _coverage("vh-rough", {"slope": 0.6}, n)
-    # two-sided exact binomial test against p = 0.95
-    assert stats.binomtest(hits, n, 0.95).pvalue > 0.001, f"coverage {hits}/{n}"
-
-
-def test_calibration_corrected_bk_95_percent_over_50_seeds():
-    n = 50
-    hits = _coverage("corrected-bk", {"slope": 0.63, "n": 1.5}, n)
-    assert stats.binomtest(hits, n, 0.95).pvalue > 0.001, f"coverage {hits}/{n}"
+    _assert_coverage(_coverage("corrected-bk", {"slope": 0.63, "n": 1.5}, n), n)
 
 
 def test_noiseless_data_recovers_exactly():
