@@ -8,14 +8,16 @@ from acquisition.capture import capture
 from acquisition.reader import read_session
 from gonio import backends
 
-# These tests talk to the Dynamixel emulator through a pty in real time; on 2 shared cores the
-# emulator thread can miss the SDK's packet timeout under load, so a failure is retried (twice).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
+# The tests marked PTY_RETRY talk to the Dynamixel emulator through a pty in real time; on 2 shared
+# cores the emulator thread can miss the SDK's packet timeout under load, so such a test is retried
+# (twice; `-r R` in addopts lists every rerun in the summary). Nothing else is retried.
+PTY_RETRY = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
 
 pty_server = pytest.importorskip("sim.dxl.pty_server")
 pytest.importorskip("dynamixel_sdk")
 
 
+@PTY_RETRY
 def test_dynamixel_stage_with_sim_camera_captures_verified_angles(config, session_dir):
     with pty_server.start_device(dynamics="ideal", initial_deg=0.0) as dev:
         cfg = config(

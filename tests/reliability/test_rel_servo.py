@@ -17,9 +17,10 @@ from acquisition.capture import capture
 from acquisition.reader import read_session
 from gonio import backends
 
-# These tests talk to the Dynamixel emulator through a pty in real time; on 2 shared cores the
-# emulator thread can miss the SDK's packet timeout under load, so a failure is retried (twice).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
+# The tests marked PTY_RETRY talk to the Dynamixel emulator through a pty in real time; on 2 shared
+# cores the emulator thread can miss the SDK's packet timeout under load, so such a test is retried
+# (twice; `-r R` in addopts lists every rerun in the summary). Nothing else is retried.
+PTY_RETRY = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
 
 TOL = 0.2  # plan.tolerance_deg default
 
@@ -170,6 +171,7 @@ fsync = false
     return path
 
 
+@PTY_RETRY
 def test_dynamixel_timeouts_and_crc_errors_are_retried_through_the_real_driver(harness, tmp_path):
     from sim.config import FaultConfig
 
@@ -188,6 +190,7 @@ def test_dynamixel_timeouts_and_crc_errors_are_retried_through_the_real_driver(h
     assert harness.check_one_frame_per_step(data) == [] and _verified(data) == []
 
 
+@PTY_RETRY
 def test_dynamixel_alert_aborts_then_check_rig_reboot_and_resume_complete(harness, tmp_path):
     from sim.config import FaultConfig
 
@@ -215,6 +218,7 @@ def test_dynamixel_alert_aborts_then_check_rig_reboot_and_resume_complete(harnes
     assert h.check_one_frame_per_step(final) == [] and _verified(final) == []
 
 
+@PTY_RETRY
 def test_dynamixel_port_vanishing_mid_sweep_aborts_and_resumes_on_a_new_port(harness, tmp_path):
     from sim.config import FaultConfig
 

@@ -17,9 +17,10 @@ from gonio.commands import check_rig
 from gonio.config import load_config
 from rig.protocols import RigError
 
-# These tests talk to the Dynamixel emulator through a pty in real time; on 2 shared cores the
-# emulator thread can miss the SDK's packet timeout under load, so a failure is retried (twice).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
+# The tests marked PTY_RETRY talk to the Dynamixel emulator through a pty in real time; on 2 shared
+# cores the emulator thread can miss the SDK's packet timeout under load, so such a test is retried
+# (twice; `-r R` in addopts lists every rerun in the summary). Nothing else is retried.
+PTY_RETRY = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
 
 pty_server = pytest.importorskip("sim.dxl.pty_server")
 
@@ -62,6 +63,7 @@ def test_templates_validate_without_a_scene(template):
     assert cfg.camera.backend in ("opencv", "raw-folder")
 
 
+@PTY_RETRY
 def test_check_rig_reads_everything_and_moves_nothing(tmp_path):
     with pty_server.start_device(dynamics="ideal", initial_deg=183.0) as dev:
         goal_before = dev.device.get("goal_position")
@@ -88,6 +90,7 @@ def test_check_rig_reads_everything_and_moves_nothing(tmp_path):
         assert dev.device.get("torque_enable") == 0  # closed: torque off
 
 
+@PTY_RETRY
 def test_check_rig_move_verifies_the_read_back(tmp_path):
     with pty_server.start_device(dynamics="ideal", initial_deg=180.0) as dev:
         text = _run([str(OPENCV_TEMPLATE), *_fast(dev.port), "--move", "45", "--no-frame"])
@@ -96,6 +99,7 @@ def test_check_rig_move_verifies_the_read_back(tmp_path):
         assert abs(dev.device.get("present_position") - round(225 * 4096 / 360)) <= 1
 
 
+@PTY_RETRY
 def test_check_rig_refuses_a_move_beyond_the_limits(tmp_path):
     with pty_server.start_device(dynamics="ideal", initial_deg=180.0) as dev:
         with pytest.raises(RigError) as info:
@@ -104,6 +108,7 @@ def test_check_rig_refuses_a_move_beyond_the_limits(tmp_path):
         assert dev.device.get("torque_enable") == 0
 
 
+@PTY_RETRY
 def test_check_rig_raw_template_takes_and_decodes_a_test_frame(tmp_path):
     from sim.encode import encode_dng
 

@@ -17,9 +17,10 @@ from rig.dynamixel import (
 )
 from rig.protocols import RigError, Stage
 
-# These tests talk to the Dynamixel emulator through a pty in real time; on 2 shared cores the
-# emulator thread can miss the SDK's packet timeout under load, so a failure is retried (twice).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
+# The tests marked PTY_RETRY talk to the Dynamixel emulator through a pty in real time; on 2 shared
+# cores the emulator thread can miss the SDK's packet timeout under load, so such a test is retried
+# (twice; `-r R` in addopts lists every rerun in the summary). Nothing else is retried.
+PTY_RETRY = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
 
 pty_server = pytest.importorskip("sim.dxl.pty_server")
 
@@ -55,6 +56,7 @@ def test_signed_conversion_round_trips():
     assert hardware_error_names(0x24) == ["overheating", "overload"]
 
 
+@PTY_RETRY
 def test_connect_identity_and_setup_written(device):
     cfg = _cfg(device.port, zero_offset_deg=10.0, min_deg=0.0, max_deg=100.0, profile_velocity_deg_s=45.0)
     with DynamixelStage(cfg, WallClock()) as stage:
@@ -78,6 +80,7 @@ def test_connect_identity_and_setup_written(device):
         assert stage.limits() == (0.0, 100.0)
 
 
+@PTY_RETRY
 def test_sweep_moves_and_reads_back(device):
     with DynamixelStage(_cfg(device.port), WallClock()) as stage:
         for target in range(0, 91, 5):
@@ -87,6 +90,7 @@ def test_sweep_moves_and_reads_back(device):
             assert device.device.get("goal_position") == stage.deg_to_pulses(target)
 
 
+@PTY_RETRY
 def test_gear_ratio_and_offset_map_sample_angles(device):
     cfg = _cfg(device.port, gear_ratio=3.0, zero_offset_deg=20.0, max_deg=90.0)
     with DynamixelStage(cfg, WallClock()) as stage:
@@ -97,6 +101,7 @@ def test_gear_ratio_and_offset_map_sample_angles(device):
         assert abs(stage.angle() - 30.0) <= PULSE_DEG / 3
 
 
+@PTY_RETRY
 def test_out_of_range_target_is_refused_and_nothing_moves(device):
     with DynamixelStage(_cfg(device.port), WallClock()) as stage:
         stage.move_to(20.0)
@@ -109,6 +114,7 @@ def test_out_of_range_target_is_refused_and_nothing_moves(device):
         assert device.device.get("goal_position") == goal
 
 
+@PTY_RETRY
 def test_servo_data_limit_error_is_out_of_range(device):
     from rig.dynamixel import MAX_POSITION_LIMIT
 
@@ -121,6 +127,7 @@ def test_servo_data_limit_error_is_out_of_range(device):
         assert info.value.kind == "out-of-range" and not info.value.transient
 
 
+@PTY_RETRY
 def test_negative_present_position_is_decoded():
     with pty_server.start_device(dynamics="ideal", initial_deg=-5.0) as dev:
         with DynamixelStage(_cfg(dev.port, min_deg=0.0), WallClock()) as stage:
@@ -128,6 +135,7 @@ def test_negative_present_position_is_decoded():
             assert abs(stage.angle() - (-5.0)) <= PULSE_DEG
 
 
+@PTY_RETRY
 def test_extended_position_mode_negative_goals_round_trip():
     from dynamixel_sdk import PacketHandler, PortHandler
 
@@ -145,6 +153,7 @@ def test_extended_position_mode_negative_goals_round_trip():
             assert dev.device.get("goal_position") == round(370.0 * 4096 / 360)
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("level", [0, 1])
 def test_status_return_level_below_2_is_raised_to_2(device, level):
     from dynamixel_sdk import PacketHandler, PortHandler
@@ -159,6 +168,7 @@ def test_status_return_level_below_2_is_raised_to_2(device, level):
         assert abs(_settle(stage, 15.0) - 15.0) <= PULSE_DEG
 
 
+@PTY_RETRY
 def test_position_mode_refuses_limits_beyond_one_turn(device):
     with pytest.raises(ValueError, match="zero_offset_deg"):
         DynamixelStage(_cfg(device.port, min_deg=-10.0), WallClock())
@@ -168,6 +178,7 @@ def test_position_mode_refuses_limits_beyond_one_turn(device):
         assert stage.angle() == pytest.approx(0.0, abs=PULSE_DEG)
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("kind", ["no-reply", "crc"])
 def test_dropped_or_corrupt_replies_are_retried(device, kind):
     with DynamixelStage(_cfg(device.port, retries=3), WallClock()) as stage:
@@ -178,6 +189,7 @@ def test_dropped_or_corrupt_replies_are_retried(device, kind):
         assert abs(_settle(stage, 10.0) - 10.0) <= PULSE_DEG
 
 
+@PTY_RETRY
 def test_burst_longer_than_retries_raises_transient_then_recovers(device):
     with DynamixelStage(_cfg(device.port, retries=2), WallClock()) as stage:
         device.device.inject("no-reply", 3)
@@ -192,6 +204,7 @@ def test_burst_longer_than_retries_raises_transient_then_recovers(device):
         assert info.value.kind == "crc" and info.value.transient
 
 
+@PTY_RETRY
 def test_hardware_alert_is_a_fault_and_reboot_clears_it(device):
     with DynamixelStage(_cfg(device.port), WallClock()) as stage:
         stage.move_to(10.0)
@@ -210,6 +223,7 @@ def test_hardware_alert_is_a_fault_and_reboot_clears_it(device):
         assert abs(_settle(stage, 25.0) - 25.0) <= PULSE_DEG
 
 
+@PTY_RETRY
 def test_alert_present_at_connect(device):
     device.device.trip_alert("overload")
     with pytest.raises(RigError, match="overload") as info:
@@ -223,6 +237,7 @@ def test_alert_present_at_connect(device):
         assert device.device.get("torque_enable") == 1
 
 
+@PTY_RETRY
 def test_alert_when_reaching_an_angle():
     from sim.config import FaultConfig
 
@@ -235,6 +250,7 @@ def test_alert_when_reaching_an_angle():
             assert info.value.kind == "hardware-alert" and "input voltage" in str(info.value)
 
 
+@PTY_RETRY
 def test_torque_off_on_close_and_close_twice(device):
     stage = DynamixelStage(_cfg(device.port), WallClock())
     assert device.device.get("torque_enable") == 1
@@ -246,6 +262,7 @@ def test_torque_off_on_close_and_close_twice(device):
     assert info.value.kind == "closed"
 
 
+@PTY_RETRY
 def test_vanished_port_is_port_lost_and_close_is_clean(device):
     stage = DynamixelStage(_cfg(device.port), WallClock())
     device.vanish()
@@ -259,6 +276,7 @@ def test_vanished_port_is_port_lost_and_close_is_clean(device):
     stage.close()
 
 
+@PTY_RETRY
 def test_port_lost_injected_mid_sweep():
     from sim.config import FaultConfig
 
@@ -272,6 +290,7 @@ def test_port_lost_injected_mid_sweep():
         stage.close()
 
 
+@PTY_RETRY
 def test_stuck_is_using_flag_does_not_block(device):
     with DynamixelStage(_cfg(device.port), WallClock()) as stage:
         stage._port.is_using = True  # what a Ctrl-C between transmit and receive leaves behind
@@ -279,6 +298,7 @@ def test_stuck_is_using_flag_does_not_block(device):
         assert stage._port.is_using is False
 
 
+@PTY_RETRY
 def test_ctrl_c_mid_transaction_turns_torque_off_and_frees_the_port(device):
     stage = DynamixelStage(_cfg(device.port, timeout_s=0.5, retries=0), WallClock())
     assert device.device.get("torque_enable") == 1
@@ -301,6 +321,7 @@ def test_ctrl_c_mid_transaction_turns_torque_off_and_frees_the_port(device):
     stage.close()
 
 
+@PTY_RETRY
 def test_no_servo_at_that_id_is_a_clear_error(device):
     with pytest.raises(RigError, match="check baud rate, ID") as info:
         DynamixelStage(_cfg(device.port, id=7, retries=1), WallClock())
@@ -313,6 +334,7 @@ def test_missing_port_is_port_lost(tmp_path):
     assert info.value.kind == "port-lost"
 
 
+@PTY_RETRY
 def test_motor_dynamics_move_settles_within_tolerance():
     with pty_server.start_device(dynamics="motor") as dev:
         cfg = _cfg(dev.port, profile_velocity_deg_s=120.0, profile_acceleration_deg_s2=2000.0)

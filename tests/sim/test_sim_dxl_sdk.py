@@ -19,9 +19,10 @@ from sim.config import FaultConfig
 from sim.dxl import packet as P
 from sim.dxl.pty_server import start_device
 
-# These tests talk to the Dynamixel emulator through a pty in real time; on 2 shared cores the
-# emulator thread can miss the SDK's packet timeout under load, so a failure is retried (twice).
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
+# The tests marked PTY_RETRY talk to the Dynamixel emulator through a pty in real time; on 2 shared
+# cores the emulator thread can miss the SDK's packet timeout under load, so such a test is retried
+# (twice; `-r R` in addopts lists every rerun in the summary). Nothing else is retried.
+PTY_RETRY = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
 
 ADDR_TORQUE, ADDR_SRL, ADDR_HW_ERR, ADDR_GOAL, ADDR_MOVING, ADDR_POS = 64, 68, 70, 116, 122, 132
 ADDR_PROFILE_ACC, ADDR_PROFILE_VEL, ADDR_HOMING = 108, 112, 20
@@ -56,6 +57,7 @@ def _ok(result):
     return result[0] if len(result) == 3 else None
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("bus,number", [({"model": "xm430-w350"}, 1020), ({"model": "xl430-w250"}, 1060)],
                          indirect=["bus"])
 def test_ping_and_model_number(bus, number):
@@ -65,6 +67,7 @@ def test_ping_and_model_number(bus, number):
     assert ph.ping(port, 2)[1] == COMM_RX_TIMEOUT  # nobody there
 
 
+@PTY_RETRY
 def test_broadcast_ping_finds_the_device(bus):
     dev, port, ph = bus
     found, comm = ph.broadcastPing(port)
@@ -86,12 +89,14 @@ def _sweep(port, ph, max_polls=5000):
     return seen
 
 
+@PTY_RETRY
 def test_sweep_0_to_90_in_5_degree_steps_ideal(bus):
     dev, port, ph = bus
     for goal, pos in _sweep(port, ph):
         assert pos == goal
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("bus", [{"dynamics": "motor"}], indirect=True)
 def test_sweep_0_to_90_in_5_degree_steps_motor(bus):
     dev, port, ph = bus
@@ -104,6 +109,7 @@ def test_sweep_0_to_90_in_5_degree_steps_motor(bus):
     assert abs(_signed(_ok(ph.read4ByteTxRx(port, 1, ADDR_POS))) - 1024) <= 1
 
 
+@PTY_RETRY
 def test_sync_and_bulk_read_and_write(bus):
     dev, port, ph = bus
     _ok(ph.write1ByteTxRx(port, 1, ADDR_TORQUE, 1))
@@ -132,6 +138,7 @@ def _raw_txrx(port, ph, dxl_id, inst, params=b""):
     return comm, err
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("bus", [{"dynamics": "motor"}], indirect=True)
 def test_every_status_error_code(bus):
     dev, port, ph = bus
@@ -165,6 +172,7 @@ def test_every_status_error_code(bus):
     assert dev.device.get("max_position_limit") == 3000
 
 
+@PTY_RETRY
 def test_action_without_reg_write_then_reg_write_and_action(bus):
     dev, port, ph = bus
     assert _raw_txrx(port, ph, 1, P.ACTION)[0] == COMM_SUCCESS  # the SDK does not read ACTION's reply
@@ -180,6 +188,7 @@ def test_action_without_reg_write_then_reg_write_and_action(bus):
     assert _ok(ph.read1ByteTxRx(port, 1, 69)) == 0
 
 
+@PTY_RETRY
 def test_hardware_alert_bit_and_reboot_clears_it(bus):
     dev, port, ph = bus
     _ok(ph.write1ByteTxRx(port, 1, ADDR_TORQUE, 1))
@@ -196,6 +205,7 @@ def test_hardware_alert_bit_and_reboot_clears_it(bus):
     _ok(ph.write1ByteTxRx(port, 1, ADDR_TORQUE, 1))
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("bus", [{"faults": FaultConfig(hardware_alert_at_deg=30.0)}], indirect=True)
 def test_configured_alert_trips_when_the_angle_is_crossed(bus):
     dev, port, ph = bus
@@ -206,6 +216,7 @@ def test_configured_alert_trips_when_the_angle_is_crossed(bus):
     assert comm == COMM_SUCCESS and value == 0x20 and err == P.ERRBIT_ALERT
 
 
+@PTY_RETRY
 def test_status_return_level(bus):
     dev, port, ph = bus
     _ok(ph.write1ByteTxRx(port, 1, ADDR_SRL, 1))  # replied under the old level
@@ -218,6 +229,7 @@ def test_status_return_level(bus):
     assert _ok(ph.ping(port, 1)) == 1020
 
 
+@PTY_RETRY
 def test_byte_stuffing_in_both_directions(bus):
     dev, port, ph = bus
     value = 0xFFFDFFFF  # -131073 in the Homing Offset: bytes FF FF FD FF
@@ -227,6 +239,7 @@ def test_byte_stuffing_in_both_directions(bus):
     assert _signed(_ok(ph.read4ByteTxRx(port, 1, ADDR_POS))) == -131073  # present + homing offset
 
 
+@PTY_RETRY
 def test_factory_reset_and_id_change(bus):
     dev, port, ph = bus
     _ok(ph.write1ByteTxRx(port, 1, 7, 5))  # ID 5 (EEPROM, torque off)
@@ -238,6 +251,7 @@ def test_factory_reset_and_id_change(bus):
     assert _ok(ph.ping(port, 1)) == 1020
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("bus", [{"faults": FaultConfig(no_reply_at=[1], crc_error_at=[2],
                                                         drop_burst_at=[4], drop_burst_length=3)}],
                          indirect=True)
@@ -250,6 +264,7 @@ def test_injected_timeouts_crc_errors_and_bursts(bus):
     assert [ph.ping(port, 1)[1] for _ in range(3)] == [COMM_RX_TIMEOUT, COMM_RX_TIMEOUT, COMM_SUCCESS]
 
 
+@PTY_RETRY
 @pytest.mark.parametrize("bus", [{"faults": FaultConfig(port_lost_after=3)}], indirect=True)
 def test_port_vanishes_mid_sweep(bus):
     import serial
@@ -264,6 +279,7 @@ def test_port_vanishes_mid_sweep(bus):
     assert not dev.alive
 
 
+@PTY_RETRY
 def test_wrong_baud_rate_gets_no_status_packet(bus):
     dev, port, ph = bus
     assert port.setBaudRate(115200)
@@ -272,6 +288,7 @@ def test_wrong_baud_rate_gets_no_status_packet(bus):
     assert _ok(ph.ping(port, 1)) == 1020
 
 
+@PTY_RETRY
 def test_fast_sync_read_and_fast_bulk_read(bus):
     dev, port, ph = bus
     _ok(ph.write1ByteTxRx(port, 1, ADDR_TORQUE, 1))
