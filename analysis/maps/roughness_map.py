@@ -314,6 +314,26 @@ def _stats(values: np.ndarray) -> dict[str, float]:
     }
 
 
+# Spatial grid of the block medians (summary `slope.block_medians`): the map median's standard
+# error from their spread counts the spatial correlation of neighbouring pixels.
+BLOCK_GRID = 4
+
+
+def _block_medians(values: np.ndarray, valid: np.ndarray, grid: int = BLOCK_GRID) -> list[float]:
+    """Medians of the valid pixels in each cell of a grid x grid partition of the map (cells
+    without a valid pixel are left out)."""
+    rows = np.linspace(0, values.shape[0], grid + 1).round().astype(int)
+    cols = np.linspace(0, values.shape[1], grid + 1).round().astype(int)
+    out = []
+    for i in range(grid):
+        for j in range(grid):
+            cell = values[rows[i] : rows[i + 1], cols[j] : cols[j + 1]]
+            ok = valid[rows[i] : rows[i + 1], cols[j] : cols[j + 1]]
+            if ok.any():
+                out.append(float(np.median(cell[ok])))
+    return out
+
+
 def _window_curve(stack: np.ndarray) -> tuple[np.ndarray, int]:
     """Mean over the pixels finite (not masked) at every angle: what one window covering the map
     would see. Values ≤ 0 are kept: dropping them would bias the mean of a low-signal angle up."""
@@ -586,8 +606,10 @@ def roughness_map(
             curve, win, sub, noise, snr_min, slope_bounds, n_bounds, fixed_n, fits_n
         ),
     }
+    summary["slope"]["block_medians"] = _block_medians(rows[0], valid)
     if fits_n:
         summary["n"] = _stats(rows[2][valid])
+        summary["n"]["block_medians"] = _block_medians(rows[2], valid)
         summary["window_fit"].update({"n": float(win[2]), "n_sigma": float(win[3])})
     result = MapResult(
         model=model,

@@ -6,19 +6,20 @@ Input (`roughness_map`): a mapping with `summary` (the dict written to map_summa
 `analysis.maps.MAP_FILES`), or `{"model": name, "error": reason}` when the map could not be made.
 
 Agreement with the single-window fit of the same model (the report's `fits` entry whose canonical
-model equals the map's; the map's own fit of its region-mean curve when the report has none):
+model equals the map's; the map's own fit of its region-mean curve when the report has none). Every
+term is a variance of an estimator; nothing is tuned on the sessions it judges:
 
-    Δ = median_map − value_window,   u = sqrt(se_median² + se_window² + (ε · median_map)²),
+    Δ = median_map − value_window − b,   u = sqrt(se_median² + se_window² + se_b²),
     agree ⇔ |Δ| ≤ 1.96 u
 
-with se_median = sqrt(π/2) · (IQR / 1.349) / sqrt(count), the large-sample standard error of a
-median for a normal spread of width IQR/1.349 and independent pixels (neighbouring pixels of a
-registered map are correlated, so this is a lower bound), and ε = SYSTEMATIC_REL = 1e-3 the
-per-pixel method's systematic error: on simulated sessions of uniform slope (160 x 120 px, four
-seeds, vh-rough and fresnel-rough with n fixed) the map median sat 0.03-0.07 % above the report's
-window fit, a bias that neither standard error covers once the window fit is as precise as 0.04 %.
-With n free the per-pixel estimator is biased by about -0.3 % (n is barely determined per pixel);
-the map simulates that bias itself (`estimator_bias` in map_summary.json) and ε is the larger of the two.
+- se_median: the spread of the medians of a 4 × 4 grid of map blocks, sd(block medians) / √16
+  (`slope.block_medians` in map_summary.json). Neighbouring pixels of a registered map are
+  correlated (the texture, the resampling), so √(π/2) IQR / 1.349 / √count, the formula for
+  independent pixels, is too small; it is the fallback when fewer than 4 blocks hold pixels.
+- b: the per-pixel estimator's own bias, simulated by the map (`estimator_bias`: the region-mean
+  model plus the measured noise, through the same solver; relative for the slope, absolute for n),
+  0 when the map did not simulate it; se_b: its Monte-Carlo standard error,
+  √(π/2) (IQR / 1.349) / √(simulated pixels).
 Slope and, where the map fits it, n are compared.
 """
 
@@ -34,7 +35,6 @@ from typing import Any
 Z95 = 1.959963984540054
 _MEDIAN_SE = math.sqrt(math.pi / 2.0)  # se(median) / (sd / sqrt(N)) for a normal distribution
 _NORMAL_IQR = 1.3489795003921634  # IQR of the standard normal
-SYSTEMATIC_REL = 1e-3  # relative systematic error of a per-pixel map median (module docstring)
 
 
 def _num(x: Any) -> float | None:
@@ -55,9 +55,15 @@ def _canonical(name: str) -> str:
 
 
 def median_stderr(stats: Mapping[str, Any]) -> float | None:
-    """Standard error of the map median (module docstring); None without at least 2 pixels."""
+    """Standard error of the map median (module docstring): from the block medians when at least
+    4 blocks hold pixels, else the independent-pixel formula; None without at least 2 pixels."""
     count = int(stats.get("count") or 0)
     iqr = _num(stats.get("iqr"))
+    blocks = [v for v in (_num(x) for x in stats.get("block_medians") or []) if v is not None]
+    if len(blocks) >= 4:
+        mean = sum(blocks) / len(blocks)
+        sd = math.sqrt(sum((v - mean) ** 2 for v in blocks) / (len(blocks) - 1))
+        return sd / math.sqrt(len(blocks))
     if count < 2 or iqr is None:
         return None
     return _MEDIAN_SE * (iqr / _NORMAL_IQR) / math.sqrt(count)
@@ -88,21 +94,25 @@ def compare(
     stats: Mapping[str, Any],
     value: float | None,
     stderr: float | None,
-    systematic_rel: float = SYSTEMATIC_REL,
+    bias: float = 0.0,
+    bias_pixels: int = 0,
 ) -> dict[str, Any]:
     """One row of the comparison: map median against a window value (module docstring).
 
-    systematic_rel: the per-pixel method's relative systematic error; at least SYSTEMATIC_REL, and
-    the map's own simulated estimator bias (`estimator_bias.slope_rel`) when that is larger."""
+    bias: the per-pixel estimator's simulated bias (same unit as the median; 0: not simulated);
+    bias_pixels: the simulated pixels it comes from (its standard error; 0: none)."""
     med = _num(stats.get("median")) if stats.get("count") else None
     se_med = median_stderr(stats)
+    iqr = _num(stats.get("iqr"))
+    se_b = _MEDIAN_SE * (iqr / _NORMAL_IQR) / math.sqrt(bias_pixels) if bias_pixels and iqr else 0.0
     row: dict[str, Any] = {
         "map_median": med,
         "map_median_stderr": se_med,
-        "map_iqr": _num(stats.get("iqr")),
+        "map_iqr": iqr,
         "window_value": value,
         "window_stderr": stderr,
-        "systematic": None if med is None else max(SYSTEMATIC_REL, systematic_rel) * abs(med),
+        "estimator_bias": float(bias),
+        "systematic": float(se_b),
         "difference": None,
         "uncertainty": None,
         "agree": None,
@@ -112,9 +122,9 @@ def compare(
     row["difference"] = med - value
     if stderr is None or se_med is None:
         return row
-    u = math.sqrt(se_med**2 + stderr**2 + row["systematic"] ** 2)
+    u = math.sqrt(se_med**2 + stderr**2 + se_b**2)
     row["uncertainty"] = u
-    row["agree"] = bool(abs(med - value) <= Z95 * u)
+    row["agree"] = bool(abs(med - value - bias) <= Z95 * u)
     return row
 
 
@@ -136,10 +146,13 @@ def map_report(
     comparison: dict[str, Any] = {"reference": source, "fit": key, "z": Z95}
     for p in ("slope", "n"):
         if p in ref and s.get(p) is not None and not (p == "n" and s.get("fixed_n") is not None):
-            bias = (s.get("estimator_bias") or {}).get("slope_rel") if p == "slope" else None
-            known = isinstance(bias, int | float) and math.isfinite(bias)
-            rel = abs(float(bias)) if known else SYSTEMATIC_REL
-            comparison[p] = compare(s[p], *ref[p], systematic_rel=rel)
+            sim = s.get("estimator_bias") or {}
+            raw = sim.get("slope_rel") if p == "slope" else sim.get("n")
+            b = _num(raw) or 0.0
+            med = _num((s[p] or {}).get("median")) or 0.0
+            bias = b * med if p == "slope" else b
+            pixels = int(sim.get("pixels") or 0) if raw is not None else 0
+            comparison[p] = compare(s[p], *ref[p], bias=bias, bias_pixels=pixels)
     out = {
         "model": model,
         "block": s.get("block"),
@@ -174,8 +187,9 @@ def map_warnings(data: Mapping[str, Any] | None) -> list[str]:
             continue
         out.append(
             f"map {data.get('model')}: median {p} {c['map_median']:.4g} disagrees with the single-window "
-            f"fit ({what}) {c['window_value']:.4g}: difference {c['difference']:+.3g} > 1.96 x "
-            f"{c['uncertainty']:.3g} (combined standard error)"
+            f"fit ({what}) {c['window_value']:.4g}: difference {c['difference']:+.3g} (estimator bias "
+            f"{c.get('estimator_bias') or 0.0:+.3g}) beyond 1.96 x {c['uncertainty']:.3g} "
+            "(combined standard error)"
         )
     return out
 

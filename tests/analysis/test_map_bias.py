@@ -40,9 +40,10 @@ def test_n_free_corrected_bk_map_agrees_with_truth_and_window_fit(sandpaper):
     s, n = comp["slope"], comp["n"]
     assert s["agree"] is True and n["agree"] is True
     assert not [w for w in report["warnings"] if w.startswith("map ")]
-    # the truth within the comparison's combined uncertainty (map median, window fit, systematic)
-    assert abs(s["map_median"] - 0.63) <= 1.96 * s["uncertainty"]
-    assert abs(n["map_median"] - 1.5) <= 1.96 * n["uncertainty"]
+    # the truth within the comparison's combined uncertainty once the simulated estimator bias is
+    # taken out (map median, window fit, Monte-Carlo error of the bias)
+    assert abs(s["map_median"] - s["estimator_bias"] - 0.63) <= 1.96 * s["uncertainty"]
+    assert abs(n["map_median"] - n["estimator_bias"] - 1.5) <= 1.96 * n["uncertainty"]
     # before the fix: median 0.641-0.649 and n 1.87 on every such run
     assert s["map_median"] == pytest.approx(0.63, rel=0.006)
     assert n["map_median"] == pytest.approx(1.5, abs=0.08)
