@@ -57,7 +57,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import ndimage
 
 # Class separation (difference of class means over the pooled within-class std) that a detection
 # needs: a unimodal Gaussian split by Otsu gives about 2.7, a lit sample on a dark background >> 10.
@@ -129,12 +128,22 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
 
 
 def erode(mask: np.ndarray, margin_px: int) -> np.ndarray:
-    """Keep pixels farther than margin_px from any non-mask pixel (frame border counts as outside)."""
+    """Keep pixels farther than margin_px from any non-mask pixel (frame border counts as outside).
+
+    The exact Euclidean distance transform (OpenCV, DIST_MASK_PRECISE) of the mask's bounding box
+    padded by one pixel of background: the cost grows with the sample, not with the frame."""
     if margin_px <= 0:
         return mask.copy()
-    padded = np.pad(mask, 1, constant_values=False)
-    dist = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
-    return dist > margin_px
+    import cv2  # image-processing kernels only; no camera is opened
+
+    out = np.zeros(mask.shape[:2], dtype=bool)
+    x0, y0, x1, y1 = _bbox(mask)
+    if x1 <= x0:
+        return out
+    padded = np.pad(mask[y0:y1, x0:x1], 1, constant_values=False).astype(np.uint8)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    out[y0:y1, x0:x1] = dist > margin_px
+    return out
 
 
 def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray, str]:
@@ -143,11 +152,14 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     Gaussian smoothing (sigma 1.5 px), Otsu threshold, opening with a 5x5 square, the largest
     connected component, holes filled. Rejects a split whose class separation is below
     MIN_SEPARATION (no sample against the background)."""
-    img = np.asarray(image, dtype=np.float32)
+    import cv2  # image-processing kernels only (Gaussian, opening, labels, flood fill)
+
+    img = np.ascontiguousarray(image, dtype=np.float32)
     empty = np.zeros(img.shape[:2], dtype=bool)
     if not np.all(np.isfinite(img)):
         return empty, "non-finite pixels"
-    smooth = ndimage.gaussian_filter(img, 1.5)
+    # sigma 1.5 px truncated at 4 sigma (13 taps), mirrored borders: scipy.ndimage.gaussian_filter's
+    smooth = cv2.GaussianBlur(img, (13, 13), 1.5, borderType=cv2.BORDER_REFLECT)
     thr = otsu_threshold(smooth)
     fg = smooth > thr
     n_fg = int(fg.sum())
@@ -157,15 +169,21 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     pooled = float(np.sqrt(0.5 * (smooth[fg].var() + smooth[~fg].var())))
     if m1 - m0 <= MIN_SEPARATION * pooled:
         return empty, f"low contrast (class separation {(m1 - m0) / max(pooled, 1e-30):.1f} sd)"
-    fg = ndimage.binary_opening(fg, structure=np.ones((5, 5), dtype=bool))
-    labels, n = ndimage.label(fg)
-    if n == 0:
+    # opening with a 5 x 5 square, outside the frame counting as background
+    u8 = np.pad(fg, 2, constant_values=False).astype(np.uint8)
+    u8 = cv2.morphologyEx(u8, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))[2:-2, 2:-2]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(u8), connectivity=4)
+    if n <= 1:
         return empty, "no region left after opening"
-    sizes = np.bincount(labels.ravel())[1:]
+    sizes = stats[1:, cv2.CC_STAT_AREA]
     best = int(np.argmax(sizes)) + 1
     if sizes[best - 1] < min_pixels:
         return empty, f"largest bright region has {int(sizes[best - 1])} px (< {min_pixels})"
-    region = ndimage.binary_fill_holes(labels == best)
+    # holes filled: background not 4-connected to the frame border
+    outside = np.pad((labels != best).astype(np.uint8), 1, constant_values=1)
+    reach = np.zeros((outside.shape[0] + 2, outside.shape[1] + 2), np.uint8)
+    cv2.floodFill(outside, reach, (0, 0), 2, flags=4)
+    region = (outside[1:-1, 1:-1] != 2)
     return region, ""
 
 

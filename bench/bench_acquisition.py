@@ -33,6 +33,9 @@ from acquisition.session import SessionWriter  # noqa: E402
 from gonio import backends  # noqa: E402
 from gonio.config import load_config  # noqa: E402
 
+sys.path.insert(0, str(HERE))
+from figures import figure, save  # noqa: E402
+
 CONFIG = ROOT / "configs" / "sim-sandpaper.toml"
 ANGLES = 19
 
@@ -131,7 +134,7 @@ def _best(runs: list[dict[str, float]]) -> dict[str, float]:
     return min(runs, key=lambda r: r["wall"])
 
 
-def main() -> str:
+def main() -> tuple[str, list[dict]]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-acq-") as d:
         tmp = Path(d)
@@ -183,12 +186,24 @@ def main() -> str:
         "the camera's CPU time: the software cost without the time spent waiting for the disk (fsync) "
         "or for a core on a shared machine.",
     ]
-    return "\n".join(lines)
+    over = [(m["wall"] - m["camera"]) / ANGLES * 1e3 for *_, m, _ in rows]
+    cpu = [m["cpu_over"] / ANGLES * 1e3 for *_, m, _ in rows]
+    full = [m["wall"] for label, _, _, m, _ in rows if label.startswith("640")]
+    figs = [
+        figure("software overhead per angle", (min(over), max(over)), "ms",
+               "wall time minus the simulated camera's own time, per angle, over the 8 cases of the table "
+               "(frame size, servo model, fsync on/off); fastest of the repeats",
+               "< 5 ms per angle in every case", max(over) < 5.0),
+        figure("CPU overhead per angle", (min(cpu), max(cpu)), "ms",
+               "CPU time of the capturing thread minus the camera's, per angle (no disk or core waits)"),
+        figure("640x480 sweep, 19 angles x 4 frames", (min(full), max(full)), "s",
+               "wall time of the whole simulated capture, most of it the simulated camera",
+               "< 2 s", max(full) < 2.0),
+    ]
+    return "\n".join(lines), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    out = HERE / "results"
-    out.mkdir(exist_ok=True)
-    (out / "acquisition.md").write_text(text + "\n")
-    print(text)
+    result = main()
+    save("acquisition", result, HERE / "results")
+    print(result[0])

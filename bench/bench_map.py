@@ -28,8 +28,13 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from figures import figure, save  # noqa: E402
 
 SIDE = 1414
+MULTISTART_N = (1.2, 1.5, 2.2)  # starts in n of the curve_fit reference (m starts at 0.5)
+AGREE_SIGMA = 1e-2  # "same answer": |m_ours - m_ref| < 1e-2 sigma_m (the fit tolerance's scale)
 ANGLES = np.arange(0.0, 91.0, 5.0)
 E0 = 5e4
 
@@ -82,11 +87,16 @@ def _curve_fit_bk(theta, y, w, model):
     def f(x, a, m, n):
         return a + np.log(np.asarray(evaluate(model, x, slope=m, n=n), dtype=np.float64))
 
-    p0 = [float(y[0]), 0.5, 1.5]
-    popt, _ = curve_fit(
-        f, theta, y, p0=p0, sigma=1.0 / np.sqrt(w), bounds=([-np.inf, 0.01, 1.0001], [np.inf, 10.0, 3.0])
-    )
-    return popt[1], popt[2], float(np.sum(w * (y - f(theta, *popt)) ** 2))
+    best = None
+    for n0 in MULTISTART_N:  # chi^2(n) can have two basins: the reference starts in each
+        p0 = [float(y[0]), 0.5, n0]
+        popt, _ = curve_fit(
+            f, theta, y, p0=p0, sigma=1.0 / np.sqrt(w), bounds=([-np.inf, 0.01, 1.0001], [np.inf, 10.0, 3.0])
+        )
+        c = float(np.sum(w * (y - f(theta, *popt)) ** 2))
+        if best is None or c < best[2]:
+            best = (popt[1], popt[2], c)
+    return best
 
 
 def _objective(stack: np.ndarray, design, res, idx: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -127,6 +137,19 @@ def _baseline(model: str, stack: np.ndarray, idx: np.ndarray, design, res) -> tu
     return np.array(ms), np.array(ns), np.array(cs), (time.perf_counter() - t0) / idx.size
 
 
+def _lstsq_vh(y: np.ndarray, w: np.ndarray, t: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The honest vh-rough baseline: ln I = a + offset - beta t is linear in (a, beta), so every
+    pixel's weighted least squares is a 2x2 system, solved for all pixels at once
+    (np.linalg.solve on a (P, 2, 2) stack). Returns m = 1 / (2 sqrt(beta)) (0 where beta <= 0)."""
+    z = y - offset[:, None]
+    s0, st, stt = w.sum(0), (w * t[:, None]).sum(0), (w * (t * t)[:, None]).sum(0)
+    a_mat = np.stack([np.stack([s0, -st], -1), np.stack([-st, stt], -1)], -2)
+    rhs = np.stack([(w * z).sum(0), -(w * t[:, None] * z).sum(0)], -1)
+    sol = np.linalg.solve(a_mat, rhs[..., None])[..., 0]
+    beta = sol[:, 1]
+    return np.where(beta > 0, 0.5 / np.sqrt(np.where(beta > 0, beta, 1.0)), 0.0)
+
+
 def _our_chi2(stack: np.ndarray, design, res, idx: np.ndarray) -> np.ndarray:
     """Our weighted log-domain chi^2 at the pixels idx, recomputed from the model itself."""
     from analysis.models import evaluate
@@ -140,7 +163,10 @@ def _our_chi2(stack: np.ndarray, design, res, idx: np.ndarray) -> np.ndarray:
     return (w * (y - a - lm) ** 2).sum(axis=0)
 
 
-def main() -> str:
+FIGS: list[dict] = []
+
+
+def main() -> tuple[str, list[dict]]:
     from analysis.maps import roughness_map
     from analysis.maps.design import build_design
 
@@ -156,16 +182,22 @@ def main() -> str:
         "n(u, v) in [1.35, 1.89]. Ours: `roughness_map(registered=True)`, dask threads, 256x256 chunks, "
         "both models on the full 2 MP (fresnel-rough: variable projection on n, a 28-node chi^2(n) scan "
         "as matrix products, then exact Newton on the profile). "
-        "Baseline measured in the same run: a Python loop of `scipy.optimize.curve_fit` per pixel on the "
-        "same weighted log objective, on a random subsample, extrapolated to all pixels.",
+        "Baselines measured in the same run, on the same weighted log objective (same angles, weights "
+        "and log-bias correction, from the map's noise model and smoothed stack): vh-rough, linear in "
+        "(a, 1/m^2), against a vectorised weighted linear least squares of every pixel at once "
+        "(np.linalg.solve on a (P, 2, 2) stack, all pixels; its time excludes building y and w); "
+        "fresnel-rough against a Python loop of multistart `scipy.optimize.curve_fit` per pixel "
+        f"(trust-region reflective, starts n = {', '.join(f'{v:g}' for v in MULTISTART_N)}, the lowest "
+        "chi^2 kept) on a random subsample, extrapolated to all pixels. Same answer: "
+        f"|m_ours - m_ref| < {AGREE_SIGMA:g} sigma_m; the maximum is over every compared pixel.",
         "",
-        "| model | ours wall [s] | ours CPU [s] | valid | median abs err m / sigma_m | "
-        "curve_fit per pixel [ms] | curve_fit extrapolated [s] | speed-up (wall) | "
-        "max abs(m_ours - m_cf) / sigma_m | pixels compared |",
+        "| model | ours wall [s] | ours CPU [s] | valid | median abs err m / sigma_m | baseline | "
+        "baseline [s] (per pixel [ms]) | speed-up (wall) | same answer | max abs(m_ours - m_ref) / sigma_m |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     extra = []
-    for model, n_sub in (("vh-rough", 300), ("fresnel-rough", 150)):
+    FIGS.clear()
+    for model, n_sub in (("vh-rough", 0), ("fresnel-rough", 150)):
         stack = _stack(model, m_true, n_true, rng)
         frames = list(zip(ANGLES, stack, strict=True))
         roughness_map(frames[:3] + frames[6:9], model, registered=True)  # warm-up: imports, threads
@@ -174,40 +206,62 @@ def main() -> str:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         err = np.abs(res.slope - m_true)[res.valid] / res.slope_sigma[res.valid]
         design = build_design(model, ANGLES)
-        idx = rng.choice(SIDE * SIDE, n_sub, replace=False)
-        m_cf, n_cf, c_cf, per = _baseline(model, stack, idx, design, res)
+        if model == "vh-rough":
+            idx = np.flatnonzero(res.valid.ravel())
+            keep, ys, ws = _objective(stack, design, res, idx)
+            t1 = time.perf_counter()
+            m_ref = _lstsq_vh(ys, ws, design.t[keep], design.offset[keep])
+            total = time.perf_counter() - t1
+            per = total / idx.size
+            base = "vectorised lstsq"
+            del ys, ws
+        else:
+            idx = rng.choice(SIDE * SIDE, n_sub, replace=False)
+            m_ref, n_cf, c_cf, per = _baseline(model, stack, idx, design, res)
+            total = per * SIDE * SIDE
+            base = "multistart curve_fit (extrapolated)"
         ours_m = res.slope.ravel()[idx].astype(np.float64)
         sig_m = res.slope_sigma.ravel()[idx].astype(np.float64)
-        dm = np.abs(ours_m - m_cf) / sig_m
-        agree = dm < 1e-2
-        total = per * SIDE * SIDE
-        dmax = np.max(dm[agree]) if agree.any() else np.nan
+        dm = np.abs(ours_m - m_ref) / sig_m
+        agree = dm < AGREE_SIGMA
         lines.append(
-            f"| {model} | {wall:.2f} | {cpu:.2f} | {res.valid.mean():.4f} | {np.median(err):.2f} | "
-            f"{per * 1e3:.2f} | {total:.0f} | {total / wall:.0f}x | {dmax:.1e} | "
-            f"{int(agree.sum())}/{n_sub} |"
+            f"| {model} | {wall:.2f} | {cpu:.2f} | {res.valid.mean():.4f} | {np.median(err):.2f} | {base} | "
+            f"{total:.2f} ({per * 1e3:.2g}) | {total / wall:.3g}x | {int(agree.sum())}/{idx.size} | "
+            f"{np.max(dm):.1e} |"
         )
+        FIGS.append(figure(
+            f"{model} map, 2 MP x 19 angles, registered", wall, "s",
+            "wall time of roughness_map on a 1414 x 1414 stack already in sample coordinates (no "
+            "detection, no registration), dask threads", "< 5 s", wall < 5.0))
+        FIGS.append(figure(
+            f"{model} map against {base}", int(agree.sum()) / idx.size * 100.0, "% same answer",
+            f"share of the compared pixels ({idx.size}) where |m_ours - m_ref| < {AGREE_SIGMA:g} sigma_m; "
+            f"max difference over all of them {np.max(dm):.1e} sigma_m",
+            "100 %", bool(agree.all())))
+        FIGS.append(figure(
+            f"{model} map speed-up against {base}", total / wall, "x",
+            "baseline time over our wall time on the same pixels" + (
+                " (baseline: the 2x2 solves alone)" if model == "vh-rough" else " (extrapolated)"),
+            None if model == "vh-rough" else ">= 100x", None if model == "vh-rough" else total / wall >= 100))
         if model != "vh-rough":
             dn = np.abs(res.n.ravel()[idx] - n_cf) / res.n_sigma.ravel()[idx]
-            dnmax = np.max(dn[agree]) if agree.any() else np.nan
             c_ours = _our_chi2(stack, design, res, idx)
             gap = (c_ours - c_cf) / c_cf
             worse = int(np.count_nonzero(gap > 1e-6))
             lower = int(np.count_nonzero(gap[~agree] < 0))
             extra.append(
-                f"- {model}: n agrees with curve_fit to max {dnmax:.1e} sigma_n on the agreeing pixels. "
-                f"chi^2 gap (ours - curve_fit) / curve_fit on all {n_sub} pixels: max {gap.max():.1e}, "
+                f"- {model}: n against the multistart curve_fit: max {np.max(dn):.1e} sigma_n over all "
+                f"{n_sub} pixels. chi^2 gap (ours - curve_fit) / curve_fit: max {gap.max():.1e}, "
                 f"min {gap.min():.1e}; ours worse by > 1e-6 relative on {worse} pixels (our chi^2 "
                 "recomputed from the float32 map values with `analysis.models.evaluate`). "
                 f"On the {int((~agree).sum())} pixels where the answers differ, ours has the lower chi^2 on "
-                f"{lower}: curve_fit (single start m = 0.5, n = 1.5) stopped in the higher of two "
-                "chi^2(n) basins. Median n error / sigma_n: "
+                f"{lower}. Median n error / sigma_n: "
                 f"{np.median(np.abs(res.n - n_true)[res.valid] / res.n_sigma[res.valid]):.2f}; "
                 f"pixels with a parameter on a bound: {res.summary['at_bound_fraction']:.3f}."
             )
-        verdict = "met" if wall < 5.0 and total / wall >= 100 else "NOT met"
+        verdict = "met" if wall < 5.0 else "NOT met"
         extra.append(
-            f"- {model}: target (2 MP < 5 s wall, >= 100x curve_fit) {verdict} in this run: {wall:.2f} s "
+            f"- {model}: target (2 MP < 5 s wall, registered stack) {verdict} in this run: {wall:.2f} s "
             f"wall, {cpu:.2f} s CPU (CPU / wall = {cpu / wall:.2f}: the share of the 2 cores this job got)."
         )
         extra.append(
@@ -217,6 +271,8 @@ def main() -> str:
         )
         del stack, frames, res
     lines += ["", *extra, ""]
+    lines += _camera_frames_table()
+    lines += [""]
     lines += _bias_table(rng)
     lines += [""]
     lines += _tolerance_tables(m_true, n_true, rng)
@@ -238,7 +294,7 @@ def main() -> str:
         "Targets (issue 6): 2 MP over 19 angles in under 5 s on 2 cores; at least 100x faster than the "
         "per-pixel curve_fit loop with the same answers within the fit tolerance.",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines), list(FIGS)
 
 
 def _bias_table(rng: np.random.Generator, side: int = 256) -> list[str]:
@@ -366,9 +422,65 @@ def _sub_table(d):
     return FresnelTable(d.table.n_grid, d.table.values[:, d.usable])
 
 
+def _camera_frames(model: str, params: dict, width: int, height: int, mm_per_px: float,
+                   angles: np.ndarray = ANGLES) -> list[tuple[float, np.ndarray]]:
+    """Simulated camera frames (sim.render + sim.sensor, sandpaper texture, 40 x 40 mm sample) as
+    linear radiance, unregistered: what `gonio analyze --map` hands to roughness_map."""
+    from sim.config import SceneConfig
+    from sim.render import Renderer
+    from sim.sensor import Sensor
+
+    scene = SceneConfig.model_validate({
+        "sample": {"width_mm": 40.0, "height_mm": 40.0, "albedo": 0.5},
+        "material": {"model": model, "params": params},
+        "texture": {"kind": "sandpaper", "contrast": 0.15, "scale_mm": 0.3},
+        "geometry": {"mm_per_px": mm_per_px},
+        "sensor": {"width": width, "height": height, "bit_depth": 12, "black_level": 64,
+                   "full_well_e": 20000.0, "gain_e_per_dn": 5.0, "read_noise_e": 3.0},
+        "light": {"electrons_per_s": 2.4e6, "background_e_per_s": 50.0},
+    })
+    renderer, sensor = Renderer(scene), Sensor(scene.sensor, 1)
+    out = []
+    for k, a in enumerate(angles):
+        dn = sensor.expose(renderer.radiance(float(a)), 0.01, 1.0, k)
+        out.append((float(a), ((dn.astype(np.float32) - 64.0) / (4095.0 - 64.0) / 0.01)))
+    return out
+
+
+def _camera_frames_table() -> list[str]:
+    """Maps from unregistered 2 MP camera frames: detection and registration included."""
+    from analysis.maps import roughness_map
+
+    lines = [
+        "### Maps from camera frames (detection and registration included), 2 MP x 19 angles",
+        "",
+        "Simulated 1632 x 1224 frames (sim.render + sim.sensor: 40 x 40 mm sandpaper sample at "
+        "0.028 mm/px, about 1430 x 1224 px of sample at 0 deg, 12-bit, shot and read noise) as linear "
+        "radiance, handed to `roughness_map(frames, model)` as `gonio analyze --map` does (decoding "
+        "excluded): the sample detected in every frame, registered to sample coordinates, fitted.",
+        "",
+        "| model | wall [s] | CPU [s] | register [s] | fit [s] | valid | median m (truth) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for model, params in (("vh-rough", {"slope": 0.6}), ("fresnel-rough", {"slope": 0.63, "n": 1.5})):
+        frames = _camera_frames(model, params, 1632, 1224, 0.028)
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = roughness_map(frames, model)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        lines.append(
+            f"| {model} | {wall:.2f} | {cpu:.2f} | {res.timings['register_s']:.2f} | "
+            f"{res.timings['fit_s']:.2f} | {res.valid.mean():.4f} | {res.summary['slope']['median']:.4f} "
+            f"({params['slope']}) |"
+        )
+        FIGS.append(figure(
+            f"{model} map from 2 MP camera frames", wall, "s",
+            "wall time of roughness_map on 19 unregistered simulated 1632 x 1224 frames: detection, "
+            "registration, noise model, fit and summary (decoding excluded)", "< 5 s", wall < 5.0))
+        del frames, res
+    return lines
+
+
 if __name__ == "__main__":
-    text = main()
-    out = HERE / "results"
-    out.mkdir(exist_ok=True)
-    (out / "map.md").write_text(text + "\n")
-    print(text)
+    result = main()
+    save("map", result, HERE / "results")
+    print(result[0])

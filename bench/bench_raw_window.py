@@ -22,6 +22,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from figures import figure, save  # noqa: E402
 
 H, W = 4000, 6000
 N_FILES = 4
@@ -98,7 +101,7 @@ def _time(fn, paths, repeats: int) -> float:
     return statistics.median(per)
 
 
-def main() -> str:
+def main() -> tuple[str, list[dict]]:
     import rawpy
 
     from analysis.raw_window import raw_window_mean, raw_window_reference
@@ -129,6 +132,7 @@ def main() -> str:
         "speed-up vs postprocess | half_size postprocess [ms] | max error vs full decode [DN] |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    speedup, ratio = [], []
     with tempfile.TemporaryDirectory() as tmp:
         paths = _make_files(Path(tmp))
         for p in paths[:1]:  # warm the page cache and the libraries
@@ -145,6 +149,8 @@ def main() -> str:
                 ours = raw_window_mean(p, window).channel_dn
                 ref = raw_window_reference(p, window)
                 err = max(err, max(abs(ours[c] - ref[c]) for c in ref))
+            speedup.append(t_pp_by["full"] / t_ours)
+            ratio.append(t_ours / t_unpack)
             lines.append(
                 f"| {label} | {t_ours * 1e3:.0f} | {t_unpack * 1e3:.0f} | {t_ours / t_unpack:.2f} | "
                 f"{t_pp_by['full'] * 1e3:.0f} | {t_pp_by['full'] / t_ours:.1f}x | "
@@ -156,12 +162,18 @@ def main() -> str:
         "alone. The window mean touches only the window's pixels (strided per CFA phase), so its cost "
         "beyond the unpack grows with the window area, not with the frame.",
     ]
-    return "\n".join(lines)
+    figs = [
+        figure("RAW window mean vs postprocess + mean, 24 MP DNG", (min(speedup), max(speedup)), "x faster",
+               "time of rawpy.postprocess() (linear, 16-bit) and averaging the window over the time of "
+               "our CFA window mean, per file, median, over the window sizes of the table",
+               ">= 5x", min(speedup) >= 5.0),
+        figure("RAW window mean vs LibRaw unpack alone", (min(ratio), max(ratio)), "x unpack",
+               "our time per file over LibRaw's unpack() alone (the floor)", "<= 1.5x", max(ratio) <= 1.5),
+    ]
+    return "\n".join(lines), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    out = HERE / "results"
-    out.mkdir(exist_ok=True)
-    (out / "raw_window.md").write_text(text + "\n")
-    print(text)
+    result = main()
+    save("raw_window", result, HERE / "results")
+    print(result[0])

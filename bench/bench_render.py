@@ -18,6 +18,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from figures import figure, save  # noqa: E402
 
 from sim.config import SceneConfig  # noqa: E402
 from sim.encode import encode_frame  # noqa: E402
@@ -87,6 +90,7 @@ def frame_time_section() -> list[str]:
                 t_r, rad = _best(lambda a=angle, rr=renderer: rr.radiance(a))
                 t_s, _ = _best(lambda r=rad, ss=sensor: ss.expose(r, 0.01, 1.0, 1))
                 bbox = f"{int(size[0] * 10)} x {int(size[1] * 10)}"
+                FRAME_MS.append((t_r + t_s) * 1e3)
                 lines.append(
                     f"| {size[0]:.0f} x {size[1]:.0f} | {bbox} | {texture} | {angle:.0f} | {t_r * 1e3:.1f} | "
                     f"{t_s * 1e3:.1f} | {(t_r + t_s) * 1e3:.1f} |"
@@ -167,9 +171,11 @@ def edge_section() -> list[str]:
         return err, rms, t
 
     err, _, t = measure("analytic", 1)
+    EDGE["analytic"] = err
     lines.append(f"| analytic coverage (default) | {err:.1e} | 0 (reference) | {t * 1e3:.2f} |")
     for n in (1, 2, 4, 8, 16, 32, 64):
         err, rms, t = measure("supersample", n)
+        EDGE[f"supersample {n}"] = err
         lines.append(f"| supersample {n} x {n} | {err:.1e} | {rms:.1e} | {t * 1e3:.2f} |")
     return lines
 
@@ -243,8 +249,14 @@ def capture_section() -> list[str]:
     return lines
 
 
-def main() -> str:
-    """The benchmark's Markdown section."""
+FRAME_MS: list[float] = []  # total ms per frame of the frame-time table (filled by its section)
+EDGE: dict[str, float] = {}  # edge error per method (filled by the edge section)
+
+
+def main() -> tuple[str, list[dict]]:
+    """The benchmark's Markdown section and its figures."""
+    FRAME_MS.clear()
+    EDGE.clear()
     t0 = time.perf_counter()
     lines = ["## Simulated camera: rendering, sensor and noise (`bench/bench_render.py`)", ""]
     lines += frame_time_section() + [""] + capture_section() + [""] + edge_section() + [""] + noise_section()
@@ -253,12 +265,21 @@ def main() -> str:
               f"python {sys.version.split()[0]}, numpy {np.__version__}; load average during the run "
               f"{load} on {len(os.sched_getaffinity(0))} cores (other load inflates even CPU time "
               "through shared caches and memory bandwidth)."]
-    return "\n".join(lines)
+    figs = [
+        figure("frame time, 1920x1080", (min(FRAME_MS), max(FRAME_MS)), "ms",
+               "render (sample bounding box, analytic edges) + sensor model of one 12-bit frame, best of "
+               "repeats, over the 12 cases of the frame-time table (sample size, texture, angle)",
+               "< 30 ms", max(FRAME_MS) < 30.0),
+        figure("analytic edge error", EDGE["analytic"], "",
+               "max |value - exact coverage| of the two edge columns relative to the sample level "
+               "(exact coverage with mpmath, 50 digits)"),
+        figure("64x64 supersampling edge error", EDGE["supersample 64"], "",
+               "the same error for the point-sampling baseline at 64 x 64 sub-pixels"),
+    ]
+    return "\n".join(lines), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    out = HERE / "results"
-    out.mkdir(exist_ok=True)
-    (out / "render.md").write_text(text + "\n")
-    print(text)
+    result = main()
+    save("render", result, HERE / "results")
+    print(result[0])

@@ -28,7 +28,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
 
+from figures import figure, save  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from sim.clock import SimClock  # noqa: E402
@@ -124,7 +126,7 @@ def ode_run(m: MotorConfig, volts: np.ndarray, x0: np.ndarray, method: str, rtol
     return np.array(thetas), len(thetas), time.perf_counter() - t0, nfev
 
 
-def main() -> str:
+def main() -> tuple[str, list[dict]]:
     rows = []
     rk_tick_cost: dict[float, tuple[float, float]] = {}  # rtol -> (ratio, wall s per tick)
     deg = math.degrees(1.0)
@@ -202,12 +204,23 @@ def main() -> str:
         "the stiffness ratio whatever the tolerance; implicit Radau stays stable but costs far more per",
         "simulated second than one 3x3 multiply per tick.",
     ]
-    return "\n".join(lines)
+    ours = [r for r in rows if r[1].startswith("expm")]
+    rk = [r for r in rows if r[1] == "RK45" and r[2] == "1e-06" and r[3] > 0]
+    figs = [
+        figure("exact ZOH integrator cost", (min(r[5] for r in ours), max(r[5] for r in ours)), "s/s",
+               f"wall seconds per simulated second of the production servo plant, stiffness ratio "
+               f"{RATIOS[0]:g} to {RATIOS[-1]:g}, best of 3"),
+        figure("exact ZOH integrator error", max(r[6] for r in ours), "deg",
+               "max |theta - mpmath reference (40 digits)| at the output shaft over every stiffness ratio"),
+        figure("RK45 (rtol 1e-6) function evaluations per tick",
+               (min(float(r[4]) for r in rk), max(float(r[4]) for r in rk)), "",
+               "explicit RK45 evaluations per 1 ms controller tick over the stiffness ratios it was run at"),
+    ]
+    return "\n".join(lines), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    out = HERE / "results"
-    out.mkdir(exist_ok=True)
-    (out / "servo.md").write_text(text + "\n")
+    result = main()
+    save("servo", result, HERE / "results")
+    text = result[0]
     print(text)
