@@ -96,17 +96,26 @@ class SampleOutline:
 
 
 def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
-    """Otsu's threshold: the level maximising the between-class variance of a histogram."""
-    v = np.asarray(values, dtype=np.float64).ravel()
-    v = v[np.isfinite(v)]
+    """Otsu's threshold: the level maximising the between-class variance of a histogram of `bins`
+    equal bins over [min, max] (float32 values are binned in float32: one pass, no copy to float64)."""
+    v = np.asarray(values)
+    if v.dtype != np.float32:
+        v = v.astype(np.float64)
+    v = v.ravel()
+    if not np.all(np.isfinite(v)):
+        v = v[np.isfinite(v)]
     if v.size == 0:
         raise ValueError("otsu_threshold: no finite values")
     lo, hi = float(v.min()), float(v.max())
     if hi <= lo:
         return lo
-    hist, edges = np.histogram(v, bins=bins, range=(lo, hi))
+    scale = bins / (hi - lo)
+    idx = ((v - v.dtype.type(lo)) * v.dtype.type(scale)).astype(np.int32)
+    np.clip(idx, 0, bins - 1, out=idx)
+    hist = np.bincount(idx, minlength=bins).astype(np.float64)
+    edges = lo + np.arange(bins + 1) * (hi - lo) / bins
     centres = 0.5 * (edges[:-1] + edges[1:])
-    w0 = np.cumsum(hist).astype(np.float64)
+    w0 = np.cumsum(hist)
     w1 = w0[-1] - w0
     s0 = np.cumsum(hist * centres)
     m0 = s0 / np.maximum(w0, 1.0)
@@ -370,21 +379,23 @@ def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float,
     """Per-pixel temporal noise variance of a single frame over `mask` (eq. W1): the mean of
     (h * x)^2 / sum(h^2) along columns, over the outputs whose whole 9-row support lies in the
     mask; and that number of outputs (0: the window is too short, variance 0)."""
+    import cv2  # the 9-tap column filter
+
     x0, y0, x1, y1 = _bbox(mask)
     k = HIGHPASS.size
     if y1 - y0 < k:
         return 0.0, 0
-    m = mask[y0:y1, x0:x1]
-    img = image[y0:y1, x0:x1]
-    acc = np.zeros((y1 - y0 - k + 1, x1 - x0), dtype=np.float64)
-    inside = np.ones(acc.shape, dtype=bool)
-    for j, c in enumerate(HIGHPASS):
-        acc += c * img[j : j + acc.shape[0]]
-        inside &= m[j : j + acc.shape[0]]
+    img = np.ascontiguousarray(image[y0:y1, x0:x1], dtype=np.float32)
+    kern = HIGHPASS.astype(np.float32).reshape(k, 1)
+    acc = cv2.filter2D(img, cv2.CV_32F, kern, anchor=(0, k // 2), borderType=cv2.BORDER_CONSTANT)
+    m = np.ascontiguousarray(mask[y0:y1, x0:x1], dtype=np.uint8)
+    # outputs whose 9 rows are all inside: the mask eroded by the column kernel (outside = 0)
+    inside = cv2.erode(m, np.ones((k, 1), np.uint8), anchor=(0, k // 2), borderType=cv2.BORDER_CONSTANT,
+                       borderValue=0).astype(bool)
     count = int(np.count_nonzero(inside))
     if count == 0:
         return 0.0, 0
-    r = acc[inside]
+    r = acc[inside].astype(np.float64)
     return float(np.dot(r, r) / (count * float(np.dot(HIGHPASS, HIGHPASS)))), count
 
 

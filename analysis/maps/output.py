@@ -8,13 +8,32 @@ from typing import Any
 
 import numpy as np
 
+# Longest side of the image drawn into a PNG (it is shown ~450 px high): larger maps are reduced
+# by an integer block mean first, so that drawing costs the same at every map size.
+PNG_PIXELS = 900
+
+
+def _reduced(values: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(block means of the valid pixels, block holds a valid pixel) with k x k blocks, k the
+    smallest integer bringing the longest side to <= PNG_PIXELS (edge remainders dropped)."""
+    h, w = values.shape
+    k = int(np.ceil(max(h, w) / PNG_PIXELS))
+    if k <= 1:
+        return values, valid
+    hh, ww = (h // k) * k, (w // k) * k
+    v = np.where(valid[:hh, :ww], values[:hh, :ww], 0.0).astype(np.float64)
+    c = valid[:hh, :ww].reshape(hh // k, k, ww // k, k).sum(axis=(1, 3))
+    s = v.reshape(hh // k, k, ww // k, k).sum(axis=(1, 3))
+    return np.where(c > 0, s / np.maximum(c, 1), 0.0), c > 0
+
 
 def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    data = np.ma.masked_array(values, mask=~valid)
     h, w = values.shape
+    shown, shown_valid = _reduced(values, valid)
+    data = np.ma.masked_array(shown, mask=~shown_valid)
     aspect = w / max(h, 1)
     fig = Figure(figsize=(min(10.0, 3.0 + 4.5 * aspect), 4.5), dpi=100)
     FigureCanvasAgg(fig)
@@ -28,7 +47,7 @@ def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: s
     import matplotlib
 
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.6")
-    im = ax.imshow(data, cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest")
+    im = ax.imshow(data, cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest", extent=(0, w, h, 0))
     ax.set_xlabel("u (sample columns)")
     ax.set_ylabel("v (sample rows)")
     ax.set_title(title, fontsize=10)

@@ -72,14 +72,14 @@ def refine_box(image: np.ndarray, bbox: tuple[int, int, int, int], source: str =
     """Sub-pixel edges of an integer bounding box (x0, y0, x1, y1; exclusive ends) of a bright
     sample on a darker background; keeps the integer edges where the profile is too weak."""
     x0, y0, x1, y1 = bbox
-    img = np.asarray(image, dtype=np.float64)
+    img = np.asarray(image)  # profiles accumulate in float64; the frame is not copied
     ex = (float(x0), float(x1))
     ey = (float(y0), float(y1))
     if y1 - y0 > 6:
-        cols = img[y0 + 3 : y1 - 3].mean(axis=0)
+        cols = img[y0 + 3 : y1 - 3].mean(axis=0, dtype=np.float64)
         ex = _edge_coverage(cols, x0, x1) or ex
     if x1 - x0 > 6:
-        rows = img[:, x0 + 3 : x1 - 3].mean(axis=1)
+        rows = img[:, x0 + 3 : x1 - 3].mean(axis=1, dtype=np.float64)
         ey = _edge_coverage(rows, y0, y1) or ey
     return SampleBox(ex[0], ey[0], ex[1], ey[1], source)
 

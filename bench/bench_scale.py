@@ -1,0 +1,148 @@
+"""Analysis at camera resolution: how `gonio analyze` grows with the frame size.
+
+For each frame size a simulated sandpaper session (`configs/sim-sandpaper.toml`, the sample 40 mm
+wide filling ~70 % of the frame width, mm_per_px scaled) is captured once, then, each step in a
+fresh process (so that its peak resident memory is its own):
+
+- decode: `analysis.frames.load_frame` of every frame (file -> linear radiance), the yardstick;
+- analyze: `gonio analyze SESSION --models corrected-bk` (detection, window statistics, fit,
+  report.json and report.html);
+- map: `gonio analyze SESSION --models corrected-bk --map corrected-bk` (n free; detection,
+  registration, noise model, per-pixel fit, map files, report).
+
+Peak RSS = the child's ru_maxrss. 24 MP uses fewer angles (said in the table) to keep the run
+short; its RAW (DNG) frames are decoded without demosaicing. Targets (issue 13, at 2 MP x 19
+angles): analyze <= 3x decode, map <= 6x decode. The machine is shared: timings are upper bounds.
+Run as `python bench/bench_scale.py` (writes bench/results/scale.md and scale.json) or through
+bench/run_all.py.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(HERE))
+
+from figures import figure, save  # noqa: E402
+
+# (label, width, height, output, angle step in deg)
+SIZES = [
+    ("0.3 MP", 640, 480, "png16", 5.0),
+    ("2 MP", 1632, 1224, "png16", 5.0),
+    ("8 MP", 3264, 2448, "tiff16", 10.0),
+    ("24 MP RAW", 6000, 4000, "dng", 15.0),
+]
+
+CHILD = r"""
+import json, resource, sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+step, session, out = sys.argv[2], Path(sys.argv[3]), Path(sys.argv[4])
+t0 = time.perf_counter()
+if step == "decode":
+    from acquisition.reader import read_session
+    from gonio.commands.analyze import analysis_config, frame_records
+    from analysis.frames import load_frame
+    data = read_session(session)
+    recs = frame_records(data)
+    cfg = analysis_config(data.config, [], None)
+    t0 = time.perf_counter()
+    for r in recs:
+        load_frame(r, cfg.response, cfg.gamma, cfg.response_lut)
+    extra = {"frames": len(recs)}
+else:
+    from gonio.cli import main
+    args = ["analyze", str(session), "--models", "corrected-bk", "--out", str(out)]
+    if step == "map":
+        args += ["--map", "corrected-bk"]
+    assert main(args) == 0
+    extra = {}
+    if step == "map":
+        extra = json.loads((out / "map_summary.json").read_text())["timings"]
+print(json.dumps({"seconds": time.perf_counter() - t0,
+                  "rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, **extra}))
+"""
+
+
+def _capture(width: int, height: int, output: str, step: float, out: Path) -> None:
+    from gonio.backends import capture_config
+    from gonio.config import load_config
+
+    mm = 40.0 / (0.7 * width)
+    cfg = load_config(ROOT / "configs" / "sim-sandpaper.toml", [
+        f"scene.sensor.width={width}", f"scene.sensor.height={height}", f"scene.geometry.mm_per_px={mm:.6g}",
+        f'scene.sensor.output="{output}"', f"plan.step={step}", "plan.stop=90.0",
+    ])
+    result = capture_config(cfg, out)
+    assert result.status == "complete", result.reason
+
+
+def _child(step: str, session: Path, out: Path) -> dict:
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(ROOT), step, str(session), str(out)],
+                          capture_output=True, text=True, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> tuple[str, list[dict]]:
+    rows, figs = [], []
+    with tempfile.TemporaryDirectory(prefix="bench-scale-") as d:
+        for label, w, h, output, step in SIZES:
+            session = Path(d) / label.replace(" ", "_")
+            t0 = time.perf_counter()
+            _capture(w, h, output, step, session)
+            cap = time.perf_counter() - t0
+            dec = _child("decode", session, Path(d) / "none")
+            one = _child("analyze", session, Path(d) / f"{label}-one")
+            mp = _child("map", session, Path(d) / f"{label}-map")
+            rows.append((label, w, h, output, dec["frames"], cap, dec, one, mp))
+            for p in session.glob("frames/*"):
+                p.unlink()  # free the disk before the next size
+    lines = [
+        "## Analysis at camera resolution (`bench/bench_scale.py`)",
+        "",
+        f"Load average at the end {os.getloadavg()[0]:.1f} on {len(os.sched_getaffinity(0))} cores (the "
+        "machine is shared: every time is an upper bound). Simulated sandpaper sessions, corrected-bk "
+        "(n free); each step in its own process. x decode = the step's wall time over decoding the "
+        "frames.",
+        "",
+        "| frames | format | angles | decode [s] | analyze [s] (x decode) | map [s] (x decode) | "
+        "map: register / noise / fit / write [s] | peak RSS decode / analyze / map [MiB] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, w, h, output, nf, _cap, dec, one, mp in rows:
+        ds = dec["seconds"]
+        lines.append(
+            f"| {label} ({w}x{h}) | {output} | {nf} | {ds:.2f} | {one['seconds']:.2f} "
+            f"({one['seconds'] / ds:.1f}x) | {mp['seconds']:.2f} ({mp['seconds'] / ds:.1f}x) | "
+            f"{mp.get('register_s', 0):.2f} / {mp.get('noise_s', 0):.2f} / {mp.get('fit_s', 0):.2f} / "
+            f"{mp.get('write_s', 0):.2f} | {dec['rss_mib']:.0f} / {one['rss_mib']:.0f} / "
+            f"{mp['rss_mib']:.0f} |"
+        )
+        if label == "2 MP":
+            figs.append(figure("gonio analyze, 2 MP x 19 angles", one["seconds"] / ds, "x decode",
+                               "wall time of `gonio analyze --models corrected-bk` (report included) over "
+                               "the time to decode the 19 frames", "<= 3x", one["seconds"] / ds <= 3.0))
+            figs.append(figure("gonio analyze --map corrected-bk, 2 MP x 19 angles", mp["seconds"] / ds,
+                               "x decode", "wall time with the n-free per-pixel map (detection and "
+                               "registration included) over the decode time", "<= 6x",
+                               mp["seconds"] / ds <= 6.0))
+        if label.startswith("24"):
+            figs.append(figure("peak memory of the map at 24 MP", mp["rss_mib"] / 1024, "GiB",
+                               f"peak RSS of `gonio analyze --map corrected-bk` on {nf} RAW 6000x4000 frames",
+                               "< 24 GiB", mp["rss_mib"] / 1024 < 24.0))
+    return "\n".join(lines), figs
+
+
+if __name__ == "__main__":
+    result = main()
+    save("scale", result, HERE / "results")
+    print(result[0])
