@@ -171,7 +171,9 @@ def linearise_pixels(
     """(signal, saturated, black) for decoded PNG/TIFF pixels according to meta["pixel_format"].
 
     srgb8: the 8-bit codes through the response table; linear8/linear16: (v - black)/(white -
-    black). Colour pixels are linearised per channel and averaged; a pixel is saturated when any
+    black). Saturated: at or above the file's white level, or the camera's `saturation_level`
+    (meta) when that is lower (the sensor's full well below the ADC's range). Colour pixels
+    are linearised per channel and averaged; a pixel is saturated when any
     channel is clipped, black when every channel sits at the floor.
     """
     fmt = str(meta.get("pixel_format", "srgb8" if pixels.dtype == np.uint8 else "linear16"))
@@ -180,14 +182,17 @@ def linearise_pixels(
             raise ValueError(f"{name}: pixel_format srgb8 needs 8-bit pixels, got {pixels.dtype}")
         table = response_lut(response, gamma, lut).astype(np.float32)
         lin = table[pixels]
-        sat = pixels >= 255
+        # a sensor can clip below code 255 (full well): the camera's saturation_level when given
+        sat = pixels >= min(255.0, float(meta.get("saturation_level") or 255))
         blk = pixels <= 0
     elif fmt in ("linear8", "linear16"):
         black, white = _levels(meta, pixels.dtype)
         if white <= black:
             raise ValueError(f"{name}: white_level {white} must exceed black_level {black}")
         lin = (pixels.astype(np.float32) - np.float32(black)) / np.float32(white - black)
-        sat = pixels >= white
+        # a sensor can clip below the file's white level (full well): the camera's saturation_level
+        clip = min(white, float(meta.get("saturation_level") or white))
+        sat = pixels >= clip
         blk = pixels <= 0
     else:
         raise ValueError(f"{name}: unsupported pixel_format {fmt!r} for a PNG/TIFF frame")

@@ -135,3 +135,21 @@ def test_record_from_mapping_resolves_relative_paths(tmp_path):
     assert r.angle == pytest.approx(5.01) and r.t_mid == pytest.approx(1.25)
     with pytest.raises(ValueError, match="path"):
         FrameRecord.from_mapping({"angle_deg": 0})
+
+
+def test_full_well_below_the_white_level_is_flagged_saturated():
+    """A sensor clipping at its full well below the ADC range: codes at or above the camera's
+    saturation_level are saturated (they bias a window mean low), lower codes are not."""
+    import numpy as np
+
+    from analysis.frames import linearise_pixels
+
+    px = np.array([[4000, 4062], [4063, 4095]], dtype=np.uint16)
+    meta = {"pixel_format": "linear16", "black_level": 64, "white_level": 4095, "saturation_level": 4063}
+    _, sat, _ = linearise_pixels(px, meta)
+    assert sat.tolist() == [[False, False], [True, True]]
+    _, sat, _ = linearise_pixels(px, {k: v for k, v in meta.items() if k != "saturation_level"})
+    assert sat.tolist() == [[False, False], [False, True]]
+    codes = np.array([[250, 251], [252, 255]], dtype=np.uint8)
+    _, sat, _ = linearise_pixels(codes, {"pixel_format": "srgb8", "saturation_level": 252})
+    assert sat.tolist() == [[False, False], [True, True]]
