@@ -181,8 +181,10 @@ def linearise_pixels(
     """(signal, saturated, black) for decoded PNG/TIFF pixels according to meta["pixel_format"].
 
     srgb8: the 8-bit codes through the response table; encoded16: 16-bit tone-mapped codes through
-    the same table, interpolated; linear8/linear16: (v - black)/(white -
-    black). Colour pixels are linearised per channel and averaged; a pixel is saturated when any
+    the same table, interpolated; linear8/linear16: (v - black)/(white - black). Saturated: at or
+    above the file's white level, or the camera's `saturation_level` (meta) when that is lower (the
+    sensor's full well below the ADC's range). Colour pixels are linearised per channel and
+    averaged; a pixel is saturated when any
     channel is clipped, black when every channel sits at the floor.
     """
     fmt = str(meta.get("pixel_format", "srgb8" if pixels.dtype == np.uint8 else "linear16"))
@@ -194,7 +196,8 @@ def linearise_pixels(
             lin = table[pixels, np.arange(table.shape[1])]  # one curve per channel
         else:
             lin = (table if table.ndim == 1 else table.mean(axis=1))[pixels]
-        sat = pixels >= 255
+        # a sensor can clip below code 255 (full well): the camera's saturation_level when given
+        sat = pixels >= min(255.0, float(meta.get("saturation_level") or 255))
         blk = pixels <= 0
     elif fmt == "encoded16":  # 16-bit tone-mapped: the 256-entry response, interpolated
         if pixels.dtype != np.uint16:
@@ -210,7 +213,9 @@ def linearise_pixels(
         if white <= black:
             raise ValueError(f"{name}: white_level {white} must exceed black_level {black}")
         lin = (pixels.astype(np.float32) - np.float32(black)) / np.float32(white - black)
-        sat = pixels >= white
+        # a sensor can clip below the file's white level (full well): the camera's saturation_level
+        clip = min(white, float(meta.get("saturation_level") or white))
+        sat = pixels >= clip
         blk = pixels <= 0
     else:
         raise ValueError(f"{name}: unsupported pixel_format {fmt!r} for a PNG/TIFF frame")
