@@ -255,9 +255,12 @@ def measure_visits(
                 thumb_mask=tmask,
             )
         )
-    # eq. W1 of analysis.window: each window's texture-sampling error against the reference's
-    sampled = add_texture_sampling([v.stats for v in visits], [v.measured_deg for v in visits],
-                                   cfg.reference_angle_deg)
+    # eqs. W2-W3 of analysis.window: each window's texture-sampling correction against the
+    # reference's; the window's width follows the camera's view of the sample (theta - alpha)
+    views = [float(geometry.view_deg(v.measured_deg)) for v in visits]
+    sampled = add_texture_sampling(
+        [v.stats for v in visits], views, float(geometry.view_deg(cfg.reference_angle_deg))
+    )
     for v, st in zip(visits, sampled, strict=True):
         v.stats, v.mean, v.stderr = st, st.mean, st.stderr
     return visits, outline

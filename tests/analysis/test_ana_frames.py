@@ -3,6 +3,7 @@ exposure/gain division, dark subtraction, frame averaging."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -229,7 +230,7 @@ def test_fixed_window_analysis_reads_only_the_box_and_gives_the_full_frame_numbe
     from analysis.config import AnalysisConfig
     from analysis.frames import average_frames
     from analysis.pipeline import measure_visits
-    from analysis.window import fixed_window, window_stats
+    from analysis.window import add_texture_sampling, fixed_window, window_stats
 
     recs = [FrameRecord.from_mapping(r) for r in
             synth.make_session(tmp_path, lambda a: 0.5 * np.cos(np.radians(a)), np.arange(0.0, 61.0, 20.0),
@@ -238,13 +239,20 @@ def test_fixed_window_analysis_reads_only_the_box_and_gives_the_full_frame_numbe
     cfg = AnalysisConfig(window={"mode": "fixed", "fixed": fixed, "min_pixels": 40})
     visits, _ = measure_visits(recs, cfg, [])
     full_shape = load_frame(recs[0]).signal.shape
+    refs, wins = [], []
     for v in visits:
         frames = [load_frame(r) for r in recs if r.step == v.step]
         avg = average_frames(frames)
-        win = fixed_window(avg.radiance.shape, fixed, v.measured_deg)
-        ref = window_stats(avg.radiance, avg.frames, avg.saturated, avg.black, win, 40,
-                           cfg.saturation_fraction, cfg.black_fraction, cfg.window.subwindows)
-        assert v.stats == ref and v.window.bbox == win.bbox  # identical numbers, full-frame coordinates
+        wins.append(fixed_window(avg.radiance.shape, fixed, v.measured_deg))
+        refs.append(window_stats(avg.radiance, avg.frames, avg.saturated, avg.black, wins[-1], 40,
+                                 cfg.saturation_fraction, cfg.black_fraction, cfg.window.subwindows))
+    # the pipeline's texture-sampling step (eqs. W2-W3), applied to the full-frame statistics alike
+    refs = add_texture_sampling(refs, [v.measured_deg for v in visits], cfg.reference_angle_deg)
+    for v, ref, win in zip(visits, refs, wins, strict=True):
+        for f in dataclasses.fields(ref):  # identical numbers (arrays compared element by element)
+            got, want = getattr(v.stats, f.name), getattr(ref, f.name)
+            assert np.array_equal(got, want) if isinstance(want, np.ndarray) else got == want, f.name
+        assert v.window.bbox == win.bbox  # full-frame coordinates
         assert v.thumb.shape[0] < full_shape[0]  # only the box was kept
 
 
