@@ -45,7 +45,7 @@ from analysis.models.registry import SLOPE, roughness_g
 
 INFORMATIVE_FRACTION = 0.05  # measurements whose value is >= 5 % of the peak carry the shape
 POOR_FIT_P = 1e-3
-GRID_LIMIT = 400
+GRID_LIMIT = 1200  # start-grid rows costed before the multistart (every combination up to 3 parameters)
 Covariance = Literal["scaled", "unscaled"]
 
 
@@ -109,6 +109,27 @@ def _grid(ps: ParameterSet, spec: _models.ModelSpec, guessed: Mapping[str, Seque
         idx = np.unique(np.linspace(0, len(grid) - 1, GRID_LIMIT).round().astype(int))
         grid = grid[idx]
     return grid
+
+
+def _diverse_starts(grid: np.ndarray, cost: np.ndarray, multistart: int) -> tuple[np.ndarray, int | None]:
+    """(rows of `grid` to refine, the profiled coordinate): the `multistart` best rows by chi^2,
+    plus, where several parameters are free, the best row for every start value of the parameter
+    with the fewest values (n, say), which `solve` then profiles. A weakly determined parameter can
+    have several basins (chi^2(n) is multimodal when few angles are valid): the best rows overall
+    may all lie in one of them (tests/analysis/test_fit_basins.py)."""
+    order = np.argsort(cost, kind="stable")
+    order = order[cost[order] < BAD_COST]
+    picked = list(order[:multistart])
+    j: int | None = None
+    if grid.shape[1] > 1 and order.size:
+        counts = [np.unique(grid[:, j]).size for j in range(grid.shape[1])]
+        j = int(np.argmin(counts))
+        column = grid[order, j]
+        for value in np.unique(column):
+            best = int(order[np.flatnonzero(column == value)[0]])  # order is sorted by cost
+            if best not in picked:
+                picked.append(best)
+    return np.asarray(picked, dtype=int), j
 
 
 def _geometry(theta_i: Any, theta_r: Any, phi_r: Any, n: int, name: str) -> tuple[np.ndarray, ...]:
@@ -183,11 +204,10 @@ def fit_model(
         grid = _grid(ps, spec, guessed)
         with np.errstate(all="ignore"):
             cost = prob.costs(prob.shapes(grid))
-        order = np.argsort(cost, kind="stable")
-        order = order[cost[order] < BAD_COST][:multistart]
+        order, weakest = _diverse_starts(grid, cost, multistart)
         if order.size == 0:
             return _failed(why="model cannot be evaluated at any start", **base)
-        sol = solve(prob, grid[order], tolerance, max(20, max_evaluations // (2 * len(ps.free) + 1)))
+        sol = solve(prob, grid[order], tolerance, max(20, max_evaluations // (2 * len(ps.free) + 1)), weakest)
         if not sol.cost < BAD_COST:
             return _failed(why=sol.message, **base)
         u, converged, message = sol.u, sol.converged, sol.message

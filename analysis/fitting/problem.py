@@ -169,20 +169,34 @@ class Solution:
     iterations: int
 
 
-def solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
+def solve(
+    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, profile: int | None = None
+) -> Solution:
     """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
     to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`; both
     with the Hessian of the projected chi^2 where it is positive definite (quadratic convergence
     also where the residuals are not small; Gauss-Newton curvature alone lets a start on a ridge
-    look converged before the start in the right basin)."""
+    look converged before the start in the right basin).
+
+    profile: a coordinate first held at each start's value while the others are refined (a coarse
+    chi^2 profile along it), then freed. A weakly determined parameter (n with few valid angles)
+    has several basins, and a start whose other coordinates are far off walks out of its own."""
     with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
-        return _solve(prob, starts, tol, max_iterations)
+        return _solve(prob, starts, tol, max_iterations, profile)
 
 
-def _solve(prob: Problem, starts: np.ndarray, tol: float, max_iterations: int) -> Solution:
+def _solve(
+    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, profile: int | None
+) -> Solution:
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
+    it0 = 0
+    if profile is not None and u.shape[1] > 1:
+        fix = np.zeros(u.shape[1], dtype=bool)
+        fix[profile] = True
+        u, _, _, it0, _ = _levenberg_marquardt(prob, u, explore, max_iterations, fix=fix, budget=False)
     u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
+    it1 += it0
     best = int(np.argmin(cost))
     if not cost[best] < BAD_COST:
         return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
@@ -204,6 +218,8 @@ def _levenberg_marquardt(
     tol: float,
     max_iterations: int,
     state: tuple[np.ndarray, ...] | None = None,
+    fix: np.ndarray | None = None,
+    budget: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
     """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
     state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
@@ -215,7 +231,8 @@ def _levenberg_marquardt(
     else J^T J). Converged: an accepted step whose actual and predicted relative decreases are
     both <= tol, a relative step <= tol, a scaled gradient <= tol, or a zero cost. Once one start
     has converged the others get EXTRA_ITERATIONS more; after that a start goes on only while the
-    minimum of its local quadratic model (cost - g^T A^-1 g) lies below the converged cost."""
+    minimum of its local quadratic model (cost - g^T A^-1 g) lies below the converged cost
+    (`budget`; off, every start runs to convergence). `fix`: coordinates held where they are."""
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
@@ -240,6 +257,8 @@ def _levenberg_marquardt(
         g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
         A = _curvature(jt @ J, 0.5 * hess[idx])
         frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
+        if fix is not None:
+            frozen |= fix[None, :]
         g = np.where(frozen, 0.0, g)
         keep = ~frozen
         A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
@@ -279,7 +298,7 @@ def _levenberg_marquardt(
         done |= nu[idx] > 2.0**40
         converged[idx[done]] = True
         active[idx[done]] = False
-        if converged.any():  # once one start has converged, the others get a budget
+        if budget and converged.any():  # once one start has converged, the others get a budget
             first_done = it if first_done is None else first_done
             if it - first_done >= EXTRA_ITERATIONS:  # then go on only where the local model reaches below
                 best = np.min(np.where(converged, cost, np.inf))

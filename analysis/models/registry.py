@@ -118,10 +118,13 @@ SIGMA = ParamSpec("sigma", "um", 0.0, 1.0e4, 0.1, "RMS surface height sigma", (0
 T_CORR = ParamSpec("T", "um", 0.0, 1.0e5, 1.0, "surface correlation length T", (0.1, 0.5, 2.0, 10.0, 50.0),
                    positive=True)
 WAVELENGTH = ParamSpec("wavelength", "um", 0.1, 20.0, 0.55, "wavelength lambda of the light")
+# n starts evenly spread in ln(n - 1) over 1.05..3: chi^2(n) can have several basins
 N_INDEX = ParamSpec("n", "", 1.0, 10.0, 1.5, "refractive index n of the dielectric (1 = no interface)",
-                    (1.3, 1.5, 1.8, 2.4))
-SLOPE = ParamSpec("slope", "", 1.0e-6, 1.0e6, 0.3, "RMS slope m = sigma / T", (0.1, 0.3, 1.0, 3.0),
-                  positive=True)
+                    tuple(float(1.0 + x) for x in np.geomspace(0.05, 2.0, 9)))
+# slope starts a factor sqrt(2) apart over 0.02..8: with n free, a start grid a factor 3 apart in
+# slope left every start outside the true basin (tests/analysis/test_fit_basins.py)
+SLOPE_STARTS = tuple(float(x) for x in np.geomspace(0.02, 8.0, 18))
+SLOPE = ParamSpec("slope", "", 1.0e-6, 1.0e6, 0.3, "RMS slope m = sigma / T", SLOPE_STARTS, positive=True)
 SIGMA_ALPHA = ParamSpec("sigma_alpha", "deg", 0.0, 90.0, 20.0, "Oren-Nayar facet-slope deviation sigma_alpha",
                         (5.0, 15.0, 30.0, 50.0, 75.0))
 
