@@ -139,13 +139,15 @@ _BARE_PARAMS = {
 }
 
 
-def _overhead() -> list[str]:
-    """Rows of the prepare/evaluate overhead table."""
+def _overhead() -> tuple[list[str], list[float], list[float]]:
+    """Rows of the prepare/evaluate overhead table, the prepared/bare and evaluate/bare ratios."""
     import timeit
 
     from analysis.models import REGISTRY, evaluate, prepare
 
-    rows = []
+    rows: list[str] = []
+    prep_ratio: list[float] = []
+    eval_ratio: list[float] = []
     for name, spec in REGISTRY.items():
         if spec.form is None:
             continue  # the series are not closed forms
@@ -161,16 +163,19 @@ def _overhead() -> list[str]:
         tb = best(lambda name=name: _bare(name, ANGLES))
         tp = best(lambda f=f, params=params: f(**params))
         te = best(lambda name=name, params=params: evaluate(name, ANGLES, **params), 500)
+        prep_ratio.append(tp / tb)
+        eval_ratio.append(te / tb)
         rows.append(
             f"| {name} | {1e6 * tb:.1f} | {1e6 * tp:.1f} | {tp / tb:.2f} "
             f"({'met' if tp <= 2 * tb else 'MISSED'}) | {1e6 * te:.1f} | {te / tb:.1f} "
             f"({'met' if te <= 10 * tb else 'MISSED'}) |"
         )
-    return rows
+    return rows, prep_ratio, eval_ratio
 
 
-def _demo() -> list[str]:
-    """Rows of the demo table: capture the sandpaper, analyse it with the report."""
+def _demo() -> tuple[list[str], float, float]:
+    """Rows of the demo table (capture the sandpaper, analyse it with the report); the second
+    run's fits total and whole analysis, s."""
     import tempfile
 
     from gonio.backends import capture_config
@@ -192,16 +197,17 @@ def _demo() -> list[str]:
                 f"| {run + 1} | {len(fits)} | {total:.3f} ({'met' if total <= 0.2 else 'MISSED'}) | "
                 f"{slowest} {fits[slowest]:.3f} | {wall:.2f} ({'met' if wall <= 1.0 else 'MISSED'}) |"
             )
-    return rows
+    return rows, total, wall
 
 
-def main() -> str:
-    """The Markdown section."""
+def main() -> tuple[str, list[dict]]:
+    """The Markdown section and its figures (bench/figures.py)."""
     import warnings
 
     from analysis.fitting import fit_model
 
     rows = []
+    speedups: dict[str, list[float]] = {}
     t_all = time.perf_counter()
     for model, truth, fixed, seeds in CASES:
         m_true = _true_slope(truth)
@@ -225,14 +231,15 @@ def main() -> str:
                 else:
                     b_errs.append(abs(bs - m_true) / m_true)
             speedup = float(np.median(b_times) / np.median(times))
+            speedups.setdefault(model, []).append(speedup)
             rows.append(
                 f"| {model} | {rel:g} | {seeds} | {np.median(errs):.2e} | {hits}/{seeds} | "
                 f"{1e3 * np.median(times):.1f} | "
                 f"{(f'{np.median(b_errs):.2e}' if b_errs else '–')} | {b_fail}/{seeds} | "
                 f"{1e3 * np.median(b_times):.1f} | {speedup:.1f} ({'met' if speedup >= 3 else 'MISSED'}) |"
             )
-    overhead = _overhead()
-    demo = _demo()
+    overhead, prep_ratio, eval_ratio = _overhead()
+    demo, demo_fits, demo_wall = _demo()
     wall = time.perf_counter() - t_all
     cores = len(__import__("os").sched_getaffinity(0))
     load = __import__("os").getloadavg()[0]
@@ -271,12 +278,36 @@ def main() -> str:
         "| run | fits | fits total s (target 0.2) | slowest fit s | whole analysis s (target 1) |",
         "|---|---|---|---|---|",
     ]
-    return "\n".join(head + rows + over + overhead + dem + demo)
+    import figures
+
+    figs = [
+        figures.figure(
+            f"fit speed-up, {model}", (min(v), max(v)), "x",
+            "median curve_fit + evaluate time / median fit_model time on the same 18 points, over "
+            "the noise levels (multistart kept)", ">= 3x", min(v) >= 3.0)
+        for model, v in speedups.items()
+    ]
+    figs += [
+        figures.figure("prepared model / bare numpy", (min(prep_ratio), max(prep_ratio)), "x",
+                       "time of prepare(name, 18 angles)(**params) / the same closed form as a bare "
+                       "numpy expression, over every closed-form model", "<= 2x", max(prep_ratio) <= 2.0),
+        figures.figure("evaluate / bare numpy", (min(eval_ratio), max(eval_ratio)), "x",
+                       "time of evaluate(name, 18 angles, **params) (validates) / the bare numpy "
+                       "expression, over every closed-form model", "<= 10x", max(eval_ratio) <= 10.0),
+        figures.figure("demo: ten fits", demo_fits, "s",
+                       "sum of the ten fits' times in the demo analysis (second run)", "<= 0.2 s",
+                       demo_fits <= 0.2),
+        figures.figure("demo: whole analysis", demo_wall, "s",
+                       "analyze_session on the demo session with report.json and report.html (second run)",
+                       "<= 1 s", demo_wall <= 1.0),
+    ]
+    return "\n".join(head + rows + over + overhead + dem + demo), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    out = Path(__file__).resolve().parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "fit.md").write_text(text + "\n")
-    print(text)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import figures
+
+    result = main()
+    figures.save("fit", result, Path(__file__).resolve().parent / "results")
+    print(result[0])

@@ -150,7 +150,7 @@ def _cold_start() -> dict[str, tuple[float, float]]:
     return out
 
 
-def main() -> str:
+def main() -> tuple[str, list[dict]]:
     import mpmath as mp
     from series_reference import series_mp
 
@@ -285,7 +285,30 @@ def main() -> str:
         "function exp(-w^2 (1 - cos 2 pi/h)) with margins). Beyond: Gauss-Hermite on the real summand "
         "in Loader's deviance form, nodes from the calibrated skewness table. See `bench/series.png`.",
     ]
-    return "\n".join(out)
+    import figures
+
+    fit_size = next(new for n, new, _ in by_size if n == min(SIZES))
+    figs = [
+        figures.figure(
+            f"B-K series cost, mixed sample, tol {TARGET_TOL:.0e}", at_target[4], "np.exp-equivalents/point",
+            f"CPU time of one gaussian_series call on {gd.size} mixed-regime points / CPU time of one "
+            "np.exp on as many floats (median of alternating rounds)", f"<= {TARGET_EXP_EQ:.0f}", met),
+        figures.figure(
+            f"B-K series max error vs mpmath, tol {TARGET_TOL:.0e}", at_target[2], "",
+            f"max |ln S - ln S_ref| over {g_ref.size} points (mixed, engine and extreme samples; "
+            "mpmath 30 digits)", f"<= {TARGET_TOL:.0e}", at_target[2] <= TARGET_TOL),
+        figures.figure(
+            f"B-K series cost at {min(SIZES)} points per call (a fit's size)", fit_size[0],
+            "np.exp-equivalents/point", "the same ratio for calls of the size a fit makes",
+            f"<= {TARGET_EXP_EQ:.0f}", fit_size[0] <= TARGET_EXP_EQ),
+        figures.figure(
+            "B-K series, first call with an empty numba cache", cold["cold_cache"][1], "s CPU",
+            "numba import + compile, once per install (fresh interpreter)"),
+        figures.figure(
+            "B-K series, first call with a filled cache", cold["warm_cache"][1], "s CPU",
+            "numba import + cache load, paid by every process that evaluates a series"),
+    ]
+    return "\n".join(out), figs
 
 
 def _plot(rows, base_rows, by_size, met: bool) -> None:
@@ -325,7 +348,9 @@ def _plot(rows, base_rows, by_size, met: bool) -> None:
 
 
 if __name__ == "__main__":
-    text = main()
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "series.md").write_text(text + "\n")
-    print(text)
+    sys.path.insert(0, str(HERE))
+    import figures
+
+    result = main()
+    figures.save("series", result, HERE / "results")
+    print(result[0])
