@@ -129,6 +129,10 @@ def _bare(model: str, t_deg: np.ndarray) -> float | np.ndarray:
     return _C * _fresnel_t(c, s, 1.5) ** 2 / (4.0 * m * m) * e
 
 
+_BARE_MODELS = (  # the closed forms `_bare` writes out
+    "lambert", "oren-nayar", "wolff", "wolff-nayar-oren", "bk-slight", "vh-slight", "fresnel-slight",
+    "bk-rough", "vh-rough", "fresnel-rough",
+)
 _BARE_PARAMS = {
     "oren-nayar": {"sigma_alpha": 20.0},
     "wolff": {"n": 1.5},
@@ -151,6 +155,8 @@ def _overhead() -> tuple[list[str], list[float], list[float]]:
     for name, spec in REGISTRY.items():
         if spec.form is None:
             continue  # the series are not closed forms
+        if name not in _BARE_MODELS:
+            continue  # e.g. the combined diffuse + lobe models: no bare expression written here
         params = _BARE_PARAMS.get(name, {"sigma": 0.05, "T": 0.3, "wavelength": 0.4, "n": 1.5})
         params = {k: v for k, v in params.items() if k in spec.param_names}
         want = evaluate(name, ANGLES, **params)
@@ -266,7 +272,8 @@ def main() -> tuple[str, list[dict]]:
         "### Prepared model and `evaluate` against a bare numpy expression (18 co-located angles)",
         "",
         "Best of 7 repeats. Targets: `prepare(name, angles)(**params)` <= 2x, `evaluate` (validates its "
-        "input) <= 10x the same closed form as a bare numpy expression (trigonometry included).",
+        "input) <= 10x the same closed form as a bare numpy expression (trigonometry included). The "
+        "combined diffuse + lobe models are left out (no bare expression written for them).",
         "",
         "| model | bare numpy us | prepared us | prepared / bare | evaluate us | evaluate / bare |",
         "|---|---|---|---|---|---|",
