@@ -226,6 +226,23 @@ def map_line(report: Any) -> str | None:
     return f"map {m['model']}: {shape[1]}x{shape[0]} px, valid {valid:.1f} %, slope {text}: {png}"
 
 
+def interval_text(value: float, ci: Any, brackets: str = "[]", sep: str = ", ") -> str:
+    """value and its 95 % interval with enough significant digits to resolve the interval (at
+    least 4): '0.63022 [0.63004, 0.63038]', never an interval that rounds onto the truth."""
+    import math
+
+    digits = 4
+    if ci is not None:
+        width = abs(float(ci[1]) - float(ci[0]))
+        scale = max(abs(float(value)), abs(float(ci[0])), abs(float(ci[1])))
+        if width > 0 and scale > 0 and math.isfinite(width) and math.isfinite(scale):
+            digits = max(4, min(12, int(math.ceil(math.log10(scale / width))) + 2))
+    v = f"{value:.{digits}g}"
+    if ci is None:
+        return f"{v} {brackets[0]}–{brackets[1]}"
+    return f"{v} {brackets[0]}{ci[0]:.{digits}g}{sep}{ci[1]:.{digits}g}{brackets[1]}"
+
+
 def slope_line(report: Any) -> str:
     """'best model X; slope m [lo, hi] (truth t)' for the terminal."""
     best = report.best_model
@@ -236,8 +253,10 @@ def slope_line(report: Any) -> str:
     text = f"best model (AIC): {best}"
     p = fit.params.get("slope")
     if p is not None:
-        ci = f" (95 % CI {p.ci95[0]:.4g} .. {p.ci95[1]:.4g})" if p.ci95 else " (no interval)"
-        text += f"; slope m = {p.value:.4g}{ci}"
+        if p.ci95:
+            text += "; slope m = " + interval_text(p.value, p.ci95, "()", " .. ").replace("(", "(95 % CI ", 1)
+        else:
+            text += f"; slope m = {p.value:.4g} (no interval)"
     gt = report.data.get("ground_truth") or {}
     truth = (gt.get("truth") or {}).get("slope")
     if truth is not None:
@@ -276,8 +295,8 @@ def run(args: argparse.Namespace) -> int:
     for name, fit in report.fits.items():
         p = fit.params.get("slope")
         if p is not None and name != report.best_model:
-            ci = f"[{p.ci95[0]:.4g}, {p.ci95[1]:.4g}]" if p.ci95 else "[no interval]"
-            print(f"  {name}: slope {p.value:.4g} {ci}, AIC {fit.aic:.2f}")
+            ci = interval_text(p.value, p.ci95) if p.ci95 else f"{p.value:.4g} [no interval]"
+            print(f"  {name}: slope {ci}, AIC {fit.aic:.2f}")
     line = map_line(report)
     if line:
         print(line)

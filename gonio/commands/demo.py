@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from gonio import backends
-    from gonio.commands.analyze import analyze_session, check_map_args, map_line, slope_line
+    from gonio.commands.analyze import analyze_session, check_map_args, interval_text, map_line, slope_line
     from gonio.config import load_config
 
     map_model = getattr(args, "map", None)
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         p = fit.params.get("slope")
         slope = ""
         if p is not None:
-            slope = f"slope {p.value:.4g} " + (f"[{p.ci95[0]:.4g}, {p.ci95[1]:.4g}]" if p.ci95 else "[–]")
+            slope = "slope " + interval_text(p.value, p.ci95)
         print(f"  {name:18s} AIC {fit.aic:12.2f}  {slope}")
     line = map_line(report)
     if line:

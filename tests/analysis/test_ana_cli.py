@@ -106,3 +106,15 @@ def test_return_sweep_references_and_repeats_from_a_real_capture(tmp_path, captu
     assert by_angle[40.0]["visits"] == 2 and by_angle[40.0]["frames"] == 4
     slope = data["fits"]["corrected-bk"]["params"]["slope"]
     assert slope["ci95"][0] <= 0.63 <= slope["ci95"][1]
+
+
+def test_terminal_intervals_carry_the_digits_that_resolve_them():
+    """'95 % CI 0.63 .. 0.6303' beside 'truth 0.63 OUTSIDE' was the demo's line: 4 digits did not
+    resolve a 3e-4 wide interval."""
+    from gonio.commands.analyze import interval_text
+
+    narrow = interval_text(0.630218, (0.630041, 0.630395))
+    lo = float(narrow.split("[")[1].split(",")[0])
+    assert lo > 0.63 and narrow == "0.630218 [0.630041, 0.630395]"
+    assert interval_text(0.6305, (0.6292, 0.6317)) == "0.6305 [0.6292, 0.6317]"
+    assert interval_text(0.5, None) == "0.5 [–]"
