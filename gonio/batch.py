@@ -25,6 +25,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from analysis.report.schema import atomic_write
+
 SUMMARY_SCHEMA = "goniorig-batch/1"
 
 
@@ -97,13 +99,6 @@ def summary_row(sample: Any, name: str, data: Mapping[str, Any], report: str) ->
     }
 
 
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def write_summary(
@@ -123,8 +118,8 @@ def write_summary(
         }
     )
     js, ix = out / "summary.json", out / "index.html"
-    _atomic(js, json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    _atomic(ix, index_html(doc))
+    atomic_write(js, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    atomic_write(ix, index_html(doc))
     return js, ix
 
 

@@ -17,34 +17,18 @@ Figures (inline PNG):
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
+from analysis.report.plots import figure, png_uri
 from analysis.report.section import Section
 
 MAX_PANELS = 4
 PHASE_ROUND_DEG = 0.5  # in-plane phase angles within this are one curve
-
-
-def _figure(w: float, h: float) -> Any:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(w, h), dpi=100)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _uri(fig: Any) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 def _valid(data: Mapping[str, Any]) -> dict[str, np.ndarray]:
@@ -95,7 +79,7 @@ def plane_plot(data: Mapping[str, Any]) -> str | None:
     cmap = colormaps["viridis"]
     cols = min(2, len(names))
     rows = int(math.ceil(len(names) / cols))
-    fig = _figure(5.2 * cols, 3.8 * rows)
+    fig = figure(5.2 * cols, 3.8 * rows)
     for k, name in enumerate(names):
         ax = fig.add_subplot(rows, cols, k + 1)
         pred = _arr(fits[name], "predicted", m.size)[m]
@@ -112,7 +96,7 @@ def plane_plot(data: Mapping[str, Any]) -> str | None:
         if k == 0 and groups:
             ax.legend(title="light–camera angle", fontsize=6, title_fontsize=7, ncol=2)
     fig.subplots_adjust(wspace=0.3, hspace=0.45)
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def scatter_plot(data: Mapping[str, Any]) -> str | None:
@@ -125,7 +109,7 @@ def scatter_plot(data: Mapping[str, Any]) -> str | None:
         return None
     cols = min(2, len(names))
     rows = int(math.ceil(len(names) / cols))
-    fig = _figure(4.6 * cols, 4.0 * rows)
+    fig = figure(4.6 * cols, 4.0 * rows)
     y = v["value"]
     for k, name in enumerate(names):
         ax = fig.add_subplot(rows, cols, k + 1)
@@ -145,7 +129,7 @@ def scatter_plot(data: Mapping[str, Any]) -> str | None:
         if k == len(names) - 1:
             fig.colorbar(sc, ax=ax, label="θi (deg)")
     fig.subplots_adjust(wspace=0.35, hspace=0.45)
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def residual_plot(data: Mapping[str, Any]) -> str | None:
@@ -160,7 +144,7 @@ def residual_plot(data: Mapping[str, Any]) -> str | None:
     ][:2]
     if not names or n == 0:
         return None
-    fig = _figure(10.0, 3.4 * len(names))
+    fig = figure(10.0, 3.4 * len(names))
     for k, name in enumerate(names):
         z = (v["value"] - _arr(fits[name], "predicted", n)) / _arr(fits[name], "sd", n)
         for j, (key, label) in enumerate((("theta_i", "θi (deg)"), ("theta_r", "θr (deg)"))):
@@ -174,7 +158,7 @@ def residual_plot(data: Mapping[str, Any]) -> str | None:
             ax.set_title(f"{name}: standardised residuals", fontsize=9)
             ax.grid(alpha=0.3)
     fig.subplots_adjust(wspace=0.3, hspace=0.55)
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def _img(title: str, uri: str | None, note: str) -> str:

@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 
 
-def _figure(w: float, h: float) -> Any:
+def figure(w: float, h: float) -> Any:
+    """A matplotlib Figure (w x h inches, 100 dpi) on the Agg canvas: no GUI backend imported."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -21,7 +22,8 @@ def _figure(w: float, h: float) -> Any:
     return fig
 
 
-def _uri(fig: Any) -> str:
+def png_uri(fig: Any) -> str:
+    """The figure as a PNG data: URI, for a self-contained report.html."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
@@ -45,7 +47,7 @@ def fig7_plot(
     from analysis.models.geometry import COLOCATED
 
     geo = geometry if geometry is not None else COLOCATED
-    fig = _figure(8.0, 5.0)
+    fig = figure(8.0, 5.0)
     ax = fig.add_subplot(1, 1, 1)
     good = [m for m in measurements if m.valid]
     bad = [m for m in measurements if not m.valid]
@@ -88,7 +90,7 @@ def fig7_plot(
     _legend(ax, fontsize=7, loc="upper right")
     if title:
         ax.set_title(title, fontsize=10)
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def _legend(ax: Any, **kw: Any) -> None:
@@ -121,7 +123,7 @@ def residual_plot(
     from analysis.models.geometry import COLOCATED
 
     geo = geometry if geometry is not None else COLOCATED
-    fig = _figure(8.0, 3.6)
+    fig = figure(8.0, 3.6)
     ax = fig.add_subplot(1, 1, 1)
     cmap = _cmap(len(fits))
     for i, name in enumerate(_order(fits, ranking)):
@@ -135,19 +137,19 @@ def residual_plot(
     ax.set_ylabel("residual (normalised units)")
     ax.grid(alpha=0.3)
     _legend(ax, fontsize=7, ncol=2)
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def contact_sheet(visits: Sequence[Any]) -> str:
     """Thumbnails of every light visit with its window outlined (green: valid, red: invalid)."""
     shown = [v for v in visits if v.thumb is not None and v.kind != "dark"]
     if not shown:
-        fig = _figure(4, 1)
+        fig = figure(4, 1)
         fig.text(0.5, 0.5, "no frames", ha="center")
-        return _uri(fig)
+        return png_uri(fig)
     cols = min(7, len(shown))
     rows = int(math.ceil(len(shown) / cols))
-    fig = _figure(1.6 * cols, 1.45 * rows)
+    fig = figure(1.6 * cols, 1.45 * rows)
     peak = max(float(np.percentile(v.thumb, 99.5)) for v in shown) or 1.0
     for k, v in enumerate(shown):
         ax = fig.add_subplot(rows, cols, k + 1)
@@ -170,12 +172,12 @@ def contact_sheet(visits: Sequence[Any]) -> str:
         ax.set_xticks([])
         ax.set_yticks([])
     fig.subplots_adjust(wspace=0.05, hspace=0.3)
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
     """Commanded against measured angle, and the difference."""
-    fig = _figure(8.0, 3.2)
+    fig = figure(8.0, 3.2)
     c = np.asarray(commanded, dtype=np.float64)
     m = np.asarray(measured, dtype=np.float64)
     ax1 = fig.add_subplot(1, 2, 1)
@@ -191,4 +193,4 @@ def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
     ax2.set_ylabel("measured − commanded (deg)")
     ax2.grid(alpha=0.3)
     fig.subplots_adjust(wspace=0.35)
-    return _uri(fig)
+    return png_uri(fig)

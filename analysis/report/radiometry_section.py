@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from analysis.radiometry.files import file_path
+from analysis.report.plots import figure, png_uri
 
 
 def _response(cfg: Any, camera: Mapping[str, Any] | None, warnings: list[str]) -> dict[str, Any]:
@@ -151,27 +152,9 @@ def radiometry_report(
 
 
 # ------------------------------------------------------------------------------------------ html
-def _figure(w: float, h: float) -> Any:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(w, h), dpi=100)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _uri(fig: Any) -> str:
-    import base64
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
-
-
 def response_plot(response: Mapping[str, Any]) -> str:
     """The recovered inverse response per channel with its 95 % band (log scale)."""
-    fig = _figure(7.0, 4.0)
+    fig = figure(7.0, 4.0)
     ax = fig.add_subplot(1, 1, 1)
     z = np.arange(256)
     lo, hi = response.get("valid_codes") or [0, 255]
@@ -186,12 +169,12 @@ def response_plot(response: Mapping[str, Any]) -> str:
     ax.set_ylabel(f"linear signal (1 at code {response.get('norm_code')})")
     ax.set_title(f"inverse response ({response.get('method')}), valid codes {lo}..{hi}")
     ax.legend(fontsize=8)
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def flat_plot(flat: Mapping[str, Any]) -> str:
     """The flat field (thumbnail) and the correction factor at each angle's window."""
-    fig = _figure(10.0, 3.6)
+    fig = figure(10.0, 3.6)
     ax = fig.add_subplot(1, 2, 1)
     im = ax.imshow(np.asarray(flat["thumbnail"], dtype=float), cmap="viridis")
     fig.colorbar(im, ax=ax, shrink=0.8)
@@ -205,12 +188,12 @@ def flat_plot(flat: Mapping[str, Any]) -> str:
     ax2.set_xlabel("angle (deg)")
     ax2.set_ylabel("mean flat over the window")
     ax2.set_title("correction at the window")
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def reflectance_plot(white: Mapping[str, Any]) -> str:
     """Absolute reflectance factor per angle with 95 % intervals."""
-    fig = _figure(7.0, 4.0)
+    fig = figure(7.0, 4.0)
     ax = fig.add_subplot(1, 1, 1)
     pts = [f for f in white.get("factors") or [] if f.get("reflectance_factor") is not None]
     if pts:
@@ -221,7 +204,7 @@ def reflectance_plot(white: Mapping[str, Any]) -> str:
     ax.set_xlabel("angle (deg)")
     ax.set_ylabel("reflectance factor")
     ax.set_title(f"against the white standard (R = {white.get('reflectance')})")
-    return _uri(fig)
+    return png_uri(fig)
 
 
 def _f(x: Any) -> str:

@@ -233,7 +233,8 @@ class Report:
         return float(self.result.seconds)
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def atomic_write(path: Path, text: str) -> None:
+    """Write `text` to `path` through a fsynced temporary and a rename: never a half-written file."""
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(text)
@@ -253,8 +254,8 @@ def write_report(result: AnalysisResult, out_dir: Path | str | None, html: bool 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     json_path, html_path = out / "report.json", out / "report.html"
-    _atomic_write(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+    atomic_write(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
     if not html:
         return Report(result, data, json_path, None)
-    _atomic_write(html_path, render_html(data, result))
+    atomic_write(html_path, render_html(data, result))
     return Report(result, data, json_path, html_path)

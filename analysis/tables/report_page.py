@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import html
 import json
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from analysis.report.bidirectional import bidirectional_html
+from analysis.report.schema import atomic_write
 
 
 def _e(x: Any) -> str:
@@ -168,18 +168,11 @@ def write_files(out_dir: Path, data: Mapping[str, Any], page: str | None) -> tup
     """report.json (and report.html when `page` is given) into out_dir, each written atomically."""
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path = out_dir / "report.json"
-    _atomic(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+    atomic_write(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
     if page is None:
         return json_path, None
     html_path = out_dir / "report.html"
-    _atomic(html_path, page)
+    atomic_write(html_path, page)
     return json_path, html_path
 
 
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
