@@ -4,7 +4,7 @@ RuntimeWarning into errors), non-negative radiance, inf only where the Beckmann 
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from analysis.models import REGISTRY, evaluate, exponential_series, gaussian_series
@@ -54,12 +54,19 @@ def test_every_model_is_finite_or_a_documented_inf(inp) -> None:
 
 @settings(max_examples=60, deadline=None)
 @given(st.sampled_from(sorted(REGISTRY)), st.lists(st.floats(0.0, 90.0), min_size=1, max_size=20))
+@example("bk-series", [44.27853160223011])
 def test_vectorised_equals_scalar(name, angles) -> None:
+    """Array and scalar calls agree within the model's documented error bound (2e-15 for the
+    closed forms, 1e-12 for the series). Bit-for-bit equality is more than numpy promises: its SIMD
+    and scalar exp/log loops may round an ulp apart, and a B-K exponent of size E multiplies that
+    by E (Hypothesis found bk-series at 44.28 deg 21 ulp apart)."""
     spec = REGISTRY[name]
     th = np.array(angles)
     vec = evaluate(name, th, **spec.defaults())
     one = np.array([float(evaluate(name, t, **spec.defaults())) for t in th])
-    assert np.array_equal(vec, one, equal_nan=False)
+    assert not np.any(np.isnan(vec)) and np.array_equal(np.isinf(vec), np.isinf(one))
+    fin = np.isfinite(one)
+    np.testing.assert_allclose(vec[fin], one[fin], rtol=spec.error_bound, atol=0.0)
 
 
 @settings(max_examples=200, deadline=None)
