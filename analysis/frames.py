@@ -226,6 +226,18 @@ def linearise_pixels(
     return np.ascontiguousarray(lin, dtype=np.float32), sat, blk
 
 
+def _validated(raw: Any, visible: np.ndarray, name: str) -> tuple[float, np.ndarray]:
+    """(white level, per-phase black tile) of an open LibRaw file whose visible mosaic passed
+    `validate_mosaic` (InvalidRawError naming the file otherwise)."""
+    if visible.ndim != 2:
+        raise InvalidRawError(f"{name}: not a colour-filter-array raw (shape {visible.shape})")
+    white = float(raw.white_level)
+    sizes = raw.sizes
+    tile = phase_black(raw.raw_pattern, raw.black_level_per_channel, sizes.top_margin, sizes.left_margin)
+    validate_mosaic(visible, tile, white, name)
+    return white, tile
+
+
 def read_raw_cfa(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """RAW file -> (signal, saturated, black, colors, cfa) as linear CFA values, no demosaicing.
 
@@ -236,12 +248,7 @@ def read_raw_cfa(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     (a ValueError) naming the file and the reason."""
     name = str(path)
     with opened_raw(path, name) as (raw, visible):
-        if visible.ndim != 2:
-            raise InvalidRawError(f"{name}: not a colour-filter-array raw (shape {visible.shape})")
-        white = float(raw.white_level)
-        sizes = raw.sizes
-        tile = phase_black(raw.raw_pattern, raw.black_level_per_channel, sizes.top_margin, sizes.left_margin)
-        validate_mosaic(visible, tile, white, name)
+        white, tile = _validated(raw, visible, name)
         codes = np.array(visible, dtype=np.uint16, copy=True)
         colors = np.array(raw.raw_colors_visible, dtype=np.uint8, copy=True)
     signal = _linearise(codes, tile, white)
@@ -280,12 +287,7 @@ def read_raw_box(path: Path, box: Box) -> LinearFrame:
     array: the cost is LibRaw's unpack plus the validation plus O(box))."""
     name = str(path)
     with opened_raw(path, name) as (raw, visible):
-        if visible.ndim != 2:
-            raise InvalidRawError(f"{name}: not a colour-filter-array raw (shape {visible.shape})")
-        white = float(raw.white_level)
-        sizes = raw.sizes
-        tile = phase_black(raw.raw_pattern, raw.black_level_per_channel, sizes.top_margin, sizes.left_margin)
-        validate_mosaic(visible, tile, white, name)
+        white, tile = _validated(raw, visible, name)
         x0, y0, x1, y1 = _clip_box(box, visible.shape)
         codes = np.array(visible[y0:y1, x0:x1], dtype=np.uint16, copy=True)
         full = tuple(visible.shape)
