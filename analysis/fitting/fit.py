@@ -284,6 +284,8 @@ def fit_model(
     g_inf = _g_range(ti[informative], tr[informative], {**ps.held, **natural})
     if not converged:
         warnings.append(f"optimiser did not converge: {message}")
+    if spec.knowledge.fit_warnings is not None:  # the model's own (registry), e.g. identifiability
+        warnings.extend(spec.knowledge.fit_warnings(params))
     return FitResult(
         model=model,
         canonical=spec.name,

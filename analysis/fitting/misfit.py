@@ -271,10 +271,6 @@ def fit_with_misfit(
             _, _, fit, sd, rel, ab = min(visited, key=lambda v: v[0])
             iterations = len(visited)
     em = ErrorModel(rel, ab, se is not None, estimate, iterations, converged)
-    if fit.ok and "diffuse_fraction" in fit.params:  # a diffuse + lobe model (models/combined.py)
-        from analysis.models.combined import identifiability_warnings
-
-        fit.warnings.extend(identifiability_warnings(fit.params))
     if fit.ok:
         yhat = np.asarray(fit.predicted, dtype=float)
         r = yv - yhat

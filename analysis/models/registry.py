@@ -63,7 +63,9 @@ class ModelKnowledge:
     ridge: (sigma, T, slope) names of a sigma-T model fitted as (ln sigma, ln slope) with T = sigma /
     slope tied; identifiable: the combinations reported when sigma is not identifiable ("slope":
     sigma / T, "T_eff": sqrt(T^2 - 4 sigma^2) of Eq. 3 co-located); map_solver: the per-pixel solver
-    of analysis.maps ("vh" or "fresnel-bk") or None."""
+    of analysis.maps ("vh" or "fresnel-bk") or None; fit_warnings(params): the model's own warnings
+    about a fit from its fitted parameters ({name: FitParam}), e.g. the combined models'
+    identifiability (combined.identifiability_warnings)."""
 
     guess: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, tuple[float, ...]]] | None = (
         field(default=None, repr=False)
@@ -73,6 +75,7 @@ class ModelKnowledge:
     ridge: tuple[str, str, str] | None = None
     identifiable: tuple[str, ...] = ()
     map_solver: str | None = None
+    fit_warnings: Callable[[Mapping[str, Any]], list[str]] | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -221,15 +224,16 @@ def _specs() -> dict[str, ModelSpec]:
             form=pf.wolff_nayar_oren_form,
         ),
     ]
+    combined_knowledge = ModelKnowledge(guess=_slope_guess, fit_warnings=combined.identifiability_warnings)
     specs += [  # diffuse + B-K lobe for near-Lambertian real samples (combined.py)
         ModelSpec("lambert+vh-rough", "Lambert plus a very-rough V-H lobe, d cos ti + (1 - d) L/L0",
                   "combined.py (Lambert + Eq. 4 with V-H)", (DIFFUSE_FRACTION, LOBE_SLOPE),
                   combined.lambert_lobe, form=combined.lambert_lobe_form,
-                  knowledge=ModelKnowledge(guess=_slope_guess)),
+                  knowledge=combined_knowledge),
         ModelSpec("oren-nayar+vh-rough", "Oren-Nayar plus a very-rough V-H lobe, d ON/A + (1 - d) L/L0",
                   "combined.py (Eq. 7 + Eq. 4 with V-H)", (SIGMA_ALPHA, DIFFUSE_FRACTION, LOBE_SLOPE),
                   combined.oren_nayar_lobe, form=combined.oren_nayar_lobe_form,
-                  knowledge=ModelKnowledge(guess=_slope_guess)),
+                  knowledge=combined_knowledge),
     ]
     series_knowledge = ModelKnowledge(guess=_slope_guess, universal=True, ridge=RIDGE,
                                       identifiable=("slope", "T_eff"))
