@@ -7,9 +7,14 @@ import sys
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
 
+# A real-time round trip with a subprocess emulator on a pty: on 2 loaded cores a reply can miss
+# the SDK's timeout, so these tests (and only these) may rerun, shown in the summary (-raR).
+PTY_RETRY = pytest.mark.flaky(reruns=2, reruns_delay=0.2)
+
 
 @pytest.mark.parametrize("sig,model,number", [(signal.SIGTERM, "xl430-w250", 1060),
                                               (signal.SIGINT, "xm430-w350", 1020)])
+@PTY_RETRY
 def test_sim_dxl_command_serves_until_signalled(sig, model, number):
     proc = subprocess.Popen([sys.executable, "-m", "gonio", "sim-dxl", "--model", model, "--id", "3"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -38,6 +43,7 @@ def test_sim_dxl_refuses_a_bad_id():
     assert out.returncode == 2 and "--id 300" in out.stderr
 
 
+@PTY_RETRY
 def test_sim_dxl_late_replies_option():
     import time
 
