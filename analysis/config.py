@@ -87,8 +87,15 @@ class WindowConfig(_Strict):
 
 class FitConfig(_Strict):
     """Least-squares settings: tolerance (ftol = xtol = gtol), model-evaluation budget per start
-    (a Jacobian costs one evaluation per parameter), multi-start count, identifiability limit."""
+    (a Jacobian costs one evaluation per parameter), multi-start count, identifiability limit.
 
+    error_model: "measured" weights each angle by its window standard error alone; "misfit" adds
+    a relative and an absolute misfit term estimated per model by maximum likelihood
+    (analysis.fitting.misfit: sd^2 = se^2 + (rel yhat)^2 + abs^2), so that a model of the wrong
+    shape gets a fair fit instead of one pulled onto the tiny grazing-angle values, its intervals
+    include the misfit, and the models are ranked by the likelihood's AIC."""
+
+    error_model: Literal["measured", "misfit"] = "measured"
     tolerance: PositiveFloat = 1e-10
     max_evaluations: PositiveInt = 1000
     multistart: int = Field(4, ge=1, le=32)

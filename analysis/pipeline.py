@@ -20,6 +20,7 @@ session's geometry (`analysis.models.RigGeometry`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -389,6 +390,42 @@ def _normalise_rows(rows: list[Measurement], cfg: AnalysisConfig, warnings: list
         m.normalized, m.stderr, m.stderr_with_reference = float(y), float(s), float(sr)
 
 
+def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitResult]:
+    """Step 6: the requested models fitted to the valid measurements, with the configured error
+    model (`[analysis.fit] error_model`; "misfit": analysis.fitting.misfit, each fit carrying its
+    error model and the likelihood's AIC/BIC, by which the report then ranks)."""
+    fc = config.fit
+    data = (
+        [m.normalized for m in good],
+        [m.stderr for m in good],
+        [m.theta_i for m in good],
+        [m.theta_r for m in good],
+        [m.phi_r for m in good],
+    )
+    options = dict(
+        tolerance=fc.tolerance,
+        max_evaluations=fc.max_evaluations,
+        multistart=fc.multistart,
+        correlation_limit=fc.correlation_limit,
+    )
+    if fc.error_model == "measured":
+        return fit_models(config.models, *data, fixed=config.fixed_parameters(), **options)
+    from analysis.fitting.misfit import fit_models_with_misfit
+    from analysis.fitting.regime import regime_warnings
+
+    with_misfit = fit_models_with_misfit(config.models, *data, fixed=config.fixed_parameters(), **options)
+    fits = {
+        name: dataclasses.replace(
+            mf.fit, aic=mf.aic, bic=mf.bic, error_model=mf.error_model.to_dict()
+        )
+        if mf.ok
+        else mf.fit
+        for name, mf in with_misfit.items()
+    }
+    regime_warnings(fits)
+    return fits
+
+
 def analyze(
     frames: Sequence[FrameRecord | Mapping[str, Any]],
     config: AnalysisConfig,
@@ -420,20 +457,7 @@ def analyze(
     good = [m for m in rows if m.valid]
     fits: dict[str, FitResult] = {}
     if len(good) >= 2:
-        fc = config.fit
-        fits = fit_models(
-            config.models,
-            [m.normalized for m in good],
-            [m.stderr for m in good],
-            [m.theta_i for m in good],
-            [m.theta_r for m in good],
-            [m.phi_r for m in good],
-            fixed=config.fixed_parameters(),
-            tolerance=fc.tolerance,
-            max_evaluations=fc.max_evaluations,
-            multistart=fc.multistart,
-            correlation_limit=fc.correlation_limit,
-        )
+        fits = _fit(config, good)
     else:
         warnings.append(f"only {len(good)} valid angle(s): nothing fitted")
     for name, r in fits.items():

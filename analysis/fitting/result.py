@@ -88,6 +88,7 @@ class FitResult:
     covariance_mode: str = "scaled"
     informative: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     ok: bool = True
+    error_model: dict[str, Any] | None = None  # set when fitted with analysis.fitting.misfit
 
     @property
     def angles_deg(self) -> np.ndarray:
@@ -146,6 +147,7 @@ class FitResult:
             "phi_r_deg": _floats(self.phi_r),
             "predicted": _floats(self.predicted),
             "residuals": _floats(self.residuals),
+            **({} if self.error_model is None else {"error_model": self.error_model}),
         }
 
     def fit_report(self) -> str:
