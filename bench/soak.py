@@ -46,15 +46,8 @@ OUT = ROOT / "bench" / "RELIABILITY.md"
 
 
 def _harness() -> ModuleType:
-    if "rel_harness" in sys.modules:
-        return sys.modules["rel_harness"]
-    path = ROOT / "tests" / "reliability" / "rel_harness.py"
-    spec = importlib.util.spec_from_file_location("rel_harness", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["rel_harness"] = module
-    spec.loader.exec_module(module)
-    return module
+    """tests/reliability/rel_harness.py, loaded once (bench/soak_files.py's loader)."""
+    return importlib.import_module("soak_files").harness()
 
 
 h = _harness()

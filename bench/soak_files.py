@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RAW_DIR = ROOT / ".." / "shared" / "data" / "raw"
 
 
-def _harness() -> Any:
+def harness() -> Any:
+    """tests/reliability/rel_harness.py, loaded once (shared with bench/soak.py)."""
     if "rel_harness" in sys.modules:
         return sys.modules["rel_harness"]
     import importlib.util
@@ -70,7 +71,7 @@ def raw_file_rows(work: Path) -> list[dict[str, str]]:
     from gonio.commands.analyze import analyze_session
     from rig.raw_decode import decode_raw
 
-    h = _harness()
+    h = harness()
     if not RAW_DIR.is_dir():
         return []
     base = h.make_session(work / "raw-base", raw=True)
@@ -99,7 +100,7 @@ def disk_matrix(work: Path) -> dict[str, Any]:
     from acquisition.reader import read_session
     from gonio import backends
 
-    h = _harness()
+    h = harness()
     cfg = h.small_config(plan={"start": 0, "stop": 20, "step": 10})
     injected: Counter[tuple[str, str]] = Counter()
     survived: Counter[tuple[str, str]] = Counter()
@@ -151,7 +152,7 @@ def ctrl_c_matrix(work: Path) -> dict[str, Any]:
     from acquisition.reader import read_session
     from gonio import backends
 
-    h = _harness()
+    h = harness()
     plan = {"start": 0, "stop": 20, "step": 10, "frames_per_angle": 2}
     cfg = h.small_config(plan=plan)
     ref_path = work / "ctrl-c-ref"
@@ -213,7 +214,7 @@ def markdown(work: Path | None = None) -> str:
                          f"{r['session']} |")
     inj, sur = disk["injected"], disk["survived"]
     ops = sorted({p for p, _ in inj}, key=["create", "open_existing", "write_frame", "append"].index)
-    kinds = [k for k in _harness().SYSCALLS if any((p, k) in inj for p in ops)]
+    kinds = [k for k in harness().SYSCALLS if any((p, k) in inj for p in ops)]
     lines += [
         "",
         "## Disk: every raw writer syscall failing at each of its calls",

@@ -22,11 +22,13 @@ font-size:0.75em;overflow-x:auto}li{margin:2px 0}.warn li{color:#8a4b00}.small{f
 """
 
 
-def _e(x: Any) -> str:
+def esc(x: Any) -> str:
+    """x as HTML-escaped text."""
     return html.escape(str(x))
 
 
-def _f(x: Any, digits: int = 4) -> str:
+def fmt(x: Any, digits: int = 4) -> str:
+    """A report number: "–" for null, yes/no, integers as they are, else `digits` significant."""
     if x is None:
         return "–"
     if isinstance(x, bool):
@@ -36,14 +38,15 @@ def _f(x: Any, digits: int = 4) -> str:
     try:
         v = float(x)
     except (TypeError, ValueError):
-        return _e(x)
+        return esc(x)
     return f"{v:.{digits}g}"
 
 
-def _ci(ci: Any) -> str:
+def fmt_ci(ci: Any) -> str:
+    """An interval as "[lo, hi]", "–" when there is none."""
     if not ci:
         return "–"
-    return f"[{_f(ci[0])}, {_f(ci[1])}]"
+    return f"[{fmt(ci[0])}, {fmt(ci[1])}]"
 
 
 def _summary(data: Mapping[str, Any], headlines: Sequence[str] = ()) -> str:
@@ -51,21 +54,23 @@ def _summary(data: Mapping[str, Any], headlines: Sequence[str] = ()) -> str:
     fits = data.get("fits", {})
     geo = (data.get("analysis") or {}).get("geometry") or {}
     lines = [
-        f"<p><b>Geometry:</b> {_e(geo.get('description') or 'co-located')}</p>",
-        f"<p><b>Best model (AIC):</b> {_e(best) if best else 'none fitted'}</p>",
+        f"<p><b>Geometry:</b> {esc(geo.get('description') or 'co-located')}</p>",
+        f"<p><b>Best model (AIC):</b> {esc(best) if best else 'none fitted'}</p>",
     ]
     if best and best in fits:
         p = fits[best]["params"]
         cells = ", ".join(
-            f"{_e(k)} = {_f(v['value'])} (95 % CI {_ci(v['ci95'])})" for k, v in p.items() if k != "scale"
+            f"{esc(k)} = {fmt(v['value'])} (95 % CI {fmt_ci(v['ci95'])})"
+            for k, v in p.items()
+            if k != "scale"
         )
         lines.append(f"<p>{cells or 'no shape parameters'}</p>")
     gt = data.get("ground_truth")
     if gt:
         truth = gt.get("truth", {})
         lines.append(
-            f"<p><b>Ground truth</b> (simulated scene): model {_e(gt.get('model'))}, "
-            + ", ".join(f"{_e(k)} = {_f(v)}" for k, v in truth.items())
+            f"<p><b>Ground truth</b> (simulated scene): model {esc(gt.get('model'))}, "
+            + ", ".join(f"{esc(k)} = {fmt(v)}" for k, v in truth.items())
             + "</p>"
         )
         comp = gt.get("comparison", {})
@@ -75,8 +80,8 @@ def _summary(data: Mapping[str, Any], headlines: Sequence[str] = ()) -> str:
                 w = c.get("within_ci95")
                 cls = "ok" if w else "bad"
                 rows.append(
-                    f"<tr><td class=l>{_e(model)}</td><td class=l>{_e(pname)}</td><td>{_f(c['truth'])}"
-                    f"</td><td>{_f(c['value'])}</td><td>{_ci(c['ci95'])}</td>"
+                    f"<tr><td class=l>{esc(model)}</td><td class=l>{esc(pname)}</td><td>{fmt(c['truth'])}"
+                    f"</td><td>{fmt(c['value'])}</td><td>{fmt_ci(c['ci95'])}</td>"
                     f"<td class={cls}>{'yes' if w else ('no' if w is False else '–')}</td></tr>"
                 )
         if rows:
@@ -94,16 +99,16 @@ def _ranking(data: Mapping[str, Any]) -> str:
     for i, r in enumerate(data.get("ranking", []), start=1):
         f = fits.get(r["model"], {})
         rows.append(
-            f"<tr><td>{i}</td><td class=l>{_e(r['model'])}</td><td>{_f(r['aic'], 6)}</td>"
-            f"<td>{_f(r['delta_aic'], 4)}</td><td>{_f(f.get('bic'), 6)}</td><td>{_f(f.get('rmse'))}</td>"
-            f"<td>{_f(f.get('chi2_reduced'))}</td><td>{_f(f.get('dof'))}</td>"
+            f"<tr><td>{i}</td><td class=l>{esc(r['model'])}</td><td>{fmt(r['aic'], 6)}</td>"
+            f"<td>{fmt(r['delta_aic'], 4)}</td><td>{fmt(f.get('bic'), 6)}</td><td>{fmt(f.get('rmse'))}</td>"
+            f"<td>{fmt(f.get('chi2_reduced'))}</td><td>{fmt(f.get('dof'))}</td>"
             f"<td>{'yes' if f.get('converged') else '<span class=bad>no</span>'}</td>"
-            f"<td>{_f(f.get('seconds'), 3)}</td><td>{_f(f.get('error_bound'), 2)}</td></tr>"
+            f"<td>{fmt(f.get('seconds'), 3)}</td><td>{fmt(f.get('error_bound'), 2)}</td></tr>"
         )
     failed = [n for n, f in fits.items() if n not in {r["model"] for r in data.get("ranking", [])}]
     extra = "".join(
-        f"<tr><td>–</td><td class=l>{_e(n)}</td><td colspan=9 class='l bad'>fit failed: "
-        f"{_e(fits[n].get('message'))}</td></tr>"
+        f"<tr><td>–</td><td class=l>{esc(n)}</td><td colspan=9 class='l bad'>fit failed: "
+        f"{esc(fits[n].get('message'))}</td></tr>"
         for n in failed
     )
     return (
@@ -115,31 +120,33 @@ def _ranking(data: Mapping[str, Any]) -> str:
     )
 
 
-def _params(data: Mapping[str, Any]) -> str:
+def params_table(data: Mapping[str, Any]) -> str:
+    """The parameter table of report.json's fits: values, errors, intervals, fixed and
+    non-identifiable parameters, g ranges (shared by the session and the table pages)."""
     rows = []
     for name, f in data.get("fits", {}).items():
         for pname, p in f.get("params", {}).items():
             note = "derived" if p.get("derived") else ("at bound" if p.get("at_bound") else "")
             rows.append(
-                f"<tr><td class=l>{_e(name)}</td><td class=l>{_e(pname)}</td><td>{_f(p['value'])}</td>"
-                f"<td>{_f(p['stderr'])}</td><td>{_ci(p['ci95'])}</td><td class=l>{_e(p.get('unit', ''))}"
+                f"<tr><td class=l>{esc(name)}</td><td class=l>{esc(pname)}</td><td>{fmt(p['value'])}</td>"
+                f"<td>{fmt(p['stderr'])}</td><td>{fmt_ci(p['ci95'])}</td><td class=l>{esc(p.get('unit', ''))}"
                 f"</td><td class=l>{note}</td></tr>"
             )
         for pname, v in f.get("fixed", {}).items():
             rows.append(
-                f"<tr><td class=l>{_e(name)}</td><td class=l>{_e(pname)}</td><td>{_f(v)}</td>"
+                f"<tr><td class=l>{esc(name)}</td><td class=l>{esc(pname)}</td><td>{fmt(v)}</td>"
                 "<td>–</td><td>–</td><td></td><td class=l>fixed</td></tr>"
             )
         for pname, v in f.get("non_identifiable", {}).items():
             rows.append(
-                f"<tr><td class=l>{_e(name)}</td><td class=l>{_e(pname)}</td><td>({_f(v)})</td>"
+                f"<tr><td class=l>{esc(name)}</td><td class=l>{esc(pname)}</td><td>({fmt(v)})</td>"
                 "<td>–</td><td>–</td><td></td><td class='l bad'>not identifiable alone</td></tr>"
             )
         if f.get("g_range"):
             g = f["g_range"]
             rows.append(
-                f"<tr><td class=l>{_e(name)}</td><td class=l>g over fitted angles</td>"
-                f"<td colspan=3>{_f(g[0])} … {_f(g[1])}</td><td></td><td class=l>regime</td></tr>"
+                f"<tr><td class=l>{esc(name)}</td><td class=l>g over fitted angles</td>"
+                f"<td colspan=3>{fmt(g[0])} … {fmt(g[1])}</td><td></td><td class=l>regime</td></tr>"
             )
     return (
         "<table><tr><th class=l>model</th><th class=l>parameter</th><th>value</th><th>std. error</th>"
@@ -154,12 +161,12 @@ def _correlations(data: Mapping[str, Any]) -> str:
         names = c.get("names") or []
         if len(names) < 2:
             continue
-        head = "".join(f"<th>{_e(n)}</th>" for n in names)
+        head = "".join(f"<th>{esc(n)}</th>" for n in names)
         body = "".join(
-            "<tr><th class=l>" + _e(n) + "</th>" + "".join(f"<td>{_f(x, 3)}</td>" for x in row) + "</tr>"
+            "<tr><th class=l>" + esc(n) + "</th>" + "".join(f"<td>{fmt(x, 3)}</td>" for x in row) + "</tr>"
             for n, row in zip(names, c.get("matrix") or [], strict=False)
         )
-        parts.append(f"<p class=small><b>{_e(name)}</b></p><table><tr><th></th>{head}</tr>{body}</table>")
+        parts.append(f"<p class=small><b>{esc(name)}</b></p><table><tr><th></th>{head}</tr>{body}</table>")
     return "".join(parts) or "<p class=small>no multi-parameter fits</p>"
 
 
@@ -168,13 +175,13 @@ def _measurements(data: Mapping[str, Any]) -> str:
     for m in data.get("measurements", []):
         cls = "" if m["valid"] else " class=bad"
         rows.append(
-            f"<tr{cls}><td>{_f(m['angle_deg'])}</td><td>{_f(m['measured_deg'], 5)}</td>"
-            f"<td>{_f(m.get('theta_i_deg'), 5)}</td><td>{_f(m.get('theta_r_deg'), 5)}</td>"
-            f"<td>{_f(m.get('phi_r_deg'), 4)}</td>"
-            f"<td>{_f(m['radiance'])}</td><td>{_f(m['normalized'])}</td><td>{_f(m['stderr'], 3)}</td>"
-            f"<td>{m['pixels']}</td><td>{m['frames']}</td><td>{_f(m['saturated_fraction'], 3)}</td>"
-            f"<td>{_f(m['black_fraction'], 3)}</td><td class=l>{_e(m['window']['source'])}</td>"
-            f"<td>{'yes' if m['valid'] else 'no'}</td><td class=l>{_e(m['reason'])}</td></tr>"
+            f"<tr{cls}><td>{fmt(m['angle_deg'])}</td><td>{fmt(m['measured_deg'], 5)}</td>"
+            f"<td>{fmt(m.get('theta_i_deg'), 5)}</td><td>{fmt(m.get('theta_r_deg'), 5)}</td>"
+            f"<td>{fmt(m.get('phi_r_deg'), 4)}</td>"
+            f"<td>{fmt(m['radiance'])}</td><td>{fmt(m['normalized'])}</td><td>{fmt(m['stderr'], 3)}</td>"
+            f"<td>{m['pixels']}</td><td>{m['frames']}</td><td>{fmt(m['saturated_fraction'], 3)}</td>"
+            f"<td>{fmt(m['black_fraction'], 3)}</td><td class=l>{esc(m['window']['source'])}</td>"
+            f"<td>{'yes' if m['valid'] else 'no'}</td><td class=l>{esc(m['reason'])}</td></tr>"
         )
     return (
         "<table><tr><th>θ cmd</th><th>θ meas.</th><th>θi</th><th>θr</th><th>φr</th><th>radiance</th>"
@@ -207,7 +214,7 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     title = f"Roughness report — {sess.get('id') or 'session'}"
     warnings = data.get("warnings", [])
     warn_html = (
-        ("<ul class=warn>" + "".join(f"<li>{_e(w)}</li>" for w in warnings) + "</ul>")
+        ("<ul class=warn>" + "".join(f"<li>{esc(w)}</li>" for w in warnings) + "</ul>")
         if warnings
         else "<p>none</p>"
     )
@@ -216,9 +223,9 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     meta["analysis"] = data.get("analysis")
     parts = [
         "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
-        f"<title>{_e(title)}</title><style>{CSS}</style></head><body>",
-        f"<h1>{_e(title)}</h1>",
-        f"<p class=small>generated {_e(data.get('generated'))} · status {_e(sess.get('status'))} · "
+        f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",
+        f"<h1>{esc(title)}</h1>",
+        f"<p class=small>generated {esc(data.get('generated'))} · status {esc(sess.get('status'))} · "
         f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
         _summary(data, [sec.headline(d) for sec, d in zip(SECTIONS, section_data, strict=True)]),
         "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
@@ -229,7 +236,7 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
         "<h2>Ranking (AIC)</h2>",
         _ranking(data),
         "<h2>Parameters</h2>",
-        _params(data),
+        params_table(data),
         "<h2>Correlation matrices</h2>",
         "<p class=small>In the fitted coordinates (log space for positive parameters; sigma-T models use "
         "log sigma and log slope).</p>",
@@ -248,7 +255,7 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
         f"<h2>Warnings ({len(warnings)})</h2>",
         warn_html,
         "<h2>Metadata</h2>",
-        f"<pre>{_e(json.dumps(meta, indent=2, allow_nan=False))}</pre>",
+        f"<pre>{esc(json.dumps(meta, indent=2, allow_nan=False))}</pre>",
         "</body></html>",
     ]
     return "\n".join(parts)
