@@ -17,7 +17,9 @@ cannot run fails before the stage is even enabled. Angles in degrees, times in s
 
 With `bracket = {stops = [s_0, ..., s_{n-1}]}` a light, reference or white visit of F frames holds
 F * n frames: repeat r is taken at exposure base * 2**s_(r mod n) (`Step.exposure_scale`), so the
-repeats k n .. k n + n - 1 form the k-th bracket. Dark frames are not bracketed.
+repeats k n .. k n + n - 1 form the k-th bracket. Dark visits are bracketed the same way (each of
+the `dark_frames` frames at every stop): the dark signal grows with the exposure, and an 8-bit
+camera that clips at its black level shows it only at the long ones.
 """
 
 from __future__ import annotations
@@ -128,9 +130,8 @@ def build_plan(cfg: PlanConfig) -> list[Step]:
     scales = [1.0] if cfg.bracket is None else [2.0 ** float(x) for x in cfg.bracket.stops]
     steps = []
     for i, (angle, kind, sweep, count) in enumerate(visits):
-        per = [1.0] if kind == "dark" else scales
-        for r in range(count * len(per)):
-            steps.append(Step(i, angle, kind, sweep, r, per[r % len(per)]))
+        for r in range(count * len(scales)):
+            steps.append(Step(i, angle, kind, sweep, r, scales[r % len(scales)]))
     return steps
 
 

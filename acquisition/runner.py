@@ -31,7 +31,7 @@ session is identical to an uninterrupted one); `set_target(name: str)` puts "ref
 white standard) in view for a white-reference visit and "sample" back after it (the dry run
 refuses a white visit otherwise).
 
-Bracket (`plan.bracket`): before each frame of a light, reference or white visit the camera is
+Bracket (`plan.bracket`): before each frame of a light, reference, white or dark visit the camera is
 configured to base * `Step.exposure_scale` (`bracket_exposure`), and set back to the base after
 the visit; the dark check compares levels divided by the scale.
 """
@@ -426,7 +426,7 @@ class Runner:
 
     def bracket_exposure(self, s: Step) -> None:
         """Configure the camera for frame `s` of a bracketed visit (exposure = base * scale)."""
-        if self.cfg.bracket is None or s.kind == "dark":
+        if self.cfg.bracket is None:
             return
         base, gain = self.bracket_base()
         e = base * s.exposure_scale
@@ -530,7 +530,7 @@ class Runner:
                     self._light_on()
                 if white:
                     self.call("show the sample", lambda: self._set_target("sample"))
-                if self.cfg.bracket is not None and not dark:
+                if self.cfg.bracket is not None:
                     base, gain = self.bracket_base()
                     self.call("configure camera", lambda b=base, g=gain: self.rig.camera.configure(b, g))
         return RunOutcome("complete", "all planned frames recorded", written, self.retries)

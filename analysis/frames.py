@@ -403,8 +403,13 @@ def average_frames(frames: Sequence[LinearFrame], dark_rate: np.ndarray | None =
 
 
 def dark_rate_image(darks: Sequence[LinearFrame]) -> np.ndarray:
-    """Mean dark signal per second at unit gain (full-scale units / s) of the dark frames."""
+    """Dark signal per second at unit gain (full-scale units / s): the mean rate of the dark
+    frames taken at the longest exposure x gain (all of them when they share one). Of a bracket of
+    darks the longest shows the dark signal best (it grows with the exposure, read noise does
+    not), and a camera that clips at its black level biases the short ones upwards (an 8-bit
+    webcam: +1 e- per frame at 0.03 s, where the dark signal is 0.15 e-)."""
     if not darks:
         raise ValueError("dark_rate_image: no dark frames")
-    rates = [d.radiance for d in darks]
+    longest = max(float(d.exposure_s) * float(d.gain) for d in darks)
+    rates = [d.radiance for d in darks if float(d.exposure_s) * float(d.gain) >= longest * (1 - 1e-9)]
     return np.mean(np.stack(rates), axis=0, dtype=np.float32)

@@ -137,12 +137,16 @@ def _excluded_visit(g: Sequence[FrameRecord], reasons: Sequence[str]) -> Visit:
     )
 
 
-def _average(frames: Sequence[LinearFrame], dark_rate: np.ndarray | None) -> Any:
-    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr)."""
-    from analysis.radiometry.hdr import is_bracketed, merge_visit
+def _average(
+    frames: Sequence[LinearFrame], dark_rate: np.ndarray | None, record: FrameRecord, cfg: AnalysisConfig
+) -> Any:
+    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr,
+    with the clip level of the visit's first frame `record`)."""
+    from analysis.radiometry.hdr import clip_signal, is_bracketed, merge_visit
 
     if is_bracketed(frames):
-        return merge_visit(frames, dark_rate)
+        clip = clip_signal(record.meta, cfg.response, cfg.gamma, cfg.response_lut)
+        return merge_visit(frames, dark_rate, clip)
     return average_frames(frames, dark_rate)
 
 
@@ -195,7 +199,7 @@ def measure_visits(
             loaded = excluded.load(groups[i], cfg)
             if not loaded:
                 continue
-            avg = _average(loaded, dark_rate)
+            avg = _average(loaded, dark_rate, groups[i][0], cfg)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
@@ -212,7 +216,7 @@ def measure_visits(
             if not loaded:
                 visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
                 continue
-            avg = _average(loaded, dark_rate)
+            avg = _average(loaded, dark_rate, g[0], cfg)
         theta = float(np.mean([r.angle for r in g]))
         view = float(geometry.view_deg(theta))
         if wc.mode == "fixed":

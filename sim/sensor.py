@@ -120,6 +120,19 @@ def tone_table(response: Response | None, bit_depth: int, black_level: int, out_
     return code.astype(np.uint8 if out_bits == 8 else np.uint16)
 
 
+def code_means(response: Response | None, bit_depth: int, black_level: int, out_bits: int = 8) -> np.ndarray:
+    """The exact inverse response of the file's codes: for each code, the mean linear signal s of
+    eq. T1 over the sensor DNs that give it (each DN counted once; DNs below black read as s = 0),
+    0 for codes no DN gives (2**out_bits values). With noise wider than a DN this is the level whose
+    average a code stands for, the quantity a recovered response estimates (analysis.radiometry)."""
+    table = tone_table(response, bit_depth, black_level, out_bits).astype(np.intp)
+    white = 2**bit_depth - 1
+    s = np.clip((np.arange(white + 1, dtype=np.float64) - black_level) / float(white - black_level), 0.0, 1.0)
+    n = np.bincount(table, minlength=2**out_bits)
+    total = np.bincount(table, s, minlength=2**out_bits)
+    return np.divide(total, n, out=np.zeros(2**out_bits), where=n > 0)
+
+
 def vignetting_map(shape: tuple[int, int], fall_off: float) -> np.ndarray:
     """V(r) of eq. V1 at every pixel centre (float32, H x W); all ones when fall_off is 0."""
     h, w = shape

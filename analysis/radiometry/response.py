@@ -10,43 +10,65 @@ per channel. g is known up to one factor per channel; it is normalised to g(z_n)
 
 with z_n the code nearest NORM_CODE that every pixel subset measured (recorded as `norm_code`).
 
-Uncertainty: the pixels are split into `subsets` interleaved column sets, the method is run on
-each, and the standard error of the full-data curve is the spread of the subset curves,
+Mean-preserving correction (`mean_preserving`). Robertson's g(z) is the conditional mean of the
+exposure level x = E t given the code, E[x | z]: where the noise spans a code or more (the dark
+codes of an 8-bit camera) it leans towards the more frequent levels and the less noisy side, by
+about -(sigma_x / x)^2 (-1 % at code 6 of configs/sim-webcam.toml, -0.4 % at code 9). A window
+mean needs the opposite regression, a g whose average over the noise is the level:
+
+    E[g(z) | x] = x   for every level x                                                     (R3)
+
+g is corrected by a smooth factor, g(z) exp(c(z)) with c piecewise linear in ln z through
+CORRECTION_KNOTS, chosen by weighted least squares of eq. R3 over the samples binned by level
+(1 / LEVEL_BINS_PER_STOP stop bins of x = E_i t_k, E_i from the codes 32..224 of pixels that have
+at least 3 of them; bins with more than MAX_CLIPPED of their samples at code 0 or 255 left out,
+code 0 counting as g = 0 as the analysis reads it), Gauss-Newton, E_i recomputed each of
+CORRECTION_ITERATIONS passes. The correction is smooth on purpose: eq. R3 constrains g only
+through the noise-blurred code histogram, so a code-to-code ripple is invisible to window means
+and left as Robertson found it. On configs/sim-webcam.toml (seed 5) the fit of the calibrated
+webcam had reduced chi^2 5.9 (the slope's interval 2.8x a linear camera's) without it and 0.54
+with it (1.03x); docs/architecture.md, "Radiometry".
+
+Uncertainty: the pixels are split into `subsets` interleaved column sets, the method (and the
+correction) is run on each, and the standard error of the full-data curve is the spread of the
+subset curves,
 
     u(z) = k * sd_j(g_j(z)) / sqrt(J)    (J subsets, each with 1/J of the samples)         (R2)
 
 (the full estimate behaves like the mean of J independent ones). The subsets share the exposures,
 so the part of the error common to every pixel (a ripple with the period of the exposure ladder,
 where the scene's spread of radiance does not bridge two neighbouring exposures) is not in the
-spread; k = COVERAGE_BIN_STOPS = 0.05
-FULL_COVERAGE = 0.5
-SUBSET_INFLATION = 2.0 covers it: on configs/sim-webcam.toml (seed 3, 53 exposures over
--10..+3 stops) the rms of (g - g_true) / (sd / sqrt(J)) over codes 15..250 was 2.08. It was
-checked on other seeds (tests/radiometry/test_response_recovery.py). Codes with fewer than
-MIN_SAMPLES samples are outside the valid range; there the curve is interpolated monotonically
-between valid neighbours (0 at code 0, linear extrapolation to 255) and u is set to the value
-itself (100 %). The curve is made non-decreasing.
+spread; k = SUBSET_INFLATION covers it: on configs/sim-webcam.toml (seed 3, 53 exposures over
+-10..+3 stops, eq. R3 applied) the rms of (g - g_true) / (sd / sqrt(J)) over codes 15..250 was
+1.59 against the exact inverse (sim.sensor.code_means), 2.08 before eq. R3; checked on seed 11 by
+tests/radiometry/test_webcam_acceptance.py. The J subset curves are kept in the file
+(`members`): analysis.radiometry.propagate carries them through every window and the fit, so the
+response's error reaches the measurements with its correlation across angles. Codes with fewer
+than MIN_SAMPLES samples are outside the valid range; there the curve is interpolated
+monotonically between valid neighbours (0 at code 0, linear extrapolation to 255) and u is set
+to the value itself (100 %). The curve is made non-decreasing.
 
 Coverage (`coverage`): the subsets share the exposure ladder, so eq. R2 holds only where the
 ladder and the scene's spread of radiance together sample the exposure levels evenly. With E_i
 the pixel's radiance (least squares over its unclipped codes, E_i = sum_k t_k g(z_ik) /
 sum_k t_k^2) the levels sampled are log2(E_i t_k); `coverage` is the 5th over the 95th
 percentile of their histogram in COVERAGE_BIN_STOPS-wide bins between the valid codes' levels
-(1 = even). An uneven ladder leaves a ripple of its period that u does not cover: on
-configs/sim-webcam.toml, 0.5-stop spacing gave coverage 0.25 and 1.3 % median error with only
-11 % of the codes within 1.96 u; 0.25-stop spacing gave 0.8, 0.06 % and 95 % (bench_response).
-Below FULL_COVERAGE `gonio calibrate response` warns; the file records the value.
+(1 = even). An uneven ladder leaves a ripple of its period that u does not cover (0.5-stop
+spacing on configs/sim-webcam.toml: coverage 0.25, bench/results/response.md). Below
+FULL_COVERAGE `gonio calibrate response` warns; the file records the value.
 
 File (`write_response` / `read_response`, JSON, format RESPONSE_FORMAT): method, channels (each
-`linear`, `uncertainty`, `samples`: 256 values), `valid_codes` [lo, hi], `norm_code`,
-`exposures_s`, `camera` (identity), `capture` (angle, frames, ...). `[analysis] response =
-"file:PATH"` linearises 8-bit frames with `table(...)` (codes -> g_norm, per channel).
+`linear`, `uncertainty`, `samples`: 256 values, and `members`: the J subset curves, optional),
+`valid_codes` [lo, hi], `norm_code`, `inflation` (k), `exposures_s`, `camera` (identity),
+`capture` (angle, frames, ...). `[analysis] response = "file:PATH"` linearises 8-bit frames with
+`table(...)` (codes -> g_norm, per channel).
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,7 +83,12 @@ NORM_CODE = 128
 MIN_SAMPLES = 20
 COVERAGE_BIN_STOPS = 0.05
 FULL_COVERAGE = 0.5
-SUBSET_INFLATION = 2.0  # k of eq. R2 (module docstring)
+SUBSET_INFLATION = 1.6  # k of eq. R2 (module docstring)
+CORRECTION_KNOTS = (1, 2, 3, 4, 6, 8, 11, 16, 22, 32, 45, 64, 90, 128, 180, 254)  # codes, eq. R3
+LEVEL_BINS_PER_STOP = 200
+MAX_CLIPPED = 0.02
+CORRECTION_ITERATIONS = 3
+TRUSTED_CODES = (32, 224)  # codes that fix a pixel's radiance E_i in eq. R3
 METHODS = ("robertson", "debevec")
 LEVELS = 256
 
@@ -80,6 +107,8 @@ class ResponseCurve:
     capture: dict[str, Any] = field(default_factory=dict)
     norm_code: int = NORM_CODE
     coverage: float | None = None
+    members: np.ndarray | None = None  # J x LEVELS x C subset curves (eq. R2), None in old files
+    inflation: float = SUBSET_INFLATION
 
     @property
     def channels(self) -> int:
@@ -93,6 +122,7 @@ class ResponseCurve:
             "method": self.method,
             "norm_code": int(self.norm_code),
             "coverage": self.coverage,
+            "inflation": float(self.inflation),
             "valid_codes": [int(self.valid_codes[0]), int(self.valid_codes[1])],
             "exposures_s": [float(t) for t in self.exposures_s],
             "camera": self.camera,
@@ -102,6 +132,11 @@ class ResponseCurve:
                     "linear": [float(v) for v in self.linear[:, c]],
                     "uncertainty": [float(v) for v in self.uncertainty[:, c]],
                     "samples": [int(v) for v in self.samples[:, c]],
+                    **(
+                        {}
+                        if self.members is None
+                        else {"members": [[float(v) for v in m[:, c]] for m in self.members]}
+                    ),
                 }
                 for c in range(self.channels)
             ],
@@ -163,6 +198,65 @@ def _fill(g: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.maximum.accumulate(np.maximum(out, 0.0))
 
 
+def robertson_weights() -> np.ndarray:
+    """OpenCV's Robertson weights w(z) (a Gaussian bump, 0 at codes 0 and 255), LEVELS values."""
+    z = np.arange(LEVELS, dtype=np.float64)
+    e4 = math.exp(4.0)
+    v = z / ((LEVELS - 1) / 4.0) - 2.0
+    w = e4 / (e4 - 1.0) * np.exp(-v * v) + 1.0 / (1.0 - e4)
+    w[0] = w[-1] = 0.0
+    return np.maximum(w, 0.0)
+
+
+@functools.lru_cache(maxsize=1)
+def _knot_basis() -> np.ndarray:
+    """Hat functions in ln z through CORRECTION_KNOTS at codes 1..LEVELS-2 ((LEVELS-2) x M)."""
+    lz = np.log(np.arange(1, LEVELS - 1, dtype=np.float64))
+    lk = np.log(np.asarray(CORRECTION_KNOTS, dtype=np.float64))
+    eye = np.eye(lk.size)
+    return np.stack([np.interp(lz, lk, eye[m]) for m in range(lk.size)], axis=1)
+
+
+def mean_preserving(g: np.ndarray, codes: np.ndarray, times: np.ndarray, norm_code: int) -> np.ndarray:
+    """g (LEVELS values, normalised) corrected by eq. R3 with the samples `codes` (N exposures x P
+    pixels, one channel) at `times` (s); normalised again at `norm_code`. Unchanged when too few
+    trusted pixels or level bins constrain the correction."""
+    z = np.asarray(codes).reshape(codes.shape[0], -1)
+    t = np.asarray(times, dtype=np.float64)[:, None]
+    lo, hi = TRUSTED_CODES
+    z = z[:, ((z >= lo) & (z <= hi)).sum(axis=0) >= 3].astype(np.intp)
+    basis = _knot_basis()
+    if z.shape[1] < basis.shape[1]:
+        return g
+    w = robertson_weights()[z]
+    out = np.asarray(g, dtype=np.float64).copy()
+    for _ in range(CORRECTION_ITERATIONS):
+        e = np.sum(w * t * out[z], axis=0) / np.maximum(np.sum(w * t * t, axis=0), 1e-300)
+        x = e[None, :] * t
+        lx = np.log2(x)
+        b = np.floor((lx - lx.min()) * LEVEL_BINS_PER_STOP).astype(np.intp).ravel()
+        nb = int(b.max()) + 1
+        zr = z.ravel()
+        cnt = np.bincount(b * LEVELS + zr, minlength=nb * LEVELS).reshape(nb, LEVELS).astype(np.float64)
+        sat = zr == LEVELS - 1
+        xs = np.bincount(b, np.where(sat, 0.0, x.ravel()), minlength=nb)
+        n = cnt[:, : LEVELS - 1].sum(axis=1)  # unsaturated samples per bin
+        clipped = (cnt[:, 0] + cnt[:, -1]) / np.maximum(cnt.sum(axis=1), 1.0)
+        use = (n > 0) & (clipped <= MAX_CLIPPED)
+        if int(use.sum()) < 2 * basis.shape[1]:
+            return np.asarray(g, dtype=np.float64)
+        a = cnt[use, 1 : LEVELS - 1] / n[use, None]  # code fractions per bin (code 0: g = 0)
+        xb = xs[use] / n[use]
+        sw = np.sqrt(n[use]) / xb  # relative residuals, weighted by the bin's samples
+        jac = (a * out[1 : LEVELS - 1]) @ basis
+        resid = xb - a @ out[1 : LEVELS - 1]
+        beta = np.linalg.lstsq(jac * sw[:, None], resid * sw, rcond=None)[0]
+        out[1 : LEVELS - 1] *= np.exp(basis @ beta)
+        out = np.maximum.accumulate(np.maximum(out, 0.0))
+        out /= out[norm_code]
+    return out
+
+
 def recover_response(
     images: Sequence[np.ndarray],
     exposures_s: Sequence[float],
@@ -213,6 +307,7 @@ def recover_response(
     parts = np.stack([_normalise(p, norm_code) for p in raw_parts])
     linear = np.empty((LEVELS, n_ch))
     unc = np.empty((LEVELS, n_ch))
+    members = np.empty((subsets, LEVELS, n_ch))
     lo_hi = []
     for c in range(n_ch):
         finite = np.all(np.isfinite(parts[:, :, c]), axis=0) & np.isfinite(full[:, c]) & (full[:, c] > 0)
@@ -222,16 +317,27 @@ def recover_response(
             raise ValueError(
                 "response recovery: fewer than 2 codes have enough samples; widen the exposure bracket"
             )
-        linear[:, c] = _fill(full[:, c], valid)
+        linear[:, c] = mean_preserving(_fill(full[:, c], valid), stack[..., c], times, norm_code)
+        for j in range(subsets):
+            members[j, :, c] = mean_preserving(
+                _fill(parts[j, :, c], valid), stack[:, :, j::subsets, c], times, norm_code
+            )
         spread = np.zeros(LEVELS)
-        spread[valid] = SUBSET_INFLATION * np.std(parts[:, valid, c], axis=0, ddof=1) / np.sqrt(subsets)
+        spread[valid] = SUBSET_INFLATION * np.std(members[:, valid, c], axis=0, ddof=1) / np.sqrt(subsets)
         unc[:, c] = np.where(valid, spread, linear[:, c])
         idx = np.flatnonzero(valid)
         lo_hi.append((int(idx[0]), int(idx[-1])))
     lo = max(v[0] for v in lo_hi)
     hi = min(v[1] for v in lo_hi)
     curve = ResponseCurve(
-        method, linear, unc, samples, (lo, hi), [float(t) for t in times], norm_code=norm_code
+        method,
+        linear,
+        unc,
+        samples,
+        (lo, hi),
+        [float(t) for t in times],
+        norm_code=norm_code,
+        members=members,
     )
     curve.coverage = coverage(stack[..., 0], times, curve)
     return curve
@@ -284,7 +390,7 @@ def parse_response(doc: Any, name: str) -> ResponseCurve:
     channels = doc.get("channels")
     if not isinstance(channels, list) or not channels or len(channels) > 4:
         raise ValueError(f"{name}: channels must be a list of 1 to 4 curves")
-    lin, unc, smp = [], [], []
+    lin, unc, smp, mem = [], [], [], []
     for c, ch in enumerate(channels):
         if not isinstance(ch, dict):
             raise ValueError(f"{name}: channels[{c}] must be an object")
@@ -296,6 +402,15 @@ def parse_response(doc: Any, name: str) -> ResponseCurve:
         lin.append(g)
         unc.append(_array(ch, "uncertainty", f"{name}: channels[{c}]"))
         smp.append(_array(ch, "samples", f"{name}: channels[{c}]"))
+        if "members" in ch:
+            ms = ch["members"]
+            if not isinstance(ms, list) or len(ms) < 2:
+                raise ValueError(f"{name}: channels[{c}].members must be a list of >= 2 curves")
+            mem.append(
+                np.stack(
+                    [_array({"m": m}, "m", f"{name}: channels[{c}].members[{j}]") for j, m in enumerate(ms)]
+                )
+            )
     valid = doc.get("valid_codes")
     if (
         not isinstance(valid, list)
@@ -305,6 +420,11 @@ def parse_response(doc: Any, name: str) -> ResponseCurve:
     ):
         raise ValueError(f"{name}: valid_codes must be [lo, hi] with 0 <= lo < hi < {LEVELS}")
     exposures = doc.get("exposures_s") or []
+    if mem and (len(mem) != len(lin) or len({m.shape for m in mem}) != 1):
+        raise ValueError(f"{name}: every channel needs the same number of members (or none)")
+    inflation = doc.get("inflation", SUBSET_INFLATION)
+    if not isinstance(inflation, int | float) or not math.isfinite(inflation) or inflation <= 0:
+        raise ValueError(f"{name}: inflation must be a positive number")
     return ResponseCurve(
         method=str(doc.get("method", "")),
         linear=np.stack(lin, axis=1),
@@ -316,6 +436,8 @@ def parse_response(doc: Any, name: str) -> ResponseCurve:
         capture=dict(doc.get("capture") or {}),
         norm_code=int(doc.get("norm_code", NORM_CODE)),
         coverage=None if doc.get("coverage") is None else float(doc["coverage"]),
+        members=np.stack(mem, axis=2) if mem else None,
+        inflation=float(inflation),
     )
 
 

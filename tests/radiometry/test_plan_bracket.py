@@ -11,16 +11,17 @@ from acquisition.config import PlanConfig
 from acquisition.plan import Step, build_plan, dry_run
 
 
-def test_a_bracket_multiplies_every_light_frame_by_its_stops():
+def test_a_bracket_multiplies_every_light_and_dark_frame_by_its_stops():
     cfg = PlanConfig(
         start=0, stop=10, step=5, frames_per_angle=2, dark_frames=3, bracket={"stops": [-1, 0, 2]}
     )
     steps = build_plan(cfg)
     light = [s for s in steps if s.kind == "light"]
-    assert len(light) == 3 * 2 * 3 and len([s for s in steps if s.kind == "dark"]) == 3
+    dark = [s for s in steps if s.kind == "dark"]
+    assert len(light) == 3 * 2 * 3 and len(dark) == 3 * 3
     first = [s for s in light if s.step == 0]
     assert [s.exposure_scale for s in first] == [0.5, 1.0, 4.0, 0.5, 1.0, 4.0]
-    assert all(s.exposure_scale == 1.0 for s in steps if s.kind == "dark")
+    assert [s.exposure_scale for s in dark] == [0.5, 1.0, 4.0] * 3  # the dark signal of each exposure
     rec = first[0].to_record()
     assert rec["exposure_scale"] == 0.5 and Step.from_record(rec) == first[0]
 

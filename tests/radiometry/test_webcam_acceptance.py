@@ -6,12 +6,23 @@ Tolerances fixed in advance (and where they come from):
 - uncalibrated (sRGB assumed, no flat): the slope misses the truth by more than 3 standard errors
   of the calibrated fit, and the model is rejected (reduced chi^2 p < 1e-3);
 - calibrated: truth inside the 95 % interval; interval width within [0.5, 2] x that of a linear
-  camera (the same scene, sensor and vignetting-free optics, linear 16-bit output). The range was
-  set after seeing one run on seed 3 (ratio 1.52); these tests run on seed 5;
+  camera. The linear camera is the same scene and sensor (12-bit ADC, same noise) with
+  vignetting-free optics and a linear 16-bit file: the ideal the calibrations aim at. Not an
+  8-bit linear camera: its 1/255 steps hold the dark angles in a handful of codes (65 deg at code
+  ~8, no dithering left at 70 deg), so its slope interval is 13x the 16-bit one (0.0083 against
+  0.00063 on seed 5, reduced chi^2 145): the tone curve of the webcam is what keeps those angles,
+  and comparing with a worse camera would hide a calibration that throws information away. The
+  range was set after seeing one run on seed 3 (ratio 1.52); these tests run on seed 5;
 - response: over codes 15..250 (signal above ~30 read-noise sigma) the fraction of codes within
   1.96 u lies inside the two-sided exact binomial 99 % band for p = 0.95 (too wide fails as too
-  narrow does); seed 11, not seed 3 that chose the factor of eq. R2;
-- HDR: angles invalid (saturated or black) with one exposure are valid with the bracket;
+  narrow does); seed 11, not seed 3 that chose the factor of eq. R2. The true curve is the exact
+  inverse of the simulated camera (sim.sensor.code_means: the mean linear signal of the 12-bit
+  DNs that give each code), not the tone curve at the code's centre: a code holds 2 or 3 DNs at
+  the dark end, and what a window mean averages is their mean;
+- HDR: angles invalid (saturated or black) with one exposure are valid with the bracket; the
+  bracketed session records bracketed dark frames (the dark current is 6 % of the signal at
+  75 deg, where the merge has a 0.1 % standard error), and the merged slope's 95 % interval
+  holds the truth;
 - white reference: the simulated reflectance factor at 0 deg (the albedo: texture mean 1) inside
   the 95 % interval.
 """
@@ -30,6 +41,7 @@ from gonio import backends
 from gonio.commands.analyze import analyze_session
 from gonio.commands.calibrate import calibrate_flat, calibrate_response
 from gonio.config import load_config
+from sim.sensor import code_means
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim-webcam.toml"
 SEED = ["scene.seed=5"]
@@ -74,11 +86,6 @@ def test_uncalibrated_the_slope_misses_the_truth(cal):
     assert chi2.sf(fit["chi2"], fit["dof"]) < 1e-3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: since the linear camera's window errors were calibrated (issue 13) its interval "
-    "is 2.8x narrower than the calibrated 8-bit webcam's (band [0.5, 2])",
-)
 def test_calibrated_the_truth_is_inside_an_interval_as_wide_as_a_linear_cameras(cal):
     s = _session(cal["root"], "webcam", [])
     good = analyze_session(s, cal["root"] / "a-cal2", overrides=_calibrated(cal), html=False)
@@ -119,8 +126,8 @@ def test_the_recovered_response_matches_the_true_curve_within_its_uncertainty(tm
     cfg = load_config(CONFIG, ["scene.seed=11"])
     calibrate_response(cfg, tmp_path / "r.json")
     doc = json.loads((tmp_path / "r.json").read_text())
-    curve = np.asarray(cfg.scene.sensor.response.curve)
-    truth = np.interp(np.arange(256) / 255.0, curve, np.linspace(0, 1, curve.size))
+    sensor = cfg.scene.sensor
+    truth = code_means(sensor.response, sensor.bit_depth, sensor.black_level)
     truth = truth / truth[doc["norm_code"]]
     g = np.asarray(doc["channels"][0]["linear"])
     u = np.asarray(doc["channels"][0]["uncertainty"])
@@ -135,10 +142,11 @@ def test_the_recovered_response_matches_the_true_curve_within_its_uncertainty(tm
 
 @pytest.fixture(scope="module")
 def hdr_pair(cal):
-    """One exposure at 3x (0 deg saturates, grazing angles black) and a 5-stop bracket, analysed."""
+    """One exposure at 3x (0 deg saturates, grazing angles black) and a 5-stop bracket with its
+    bracketed dark frames, analysed."""
     over = ["camera.exposure_s=0.03"]
     single = _session(cal["root"], "single", over)
-    hdr = _session(cal["root"], "hdr", [*over, "plan.bracket={stops=[-2,0,2,4,6]}"])
+    hdr = _session(cal["root"], "hdr", [*over, "plan.bracket={stops=[-2,0,2,4,6]}", "plan.dark_frames=2"])
     a = analyze_session(single, cal["root"] / "a-single", overrides=_calibrated(cal), html=False)
     b = analyze_session(hdr, cal["root"] / "a-hdr", overrides=_calibrated(cal), html=False)
     return a, b
@@ -155,11 +163,6 @@ def test_an_hdr_bracket_recovers_angles_one_exposure_loses(hdr_pair):
     assert b.data["radiometry"]["hdr"]["exposures_per_visit"] == 5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: with calibrated window errors the HDR-merged slope's interval (0.6309..) misses "
-    "the truth 0.63 by about 0.15 %: a residual response or merge bias, not yet found",
-)
 def test_the_hdr_merged_slope_holds_the_truth(hdr_pair):
     _, _, ci = _slope(hdr_pair[1])
     assert ci[0] <= TRUTH <= ci[1]
