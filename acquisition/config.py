@@ -52,10 +52,15 @@ class BracketConfig(_Strict):
 
 class WhiteReferenceConfig(_Strict):
     """A visit of the white reflectance standard (the camera's `set_target("reference")`) at
-    `angle_deg`, after the forward sweep, with `frames` frames (each bracketed when a bracket is on)."""
+    `angle_deg`, after the forward sweep, with `frames` frames (each bracketed when a bracket is on).
+    `before`: one more visit before the first angle (and, with a return sweep, one after it), so
+    that the analysis can follow the lamp's drift between them; `every` N > 0: also a visit after
+    every N light angles (counted across both sweeps)."""
 
     angle_deg: float = 0.0
     frames: PositiveInt = 4
+    before: bool = False
+    every: int = Field(0, ge=0)
 
 
 class PlanConfig(_Strict):

@@ -8,8 +8,9 @@ A plan is a list of `Step`s; one `Step` is one planned frame, identified by (`st
 2. a reference visit at `reference_angle_deg` (kind "reference") after every `reference_every`
    light angles of either sweep (counted across both), unless that light angle is the reference
    angle itself;
-3. with `white_reference`, a visit of the reflectance standard at its angle (kind "white");
-   then `dark_frames` dark frames at the stop angle (kind "dark", no move);
+3. with `white_reference`, a visit of the reflectance standard at its angle (kind "white"; with
+   `before` also one before step 1 and one after step 4, with `every` N one after every N light
+   angles); then `dark_frames` dark frames at the stop angle (kind "dark", no move);
 4. optional return sweep stop .. start (kind "light", sweep "return").
 
 `dry_run` checks every angle against the stage limits and estimates the time, so that a plan that
@@ -109,6 +110,12 @@ def build_plan(cfg: PlanConfig) -> list[Step]:
     n = cfg.frames_per_angle
     light_count = 0
 
+    wr = cfg.white_reference
+
+    def white(sweep: Sweep) -> None:
+        assert wr is not None
+        visits.append((wr.angle_deg, "white", sweep, wr.frames))
+
     def light(angle: float, sweep: Sweep) -> None:
         nonlocal light_count
         visits.append((angle, "light", sweep, n))
@@ -116,17 +123,23 @@ def build_plan(cfg: PlanConfig) -> list[Step]:
         at_reference = abs(angle - cfg.reference_angle_deg) <= 1e-9
         if cfg.reference_every and light_count % cfg.reference_every == 0 and not at_reference:
             visits.append((cfg.reference_angle_deg, "reference", sweep, n))
+        if wr is not None and wr.every and light_count % wr.every == 0:
+            white(sweep)
 
     forward = sweep_angles(cfg.start, cfg.stop, cfg.step)
+    if wr is not None and wr.before:
+        white("forward")
     for angle in forward:
         light(angle, "forward")
-    if cfg.white_reference is not None:
-        visits.append((cfg.white_reference.angle_deg, "white", "forward", cfg.white_reference.frames))
+    if wr is not None and visits[-1][1] != "white":
+        white("forward")
     if cfg.dark_frames:
         visits.append((forward[-1], "dark", "forward", cfg.dark_frames))
     if cfg.return_sweep:
         for angle in reversed(forward):
             light(angle, "return")
+        if wr is not None and wr.before and visits[-1][1] != "white":
+            white("return")
     scales = [1.0] if cfg.bracket is None else [2.0 ** float(x) for x in cfg.bracket.stops]
     steps = []
     for i, (angle, kind, sweep, count) in enumerate(visits):

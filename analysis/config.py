@@ -104,10 +104,13 @@ class FitConfig(_Strict):
 
 class WhiteStandardConfig(_Strict):
     """The white reflectance standard of the plan's white-reference visit: its certified
-    reflectance factor (0..1] and that value's standard uncertainty (analysis.radiometry.white)."""
+    reflectance factor (0..1] and that value's standard uncertainty (analysis.radiometry.white).
+    drift: "interpolate" follows the lamp between several white visits (eq. W3); "none" uses
+    their mean at every angle."""
 
     reflectance: float = Field(gt=0.0, le=1.0)
     uncertainty: float = Field(0.0, ge=0.0, lt=1.0)
+    drift: Literal["interpolate", "none"] = "interpolate"
 
 
 class AnalysisConfig(_Strict):

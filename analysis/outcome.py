@@ -87,4 +87,5 @@ class AnalysisResult:
     geometry: RigGeometry = COLOCATED
     roughness_map: Mapping[str, Any] | None = None
     records: list[FrameRecord] = field(default_factory=list)  # the frames analysed (plain data)
+    response_propagation: dict[str, Any] | None = None  # analysis.radiometry.propagate (eqs. P1-P3)
     seconds: float = 0.0

@@ -61,6 +61,7 @@ from analysis.window import (
 )
 
 THUMB_WIDTH = 160
+DARK_FLOOR_FRACTION = 0.25  # dark frames more clipped at black than this read high (warned)
 SAME_ANGLE_DEG = 1e-6
 
 
@@ -183,6 +184,13 @@ def measure_visits(
         dark_rate = dark_rate_image(dark_frames) if dark_frames else None
     if darks and dark_rate is not None:
         warnings.append(f"info: {len(darks)} dark frame(s) averaged and subtracted")
+        longest = max(f.exposure_s * f.gain for f in dark_frames) * (1 - 1e-9)
+        floor = float(np.mean([f.black.mean() for f in dark_frames if f.exposure_s * f.gain >= longest]))
+        if floor > DARK_FLOOR_FRACTION:
+            warnings.append(
+                f"dark frames: {100 * floor:.0f} % of their pixels at the floor: a camera that clips at its "
+                "black level reads its dark signal high there; record them bracketed or at a longer exposure"
+            )
     groups = _group(lights)
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
@@ -464,6 +472,11 @@ def analyze(
         fits = _fit(config, good)
     else:
         warnings.append(f"only {len(good)} valid angle(s): nothing fitted")
+    propagation = None
+    if fits and str(config.response).startswith("file:"):  # the response's own error (eqs. P1-P3)
+        from analysis.radiometry.propagate import propagate_response
+
+        fits, propagation = propagate_response(records, visits, rows, good, fits, config)
     for name, r in fits.items():
         warnings.extend(f"{name}: {w}" for w in r.warnings)
     ranking = rank_by_aic(fits)
@@ -482,5 +495,6 @@ def analyze(
         geometry=geometry,
         roughness_map=roughness_map,
         records=list(records),
+        response_propagation=propagation,
         seconds=time.perf_counter() - t0,
     )

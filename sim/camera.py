@@ -23,6 +23,8 @@ Targets (`set_target`, the runner's and `gonio calibrate`'s duck-typed hook): "s
 sample's place, so its radiance is E R cos(theta_i), eq. G2 with the Lambert model); "flat": a
 uniform diffuser filling the frame (E * flat_reflectance everywhere, before vignetting and PRNU).
 The sensor's tone curve (`scene.sensor.response`) is applied by the encoder (sim.sensor.tone_table).
+Lamp drift (`scene.light.drift_per_min`): every lit target's radiance is scaled by
+1 + drift_per_min * t / 60 at the clock time t of mid-exposure.
 """
 
 from __future__ import annotations
@@ -172,7 +174,7 @@ class SimCamera:
             geom = frame_geometry(self.scene, angle, self.rig)
             radiance = Radiance(self.sensor.shape, 0.0, 0, 0, None, geom)
         else:
-            radiance = self._render(angle)
+            radiance = self._drifted(self._render(angle), t_start + 0.5 * self.exposure_s)
         dn = self.sensor.expose(radiance, self.exposure_s, self.gain, noise_index)
         s = self.scene.sensor
         payload, suffix, pixels, meta = encode_frame(
@@ -196,6 +198,15 @@ class SimCamera:
         frame = Frame(payload, suffix, pixels, meta)
         self._last = dataclasses.replace(frame, meta=dict(meta))
         return frame
+
+    def _drifted(self, radiance: Radiance, t: float) -> Radiance:
+        """The radiance scaled by the lamp's drift at session time t (s): 1 + drift_per_min t / 60."""
+        rate = self.scene.light.drift_per_min
+        if rate == 0.0:
+            return radiance
+        f = max(0.0, 1.0 + rate * t / 60.0)
+        patch = None if radiance.patch is None else (radiance.patch * np.float32(f)).astype(np.float32)
+        return dataclasses.replace(radiance, background=radiance.background * f, patch=patch)
 
     def _saturation_level(self, meta: dict[str, Any]) -> int:
         """Lowest code a saturated pixel can show in this file (full well or ADC, whichever first).

@@ -147,10 +147,15 @@ class SensorConfig(_Strict):
 
 
 class LightConfig(_Strict):
-    """Collimated source: photo-electrons per pixel per second on a white Lambertian sample at 0 deg."""
+    """Collimated source: photo-electrons per pixel per second on a white Lambertian sample at 0 deg.
+
+    drift_per_min: the lamp's output changes linearly with the session clock t (s), by the factor
+    1 + drift_per_min * t / 60 (e.g. -0.05: 5 % dimmer after a minute; never below 0), on the
+    sample, the white standard, the flat target and the background alike (dark frames unchanged)."""
 
     electrons_per_s: PositiveFloat = 2.0e5
     background_e_per_s: float = Field(50.0, ge=0.0)
+    drift_per_min: float = Field(0.0, ge=-1.0, le=1.0)
 
 
 class ReferenceConfig(_Strict):

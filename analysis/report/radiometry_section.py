@@ -3,13 +3,19 @@ of report.html.
 
 report.json `radiometry` (null when the analysis used no calibration, bracket or white standard):
 - `response`: the linearisation: `mode` (srgb | linear | gamma | lut | file), for a file its
-  `path`, `sha256`, `method`, `valid_codes`, `norm_code`, `exposures_s`, `camera`, `channels`;
+  `path`, `sha256`, `method`, `valid_codes`, `norm_code`, `exposures_s`, `camera`, `channels`,
+  and `propagation` (analysis.radiometry.propagate: `members`, `inflation`, per angle the
+  response's `rel_stderr` and `stderr` of the normalised value, per fit the response's standard
+  error of each parameter, already included in the fit's errors; null for an old file);
 - `flat`: `path`, `sha256`, `shape`, `frames`, and `correction`: per angle the mean of the flat
   field over that angle's window (the factor the window radiance was divided by);
 - `hdr`: the bracketed visits: `visits`, `exposures_per_visit` (distinct exposure x gain);
-- `white_reference`: `reflectance`, `uncertainty`, `angle_deg`, `radiance`, `stderr`, `visits`,
-  `factors` (per angle: reflectance_factor, stderr, ci95, brdf_sr; analysis.radiometry.white
-  eqs. W1-W2) and `at_reference_angle`, the factor at the normalisation angle.
+- `white_reference`: `reflectance`, `uncertainty`, `angle_deg`, `radiance`, `stderr` (the visits'
+  mean), `visits`, `visit_levels` (per visit `t_s`, `radiance`, `stderr`), `drift` (the lamp's
+  drift between the first and last visits: `relative_change`, `stderr`, `per_minute`,
+  `per_minute_stderr`, `span_s`, `corrected`, `by`; null with one visit), `factors` (per angle:
+  reflectance_factor, stderr, ci95, brdf_sr, white_radiance; analysis.radiometry.white eqs.
+  W1-W3) and `at_reference_angle`, the factor at the normalisation angle.
 """
 
 from __future__ import annotations
@@ -96,8 +102,20 @@ def _hdr(records: Sequence[Any]) -> dict[str, Any] | None:
     return {"visits": len(counts), "exposures_per_visit": max(counts)}
 
 
+def _times(rows: Sequence[Any], visits: Sequence[Any]) -> list[float | None]:
+    """Each measurement row's time (s): the mean of its valid light visits' times."""
+    by_angle: dict[float, list[float]] = {}
+    for v in visits:
+        if v.kind == "light" and v.stats.valid and v.t is not None:
+            by_angle.setdefault(round(v.angle_deg, 6), []).append(float(v.t))
+    return [
+        float(np.mean(by_angle[round(m.angle_deg, 6)])) if round(m.angle_deg, 6) in by_angle else None
+        for m in rows
+    ]
+
+
 def _white(
-    cfg: Any, visits: Sequence[Any], rows: Sequence[Any], warnings: list[str]
+    cfg: Any, visits: Sequence[Any], rows: Sequence[Any], warnings: list[str], drift: Any = None
 ) -> dict[str, Any] | None:
     whites = [v for v in visits if v.kind == "white"]
     if not whites:
@@ -109,17 +127,43 @@ def _white(
             "no absolute reflectance factor"
         )
         return None
-    from analysis.radiometry.white import reflectance_factors, white_radiance
+    from analysis.radiometry.white import reflectance_factors, white_level
 
     ok = [v for v in whites if v.stats.valid]
     if not ok:
         reasons = "; ".join(dict.fromkeys(v.stats.reason for v in whites))
         warnings.append(f"white reference: no valid visit ({reasons}): no absolute reflectance factor")
         return None
-    mean, se = white_radiance([v.mean for v in ok], [v.stderr for v in ok])
+    times = [v.t for v in ok]
+    means = [v.mean for v in ok]
+    ses = [v.stderr for v in ok]
+    session_drift = drift is not None and getattr(drift, "kind", "none") != "none"
+    if session_drift:  # every L already at the lamp level of drift.t0: bring the visits there too
+        t = np.array([drift.t0 if x is None else x for x in times], dtype=float)
+        d, _ = drift.factor(t)
+        means = [m / float(f) for m, f in zip(means, d, strict=True)]
+        ses = [s / float(f) for s, f in zip(ses, d, strict=True)]
+    level = white_level(times, means, ses, interpolate=std.drift == "interpolate" and not session_drift)
+    mean, se = level.at(None)
     angle = float(np.mean([v.measured_deg for v in ok]))
-    factors = reflectance_factors(rows, mean, se, angle, std.reflectance, std.uncertainty)
+    factors = reflectance_factors(rows, level, angle, std.reflectance, std.uncertainty, _times(rows, visits))
     ref = min(factors, key=lambda f: abs(f["angle_deg"] - cfg.reference_angle_deg), default=None)
+    shown = white_level(times, [v.mean for v in ok], [v.stderr for v in ok])  # as measured
+    lamp = shown.drift()
+    if lamp is not None:
+        lamp["corrected"] = level.interpolate or session_drift
+        lamp["by"] = (
+            "white visits (eq. W3)"
+            if level.interpolate
+            else (
+                "the session's drift correction" if session_drift else "none (analysis.white_reference.drift)"
+            )
+        )
+    elif std.drift == "interpolate" and not session_drift:
+        warnings.append(
+            "white reference: one visit, the lamp's drift is not followed (plan.white_reference.before "
+            "adds a visit before the sweep)"
+        )
     return {
         "reflectance": float(std.reflectance),
         "uncertainty": float(std.uncertainty),
@@ -127,6 +171,11 @@ def _white(
         "radiance": mean,
         "stderr": se,
         "visits": len(ok),
+        "visit_levels": [
+            {"t_s": t, "radiance": m, "stderr": s}
+            for t, m, s in zip(times, [v.mean for v in ok], [v.stderr for v in ok], strict=True)
+        ],
+        "drift": lamp,
         "factors": factors,
         "at_reference_angle": ref,
     }
@@ -139,13 +188,24 @@ def radiometry_report(
     rows: Sequence[Any],
     warnings: list[str],
     camera: Mapping[str, Any] | None = None,
+    propagation: Mapping[str, Any] | None = None,
+    drift: Any = None,
 ) -> dict[str, Any] | None:
     """report.json's `radiometry` (module docstring); notes go to `warnings`. camera: the
-    session's camera identity, compared with the response file's."""
+    session's camera identity, compared with the response file's; propagation: the response
+    error carried to the angles and fits (analysis.radiometry.propagate); drift: the session's
+    light drift correction (analysis.normalise.Drift), which the white visits then share."""
     response = _response(cfg, camera, warnings)
+    if response["mode"] == "file":
+        response["propagation"] = None if propagation is None else dict(propagation)
+        if propagation is None:
+            warnings.append(
+                "the response file keeps no subset curves: its uncertainty is not in the fits' errors "
+                "(recover it again with gonio calibrate response)"
+            )
     flat = _flat(cfg, visits)
     hdr = _hdr(records)
-    white = _white(cfg, visits, rows, warnings)
+    white = _white(cfg, visits, rows, warnings, drift)
     if response["mode"] != "file" and flat is None and hdr is None and white is None:
         return None
     return {"response": response, "flat": flat, "hdr": hdr, "white_reference": white}
@@ -225,6 +285,21 @@ def radiometry_html(section: Mapping[str, Any] | None) -> str:
             f"{len(resp.get('exposures_s') or [])} exposures.</p>"
         )
         parts.append(f"<img alt='response curve' src='{response_plot(resp)}'>")
+        prop = resp.get("propagation")
+        if prop:
+            rels = [a["rel_stderr"] for a in prop.get("angles") or [] if a.get("rel_stderr") is not None]
+            per = "; ".join(
+                f"{html.escape(name)}: " + ", ".join(f"{html.escape(k)} ± {_f(v)}" for k, v in ps.items())
+                for name, ps in (prop.get("fits") or {}).items()
+            )
+            parts.append(
+                f"<p>The curve's uncertainty ({prop.get('members')} subset curves, factor "
+                f"{_f(prop.get('inflation'))}) is carried through every window and fit: up to "
+                f"{_f(100 * max(rels) if rels else None)} % on a normalised value, correlated across "
+                f"angles; in the fits' errors: {per or '–'}.</p>"
+            )
+        elif resp.get("mode") == "file":
+            parts.append("<p>The response file keeps no subset curves: its error is not propagated.</p>")
     else:
         parts.append(f"<p>Linearisation: {html.escape(str(resp.get('mode')))} (assumed, not measured).</p>")
     flat = section.get("flat")
@@ -250,5 +325,15 @@ def radiometry_html(section: Mapping[str, Any] | None) -> str:
             f"{_f(ref.get('angle_deg'))} deg: {_f(ref.get('reflectance_factor'))} "
             f"(95 % CI {_f(ci[0])} .. {_f(ci[1])}), BRDF {_f(ref.get('brdf_sr'))} sr⁻¹.</p>"
         )
+        lamp = white.get("drift")
+        if lamp:
+            parts.append(
+                f"<p>Lamp drift between the first and last white visits ({_f(lamp['span_s'])} s apart): "
+                f"{_f(100 * lamp['relative_change'])} ± {_f(100 * lamp['stderr'])} % "
+                f"({_f(100 * lamp['per_minute'])} ± {_f(100 * lamp['per_minute_stderr'])} % per minute); "
+                f"corrected by {html.escape(str(lamp.get('by')))}.</p>"
+            )
+        elif white.get("visits") == 1:
+            parts.append("<p>One white visit: the lamp's drift is not followed.</p>")
         parts.append(f"<img alt='reflectance factor' src='{reflectance_plot(white)}'>")
     return "\n".join(parts)

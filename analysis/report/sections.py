@@ -51,7 +51,14 @@ class RadiometrySection(Section):
         notes: list[str] = []
         camera = (result.session_info.get("rig") or {}).get("camera")
         out = radiometry_report(
-            result.config, result.records, result.visits, result.measurements, notes, camera
+            result.config,
+            result.records,
+            result.visits,
+            result.measurements,
+            notes,
+            camera,
+            result.response_propagation,
+            result.drift,
         )
         if out is not None:
             out["notes"] = notes

@@ -99,3 +99,29 @@ def test_a_resumed_bracketed_session_holds_the_same_bytes(tmp_path, mode):
     a = {(f.record["step"], f.record["repeat"]): f.record["sha256"] for f in read_session(full).frames}
     b = {(f.record["step"], f.record["repeat"]): f.record["sha256"] for f in read_session(part).frames}
     assert a == b
+
+
+def test_white_visits_before_after_and_every_n_angles():
+    def kinds(**white):
+        cfg = PlanConfig(
+            start=0,
+            stop=15,
+            step=5,
+            return_sweep=white.pop("ret", False),
+            white_reference={"angle_deg": 60, "frames": 1, **white},
+        )
+        return [s.kind[0] + (f"{s.angle_deg:g}" if s.kind == "light" else "") for s in build_plan(cfg)]
+
+    assert kinds() == ["l0", "l5", "l10", "l15", "w"]
+    assert kinds(before=True) == ["w", "l0", "l5", "l10", "l15", "w"]
+    assert kinds(every=2) == ["l0", "l5", "w", "l10", "l15", "w"]  # no second visit right after
+    assert kinds(before=True, ret=True) == [
+        "w",
+        "l0",
+        "l5",
+        "l10",
+        "l15",
+        "w",
+        *["l15", "l10", "l5", "l0"],
+        "w",
+    ]

@@ -151,7 +151,7 @@ def test_white_reference_factor_follows_w1_and_w2():
             angle_deg=89.0, measured_deg=89.0, radiance=1.0, radiance_stderr=0.1, valid=True, reason=""
         ),
     ]
-    f = reflectance_factors(rows, 100.0, 1.0, 60.0, 0.99, 0.0099)
+    f = reflectance_factors(rows, (100.0, 1.0), 60.0, 0.99, 0.0099)
     assert f[0]["reflectance_factor"] == pytest.approx(0.5 * 0.99 * 0.5)
     assert f[1]["reflectance_factor"] == pytest.approx(0.1 * 0.99)
     assert f[0]["stderr"] / f[0]["reflectance_factor"] == pytest.approx(math.sqrt(3) * 0.01)
@@ -168,3 +168,78 @@ def test_a_colour_response_linearises_each_channel_with_its_curve(tmp_path):
     px = np.full((1, 1, 3), 64, dtype=np.uint8)
     lin, _, _ = linearise_pixels(px, {"pixel_format": "srgb8"}, f"file:{path}")
     assert lin[0, 0] == pytest.approx((0.5 + 0.25 + 0.125) / 3, rel=1e-6)
+
+
+def test_the_white_level_is_interpolated_in_time_w3():
+    from analysis.radiometry.white import white_level
+
+    level = white_level([100.0, 0.0], [90.0, 100.0], [0.3, 0.4])  # out of time order on purpose
+    assert level.times == (0.0, 100.0) and level.interpolate
+    mean, se = level.at(25.0)
+    assert mean == pytest.approx(97.5) and se == pytest.approx(math.hypot(0.75 * 0.4, 0.25 * 0.3))
+    assert level.at(-5.0)[0] == 100.0 and level.at(500.0)[0] == 90.0  # held outside the visits
+    d = level.drift()
+    assert d["relative_change"] == pytest.approx(-0.1) and d["per_minute"] == pytest.approx(-0.1 / (100 / 60))
+    flat = white_level([0.0, 100.0], [90.0, 100.0], [0.3, 0.4], interpolate=False)
+    assert flat.at(0.0) == pytest.approx(white_radiance([90.0, 100.0], [0.3, 0.4]))
+    assert white_level([None], [50.0], [1.0]).drift() is None
+
+
+def test_a_reflectance_factor_uses_the_white_level_of_its_time():
+    from analysis.radiometry.white import white_level
+
+    rows = [
+        SimpleNamespace(
+            angle_deg=a, measured_deg=a, radiance=50.0, radiance_stderr=0.0, valid=True, reason=""
+        )
+        for a in (0.0, 10.0)
+    ]
+    level = white_level([0.0, 60.0], [100.0, 80.0], [1e-9, 1e-9])
+    f = reflectance_factors(rows, level, 0.0, 1.0, 0.0, times=[0.0, 60.0])
+    assert f[0]["reflectance_factor"] == pytest.approx(0.5) and f[0]["white_radiance"] == pytest.approx(100.0)
+    assert f[1]["reflectance_factor"] == pytest.approx(50.0 / 80.0 / math.cos(math.radians(10.0)))
+
+
+def test_the_mean_preserving_correction_removes_the_regression_bias_r3():
+    """Codes of a linear 8-bit camera (noise 1 code) at levels spread over 5 stops: Robertson's
+    conditional mean E[x | z] leans low at the dark codes; eq. R3 restores E[g(z) | x] = x. Judged
+    over codes 8..15: below, the correction's knots lie closer than the noise lets eq. R3 resolve
+    (there it oscillates; the webcam's windows sit at codes >= 6, its dark angles are invalid)."""
+    from analysis.radiometry.response import mean_preserving
+
+    rng = np.random.default_rng(4)
+    times = 2.0 ** np.arange(-6.0, 1.01, 0.25)
+    e = rng.uniform(20.0, 250.0, 20000)  # code per unit time; the brightest clip at t = 1
+    x = e[None, :] * times[:, None]
+    codes = np.clip(np.rint(x + rng.normal(0.0, 1.0, x.shape)), 0, 255).astype(np.uint8)
+    z = np.arange(256, dtype=float)
+    num = np.bincount(codes.ravel(), x.ravel(), minlength=256)
+    den = np.bincount(codes.ravel(), minlength=256)
+    cond = np.where(den > 0, num / np.maximum(den, 1), z)  # E[x | z], the statistic Robertson estimates
+    cond = np.maximum.accumulate(cond / cond[128])
+    fixed = mean_preserving(cond, codes, times, 128)
+    truth = z / 128.0
+    codes_ = np.arange(8, 16)
+    before = np.abs(cond[codes_] / truth[codes_] - 1).mean()
+    after = np.abs(fixed[codes_] / truth[codes_] - 1).mean()
+    assert before > 0.005 and after < before / 3, (before, after)
+
+
+def test_widening_a_fit_keeps_its_log_space_interval_shape():
+    from analysis.fitting.result import FitParam
+    from analysis.radiometry.propagate import widen
+
+    p = FitParam("slope", 0.5, 0.01, (0.5 * math.exp(-0.0392), 0.5 * math.exp(0.0392)), log_space=True)
+    fit = SimpleNamespace(params={"slope": p})
+    import dataclasses
+
+    @dataclasses.dataclass
+    class _Fit:
+        params: dict
+
+    out = widen(_Fit({"slope": p}), {"slope": 0.01})
+    q = out.params["slope"]
+    assert q.stderr == pytest.approx(0.01 * math.sqrt(2))
+    assert q.ci95[1] / q.value == pytest.approx(math.exp(0.0392 * math.sqrt(2)))
+    assert q.ci95[0] * q.ci95[1] == pytest.approx(q.value**2)
+    assert fit.params["slope"] is p  # the input is not changed

@@ -179,3 +179,69 @@ def test_the_white_reference_gives_the_absolute_reflectance(cal):
     assert 0.001 < at0["stderr"] / at0["reflectance_factor"] < 0.02
     assert at0["brdf_sr"] == pytest.approx(at0["reflectance_factor"] / math.pi)
     assert w["reflectance"] == 0.99 and w["angle_deg"] == pytest.approx(60.0, abs=0.1)
+
+
+DRIFT_PER_MIN = -0.02  # the simulated lamp: 2 % dimmer per minute of session clock
+
+
+@pytest.fixture(scope="module")
+def drifting(cal):
+    """A session under a drifting lamp (settle 10 s: about 200 s long, 6 % drift) with white visits
+    before and after the sweep, analysed with and without the white standard's drift correction."""
+    s = _session(
+        cal["root"],
+        "drifting",
+        [
+            f"scene.light.drift_per_min={DRIFT_PER_MIN}",
+            "plan.settle_s=10.0",
+            "plan.white_reference={angle_deg=60.0, frames=2, before=true}",
+        ],
+    )
+    out = {}
+    for mode in ("interpolate", "none"):
+        over = [*_calibrated(cal), f'analysis.white_reference.drift="{mode}"']
+        out[mode] = analyze_session(s, cal["root"] / f"a-drift-{mode}", overrides=over, html=False)
+    return out
+
+
+def test_the_white_reference_follows_a_drifting_lamp(drifting):
+    w = drifting["interpolate"].data["radiometry"]["white_reference"]
+    at0 = w["at_reference_angle"]
+    assert at0["ci95"][0] <= 0.5 <= at0["ci95"][1]  # corrected: the albedo inside the interval
+    lamp = w["drift"]
+    t1, t2 = w["visit_levels"][0]["t_s"], w["visit_levels"][-1]["t_s"]
+    f = lambda t: 1.0 + DRIFT_PER_MIN * t / 60.0  # noqa: E731  (the simulator's lamp)
+    expected = (f(t2) / f(t1) - 1.0) / ((t2 - t1) / 60.0)
+    assert abs(lamp["per_minute"] - expected) <= 2.576 * lamp["per_minute_stderr"]
+    assert lamp["corrected"] and w["visits"] == 2
+
+
+def test_without_the_drift_correction_the_white_reference_misses(drifting):
+    w = drifting["none"].data["radiometry"]["white_reference"]
+    at0 = w["at_reference_angle"]
+    assert not at0["ci95"][0] <= 0.5 <= at0["ci95"][1]
+    assert w["drift"]["corrected"] is False
+
+
+def test_the_response_uncertainty_reaches_the_slope(cal):
+    s = _session(cal["root"], "webcam", [])
+    rep = analyze_session(s, cal["root"] / "a-prop", overrides=_calibrated(cal), html=False)
+    prop = rep.data["radiometry"]["response"]["propagation"]
+    u = prop["fits"]["fresnel-rough"]["slope"]
+    assert prop["members"] == 8 and u > 0
+    rels = [a["rel_stderr"] for a in prop["angles"] if a["rel_stderr"] is not None]
+    assert rels[0] == 0.0 and max(rels) > 0  # the reference angle carries none: it is divided out
+    # the same analysis with the subset curves taken out of the file: no response term
+    doc = json.loads(cal["response"].read_text())
+    for ch in doc["channels"]:
+        ch.pop("members")
+    bare = cal["root"] / "bare-response.json"
+    if not bare.exists():
+        bare.write_text(json.dumps(doc))
+    over = [f'analysis.response="file:{bare}"', _calibrated(cal)[1]]  # the same flat field
+    plain = analyze_session(s, cal["root"] / "a-bare", overrides=over, html=False)
+    se_plain = plain.fits["fresnel-rough"].params["slope"].stderr
+    se = rep.fits["fresnel-rough"].params["slope"].stderr
+    assert se == pytest.approx(math.hypot(se_plain, u), rel=1e-6)
+    assert plain.data["radiometry"]["response"]["propagation"] is None
+    assert any("keeps no subset curves" in w for w in plain.data["warnings"])
