@@ -263,9 +263,11 @@ def recover_response(
     method: str = "robertson",
     subsets: int = 8,
     norm_code: int = NORM_CODE,
+    correct: bool = True,
 ) -> ResponseCurve:
     """Inverse response of 8-bit frames `images` (grey H x W or H x W x 3) taken at `exposures_s`
-    (s) of a static scene; uncertainty by eq. R2 with `subsets` column subsets (>= 2)."""
+    (s) of a static scene; uncertainty by eq. R2 with `subsets` column subsets (>= 2); correct:
+    apply eq. R3 (False: OpenCV's curve as it is, for comparison; bench/bench_response.py)."""
     if len(images) != len(exposures_s) or len(images) < 2:
         raise ValueError(
             f"response recovery needs >= 2 frames with one exposure each "
@@ -317,11 +319,15 @@ def recover_response(
             raise ValueError(
                 "response recovery: fewer than 2 codes have enough samples; widen the exposure bracket"
             )
-        linear[:, c] = mean_preserving(_fill(full[:, c], valid), stack[..., c], times, norm_code)
+        linear[:, c] = _fill(full[:, c], valid)
         for j in range(subsets):
-            members[j, :, c] = mean_preserving(
-                _fill(parts[j, :, c], valid), stack[:, :, j::subsets, c], times, norm_code
-            )
+            members[j, :, c] = _fill(parts[j, :, c], valid)
+        if correct:
+            linear[:, c] = mean_preserving(linear[:, c], stack[..., c], times, norm_code)
+            for j in range(subsets):
+                members[j, :, c] = mean_preserving(
+                    members[j, :, c], stack[:, :, j::subsets, c], times, norm_code
+                )
         spread = np.zeros(LEVELS)
         spread[valid] = SUBSET_INFLATION * np.std(members[:, valid, c], axis=0, ddof=1) / np.sqrt(subsets)
         unc[:, c] = np.where(valid, spread, linear[:, c])
