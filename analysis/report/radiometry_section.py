@@ -150,6 +150,12 @@ def _white(
     ref = min(factors, key=lambda f: abs(f["angle_deg"] - cfg.reference_angle_deg), default=None)
     shown = white_level(times, [v.mean for v in ok], [v.stderr for v in ok])  # as measured
     lamp = shown.drift()
+    if lamp is not None and not session_drift and abs(lamp["relative_change"]) > 3.0 * lamp["stderr"]:
+        warnings.append(
+            f"white reference: the lamp drifted {100 * lamp['relative_change']:+.2f} ± "
+            f"{100 * lamp['stderr']:.2f} % between the white visits; the normalised curve is not "
+            "corrected for it (plan.reference_every or plan.return_sweep would)"
+        )
     if lamp is not None:
         lamp["corrected"] = level.interpolate or session_drift
         lamp["by"] = (

@@ -64,8 +64,9 @@ def test_a_bracketed_session_records_the_exposures(tmp_path):
     light = [f.record for f in data.frames if f.record["kind"] == "light" and f.record["step"] == 1]
     assert [r["exposure_s"] for r in light] == pytest.approx([0.0025, 0.01, 0.08])
     white = [f.record for f in data.frames if f.record["kind"] == "white"]
-    assert len(white) == 2 * 3 and white[0]["meta"]["target"] == "reference"
-    after = [f.record for f in data.frames if f.record["step"] > white[0]["step"]]
+    assert len(white) == 2 * 2 * 3 and white[0]["meta"]["target"] == "reference"  # before and after
+    assert {r["step"] for r in white} == {0, 4}
+    after = [f.record for f in data.frames if f.record["kind"] != "white" and f.record["step"] > 0]
     assert all("target" not in r["meta"] for r in after)
     events = [e for e in data.events if e.get("kind") in ("dark-check", "invalid-frame")]
     assert not events  # the dark check judges only the shortest exposure of a bracket

@@ -245,3 +245,14 @@ def test_the_response_uncertainty_reaches_the_slope(cal):
     assert se == pytest.approx(math.hypot(se_plain, u), rel=1e-6)
     assert plain.data["radiometry"]["response"]["propagation"] is None
     assert any("keeps no subset curves" in w for w in plain.data["warnings"])
+
+
+def test_the_hdr_bracket_narrows_the_interval(cal, hdr_pair):
+    """How a lab gets the width back: the bracket reaches the grazing angles (to 75 deg) and holds
+    every angle in codes where the response is best known; its interval (response error included)
+    is narrower than one calibrated exposure per angle gives."""
+    s = _session(cal["root"], "webcam", [])
+    one = analyze_session(s, cal["root"] / "a-one", overrides=_calibrated(cal), html=False)
+    _, _, ci_one = _slope(one)
+    _, _, ci_hdr = _slope(hdr_pair[1])
+    assert ci_hdr[1] - ci_hdr[0] < ci_one[1] - ci_one[0]
