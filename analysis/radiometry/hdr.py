@@ -8,7 +8,7 @@ combined with the weights of a shot-noise-limited estimate (var R_k ~ R / (t_k G
 
 Selection. Leaving out the pixels a frame itself shows clipped (its code 0 or 255) biases the
 rest: near the floor the frames that happened to read above it are kept, near saturation those
-that happened to read below it (+2 % at 75 deg of the sim-webcam bracket). So a frame is selected
+that happened to read below it (+2.4 % at 75 deg of the sim-webcam bracket, seed 5). So a frame is selected
 by the level the pixel is predicted to have in it, from a first merge R^(1) by eq. H1 with the
 clipped-pixel rule:
 

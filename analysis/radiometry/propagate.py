@@ -71,16 +71,22 @@ def _frames(
     tables: np.ndarray,
     box: tuple[int, int, int, int],
     flat: np.ndarray | None,
+    cache: dict[str, np.ndarray] | None = None,
 ) -> list[list[LinearFrame]] | None:
     """Per table, the LinearFrames of `records` cropped to `box` (x0, y0, x1, y1); None when a frame
-    is not an 8-bit encoded one or cannot be read."""
+    is not an 8-bit encoded one or cannot be read. cache: decoded pixels by path (the dark frames,
+    read once for every visit)."""
     x0, y0, x1, y1 = box
     out: list[list[LinearFrame]] = [[] for _ in range(tables.shape[0])]
     for r in records:
         if str(r.meta.get("pixel_format", "")) != "srgb8":
             return None
         try:
-            px = read_pixels(r.path)
+            px = cache.get(str(r.path)) if cache is not None else None
+            if px is None:
+                px = read_pixels(r.path)
+                if cache is not None:
+                    cache[str(r.path)] = px
         except (OSError, ValueError):
             return None
         if px.dtype != np.uint8 or px.shape[0] < y1 or px.shape[1] < x1:
@@ -118,6 +124,7 @@ def visit_deviations(
     if tables is None:
         return {}
     out: dict[int, np.ndarray] = {}
+    dark_pixels: dict[str, np.ndarray] = {}
     for v in visits:
         recs = groups.get(v.step)
         if not recs or not v.stats.valid or not v.window.mask.any():
@@ -126,7 +133,7 @@ def visit_deviations(
         box = (bx0, by0, bx1, by1)
         mask = v.window.mask[by0 - origin[1] : by1 - origin[1], bx0 - origin[0] : bx1 - origin[0]]
         frames = _frames(recs, tables, box, flat)
-        dark_frames = _frames(darks, tables, box, flat) if darks else None
+        dark_frames = _frames(darks, tables, box, flat, dark_pixels) if darks else None
         if frames is None or mask.shape != (by1 - by0, bx1 - bx0):
             continue
         clip = clip_signal(recs[0].meta, cfg.response, cfg.gamma, cfg.response_lut)

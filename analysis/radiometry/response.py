@@ -26,8 +26,10 @@ code 0 counting as g = 0 as the analysis reads it), Gauss-Newton, E_i recomputed
 CORRECTION_ITERATIONS passes. The correction is smooth on purpose: eq. R3 constrains g only
 through the noise-blurred code histogram, so a code-to-code ripple is invisible to window means
 and left as Robertson found it. On configs/sim-webcam.toml (seed 5) the fit of the calibrated
-webcam had reduced chi^2 5.9 (the slope's interval 2.8x a linear camera's) without it and 0.54
-with it (1.03x); docs/architecture.md, "Radiometry".
+webcam had reduced chi^2 5.9 (the slope's interval 2.8x a 16-bit linear camera's) without it and
+0.54 with it (1.03x; 1.32x once the curve's own error is propagated); docs/architecture.md,
+"Radiometry". The knots are 1-2 codes apart below code 8, closer than a noise of one code lets
+eq. R3 resolve: there the correction can oscillate (tests/radiometry/test_radiometry_units.py).
 
 Uncertainty: the pixels are split into `subsets` interleaved column sets, the method (and the
 correction) is run on each, and the standard error of the full-data curve is the spread of the
