@@ -5,9 +5,10 @@ Both map models are log-linear in β = 1/(4 m²) at fixed n:
 
     ln M(θ_j; m, n) = c(m, n) + L_j(n) − β t_j                                               (D1)
 
-(co-located: t_j = tan²θ_j; L_j = ln(1/cos θ_j) for vh-rough, Eq. 6; L_j(n) = 2 ln[1 − f(θ_j, n)]
-for fresnel-rough, Eq. 13). c(m, n) does not depend on the angle and is absorbed by the free
-scale of each pixel. From evaluations at two slopes m1, m2 (same n):
+(θ_j: the j-th measurement's (θi, θr, φr), any geometry. Co-located: t_j = tan²θ_j;
+L_j = ln(1/cos θ_j) for vh-rough, Eq. 6; L_j(n) = 2 ln[1 − f(θ_j, n)] for fresnel-rough, Eq. 13).
+c(m, n) does not depend on the angle and is absorbed by the free scale of each pixel.
+From evaluations at two slopes m1, m2 (same n):
 
     t_j = −(ln M_j(m1) − ln M_j(m2)) / (β1 − β2),    L_j = ln M_j(m1) + β1 t_j       (up to constants)
 
@@ -77,7 +78,7 @@ class Design:
 
 
 def _evaluate(
-    model: str, angles: np.ndarray, theta_r: float | None, phi_r: float, **params: object
+    model: str, angles: np.ndarray, theta_r: np.ndarray | None, phi_r: np.ndarray, **params: object
 ) -> np.ndarray:
     from analysis.models import evaluate
 
@@ -89,7 +90,7 @@ def _evaluate(
 
 
 def _log_model(
-    model: str, angles: np.ndarray, theta_r: float | None, phi_r: float, **params: object
+    model: str, angles: np.ndarray, theta_r: np.ndarray | None, phi_r: np.ndarray, **params: object
 ) -> np.ndarray:
     raw = _evaluate(model, angles, theta_r, phi_r, **params)
     vals = np.broadcast_to(raw, np.broadcast_shapes(raw.shape, angles.shape))
@@ -112,24 +113,29 @@ def _extract(logs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
 def build_design(
     model: str,
     angles_deg: np.ndarray,
-    theta_r_deg: float | None = None,
-    phi_r_deg: float = 180.0,
+    theta_r_deg: np.ndarray | float | None = None,
+    phi_r_deg: np.ndarray | float = 180.0,
     n_bounds: tuple[float, float] = (1.0001, 3.0),
     n_nodes: int = 801,
 ) -> Design:
-    """The per-angle terms of MODEL at the given incidence angles (deg); see module docstring.
+    """The per-angle terms of MODEL at the given incidence angles θi (deg); see module docstring.
 
-    theta_r_deg None: co-located (θr = θi, φr = 180°). Raises ValueError for a model that is not a
-    map model or not of the form (D1)."""
+    theta_r_deg, phi_r_deg: each measurement's θr and φr (deg; scalars or one per angle, from
+    `analysis.models.measurement_angles`); theta_r_deg None: co-located (θr = θi, φr = 180°).
+    Raises ValueError for a model that is not a map model or not of the form (D1)."""
     solver = map_solver(model)
     if solver is None:
         raise ValueError(
             f"--map: model {model!r} has no per-pixel solver (choose from {', '.join(map_models())})"
         )
     ang = np.asarray(angles_deg, dtype=np.float64)
+    tr = (
+        None if theta_r_deg is None else np.broadcast_to(np.asarray(theta_r_deg, dtype=np.float64), ang.shape)
+    )
+    pr = np.broadcast_to(np.asarray(phi_r_deg, dtype=np.float64), ang.shape)
     fits_n = solver == "fresnel-bk"
     extra = {"n": _N_REF} if fits_n else {}
-    logs = [_log_model(model, ang, theta_r_deg, phi_r_deg, slope=m, **extra) for m in _M_REF]
+    logs = [_log_model(model, ang, tr, pr, slope=m, **extra) for m in _M_REF]
     usable = np.all([np.isfinite(lg) for lg in logs], axis=0)
     if np.count_nonzero(usable) < (3 if fits_n else 2):
         raise ValueError(f"{model}: fewer usable angles than parameters among {ang.tolist()} deg")
@@ -142,7 +148,8 @@ def build_design(
     t[usable], offset[usable] = tu, lu
     table = None
     if fits_n:
-        other = [_log_model(model, ang[usable], theta_r_deg, phi_r_deg, slope=m, n=2.2) for m in _M_REF]
+        tru = None if tr is None else tr[usable]
+        other = [_log_model(model, ang[usable], tru, pr[usable], slope=m, n=2.2) for m in _M_REF]
         t2, _, err2 = _extract(other)
         err = max(err, err2, float(np.max(np.abs(t2 - tu))) / (1.0 + float(tu.max())))
         if err > _TOL * scale:
@@ -153,16 +160,18 @@ def build_design(
         b0 = 0.25 / _M_REF[0] ** 2
         try:
             lv = _log_model(
-                model, ang[usable][None, :], theta_r_deg, phi_r_deg, slope=_M_REF[0], n=n_grid[:, None]
+                model,
+                ang[usable][None, :],
+                None if tru is None else tru[None, :],
+                pr[usable][None, :],
+                slope=_M_REF[0],
+                n=n_grid[:, None],
             )
             if lv.shape != (n_nodes, int(usable.sum())):
                 raise ValueError("no broadcasting over n")
         except (ValueError, TypeError):
             lv = np.stack(
-                [
-                    _log_model(model, ang[usable], theta_r_deg, phi_r_deg, slope=_M_REF[0], n=float(v))
-                    for v in n_grid
-                ]
+                [_log_model(model, ang[usable], tru, pr[usable], slope=_M_REF[0], n=float(v)) for v in n_grid]
             )
         if not np.all(np.isfinite(lv)):
             raise ValueError(f"{model}: the model is zero or not finite for some n in {n_bounds}")

@@ -7,8 +7,12 @@
   the same for all frames), the sample brighter than the background. Several frames of one angle
   should be averaged by the caller. With `registered=True` the images are already in sample
   coordinates (all the same shape) and are used as they are.
-- model: "vh-rough" (fits slope m) or "fresnel-rough" / "corrected-bk" (fits m and n); both at the
-  co-located geometry unless theta_r_deg is given.
+- model: "vh-rough" (fits slope m) or "fresnel-rough" / "corrected-bk" (fits m and n);
+- geometry: where light and camera are (`analysis.models.RigGeometry`, the session's `[geometry]`;
+  default co-located). The keys of frames_by_angle are stage angles; every frame's measurement
+  angles (θi, θr, φr) come from `RigGeometry.angles` (`analysis.models.measurement_angles`, the
+  one implementation the window fit and the simulator use) and the sample's foreshortening from
+  `RigGeometry.view_deg` (the angle between the sample normal and the camera).
 
 Per pixel (or block × block tile) and angle j the fit uses y_j = ln I_j + V(Î_j)/(2 Î_j²) with
 weights w_j = Î_j² / V(Î_j) (`analysis.maps.noise`, Eqs. N1-N2): V(I) = σ0² + g I is a noise
@@ -19,10 +23,12 @@ biases low-signal angles upward). Angles whose registered mean signal is below `
 per-pixel noise are left out of the per-pixel fit and of the region-mean fit (summary
 `angles_cut`, with the reason; `angle_snr` per angle; `noise_model`), as are entries whose Î is
 below snr_min √V(Î) (`entries_cut_fraction`); entries that are not finite (masked: saturated) or
-≤ 0 inside the kept ones get w = 0. Solvers: `solve_vh` (closed form)
-and `solve_corrected_bk` (VarPro in n), on (J, chunk, chunk) blocks through `dask.array.map_blocks`
-so that memory stays bounded by the chunk size (the smoothed stack travels with the stack; the
-weights are computed per block). scheduler None: dask's local threaded scheduler;
+≤ 0 inside the kept ones get w = 0. The σ of every pixel is then scaled by one factor per parameter
+from the map's own second differences (`analysis.maps.calibrate`, Eqs. C1-C2: the resampled
+texture's error, which no pixel's residuals show; summary `sigma_calibration`). Solvers:
+`solve_vh` (closed form) and `solve_corrected_bk` (VarPro in n), on (J, chunk, chunk) blocks
+through `dask.array.map_blocks` so that memory stays bounded by the chunk size (the smoothed stack
+travels with the stack; the weights are computed per block). scheduler None: dask's local threaded scheduler;
 "threads" | "processes" | "sync": that local scheduler; anything else: the address of a
 `dask.distributed` scheduler (imported lazily, optional dependency `goniorig[distributed]`).
 
@@ -40,17 +46,19 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from analysis.maps.calibrate import calibrate_rows
 from analysis.maps.design import BK_MODELS, Design, build_design
 from analysis.maps.noise import NoiseModel, estimate_noise, smooth_stack
 from analysis.maps.register import SampleBox, block_mean, detect_boxes, inset_fraction, register
 from analysis.maps.solve_corrected_bk import fit_corrected_bk
 from analysis.maps.solve_vh import fit_vh, slope_from_beta
+from analysis.models.geometry import COLOCATED, RigGeometry
 
 # File names written into out_dir (n maps only for models that fit n).
 MAP_FILES = {
@@ -416,6 +424,19 @@ def _estimator_bias(
     return out
 
 
+def _design(
+    model: str, stage_deg: np.ndarray, geometry: RigGeometry, n_bounds: tuple[float, float]
+) -> Design:
+    """The per-angle terms of MODEL at the measurement angles (θi, θr, φr) of the stage angles
+    (`RigGeometry.angles`); the design's angles_deg stay the stage angles (summary, outputs)."""
+    if geometry.colocated:
+        design = build_design(model, np.abs(stage_deg), None, 180.0, n_bounds)
+    else:
+        ti, tr, pr = geometry.angles(stage_deg)
+        design = build_design(model, ti, tr, pr, n_bounds)
+    return replace(design, angles_deg=np.asarray(stage_deg, dtype=np.float64))
+
+
 def _restrict(design: Design, keep: np.ndarray) -> Design:
     """The design of the angles keep (bool mask)."""
     table = None
@@ -449,8 +470,7 @@ def roughness_map(
     margin_px: float = 2.0,
     slope_bounds: tuple[float, float] = (0.01, 10.0),
     n_bounds: tuple[float, float] = (1.0001, 3.0),
-    theta_r_deg: float | None = None,
-    phi_r_deg: float = 180.0,
+    geometry: RigGeometry | None = None,
     fixed_n: float | None = None,
     chunk: int = 256,
     snr_min: float = 5.0,
@@ -462,6 +482,7 @@ def roughness_map(
     a bool array of bad pixels (True), e.g. saturated; saturation: pixels ≥ this value are masked;
     shape: (rows, cols) of the sample grid before blocking (default: the largest box, in pixels);
     margin_px: image pixels kept away from the sample edge at the narrowest angle;
+    geometry: the rig (module docstring; None: co-located);
     fixed_n: hold the refractive index at this value (models with n; its σ_n is 0 then);
     snr_min: angles whose registered mean signal is below snr_min × its per-pixel noise are left
     out (summary `angles_cut`, with the reason); smooth: box size [sample pixels, after blocking]
@@ -478,7 +499,8 @@ def roughness_map(
         bad = [
             (im >= saturation) | (b if b is not None else False) for im, b in zip(images, bad, strict=True)
         ]
-    design = build_design(model, angles, theta_r_deg, phi_r_deg, n_bounds)
+    geo = geometry or COLOCATED
+    design = _design(model, angles, geo, n_bounds)
     if fixed_n is not None and design.table is not None and not n_bounds[0] <= fixed_n <= n_bounds[1]:
         raise ValueError(f"fixed n = {fixed_n} lies outside the tabulated range {n_bounds}")
     keep = design.usable.copy()
@@ -492,7 +514,7 @@ def roughness_map(
             if b is not None:
                 stack[k][np.asarray(b, dtype=bool)] = np.nan
     else:
-        found = list(boxes) if boxes is not None else detect_boxes(images, angles)
+        found = list(boxes) if boxes is not None else detect_boxes(images, geo.view_deg(angles).tolist())
         if len(found) != len(images):
             raise ValueError(f"roughness_map: {len(found)} boxes for {len(images)} frames")
         keep &= np.array([b is not None and b.width >= 1.0 and b.height >= 1.0 for b in found])
@@ -575,6 +597,7 @@ def roughness_map(
     }
     rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), **kw)
     del smoothed
+    sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None)
     timings["fit_s"] = time.perf_counter() - t1
     entries_cut = float(1.0 - rows[7].sum() / (stack.shape[0] * rows[7].size)) if rows[7].size else 0.0
     valid = rows[4] > 0.5
@@ -591,6 +614,7 @@ def roughness_map(
         "block": block,
         "shape": list(valid.shape),
         "angles_deg": [float(a) for a in sub.angles_deg],
+        "geometry": geo.to_dict(),
         "valid_fraction": float(valid.mean()),
         "at_bound_fraction": float((rows[5] > 0.5)[valid].mean()) if valid.any() else 0.0,
         "slope": _stats(rows[0][valid]),
@@ -602,6 +626,7 @@ def roughness_map(
         "angle_snr": angle_snr,
         "entries_cut_fraction": entries_cut,
         "noise_model": noise_info,
+        "sigma_calibration": sigma_cal,
         "estimator_bias": _estimator_bias(
             curve, win, sub, noise, snr_min, slope_bounds, n_bounds, fixed_n, fits_n
         ),

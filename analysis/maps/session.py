@@ -6,7 +6,8 @@ as CFA data without demosaicing), their clip masks (saturated or at the ADC floo
 and `roughness_map` fits every pixel. The angle of a group is the mean measured angle of its
 frames (the commanded one where none was measured). Reference frames (drift checks) and the return
 sweep are not used: the map needs one frame per angle. `[analysis].fixed_params.n`, when set,
-holds n fixed in the map too (the fit of m is then closed form).
+holds n fixed in the map too (the fit of m is then closed form). The session's geometry gives each
+angle its (θi, θr, φr), as for the window fit.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from analysis.frames import FrameRecord, average_frames, dark_rate_image, load_frame
 from analysis.maps.roughness_map import MapResult, roughness_map
+from analysis.models.geometry import RigGeometry
 
 
 def map_frames(
@@ -60,12 +62,23 @@ def map_records(
     block: int = 1,
     scheduler: str | None = None,
     out_dir: Path | None = None,
+    geometry: RigGeometry | None = None,
 ) -> MapResult:
-    """The roughness map of a session (module docstring); outputs go into out_dir."""
+    """The roughness map of a session (module docstring); outputs go into out_dir. geometry: the
+    session's rig (`gonio.commands.analyze.session_geometry`; None: co-located), the same the
+    window fit uses."""
     frames, masks = map_frames(records, cfg)
     margin = float(getattr(getattr(cfg, "window", None), "margin_px", 2))
     fixed = dict(getattr(cfg, "fixed_params", {}) or {})
     fixed_n = float(fixed["n"]) if "n" in fixed else None
     return roughness_map(
-        frames, model, block, scheduler, out_dir, masks=masks, margin_px=min(margin, 4.0), fixed_n=fixed_n
+        frames,
+        model,
+        block,
+        scheduler,
+        out_dir,
+        masks=masks,
+        margin_px=min(margin, 4.0),
+        geometry=geometry,
+        fixed_n=fixed_n,
     )

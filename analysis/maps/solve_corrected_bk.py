@@ -215,10 +215,11 @@ def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _scan(
     px: _Pixels, table: FresnelTable, bb: tuple[float, float], z: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Profile χ²(n) and its derivative g = dχ²/dz at the scan nodes n = 1 + e^z for all pixels,
     both (N, P): matrix products of the angle-only tables L_j(n_k), L'_j(n_k) with per-pixel arrays
-    (module docstring, step 1; g by the envelope theorem, g = −2 (n − 1) Σ w r L')."""
+    (module docstring, step 1; g by the envelope theorem, g = −2 (n − 1) Σ w r L'), and the
+    profiled β(n) at the nodes (N, P)."""
     nodes = 1.0 + np.exp(z)
     lv, dv = table(nodes)
     lk, dk = np.ascontiguousarray(lv.T), np.ascontiguousarray(dv.T)  # (N, J)
@@ -250,7 +251,25 @@ def _scan(
     g += np.multiply(s_p, lbar, out=s_p)
     g += np.multiply(s_t[k:], beta, out=s_t[k:])
     g *= -2.0 * (nodes - 1.0)[:, None]
-    return chi2, g
+    return chi2, g, beta
+
+
+def _marginal_var(
+    chi2: np.ndarray, beta: np.ndarray, nodes: np.ndarray, s2: np.ndarray, var_beta_n: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Var(n) and Var(β) of the likelihood exp(−χ²(n) / (2 s²)) over n ∈ [n_lo, n_hi] (flat in n,
+    Eq. V2 of the module docstring) on the scan nodes (trapezoid weights): Var(β) adds the
+    conditional variance s² / s_tt (var_beta_n) to the spread of the profiled β(n). (P,) each."""
+    dn = np.gradient(nodes)[:, None]
+    c0 = chi2.min(axis=0)
+    safe = np.where(s2 > 0, s2, 1.0)
+    p = np.exp(np.maximum(-(chi2 - c0) / (2.0 * safe), -700.0)) * dn
+    p /= p.sum(axis=0)
+    nbar = (p * nodes[:, None]).sum(axis=0)
+    var_n = (p * (nodes[:, None] - nbar) ** 2).sum(axis=0)
+    bbar = (p * beta).sum(axis=0)
+    var_b = (p * (beta - bbar) ** 2).sum(axis=0) + var_beta_n
+    return var_n, var_b
 
 
 def _starts(chi2: np.ndarray, g: np.ndarray, z: np.ndarray, rel: float) -> tuple[np.ndarray, ...]:
@@ -448,7 +467,8 @@ def fit_corrected_bk(
     px = _Pixels(y, w, tt)
     zg = np.log(scan_nodes(nb, k_coarse) - 1.0)
     zb = (float(zg[0]), float(zg[-1]))
-    z0, lo, hi, second, z2, lo2, hi2 = _starts(*_scan(px, table, bb, zg), zg, second_basin)
+    chi2_k, g_k, beta_k = _scan(px, table, bb, zg)
+    z0, lo, hi, second, z2, lo2, hi2 = _starts(chi2_k, g_k, zg, second_basin)
     alt = np.flatnonzero(second >= 0)
     # one working set for both starts: a second loop would pay the per-iteration overhead again
     both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
@@ -479,7 +499,16 @@ def fit_corrected_bk(
     else:
         determined = determined & (dof > 0)
         s2 = chi2 / np.where(dof > 0, dof, 1)
-    sig = [np.where(determined, np.sqrt(np.maximum(s2 * v, 0.0)), np.inf) for v in (ia, ib, inn)]
+    var = [s2 * v for v in (ia, ib, inn)]
+    # n not resolved by the scan nodes' likelihood (linearised σ_n wider than the node spacing):
+    # the marginal variances over the bounded n range (Eq. V2) instead of the linearisation
+    nodes = 1.0 + np.exp(zg)
+    wide = determined & (np.sqrt(np.maximum(var[2], 0.0)) > 2.0 * np.interp(n, nodes, np.gradient(nodes)))
+    if wide.any():
+        k = np.flatnonzero(wide)
+        vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], s2[k] / px.safe_tt[k])
+        var[1][k], var[2][k] = vb, vn
+    sig = [np.where(determined, np.sqrt(np.maximum(v, 0.0)), np.inf) for v in var]
     valid = (n_used >= 3) & np.isfinite(chi2)
     at_bound = valid & (
         (beta <= bb[0] + eps_b) | (beta >= bb[1] - eps_b) | (n <= nb[0] + eps_n) | (n >= nb[1] - eps_n)

@@ -197,7 +197,7 @@ def analyze_session(
         if note:
             info["warnings"] = [*info["warnings"], note]
         try:
-            res = map_records(records, cfg, map_model, map_block, scheduler, Path(out_dir))
+            res = map_records(records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry)
             roughness_map = {"summary": res.summary, "files": res.files}
         except ValueError as exc:
             failure = exc

@@ -1,0 +1,82 @@
+"""Empirical scale of the per-pixel σ of a map from the map's own pixel-to-pixel scatter.
+
+The solvers' σ counts what each pixel's residuals show: the temporal noise of the noise model
+(`analysis.maps.noise`, Eqs. N1-N2) and the scatter about the fitted curve. One error does not
+show there: the sample's texture is resampled from a different footprint at every angle
+(W0 cos θ wide in the frame, `analysis.maps.register`), so each pixel's texture factor drifts
+smoothly with the angle, and the part of that drift that looks like a slope change moves the
+estimate without leaving a residual (simulated sandpaper: σ_m 2.4x too small for vh-rough). It is,
+however, independent between pixels a few grains apart, so it shows in the map's scatter. With
+second differences at a lag of L map pixels along rows and along columns,
+
+    D_p = x_p − (x_{p−L} + x_{p+L}) / 2,    Var D_p = σ_p² + (σ_{p−L}² + σ_{p+L}²) / 4          (C1)
+
+when the errors of the three pixels are independent and the true x is linear over 2L pixels
+(a gradient cancels exactly). The scale is
+
+    k = median_p( |D_p| / √Var D_p ) / 0.6745                                                  (C2)
+
+(0.6745 = the median of |N(0, 1)|) and every σ is multiplied by k: shrunk as well as widened.
+L = 6 pixels: beyond the resampling kernel (bilinear, the foreshortened footprint) and a few
+texture grains at the simulated frame sizes; the median ignores the pairs that straddle an edge
+between regions of different slope (each such edge spoils about 2L/width of the pairs). Chosen on
+simulated sandpaper seeds 3-4; tested on other seeds (tests/analysis/test_map_calibration.py).
+A map smaller than 2L + 1 pixels along both axes, or with fewer than `MIN_TRIPLES` valid
+triples, keeps k = 1 (reported).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+LAG = 6
+MIN_TRIPLES = 50
+_MEDIAN_ABS_NORMAL = 0.6744897501960817
+
+
+def sigma_scale(value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG) -> tuple[float, int]:
+    """(k, triples) of Eq. (C2) for one (rows, cols) map: value, its σ and the valid mask; pixels
+    with σ not finite or 0 are left out. k = 1.0 where fewer than MIN_TRIPLES triples exist."""
+    x = np.asarray(value, dtype=np.float64)
+    s2 = np.asarray(sigma, dtype=np.float64) ** 2
+    ok = np.asarray(valid, dtype=bool) & np.isfinite(s2) & (s2 > 0)
+    q: list[np.ndarray] = []
+    for axis in (0, 1):
+        if x.shape[axis] < 2 * lag + 1:
+            continue
+        xs, ss, oks = (np.moveaxis(a, axis, 0) for a in (x, s2, ok))
+        mid = slice(lag, -lag)
+        use = oks[mid] & oks[: -2 * lag] & oks[2 * lag :]
+        if not use.any():
+            continue
+        d = xs[mid][use] - 0.5 * (xs[: -2 * lag][use] + xs[2 * lag :][use])
+        var = ss[mid][use] + 0.25 * (ss[: -2 * lag][use] + ss[2 * lag :][use])
+        q.append(np.abs(d) / np.sqrt(var))
+    if not q:
+        return 1.0, 0
+    allq = np.concatenate(q)
+    if allq.size < MIN_TRIPLES:
+        return 1.0, int(allq.size)
+    k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL
+    if not np.isfinite(k) or k <= 0:
+        return 1.0, int(allq.size)
+    return k, int(allq.size)
+
+
+def calibrate_rows(rows: np.ndarray, fits_n: bool, lag: int = LAG) -> dict[str, Any]:
+    """Scale the σ rows of a fitted (_ROWS, rows, cols) block of `roughness_map` in place (row 1:
+    σ_slope, row 3: σ_n when n is fitted) by Eq. (C2); returns the summary `sigma_calibration`."""
+    valid = rows[4] > 0.5
+    out: dict[str, Any] = {
+        "equation": "sigma *= median(|D| / sd(D)) / 0.6745, D = x_p - (x_(p-L) + x_(p+L)) / 2",
+        "lag_px": int(lag),
+    }
+    pairs = [("slope", 0, 1)] + ([("n", 2, 3)] if fits_n else [])
+    for name, iv, isg in pairs:
+        k, triples = sigma_scale(rows[iv], rows[isg], valid, lag)
+        finite = np.isfinite(rows[isg])
+        rows[isg][finite] *= k
+        out[name] = {"scale": k, "triples": triples}
+    return out
