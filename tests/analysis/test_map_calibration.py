@@ -1,44 +1,92 @@
-"""Calibration of the per-pixel σ of the maps on simulated sessions of uniform slope: median
-|error| / σ should be 0.674 (normal errors), two-sided bounds [0.6, 0.75]. NOT MET yet, kept as
-strict xfail so that a fix shows: measured at 160 x 120 px, seed 3 (issue 13):
-corrected-bk (n free) σ_m 0.43, σ_n 0.24 (σ too large: n is barely determined per pixel and held
-in its bounds, where the linearised σ_n ~ 1 is meaningless); vh-rough σ_m 1.62 (σ too small: the
-texture's resampling mismatch is correlated across angles, and the part of it that looks like a
-slope change never shows in a pixel's residuals). A sandwich covariance with the angle-angle
-covariance of ln I about its local mean gave 0.67 at 640 x 480 but depends on the smoothing scale
-(0.67-0.86), so it is not in production."""
+"""Calibration of the per-pixel σ of the maps on simulated sessions of uniform slope (160 x 120 px,
+sandpaper texture): median |error| / σ should be 0.674 (normal errors).
+
+Why it was not (measured at seed 3 before the fix): vh-rough 1.62 (σ 2.4x too small: the texture
+is resampled from a different footprint at every angle, and the part of that drift that looks like
+a slope change moves the estimate without a residual; 0.76 with the texture switched off);
+corrected-bk 0.43 (m) and 0.24 (n) (σ too large: n is barely determined per pixel and held in its
+bounds, where the linearised σ_n ~ 1 is meaningless; 0.41 / 0.44 without texture). The fix: the
+marginal variances over the bounded n range where the linearisation does not resolve n
+(`solve_corrected_bk`, Eq. V2), then one scale per parameter from the map's own second
+differences (`analysis.maps.calibrate`, Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6).
+
+Checks, bounds fixed before these seeds (7-9) were run:
+- per seed, the median of |error| / σ over all valid pixels lies in [0.6, 0.75];
+- pooled over the seeds, pixels on a 2L-spaced grid (L the calibration lag: errors of pixels that
+  far apart are nearly independent) with |error| ≤ 0.6745 σ: a two-sided exact binomial test of
+  p = 1/2 at the 0.1 % level (too many hits, σ too wide, fails as well as too few)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.stats import binomtest
+
+from analysis.maps.calibrate import LAG
 
 SMALL = ["scene.sensor.width=160", "scene.sensor.height=120", "scene.geometry.mm_per_px=0.32"]
 VH = ['scene.material.model="vh-rough"', "scene.material.params={slope=0.6}"]
+SEEDS = (7, 8, 9)
 
 
-def _map(capture_scene, root, extra, model):
+def _map(capture_scene, root, extra, model, seed):
     from acquisition.reader import read_session
     from analysis.maps.session import map_records
     from gonio.commands.analyze import analysis_config, frame_records
 
-    session = capture_scene("sim-sandpaper.toml", root / "s", [*SMALL, *extra, "scene.seed=3"])
+    session = capture_scene("sim-sandpaper.toml", root / f"s{seed}", [*SMALL, *extra, f"scene.seed={seed}"])
     data = read_session(session)
     return map_records(frame_records(data), analysis_config(data.config, [], None), model)
 
 
-def _ratio(value, sigma, valid, truth):
-    return float(np.median(np.abs(value[valid] - truth) / sigma[valid]))
+def _stats(results, name, truth, scale=1.0):
+    """Per-seed median of |error| / σ, and the pooled grid hits and count (module docstring)."""
+    medians, hits, total = [], 0, 0
+    for r in results:
+        value, sigma = getattr(r, name), getattr(r, f"{name}_sigma") * scale
+        ok = r.valid & np.isfinite(sigma)
+        ratio = np.abs(value - truth) / np.where(ok, sigma, 1.0)
+        medians.append(float(np.median(ratio[ok])))
+        grid = np.zeros_like(ok)
+        grid[:: 2 * LAG, :: 2 * LAG] = True
+        sel = ok & grid
+        hits += int(np.count_nonzero(ratio[sel] <= 0.6744897501960817))
+        total += int(np.count_nonzero(sel))
+    return medians, hits, total
 
 
-@pytest.mark.xfail(strict=True, reason="map σ not calibrated yet (module docstring)")
+def _calibrated(results, name, truth, scale=1.0):
+    medians, hits, total = _stats(results, name, truth, scale)
+    assert total >= 200, total
+    return (
+        all(0.6 <= m <= 0.75 for m in medians),
+        binomtest(hits, total, 0.5).pvalue > 1e-3,
+        medians,
+        hits,
+        total,
+    )
+
+
+@pytest.fixture(scope="module")
+def vh_maps(capture_scene, tmp_path_factory):
+    root = tmp_path_factory.mktemp("vh")
+    return [_map(capture_scene, root, VH, "vh-rough", s) for s in SEEDS]
+
+
 def test_corrected_bk_map_sigma_is_calibrated(capture_scene, tmp_path):
-    r = _map(capture_scene, tmp_path, [], "corrected-bk")
-    assert 0.6 <= _ratio(r.slope, r.slope_sigma, r.valid, 0.63) <= 0.75
-    assert 0.6 <= _ratio(r.n, r.n_sigma, r.valid, 1.5) <= 0.75
+    results = [_map(capture_scene, tmp_path, [], "corrected-bk", s) for s in SEEDS]
+    for name, truth in (("slope", 0.63), ("n", 1.5)):
+        medians_ok, binomial_ok, *numbers = _calibrated(results, name, truth)
+        assert medians_ok and binomial_ok, (name, numbers)
 
 
-@pytest.mark.xfail(strict=True, reason="map σ not calibrated yet (module docstring)")
-def test_vh_rough_map_sigma_is_calibrated(capture_scene, tmp_path):
-    r = _map(capture_scene, tmp_path, VH, "vh-rough")
-    assert 0.6 <= _ratio(r.slope, r.slope_sigma, r.valid, 0.6) <= 0.75
+def test_vh_rough_map_sigma_is_calibrated(vh_maps):
+    medians_ok, binomial_ok, *numbers = _calibrated(vh_maps, "slope", 0.6)
+    assert medians_ok and binomial_ok, numbers
+
+
+@pytest.mark.parametrize("scale", [0.7, 1.4])
+def test_the_checks_fail_for_a_sigma_too_small_or_too_wide(vh_maps, scale):
+    """The same checks reject σ 0.7 or 1.4 times the calibrated one: they can fail both ways."""
+    medians_ok, binomial_ok, *numbers = _calibrated(vh_maps, "slope", 0.6, scale)
+    assert not medians_ok and not binomial_ok, numbers
