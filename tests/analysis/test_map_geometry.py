@@ -1,9 +1,11 @@
 """`gonio analyze --map` maps a session in the geometry it was captured in: simulated bistatic
 (camera 22.5 deg from the light) and camera-on-normal sessions, fresnel-rough and vh-rough truths.
 
-For each: the map median recovers the true slope (|median - truth - b| <= 3.5 se, se from the
-spread of the block medians and b the map's simulated estimator bias, as in the comparison with
-the window fit; 3.5 fixed before these sessions were run), the comparison with the window fit of
+For each: the map median recovers the true slope (|median - truth - b| <= 3.5 u, b the map's
+simulated estimator bias and u = sqrt(se^2 + se_b^2), se from the spread of the block medians and
+se_b the Monte-Carlo error of b: the terms of the report's comparison with the window fit, less the
+window's own error; settled on seeds 21-23, where se alone gave |z| up to 5.5, and run here on
+seeds 31-32), the comparison with the window fit of
 the same session (which uses the same `measurement_angles`) agrees within the tolerance the
 report derives from the estimators' variances (|z| <= 3.5), the summary states the geometry, and
 the same frames mapped as if co-located miss the truth (so the test could fail)."""
@@ -11,6 +13,7 @@ the same frames mapped as if co-located miss the truth (so the test could fail).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +57,7 @@ def _session(capture_scene, root: Path, truth: str, geometry: str, seed: int) ->
 @pytest.mark.parametrize("truth", sorted(TRUTHS))
 def test_map_in_the_session_geometry(capture_scene, tmp_path, truth, geometry):
     _, fit, model, slope = TRUTHS[truth]
-    session = _session(capture_scene, tmp_path, truth, geometry, 21)
+    session = _session(capture_scene, tmp_path, truth, geometry, 31)
     out = tmp_path / "analysis"
     analyze_session(session, out, models=fit, html=False, map_model=model)
     doc = json.loads((out / "report.json").read_text())
@@ -64,7 +67,8 @@ def test_map_in_the_session_geometry(capture_scene, tmp_path, truth, geometry):
     stats = summary["slope"]
     se = median_stderr(stats)
     bias = summary["estimator_bias"]["slope_rel"] * stats["median"]
-    assert abs(stats["median"] - slope - bias) <= Z_MAX * se, (stats["median"], se, bias)
+    u = math.hypot(se, doc["map"]["comparison"]["slope"]["systematic"])
+    assert abs(stats["median"] - slope - bias) <= Z_MAX * u, (stats["median"], u, bias)
     for p, c in doc["map"]["comparison"].items():
         if isinstance(c, dict) and c.get("uncertainty"):
             z = (c["difference"] - c["estimator_bias"]) / c["uncertainty"]
@@ -78,7 +82,7 @@ def test_colocated_assumption_misses_the_truth(capture_scene, tmp_path, geometry
     from analysis.maps.session import map_records
     from gonio.commands.analyze import analysis_config, frame_records, session_geometry
 
-    session = _session(capture_scene, tmp_path, "vh-rough", geometry, 22)
+    session = _session(capture_scene, tmp_path, "vh-rough", geometry, 32)
     data = read_session(session)
     cfg = analysis_config(data.config, [], None)
     geo, _ = session_geometry(data.config)
