@@ -33,7 +33,13 @@ Algorithm (weights w_jp ≥ 0, y_jp = ln I_jp, all pixels p in array operations)
    pixel from the Hermite start); a step leaving the bracket bisects; n stops on its bound when
    χ² descends through it; β at its bound is held by the clip of step 1;
 4. covariance s² (JᵀWJ)⁻¹ for (a, β, z) at the solution, s² = χ²/(N_used − 3) for relative
-   weights; σ_n = (n − 1) σ_z.
+   weights; σ_n = (n − 1) σ_z. Where that σ_n exceeds twice the scan's node spacing at n, the
+   linearisation does not describe an n held in its bounds (σ_n ~ 1 on [1, 3]: median |error|/σ
+   0.24 on simulated sandpaper); there the variances are those of the likelihood over the bounded
+   range, flat in n, on the scan nodes k (trapezoid weights Δn_k):
+       p_k ∝ Δn_k exp(−(χ²_k − χ²_min) / (2 s²)),   Var n = Σ p_k (n_k − n̄)²,
+       Var β = Σ p_k (β_k − β̄)² + s² / Σ w δt²                                              (V2)
+   (β_k the profiled β at node k, the last term β's variance at fixed n).
 Reported slope m = 1/(2√β), σ_m = 2 m³ σ_β; n and σ_n directly.
 """
 
