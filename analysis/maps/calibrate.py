@@ -33,6 +33,9 @@ import numpy as np
 
 LAG = 6
 MIN_TRIPLES = 50
+# Triples used at most (evenly strided): the median's relative error is then ~0.3 %, and a 2 MP
+# map does not pay a partition of millions of values per parameter.
+MAX_TRIPLES = 200_000
 _MEDIAN_ABS_NORMAL = 0.6744897501960817
 
 
@@ -57,6 +60,8 @@ def sigma_scale(value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: in
     if not q:
         return 1.0, 0
     allq = np.concatenate(q)
+    if allq.size > MAX_TRIPLES:
+        allq = allq[:: -(-allq.size // MAX_TRIPLES)]
     if allq.size < MIN_TRIPLES:
         return 1.0, int(allq.size)
     k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL

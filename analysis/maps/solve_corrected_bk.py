@@ -266,15 +266,16 @@ def _marginal_var(
     """Var(n) and Var(β) of the likelihood exp(−χ²(n) / (2 s²)) over n ∈ [n_lo, n_hi] (flat in n,
     Eq. V2 of the module docstring) on the scan nodes (trapezoid weights): Var(β) adds the
     conditional variance s² / s_tt (var_beta_n) to the spread of the profiled β(n). (P,) each."""
-    dn = np.gradient(nodes)[:, None]
-    c0 = chi2.min(axis=0)
-    safe = np.where(s2 > 0, s2, 1.0)
-    p = np.exp(np.maximum(-(chi2 - c0) / (2.0 * safe), -700.0)) * dn
-    p /= p.sum(axis=0)
-    nbar = (p * nodes[:, None]).sum(axis=0)
-    var_n = (p * (nodes[:, None] - nbar) ** 2).sum(axis=0)
-    bbar = (p * beta).sum(axis=0)
-    var_b = (p * (beta - bbar) ** 2).sum(axis=0) + var_beta_n
+    p = chi2 - chi2.min(axis=0)  # (N, P) in place from here on: each temporary costs a pass
+    p *= -0.5 / np.where(s2 > 0, s2, 1.0)
+    np.maximum(p, -700.0, out=p)
+    np.exp(p, out=p)
+    p *= np.gradient(nodes)[:, None]
+    tot = p.sum(axis=0)
+    nbar = (nodes @ p) / tot
+    var_n = np.maximum((nodes * nodes) @ p / tot - nbar * nbar, 0.0)
+    bbar = _dot(p, beta) / tot
+    var_b = np.maximum(np.einsum("kp,kp,kp->p", p, beta, beta) / tot - bbar * bbar, 0.0) + var_beta_n
     return var_n, var_b
 
 
