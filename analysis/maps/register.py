@@ -84,25 +84,92 @@ def refine_box(image: np.ndarray, bbox: tuple[int, int, int, int], source: str =
     return SampleBox(ex[0], ey[0], ex[1], ey[1], source)
 
 
+# Frames are detected at a reduced size (block means, the shorter side >= this many pixels) and
+# their edges refined at full resolution: detection's filters and labelling cost ~50 ms per 2 MP
+# frame at full size.
+DETECT_PIXELS = 400
+
+
+def _reduce(image: np.ndarray, f: int) -> np.ndarray:
+    """f x f block means of an image (edge remainders dropped), float32."""
+    if f <= 1:
+        return np.asarray(image)
+    h, w = (image.shape[0] // f) * f, (image.shape[1] // f) * f
+    x = np.asarray(image[:h, :w], dtype=np.float32)
+    return x.reshape(h // f, f, w // f, f).mean(axis=(1, 3))
+
+
+def _full_edge(profile: np.ndarray, coarse: int, f: int, rising: bool) -> int:
+    """Integer edge at full resolution near `coarse` (a reduced edge times f): the first pixel of
+    the bright run, searched within ±2f pixels, where the profile crosses the half level between
+    the background and the sample level there."""
+    n = profile.size
+    if coarse <= 0 or coarse >= n:  # the sample runs off the frame: the border is the edge
+        return min(max(coarse, 0), n)
+    lo, hi = max(coarse - 2 * f, 0), min(coarse + 2 * f, n)
+    seg = profile[lo:hi]
+    if seg.size < 2:
+        return coarse
+    half = 0.5 * (float(seg.min()) + float(seg.max()))
+    above = seg > half
+    if rising:
+        k = np.flatnonzero(above)
+        return lo + int(k[0]) if k.size else coarse
+    k = np.flatnonzero(above)
+    return lo + int(k[-1]) + 1 if k.size else coarse
+
+
+def _full_bbox(image: np.ndarray, bbox: tuple[int, int, int, int], f: int) -> tuple[int, int, int, int]:
+    """A reduced-size bbox (x0, y0, x1, y1; exclusive ends) as integer edges of the full image."""
+    x0, y0, x1, y1 = (int(v) * f for v in bbox)
+    img = np.asarray(image)
+    if y1 - y0 > 6 * f and x1 - x0 > 6 * f:
+        cols = img[y0 + 3 * f : y1 - 3 * f].mean(axis=0, dtype=np.float64)
+        rows = img[:, x0 + 3 * f : x1 - 3 * f].mean(axis=1, dtype=np.float64)
+        x0, x1 = _full_edge(cols, x0, f, True), _full_edge(cols, x1, f, False)
+        y0, y1 = _full_edge(rows, y0, f, True), _full_edge(rows, y1, f, False)
+    return x0, y0, x1, y1
+
+
 def detect_boxes(
     images: Sequence[np.ndarray], angles_deg: Sequence[float], min_pixels: int = 200
 ) -> list[SampleBox | None]:
     """One sample box per frame (None: no sample visible, e.g. edge-on), from the issue-5 detector
-    `analysis.window.locate_windows` (margin 0), refined to sub-pixel edges when detected."""
+    `analysis.window.locate_windows` (margin 0) on frames reduced by block means to a shorter side
+    of about DETECT_PIXELS, the integer edges found again at full resolution (half-level crossing
+    within ±2 reduced pixels) and refined to sub-pixel edges when detected. angles_deg: the angle
+    between the sample normal and the camera (`RigGeometry.view_deg`), which sets the expected width."""
     from analysis.window import locate_windows
 
+    if not images:
+        return []
+    f = max(1, min(images[0].shape[:2]) // DETECT_PIXELS)
+    small = [_reduce(im, f) for im in images]
     windows, _ = locate_windows(
-        list(images), list(angles_deg), mode="auto", margin_px=0, min_pixels=min_pixels
+        small, list(angles_deg), mode="auto", margin_px=0, min_pixels=max(1, min_pixels // (f * f))
     )
-    boxes: list[SampleBox | None] = []
-    for img, win in zip(images, windows, strict=True):
-        if win.pixels == 0:
-            boxes.append(None)
-        elif win.source == "detected":
-            boxes.append(refine_box(img, win.bbox, "detected"))
-        else:
-            x0, y0, x1, y1 = win.bbox
-            boxes.append(SampleBox(float(x0), float(y0), float(x1), float(y1), win.source))
+    boxes: list[SampleBox | None] = [
+        refine_box(img, _full_bbox(img, win.bbox, f), "detected") if win.source == "detected" else None
+        for img, win in zip(images, windows, strict=True)
+    ]
+    # frames where detection failed: the geometry W0 cos θ about the axis of the most frontal
+    # detected box (continuous edges at full resolution)
+    views = np.asarray(angles_deg, dtype=np.float64)
+    found = [k for k, b in enumerate(boxes) if b is not None]
+    ref = min(found, key=lambda k: abs(views[k])) if found else None
+    for k, win in enumerate(windows):
+        if win.pixels == 0 or win.source == "detected":
+            continue
+        if ref is None:
+            x0, y0, x1, y1 = (v * f for v in win.bbox)
+            boxes[k] = SampleBox(float(x0), float(y0), float(x1), float(y1), win.source)
+            continue
+        rb = boxes[ref]
+        assert rb is not None
+        w0 = rb.width / max(float(np.cos(np.radians(views[ref]))), 1e-9)
+        half = 0.5 * w0 * max(float(np.cos(np.radians(views[k]))), 0.0)
+        axis = 0.5 * (rb.x0 + rb.x1)
+        boxes[k] = SampleBox(axis - half, rb.y0, axis + half, rb.y1, win.source)
     return boxes
 
 
