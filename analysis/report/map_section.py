@@ -158,6 +158,8 @@ def map_report(
         "block": s.get("block"),
         "shape": s.get("shape"),
         "angles_deg": s.get("angles_deg"),
+        "geometry": s.get("geometry"),
+        "sigma_calibration": s.get("sigma_calibration"),
         "valid_fraction": _num(s.get("valid_fraction")),
         "at_bound_fraction": _num(s.get("at_bound_fraction")),
         "fixed_n": _num(s.get("fixed_n")),
@@ -223,10 +225,15 @@ def map_html(data: Mapping[str, Any] | None, roughness_map: Mapping[str, Any] | 
     block = data.get("block")
     fixed = f", n held at {_f(data['fixed_n'])}" if data.get("fixed_n") is not None else ""
     size = f"{shape[1]} × {shape[0]}" if len(shape) == 2 else "?"
+    geo = data.get("geometry") or {}
+    rig = geo.get("rig", "colocated")
+    where = rig
+    if rig == "bistatic":
+        where = f"bistatic, camera {_f(geo.get('camera_angle_deg'))}° from the light"
     parts.append(
         f"<p class=small>{_e(data.get('model'))} fitted independently at every "
         f"{'pixel' if block == 1 else f'{_e(block)} × {_e(block)} block'} of the registered sample "
-        f"({size} map, {len(data.get('angles_deg') or [])} angles{fixed}).</p>"
+        f"({size} map, {len(data.get('angles_deg') or [])} angles{fixed}; geometry {_e(where)}).</p>"
     )
     files = dict((roughness_map or {}).get("files") or {})
     for key, alt in (("slope_png", "roughness map: slope"), ("n_png", "roughness map: n")):

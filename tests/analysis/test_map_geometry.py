@@ -63,7 +63,7 @@ def test_map_in_the_session_geometry(capture_scene, tmp_path, truth, geometry):
     doc = json.loads((out / "report.json").read_text())
     summary = json.loads((out / "map_summary.json").read_text())
     rig = GEOMETRIES[geometry][0].split("=")[1].strip('"')
-    assert summary["geometry"]["rig"] == rig
+    assert summary["geometry"]["rig"] == rig and doc["map"]["geometry"]["rig"] == rig
     stats = summary["slope"]
     se = median_stderr(stats)
     bias = summary["estimator_bias"]["slope_rel"] * stats["median"]
