@@ -260,6 +260,46 @@ def _scan(
     return chi2, g, beta
 
 
+def _scan_starts_compiled(
+    y: np.ndarray,
+    w: np.ndarray,
+    t: np.ndarray,
+    table: FresnelTable,
+    bb: tuple[float, float],
+    z: np.ndarray,
+    rel: float,
+) -> tuple[np.ndarray, ...]:
+    """`_scan` and `_starts` by the compiled per-pixel kernel: (χ², β at the nodes (N, P), then the
+    seven (P,) arrays of `_starts`)."""
+    from analysis.maps.scan_kernel import scan_starts
+
+    nodes = 1.0 + np.exp(z)
+    lv, dv = table(nodes)
+    lk, dk = np.ascontiguousarray(lv.T), np.ascontiguousarray(dv.T)
+    n_nodes, p = z.size, y.shape[1]
+    chi2, g, beta = (np.empty((n_nodes, p)) for _ in range(3))
+    starts = np.empty((6, p))
+    second = np.empty(p, dtype=np.int64)
+    scan_starts(
+        np.ascontiguousarray(y),
+        np.ascontiguousarray(w),
+        np.ascontiguousarray(t, dtype=np.float64),
+        lk,
+        dk,
+        nodes,
+        np.ascontiguousarray(z, dtype=np.float64),
+        float(bb[0]),
+        float(bb[1]),
+        float(rel),
+        chi2,
+        g,
+        beta,
+        starts,
+        second,
+    )
+    return chi2, beta, starts[0], starts[1], starts[2], second, starts[3], starts[4], starts[5]
+
+
 def _marginal_var(
     chi2: np.ndarray, beta: np.ndarray, nodes: np.ndarray, s2: np.ndarray, var_beta_n: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -451,12 +491,15 @@ def fit_corrected_bk(
     max_iter: int = 30,
     k_coarse: int = 24,
     second_basin: float = 0.05,
+    compiled: bool = True,
 ) -> BKFit:
     """Fit ln I (J, P) = a − β t_j + L_j(n) with weights w (J, P) per pixel (module docstring).
 
     k_coarse: nodes of the χ²(n) scan; xtol: stop when the step in z = ln(n − 1) is
     ≤ xtol (1 + |z|); max_iter: profile evaluations at most; second_basin: a second local minimum
-    of the scan within this relative χ² of the best is refined too and the lower one kept."""
+    of the scan within this relative χ² of the best is refined too and the lower one kept;
+    compiled: steps 1-2 by the numba kernel (`analysis.maps.scan_kernel`), else by the numpy
+    specification (`_scan`, `_starts`; same results to rounding)."""
     w = np.asarray(w, dtype=np.float64)
     y = np.where(w > 0, np.asarray(log_i, dtype=np.float64), 0.0)
     tt = np.asarray(t, dtype=np.float64)[:, None]
@@ -474,8 +517,13 @@ def fit_corrected_bk(
     px = _Pixels(y, w, tt)
     zg = np.log(scan_nodes(nb, k_coarse) - 1.0)
     zb = (float(zg[0]), float(zg[-1]))
-    chi2_k, g_k, beta_k = _scan(px, table, bb, zg)
-    z0, lo, hi, second, z2, lo2, hi2 = _starts(chi2_k, g_k, zg, second_basin)
+    if compiled:
+        chi2_k, beta_k, z0, lo, hi, second, z2, lo2, hi2 = _scan_starts_compiled(
+            y, w, tt[:, 0], table, bb, zg, second_basin
+        )
+    else:
+        chi2_k, g_k, beta_k = _scan(px, table, bb, zg)
+        z0, lo, hi, second, z2, lo2, hi2 = _starts(chi2_k, g_k, zg, second_basin)
     alt = np.flatnonzero(second >= 0)
     # one working set for both starts: a second loop would pay the per-iteration overhead again
     both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px

@@ -1,0 +1,180 @@
+"""Compiled (numba) per-pixel χ²(n) scan and starts of `solve_corrected_bk` (steps 1-2 of its
+module docstring), one pass over each pixel's angles per scan node instead of ~20 passes of
+(nodes × pixels) array algebra. The numpy path (`_scan`, `_starts`) is the specification: the
+kernel computes the same quantities in the same order per pixel, only the sums run in a different
+order than BLAS (agreement to rounding, tests/analysis/test_map_solvers.py). Imported lazily by
+`solve_corrected_bk` only; compiled code is cached on disk (``cache=True``), as for the B-K series
+kernel, so a command pays the compilation once per installation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _bracket(
+    chi2: np.ndarray, g: np.ndarray, z: np.ndarray, k: int, p: int
+) -> tuple[float, float, float]:
+    """`_starts.bracket` for node k of pixel p: (start, lo, hi)."""
+    n_nodes = z.size
+    up = g[k, p] < 0.0
+    k0 = k if up else k - 1
+    edge = k0 < 0 or k0 > n_nodes - 2
+    k0 = min(max(k0, 0), n_nodes - 2)
+    za, zb = z[k0], z[k0 + 1]
+    h = zb - za
+    fa, fb = chi2[k0, p], chi2[k0 + 1, p]
+    ga, gb = g[k0, p] * h, g[k0 + 1, p] * h
+    ok = ga < 0.0 and gb > 0.0 and not edge
+    qa = 6.0 * (fa - fb) + 3.0 * (ga + gb)
+    qb = 6.0 * (fb - fa) - 4.0 * ga - 2.0 * gb
+    disc = qb * qb - 4.0 * qa * ga
+    den = -qb - math.sqrt(max(disc, 0.0))
+    herm = ok and disc >= 0.0 and den < 0.0
+    lin = -ga / (gb - ga if ok else 1.0)
+    s = 2.0 * ga / den if herm else lin
+    zs = za + min(max(s, 0.0), 1.0) * h if ok else z[k]
+    lo = z[k] if edge else za
+    hi = z[k] if edge else zb
+    return zs, lo, hi
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def scan_starts(
+    y: np.ndarray,
+    w: np.ndarray,
+    t: np.ndarray,
+    lk: np.ndarray,
+    dk: np.ndarray,
+    nodes: np.ndarray,
+    z: np.ndarray,
+    b_lo: float,
+    b_hi: float,
+    rel: float,
+    chi2: np.ndarray,
+    g: np.ndarray,
+    beta: np.ndarray,
+    starts: np.ndarray,
+    second: np.ndarray,
+) -> None:
+    """Steps 1-2 for every pixel. y, w: (J, P) (y = 0 where w = 0); t: (J,); lk, dk: L_j(n_k) and
+    dL_j/dn(n_k), (N, J); nodes, z: n_k and ln(n_k − 1). Fills chi2, g, beta (N, P): the profile
+    χ², dχ²/dz and β at the nodes; starts (6, P): z0, lo, hi, z2, lo2, hi2; second (P,): the second
+    basin's node or −1."""
+    n_ang, n_pix = y.shape
+    n_nodes = z.size
+    blk = 64  # pixels per block: the inner loops run over contiguous pixels (SIMD), in L1
+    s0 = np.empty(blk)
+    tbar = np.empty(blk)
+    ybar = np.empty(blk)
+    stt = np.empty(blk)
+    sty0 = np.empty(blk)
+    syy0 = np.empty(blk)
+    yc = np.empty((n_ang, blk))
+    wdt = np.empty((n_ang, blk))
+    acc = np.empty((8, blk))
+    for p0 in range(0, n_pix, blk):
+        nb = min(blk, n_pix - p0)
+        for q in range(nb):
+            s0[q] = 0.0
+            tbar[q] = 0.0
+            ybar[q] = 0.0
+            stt[q] = 0.0
+            sty0[q] = 0.0
+            syy0[q] = 0.0
+        for j in range(n_ang):
+            tj = t[j]
+            for q in range(nb):
+                wj = w[j, p0 + q]
+                s0[q] += wj
+                tbar[q] += wj * tj
+                ybar[q] += wj * y[j, p0 + q]
+        for q in range(nb):
+            safe0 = s0[q] if s0[q] > 0.0 else 1.0
+            tbar[q] /= safe0
+            ybar[q] /= safe0
+        for j in range(n_ang):
+            tj = t[j]
+            for q in range(nb):
+                wj = w[j, p0 + q]
+                dt = tj - tbar[q]
+                c = y[j, p0 + q] - ybar[q] if wj > 0.0 else 0.0
+                yc[j, q] = c
+                wdt[j, q] = wj * dt
+                stt[q] += wj * dt * dt
+                sty0[q] += wj * dt * c
+                syy0[q] += wj * c * c
+        for k in range(n_nodes):
+            for a in range(8):
+                for q in range(nb):
+                    acc[a, q] = 0.0
+            for j in range(n_ang):
+                lv = lk[k, j]
+                dv = dk[k, j]
+                for q in range(nb):
+                    wj = w[j, p0 + q]
+                    wl = wj * lv
+                    c = yc[j, q]
+                    wd = wdt[j, q]
+                    acc[0, q] += wl
+                    acc[1, q] += wl * lv
+                    acc[2, q] += wj * dv
+                    acc[3, q] += wl * dv
+                    acc[4, q] += wl * c
+                    acc[5, q] += wj * c * dv
+                    acc[6, q] += wd * lv
+                    acc[7, q] += wd * dv
+            two_nm1 = -2.0 * (nodes[k] - 1.0)
+            for q in range(nb):
+                safe0 = s0[q] if s0[q] > 0.0 else 1.0
+                safe_tt = stt[q] if stt[q] > 0.0 else 1.0
+                sty = sty0[q] - acc[6, q]
+                lbar = acc[0, q] / safe0
+                syy = acc[1, q] - 2.0 * acc[4, q] + syy0[q] - acc[0, q] * lbar
+                b = min(max(-sty / safe_tt, b_lo), b_hi)
+                beta[k, p0 + q] = b
+                chi2[k, p0 + q] = (b * stt[q] + 2.0 * sty) * b + syy
+                g[k, p0 + q] = two_nm1 * (acc[5, q] - acc[3, q] + acc[2, q] * lbar + b * acc[7, q])
+        for p in range(p0, p0 + nb):
+            _starts_of(chi2, g, z, rel, p, starts, second)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _starts_of(
+    chi2: np.ndarray, g: np.ndarray, z: np.ndarray, rel: float, p: int, starts: np.ndarray, second: np.ndarray
+) -> None:
+    """`_starts` for pixel p (module docstring of solve_corrected_bk, step 2)."""
+    n_nodes = z.size
+    best = 0
+    c_best = chi2[0, p]
+    c_max = chi2[0, p]
+    for k in range(1, n_nodes):
+        c = chi2[k, p]
+        if c < c_best:
+            best = k
+            c_best = c
+        if c > c_max:
+            c_max = c
+    starts[0, p], starts[1, p], starts[2, p] = _bracket(chi2, g, z, best, p)
+    # the lowest local minimum of the node sequence at least two nodes away from the best one
+    alt = -1
+    c_alt = np.inf
+    for k in range(n_nodes):
+        if best - 1 <= k <= best + 1:
+            continue
+        c = chi2[k, p]
+        if k > 0 and c > chi2[k - 1, p]:
+            continue
+        if k < n_nodes - 1 and c > chi2[k + 1, p]:
+            continue
+        if c < c_alt:
+            alt = k
+            c_alt = c
+    near = alt >= 0 and c_alt <= c_best + rel * (abs(c_best) + 0.2 * (c_max - c_best))
+    second[p] = alt if near else -1
+    kb = alt if alt >= 0 else 0
+    starts[3, p], starts[4, p], starts[5, p] = _bracket(chi2, g, z, kb, p)
