@@ -43,7 +43,7 @@ def _bracket(
     return zs, lo, hi
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract", "reassoc"})
 def scan_starts(
     y: np.ndarray,
     w: np.ndarray,
@@ -178,3 +178,135 @@ def _starts_of(
     second[p] = alt if near else -1
     kb = alt if alt >= 0 else 0
     starts[3, p], starts[4, p], starts[5, p] = _bracket(chi2, g, z, kb, p)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def refine(
+    y: np.ndarray,
+    w: np.ndarray,
+    t: np.ndarray,
+    coef: np.ndarray,
+    z_first: float,
+    z_step: float,
+    b_lo: float,
+    b_hi: float,
+    z_lo: float,
+    z_hi: float,
+    xtol: float,
+    max_iter: int,
+    cols: np.ndarray,
+    z_start: np.ndarray,
+    lo_start: np.ndarray,
+    hi_start: np.ndarray,
+    out: np.ndarray,
+    iters: np.ndarray,
+) -> None:
+    """`_refine` of solve_corrected_bk (step 3) pixel by pixel: safeguarded Newton in z = ln(n − 1)
+    on the exact profile, for the pixel columns `cols` of y, w (J, P) from the starts and brackets
+    given (M,). coef: the FresnelTable spline coefficients (4, J, K − 1) on nodes z_first +
+    k z_step. Fills out (10, M): z, a, β, χ², then the 6 entries of JᵀWJ; iters (M,)."""
+    n_ang = y.shape[0]
+    n_int = coef.shape[2]
+    lval = np.empty(n_ang)
+    lz = np.empty(n_ang)
+    lzz = np.empty(n_ang)
+    for m in range(cols.size):
+        p = cols[m]
+        s0 = 0.0
+        st = 0.0
+        sy = 0.0
+        for j in range(n_ang):
+            s0 += w[j, p]
+            st += w[j, p] * t[j]
+            sy += w[j, p] * y[j, p]
+        safe0 = s0 if s0 > 0.0 else 1.0
+        tb = st / safe0
+        yb = sy / safe0
+        stt = 0.0
+        sty0 = 0.0
+        for j in range(n_ang):
+            dt = t[j] - tb
+            c = y[j, p] - yb if w[j, p] > 0.0 else 0.0
+            stt += w[j, p] * dt * dt
+            sty0 += w[j, p] * dt * c
+        safe_tt = stt if stt > 0.0 else 1.0
+        zc = z_start[m]
+        lo = lo_start[m]
+        hi = hi_start[m]
+        for it in range(max_iter):
+            k = int((zc - z_first) / z_step)
+            k = min(max(k, 0), n_int - 1)
+            s = zc - (z_first + k * z_step)
+            for j in range(n_ang):
+                c0 = coef[0, j, k]
+                c1 = coef[1, j, k]
+                c2 = coef[2, j, k]
+                c3 = coef[3, j, k]
+                lval[j] = ((c0 * s + c1) * s + c2) * s + c3
+                lz[j] = (c0 * (1.5 * s) + c1) * (2.0 * s) + c2
+                lzz[j] = (c0 * (3.0 * s) + c1) * 2.0
+            sl = 0.0
+            stl = 0.0
+            for j in range(n_ang):
+                sl += w[j, p] * lval[j]
+                stl += w[j, p] * (t[j] - tb) * lval[j]
+            lbar = sl / safe0
+            sty = sty0 - stl
+            raw = -sty / safe_tt
+            beta = min(max(raw, b_lo), b_hi)
+            free_b = raw == beta
+            a = yb - lbar + beta * tb
+            g = 0.0
+            slz = 0.0
+            stlz = 0.0
+            sll = 0.0
+            wrzz = 0.0
+            chi2 = 0.0
+            for j in range(n_ang):
+                wj = w[j, p]
+                dt = t[j] - tb
+                c = y[j, p] - yb if wj > 0.0 else 0.0
+                r = c - lval[j] + lbar + beta * dt
+                wr = wj * r
+                g += wr * lz[j]
+                slz += wj * lz[j]
+                stlz += wj * dt * lz[j]
+                sll += wj * lz[j] * lz[j]
+                wrzz += wr * lzz[j]
+                chi2 += wr * r
+            g *= -2.0
+            slz /= safe0
+            dbeta = stlz / safe_tt if free_b else 0.0
+            gn = sll - slz * slz * s0 - dbeta * stlz
+            hess = 2.0 * (max(gn, 0.0) - wrzz)
+            da = -slz + dbeta * tb
+            if g <= 0.0:
+                lo = max(lo, zc)
+            if g >= 0.0:
+                hi = min(hi, zc)
+            curved = hess > 0.0
+            newton = zc - g / (hess if curved else 1.0)
+            at_lo = lo <= z_lo
+            at_hi = hi >= z_hi
+            cand = max(newton, z_lo) if at_lo else newton
+            cand = min(cand, z_hi) if at_hi else cand
+            inside = curved and (cand > lo or at_lo) and (cand < hi or at_hi)
+            if not inside:
+                cand = 0.5 * (lo + hi)
+            cand = min(max(cand, z_lo), z_hi)
+            step = cand - zc
+            iters[m] = it + 1
+            if abs(step) <= xtol * (1.0 + abs(zc)) or g == 0.0 or hi - lo <= xtol or it == max_iter - 1:
+                sd = step if inside else 0.0
+                out[0, m] = zc + sd
+                out[1, m] = a + da * sd
+                out[2, m] = min(max(beta + dbeta * sd, b_lo), b_hi)
+                out[3, m] = max(chi2 + 0.5 * g * sd, 0.0)
+                out[4, m] = s0
+                out[5, m] = -s0 * tb
+                out[6, m] = slz * s0
+                out[7, m] = stt + s0 * tb * tb
+                out[8, m] = -(stlz + tb * slz * s0)
+                out[9, m] = sll
+                break
+            zc = cand

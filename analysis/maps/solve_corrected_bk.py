@@ -300,6 +300,57 @@ def _scan_starts_compiled(
     return chi2, beta, starts[0], starts[1], starts[2], second, starts[3], starts[4], starts[5]
 
 
+def _centred_tt(w: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Σ w (t − t̄)² per pixel of w (J, P), t̄ the w-weighted mean of t (J,)."""
+    s0 = w.sum(axis=0)
+    tbar = (t @ w) / np.where(s0 > 0, s0, 1.0)
+    dt = t[:, None] - tbar
+    return np.einsum("jp,jp,jp->p", w, dt, dt)
+
+
+def _refine_compiled(
+    y: np.ndarray,
+    w: np.ndarray,
+    t: np.ndarray,
+    table: FresnelTable,
+    bb: tuple[float, float],
+    cols: np.ndarray,
+    z: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    z_bounds: tuple[float, float],
+    xtol: float,
+    max_iter: int,
+) -> tuple[np.ndarray, ...]:
+    """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns)."""
+    from analysis.maps.scan_kernel import refine
+
+    m = cols.size
+    out = np.empty((10, m))
+    iters = np.zeros(m, dtype=np.int64)
+    refine(
+        np.ascontiguousarray(y),
+        np.ascontiguousarray(w),
+        np.ascontiguousarray(t, dtype=np.float64),
+        table._coef,
+        table._z0,
+        table._h,
+        float(bb[0]),
+        float(bb[1]),
+        float(z_bounds[0]),
+        float(z_bounds[1]),
+        float(xtol),
+        int(max_iter),
+        np.ascontiguousarray(cols, dtype=np.int64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(lo, dtype=np.float64),
+        np.ascontiguousarray(hi, dtype=np.float64),
+        out,
+        iters,
+    )
+    return out[0], out[1], out[2], out[3], out[4:], iters
+
+
 def _marginal_var(
     chi2: np.ndarray, beta: np.ndarray, nodes: np.ndarray, s2: np.ndarray, var_beta_n: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -514,7 +565,7 @@ def fit_corrected_bk(
         raise ValueError(f"n bounds {n_bounds} do not overlap the tabulated range {table.bounds}")
     eps_b, eps_n = 1e-9 * (bb[1] - bb[0]), 1e-9 * (nb[1] - nb[0])
     n_used = np.count_nonzero(w > 0, axis=0)
-    px = _Pixels(y, w, tt)
+    px = None if compiled else _Pixels(y, w, tt)
     zg = np.log(scan_nodes(nb, k_coarse) - 1.0)
     zb = (float(zg[0]), float(zg[-1]))
     if compiled:
@@ -526,18 +577,15 @@ def fit_corrected_bk(
         z0, lo, hi, second, z2, lo2, hi2 = _starts(chi2_k, g_k, zg, second_basin)
     alt = np.flatnonzero(second >= 0)
     # one working set for both starts: a second loop would pay the per-iteration overhead again
-    both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
-    z_all, a_all, b_all, c_all, h_all, it_all = _refine(
-        both,
-        table,
-        bb,
-        np.concatenate([z0, z2[alt]]),
-        np.concatenate([lo, lo2[alt]]),
-        np.concatenate([hi, hi2[alt]]),
-        zb,
-        xtol,
-        max_iter,
-    )
+    starts = (np.concatenate([z0, z2[alt]]), np.concatenate([lo, lo2[alt]]), np.concatenate([hi, hi2[alt]]))
+    if compiled:
+        cols = np.concatenate([np.arange(p), alt])
+        z_all, a_all, b_all, c_all, h_all, it_all = _refine_compiled(
+            y, w, tt[:, 0], table, bb, cols, *starts, zb, xtol, max_iter
+        )
+    else:
+        both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
+        z_all, a_all, b_all, c_all, h_all, it_all = _refine(both, table, bb, *starts, zb, xtol, max_iter)
     if alt.size:
         it_all[alt] += it_all[p:]
     pick = np.arange(p)
@@ -561,7 +609,8 @@ def fit_corrected_bk(
     wide = determined & (np.sqrt(np.maximum(var[2], 0.0)) > 2.0 * np.interp(n, nodes, np.gradient(nodes)))
     if wide.any():
         k = np.flatnonzero(wide)
-        vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], s2[k] / px.safe_tt[k])
+        stt = _centred_tt(w[:, k], tt[:, 0]) if px is None else px.stt[k]
+        vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], s2[k] / np.where(stt > 0, stt, 1.0))
         var[1][k], var[2][k] = vb, vn
     sig = [np.where(determined, np.sqrt(np.maximum(v, 0.0)), np.inf) for v in var]
     valid = (n_used >= 3) & np.isfinite(chi2)

@@ -367,3 +367,32 @@ def test_corrected_bk_chi2_never_worse_than_multistart_curve_fit():
         if fit.chi2[k] >= best[0] * (1 - 1e-6):
             assert abs(slope[k] - best[1][1]) <= 1e-3 * sig_m[k]
             assert abs(fit.n[k] - best[1][2]) <= 1e-3 * fit.sigma_n[k]
+
+
+def test_corrected_bk_compiled_kernel_matches_the_numpy_specification():
+    """The numba scan/starts/Newton kernels give the numpy path's answers to rounding on noisy
+    pixels over the slope and n range (small slopes: two chi^2(n) basins), with masked entries,
+    all-masked and degenerate pixels, and tight n bounds (n on a bound)."""
+    rng = np.random.default_rng(11)
+    p = 3000
+    m = np.exp(rng.uniform(np.log(0.05), np.log(3.0), p))
+    n = rng.uniform(1.05, 2.9, p)
+    d = build_design("fresnel-rough", ANGLES)
+    noisy = rng.poisson(stack_from_models("fresnel-rough", m, n, scale=3e3)).astype(float)
+    noisy[rng.random(noisy.shape) < 0.05] = np.nan
+    noisy[:, :3] = np.nan
+    noisy[3:, 3] = np.nan
+    y, w = _bk_inputs(noisy)
+    for bounds in (None, (1.3, 2.0)):
+        a = fit_corrected_bk(y, w, d.t, d.table, n_bounds=bounds, compiled=False)
+        b = fit_corrected_bk(y, w, d.t, d.table, n_bounds=bounds, compiled=True)
+        assert np.array_equal(a.valid, b.valid) and np.array_equal(a.at_bound, b.at_bound)
+        assert np.array_equal(a.n_used, b.n_used)
+        v = a.valid & np.isfinite(a.sigma_beta)
+        assert v.sum() > 0.9 * p
+        assert np.all(np.abs(a.beta - b.beta)[v] <= 1e-8 * a.sigma_beta[v])
+        assert np.all(np.abs(a.n - b.n)[v] <= 1e-8 * a.sigma_n[v])
+        assert np.allclose(b.sigma_beta[v], a.sigma_beta[v], rtol=1e-8)
+        assert np.allclose(b.sigma_n[v], a.sigma_n[v], rtol=1e-8)
+        assert np.allclose(b.chi2, a.chi2, rtol=1e-9, atol=1e-12)
+        assert np.array_equal(np.isinf(a.sigma_beta), np.isinf(b.sigma_beta))
