@@ -310,3 +310,43 @@ def refine(
                 out[9, m] = sll
                 break
             zc = cand
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def marginal_var(
+    chi2: np.ndarray,
+    beta: np.ndarray,
+    nodes: np.ndarray,
+    dn: np.ndarray,
+    s2: np.ndarray,
+    var_beta_n: np.ndarray,
+    cols: np.ndarray,
+    var_n: np.ndarray,
+    var_b: np.ndarray,
+) -> None:
+    """`_marginal_var` of solve_corrected_bk (Eq. V2) for the pixel columns cols of chi2, beta
+    (N, P); s2, var_beta_n, var_n, var_b: (M,) per listed pixel; dn: the trapezoid weights."""
+    n_nodes = nodes.size
+    for m in range(cols.size):
+        p = cols[m]
+        c0 = chi2[0, p]
+        for k in range(1, n_nodes):
+            c0 = min(c0, chi2[k, p])
+        scale = -0.5 / (s2[m] if s2[m] > 0.0 else 1.0)
+        tot = 0.0
+        sn = 0.0
+        snn = 0.0
+        sb = 0.0
+        sbb = 0.0
+        for k in range(n_nodes):
+            q = math.exp(max((chi2[k, p] - c0) * scale, -700.0)) * dn[k]
+            b = beta[k, p]
+            tot += q
+            sn += q * nodes[k]
+            snn += q * nodes[k] * nodes[k]
+            sb += q * b
+            sbb += q * b * b
+        nbar = sn / tot
+        bbar = sb / tot
+        var_n[m] = max(snn / tot - nbar * nbar, 0.0)
+        var_b[m] = max(sbb / tot - bbar * bbar, 0.0) + var_beta_n[m]

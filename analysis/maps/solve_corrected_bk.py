@@ -610,7 +610,14 @@ def fit_corrected_bk(
     if wide.any():
         k = np.flatnonzero(wide)
         stt = _centred_tt(w[:, k], tt[:, 0]) if px is None else px.stt[k]
-        vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], s2[k] / np.where(stt > 0, stt, 1.0))
+        vbn = s2[k] / np.where(stt > 0, stt, 1.0)
+        if compiled:
+            from analysis.maps.scan_kernel import marginal_var
+
+            vn, vb = np.empty(k.size), np.empty(k.size)
+            marginal_var(chi2_k, beta_k, nodes, np.gradient(nodes), s2[k], vbn, k, vn, vb)
+        else:
+            vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn)
         var[1][k], var[2][k] = vb, vn
     sig = [np.where(determined, np.sqrt(np.maximum(v, 0.0)), np.inf) for v in var]
     valid = (n_used >= 3) & np.isfinite(chi2)
