@@ -180,8 +180,8 @@ def main() -> tuple[str, list[dict]]:
         f"Inputs: {SIDE}x{SIDE} = {SIDE * SIDE / 1e6:.2f} MP sample region, {ANGLES.size} angles (0..90 deg; "
         "90 deg unusable, 18 fitted), shot noise at 5e4 e- at 0 deg, smooth m(u, v) in [0.35, 0.85] and "
         "n(u, v) in [1.35, 1.89]. Ours: `roughness_map(registered=True)`, dask threads, 256x256 chunks, "
-        "both models on the full 2 MP (fresnel-rough: variable projection on n, a 28-node chi^2(n) scan "
-        "as matrix products, then exact Newton on the profile). "
+        "both models on the full 2 MP (fresnel-rough: variable projection on n, a 28-node chi^2(n) scan, "
+        "then exact Newton on the profile, both in compiled per-pixel kernels). "
         "Baselines measured in the same run, on the same weighted log objective (same angles, weights "
         "and log-bias correction, from the map's noise model and smoothed stack): vh-rough, linear in "
         "(a, 1/m^2), against a vectorised weighted linear least squares of every pixel at once "
@@ -413,7 +413,48 @@ def _tolerance_tables(m_true: np.ndarray, n_true: np.ndarray, rng: np.random.Gen
     for kc in (12, 16, 32):
         row, _ = run(k_coarse=kc)
         out.append(f"| 1e-04 | {kc} | {row} |")
+    row, _ = run(compiled=False)
+    out.append(f"| 1e-04 | 24, numpy path (the specification of the compiled kernels) | {row} |")
+    out += ["", *_compile_latency()]
     return out
+
+
+_COLD = r"""
+import sys, time
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+t0 = time.perf_counter()
+from analysis.maps.design import build_design
+from analysis.maps.solve_corrected_bk import fit_corrected_bk
+a = np.arange(0.0, 90.0, 5.0)
+d = build_design("fresnel-rough", a)
+t1 = time.perf_counter()
+y = np.log(np.asarray(__import__("analysis.models", fromlist=["evaluate"]).evaluate(
+    "fresnel-rough", a[:, None], slope=np.full((1, 64), 0.6), n=np.full((1, 64), 1.5))))
+fit_corrected_bk(y, np.ones_like(y), d.t, d.table)
+print(time.perf_counter() - t1)
+"""
+
+
+def _compile_latency() -> list[str]:
+    """First call of the compiled corrected-bk kernels in a fresh process: with an empty numba
+    cache (compilation) and with the cache that call wrote (load only)."""
+    import subprocess
+    import tempfile
+
+    times = []
+    with tempfile.TemporaryDirectory(prefix="bench-map-numba-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for _ in range(2):
+            proc = subprocess.run([sys.executable, "-c", _COLD, str(HERE.parent)], capture_output=True,
+                                  text=True, check=True, env=env)
+            times.append(float(proc.stdout.strip().splitlines()[-1]))
+    return [
+        "Compiled kernels (`analysis/maps/scan_kernel.py`, numba, `cache=True`): first fit in a fresh "
+        f"process {times[0]:.2f} s wall with an empty cache (compilation, once per installation), "
+        f"{times[1]:.2f} s with the cache it wrote (numba import and load: what each `gonio analyze "
+        "--map corrected-bk` pays), 64 pixels.",
+    ]
 
 
 def _sub_table(d):

@@ -261,7 +261,6 @@ def _compute(
     **kw: Any,
 ) -> np.ndarray:
     """fit_stack over (J, chunk, chunk) blocks with dask (threaded, or a distributed scheduler)."""
-    import dask
     import dask.array as da
 
     chunks = (stack.shape[0], chunk, chunk)
@@ -277,9 +276,24 @@ def _compute(
         chunks=((_ROWS,), arr.chunks[1], arr.chunks[2]),
         **kw,
     )
-    if scheduler is None or scheduler in ("threads", "processes", "sync", "synchronous", "single-threaded"):
-        with dask.config.set(scheduler=scheduler or "threads"):
-            return np.asarray(res.compute())
+    local = {
+        None: "threads",
+        "threads": "threads",
+        "processes": "processes",
+        "sync": "sync",
+        "synchronous": "sync",
+        "single-threaded": "sync",
+    }
+    if scheduler in local:
+        # the scheduler function itself: a name makes dask import dask.distributed to look for a
+        # client (0.4 s of a cold command), which a local run does not need
+        if local[scheduler] == "threads":
+            from dask.threaded import get
+        elif local[scheduler] == "sync":
+            from dask.local import get_sync as get
+        else:
+            from dask.multiprocessing import get
+        return np.asarray(res.compute(scheduler=get))
     try:
         from distributed import Client
     except ImportError as exc:
