@@ -33,7 +33,13 @@ Algorithm (weights w_jp ≥ 0, y_jp = ln I_jp, all pixels p in array operations)
    pixel from the Hermite start); a step leaving the bracket bisects; n stops on its bound when
    χ² descends through it; β at its bound is held by the clip of step 1;
 4. covariance s² (JᵀWJ)⁻¹ for (a, β, z) at the solution, s² = χ²/(N_used − 3) for relative
-   weights; σ_n = (n − 1) σ_z.
+   weights; σ_n = (n − 1) σ_z. Where that σ_n exceeds twice the scan's node spacing at n, the
+   linearisation does not describe an n held in its bounds (σ_n ~ 1 on [1, 3]: median |error|/σ
+   0.24 on simulated sandpaper); there the variances are those of the likelihood over the bounded
+   range, flat in n, on the scan nodes k (trapezoid weights Δn_k):
+       p_k ∝ Δn_k exp(−(χ²_k − χ²_min) / (2 s²)),   Var n = Σ p_k (n_k − n̄)²,
+       Var β = Σ p_k (β_k − β̄)² + s² / Σ w δt²                                              (V2)
+   (β_k the profiled β at node k, the last term β's variance at fixed n).
 Reported slope m = 1/(2√β), σ_m = 2 m³ σ_β; n and σ_n directly.
 """
 
@@ -215,10 +221,11 @@ def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _scan(
     px: _Pixels, table: FresnelTable, bb: tuple[float, float], z: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Profile χ²(n) and its derivative g = dχ²/dz at the scan nodes n = 1 + e^z for all pixels,
     both (N, P): matrix products of the angle-only tables L_j(n_k), L'_j(n_k) with per-pixel arrays
-    (module docstring, step 1; g by the envelope theorem, g = −2 (n − 1) Σ w r L')."""
+    (module docstring, step 1; g by the envelope theorem, g = −2 (n − 1) Σ w r L'), and the
+    profiled β(n) at the nodes (N, P)."""
     nodes = 1.0 + np.exp(z)
     lv, dv = table(nodes)
     lk, dk = np.ascontiguousarray(lv.T), np.ascontiguousarray(dv.T)  # (N, J)
@@ -250,7 +257,117 @@ def _scan(
     g += np.multiply(s_p, lbar, out=s_p)
     g += np.multiply(s_t[k:], beta, out=s_t[k:])
     g *= -2.0 * (nodes - 1.0)[:, None]
-    return chi2, g
+    return chi2, g, beta
+
+
+def _scan_starts_compiled(
+    y: np.ndarray,
+    w: np.ndarray,
+    t: np.ndarray,
+    table: FresnelTable,
+    bb: tuple[float, float],
+    z: np.ndarray,
+    rel: float,
+) -> tuple[np.ndarray, ...]:
+    """`_scan` and `_starts` by the compiled per-pixel kernel: (χ², β at the nodes (N, P), then the
+    seven (P,) arrays of `_starts`)."""
+    from analysis.maps.scan_kernel import scan_starts
+
+    nodes = 1.0 + np.exp(z)
+    lv, dv = table(nodes)
+    lk, dk = np.ascontiguousarray(lv.T), np.ascontiguousarray(dv.T)
+    n_nodes, p = z.size, y.shape[1]
+    chi2, g, beta = (np.empty((n_nodes, p)) for _ in range(3))
+    starts = np.empty((6, p))
+    second = np.empty(p, dtype=np.int64)
+    scan_starts(
+        np.ascontiguousarray(y),
+        np.ascontiguousarray(w),
+        np.ascontiguousarray(t, dtype=np.float64),
+        lk,
+        dk,
+        nodes,
+        np.ascontiguousarray(z, dtype=np.float64),
+        float(bb[0]),
+        float(bb[1]),
+        float(rel),
+        chi2,
+        g,
+        beta,
+        starts,
+        second,
+    )
+    return chi2, beta, starts[0], starts[1], starts[2], second, starts[3], starts[4], starts[5]
+
+
+def _centred_tt(w: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Σ w (t − t̄)² per pixel of w (J, P), t̄ the w-weighted mean of t (J,)."""
+    s0 = w.sum(axis=0)
+    tbar = (t @ w) / np.where(s0 > 0, s0, 1.0)
+    dt = t[:, None] - tbar
+    return np.einsum("jp,jp,jp->p", w, dt, dt)
+
+
+def _refine_compiled(
+    y: np.ndarray,
+    w: np.ndarray,
+    t: np.ndarray,
+    table: FresnelTable,
+    bb: tuple[float, float],
+    cols: np.ndarray,
+    z: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    z_bounds: tuple[float, float],
+    xtol: float,
+    max_iter: int,
+) -> tuple[np.ndarray, ...]:
+    """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns)."""
+    from analysis.maps.scan_kernel import refine
+
+    m = cols.size
+    out = np.empty((10, m))
+    iters = np.zeros(m, dtype=np.int64)
+    refine(
+        np.ascontiguousarray(y),
+        np.ascontiguousarray(w),
+        np.ascontiguousarray(t, dtype=np.float64),
+        table._coef,
+        table._z0,
+        table._h,
+        float(bb[0]),
+        float(bb[1]),
+        float(z_bounds[0]),
+        float(z_bounds[1]),
+        float(xtol),
+        int(max_iter),
+        np.ascontiguousarray(cols, dtype=np.int64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(lo, dtype=np.float64),
+        np.ascontiguousarray(hi, dtype=np.float64),
+        out,
+        iters,
+    )
+    return out[0], out[1], out[2], out[3], out[4:], iters
+
+
+def _marginal_var(
+    chi2: np.ndarray, beta: np.ndarray, nodes: np.ndarray, s2: np.ndarray, var_beta_n: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Var(n) and Var(β) of the likelihood exp(−χ²(n) / (2 s²)) over n ∈ [n_lo, n_hi] (flat in n,
+    Eq. V2 of the module docstring) on the scan nodes (trapezoid weights): Var(β) adds the
+    conditional variance s² / s_tt (var_beta_n) to the spread of the profiled β(n). (P,) each."""
+    p = chi2 - chi2.min(axis=0)  # (N, P) in place from here on: each temporary costs a pass
+    p *= -0.5 / np.where(s2 > 0, s2, 1.0)
+    np.maximum(p, -700.0, out=p)
+    np.exp(p, out=p)
+    p *= np.gradient(nodes)[:, None]
+    tot = p.sum(axis=0)
+    nbar = (nodes @ p) / tot
+    var_n = np.maximum((nodes * nodes) @ p / tot - nbar * nbar, 0.0)
+    bbar = _dot(p, beta) / tot
+    var_b = np.maximum(np.einsum("kp,kp,kp->p", p, beta, beta) / tot - bbar * bbar, 0.0) + var_beta_n
+    return var_n, var_b
 
 
 def _starts(chi2: np.ndarray, g: np.ndarray, z: np.ndarray, rel: float) -> tuple[np.ndarray, ...]:
@@ -425,12 +542,15 @@ def fit_corrected_bk(
     max_iter: int = 30,
     k_coarse: int = 24,
     second_basin: float = 0.05,
+    compiled: bool = True,
 ) -> BKFit:
     """Fit ln I (J, P) = a − β t_j + L_j(n) with weights w (J, P) per pixel (module docstring).
 
     k_coarse: nodes of the χ²(n) scan; xtol: stop when the step in z = ln(n − 1) is
     ≤ xtol (1 + |z|); max_iter: profile evaluations at most; second_basin: a second local minimum
-    of the scan within this relative χ² of the best is refined too and the lower one kept."""
+    of the scan within this relative χ² of the best is refined too and the lower one kept;
+    compiled: steps 1-2 by the numba kernel (`analysis.maps.scan_kernel`), else by the numpy
+    specification (`_scan`, `_starts`; same results to rounding)."""
     w = np.asarray(w, dtype=np.float64)
     y = np.where(w > 0, np.asarray(log_i, dtype=np.float64), 0.0)
     tt = np.asarray(t, dtype=np.float64)[:, None]
@@ -445,24 +565,27 @@ def fit_corrected_bk(
         raise ValueError(f"n bounds {n_bounds} do not overlap the tabulated range {table.bounds}")
     eps_b, eps_n = 1e-9 * (bb[1] - bb[0]), 1e-9 * (nb[1] - nb[0])
     n_used = np.count_nonzero(w > 0, axis=0)
-    px = _Pixels(y, w, tt)
+    px = None if compiled else _Pixels(y, w, tt)
     zg = np.log(scan_nodes(nb, k_coarse) - 1.0)
     zb = (float(zg[0]), float(zg[-1]))
-    z0, lo, hi, second, z2, lo2, hi2 = _starts(*_scan(px, table, bb, zg), zg, second_basin)
+    if compiled:
+        chi2_k, beta_k, z0, lo, hi, second, z2, lo2, hi2 = _scan_starts_compiled(
+            y, w, tt[:, 0], table, bb, zg, second_basin
+        )
+    else:
+        chi2_k, g_k, beta_k = _scan(px, table, bb, zg)
+        z0, lo, hi, second, z2, lo2, hi2 = _starts(chi2_k, g_k, zg, second_basin)
     alt = np.flatnonzero(second >= 0)
     # one working set for both starts: a second loop would pay the per-iteration overhead again
-    both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
-    z_all, a_all, b_all, c_all, h_all, it_all = _refine(
-        both,
-        table,
-        bb,
-        np.concatenate([z0, z2[alt]]),
-        np.concatenate([lo, lo2[alt]]),
-        np.concatenate([hi, hi2[alt]]),
-        zb,
-        xtol,
-        max_iter,
-    )
+    starts = (np.concatenate([z0, z2[alt]]), np.concatenate([lo, lo2[alt]]), np.concatenate([hi, hi2[alt]]))
+    if compiled:
+        cols = np.concatenate([np.arange(p), alt])
+        z_all, a_all, b_all, c_all, h_all, it_all = _refine_compiled(
+            y, w, tt[:, 0], table, bb, cols, *starts, zb, xtol, max_iter
+        )
+    else:
+        both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
+        z_all, a_all, b_all, c_all, h_all, it_all = _refine(both, table, bb, *starts, zb, xtol, max_iter)
     if alt.size:
         it_all[alt] += it_all[p:]
     pick = np.arange(p)
@@ -479,7 +602,24 @@ def fit_corrected_bk(
     else:
         determined = determined & (dof > 0)
         s2 = chi2 / np.where(dof > 0, dof, 1)
-    sig = [np.where(determined, np.sqrt(np.maximum(s2 * v, 0.0)), np.inf) for v in (ia, ib, inn)]
+    var = [s2 * v for v in (ia, ib, inn)]
+    # n not resolved by the scan nodes' likelihood (linearised σ_n wider than the node spacing):
+    # the marginal variances over the bounded n range (Eq. V2) instead of the linearisation
+    nodes = 1.0 + np.exp(zg)
+    wide = determined & (np.sqrt(np.maximum(var[2], 0.0)) > 2.0 * np.interp(n, nodes, np.gradient(nodes)))
+    if wide.any():
+        k = np.flatnonzero(wide)
+        stt = _centred_tt(w[:, k], tt[:, 0]) if px is None else px.stt[k]
+        vbn = s2[k] / np.where(stt > 0, stt, 1.0)
+        if compiled:
+            from analysis.maps.scan_kernel import marginal_var
+
+            vn, vb = np.empty(k.size), np.empty(k.size)
+            marginal_var(chi2_k, beta_k, nodes, np.gradient(nodes), s2[k], vbn, k, vn, vb)
+        else:
+            vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn)
+        var[1][k], var[2][k] = vb, vn
+    sig = [np.where(determined, np.sqrt(np.maximum(v, 0.0)), np.inf) for v in var]
     valid = (n_used >= 3) & np.isfinite(chi2)
     at_bound = valid & (
         (beta <= bb[0] + eps_b) | (beta >= bb[1] - eps_b) | (n <= nb[0] + eps_n) | (n >= nb[1] - eps_n)
