@@ -28,6 +28,14 @@ the 95 % interval widened by the same factor (in the parameter's log space where
 one). Derived parameters are left as they are. A fit whose covariance was scaled up by its
 reduced chi^2 (misfit) may count a response error twice; with a calibrated response chi^2 ~ 1.
 With J = 8 the ensemble has 7 degrees of freedom: u_resp is itself known to about +-27 %.
+
+Checked (slope with the recovered file minus slope with the exact inverse, sim.sensor.code_means,
+over u_resp): rms z 0.88 on seeds 21-26 of sim-webcam without vignetting
+(bench/results/response_error.md); on the vignetted, flat-corrected seeds 5, 7, 8, 9 z was -0.15,
+-0.11, -3.04, -0.93. Over the ten, 9 differences are negative, mean -1.0e-4 (2.5 standard errors
+of the mean): a small error common to every pixel subset (a broad offset of the curve, seed 8:
+-0.06 % at codes 200..230 against code 128) that the subsets' spread cannot show. Known, not
+covered yet.
 """
 
 from __future__ import annotations
