@@ -93,9 +93,11 @@ class FitConfig(_Strict):
     a relative and an absolute misfit term estimated per model by maximum likelihood
     (analysis.fitting.misfit: sd^2 = se^2 + (rel yhat)^2 + abs^2), so that a model of the wrong
     shape gets a fair fit instead of one pulled onto the tiny grazing-angle values, its intervals
-    include the misfit, and the models are ranked by the likelihood's AIC."""
+    include the misfit, and the models are ranked by the likelihood's AIC; "auto" (default) keeps
+    the measured errors for a model that passes the chi^2 goodness-of-fit test at p >= 1e-3 and
+    uses "misfit" for one that is rejected, ranking all by the likelihood's AIC."""
 
-    error_model: Literal["measured", "misfit"] = "measured"
+    error_model: Literal["auto", "measured", "misfit"] = "auto"
     tolerance: PositiveFloat = 1e-10
     max_evaluations: PositiveInt = 1000
     multistart: int = Field(4, ge=1, le=32)

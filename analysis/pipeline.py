@@ -392,8 +392,10 @@ def _normalise_rows(rows: list[Measurement], cfg: AnalysisConfig, warnings: list
 
 def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitResult]:
     """Step 6: the requested models fitted to the valid measurements, with the configured error
-    model (`[analysis.fit] error_model`; "misfit": analysis.fitting.misfit, each fit carrying its
-    error model and the likelihood's AIC/BIC, by which the report then ranks)."""
+    model (`[analysis.fit] error_model`, analysis.fitting.misfit): "auto" (default) keeps the
+    measured errors where a model passes the chi^2 test at GOF_LEVEL and estimates the misfit term
+    where it is rejected; "misfit" estimates it for every model. Both give each fit its error
+    model and the likelihood's AIC/BIC, by which the report then ranks."""
     fc = config.fit
     data = (
         [m.normalized for m in good],
@@ -410,17 +412,17 @@ def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitRe
     )
     if fc.error_model == "measured":
         return fit_models(config.models, *data, fixed=config.fixed_parameters(), **options)
-    from analysis.fitting.misfit import fit_models_with_misfit
+    from analysis.fitting import misfit
     from analysis.fitting.regime import regime_warnings
 
-    with_misfit = fit_models_with_misfit(config.models, *data, fixed=config.fixed_parameters(), **options)
+    auto = fc.error_model == "auto"
+    fit_all = misfit.fit_models_with_auto_error_model if auto else misfit.fit_models_with_misfit
+    done = fit_all(config.models, *data, fixed=config.fixed_parameters(), **options)
     fits = {
-        name: dataclasses.replace(
-            mf.fit, aic=mf.aic, bic=mf.bic, error_model=mf.error_model.to_dict()
-        )
+        name: dataclasses.replace(mf.fit, aic=mf.aic, bic=mf.bic, error_model=mf.error_model.to_dict())
         if mf.ok
         else mf.fit
-        for name, mf in with_misfit.items()
+        for name, mf in done.items()
     }
     regime_warnings(fits)
     return fits

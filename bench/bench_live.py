@@ -24,6 +24,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from figures import figure, save  # noqa: E402  (bench/figures.py)
+
 CONFIG = HERE.parent / "configs" / "sim-sandpaper.toml"
 DURATION_S = 10.0
 TARGET_FPS = 2.0
@@ -113,8 +117,8 @@ def _export() -> list[tuple[str, float, int]]:
     return rows
 
 
-def main() -> str:
-    """Run both parts and return the Markdown section."""
+def main() -> tuple[str, list[dict]]:
+    """Run both parts; the Markdown section and its figures (bench/figures.py)."""
     live = _live()
     export = _export()
     met = live["fetched_fps"] >= TARGET_FPS
@@ -142,11 +146,20 @@ def main() -> str:
     for name, seconds, size in export:
         lines.append(f"| {name} | {seconds:.2f} | {size / 1e3:.1f} |" if seconds else
                      f"| {name} | – | {size / 1e3:.1f} |")
-    return "\n".join(lines)
+    timed = [(name, seconds) for name, seconds, _ in export if seconds]
+    figs = [
+        figure("live page frame rate", live["fetched_fps"], "frames/s",
+               f"distinct frames fetched per second by a client polling /api/state and fetching each new "
+               f"/api/frame.png over {DURATION_S:g} s, configs/sim-sandpaper.toml (640 x 480) on loopback",
+               f">= {TARGET_FPS:g} frames/s", met),
+        figure("export time", (min(t for _, t in timed), max(t for _, t in timed)), "s",
+               "wall time of writing one 19-frame session's report with its frames as "
+               + ", ".join(n for n, _ in timed)),
+    ]
+    return "\n".join(lines), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "live.md").write_text(text + "\n")
-    print(text)
+    result = main()
+    save("live", result, HERE / "results")
+    print(result[0])

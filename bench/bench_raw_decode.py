@@ -24,6 +24,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from figures import figure, save  # noqa: E402  (bench/figures.py)
 
 H, W = 3000, 4000
 N_FILES = 3
@@ -70,8 +73,8 @@ def _dark_refusals(sigma: float, n: int = 200) -> float:
     return refused / n
 
 
-def main() -> str:
-    """Run and return the Markdown section."""
+def main() -> tuple[str, list[dict]]:
+    """Run; the Markdown section and its figures (bench/figures.py)."""
     import platform
 
     import rawpy
@@ -123,6 +126,26 @@ def main() -> str:
         goal = targets[name]
         met = "yes" if ratio <= goal else "NO"
         lines.append(f"| {name} | {1e3 * t[name]:.1f} | {ratio:.2f} | <= {goal:g} | {met} |")
+    figs = [
+        figure(f"RAW {name} time / LibRaw unpack", t[name] / u, "x",
+               f"median wall time of {what} on a {W}x{H} (12 MP) synthetic DNG divided by that of "
+               "rawpy.imread + raw_image_visible (the unpack every RAW read pays)",
+               f"<= {targets[name]:g}", t[name] / u <= targets[name])
+        for name, what in (
+            ("validate", "analysis.raw_validate.validate_mosaic"),
+            ("read_raw_cfa", "the full-frame linear CFA read (analysis.frames.read_raw_cfa)"),
+            ("read_raw_box", "the window-only read of a 1000 x 1000 box (analysis.frames.read_raw_box)"),
+            ("raw_window_mean", "the RAW window mean of a 1000 x 1000 box (analysis.raw_window)"),
+        )
+    ]
+    refused = {s: _dark_refusals(s) for s in SIGMAS}
+    wrong = sum(refused[s] != (1.0 if s <= 0.3 else 0.0) for s in SIGMAS)
+    figs.append(
+        figure("MOSTLY_BLACK misjudged dark-frame sets", wrong, f"of {len(SIGMAS)}",
+               "read-noise levels (0.2-5 DN, 200 dark frames each) whose refused fraction is not the "
+               "expected one (1 for sigma <= 0.3 DN, like a zero-filled frame; 0 for sigma >= 0.5 DN)",
+               "0", wrong == 0)
+    )
     lines += [
         "",
         f"MOSTLY_BLACK = {MOSTLY_BLACK:g}: a noisy dark frame (black 64 DN + Gaussian read noise, rounded) "
@@ -132,13 +155,12 @@ def main() -> str:
         "",
         "| read noise sigma [DN] | 0.2 | 0.3 | 0.5 | 1 | 2 | 5 |",
         "|---|---|---|---|---|---|---|",
-        "| refused fraction | " + " | ".join(f"{_dark_refusals(s):.2f}" for s in SIGMAS) + " |",
+        "| refused fraction | " + " | ".join(f"{refused[s]:.2f}" for s in SIGMAS) + " |",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "raw_decode.md").write_text(text + "\n")
-    print(text)
+    result = main()
+    save("raw_decode", result, HERE / "results")
+    print(result[0])

@@ -45,8 +45,8 @@ def _truth(cfg: object) -> np.ndarray:
     return s
 
 
-def main() -> str:
-    """Run the benchmark; the Markdown section."""
+def main() -> tuple[str, list[dict]]:
+    """Run the benchmark; the Markdown section and its figures."""
     from analysis.radiometry.response import recover_response
     from gonio import backends
     from gonio.commands.calibrate import capture_bracket
@@ -123,12 +123,36 @@ def main() -> str:
         "the evenness of the sampled exposure levels (5th / 95th percentile of their histogram); below",
         "0.5 the stated uncertainty does not cover that ripple and `gonio calibrate response` warns.",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines), _figures(ok, met)
+
+
+def _figures(ok: list[tuple], met: list[int]) -> list[dict]:
+    """Machine-readable figures (bench/figures.py) of the rows that recovered a curve."""
+    sys.path.insert(0, str(HERE))
+    from figures import figure
+
+    default = [r for r in ok if r[0] == "robertson" and r[1] == 53]
+    figs = [
+        figure("response recovery error, Robertson at 0.25 stop (N = 53)", 100 * default[0][4], "%",
+               "median |g - g_true| / g_true over codes 15..250 of the recovered inverse tone curve against "
+               "the exact one (configs/sim-webcam.toml, both normalised at code 128)",
+               f"<= {100 * TARGET_MEDIAN:g} %", default[0][4] <= TARGET_MEDIAN)
+    ] if default else []
+    figs.append(figure("response recovery time", (min(r[3] for r in ok), max(r[3] for r in ok)), "s",
+                       "wall time of recover_response (OpenCV + 8 pixel subsets) over the methods and "
+                       "bracket sizes that recovered a curve"))
+    figs.append(figure("smallest Robertson bracket meeting the error target", min(met) if met else 0,
+                       "exposures",
+                       f"fewest exposures over -10..+3 stops whose median relative error is <= "
+                       f"{100 * TARGET_MEDIAN:g} % (0: none met)", "<= 53 (the default)",
+                       bool(met) and min(met) <= 53))
+    return figs
 
 
 if __name__ == "__main__":
-    text = main()
-    out = HERE / "results" / "response.md"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text + "\n")
-    print(text)
+    sys.path.insert(0, str(HERE))
+    from figures import save
+
+    result = main()
+    save("response", result, HERE / "results")
+    print(result[0])

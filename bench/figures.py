@@ -52,13 +52,22 @@ def save(name: str, result: str | tuple[str, list[dict[str, Any]]], results: Pat
     text, figs = (result, None) if isinstance(result, str) else result
     (results / f"{name}.md").write_text(text.rstrip() + "\n")
     if figs is not None:
-        doc = {
-            "bench": name,
-            "title": title or _title(text, name),
-            "generated": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            "figures": figs,
-        }
-        (results / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
+        save_figures(name, title or _title(text, name), figs, results)
+
+
+def save_figures(name: str, title: str, figs: list[dict[str, Any]], results: Path) -> Path:
+    """Write results/NAME.json alone (module docstring), for a run whose Markdown lives elsewhere
+    (bench/soak.py writes bench/RELIABILITY.md); the path written."""
+    results.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "bench": name,
+        "title": title,
+        "generated": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "figures": figs,
+    }
+    path = results / f"{name}.json"
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return path
 
 
 def _title(text: str, name: str) -> str:

@@ -43,6 +43,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "RELIABILITY.md"
+figures = importlib.import_module("figures")  # bench/figures.py (bench/ on sys.path, as for soak_files)
 
 
 def _harness() -> ModuleType:
@@ -610,6 +611,8 @@ def main(argv: list[str] | None = None) -> str:
     ap.add_argument("--faults", type=int, default=12, help="runs per other fault kind (default 12)")
     ap.add_argument("--quick", action="store_true", help="10 runs, 8 kills, 3 runs per fault kind")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--figures", type=Path, default=ROOT / "bench" / "results",
+                    help="folder of the figures JSON soak.json (bench/figures.py)")
     args = ap.parse_args(argv)
     if args.quick:
         args.runs, args.kills, args.faults = 10, 8, 3
@@ -635,7 +638,46 @@ def main(argv: list[str] | None = None) -> str:
         shutil.rmtree(work, ignore_errors=True)
     args.out.write_text(text)
     print(f"soak: wrote {args.out}", file=sys.stderr)
+    if args.figures is not None:
+        size = f"{args.runs} sweeps per rig, {args.kills} kill points, {args.faults} runs per fault kind"
+        path = figures.save_figures("soak", f"Reliability soak (bench/RELIABILITY.md; {size})",
+                                    soak_figures(*results, size=size), args.figures)
+        print(f"soak: wrote {path}", file=sys.stderr)
     return text
+
+
+def soak_figures(soak: dict[str, Any], sim: dict[str, Any], rows: list[dict[str, Any]], kill: dict[str, Any],
+                 bad: dict[str, Any], size: str) -> list[dict[str, Any]]:
+    """The soak's machine-readable figures (bench/figures.py): each a count of cases that went
+    right, out of those tried, with the target "all" (met = every one did)."""
+    rep = {k: v for k, v in bad["replays"].items() if not k.endswith("(exit)")}
+    clean = sum(not v for v in [*bad["configs"].values(), *bad["sessions"].values(), *rep.values()])
+    tried = len(bad["configs"]) + len(bad["sessions"]) + len(rep)
+    injected = sum(int(r["injected"]) for r in rows)
+    survived = sum(int(r["survived"]) for r in rows)
+    figs = []
+    for name, r in (("pty Dynamixel + real driver", soak), ("simulated stage", sim)):
+        good = r["runs"] - len(r["failures"])
+        figs.append(figures.figure(
+            f"soak sweeps completed and verified, {name}", good, f"of {r['runs']}",
+            "0..90 deg sweeps with 5 % dropped and 1 % CRC-corrupted status packets that completed with "
+            "every frame exposed within 0.2 deg of its commanded and measured angle (true servo position) "
+            f"and no stale reply accepted; {size}", "all", good == r["runs"] and r["unverified"] == 0))
+    figs += [
+        figures.figure("other faults survived", survived, f"of {injected}",
+                       "injected faults of the other kinds (reply bursts, camera, stall, alert, vanished "
+                       "port, RAW files, ...) after which the sweep completed, or aborted cleanly and "
+                       f"resumed to a complete session; {size}", "all", survived == injected),
+        figures.figure("SIGKILL then --resume identical to an uninterrupted run", kill["identical"],
+                       f"of {kill['n']}", "random SIGKILL points of `gonio capture` whose resumed session "
+                       "has the same frame bytes, angles, exposure and meta as an uninterrupted run",
+                       "all", kill["identical"] == kill["n"]),
+        figures.figure("bad inputs cleanly refused or excluded", clean, f"of {tried}",
+                       "bad configs (gonio capture) and damaged sessions (gonio analyze, gonio replay) "
+                       "refused with one line naming the cause, or excluded with the reason",
+                       "all", clean == tried),
+    ]
+    return figs
 
 
 if __name__ == "__main__":

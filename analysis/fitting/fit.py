@@ -166,12 +166,15 @@ def fit_model(
     multistart: int = 4,
     correlation_limit: float = 0.995,
     covariance_mode: Covariance = "scaled",
+    start: Mapping[str, float] | None = None,
 ) -> FitResult:
     """Fit one model with a free scale (module docstring) to measurements y +/- stderr taken at
     (theta_i, theta_r, phi_r) in degrees, one triple per measurement (theta_r None: co-located,
     theta_r = theta_i; phi_r None: 180 deg, back-scatter). `fixed`: parameters held (names the
-    model lacks are ignored). Raises ValueError for bad input; a fit that fails numerically returns
-    ok=False / converged=False and says why in `warnings`."""
+    model lacks are ignored). `start`: natural values of every free parameter (a previous fit's):
+    refined from there alone, no start grid (a warm start, for reweighted refits). Raises
+    ValueError for bad input; a fit that fails numerically returns ok=False / converged=False and
+    says why in `warnings`."""
     t0 = time.perf_counter()
     yv = np.asarray(y, dtype=np.float64).ravel()
     sd = np.asarray(stderr, dtype=np.float64).ravel()
@@ -200,11 +203,17 @@ def fit_model(
     converged, message = True, "linear: scale only"
     u = np.zeros(0)
     if ps.free:
-        guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
-        grid = _grid(ps, spec, guessed)
-        with np.errstate(all="ignore"):
-            cost = prob.costs(prob.shapes(grid))
-        order, weakest = _diverse_starts(grid, cost, multistart)
+        if start is not None and all(p.name in start for p in ps.free):
+            at = [float(np.clip(start[p.name], p.lower, p.upper)) for p in ps.free]
+            grid = np.array([[float(p.to_internal(np.array([v]))[0])
+                              for p, v in zip(ps.free, at, strict=True)]])
+            order, weakest = np.zeros(1, dtype=int), None
+        else:
+            guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
+            grid = _grid(ps, spec, guessed)
+            with np.errstate(all="ignore"):
+                cost = prob.costs(prob.shapes(grid))
+            order, weakest = _diverse_starts(grid, cost, multistart)
         if order.size == 0:
             return _failed(why="model cannot be evaluated at any start", **base)
         sol = solve(prob, grid[order], tolerance, max(20, max_evaluations // (2 * len(ps.free) + 1)), weakest)

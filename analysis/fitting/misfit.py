@@ -18,9 +18,14 @@ Regression", 1988, ch. 2-3):
          NLL = 1/2 sum_i [ log(v_i) + r_i^2 / v_i ],   v_i = se_i^2 + rel^2 yhat_i^2 + abs^2
      with yhat held fixed (L-BFGS-B on rel^2, abs^2 with the analytic gradient);
   3. sd from (rel, abs); back to 1 until -2 log L (below) changes by less than M2LL_TOL between
-     two reweighted fits (0.1: immaterial for an AIC comparison), at most MAX_ITER reweighted fits.
-     From the third reweighting on, rel and abs move half-way to their new estimates (damping: an
-     undamped reweighting can settle into a 2-cycle); the visited fit of highest likelihood is kept.
+     two reweighted fits (0.1: immaterial for an AIC comparison), at most MAX_ITER (25) reweighted
+     fits; the visited fit of highest likelihood is kept. Each refit is warm-started at the previous
+     fit's parameters (fit_model `start`: no start grid, so the iteration cannot jump between basins
+     of the weighted chi^2), and from the second reweighting on, the fitted values in the variance
+     function, f_k, move half-way: f_k = (f_{k-1} + yhat_k) / 2 (damping: undamped, the reweighting
+     oscillates, a higher peak giving it larger sd and so a lower peak next; the fixed point is the
+     same). On CUReT (366 fits) the undamped-parameter scheme with grid restarts and 8 refits left
+     32 fits unconverged; this one converges on the 32 fits of 8 of those samples (bench/results/curet.md).
 
 Why it makes a wrong model's fit fair: with se alone, measurements at grazing angles (tiny values,
 tiny se) carry almost all the weight, and a model of the wrong shape is pulled to a flat line
@@ -45,24 +50,40 @@ the error model is not estimated); these are comparable across models fitted to 
 
 `relative_rms` = sqrt(mean(((y_i - yhat_i) / y_i)^2)): the misfit as a fraction of the measured
 value (y > 0: table readers exclude non-positive values).
+
+The "auto" rule (sessions' default, `fit_with_auto_error_model`): every model is first fitted with
+the measured standard errors alone. If its chi^2 passes the goodness-of-fit test,
+
+    p = P(chi^2_dof >= chi^2) >= GOF_LEVEL = 1e-3   (upper tail; dof = n - fitted parameters),
+
+the measured errors are kept (sd = se, no error parameters: k = the fitted parameters); where it
+is rejected, the model is refitted with the misfit error model above (k + 2). GOF_LEVEL is the
+fitter's own "poor fit" level (analysis.fitting.fit.POOR_FIT_P), fixed before this rule existed and
+before any session judged it. A model that describes the data keeps its calibrated errors and
+statistics (it is rejected with probability 1e-3); a model of the wrong shape gets a fair fit.
+All models are then ranked by AIC/BIC of the full Gaussian likelihood above, each with its own sd:
+comparable, because every likelihood is of the same data. `ErrorModel.selection` records the test
+(chi^2, dof, p, level) and the reason for the choice.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import optimize
+from scipy import optimize, special
 
-MAX_ITER = 8
-REFIT_OPTIONS = {"multistart": 1}  # reweighted refits: the best grid start under the new weights
+MAX_ITER = 25
+REFIT_OPTIONS = {"multistart": 1}  # refits without a warm start: the best grid start under the new weights
 M2LL_TOL = 0.1  # -2 log L changing by less than this between two reweighted fits: converged
-DAMP_AFTER = 2  # from the third reweighting on, rel and abs move half-way to their new estimates
+DAMP_AFTER = 1  # from the second reweighting on, the variance function's fitted values move half-way
 FLOOR = 1e-9  # sd never below FLOOR * max |y| (keeps the likelihood finite on exact data)
 FORM = "sd_i^2 = se_i^2 + (rel * yhat_i)^2 + abs^2"
+GOF_LEVEL = 1e-3  # the "auto" rule's goodness-of-fit level (module docstring): the fitter's POOR_FIT_P
 
 
 @dataclass(frozen=True)
@@ -75,6 +96,7 @@ class ErrorModel:
     estimated: bool
     iterations: int
     converged: bool
+    selection: Mapping[str, Any] | None = None  # the "auto" rule's test and reason (module docstring)
 
     def sd(self, se: np.ndarray | None, yhat: np.ndarray, scale: float) -> np.ndarray:
         """sd_i = sqrt(se_i^2 + (rel yhat_i)^2 + abs^2), never below FLOOR * scale."""
@@ -84,13 +106,14 @@ class ErrorModel:
 
     def describe(self) -> str:
         """One line for the report."""
+        why = f"; {self.selection['reason']}" if self.selection else ""
         if not self.estimated:
-            return "sd_i = se_i (given standard errors, no misfit term)"
+            return f"sd_i = se_i (given standard errors, no misfit term){why}"
         se = "se_i (given) " if self.stderr_given else "no se_i, "
         return (
             f"{FORM}: {se}rel = {self.rel:.4g} ({100 * self.rel:.3g} % of the model), abs = {self.abs:.4g} "
             f"(maximum likelihood, {self.iterations} reweighted fits"
-            f"{'' if self.converged else ', NOT converged'})"
+            f"{'' if self.converged else ', NOT converged'}){why}"
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -108,6 +131,7 @@ class ErrorModel:
             "converged": self.converged,
             "intervals_include_misfit": self.estimated,
             "description": self.describe(),
+            **({} if self.selection is None else {"selection": dict(self.selection)}),
         }
 
 
@@ -198,6 +222,11 @@ class MisfitFit:
         return d
 
 
+def _free_values(fit: Any) -> dict[str, float]:
+    """Natural values of a fit's fitted (not derived) parameters: the warm start of the next refit."""
+    return {k: float(p.value) for k, p in fit.params.items() if k != "scale" and not p.derived}
+
+
 def _fit_once(
     model: str,
     y: np.ndarray,
@@ -224,16 +253,18 @@ def fit_with_misfit(
     estimate: bool = True,
     max_iter: int = MAX_ITER,
     refit: Mapping[str, Any] | None = None,
+    first: Any = None,
+    selection: Mapping[str, Any] | None = None,
+    warm_start: bool = True,
     **options: Any,
 ) -> MisfitFit:
     """Fit `model` (analysis.fitting.fit_model; degrees, phi_r in B-K convention) with the error
     model of the module docstring. estimate=False uses the given stderr alone (then required).
     `options` go to fit_model unchanged; the reweighted refits use REFIT_OPTIONS (one start: the
-    best grid point under the new weights) updated by `refit`. Never raises for a fit that fails
-    numerically."""
+    best grid point under the new weights) updated by `refit`. `first`: the fit with sd = stderr
+    (or 1) already made, reused as step 1; `selection`: recorded in the error model. Never raises
+    for a fit that fails numerically."""
     refit = dict(refit or {})
-    import time
-
     t0 = time.perf_counter()
     yv = np.asarray(y, dtype=float)
     se = None if stderr is None else np.asarray(stderr, dtype=float)
@@ -246,18 +277,20 @@ def fit_with_misfit(
     sd = se.copy() if se is not None else np.ones_like(yv)
     rel = ab = 0.0
     iterations, converged = 1, not estimate
-    fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, options)
+    fit = first if first is not None else _fit_once(model, yv, sd, ti, tr, pr, fixed, options)
     if estimate and fit.ok:
         visited = []  # (-2 log L, iteration, fit, sd, rel, abs) of every reweighted fit
         prev = None
+        fvar = np.asarray(fit.predicted, dtype=float)  # the fitted values in the variance function
         for it in range(1, max_iter + 1):
             yhat = np.asarray(fit.predicted, dtype=float)
-            new_rel, new_abs = estimate_error_model(yv - yhat, yhat, se, (rel, ab) if it > 1 else None)
-            if it > DAMP_AFTER:  # damped: half a step, so that a 2-cycle of reweighting contracts
-                new_rel, new_abs = 0.5 * (rel + new_rel), 0.5 * (ab + new_abs)
-            rel, ab = new_rel, new_abs
-            sd = ErrorModel(rel, ab, se is not None, True, it, False).sd(se, yhat, scale)
-            fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, {**options, **REFIT_OPTIONS, **refit})
+            # damped: the variance function follows the fitted values half-way, so that the
+            # reweighting's 2-cycle (a higher peak -> larger sd there -> a lower peak) contracts
+            fvar = 0.5 * (fvar + yhat) if it > DAMP_AFTER else yhat
+            rel, ab = estimate_error_model(yv - yhat, fvar, se, (rel, ab) if it > 1 else None)
+            sd = ErrorModel(rel, ab, se is not None, True, it, False).sd(se, fvar, scale)
+            warm = {"start": _free_values(fit)} if warm_start else {}
+            fit = _fit_once(model, yv, sd, ti, tr, pr, fixed, {**options, **REFIT_OPTIONS, **warm, **refit})
             if not fit.ok:
                 break
             m2ll = _minus_2_log_l(yv, np.asarray(fit.predicted, dtype=float), sd)
@@ -270,18 +303,100 @@ def fit_with_misfit(
             # the highest likelihood visited (a 2-cycle of reweighting cannot leave a worse fit)
             _, _, fit, sd, rel, ab = min(visited, key=lambda v: v[0])
             iterations = len(visited)
-    em = ErrorModel(rel, ab, se is not None, estimate, iterations, converged)
+    em = ErrorModel(rel, ab, se is not None, estimate, iterations, converged, selection)
+    return _finish(fit, em, sd, yv, t0)
+
+
+def _finish(fit: Any, em: ErrorModel, sd: np.ndarray, yv: np.ndarray, t0: float) -> MisfitFit:
+    """The likelihood, AIC/BIC (k = fitted parameters + 2 when the error model is estimated) and
+    relative RMS of one fit under its error model (module docstring)."""
     if fit.ok:
         yhat = np.asarray(fit.predicted, dtype=float)
         r = yv - yhat
         n = yv.size
-        k = len(getattr(fit, "correlation_names", ())) + (2 if estimate else 0)
+        k = len(getattr(fit, "correlation_names", ())) + (2 if em.estimated else 0)
         m2ll = _minus_2_log_l(yv, yhat, sd)
         ll, aic, bic = -0.5 * m2ll, m2ll + 2 * k, m2ll + k * math.log(max(n, 1))
         rel_rms = float(np.sqrt(np.mean((r / yv) ** 2))) if n else math.inf
     else:
         ll, aic, bic, rel_rms = -math.inf, math.inf, math.inf, math.inf
     return MisfitFit(fit, em, sd, yv, ll, aic, bic, rel_rms, time.perf_counter() - t0)
+
+
+def goodness_of_fit(fit: Any) -> tuple[float, int, float]:
+    """(chi^2, dof, p = P(chi^2_dof >= chi^2)) of a fit with its own sd; p = 1 without degrees of freedom."""
+    chi2, dof = float(fit.chi2), int(fit.dof)
+    p = float(special.chdtrc(dof, chi2)) if dof > 0 and math.isfinite(chi2) else 1.0
+    return chi2, dof, p
+
+
+def fit_with_auto_error_model(
+    model: str,
+    y: Sequence[float],
+    stderr: Sequence[float],
+    theta_i: Sequence[float],
+    theta_r: Sequence[float] | None = None,
+    phi_r: Sequence[float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    level: float = GOF_LEVEL,
+    **options: Any,
+) -> MisfitFit:
+    """The "auto" rule (module docstring): the measured standard errors `stderr` where the model
+    passes the chi^2 goodness-of-fit test at `level`, the misfit error model where it is rejected;
+    the test and the reason are in `error_model.selection`. Degrees, phi_r in B-K convention."""
+    t0 = time.perf_counter()
+    yv = np.asarray(y, dtype=float)
+    se = np.asarray(stderr, dtype=float)
+    ti = np.asarray(theta_i, dtype=float)
+    tr = None if theta_r is None else np.asarray(theta_r, dtype=float)
+    pr = None if phi_r is None else np.asarray(phi_r, dtype=float)
+    first = _fit_once(model, yv, se, ti, tr, pr, fixed, options)
+    chi2, dof, p = goodness_of_fit(first) if first.ok else (math.inf, 0, 1.0)
+    rejected = bool(first.ok and dof > 0 and p < level)
+    test = f"chi^2 = {chi2:.4g} at {dof} dof with the measured errors, p = {p:.3g}"
+    if not first.ok:
+        reason = "the fit with the measured errors failed: nothing to test"
+    elif dof <= 0:
+        reason = "no degrees of freedom: the goodness-of-fit test cannot be made; measured errors kept"
+    elif rejected:
+        reason = f"{test} < {level:g}: rejected, so the misfit term is estimated"
+    else:
+        reason = f"{test} >= {level:g}: the model describes the data within their errors"
+    selection = {
+        "rule": "auto",
+        "level": level,
+        "chi2_measured": _num(chi2),
+        "dof": dof,
+        "p_value": _num(p),
+        "rejected": rejected,
+        "chosen": "misfit" if rejected else "measured",
+        "reason": reason,
+    }
+    if rejected:
+        mf = fit_with_misfit(
+            model, yv, se, ti, tr, pr, fixed, True, first=first, selection=selection, **options
+        )
+        mf.seconds = time.perf_counter() - t0
+        return mf
+    em = ErrorModel(0.0, 0.0, True, False, 1, True, selection)
+    return _finish(first, em, se, yv, t0)
+
+
+def fit_models_with_auto_error_model(
+    names: Sequence[str],
+    y: Sequence[float],
+    stderr: Sequence[float],
+    theta_i: Sequence[float],
+    theta_r: Sequence[float] | None = None,
+    phi_r: Sequence[float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    **options: Any,
+) -> dict[str, MisfitFit]:
+    """fit_with_auto_error_model for every named model (names kept as keys)."""
+    return {
+        nm: fit_with_auto_error_model(nm, y, stderr, theta_i, theta_r, phi_r, fixed, **options)
+        for nm in names
+    }
 
 
 def _minus_2_log_l(y: np.ndarray, yhat: np.ndarray, sd: np.ndarray) -> float:

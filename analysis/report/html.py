@@ -103,21 +103,37 @@ def _ranking(data: Mapping[str, Any]) -> str:
             f"<td>{fmt(r['delta_aic'], 4)}</td><td>{fmt(f.get('bic'), 6)}</td><td>{fmt(f.get('rmse'))}</td>"
             f"<td>{fmt(f.get('chi2_reduced'))}</td><td>{fmt(f.get('dof'))}</td>"
             f"<td>{'yes' if f.get('converged') else '<span class=bad>no</span>'}</td>"
-            f"<td>{fmt(f.get('seconds'), 3)}</td><td>{fmt(f.get('error_bound'), 2)}</td></tr>"
+            f"<td>{fmt(f.get('seconds'), 3)}</td><td>{fmt(f.get('error_bound'), 2)}</td>"
+            f"<td class=l>{_error_model_cell(f.get('error_model'))}</td></tr>"
         )
     failed = [n for n, f in fits.items() if n not in {r["model"] for r in data.get("ranking", [])}]
     extra = "".join(
-        f"<tr><td>–</td><td class=l>{esc(n)}</td><td colspan=9 class='l bad'>fit failed: "
+        f"<tr><td>–</td><td class=l>{esc(n)}</td><td colspan=10 class='l bad'>fit failed: "
         f"{esc(fits[n].get('message'))}</td></tr>"
         for n in failed
     )
     return (
         "<table><tr><th>#</th><th class=l>model</th><th>AIC</th><th>ΔAIC</th><th>BIC</th><th>RMSE</th>"
-        "<th>χ²/dof</th><th>dof</th><th>converged</th><th>seconds</th><th>error bound</th></tr>"
+        "<th>χ²/dof</th><th>dof</th><th>converged</th><th>seconds</th><th>error bound</th>"
+        "<th class=l>error model (why)</th></tr>"
         + "".join(rows)
         + extra
         + "</table>"
     )
+
+
+def _error_model_cell(em: Mapping[str, Any] | None) -> str:
+    """Which error model a fit used and why (analysis.fitting.misfit; "measured" without one)."""
+    if not em:
+        return "measured standard errors"
+    sel = em.get("selection") or {}
+    if em.get("estimated"):
+        what = f"misfit: rel {fmt(em.get('rel'), 3)}, abs {fmt(em.get('abs'), 3)}" + (
+            "" if em.get("converged") else " <span class=bad>(not converged)</span>"
+        )
+    else:
+        what = "measured standard errors"
+    return what + (f"<br><small>{esc(sel['reason'])}</small>" if sel.get("reason") else "")
 
 
 def params_table(data: Mapping[str, Any]) -> str:
