@@ -157,3 +157,57 @@ def test_session_reports_get_the_section_only_when_bidirectional(tmp_path, captu
             assert ms and all(
                 abs(m["theta_i_deg"] - m["theta_r_deg"]) > 1.0 or m["theta_i_deg"] < 12 for m in ms
             )
+
+
+def _overflow_file(path, samples, hot):
+    """CUReT's overflow layout (as abrdf.dat: the sample number, then 205 percentages), all 0.5 %
+    except `hot` = {(sample, measurement): percent}."""
+    lines = []
+    for s in samples:
+        vals = [hot.get((s, k), 0.5) for k in range(1, 206)]
+        lines.append(f"{s}   " + "   ".join(f"{v:.3f}" for v in vals))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_curet_overflow_files_exclude_saturated_entries(curet_dir, tmp_path, capsys):
+    """The overflow path end to end on the real abrdf.dat with synthetic overflow files in tmp (the
+    shared copy has none; nothing is written beside the data): rover/gover/bover.dat beside a copy
+    of abrdf.dat are found, the largest channel decides, entries above the 1 % limit are excluded
+    with their percentage, the rest are fitted, and the report names the files instead of warning
+    that saturation was not checked. A malformed overflow file is refused naming file and line."""
+    import shutil
+
+    data = tmp_path / "curet"
+    data.mkdir()
+    for name in ("abrdf.dat", "table.txt"):
+        shutil.copy(curet_dir / name, data / name)
+    samples = range(1, 62)
+    # sample 6 (Sandpaper): measurement 7 hot in red, 50 in green, 120 in blue, 121 exactly at the limit
+    _overflow_file(data / "rover.dat", samples, {(6, 7): 12.5, (6, 121): 1.0})
+    _overflow_file(data / "gover.dat", samples, {(6, 50): 3.0})
+    _overflow_file(data / "bover.dat", samples, {(6, 120): 1.01})
+    out = tmp_path / "s6"
+    assert main(["fit", str(data / "abrdf.dat"), "--sample", "6", "--models", "lambert", "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    bad = {m["row"]: m["reason"] for m in rep["measurements"] if not m["valid"]}
+    assert sorted(bad) == [7, 50, 120], bad
+    assert bad[7].startswith("overflow: 12.5 %") and bad[50].startswith("overflow: 3 %")
+    assert bad[120].startswith("overflow: 1.01 %") and "limit 1 %" in bad[120]
+    assert rep["source"]["fitted"] == 205 - 3 and rep["source"]["excluded"] == 3
+    assert all(f in rep["source"]["overflow"] for f in ("rover.dat", "gover.dat", "bover.dat"))
+    assert not any("saturation not checked" in w for w in rep["warnings"])
+    page = (out / "report.html").read_text()
+    assert "overflow: 12.5 %" in page
+    # another sample of the same files: nothing above the limit, nothing excluded
+    assert main(["fit", str(data / "abrdf.dat"), "--sample", "5", "--models", "lambert", "--out",
+                 str(tmp_path / "s5"), "--no-html"]) == 0
+    assert json.loads((tmp_path / "s5" / "report.json").read_text())["source"]["excluded"] == 0
+    # a malformed overflow file: one line naming the file and the line, exit 2, nothing written
+    text = (data / "gover.dat").read_text().splitlines()
+    text[2] = text[2].replace("0.500", "n/a", 1)
+    (data / "gover.dat").write_text("\n".join(text) + "\n")
+    capsys.readouterr()
+    assert main(["fit", str(data / "abrdf.dat"), "--sample", "6", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "gover.dat: line 3: 'n/a' is not a number" in err[0], err
+    assert not (tmp_path / "bad").exists()
