@@ -2,12 +2,14 @@
 
 Data: ../shared/data/curet/abrdf.dat with table.txt (read by analysis.tables.read_curet; BRDF x
 cos theta_i, non-positive entries excluded; CUReT's overflow files are not in the shared copy, so
-saturation is not checked). No stderr: each fit estimates its error model by maximum likelihood
-(analysis.fitting.misfit: sd^2 = (rel yhat)^2 + abs^2), its intervals include that misfit, and the
-models are ranked by AIC and BIC of the full Gaussian likelihood. Relative RMS misfit =
-sqrt(mean(((y - yhat) / y)^2)). Fit time: one model on one sample, all reweighted refits included,
-wall time in a worker process (2 processes through dask, on a machine shared with other jobs:
-upper bounds). Skipped, with a message, where the data are absent.
+saturation is not checked: the path is tested with synthetic files, tests/tables/test_fit_cli.py).
+No stderr: each fit estimates its error model by maximum likelihood (analysis.fitting.misfit:
+sd^2 = (rel yhat)^2 + abs^2; reweighted refits warm-started, the variance function damped), its
+intervals include that misfit, and the models are ranked by AIC and BIC of the full Gaussian
+likelihood. Relative RMS misfit = sqrt(mean(((y - yhat) / y)^2)). Fit time: one model on one
+sample, all reweighted refits included, wall time in a worker process (2 processes through dask's
+local process scheduler, on a machine shared with other jobs: upper bounds). Skipped, with a
+message, where the data are absent.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from figures import figure, save  # noqa: E402  (bench/figures.py)
 
 DATA = ROOT / ".." / "shared" / "data" / "curet"
 MODELS = ["lambert", "oren-nayar", "vh-rough", "corrected-bk", "lambert+vh-rough", "oren-nayar+vh-rough"]
@@ -56,21 +61,27 @@ def run() -> tuple[list[dict], float]:
     return [r["data"] for r in res], time.perf_counter() - t0
 
 
-def main() -> str:
-    """The Markdown section (bench/results/curet.md)."""
+WALL_TARGET_S = 120.0  # the bench budget of a `make bench` part (about 2 minutes)
+
+
+def main() -> str | tuple[str, list[dict]]:
+    """The Markdown section (bench/results/curet.md) and its figures (bench/figures.py)."""
     from analysis.fitting.misfit import MAX_ITER
 
     if not (DATA / "abrdf.dat").exists() or not (DATA / "table.txt").exists():
         return f"## CUReT: all 61 samples\n\nSkipped: CUReT data not found: {DATA.resolve()}\n"
+    load0 = os.getloadavg()[0]
     docs, wall = run()
     cores = len(os.sched_getaffinity(0))
+    load = f"load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after the run"
     lines = [
         "## CUReT: every model on all 61 samples",
         "",
         __doc__.strip().split("\n\n", 1)[1].replace("\n", " "),
         "",
         f"Machine: {platform.machine()}, {cores} cores, Python {platform.python_version()}; "
-        f"{WORKERS} worker processes; {len(docs)} samples x {len(MODELS)} models in {wall:.1f} s wall; "
+        f"{WORKERS} worker processes; {len(docs)} samples x {len(MODELS)} models in {wall:.1f} s wall "
+        f"({load}); "
         f"generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
         "Models: " + ", ".join(f"{SHORT[m]} = {m}" for m in MODELS) + " (the last two: diffuse term plus a "
@@ -154,12 +165,29 @@ def main() -> str:
         f"reported): {len(not_conv)} of {len(docs) * len(MODELS)} fits"
         + (f" ({', '.join(not_conv)})" if not_conv else "") + ".",
     ]
-    return "\n".join(lines)
+    n_fits = len(docs) * len(MODELS)
+    combined = best_aic["lambert+vh-rough"] + best_aic["oren-nayar+vh-rough"]
+    paper = [m for m in MODELS if "+" not in m]
+    best_single = min(paper, key=lambda m: np.median(rr[m]))
+    figs = [
+        figure("CUReT error models converged", n_fits - len(not_conv), f"of {n_fits}",
+               f"fits (61 samples x {len(MODELS)} models) whose misfit error model converged: -2 log L "
+               f"changing by < 0.1 between two reweighted fits within {MAX_ITER}", "all",
+               not not_conv),
+        figure("CUReT batch wall time", wall, "s",
+               f"wall time of all {n_fits} fits through dask, {WORKERS} local worker processes, shared "
+               "2-core machine (an upper bound)", f"<= {WALL_TARGET_S:g} s", wall <= WALL_TARGET_S),
+        figure("CUReT samples best described by a diffuse term plus a V-H lobe", combined, "of 61",
+               "samples whose best model by the likelihood AIC is lambert+vh-rough or oren-nayar+vh-rough"),
+        figure(f"CUReT median relative RMS misfit, best single paper model ({best_single})",
+               100 * float(np.median(rr[best_single])), "%",
+               "median over the 61 samples of sqrt(mean(((y - yhat) / y)^2)) of the paper model "
+               "(lambert, oren-nayar, vh-rough, corrected-bk) with the lowest median"),
+    ]
+    return "\n".join(lines), figs
 
 
 if __name__ == "__main__":
-    text = main()
-    out = ROOT / "bench" / "results" / "curet.md"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(text + "\n")
-    print(text)
+    result = main()
+    save("curet", result, ROOT / "bench" / "results")
+    print(result if isinstance(result, str) else result[0])

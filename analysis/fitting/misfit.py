@@ -75,7 +75,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import optimize, special
+from scipy import special
 
 MAX_ITER = 25
 REFIT_OPTIONS = {"multistart": 1}  # refits without a warm start: the best grid start under the new weights
@@ -146,7 +146,9 @@ def estimate_error_model(
     residuals: np.ndarray, yhat: np.ndarray, se: np.ndarray | None, start: tuple[float, float] | None = None
 ) -> tuple[float, float]:
     """(rel, abs) >= 0 maximising the Gaussian likelihood of the residuals with
-    v_i = se_i^2 + rel^2 yhat_i^2 + abs^2 (module docstring, step 2); abs in the data's units."""
+    v_i = se_i^2 + rel^2 yhat_i^2 + abs^2 (module docstring, step 2); abs in the data's units.
+    Three starts (mixed, relative only, absolute only), or only `start` (the previous estimate of a
+    reweighting) when given."""
     r = np.asarray(residuals, dtype=float)
     f = np.asarray(yhat, dtype=float)
     scale = float(max(np.max(np.abs(f)), np.max(np.abs(r)), 1e-300))
@@ -155,31 +157,65 @@ def estimate_error_model(
     floor2 = FLOOR**2
     f2 = fn * fn
 
-    def nll(p: np.ndarray) -> tuple[float, np.ndarray]:
-        v = se2 + p[0] * f2 + p[1] + floor2
-        q = rn * rn / v
-        d = 0.5 * (1.0 / v - q / v)
-        return 0.5 * float(np.sum(np.log(v) + q)), np.array([np.sum(d * f2), np.sum(d)])
-
-    if start is not None:
-        p0 = [start[0] ** 2, (start[1] / scale) ** 2]
-    else:
-        m2 = float(np.mean(rn * rn))
-        p0 = [0.5 * m2 / max(float(np.mean(f2)), 1e-300), 0.5 * m2]
-    best = None
-    for x0 in (p0, [p0[0] * 2.0, 0.0], [0.0, p0[1] * 2.0 + 1e-12]):
-        res = optimize.minimize(
-            nll,
-            np.array(x0, dtype=float),
-            jac=True,
-            method="L-BFGS-B",
-            bounds=[(0.0, None), (0.0, None)],
-            options={"ftol": 1e-14, "gtol": 1e-12},
-        )
-        if best is None or res.fun < best.fun:
-            best = res
-    p = np.maximum(best.x, 0.0)
+    m2 = float(np.mean(rn * rn))
+    p0 = [0.5 * m2 / max(float(np.mean(f2)), 1e-300), 0.5 * m2]
+    starts = [p0, [p0[0] * 2.0, 0.0], [0.0, p0[1] * 2.0 + 1e-12]]
+    if start is not None:  # a reweighting: the previous estimate, next to which the optimum lies
+        starts = [[start[0] ** 2, (start[1] / scale) ** 2]]
+    best = min((_projected_newton(rn * rn, f2, se2 + floor2, np.array(x0, dtype=float)) for x0 in starts),
+               key=lambda t: t[1])
+    p = np.maximum(best[0], 0.0)
     return math.sqrt(p[0]), math.sqrt(p[1]) * scale
+
+
+def _nll(r2: np.ndarray, f2: np.ndarray, c: np.ndarray, p: np.ndarray) -> float:
+    """1/2 sum [log v + r^2 / v], v = c + p0 f2 + p1 (step 2 of the module docstring)."""
+    v = c + p[0] * f2 + p[1]
+    return 0.5 * float(np.sum(np.log(v) + r2 / v))
+
+
+def _projected_newton(
+    r2: np.ndarray, f2: np.ndarray, c: np.ndarray, p: np.ndarray, max_iter: int = 200
+) -> tuple[np.ndarray, float]:
+    """min over p = (rel^2, abs^2) >= 0 of _nll: Newton steps with the analytic gradient and
+    Hessian on the variables not held at their bound 0 (a variable at 0 whose gradient points out
+    stays there), a Jacobi-scaled gradient step where the Hessian is not positive definite, and
+    step halving until the likelihood improves. Stops when a step changes the NLL by less than
+    1e-13 relative (two variables: scipy's L-BFGS-B costs ~1 ms a call here, this ~50 us)."""
+    p = np.maximum(p, 0.0)
+    cur = _nll(r2, f2, c, p)
+    for _ in range(max_iter):
+        v = c + p[0] * f2 + p[1]
+        d = 0.5 * (1.0 / v - r2 / (v * v))
+        h = 0.5 * (2.0 * r2 / (v * v * v) - 1.0 / (v * v))
+        g = np.array([np.sum(d * f2), np.sum(d)])
+        hess = np.array([[np.sum(h * f2 * f2), np.sum(h * f2)], [np.sum(h * f2), np.sum(h)]])
+        free = ~((p <= 0.0) & (g > 0.0))
+        if not free.any():
+            break
+        step = np.zeros(2)
+        hf = hess[np.ix_(free, free)]
+        gf = g[free]
+        try:
+            chol = np.linalg.cholesky(hf)
+            step[free] = -np.linalg.solve(chol.T, np.linalg.solve(chol, gf))
+        except np.linalg.LinAlgError:
+            step[free] = -gf / np.maximum(np.abs(np.diag(hf)), 1e-300)
+        t, improved = 1.0, False
+        for _ in range(60):
+            trial = np.maximum(p + t * step, 0.0)
+            val = _nll(r2, f2, c, trial)
+            if val < cur:
+                improved = True
+                break
+            t *= 0.5
+        if not improved:
+            break
+        done = cur - val <= 1e-13 * (1.0 + abs(cur))
+        p, cur = trial, val
+        if done:
+            break
+    return p, cur
 
 
 @dataclass

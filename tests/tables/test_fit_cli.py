@@ -187,7 +187,8 @@ def test_curet_overflow_files_exclude_saturated_entries(curet_dir, tmp_path, cap
     _overflow_file(data / "gover.dat", samples, {(6, 50): 3.0})
     _overflow_file(data / "bover.dat", samples, {(6, 120): 1.01})
     out = tmp_path / "s6"
-    assert main(["fit", str(data / "abrdf.dat"), "--sample", "6", "--models", "lambert", "--out", str(out)]) == 0
+    args = ["fit", str(data / "abrdf.dat"), "--sample", "6", "--models", "lambert", "--out", str(out)]
+    assert main(args) == 0
     rep = json.loads((out / "report.json").read_text())
     bad = {m["row"]: m["reason"] for m in rep["measurements"] if not m["valid"]}
     assert sorted(bad) == [7, 50, 120], bad

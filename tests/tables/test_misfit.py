@@ -7,6 +7,7 @@ bounds; the "fair fit" criterion is that the fitted curve at the peak lies withi
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -110,3 +111,49 @@ def test_likelihood_aic_prefers_the_true_model():
     }
     order = rank(fits)
     assert order[0][0] == "vh-rough" and order[1][2] > 10.0
+
+
+def test_variance_ml_matches_a_multistart_reference():
+    """The projected-Newton ML of (rel^2, abs^2) reaches the minimum that scipy's L-BFGS-B finds
+    from five starts (the reference), to 1e-9 in the NLL, on random problems with and without se,
+    with outliers, over six decades of scale."""
+    from scipy import optimize
+
+    from analysis.fitting import misfit
+
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        n = int(rng.integers(5, 200))
+        f = rng.lognormal(0.0, 1.5, n) * 10 ** rng.uniform(-3, 3)
+        rel, ab = rng.choice([0.0, rng.uniform(0, 0.5)]), rng.choice([0.0, rng.uniform(0, 1) * np.median(f)])
+        se = None if rng.random() < 0.5 else np.abs(rng.normal(0, 0.05, n)) * f + 1e-6 * f.max()
+        sd = np.sqrt((0 if se is None else se**2) + (rel * f) ** 2 + ab**2) + 1e-12
+        r = rng.normal(0, 1, n) * sd
+        r[:2] *= 30.0 if rng.random() < 0.3 else 1.0
+        got = estimate_error_model(r, f, se)
+        scale = float(max(np.max(np.abs(f)), np.max(np.abs(r))))
+        r2, f2 = (r / scale) ** 2, (f / scale) ** 2
+        c = (np.zeros(n) if se is None else (se / scale) ** 2) + misfit.FLOOR**2
+        ref = min(
+            optimize.minimize(functools.partial(misfit._nll, r2, f2, c), x0, method="L-BFGS-B",
+                              bounds=[(0, None)] * 2, options={"ftol": 1e-15, "gtol": 1e-14}).fun
+            for x0 in ([0.01, 0.01], [0.1, 0.0], [0.0, 0.1], [1.0, 1e-4], [1e-4, 1.0])
+        )
+        mine = misfit._nll(r2, f2, c, np.array([got[0] ** 2, (got[1] / scale) ** 2]))
+        assert mine <= ref + 1e-9 * (1 + abs(ref)), (mine, ref)
+
+
+def test_error_model_converges_on_the_curet_samples_that_did_not(curet_dir):
+    """CUReT fits that the earlier scheme (grid restarts, damped rel/abs, 8 refits) left
+    unconverged: sample 41 (all four lobe models), 9 and 33 (corrected-bk, lambert+vh-rough). The
+    warm-started, variance-damped reweighting converges on each within MAX_ITER."""
+    from analysis.fitting.misfit import MAX_ITER
+    from analysis.tables import read_curet
+
+    cases = {41: ("vh-rough", "corrected-bk", "lambert+vh-rough", "oren-nayar+vh-rough"),
+             9: ("corrected-bk", "lambert+vh-rough"), 33: ("corrected-bk", "lambert+vh-rough")}
+    for t in read_curet(curet_dir / "abrdf.dat", "9,33,41"):
+        for model in cases[t.source["sample"]]:
+            res = fit_with_misfit(model, t.value, None, t.theta_i, t.theta_r, t.phi_r)
+            em = res.error_model
+            assert res.ok and em.converged and em.iterations <= MAX_ITER, (t.source["sample"], model, em)
