@@ -16,7 +16,7 @@ Regression", 1988, ch. 2-3):
   1. fit the model with these sd (analysis.fitting.fit_model) -> yhat, r = y - yhat;
   2. (rel, abs) = argmin over rel, abs >= 0 of
          NLL = 1/2 sum_i [ log(v_i) + r_i^2 / v_i ],   v_i = se_i^2 + rel^2 yhat_i^2 + abs^2
-     with yhat held fixed (L-BFGS-B on rel^2, abs^2 with the analytic gradient);
+     with yhat held fixed (projected Newton on rel^2, abs^2 >= 0, analytic gradient and Hessian);
   3. sd from (rel, abs); back to 1 until -2 log L (below) changes by less than M2LL_TOL between
      two reweighted fits (0.1: immaterial for an AIC comparison), at most MAX_ITER (25) reweighted
      fits; the visited fit of highest likelihood is kept. Each refit is warm-started at the previous
@@ -181,7 +181,9 @@ def _projected_newton(
     Hessian on the variables not held at their bound 0 (a variable at 0 whose gradient points out
     stays there), a Jacobi-scaled gradient step where the Hessian is not positive definite, and
     step halving until the likelihood improves. Stops when a step changes the NLL by less than
-    1e-13 relative (two variables: scipy's L-BFGS-B costs ~1 ms a call here, this ~50 us)."""
+    1e-13 relative. Reaches the minimum of a 5-start L-BFGS-B (tests/tables/test_misfit.py); on the
+    CUReT fits of samples 6, 20, 41 (6 models) the whole misfit fitting took 1.1 s CPU against 12.1 s
+    with L-BFGS-B (which spent ~1 ms of bookkeeping a call on two variables) and grid restarts."""
     p = np.maximum(p, 0.0)
     cur = _nll(r2, f2, c, p)
     for _ in range(max_iter):
