@@ -55,14 +55,17 @@ def save(name: str, result: str | tuple[str, list[dict[str, Any]]], results: Pat
         save_figures(name, title or _title(text, name), figs, results)
 
 
-def save_figures(name: str, title: str, figs: list[dict[str, Any]], results: Path) -> Path:
+def save_figures(
+    name: str, title: str, figs: list[dict[str, Any]], results: Path, source: str | None = None
+) -> Path:
     """Write results/NAME.json alone (module docstring), for a run whose Markdown lives elsewhere
-    (bench/soak.py writes bench/RELIABILITY.md); the path written."""
+    (`source`, relative to the repository: bench/soak.py writes bench/RELIABILITY.md); the path written."""
     results.mkdir(parents=True, exist_ok=True)
     doc = {
         "bench": name,
         "title": title,
         "generated": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        **({"source": source} if source else {}),
         "figures": figs,
     }
     path = results / f"{name}.json"
@@ -108,7 +111,8 @@ def readme_section(results: Path) -> list[str]:
         figs = doc.get("figures") or []
         if not figs:
             continue
-        out.append(f"- **{doc.get('title', doc.get('bench'))}** (`bench/results/{path.stem}.md`, "
+        src = doc.get("source") or f"bench/results/{path.stem}.md"
+        out.append(f"- **{doc.get('title', doc.get('bench'))}** (`{src}`, "
                    f"{doc.get('generated', '')}):")
         out += [f"  - {line(f)}" for f in figs]
     return out

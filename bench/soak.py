@@ -30,6 +30,7 @@ import errno
 import importlib.util
 import platform
 import random
+import re
 import shutil
 import sys
 import tempfile
@@ -640,8 +641,10 @@ def main(argv: list[str] | None = None) -> str:
     print(f"soak: wrote {args.out}", file=sys.stderr)
     if args.figures is not None:
         size = f"{args.runs} sweeps per rig, {args.kills} kill points, {args.faults} runs per fault kind"
-        path = figures.save_figures("soak", f"Reliability soak (bench/RELIABILITY.md; {size})",
-                                    soak_figures(*results, size=size), args.figures)
+        path = figures.save_figures("soak", f"Reliability soak ({size})", soak_figures(*results, size=size),
+                                    args.figures, source=str(args.out.resolve().relative_to(ROOT))
+                                    if args.out.resolve().is_relative_to(ROOT)
+                                    else f"{args.out} (outside the repository, not committed)")
         print(f"soak: wrote {path}", file=sys.stderr)
     return text
 
@@ -653,8 +656,15 @@ def soak_figures(soak: dict[str, Any], sim: dict[str, Any], rows: list[dict[str,
     rep = {k: v for k, v in bad["replays"].items() if not k.endswith("(exit)")}
     clean = sum(not v for v in [*bad["configs"].values(), *bad["sessions"].values(), *rep.values()])
     tried = len(bad["configs"]) + len(bad["sessions"]) + len(rep)
-    injected = sum(int(r["injected"]) for r in rows)
-    survived = sum(int(r["survived"]) for r in rows)
+    # a kind is survived when every injection was, or (rows counting runs, not injections: late
+    # replies) when every "k/n" of its outcome text has k = n
+    def _all(r: dict[str, Any]) -> bool:
+        parts = [tuple(map(int, m)) for m in re.findall(r"(\d+)/(\d+)", str(r["expected"]))]
+        if int(r["survived"]) == int(r["injected"]):
+            return all(a == b for a, b in parts)
+        return bool(parts) and all(a == b for a, b in parts)
+
+    kinds_ok = sum(_all(r) for r in rows)
     figs = []
     for name, r in (("pty Dynamixel + real driver", soak), ("simulated stage", sim)):
         good = r["runs"] - len(r["failures"])
@@ -664,10 +674,13 @@ def soak_figures(soak: dict[str, Any], sim: dict[str, Any], rows: list[dict[str,
             "every frame exposed within 0.2 deg of its commanded and measured angle (true servo position) "
             f"and no stale reply accepted; {size}", "all", good == r["runs"] and r["unverified"] == 0))
     figs += [
-        figures.figure("other faults survived", survived, f"of {injected}",
-                       "injected faults of the other kinds (reply bursts, camera, stall, alert, vanished "
-                       "port, RAW files, ...) after which the sweep completed, or aborted cleanly and "
-                       f"resumed to a complete session; {size}", "all", survived == injected),
+        figures.figure("other fault kinds survived every time", kinds_ok, f"of {len(rows)}",
+                       "fault kinds of the 'Faults injected and survived, per kind' table (reply bursts, "
+                       "camera, stall, alert, vanished port, disk full / read-only, late replies) whose "
+                       "every "
+                       "injection ended as expected: the sweep completed, or it aborted cleanly (exit 3, "
+                       f"torque off where the port is there) and resumed to a complete session; {size}",
+                       "all", kinds_ok == len(rows)),
         figures.figure("SIGKILL then --resume identical to an uninterrupted run", kill["identical"],
                        f"of {kill['n']}", "random SIGKILL points of `gonio capture` whose resumed session "
                        "has the same frame bytes, angles, exposure and meta as an uninterrupted run",
