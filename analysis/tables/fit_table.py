@@ -4,7 +4,9 @@ model, and build its report document (report.json, same schema as sessions).
 Error model (`error_model`):
 - "misfit" (default): sd_i^2 = se_i^2 + (rel yhat_i)^2 + abs^2 with rel, abs estimated by maximum
   likelihood (analysis.fitting.misfit); se_i = 0 when the table gives no stderr;
-- "given": the table's stderr alone (refused for a table without one).
+- "given": the table's stderr alone (refused for a table without one);
+- "auto": as sessions' default, the stderr alone where a model passes the chi^2 test at p >= 1e-3,
+  the misfit term where it is rejected (analysis.fitting.misfit, GOF_LEVEL); refused without stderr.
 Models are ranked by the likelihood AIC of analysis.fitting.misfit (comparable across models that
 each carry their own error model); BIC is reported beside it.
 """
@@ -19,7 +21,7 @@ from typing import Any
 
 from analysis.tables.data import Table
 
-ERROR_MODELS = ("misfit", "given")
+ERROR_MODELS = ("misfit", "given", "auto")
 DEFAULT_MODELS = ("lambert", "oren-nayar", "vh-rough", "corrected-bk")
 
 
@@ -51,16 +53,23 @@ def fit_table(
     error_model: str = "misfit",
 ) -> TableFit:
     """Fit every model to the table and build the report document (module docstring)."""
-    from analysis.fitting.misfit import fit_with_misfit, rank
+    from analysis.fitting.misfit import fit_with_auto_error_model, fit_with_misfit, rank
 
     if error_model not in ERROR_MODELS:
         raise ValueError(f"--error-model {error_model!r}: choose from {', '.join(ERROR_MODELS)}")
-    if error_model == "given" and table.stderr is None:
-        raise ValueError(f"{table.source.get('path', table.name)}: --error-model given needs a stderr column")
+    if error_model in ("given", "auto") and table.stderr is None:
+        raise ValueError(
+            f"{table.source.get('path', table.name)}: --error-model {error_model} needs a stderr column"
+        )
     names = check_models(models)
     t0 = time.perf_counter()
     fits = {}
     for nm in names:
+        if error_model == "auto":
+            fits[nm] = fit_with_auto_error_model(
+                nm, table.value, table.stderr, table.theta_i, table.theta_r, table.phi_r, fixed=fixed
+            )
+            continue
         fits[nm] = fit_with_misfit(
             nm,
             table.value,

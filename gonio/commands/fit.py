@@ -40,9 +40,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--error-model",
-        choices=("misfit", "given"),
+        choices=("misfit", "given", "auto"),
         default="misfit",
-        help="misfit (default): estimate rel and abs misfit terms; given: the stderr column alone",
+        help="misfit (default): estimate rel and abs misfit terms; given: the stderr column alone; "
+        "auto: the stderr column where a model passes the chi^2 test at p >= 1e-3, misfit where not",
     )
     p.add_argument("--out", type=Path, help="output folder (default ./NAME-fit)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler for several samples")

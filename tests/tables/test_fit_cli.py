@@ -88,6 +88,7 @@ def test_lab_geometry_gives_the_same_fit(tmp_path):
         (["--models", "lamberd"], "did you mean 'lambert'"),
         (["--sample", "3"], "--sample and --table apply to --format curet only"),
         (["--error-model", "given"], "needs a stderr column"),
+        (["--error-model", "auto"], "--error-model auto needs a stderr column"),
     ],
 )
 def test_bad_arguments_exit_2(tmp_path, capsys, args, expect):
@@ -212,3 +213,31 @@ def test_curet_overflow_files_exclude_saturated_entries(curet_dir, tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "gover.dat: line 3: 'n/a' is not a number" in err[0], err
     assert not (tmp_path / "bad").exists()
+
+
+def test_auto_error_model_for_a_table_with_stderr(tmp_path):
+    """`--error-model auto` on a CSV whose stderr column is the true noise: the true model passes
+    the chi^2 test and keeps the given errors, Lambert is rejected and gets the misfit term, the
+    likelihood AIC ranks the true model first; each fit says which and why."""
+    truth = {"diffuse_fraction": 0.6, "slope": 0.3}
+    rng = np.random.default_rng(21)
+    rows = []
+    for ti in (0.0, 20.0, 40.0, 60.0, 75.0):
+        for tr in (0.0, 15.0, 30.0, 45.0, 60.0, 75.0):
+            for pr in (0.0, 60.0, 120.0, 180.0):
+                f = float(evaluate("lambert+vh-rough", ti, tr, pr, **truth))
+                se = 0.03 * f + 0.002
+                rows.append(f"{ti},{tr},{pr},{f + se * rng.standard_normal()},{se}")
+    table = tmp_path / "t.csv"
+    table.write_text("theta_i,theta_r,phi_r,radiance,stderr\n" + "\n".join(rows) + "\n")
+    out = tmp_path / "o"
+    args = ["fit", str(table), "--models", "lambert,lambert+vh-rough", "--error-model", "auto",
+            "--out", str(out)]
+    assert main(args) == 0
+    data = json.loads((out / "report.json").read_text())
+    true, wrong = data["fits"]["lambert+vh-rough"]["error_model"], data["fits"]["lambert"]["error_model"]
+    assert true["selection"]["chosen"] == "measured" and not true["estimated"] and true["stderr_given"]
+    assert wrong["selection"]["chosen"] == "misfit" and wrong["estimated"]
+    assert wrong["selection"]["p_value"] < 1e-3 <= true["selection"]["p_value"]
+    assert data["best_model"] == "lambert+vh-rough"
+    assert "the model describes the data within their errors" in (out / "report.html").read_text()
