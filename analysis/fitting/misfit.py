@@ -24,8 +24,9 @@ Regression", 1988, ch. 2-3):
      of the weighted chi^2), and from the second reweighting on, the fitted values in the variance
      function, f_k, move half-way: f_k = (f_{k-1} + yhat_k) / 2 (damping: undamped, the reweighting
      oscillates, a higher peak giving it larger sd and so a lower peak next; the fixed point is the
-     same). On CUReT (366 fits) the undamped-parameter scheme with grid restarts and 8 refits left
-     32 fits unconverged; this one converges on the 32 fits of 8 of those samples (bench/results/curet.md).
+     same). On CUReT (61 samples x 6 models) the earlier scheme (grid restarts, rel and abs damped,
+     8 refits) left 32 of 366 fits unconverged; this one converges on all 366 (bench/results/curet.md,
+     2026-12-17 02:35 UTC); on samples 6, 20, 41 its AICs equal or beat the earlier ones.
 
 Why it makes a wrong model's fit fair: with se alone, measurements at grazing angles (tiny values,
 tiny se) carry almost all the weight, and a model of the wrong shape is pulled to a flat line

@@ -14,6 +14,11 @@ Tolerances fixed in advance (and where they come from):
 - HDR: angles invalid (saturated or black) with one exposure are valid with the bracket;
 - white reference: the simulated reflectance factor at 0 deg (the albedo: texture mean 1) inside
   the 95 % interval.
+
+Every analysis here fits with `[analysis.fit] error_model = "measured"` (the window standard errors
+alone, MEASURED): these tests judge the radiometric calibration through those errors. Under the
+default "auto" a true model that fails the chi^2 test gets the misfit term, whose wider interval
+would hide what they check.
 """
 
 from __future__ import annotations
@@ -54,8 +59,11 @@ def _session(root: Path, name: str, overrides: list[str]) -> Path:
     return out
 
 
+MEASURED = ['analysis.fit.error_model="measured"']
+
+
 def _calibrated(cal: dict[str, Path]) -> list[str]:
-    return [f'analysis.response="file:{cal["response"]}"', f'analysis.flat="file:{cal["flat"]}"']
+    return [f'analysis.response="file:{cal["response"]}"', f'analysis.flat="file:{cal["flat"]}"', *MEASURED]
 
 
 def _slope(report: object) -> tuple[float, float, tuple[float, float]]:
@@ -65,7 +73,7 @@ def _slope(report: object) -> tuple[float, float, tuple[float, float]]:
 
 def test_uncalibrated_the_slope_misses_the_truth(cal):
     s = _session(cal["root"], "webcam", [])
-    raw = analyze_session(s, cal["root"] / "a-raw", html=False)
+    raw = analyze_session(s, cal["root"] / "a-raw", overrides=MEASURED, html=False)
     good = analyze_session(s, cal["root"] / "a-cal", overrides=_calibrated(cal), html=False)
     m_raw, _, _ = _slope(raw)
     m_cal, se_cal, _ = _slope(good)
@@ -89,7 +97,8 @@ def test_calibrated_the_truth_is_inside_an_interval_as_wide_as_a_linear_cameras(
         "linear",
         ['scene.sensor.output="png16"', 'scene.sensor.response="linear"', "scene.sensor.vignetting=0.0"],
     )
-    ref = analyze_session(lin, cal["root"] / "a-lin", overrides=['analysis.response="linear"'], html=False)
+    ref = analyze_session(lin, cal["root"] / "a-lin", overrides=['analysis.response="linear"', *MEASURED],
+                          html=False)
     _, _, ci_lin = _slope(ref)
     assert ci_lin[0] <= TRUTH <= ci_lin[1]
     ratio = (ci[1] - ci[0]) / (ci_lin[1] - ci_lin[0])
