@@ -200,7 +200,7 @@ def measure_visits(
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
             if region.any():
-                outline = outline_of(region, views[i])
+                outline = outline_of(region, views[i], avg.radiance)
                 break
         if outline is None:
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")

@@ -72,6 +72,8 @@ class Window:
     bbox: tuple[int, int, int, int]
     source: str
     note: str = ""
+    # the sample's own edges in this frame (`SampleEdges`, sub-pixel); None for a fixed window
+    edges: SampleEdges | None = None
 
     @property
     def pixels(self) -> int:
@@ -80,14 +82,32 @@ class Window:
 
 
 @dataclass(frozen=True)
+class SampleEdges:
+    """The sample's left and right edges in one frame (px, continuous: pixel i spans [i, i + 1))
+    and their standard errors (px), eq. W4."""
+
+    left: float
+    right: float
+    se_left: float = 0.0
+    se_right: float = 0.0
+
+    @property
+    def width(self) -> float:
+        """right - left (px)."""
+        return self.right - self.left
+
+
+@dataclass(frozen=True)
 class SampleOutline:
-    """The detected sample before erosion: axis column (px), width at `theta_deg`, rows."""
+    """The detected sample before erosion: axis column (px), width at `theta_deg`, rows; axis and
+    width from the sub-pixel edges (eq. W4) where they could be measured, `edges` then holds them."""
 
     axis_x: float
     width: float
     y0: int
     y1: int
     theta_deg: float
+    edges: SampleEdges | None = None
 
     def width_at(self, theta_deg: float) -> float:
         """Projected width in pixels at theta (deg): W0 cos(theta)."""
@@ -196,10 +216,64 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     return region, ""
 
 
-def outline_of(region: np.ndarray, theta_deg: float) -> SampleOutline:
-    """Axis column, width and rows of a detected (non-eroded) sample region."""
+# Partial coverage is searched EDGE_ZONE px either side of a detected edge (the detection's blur,
+# sigma 1.5 px, moves an edge by at most ~2 px); EDGE_LEVEL_PX inner columns give the level.
+EDGE_ZONE = 3
+EDGE_LEVEL_PX = 8
+
+
+def _edge_from_profile(
+    zone: np.ndarray, inner: np.ndarray, bg: float, spread: float
+) -> tuple[float, float] | None:
+    """(covered width, its standard error) of the zone pixels, ordered from the outside in (eq. W4)."""
+    level = float(np.mean(inner[:3]))
+    span = level - bg
+    if span <= 10.0 * spread or span <= 0.0:
+        return None
+    rel = inner / span
+    var_rel = float(np.var(rel, ddof=1)) if rel.size > 1 else 0.0
+    tol = max(0.05, 3.0 * float(np.sqrt(var_rel)))
+    cov = np.clip((zone - bg) / span, 0.0, 1.0)
+    full = np.flatnonzero(cov >= 1.0 - tol)
+    if full.size == 0:
+        return None
+    part = cov[: full[0]]  # the pixels outside the first full one: background or partly covered
+    width = float(full[0] - part.sum())  # distance from the zone's outer end to the edge
+    partial = float(part[part > 0.0].sum())
+    return width, float(np.sqrt(tol**2 / 3.0 + (partial**2 + part.size) * var_rel))
+
+
+def sample_edges(image: np.ndarray, region: np.ndarray) -> SampleEdges | None:
+    """The sample's left and right edges in `image` (sub-pixel, px) from its row-averaged profile
+    over a detected (non-eroded) `region` (eq. W4); None when the profile does not allow it (the
+    sample touches the frame's side, too narrow, or too faint against the background)."""
     x0, y0, x1, y1 = _bbox(region)
-    return SampleOutline(axis_x=0.5 * (x0 + x1), width=float(x1 - x0), y0=y0, y1=y1, theta_deg=theta_deg)
+    z, k = EDGE_ZONE, EDGE_LEVEL_PX
+    w = image.shape[1]
+    if y1 - y0 < 8 or x1 - x0 < 2 * (z + k) or x0 < 2 * z or x1 > w - 2 * z:
+        return None
+    prof = np.asarray(image[y0 + 2 : y1 - 2]).mean(axis=0, dtype=np.float64)
+    outside = np.concatenate([prof[: x0 - z], prof[x1 + z :]])
+    bg = float(np.median(outside))
+    spread = float(np.std(outside))
+    left = _edge_from_profile(prof[x0 - z : x0 + z], prof[x0 + z : x0 + z + k], bg, spread)
+    right = _edge_from_profile(prof[x1 - z : x1 + z][::-1], prof[x1 - z - k : x1 - z][::-1], bg, spread)
+    if left is None or right is None:
+        return None
+    return SampleEdges(x0 - z + left[0], x1 + z - right[0], left[1], right[1])
+
+
+def outline_of(region: np.ndarray, theta_deg: float, image: np.ndarray | None = None) -> SampleOutline:
+    """Axis column, width and rows of a detected (non-eroded) sample region; with the frame
+    `image`, axis and width from its sub-pixel edges (eq. W4) where they can be measured."""
+    x0, y0, x1, y1 = _bbox(region)
+    edges = None if image is None else sample_edges(image, region)
+    if edges is None:
+        return SampleOutline(axis_x=0.5 * (x0 + x1), width=float(x1 - x0), y0=y0, y1=y1, theta_deg=theta_deg)
+    return SampleOutline(
+        axis_x=0.5 * (edges.left + edges.right), width=edges.width, y0=y0, y1=y1, theta_deg=theta_deg,
+        edges=edges,
+    )
 
 
 def _rect_mask(shape: tuple[int, ...], left: float, right: float, y0: float, y1: float) -> np.ndarray:
@@ -228,7 +302,21 @@ def predicted_window(
         return _empty(
             shape, "predicted", f"projected width {2 * half:.1f} px leaves no pixels inside the margin"
         )
-    return Window(mask, _bbox(mask), "predicted", f"geometry: width {2 * half:.1f} px")
+    se = (0.0, 0.0) if outline.edges is None else (outline.edges.se_left, outline.edges.se_right)
+    edges = SampleEdges(outline.axis_x - half, outline.axis_x + half, *se)
+    return Window(mask, _bbox(mask), "predicted", f"geometry: width {2 * half:.1f} px", edges)
+
+
+def edge_window(
+    shape: tuple[int, ...], region: np.ndarray, edges: SampleEdges, rows: tuple[int, int], margin_px: int
+) -> np.ndarray:
+    """The detected window (eq. W4): the pixels whose centres lie `margin_px` inside the sample's
+    sub-pixel edges and inside `rows` less the margin, a rectangle whose columns map exactly onto the
+    sample's texels, kept inside the region eroded by margin_px - 2 (a region that is no rectangle,
+    e.g. the slanted top and bottom of a pinhole view, still bounds it)."""
+    m = float(margin_px)
+    rect = _rect_mask(shape, edges.left + m, edges.right - m, rows[0] + m, rows[1] - m)
+    return rect & erode(region, max(margin_px - 2, 0))
 
 
 def fixed_window(shape: tuple[int, ...], fixed: Sequence[int], theta_deg: float) -> Window:
@@ -266,9 +354,14 @@ def choose_window(
                 else (f"detection (width {found.width:.0f} px) disagrees with geometry ({expect:.0f} px)")
             )
         if ok:
-            mask = erode(region, margin_px)
+            edges = sample_edges(image, region) if margin_px > 0 else None
+            if edges is None:  # no sub-pixel edges (or no margin): the eroded region itself
+                mask = erode(region, margin_px)
+            else:
+                rows = (outline.y0, outline.y1) if outline is not None else (found.y0, found.y1)
+                mask = edge_window(image.shape, region, edges, rows, margin_px)
             if mask.any():
-                return Window(mask, _bbox(mask), "detected", note)
+                return Window(mask, _bbox(mask), "detected", note, edges)
             why = f"sample narrower than the {margin_px} px margin"
         else:
             why = note
@@ -302,7 +395,7 @@ def locate_windows(
             break
         region, _ = detect_sample(images[i], min_pixels)
         if region.any():
-            outline = outline_of(region, float(angles_deg[i]))
+            outline = outline_of(region, float(angles_deg[i]), images[i])
             break
     windows = [
         choose_window(im, float(a), outline, margin_px, min_pixels)
@@ -373,6 +466,11 @@ class WindowStats:
     stderr_texture: float = 0.0
     column_profile: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rows: int = 0
+    # eq. W4: the window's columns as fractions of the sample's width in this frame (xi0, xi1), the
+    # sample's width (px) and the standard errors of xi0, xi1; None without sub-pixel edges
+    span: tuple[float, float] | None = None
+    sample_width: float = 0.0
+    span_se: tuple[float, float] = (0.0, 0.0)
 
 
 def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
@@ -432,23 +530,38 @@ def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[n
     return sums[keep] / counts[keep] / mean - 1.0, rows
 
 
-def _kept_mean(cums: np.ndarray, trim: float) -> float:
-    """Mean of the profile whose cumulative sums are `cums` without `trim` columns (fractional)
-    at each end."""
+def _kept_mean(cums: np.ndarray, lo: float, hi: float) -> float:
+    """Mean of the profile whose cumulative sums are `cums` without `lo` columns (fractional) at
+    the start and `hi` at the end (each clipped to the profile, at least one column kept)."""
     n = cums.size - 1
-    trim = min(max(trim, 0.0), 0.5 * (n - 1))
+    lo = min(max(lo, 0.0), n - 1.0)
+    hi = min(max(hi, 0.0), n - 1.0 - lo)
     x = np.arange(n + 1, dtype=np.float64)
-    lo, hi = trim, n - trim
-    return float((np.interp(hi, x, cums) - np.interp(lo, x, cums)) / (hi - lo))
+    a, b = lo, n - hi
+    return float((np.interp(b, x, cums) - np.interp(a, x, cums)) / (b - a))
+
+
+def _trims(s: WindowStats, ref: WindowStats, n: int) -> tuple[float, float, float] | None:
+    """(lost columns left, right, edge variance in reference columns^2) of eq. W4, or None when
+    either window lacks sub-pixel edges or the reference's profile lost columns."""
+    if s.span is None or ref.span is None or s.sample_width <= 0.0 or ref.sample_width <= 0.0:
+        return None
+    wr = ref.sample_width
+    if abs((ref.span[1] - ref.span[0]) * wr - n) > 0.5:
+        return None
+    dl = (s.span[0] - ref.span[0]) * wr
+    dr = (ref.span[1] - s.span[1]) * wr
+    var = wr**2 * (s.span_se[0] ** 2 + s.span_se[1] ** 2 + ref.span_se[0] ** 2 + ref.span_se[1] ** 2)
+    return dl, dr, var
 
 
 def add_texture_sampling(
     stats: Sequence[WindowStats], angles_deg: Sequence[float], reference_angle_deg: float = 0.0
 ) -> list[WindowStats]:
-    """Eqs. W2-W3 across angles: every window's mean divided by 1 + delta (the reference's texels
-    it lost) and its stderr given the edge-quantisation term, against the valid window nearest the
-    reference angle. Returns new statistics (the input is not changed); without a valid
-    reference, or for empty windows, they come back as they are."""
+    """Eqs. W2-W4 across angles: every window's mean divided by 1 + delta (the reference's texels
+    it lost) and its stderr given the edge term, against the valid window nearest the reference
+    angle. Returns new statistics (the input is not changed); without a valid reference, or for
+    empty windows, they come back as they are."""
     ang = np.asarray(angles_deg, dtype=np.float64)
     if len(stats) != ang.size:
         raise ValueError("add_texture_sampling: stats and angles differ in length")
@@ -469,12 +582,18 @@ def add_texture_sampling(
         if s.pixels == 0 or c <= 0.0:
             out.append(s)
             continue
-        d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
-        fac = 1.0 / (1.0 + _kept_mean(cums, d)) if d > 0 else 1.0
-        q = (1.0 + (c_ref / c) ** 2) / 12.0  # edge quantisation (ref columns^2), both windows
-        if d < 0:  # the window holds texels the reference does not: their spread instead (W2)
-            q += abs(d) ** 2
-        se_tex = abs(s.mean) * fac * float(np.sqrt(2.0 * q * var_col)) / n_col
+        trims = _trims(s, stats[ref], prof.size)
+        if trims is not None:  # eq. W4: each side's lost texels from the sub-pixel edges
+            dl, dr, q = trims
+            fac = 1.0 / (1.0 + _kept_mean(cums, dl, dr))
+            q += min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2  # texels the reference does not hold
+        else:  # eqs. W2-W3: the same number lost on either side, edges quantised to whole pixels
+            d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
+            fac = 1.0 / (1.0 + _kept_mean(cums, d, d)) if d > 0 else 1.0
+            q = 2.0 * (1.0 + (c_ref / c) ** 2) / 12.0  # edge quantisation (ref columns^2), both windows
+            if d < 0:  # the window holds texels the reference does not: their spread instead (W2)
+                q += 2.0 * abs(d) ** 2
+        se_tex = abs(s.mean) * fac * float(np.sqrt(q * var_col)) / n_col
         se_t = s.stderr_temporal * fac
         out.append(
             replace(
@@ -550,6 +669,14 @@ def window_stats(
         )
     elif se <= 0.0:
         valid, reason = False, "zero spread: standard error cannot be estimated"
+    span, width, span_se = None, 0.0, (0.0, 0.0)
+    e = window.edges
+    if e is not None and e.width > 0.0:
+        x0, _, x1, _ = window.bbox
+        width = e.width
+        span = ((x0 - e.left) / width, (x1 - e.left) / width)
+        span_se = (e.se_left / width, e.se_right / width)
     return WindowStats(
-        mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows
+        mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows,
+        span, width, span_se,
     )
