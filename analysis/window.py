@@ -216,31 +216,32 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     return region, ""
 
 
-# Partial coverage is searched EDGE_ZONE px either side of a detected edge (the detection's blur,
-# sigma 1.5 px, moves an edge by at most ~2 px); EDGE_LEVEL_PX inner columns give the level.
+# The sample's edge is searched from EDGE_ZONE px outside a detected edge (the detection's blur,
+# sigma 1.5 px, moves an edge by at most ~2 px); EDGE_LEVEL_PX inner columns give the texture's
+# column-to-column spread.
 EDGE_ZONE = 3
 EDGE_LEVEL_PX = 8
 
 
-def _edge_from_profile(
-    zone: np.ndarray, inner: np.ndarray, bg: float, spread: float
-) -> tuple[float, float] | None:
-    """(covered width, its standard error) of the zone pixels, ordered from the outside in (eq. W4)."""
-    level = float(np.mean(inner[:3]))
-    span = level - bg
-    if span <= 10.0 * spread or span <= 0.0:
+def _edge_from_profile(prof: np.ndarray, bg: float, spread: float) -> tuple[float, float] | None:
+    """(distance from the profile's outer end to the edge, its standard error), px (eq. W4).
+
+    `prof` runs from the outside in: background, then the edge pixel j (the first one more than
+    10 background spreads above the background), then the sample. The edge pixel's coverage is
+    c = (p_j - bg) / (p_{j+1} - bg), its neighbour inside standing for the texture under it (1 when
+    the edge pixel is the brighter); error c * (rms relative difference of adjacent inner columns)."""
+    above = np.flatnonzero(prof - bg > 10.0 * spread)
+    if above.size == 0 or above[0] + 2 + EDGE_LEVEL_PX > prof.size:
         return None
-    rel = inner / span
-    var_rel = float(np.var(rel, ddof=1)) if rel.size > 1 else 0.0
-    tol = max(0.05, 3.0 * float(np.sqrt(var_rel)))
-    cov = np.clip((zone - bg) / span, 0.0, 1.0)
-    full = np.flatnonzero(cov >= 1.0 - tol)
-    if full.size == 0:
+    j = int(above[0])
+    level = prof[j + 1] - bg
+    if level <= 10.0 * spread:
         return None
-    part = cov[: full[0]]  # the pixels outside the first full one: background or partly covered
-    width = float(full[0] - part.sum())  # distance from the zone's outer end to the edge
-    partial = float(part[part > 0.0].sum())
-    return width, float(np.sqrt(tol**2 / 3.0 + (partial**2 + part.size) * var_rel))
+    cov = float(min((prof[j] - bg) / level, 1.0))
+    inner = prof[j + 1 : j + 1 + EDGE_LEVEL_PX] - bg
+    rel = np.diff(inner) / max(float(np.mean(inner)), 1e-300)
+    se = cov * float(np.sqrt(np.mean(rel * rel))) if rel.size else 0.0
+    return j + 1 - cov, se
 
 
 def sample_edges(image: np.ndarray, region: np.ndarray) -> SampleEdges | None:
@@ -250,14 +251,15 @@ def sample_edges(image: np.ndarray, region: np.ndarray) -> SampleEdges | None:
     x0, y0, x1, y1 = _bbox(region)
     z, k = EDGE_ZONE, EDGE_LEVEL_PX
     w = image.shape[1]
-    if y1 - y0 < 8 or x1 - x0 < 2 * (z + k) or x0 < 2 * z or x1 > w - 2 * z:
+    if y1 - y0 < 8 or x1 - x0 < 2 * (z + k + 2) or x0 < 2 * z or x1 > w - 2 * z:
         return None
     prof = np.asarray(image[y0 + 2 : y1 - 2]).mean(axis=0, dtype=np.float64)
     outside = np.concatenate([prof[: x0 - z], prof[x1 + z :]])
     bg = float(np.median(outside))
     spread = float(np.std(outside))
-    left = _edge_from_profile(prof[x0 - z : x0 + z], prof[x0 + z : x0 + z + k], bg, spread)
-    right = _edge_from_profile(prof[x1 - z : x1 + z][::-1], prof[x1 - z - k : x1 - z][::-1], bg, spread)
+    n_in = 2 * z + k + 2
+    left = _edge_from_profile(prof[x0 - z : x0 - z + n_in], bg, spread)
+    right = _edge_from_profile(prof[x1 + z - n_in : x1 + z][::-1], bg, spread)
     if left is None or right is None:
         return None
     return SampleEdges(x0 - z + left[0], x1 + z - right[0], left[1], right[1])
@@ -309,14 +311,16 @@ def predicted_window(
 
 def edge_window(
     shape: tuple[int, ...], region: np.ndarray, edges: SampleEdges, rows: tuple[int, int], margin_px: int
-) -> np.ndarray:
+) -> np.ndarray | None:
     """The detected window (eq. W4): the pixels whose centres lie `margin_px` inside the sample's
-    sub-pixel edges and inside `rows` less the margin, a rectangle whose columns map exactly onto the
-    sample's texels, kept inside the region eroded by margin_px - 2 (a region that is no rectangle,
-    e.g. the slanted top and bottom of a pinhole view, still bounds it)."""
+    sub-pixel edges and inside `rows` less the margin, a rectangle whose columns map exactly onto
+    the sample's texels; None when that rectangle leaves the detected region (a sample that is no
+    rectangle, e.g. the slanted top and bottom of a pinhole view)."""
     m = float(margin_px)
     rect = _rect_mask(shape, edges.left + m, edges.right - m, rows[0] + m, rows[1] - m)
-    return rect & erode(region, max(margin_px - 2, 0))
+    if not rect.any() or np.any(rect & ~region):
+        return None
+    return rect
 
 
 def fixed_window(shape: tuple[int, ...], fixed: Sequence[int], theta_deg: float) -> Window:
@@ -355,11 +359,12 @@ def choose_window(
             )
         if ok:
             edges = sample_edges(image, region) if margin_px > 0 else None
-            if edges is None:  # no sub-pixel edges (or no margin): the eroded region itself
-                mask = erode(region, margin_px)
-            else:
+            mask = None
+            if edges is not None:
                 rows = (outline.y0, outline.y1) if outline is not None else (found.y0, found.y1)
                 mask = edge_window(image.shape, region, edges, rows, margin_px)
+            if mask is None:  # no sub-pixel edges, no margin, or no rectangle: the eroded region
+                mask, edges = erode(region, margin_px), None
             if mask.any():
                 return Window(mask, _bbox(mask), "detected", note, edges)
             why = f"sample narrower than the {margin_px} px margin"
@@ -530,15 +535,19 @@ def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[n
     return sums[keep] / counts[keep] / mean - 1.0, rows
 
 
-def _kept_mean(cums: np.ndarray, lo: float, hi: float) -> float:
-    """Mean of the profile whose cumulative sums are `cums` without `lo` columns (fractional) at
-    the start and `hi` at the end (each clipped to the profile, at least one column kept)."""
-    n = cums.size - 1
+def _kept_mean(prof: np.ndarray, lo: float, hi: float) -> float:
+    """Mean of the profile `prof` without `lo` columns (fractional) at the start and `hi` at the
+    end; a negative trim extends the profile by its end column's value (texels the profile lacks,
+    eq. W4). At least one column is kept."""
+    n = prof.size
+    pad_lo, pad_hi = max(-lo, 0.0), max(-hi, 0.0)
     lo = min(max(lo, 0.0), n - 1.0)
     hi = min(max(hi, 0.0), n - 1.0 - lo)
+    cums = np.concatenate(([0.0], np.cumsum(prof)))
     x = np.arange(n + 1, dtype=np.float64)
     a, b = lo, n - hi
-    return float((np.interp(b, x, cums) - np.interp(a, x, cums)) / (b - a))
+    total = np.interp(b, x, cums) - np.interp(a, x, cums) + pad_lo * prof[0] + pad_hi * prof[-1]
+    return float(total / (b - a + pad_lo + pad_hi))
 
 
 def _trims(s: WindowStats, ref: WindowStats, n: int) -> tuple[float, float, float] | None:
@@ -574,8 +583,8 @@ def add_texture_sampling(
     if prof.size < 2 or rows <= 0:
         return list(stats)
     n_col = stats[ref].pixels / rows
-    cums = np.concatenate(([0.0], np.cumsum(prof)))
     var_col = float(prof.var())
+    var_step = float(np.mean(np.diff(prof) ** 2))  # a column's spread about its neighbour
     out = []
     for s, a in zip(stats, ang, strict=True):
         c = float(np.cos(np.radians(a)))
@@ -585,15 +594,17 @@ def add_texture_sampling(
         trims = _trims(s, stats[ref], prof.size)
         if trims is not None:  # eq. W4: each side's lost texels from the sub-pixel edges
             dl, dr, q = trims
-            fac = 1.0 / (1.0 + _kept_mean(cums, dl, dr))
-            q += min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2  # texels the reference does not hold
+            fac = 1.0 / (1.0 + _kept_mean(prof, dl, dr))
+            q *= var_col
+            q += (min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2) * var_step  # texels the reference lacks
         else:  # eqs. W2-W3: the same number lost on either side, edges quantised to whole pixels
             d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
-            fac = 1.0 / (1.0 + _kept_mean(cums, d, d)) if d > 0 else 1.0
+            fac = 1.0 / (1.0 + _kept_mean(prof, d, d)) if d > 0 else 1.0
             q = 2.0 * (1.0 + (c_ref / c) ** 2) / 12.0  # edge quantisation (ref columns^2), both windows
             if d < 0:  # the window holds texels the reference does not: their spread instead (W2)
                 q += 2.0 * abs(d) ** 2
-        se_tex = abs(s.mean) * fac * float(np.sqrt(q * var_col)) / n_col
+            q *= var_col
+        se_tex = abs(s.mean) * fac * float(np.sqrt(q)) / n_col
         se_t = s.stderr_temporal * fac
         out.append(
             replace(
