@@ -400,7 +400,9 @@ def locate_windows(
             break
         region, _ = detect_sample(images[i], min_pixels)
         if region.any():
-            outline = outline_of(region, float(angles_deg[i]), images[i])
+            # sub-pixel edges for windows with a margin; margin 0 (the maps' boxes, which refine
+            # their own edges) keeps the whole-pixel outline
+            outline = outline_of(region, float(angles_deg[i]), images[i] if margin_px > 0 else None)
             break
     windows = [
         choose_window(im, float(a), outline, margin_px, min_pixels)
@@ -476,6 +478,9 @@ class WindowStats:
     span: tuple[float, float] | None = None
     sample_width: float = 0.0
     span_se: tuple[float, float] = (0.0, 0.0)
+    # with sub-pixel edges column_profile runs over every fully covered column of the sample (not
+    # only the window's, eq. W4); its first column's left edge as a fraction of the sample's width
+    profile_origin: float = 0.0
 
 
 def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
@@ -551,17 +556,16 @@ def _kept_mean(prof: np.ndarray, lo: float, hi: float) -> float:
 
 
 def _trims(s: WindowStats, ref: WindowStats, n: int) -> tuple[float, float, float] | None:
-    """(lost columns left, right, edge variance in reference columns^2) of eq. W4, or None when
-    either window lacks sub-pixel edges or the reference's profile lost columns."""
+    """(columns of the reference's texture profile left out before and after the window's texels,
+    variance of the window's ends in profile columns^2) of eq. W4, or None when either window lacks
+    sub-pixel edges."""
     if s.span is None or ref.span is None or s.sample_width <= 0.0 or ref.sample_width <= 0.0:
         return None
     wr = ref.sample_width
-    if abs((ref.span[1] - ref.span[0]) * wr - n) > 0.5:
-        return None
-    dl = (s.span[0] - ref.span[0]) * wr
-    dr = (ref.span[1] - s.span[1]) * wr
+    lo = (s.span[0] - ref.profile_origin) * wr
+    hi = (s.span[1] - ref.profile_origin) * wr
     var = wr**2 * (s.span_se[0] ** 2 + s.span_se[1] ** 2 + ref.span_se[0] ** 2 + ref.span_se[1] ** 2)
-    return dl, dr, var
+    return lo, n - hi, var
 
 
 def add_texture_sampling(
@@ -594,9 +598,13 @@ def add_texture_sampling(
         trims = _trims(s, stats[ref], prof.size)
         if trims is not None:  # eq. W4: each side's lost texels from the sub-pixel edges
             dl, dr, q = trims
-            fac = 1.0 / (1.0 + _kept_mean(prof, dl, dr))
+            ref_lo, ref_hi, _ = _trims(stats[ref], stats[ref], prof.size) or (dl, dr, 0.0)
+            fac = (1.0 + _kept_mean(prof, ref_lo, ref_hi)) / (1.0 + _kept_mean(prof, dl, dr))
             q *= var_col
-            q += (min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2) * var_step  # texels the reference lacks
+            q += (min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2) * var_step  # texels the profile lacks
+            for cut in (dl, dr):  # a cut inside a column: its texture assumed uniform there
+                frac = cut - np.floor(cut)
+                q += min(frac, 1.0 - frac) ** 2 * var_step
         else:  # eqs. W2-W3: the same number lost on either side, edges quantised to whole pixels
             d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
             fac = 1.0 / (1.0 + _kept_mean(prof, d, d)) if d > 0 else 1.0
@@ -680,14 +688,23 @@ def window_stats(
         )
     elif se <= 0.0:
         valid, reason = False, "zero spread: standard error cannot be estimated"
-    span, width, span_se = None, 0.0, (0.0, 0.0)
+    span, width, span_se, origin = None, 0.0, (0.0, 0.0), 0.0
     e = window.edges
     if e is not None and e.width > 0.0:
-        x0, _, x1, _ = window.bbox
+        x0, y0, x1, y1 = window.bbox
         width = e.width
         span = ((x0 - e.left) / width, (x1 - e.left) / width)
         span_se = (e.se_left / width, e.se_right / width)
+        # eq. W4: the texture profile over every column fully inside the sample (one column of
+        # safety at either edge), the window's rows, relative to the window's mean
+        a = max(int(np.ceil(e.left)) + 1, 0)
+        b = min(int(np.floor(e.right)) - 1, radiance.shape[1])
+        if b - a >= x1 - x0 and a <= x0 and b >= x1 and mean > 0.0:
+            cols = radiance[y0:y1, a:b].mean(axis=0, dtype=np.float64)
+            profile, origin = cols / mean - 1.0, (a - e.left) / width
+        else:
+            span = None
     return WindowStats(
         mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows,
-        span, width, span_se,
+        span, width, span_se, origin,
     )

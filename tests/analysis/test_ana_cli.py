@@ -38,13 +38,10 @@ def test_demo_sandpaper(demo):
     assert data["ground_truth"]["model"] == "fresnel-rough"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: with the calibrated window errors (issue 13) the demo's slope 0.6302 sits about "
-    "+0.02 % (2.8 sigma) above the truth; a fixed residual pattern of about 4e-5 tied to the window "
-    "edges, cause not yet found",
-)
 def test_demo_truth_inside_the_interval(demo):
+    """Was 0.630179 (0.630042 .. 0.630315, 2.8 sigma high): the 0 deg window sat 7 px from the
+    sample's left edge and 8 px from its right, which the texture correction took as symmetric
+    (issue 13). With the windows placed by the sub-pixel edges (eq. W4): 0.630031."""
     out, data = demo
     assert "ground truth 0.63 (inside the interval)" in out
     slope = data["fits"]["corrected-bk"]["params"]["slope"]
