@@ -1,13 +1,18 @@
 """The sample window of each frame and its statistics.
 
 Detection (`detect_sample`): smooth, threshold at Otsu's level, open (morphology), keep the
-largest connected region, fill its holes and erode it by `margin_px` (a Euclidean distance
-transform, so the margin is exact). The sample rotates about a vertical axis, so in an
-orthographic view its projected width is W(theta) = W0 * cos(theta) about the axis column while
-its height stays (`predicted_window`). A frame where the sample is too dark to detect (very rough
-samples at grazing angles) or where the detection disagrees with that geometry gets the predicted
-window; 90 deg gets an empty window. A configured fixed window shrinks the same way
-(`fixed_window`).
+largest connected region, fill its holes. The window is the rectangle of pixels whose centres lie
+`margin_px` inside the sample's sub-pixel left and right edges (`sample_edges`, eq. W4) and inside
+the outline's rows less the margin (`edge_window`); where the edges cannot be measured, or that
+rectangle leaves the region (a pinhole view's slanted top and bottom), the region eroded by
+`margin_px` (a Euclidean distance transform). The thresholded region itself is no measure of the
+edges: its outline follows the texture row by row and may include a background column (the demo's
+0 deg window sat 7 px from one edge and 8 px from the other, issue 13). The sample rotates about a
+vertical axis, so in an orthographic view its projected width is W(theta) = W0 * cos(theta) about
+the axis column while its height stays (`predicted_window`). A frame where the sample is too dark
+to detect (very rough samples at grazing angles) or where the detection disagrees with that
+geometry gets the predicted window; 90 deg gets an empty window. A configured fixed window shrinks
+the same way (`fixed_window`).
 
 Statistics (`window_stats`, `add_texture_sampling`): mean, standard deviation, pixel count, clip
 fractions, and a standard error from a stated noise model. The sample's texture is a fixed
@@ -42,9 +47,27 @@ noise (eq. W1, relative to the reference angle's window):
       se_T^2(theta) / mean^2 = 2 (1 + cos^2 theta_ref / cos^2 theta) / 12 * var(c_j) / N_col^2   (W3)
 
   with N_col = A_ref / rows_ref (and, if a window holds texels the reference lacks, d^2 more in
-  the bracket). se_T is of the order of the temporal term at small angles and dominates the
-  oblique ones; without it the true model's reduced chi^2 on simulated sandpaper was 1.7,
-  with the texture counted as pixel noise (the old estimators) 0.25 (median of seeds 30-38).
+  the bracket). W2-W3 are what a window without sub-pixel edges (fixed, or eroded region) gets.
+- with sub-pixel edges (eq. W4) each side is trimmed by its own lost texels. The sample's edges
+  x_l < x_r in a frame come from its profile p (column means over the region's rows, background b
+  the median outside): the first pixel j more than 10 background spreads above b is the edge pixel,
+  its coverage c = (p_j - b) / (p_{j+1} - b) (1 if it is the brighter), the edge at j + 1 - c, with
+  the standard error c * rms((p_{k+1} - p_k) / p) over the next 8 columns (the texture under the
+  edge pixel stood for by its inner neighbour). A window's columns [x0, x1) are the fractions
+  xi = (x - x_l) / (x_r - x_l) of the sample's width, the same texels at every angle whatever the
+  view. The reference's texture profile c_j runs over every column fully inside its sample (one
+  column of safety at each edge, relative to its window's mean), so the window at theta covers
+  profile columns [lo, hi] = (xi - xi_profile) W_ref, and
+
+      mean(theta) <- mean(theta) (1 + delta_ref) / (1 + delta(theta)),
+      delta = mean of c_j over [lo, hi]                                                     (W4)
+
+  (delta_ref = 0 up to rounding). Its error: the edges' errors in profile columns (theta's and the
+  reference's), var(c_j) each, plus for each cut at the fraction f of a column f^2 (1 - f)^2 / 2
+  var(c_{j+1} - c_j) (the column taken as uniform: two texels meeting inside it at a uniform random
+  phase p err by (T_a - T_b) f (1 - p) or p (1 - f), mean square f^2 (1 - f)^2 / 3 var(T_a - T_b),
+  and var(T_a - T_b) ~ 1.5 var(c_{j+1} - c_j)), over N_col^2. On noiseless renders of the demo scene
+  the window means follow the model to 6e-7 (was 1.5e-4 with W2-W3, tests/analysis/test_window_edges.py).
 
 The old estimators are kept in the statistics for the report: std / sqrt(N) (`stderr_pixels`),
 std(sub-window means) / sqrt(n_sub) (`stderr_subwindows`), std(frame means) / sqrt(n_frames)
@@ -526,6 +549,53 @@ def temporal_stderr(
     return float(np.sqrt(var_pix / n))
 
 
+# Eq. W5: the upper tail of a window's unsaturated pixels, CENSOR_TAIL_MIN pixels or
+# CENSOR_TAIL_PER saturated ones each, gives the mean excess of the saturated ones.
+CENSOR_TAIL_MIN = 200
+CENSOR_TAIL_PER = 20
+
+
+def censored_excess(values: np.ndarray, saturated: np.ndarray) -> tuple[float, float]:
+    """(mean excess of the saturated pixels over their recorded values, its standard error), in
+    the units of `values` (eq. W5).
+
+    A saturated pixel records at most its true value. Below the saturation level s the pixel
+    values' upper tail is taken as exponential, density ~ exp(-lambda x) on [u, s) with u the
+    k-th largest unsaturated value (k = max(200, 20 n_sat)): lambda by maximum likelihood of the
+    truncated exponential, mean(x - u) = 1 / lambda - L / (exp(lambda L) - 1), L = s - u (bisection),
+    and a censored pixel's expected excess over s is 1 / lambda; the error of their mean excess is
+    sqrt(1 / n_sat + 1 / k) / lambda (each excess spreads by 1 / lambda, lambda by 1 / sqrt(k)).
+    A tail that does not fall (mean(x - u) >= L / 2) gives the excess L with error L; saturated
+    pixels the tail does not reach (fewer than n_sat / 10 expected above s: a hot pixel) none."""
+    n_sat = int(np.count_nonzero(saturated))
+    free = values[~saturated]
+    if n_sat == 0 or free.size < CENSOR_TAIL_MIN:
+        return 0.0, 0.0
+    s = float(np.min(values[saturated]))
+    below = free[free < s]
+    k = min(max(CENSOR_TAIL_MIN, CENSOR_TAIL_PER * n_sat), below.size)
+    if k < CENSOR_TAIL_MIN // 2:
+        return 0.0, 0.0
+    tail = np.partition(below, below.size - k)[below.size - k :]
+    u = float(tail.min())
+    L = s - u
+    m = float(np.mean(tail - u))
+    if L <= 0.0 or m >= 0.5 * L:
+        return max(L, 0.0), max(L, 0.0)
+    lo, hi = 1e-12 / L, 1e6 / L  # g(lambda) = 1 / lambda - L / expm1(lambda L) falls from L/2 to 0
+    for _ in range(200):
+        mid = np.sqrt(lo * hi)
+        g = 1.0 / mid - L / np.expm1(min(mid * L, 700.0))
+        lo, hi = (mid, hi) if g > m else (lo, mid)
+    lam = np.sqrt(lo * hi)
+    # saturated pixels the tail cannot reach (a hot pixel far above it) are defects, not its end
+    expected = k * np.exp(-min(lam * L, 700.0)) / -np.expm1(-min(lam * L, 700.0))
+    if expected < 0.1 * n_sat:
+        return 0.0, 0.0
+    # the excesses themselves vary (sd 1 / lambda each, n_sat of them) and lambda has 1 / sqrt(k)
+    return float(1.0 / lam), float(np.sqrt(1.0 / n_sat + 1.0 / k) / lam)
+
+
 def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[np.ndarray, int]:
     """(c_j, rows) of eqs. W2-W3: the window's column means relative to `mean` (columns with at least
     half the window's rows; float64) and the window's height in rows."""
@@ -604,7 +674,7 @@ def add_texture_sampling(
             q += (min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2) * var_step  # texels the profile lacks
             for cut in (dl, dr):  # a cut inside a column: its texture assumed uniform there
                 frac = cut - np.floor(cut)
-                q += min(frac, 1.0 - frac) ** 2 * var_step
+                q += (frac * (1.0 - frac)) ** 2 / 2.0 * var_step
         else:  # eqs. W2-W3: the same number lost on either side, edges quantised to whole pixels
             d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
             fac = 1.0 / (1.0 + _kept_mean(prof, d, d)) if d > 0 else 1.0
@@ -660,6 +730,13 @@ def window_stats(
     mean = float(vals.mean())
     std = float(vals.std(ddof=1)) if n > 1 else 0.0
     se_pix = std / np.sqrt(n)
+    sat_px = saturated[window.mask]
+    se_censor = 0.0
+    if nf == 1 and np.any(sat_px):  # eq. W5: what the saturated pixels did not record
+        excess, se_excess = censored_excess(vals, sat_px)
+        frac = float(np.count_nonzero(sat_px)) / n
+        mean += frac * excess
+        se_censor = frac * se_excess
     subs = subwindow_means(radiance, window, subwindows)
     se_sub = float(subs.std(ddof=1) / np.sqrt(subs.size)) if subs.size >= 2 else 0.0
     if nf >= 2:
@@ -667,8 +744,8 @@ def window_stats(
         se_fr = float(fm.std(ddof=1) / np.sqrt(nf))
     else:
         se_fr = 0.0
-    se_t = temporal_stderr(radiance, frame_images, window, se_fr)
-    profile, rows = column_profile(radiance, window, mean)
+    se_t = float(np.hypot(temporal_stderr(radiance, frame_images, window, se_fr), se_censor))
+    profile, rows = column_profile(radiance, window, float(vals.mean()))
     sat = float(np.count_nonzero(saturated[window.mask]) / n)
     blk = float(np.count_nonzero(black[window.mask]) / n)
     se = se_t
@@ -701,7 +778,7 @@ def window_stats(
         b = min(int(np.floor(e.right)) - 1, radiance.shape[1])
         if b - a >= x1 - x0 and a <= x0 and b >= x1 and mean > 0.0:
             cols = radiance[y0:y1, a:b].mean(axis=0, dtype=np.float64)
-            profile, origin = cols / mean - 1.0, (a - e.left) / width
+            profile, origin = cols / float(vals.mean()) - 1.0, (a - e.left) / width
         else:
             span = None
     return WindowStats(

@@ -124,8 +124,11 @@ def _box_filtered(theta, tex, shape=(120, 200), level=0.5, background=0.002):
 
 def test_texture_sampling_corrects_nested_windows():
     """The same sample texture (grain 2 texels, 10 %) at every angle, noise-free: the window at
-    theta loses the edge texels of the reference's window; eq. W2 takes their texture out of the
-    mean (the error shrinks several-fold), eq. W3 leaves an error bar of the size of what remains."""
+    theta loses the edge texels of the reference's window; eq. W4 takes their texture out of the
+    mean (the error shrinks several-fold) and leaves an error bar of the size of what remains. The
+    frame is 201 px wide, so texels and the reference's pixels meet at a half-pixel phase: the
+    error model takes that phase as unknown (with texels on the pixel grid a cut inside a column is
+    exact and the stated error conservative, rms pull 0.07)."""
     from scipy.ndimage import gaussian_filter
 
     rng = np.random.default_rng(8)
@@ -134,7 +137,7 @@ def test_texture_sampling_corrects_nested_windows():
     angles = np.arange(0.0, 71.0, 10.0)
     stats = []
     for a in angles:
-        img = _box_filtered(a, tex)
+        img = _box_filtered(a, tex, shape=(120, 201))
         z = np.zeros(img.shape, bool)
         win = locate_windows([img], [a], margin_px=6, min_pixels=20)[0][0]
         stats.append(window_stats(img, [img], z, z, win, min_pixels=20))

@@ -47,7 +47,9 @@ def _noiseless(overrides: list[str]) -> dict:
     windows, outline = W.locate_windows(images, views, margin_px=8)
     z = np.zeros(images[0].shape, dtype=bool)
     # noiseless: no temporal spread to measure, so the statistics are made valid by hand
-    stats = [replace(W.window_stats(im, [im], z, z, w), valid=True) for im, w in zip(images, windows, strict=True)]
+    stats = [
+        replace(W.window_stats(im, [im], z, z, w), valid=True) for im, w in zip(images, windows, strict=True)
+    ]
     corrected = W.add_texture_sampling(stats, views, 0.0)
     ti, tr, phi = rig.angles(ANGLES)
     f = np.array([float(model_factor(scene.material, a, b, c)) for a, b, c in zip(ti, tr, phi, strict=True)])
@@ -92,7 +94,10 @@ def test_noiseless_slope_bias_is_small_against_its_error(overrides):
     keep = [i for i, s in enumerate(st) if s.pixels > 0 and f[i] > 0.0]
     ref = st[0]
     y = np.array([st[i].mean / ref.mean for i in keep])
-    rel = [np.hypot(_temporal_rel_se(st[i].mean, st[i].pixels, cfg), st[i].stderr_texture / st[i].mean) for i in keep]
+    rel = [
+        np.hypot(_temporal_rel_se(st[i].mean, st[i].pixels, cfg), st[i].stderr_texture / st[i].mean)
+        for i in keep
+    ]
     se = np.array(rel) * np.maximum(y, 0.0) + 1e-7  # 1e-7: the floor of a dark angle's error
     ti, tr, phi = (np.asarray(v)[keep] for v in run["angles"])
     fit = fit_models(["corrected-bk"], y, se, ti, tr, phi)["corrected-bk"]
@@ -118,3 +123,21 @@ def test_sample_edges_are_sub_pixel(left):
     for got, true, se in ((e.left, left, e.se_left), (e.right, right, e.se_right)):
         assert se < 0.05
         assert abs(got - true) <= 3.0 * se + 0.01, (got, true, se)
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_saturated_tail_is_restored_in_the_mean(seed):
+    """Eq. W5: a window whose brightest pixels (lognormal texture 15 %, shot noise, as the demo's
+    0 deg frame) clip at the saturation level: the mean with the censored pixels' expected excess
+    is within 3 of its stated error of the unclipped mean; as recorded it is below it."""
+    rng = np.random.default_rng(seed)
+    true = 12000.0 * np.exp(0.149 * rng.standard_normal(200_000))
+    true += np.sqrt(true) * rng.standard_normal(true.size)
+    sat_level = np.quantile(true, 1.0 - 3e-4)
+    clipped = np.minimum(true, sat_level)
+    sat = clipped >= sat_level
+    excess, se = W.censored_excess(clipped, sat)
+    frac = sat.mean()
+    lost = true.mean() - clipped.mean()
+    assert lost > 0.0
+    assert abs(frac * excess - lost) <= 3.0 * frac * se + 1e-3 * lost, (frac * excess, lost, frac * se)
