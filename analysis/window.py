@@ -68,6 +68,11 @@ noise (eq. W1, relative to the reference angle's window):
   phase p err by (T_a - T_b) f (1 - p) or p (1 - f), mean square f^2 (1 - f)^2 / 3 var(T_a - T_b),
   and var(T_a - T_b) ~ 1.5 var(c_{j+1} - c_j)), over N_col^2. On noiseless renders of the demo scene
   the window means follow the model to 6e-7 (was 1.5e-4 with W2-W3, tests/analysis/test_window_edges.py).
+- saturated pixels (at most the configured fraction in a valid window) record less than they
+  received, so a one-frame window mean adds their expected excess: fraction x the excess of an
+  exponential tail fitted to the highest unsaturated pixels (eq. W5, `censored_excess`), and its
+  error to se_t. On the demo's 0 deg frame (1.7e-4 of the pixels saturated) it is ~1e-5 of the
+  mean, a third of se; left out, the slope's pull over 20 seeds was +0.74, with it +0.26.
 
 The old estimators are kept in the statistics for the report: std / sqrt(N) (`stderr_pixels`),
 std(sub-window means) / sqrt(n_sub) (`stderr_subwindows`), std(frame means) / sqrt(n_frames)
