@@ -41,7 +41,8 @@ def test_demo_sandpaper(demo):
 def test_demo_truth_inside_the_interval(demo):
     """Was 0.630179 (0.630042 .. 0.630315, 2.8 sigma high): the 0 deg window sat 7 px from the
     sample's left edge and 8 px from its right, which the texture correction took as symmetric
-    (issue 13). With the windows placed by the sub-pixel edges (eq. W4): 0.630031."""
+    (issue 13). With the windows placed by the sub-pixel edges (eq. W4) and the
+    saturated pixels' excess (eq. W5): 0.630013 (0.629919 .. 0.630108)."""
     out, data = demo
     assert "ground truth 0.63 (inside the interval)" in out
     slope = data["fits"]["corrected-bk"]["params"]["slope"]

@@ -163,7 +163,8 @@ def test_true_model_reduced_chi2_is_calibrated_over_seeds(capture_scene, tmp_pat
     """Noise model W1-W3 on simulated sandpaper sessions (texture 15 %, one frame per angle): the
     true model's (corrected-bk) reduced chi^2 has its median over 9 seeds in [0.7, 1.4] (the
     median of chi^2_15 / 15 is 0.96). Seeds 30-38 were not among those looked at while building
-    the model (2-10, 20-26). Measured: 0.90; before (texture counted as pixel noise) 0.25."""
+    the model (2-10, 20-26). Measured: 1.08 (eqs. W4-W5; 0.90 with W2-W3); before (texture
+    counted as pixel noise) 0.25."""
     chi2 = [_true_model_chi2(capture_scene, tmp_path, seed) for seed in range(30, 39)]
     med = float(np.median(chi2))
     assert 0.7 <= med <= 1.4, chi2
