@@ -664,6 +664,11 @@ def add_texture_sampling(
     n_col = stats[ref].pixels / rows
     var_col = float(prof.var())
     var_step = float(np.mean(np.diff(prof) ** 2))  # a column's spread about its neighbour
+    prof_window = prof  # the reference window's own columns (W2), part of a W4 profile
+    own = _trims(stats[ref], stats[ref], prof.size)
+    if own is not None:
+        a, b = int(round(own[0])), prof.size - int(round(own[1]))
+        prof_window = prof[a:b] if b - a >= 2 else prof
     out = []
     for s, a in zip(stats, ang, strict=True):
         c = float(np.cos(np.radians(a)))
@@ -673,7 +678,7 @@ def add_texture_sampling(
         trims = _trims(s, stats[ref], prof.size)
         if trims is not None:  # eq. W4: each side's lost texels from the sub-pixel edges
             dl, dr, q = trims
-            ref_lo, ref_hi, _ = _trims(stats[ref], stats[ref], prof.size) or (dl, dr, 0.0)
+            ref_lo, ref_hi, _ = own or (dl, dr, 0.0)
             fac = (1.0 + _kept_mean(prof, ref_lo, ref_hi)) / (1.0 + _kept_mean(prof, dl, dr))
             q *= var_col
             q += (min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2) * var_step  # texels the profile lacks
@@ -682,7 +687,7 @@ def add_texture_sampling(
                 q += (frac * (1.0 - frac)) ** 2 / 2.0 * var_step
         else:  # eqs. W2-W3: the same number lost on either side, edges quantised to whole pixels
             d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
-            fac = 1.0 / (1.0 + _kept_mean(prof, d, d)) if d > 0 else 1.0
+            fac = 1.0 / (1.0 + _kept_mean(prof_window, d, d)) if d > 0 else 1.0
             q = 2.0 * (1.0 + (c_ref / c) ** 2) / 12.0  # edge quantisation (ref columns^2), both windows
             if d < 0:  # the window holds texels the reference does not: their spread instead (W2)
                 q += 2.0 * abs(d) ** 2

@@ -141,3 +141,27 @@ def test_saturated_tail_is_restored_in_the_mean(seed):
     lost = true.mean() - clipped.mean()
     assert lost > 0.0
     assert abs(frac * excess - lost) <= 3.0 * frac * se + 1e-3 * lost, (frac * excess, lost, frac * se)
+
+
+def test_a_window_without_edges_gets_the_symmetric_trim_of_the_reference_window():
+    """A window without sub-pixel edges (here: its edges dropped) against a reference with them:
+    eq. W2 on the reference window's own columns, within its eq. W3 error of the model."""
+    from gonio.config import load_config
+    from sim.render import Renderer
+    from sim.scene import model_factor
+
+    cfg = load_config(REPO / "configs" / "sim-sandpaper.toml", [])
+    renderer = Renderer(cfg.scene)
+    angles = [0.0, 30.0]
+    images = [renderer.radiance(a).to_array().astype(np.float64) for a in angles]
+    windows, _ = W.locate_windows(images, angles, margin_px=8)
+    z = np.zeros(images[0].shape, dtype=bool)
+    stats = [
+        replace(W.window_stats(im, [im], z, z, w), valid=True) for im, w in zip(images, windows, strict=True)
+    ]
+    stats[1] = replace(stats[1], span=None)
+    ref, s = W.add_texture_sampling(stats, angles, 0.0)
+    f = [float(model_factor(cfg.scene.material, a)) for a in angles]
+    resid = (s.mean / ref.mean) / (f[1] / f[0]) - 1.0
+    assert s.stderr_texture > 0.0
+    assert abs(resid) <= 4.0 * s.stderr_texture / s.mean, (resid, s.stderr_texture / s.mean)
