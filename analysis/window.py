@@ -1,13 +1,18 @@
 """The sample window of each frame and its statistics.
 
 Detection (`detect_sample`): smooth, threshold at Otsu's level, open (morphology), keep the
-largest connected region, fill its holes and erode it by `margin_px` (a Euclidean distance
-transform, so the margin is exact). The sample rotates about a vertical axis, so in an
-orthographic view its projected width is W(theta) = W0 * cos(theta) about the axis column while
-its height stays (`predicted_window`). A frame where the sample is too dark to detect (very rough
-samples at grazing angles) or where the detection disagrees with that geometry gets the predicted
-window; 90 deg gets an empty window. A configured fixed window shrinks the same way
-(`fixed_window`).
+largest connected region, fill its holes. The window is the rectangle of pixels whose centres lie
+`margin_px` inside the sample's sub-pixel left and right edges (`sample_edges`, eq. W4) and inside
+the outline's rows less the margin (`edge_window`); where the edges cannot be measured, or that
+rectangle leaves the region (a pinhole view's slanted top and bottom), the region eroded by
+`margin_px` (a Euclidean distance transform). The thresholded region itself is no measure of the
+edges: its outline follows the texture row by row and may include a background column (the demo's
+0 deg window sat 7 px from one edge and 8 px from the other, issue 13). The sample rotates about a
+vertical axis, so in an orthographic view its projected width is W(theta) = W0 * cos(theta) about
+the axis column while its height stays (`predicted_window`). A frame where the sample is too dark
+to detect (very rough samples at grazing angles) or where the detection disagrees with that
+geometry gets the predicted window; 90 deg gets an empty window. A configured fixed window shrinks
+the same way (`fixed_window`).
 
 Statistics (`window_stats`, `add_texture_sampling`): mean, standard deviation, pixel count, clip
 fractions, and a standard error from a stated noise model. The sample's texture is a fixed
@@ -42,9 +47,32 @@ noise (eq. W1, relative to the reference angle's window):
       se_T^2(theta) / mean^2 = 2 (1 + cos^2 theta_ref / cos^2 theta) / 12 * var(c_j) / N_col^2   (W3)
 
   with N_col = A_ref / rows_ref (and, if a window holds texels the reference lacks, d^2 more in
-  the bracket). se_T is of the order of the temporal term at small angles and dominates the
-  oblique ones; without it the true model's reduced chi^2 on simulated sandpaper was 1.7,
-  with the texture counted as pixel noise (the old estimators) 0.25 (median of seeds 30-38).
+  the bracket). W2-W3 are what a window without sub-pixel edges (fixed, or eroded region) gets.
+- with sub-pixel edges (eq. W4) each side is trimmed by its own lost texels. The sample's edges
+  x_l < x_r in a frame come from its profile p (column means over the region's rows, background b
+  the median outside): the first pixel j more than 10 background spreads above b is the edge pixel,
+  its coverage c = (p_j - b) / (p_{j+1} - b) (1 if it is the brighter), the edge at j + 1 - c, with
+  the standard error c * rms((p_{k+1} - p_k) / p) over the next 8 columns (the texture under the
+  edge pixel stood for by its inner neighbour). A window's columns [x0, x1) are the fractions
+  xi = (x - x_l) / (x_r - x_l) of the sample's width, the same texels at every angle whatever the
+  view. The reference's texture profile c_j runs over every column fully inside its sample (one
+  column of safety at each edge, relative to its window's mean), so the window at theta covers
+  profile columns [lo, hi] = (xi - xi_profile) W_ref, and
+
+      mean(theta) <- mean(theta) (1 + delta_ref) / (1 + delta(theta)),
+      delta = mean of c_j over [lo, hi]                                                     (W4)
+
+  (delta_ref = 0 up to rounding). Its error: the edges' errors in profile columns (theta's and the
+  reference's), var(c_j) each, plus for each cut at the fraction f of a column f^2 (1 - f)^2 / 2
+  var(c_{j+1} - c_j) (the column taken as uniform: two texels meeting inside it at a uniform random
+  phase p err by (T_a - T_b) f (1 - p) or p (1 - f), mean square f^2 (1 - f)^2 / 3 var(T_a - T_b),
+  and var(T_a - T_b) ~ 1.5 var(c_{j+1} - c_j)), over N_col^2. On noiseless renders of the demo scene
+  the window means follow the model to 6e-7 (was 1.5e-4 with W2-W3, tests/analysis/test_window_edges.py).
+- saturated pixels (at most the configured fraction in a valid window) record less than they
+  received, so a one-frame window mean adds their expected excess: fraction x the excess of an
+  exponential tail fitted to the highest unsaturated pixels (eq. W5, `censored_excess`), and its
+  error to se_t. On the demo's 0 deg frame (1.7e-4 of the pixels saturated) it is ~1e-5 of the
+  mean, a third of se; left out, the slope's pull over 20 seeds was +0.74, with it +0.26.
 
 The old estimators are kept in the statistics for the report: std / sqrt(N) (`stderr_pixels`),
 std(sub-window means) / sqrt(n_sub) (`stderr_subwindows`), std(frame means) / sqrt(n_frames)
@@ -72,6 +100,8 @@ class Window:
     bbox: tuple[int, int, int, int]
     source: str
     note: str = ""
+    # the sample's own edges in this frame (`SampleEdges`, sub-pixel); None for a fixed window
+    edges: SampleEdges | None = None
 
     @property
     def pixels(self) -> int:
@@ -80,14 +110,32 @@ class Window:
 
 
 @dataclass(frozen=True)
+class SampleEdges:
+    """The sample's left and right edges in one frame (px, continuous: pixel i spans [i, i + 1))
+    and their standard errors (px), eq. W4."""
+
+    left: float
+    right: float
+    se_left: float = 0.0
+    se_right: float = 0.0
+
+    @property
+    def width(self) -> float:
+        """right - left (px)."""
+        return self.right - self.left
+
+
+@dataclass(frozen=True)
 class SampleOutline:
-    """The detected sample before erosion: axis column (px), width at `theta_deg`, rows."""
+    """The detected sample before erosion: axis column (px), width at `theta_deg`, rows; axis and
+    width from the sub-pixel edges (eq. W4) where they could be measured, `edges` then holds them."""
 
     axis_x: float
     width: float
     y0: int
     y1: int
     theta_deg: float
+    edges: SampleEdges | None = None
 
     def width_at(self, theta_deg: float) -> float:
         """Projected width in pixels at theta (deg): W0 cos(theta)."""
@@ -196,10 +244,66 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     return region, ""
 
 
-def outline_of(region: np.ndarray, theta_deg: float) -> SampleOutline:
-    """Axis column, width and rows of a detected (non-eroded) sample region."""
+# The sample's edge is searched from EDGE_ZONE px outside a detected edge (the detection's blur,
+# sigma 1.5 px, moves an edge by at most ~2 px); EDGE_LEVEL_PX inner columns give the texture's
+# column-to-column spread.
+EDGE_ZONE = 3
+EDGE_LEVEL_PX = 8
+
+
+def _edge_from_profile(prof: np.ndarray, bg: float, spread: float) -> tuple[float, float] | None:
+    """(distance from the profile's outer end to the edge, its standard error), px (eq. W4).
+
+    `prof` runs from the outside in: background, then the edge pixel j (the first one more than
+    10 background spreads above the background), then the sample. The edge pixel's coverage is
+    c = (p_j - bg) / (p_{j+1} - bg), its neighbour inside standing for the texture under it (1 when
+    the edge pixel is the brighter); error c * (rms relative difference of adjacent inner columns)."""
+    above = np.flatnonzero(prof - bg > 10.0 * spread)
+    if above.size == 0 or above[0] + 2 + EDGE_LEVEL_PX > prof.size:
+        return None
+    j = int(above[0])
+    level = prof[j + 1] - bg
+    if level <= 10.0 * spread:
+        return None
+    cov = float(min((prof[j] - bg) / level, 1.0))
+    inner = prof[j + 1 : j + 1 + EDGE_LEVEL_PX] - bg
+    rel = np.diff(inner) / max(float(np.mean(inner)), 1e-300)
+    se = cov * float(np.sqrt(np.mean(rel * rel))) if rel.size else 0.0
+    return j + 1 - cov, se
+
+
+def sample_edges(image: np.ndarray, region: np.ndarray) -> SampleEdges | None:
+    """The sample's left and right edges in `image` (sub-pixel, px) from its row-averaged profile
+    over a detected (non-eroded) `region` (eq. W4); None when the profile does not allow it (the
+    sample touches the frame's side, too narrow, or too faint against the background)."""
     x0, y0, x1, y1 = _bbox(region)
-    return SampleOutline(axis_x=0.5 * (x0 + x1), width=float(x1 - x0), y0=y0, y1=y1, theta_deg=theta_deg)
+    z, k = EDGE_ZONE, EDGE_LEVEL_PX
+    w = image.shape[1]
+    if y1 - y0 < 8 or x1 - x0 < 2 * (z + k + 2) or x0 < 2 * z or x1 > w - 2 * z:
+        return None
+    prof = np.asarray(image[y0 + 2 : y1 - 2]).mean(axis=0, dtype=np.float64)
+    outside = np.concatenate([prof[: x0 - z], prof[x1 + z :]])
+    bg = float(np.median(outside))
+    spread = float(np.std(outside))
+    n_in = 2 * z + k + 2
+    left = _edge_from_profile(prof[x0 - z : x0 - z + n_in], bg, spread)
+    right = _edge_from_profile(prof[x1 + z - n_in : x1 + z][::-1], bg, spread)
+    if left is None or right is None:
+        return None
+    return SampleEdges(x0 - z + left[0], x1 + z - right[0], left[1], right[1])
+
+
+def outline_of(region: np.ndarray, theta_deg: float, image: np.ndarray | None = None) -> SampleOutline:
+    """Axis column, width and rows of a detected (non-eroded) sample region; with the frame
+    `image`, axis and width from its sub-pixel edges (eq. W4) where they can be measured."""
+    x0, y0, x1, y1 = _bbox(region)
+    edges = None if image is None else sample_edges(image, region)
+    if edges is None:
+        return SampleOutline(axis_x=0.5 * (x0 + x1), width=float(x1 - x0), y0=y0, y1=y1, theta_deg=theta_deg)
+    return SampleOutline(
+        axis_x=0.5 * (edges.left + edges.right), width=edges.width, y0=y0, y1=y1, theta_deg=theta_deg,
+        edges=edges,
+    )
 
 
 def _rect_mask(shape: tuple[int, ...], left: float, right: float, y0: float, y1: float) -> np.ndarray:
@@ -228,7 +332,23 @@ def predicted_window(
         return _empty(
             shape, "predicted", f"projected width {2 * half:.1f} px leaves no pixels inside the margin"
         )
-    return Window(mask, _bbox(mask), "predicted", f"geometry: width {2 * half:.1f} px")
+    se = (0.0, 0.0) if outline.edges is None else (outline.edges.se_left, outline.edges.se_right)
+    edges = SampleEdges(outline.axis_x - half, outline.axis_x + half, *se)
+    return Window(mask, _bbox(mask), "predicted", f"geometry: width {2 * half:.1f} px", edges)
+
+
+def edge_window(
+    shape: tuple[int, ...], region: np.ndarray, edges: SampleEdges, rows: tuple[int, int], margin_px: int
+) -> np.ndarray | None:
+    """The detected window (eq. W4): the pixels whose centres lie `margin_px` inside the sample's
+    sub-pixel edges and inside `rows` less the margin, a rectangle whose columns map exactly onto
+    the sample's texels; None when that rectangle leaves the detected region (a sample that is no
+    rectangle, e.g. the slanted top and bottom of a pinhole view)."""
+    m = float(margin_px)
+    rect = _rect_mask(shape, edges.left + m, edges.right - m, rows[0] + m, rows[1] - m)
+    if not rect.any() or np.any(rect & ~region):
+        return None
+    return rect
 
 
 def fixed_window(shape: tuple[int, ...], fixed: Sequence[int], theta_deg: float) -> Window:
@@ -266,9 +386,15 @@ def choose_window(
                 else (f"detection (width {found.width:.0f} px) disagrees with geometry ({expect:.0f} px)")
             )
         if ok:
-            mask = erode(region, margin_px)
+            edges = sample_edges(image, region) if margin_px > 0 else None
+            mask = None
+            if edges is not None:
+                rows = (outline.y0, outline.y1) if outline is not None else (found.y0, found.y1)
+                mask = edge_window(image.shape, region, edges, rows, margin_px)
+            if mask is None:  # no sub-pixel edges, no margin, or no rectangle: the eroded region
+                mask, edges = erode(region, margin_px), None
             if mask.any():
-                return Window(mask, _bbox(mask), "detected", note)
+                return Window(mask, _bbox(mask), "detected", note, edges)
             why = f"sample narrower than the {margin_px} px margin"
         else:
             why = note
@@ -302,7 +428,9 @@ def locate_windows(
             break
         region, _ = detect_sample(images[i], min_pixels)
         if region.any():
-            outline = outline_of(region, float(angles_deg[i]))
+            # sub-pixel edges for windows with a margin; margin 0 (the maps' boxes, which refine
+            # their own edges) keeps the whole-pixel outline
+            outline = outline_of(region, float(angles_deg[i]), images[i] if margin_px > 0 else None)
             break
     windows = [
         choose_window(im, float(a), outline, margin_px, min_pixels)
@@ -373,6 +501,14 @@ class WindowStats:
     stderr_texture: float = 0.0
     column_profile: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rows: int = 0
+    # eq. W4: the window's columns as fractions of the sample's width in this frame (xi0, xi1), the
+    # sample's width (px) and the standard errors of xi0, xi1; None without sub-pixel edges
+    span: tuple[float, float] | None = None
+    sample_width: float = 0.0
+    span_se: tuple[float, float] = (0.0, 0.0)
+    # with sub-pixel edges column_profile runs over every fully covered column of the sample (not
+    # only the window's, eq. W4); its first column's left edge as a fraction of the sample's width
+    profile_origin: float = 0.0
 
 
 def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
@@ -418,6 +554,53 @@ def temporal_stderr(
     return float(np.sqrt(var_pix / n))
 
 
+# Eq. W5: the upper tail of a window's unsaturated pixels, CENSOR_TAIL_MIN pixels or
+# CENSOR_TAIL_PER saturated ones each, gives the mean excess of the saturated ones.
+CENSOR_TAIL_MIN = 200
+CENSOR_TAIL_PER = 20
+
+
+def censored_excess(values: np.ndarray, saturated: np.ndarray) -> tuple[float, float]:
+    """(mean excess of the saturated pixels over their recorded values, its standard error), in
+    the units of `values` (eq. W5).
+
+    A saturated pixel records at most its true value. Below the saturation level s the pixel
+    values' upper tail is taken as exponential, density ~ exp(-lambda x) on [u, s) with u the
+    k-th largest unsaturated value (k = max(200, 20 n_sat)): lambda by maximum likelihood of the
+    truncated exponential, mean(x - u) = 1 / lambda - L / (exp(lambda L) - 1), L = s - u (bisection),
+    and a censored pixel's expected excess over s is 1 / lambda; the error of their mean excess is
+    sqrt(1 / n_sat + 1 / k) / lambda (each excess spreads by 1 / lambda, lambda by 1 / sqrt(k)).
+    A tail that does not fall (mean(x - u) >= L / 2) gives the excess L with error L; saturated
+    pixels the tail does not reach (fewer than n_sat / 10 expected above s: a hot pixel) none."""
+    n_sat = int(np.count_nonzero(saturated))
+    free = values[~saturated]
+    if n_sat == 0 or free.size < CENSOR_TAIL_MIN:
+        return 0.0, 0.0
+    s = float(np.min(values[saturated]))
+    below = free[free < s]
+    k = min(max(CENSOR_TAIL_MIN, CENSOR_TAIL_PER * n_sat), below.size)
+    if k < CENSOR_TAIL_MIN // 2:
+        return 0.0, 0.0
+    tail = np.partition(below, below.size - k)[below.size - k :]
+    u = float(tail.min())
+    L = s - u
+    m = float(np.mean(tail - u))
+    if L <= 0.0 or m >= 0.5 * L:
+        return max(L, 0.0), max(L, 0.0)
+    lo, hi = 1e-12 / L, 1e6 / L  # g(lambda) = 1 / lambda - L / expm1(lambda L) falls from L/2 to 0
+    for _ in range(200):
+        mid = np.sqrt(lo * hi)
+        g = 1.0 / mid - L / np.expm1(min(mid * L, 700.0))
+        lo, hi = (mid, hi) if g > m else (lo, mid)
+    lam = np.sqrt(lo * hi)
+    # saturated pixels the tail cannot reach (a hot pixel far above it) are defects, not its end
+    expected = k * np.exp(-min(lam * L, 700.0)) / -np.expm1(-min(lam * L, 700.0))
+    if expected < 0.1 * n_sat:
+        return 0.0, 0.0
+    # the excesses themselves vary (sd 1 / lambda each, n_sat of them) and lambda has 1 / sqrt(k)
+    return float(1.0 / lam), float(np.sqrt(1.0 / n_sat + 1.0 / k) / lam)
+
+
 def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[np.ndarray, int]:
     """(c_j, rows) of eqs. W2-W3: the window's column means relative to `mean` (columns with at least
     half the window's rows; float64) and the window's height in rows."""
@@ -432,23 +615,41 @@ def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[n
     return sums[keep] / counts[keep] / mean - 1.0, rows
 
 
-def _kept_mean(cums: np.ndarray, trim: float) -> float:
-    """Mean of the profile whose cumulative sums are `cums` without `trim` columns (fractional)
-    at each end."""
-    n = cums.size - 1
-    trim = min(max(trim, 0.0), 0.5 * (n - 1))
+def _kept_mean(prof: np.ndarray, lo: float, hi: float) -> float:
+    """Mean of the profile `prof` without `lo` columns (fractional) at the start and `hi` at the
+    end; a negative trim extends the profile by its end column's value (texels the profile lacks,
+    eq. W4). At least one column is kept."""
+    n = prof.size
+    pad_lo, pad_hi = max(-lo, 0.0), max(-hi, 0.0)
+    lo = min(max(lo, 0.0), n - 1.0)
+    hi = min(max(hi, 0.0), n - 1.0 - lo)
+    cums = np.concatenate(([0.0], np.cumsum(prof)))
     x = np.arange(n + 1, dtype=np.float64)
-    lo, hi = trim, n - trim
-    return float((np.interp(hi, x, cums) - np.interp(lo, x, cums)) / (hi - lo))
+    a, b = lo, n - hi
+    total = np.interp(b, x, cums) - np.interp(a, x, cums) + pad_lo * prof[0] + pad_hi * prof[-1]
+    return float(total / (b - a + pad_lo + pad_hi))
+
+
+def _trims(s: WindowStats, ref: WindowStats, n: int) -> tuple[float, float, float] | None:
+    """(columns of the reference's texture profile left out before and after the window's texels,
+    variance of the window's ends in profile columns^2) of eq. W4, or None when either window lacks
+    sub-pixel edges."""
+    if s.span is None or ref.span is None or s.sample_width <= 0.0 or ref.sample_width <= 0.0:
+        return None
+    wr = ref.sample_width
+    lo = (s.span[0] - ref.profile_origin) * wr
+    hi = (s.span[1] - ref.profile_origin) * wr
+    var = wr**2 * (s.span_se[0] ** 2 + s.span_se[1] ** 2 + ref.span_se[0] ** 2 + ref.span_se[1] ** 2)
+    return lo, n - hi, var
 
 
 def add_texture_sampling(
     stats: Sequence[WindowStats], angles_deg: Sequence[float], reference_angle_deg: float = 0.0
 ) -> list[WindowStats]:
-    """Eqs. W2-W3 across angles: every window's mean divided by 1 + delta (the reference's texels
-    it lost) and its stderr given the edge-quantisation term, against the valid window nearest the
-    reference angle. Returns new statistics (the input is not changed); without a valid
-    reference, or for empty windows, they come back as they are."""
+    """Eqs. W2-W4 across angles: every window's mean divided by 1 + delta (the reference's texels
+    it lost) and its stderr given the edge term, against the valid window nearest the reference
+    angle. Returns new statistics (the input is not changed); without a valid reference, or for
+    empty windows, they come back as they are."""
     ang = np.asarray(angles_deg, dtype=np.float64)
     if len(stats) != ang.size:
         raise ValueError("add_texture_sampling: stats and angles differ in length")
@@ -461,20 +662,37 @@ def add_texture_sampling(
     if prof.size < 2 or rows <= 0:
         return list(stats)
     n_col = stats[ref].pixels / rows
-    cums = np.concatenate(([0.0], np.cumsum(prof)))
     var_col = float(prof.var())
+    var_step = float(np.mean(np.diff(prof) ** 2))  # a column's spread about its neighbour
+    prof_window = prof  # the reference window's own columns (W2), part of a W4 profile
+    own = _trims(stats[ref], stats[ref], prof.size)
+    if own is not None:
+        a, b = int(round(own[0])), prof.size - int(round(own[1]))
+        prof_window = prof[a:b] if b - a >= 2 else prof
     out = []
     for s, a in zip(stats, ang, strict=True):
         c = float(np.cos(np.radians(a)))
         if s.pixels == 0 or c <= 0.0:
             out.append(s)
             continue
-        d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
-        fac = 1.0 / (1.0 + _kept_mean(cums, d)) if d > 0 else 1.0
-        q = (1.0 + (c_ref / c) ** 2) / 12.0  # edge quantisation (ref columns^2), both windows
-        if d < 0:  # the window holds texels the reference does not: their spread instead (W2)
-            q += abs(d) ** 2
-        se_tex = abs(s.mean) * fac * float(np.sqrt(2.0 * q * var_col)) / n_col
+        trims = _trims(s, stats[ref], prof.size)
+        if trims is not None:  # eq. W4: each side's lost texels from the sub-pixel edges
+            dl, dr, q = trims
+            ref_lo, ref_hi, _ = own or (dl, dr, 0.0)
+            fac = (1.0 + _kept_mean(prof, ref_lo, ref_hi)) / (1.0 + _kept_mean(prof, dl, dr))
+            q *= var_col
+            q += (min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2) * var_step  # texels the profile lacks
+            for cut in (dl, dr):  # a cut inside a column: its texture assumed uniform there
+                frac = cut - np.floor(cut)
+                q += (frac * (1.0 - frac)) ** 2 / 2.0 * var_step
+        else:  # eqs. W2-W3: the same number lost on either side, edges quantised to whole pixels
+            d = (stats[ref].pixels - s.pixels * c_ref / c) / (2.0 * rows)  # lost columns per side
+            fac = 1.0 / (1.0 + _kept_mean(prof_window, d, d)) if d > 0 else 1.0
+            q = 2.0 * (1.0 + (c_ref / c) ** 2) / 12.0  # edge quantisation (ref columns^2), both windows
+            if d < 0:  # the window holds texels the reference does not: their spread instead (W2)
+                q += 2.0 * abs(d) ** 2
+            q *= var_col
+        se_tex = abs(s.mean) * fac * float(np.sqrt(q)) / n_col
         se_t = s.stderr_temporal * fac
         out.append(
             replace(
@@ -522,6 +740,13 @@ def window_stats(
     mean = float(vals.mean())
     std = float(vals.std(ddof=1)) if n > 1 else 0.0
     se_pix = std / np.sqrt(n)
+    sat_px = saturated[window.mask]
+    se_censor = 0.0
+    if nf == 1 and np.any(sat_px):  # eq. W5: what the saturated pixels did not record
+        excess, se_excess = censored_excess(vals, sat_px)
+        frac = float(np.count_nonzero(sat_px)) / n
+        mean += frac * excess
+        se_censor = frac * se_excess
     subs = subwindow_means(radiance, window, subwindows)
     se_sub = float(subs.std(ddof=1) / np.sqrt(subs.size)) if subs.size >= 2 else 0.0
     if nf >= 2:
@@ -529,8 +754,8 @@ def window_stats(
         se_fr = float(fm.std(ddof=1) / np.sqrt(nf))
     else:
         se_fr = 0.0
-    se_t = temporal_stderr(radiance, frame_images, window, se_fr)
-    profile, rows = column_profile(radiance, window, mean)
+    se_t = float(np.hypot(temporal_stderr(radiance, frame_images, window, se_fr), se_censor))
+    profile, rows = column_profile(radiance, window, float(vals.mean()))
     sat = float(np.count_nonzero(saturated[window.mask]) / n)
     blk = float(np.count_nonzero(black[window.mask]) / n)
     se = se_t
@@ -550,6 +775,23 @@ def window_stats(
         )
     elif se <= 0.0:
         valid, reason = False, "zero spread: standard error cannot be estimated"
+    span, width, span_se, origin = None, 0.0, (0.0, 0.0), 0.0
+    e = window.edges
+    if e is not None and e.width > 0.0:
+        x0, y0, x1, y1 = window.bbox
+        width = e.width
+        span = ((x0 - e.left) / width, (x1 - e.left) / width)
+        span_se = (e.se_left / width, e.se_right / width)
+        # eq. W4: the texture profile over every column fully inside the sample (one column of
+        # safety at either edge), the window's rows, relative to the window's mean
+        a = max(int(np.ceil(e.left)) + 1, 0)
+        b = min(int(np.floor(e.right)) - 1, radiance.shape[1])
+        if b - a >= x1 - x0 and a <= x0 and b >= x1 and mean > 0.0:
+            cols = radiance[y0:y1, a:b].mean(axis=0, dtype=np.float64)
+            profile, origin = cols / float(vals.mean()) - 1.0, (a - e.left) / width
+        else:
+            span = None
     return WindowStats(
-        mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows
+        mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows,
+        span, width, span_se, origin,
     )
