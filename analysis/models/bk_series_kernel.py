@@ -56,35 +56,25 @@ def _dl(gauss: bool, m: float, lng: float, p: float) -> tuple[float, float]:
 
 
 @njit(cache=True, error_model="numpy")
-def _lambertw0(x: float, steps: int) -> float:
-    """Principal Lambert W, x >= 1e-4 (Winitzki's start, relative error < 2e-2, then Halley steps;
-    two reach 1e-12)."""
-    l1 = math.log1p(x)
-    w = l1 * (1.0 - math.log1p(l1) / (2.0 + l1))
-    for _ in range(steps):
-        ew = math.exp(min(w, 700.0))
-        f = w * ew - x
-        wp1 = w + 1.0
-        w = w - f / (ew * wp1 - (w + 2.0) * f / (2.0 * wp1))
-    return w
-
-
-@njit(cache=True, error_model="numpy")
-def _peak_start(gauss: bool, lng: float, p: float, steps: int) -> float:
-    """ln m of the peak without the O(1/m) terms. Gauss solves ln(m/g) = a/m^2 exactly,
-    m = g exp(W(2a/g^2)/2), uniformly good from the Poisson regime (m ~ g) to the a-dominated one
-    (m ~ sqrt(a / ln(m/g))); exp: m = g. ``steps`` Halley steps refine W."""
+def _peak_m(gauss: bool, g: float, lng: float, p: float) -> float:
+    """The peak m0 >= 1 of the terms without their O(1/m) corrections. Gauss solves
+    ln(m/g) = a/m^2 (a = p), m = g exp(W(x)/2) with x = 2a/g^2, uniformly good from the Poisson
+    regime (m ~ g) to the a-dominated one (m ~ sqrt(a / ln(m/g))); W e^W = x gives
+    e^(W/2) = sqrt(x/W), so m = sqrt(2a/W) without an exp. W from Winitzki's start (relative error
+    < 2e-2, enough for a walk's start and for one Newton step before Gauss-Hermite); x < 1e-4:
+    W = x - x^2; x > 1e250: W = ln x - ln ln x. exp: m = g."""
     if not gauss or p <= 0.0:
-        return max(lng, 0.0)
-    lx = math.log(2.0 * p) - 2.0 * lng
-    if lx > 600.0:
+        return max(g, 1.0)
+    x = 2.0 * p / (g * g)
+    if x < 1e-4:
+        return max(g * (1.0 + 0.5 * x), 1.0)
+    if x > 1e250:
+        lx = math.log(2.0 * p) - 2.0 * lng
         wv = lx - math.log(lx)
-    elif lx < -9.2:  # x < 1e-4: W(x) = x - x^2 + O(x^3)
-        xw = math.exp(lx)
-        wv = xw * (1.0 - xw)
     else:
-        wv = _lambertw0(math.exp(lx), steps)
-    return max(lng + 0.5 * wv, 0.0)
+        l1 = math.log1p(x)
+        wv = l1 * (1.0 - math.log1p(l1) / (2.0 + l1))
+    return max(math.sqrt(2.0 * p / wv), 1.0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -228,6 +218,81 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
 
 
 @njit(cache=True, error_model="numpy")
+def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi: np.ndarray,
+           llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
+    """The exact walk (stride 1) of _walk by recurrence: the Poisson factor of t_m / t_mc is carried
+    as a product (g/m to the right, m/g to the left; relative rounding ~2 ulp per term, ~1e-14 over
+    the longest walks), h(m)/h(mc) is formed per term (one exp for gauss, none for exp). The stopping
+    rules are those of _walk."""
+    ntab = lhi.size
+    mc = min(max(mc, 1), ntab - 2)
+    fmc = float(mc)
+    hc = 1.0 / _hexp(fmc, p) if not gauss else fmc
+    pc = p * invm[mc]
+    mlc = 2 if gauss else 4
+    half = 0.5 * tol
+    s = 1.0
+    n = 1
+    shift = 0.0
+    tail_r = math.inf
+    eprev = 1.0
+    pois = 1.0
+    m = mc
+    while m + 1 < ntab:
+        m += 1
+        pois *= g * invm[m]
+        if gauss:
+            e = pois * (hc * invm[m]) * math.exp(pc - p * invm[m])
+        else:
+            e = pois * (_hexp(float(m), p) * hc)
+        s += e
+        n += 1
+        if e > 1e200:  # started far left of the peak: rescale
+            s /= e
+            eprev /= e
+            pois /= e
+            shift += math.log(e)
+            e = 1.0
+        if e == 0.0 and m - 1 >= mlc:
+            tail_r = 0.0
+            break
+        if e < eprev and m - 1 >= mlc and e * e <= half * s * (eprev - e):
+            tail_r = e * e / (eprev - e)
+            break
+        eprev = e
+    tail_l = 0.0
+    eprev = math.exp(-shift) if shift != 0.0 else 1.0
+    pois = eprev
+    ginv = 1.0 / g
+    m = mc
+    while m > 1:
+        pois *= m * ginv
+        m -= 1
+        if gauss:
+            e = pois * (hc * invm[m]) * math.exp(pc - p * invm[m])
+        else:
+            e = pois * (_hexp(float(m), p) * hc)
+        s += e
+        n += 1
+        if e > 1e200:
+            s /= e
+            eprev /= e
+            pois /= e
+            shift += math.log(e)
+            e = 1.0
+        if m > 1 and m >= mlc and (e == 0.0 or (e < eprev and e * e <= half * s * (eprev - e))):
+            tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
+            break
+        eprev = e
+    if mc > 15:
+        lref = _l_real(gauss, fmc, g, lng, p, mc - g)
+    else:
+        lref = (mc - 1) * lng - g + lhi[mc] + llo[mc]
+        lref += -pc if gauss else math.log(_hexp(fmc, p))
+    return lref + shift + math.log(s), n, (tail_r + tail_l) / s
+
+
+@njit(cache=True, error_model="numpy")
 def _c3(gauss: bool, m: float, p: float, w: float) -> float:
     """(sqrt(2) w)^3 l'''(m*)/6 from the Stirling model."""
     rx = 1.0 / (m + 1.0)
@@ -260,28 +325,25 @@ def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: fl
 
 
 @njit(cache=True, error_model="numpy")
-def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarray, gh: np.ndarray,
-         rules: np.ndarray) -> tuple[float, float, int]:
+def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarray, llo: np.ndarray,
+         invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float,
+         lalias: float) -> tuple[float, float, int]:
     """ln(S/g), relative bound and terms (nodes, negative, for Gauss-Hermite) at one point g > 0.
+    lhi, llo, invm: the table rows of the kind; D = ln(8/tol), lalias = ln(16/tol) (per call).
 
     Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
     whose window stays below m = 4096: strided walk on integer nodes, exact walk if the stride
     would be 1 or the peak lies too close to m = 1. Beyond: Gauss-Hermite on the real summand,
     with the node count from the calibrated |c3| table (exact or strided walk if none fits)."""
-    ntab = tabs.shape[1]
-    D = math.log(1.0 / tol) + math.log(8.0)
-    lhi = tabs[0] if gauss else tabs[2]
-    llo = tabs[1] if gauss else tabs[3]
-    invm = tabs[4]
+    ntab = lhi.size
     # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
     if gauss and lng - math.log(4.0) + 0.5 * p <= 0.0:
-        lv, n, b = _walk(gauss, g, lng, p, 1, 1, tol, lhi, llo, invm)
+        lv, n, b = _walk1(gauss, g, lng, p, 1, tol, lhi, llo, invm)
         return lv, b, n
-    u = _peak_start(gauss, lng, p, 0)
-    m0 = math.exp(u)
+    m0 = _peak_m(gauss, g, lng, p)
     mc = int(m0 + 0.5)
     if mc <= 8:
-        lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm)
+        lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
         return lv, b, n
     _, d2 = _dl(gauss, m0, lng, p)
     w = 1.0 / math.sqrt(max(-d2, 1e-300))
@@ -290,7 +352,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarr
         # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
         # off by a small fraction of w, so one Newton step from the start is enough
         # (bench/bench_series.py measures the achieved error).
-        mstar = _peak_refine(gauss, u, lng, p, 1)
+        mstar = _peak_refine(gauss, math.log(m0), lng, p, 1)
         _, d2 = _dl(gauss, mstar, lng, p)
         w = 1.0 / math.sqrt(max(-d2, 1e-300))
         c3 = abs(_c3(gauss, mstar, p, w))
@@ -315,7 +377,6 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarr
     # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
     # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
     # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
-    lalias = math.log(16.0 / tol)
     we = 0.85 * w
     if we * we > 0.5 * lalias:
         hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
@@ -326,7 +387,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, tabs: np.ndarr
             lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
             if n > 0:
                 return lv, b + 4.0 * math.exp(-we * we * (1.0 - math.cos(2.0 * math.pi / hstride))), n
-    lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm)
+    lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n
 
 
@@ -340,6 +401,11 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
 
     tabs: rows -ln m! - ln m (hi, lo), -ln m! (hi, lo), 1/m. gh: Gauss-Hermite rules (see _quadrature).
     rules[j] = (|c3| limit, rule index, nodes, largest node) for the tolerance level, |c3| ascending."""
+    lhi = tabs[0] if gauss else tabs[2]
+    llo = tabs[1] if gauss else tabs[3]
+    invm = tabs[4]
+    D = math.log(1.0 / tol) + math.log(8.0)
+    lalias = math.log(16.0 / tol)
     for i in range(g.size):
         gi = g[i]
         qi = q[i]
@@ -354,7 +420,7 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
             n = 1
         else:
             lng = math.log(gi)
-            lv, b, n = _one(gauss, gi, lng, p, tol, tabs, gh, rules)
+            lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, lalias)
             if not over_g:
                 lv += lng
         out[0, i] = lv
