@@ -44,9 +44,8 @@ bench/bench_series.py measures error against mpmath and cost in np.exp-equivalen
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -56,9 +55,10 @@ _NTAB = 1 << 15
 DEFAULT_TOL = 1e-15
 
 
-@dataclass(frozen=True)
-class SeriesResult:
-    """Result of a series evaluation (arrays of the broadcast shape of g and q).
+class SeriesResult(NamedTuple):
+    """Result of a series evaluation (arrays of the broadcast shape of g and q); immutable.
+    A NamedTuple rather than a frozen dataclass: a fit makes ~100 calls of 18 points, where the
+    dataclass's __init__ alone cost ~4 us of a ~10 us call (bench/results/series.md).
 
     value: the series; log_value: its natural logarithm (-inf where the value is exactly 0),
     which stays finite where value underflows; n_terms: terms summed (method "sum") or quadrature
@@ -146,9 +146,21 @@ def _flat(x: np.ndarray) -> np.ndarray:
     return f if f.flags.writeable and f.flags.c_contiguous else f.copy()
 
 
-def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bool) -> SeriesResult:
-    from .bk_series_kernel import series_kernel  # numba is imported only when a series is evaluated
+_KERNEL: list[Any] = []  # the compiled kernel, imported on the first evaluation
 
+
+def _kernel() -> Any:
+    """The compiled kernel, loaded on the first evaluation (bk_series_compiled: the ahead-of-time
+    module, without importing numba; the import is not repeated in every call: it cost ~3 us)."""
+    if not _KERNEL:
+        from .bk_series_compiled import load_kernel
+
+        _KERNEL.append(load_kernel())
+    return _KERNEL[0]
+
+
+def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bool) -> SeriesResult:
+    series_kernel = _kernel()
     if not (1e-16 <= tol <= 1e-2):
         raise ValueError(f"tol must be in [1e-16, 1e-2] (got {tol!r})")
     g = np.asarray(g, dtype=float)

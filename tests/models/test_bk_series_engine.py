@@ -204,34 +204,74 @@ def test_grazing_and_zero_g_limits() -> None:
     assert gaussian_series(0.0, 3.0, over_g=True).log_value == pytest.approx(-9.0 / 4.0, abs=1e-15)
 
 
-def test_numba_is_imported_only_when_a_series_is_evaluated() -> None:
-    """Commands that evaluate no series must not pay numba's import (bench: cold-start table)."""
+def test_a_cached_compiled_kernel_does_not_import_numba() -> None:
+    """Commands pay neither numba's import nor its cache load once the ahead-of-time module is built
+    (bench: cold-start table); before any series is evaluated nothing compiled is imported at all."""
     import subprocess
 
+    from analysis.models.bk_series_compiled import module_path
+
+    gaussian_series(1.0, 1.0)  # builds the module if this installation has none yet
+    assert module_path().exists()
     code = ("import sys; import analysis.models as m; a = 'numba' in sys.modules; "
-            "m.gaussian_series(1.0, 1.0); print(a, 'numba' in sys.modules)")
+            "r = m.gaussian_series(1.0, 1.0); print(a, 'numba' in sys.modules, repr(float(r.value)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).resolve().parents[2]).stdout.split()
-    assert out == ["False", "True"]
+    assert out[:2] == ["False", "False"]
+    assert float(out[2]) == float(gaussian_series(1.0, 1.0).value)
 
 
-def test_compiled_kernel_is_cached_on_disk() -> None:
-    from analysis.models.bk_series_kernel import series_kernel
+def test_compiled_module_and_jit_dispatcher_agree() -> None:
+    """The ahead-of-time module and numba's JIT dispatcher (the fallback) are compiled from the same
+    functions: same values, term counts and methods on every regime."""
+    from analysis.models import bk_series
+    from analysis.models.bk_series_compiled import load_kernel
+    from analysis.models.bk_series_kernel import series_kernel as jit
 
-    gaussian_series(1.0, 1.0)
-    assert type(series_kernel._cache).__name__ != "NullCache"
-    assert series_kernel.targetoptions.get("nogil")  # maps evaluate it from several dask threads
+    aot = load_kernel()
+    assert aot is not jit
+    g, q = _sample(np.random.default_rng(12), 400)
+    tabs, gh, rules = bk_series._tables()
+    for kernel_kind in (True, False):
+        outs = []
+        for kernel in (aot, jit):
+            out = np.empty((3, g.size))
+            nterms = np.empty(g.size, dtype=np.int64)
+            quad = np.empty(g.size, dtype=np.bool_)
+            assert kernel(kernel_kind, g, q, 1e-10, False, tabs, gh, rules["mid"], out, nterms, quad) == 0
+            outs.append((out, nterms, quad))
+        (o1, n1, q1), (o2, n2, q2) = outs
+        assert np.array_equal(n1, n2) and np.array_equal(q1, q2)
+        assert np.allclose(o1, o2, rtol=1e-15, atol=0.0)
+    assert jit.targetoptions.get("nogil")  # the fallback releases the GIL
+    assert type(jit._cache).__name__ != "NullCache"  # and caches its compiled code on disk
 
 
-def test_one_compiled_specialisation_for_any_input_layout() -> None:
-    """Read-only, broadcast and strided inputs are flattened to one array type, so no call compiles
-    (and caches) a second specialisation of the kernel (~7 s CPU each)."""
-    from analysis.models.bk_series_kernel import series_kernel
+def test_jit_fallback_where_the_module_cannot_be_built(monkeypatch: pytest.MonkeyPatch,
+                                                       tmp_path: Path) -> None:
+    """No C compiler or a read-only cache folder: a one-line warning and numba's JIT kernel."""
+    from analysis.models import bk_series_compiled
+    from analysis.models.bk_series_kernel import series_kernel as jit
 
+    def no_compiler(path: Path) -> None:
+        raise OSError("no C compiler")
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(bk_series_compiled, "build", no_compiler)
+    with pytest.warns(UserWarning, match="ahead-of-time kernel unavailable.*no C compiler"):
+        kernel = bk_series_compiled.load_kernel()
+    assert kernel is jit
+    assert not list(tmp_path.glob(bk_series_compiled.PREFIX + "*"))
+
+
+def test_any_input_layout_reaches_the_one_compiled_signature() -> None:
+    """Read-only, broadcast and strided inputs are flattened to the one array type the kernel is
+    compiled for (C-contiguous, writable), with the values of contiguous copies."""
     ro = np.geomspace(1e-3, 1e3, 7)
     ro.setflags(write=False)
     g, q = np.broadcast_arrays(ro[:, None], np.array([0.0, 2.0]))
-    exponential_series(ro, ro[::-1])
-    gaussian_series(g, q)
-    gaussian_series(np.arange(12.0)[::3], 1.0)
-    assert len(series_kernel.signatures) == 1
+    assert np.array_equal(exponential_series(ro, ro[::-1]).value,
+                          exponential_series(ro.copy(), ro[::-1].copy()).value)
+    assert np.array_equal(gaussian_series(g, q).value, gaussian_series(g.copy(), q.copy()).value)
+    st = np.arange(12.0)[::3]
+    assert np.array_equal(gaussian_series(st, 1.0).value, gaussian_series(st.copy(), 1.0).value)
