@@ -58,6 +58,16 @@ def mixed_sample(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     return (2.0 * k * sigma * np.cos(th)) ** 2, 2.0 * k * (sigma / slope) * np.sin(th)
 
 
+def sandpaper_sample(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The demo's fit regime (configs/sim-sandpaper.toml: very rough, lambda 0.4 um, 19 angles
+    0-90 deg in 5 deg steps): sigma log-uniform in [0.3, 30] um, sigma/T in [0.1, 3]; (g, vxy T)."""
+    sigma = 10 ** rng.uniform(np.log10(0.3), np.log10(30.0), n)
+    slope = 10 ** rng.uniform(-1.0, np.log10(3.0), n)
+    th = np.radians(rng.choice(np.arange(0.0, 91.0, 5.0), n))
+    k = 2.0 * np.pi / 0.4
+    return (2.0 * k * sigma * np.cos(th)) ** 2, 2.0 * k * (sigma / slope) * np.sin(th)
+
+
 def engine_sample(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     """g log-uniform in [1e-8, 1e8]; q^2/(4g) log-uniform in [1e-6, 1e3] plus 10^U(-3, 1.5)."""
     g = 10 ** rng.uniform(-8.0, 8.0, n)
@@ -90,29 +100,38 @@ def _err(lv: np.ndarray, ref_log: np.ndarray) -> np.ndarray:
 
 
 def exp_equivalents(fn, g: np.ndarray, q: np.ndarray, tol: float, rounds: int = 7) -> tuple[float, float]:
-    """(np.exp-equivalents per point, evaluations per CPU second) of fn(g, q, tol), see the docstring."""
+    """(np.exp-equivalents per point, evaluations per CPU second) of fn(g, q, tol), see the docstring.
+    The CPU seconds of one np.exp per element (best round) are left in EXP_TIME[g.size]."""
     x = np.linspace(-30.0, 0.0, g.size)
     rep = max(1, 20_000 // g.size)
-    ratios, best = [], np.inf
+    ratios, best, best_e = [], np.inf, np.inf
     fn(g, q, tol)
     for _ in range(rounds):
         t0 = time.process_time()
         for _ in range(rep * 10):
             np.exp(x)
         te = (time.process_time() - t0) / (rep * 10)
+        best_e = min(best_e, te)
         t0 = time.process_time()
         for _ in range(rep):
             fn(g, q, tol)
         ts = (time.process_time() - t0) / rep
         ratios.append(ts / te)
         best = min(best, ts)
+    EXP_TIME[g.size] = best_e / g.size
     return float(np.median(ratios)), g.size / best
 
 
+EXP_TIME: dict[int, float] = {}
+
+
 def _cold_start() -> dict[str, tuple[float, float]]:
-    """(wall, CPU) seconds in fresh interpreters: import; first call with an empty / a filled numba
-    cache (the first includes compiling); `gonio model` with a series and with a closed form. The
-    machine is shared: CPU seconds are what the step costs, wall seconds include waiting."""
+    """(wall, CPU) seconds in fresh interpreters: import; first call with an empty cache folder (the
+    ahead-of-time module is built: numba import + compile + C compile, once per install) and with
+    the module built (every process); numba's JIT dispatcher (the fallback) with its disk cache
+    filled; numba's import alone; `gonio model` with a series and with a closed form. The machine is
+    shared: CPU seconds are what the step costs (the C compiler's child process included), wall
+    seconds include waiting."""
     import resource
 
     env = dict(os.environ)
@@ -123,28 +142,51 @@ def _cold_start() -> dict[str, tuple[float, float]]:
             "t1 = time.perf_counter(); c1 = time.process_time(); nb = 'numba' in sys.modules; "
             "m.gaussian_series([1.0, 50.0], [1.0, 3.0]); t2 = time.perf_counter(); c2 = time.process_time(); "
             "m.gaussian_series([2.0, 60.0], [1.0, 3.0]); t3 = time.perf_counter(); "
-            "print(t1 - t0, c1 - c0, t2 - t1, c2 - c1, t3 - t2, int(nb))")
+            "print(t1 - t0, c1 - c0, t2 - t1, c2 - c1, t3 - t2, int(nb), int('numba' in sys.modules))")
+    jit = ("import time; import numpy as np; from analysis.models import bk_series as b; "
+           "tabs, gh, rules = b._tables(); t0 = time.perf_counter(); c0 = time.process_time(); "
+           "import numba; t1 = time.perf_counter(); c1 = time.process_time(); "
+           "from analysis.models.bk_series_kernel import series_kernel as k; "
+           "g = np.array([1.0, 50.0]); out = np.empty((3, 2)); "
+           "k(True, g, g.copy(), 1e-15, False, tabs, gh, rules['tight'], out, np.empty(2, np.int64), "
+           "np.empty(2, np.bool_)); t2 = time.perf_counter(); c2 = time.process_time(); "
+           "print(t1 - t0, c1 - c0, t2 - t1, c2 - c1)")
     out: dict[str, tuple[float, float]] = {}
-    for key, pre in (("cold_cache", ""), ("warm_cache", ""), ("after_scipy", "import scipy.optimize; ")):
-        r = subprocess.run([py, "-c", pre + code], capture_output=True, text=True, env=env, cwd=ROOT,
-                           check=True)
-        wi, ci, wf, cf, ws, nb = (float(v) for v in r.stdout.split())
-        out[key] = (wf, cf)
-        if not pre:
-            out["import"] = (wi, ci)
+
+    def child(args: list[str]) -> tuple[str, float, float]:
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        r = subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT, check=True)
+        wall = time.perf_counter() - t0
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.stdout, wall, (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+
+    for key in ("cold_cache", "warm_cache"):
+        stdout, wall, cpu = child([py, "-c", code])
+        wi, ci, wf, cf, ws, nb, nb_after = (float(v) for v in stdout.split())
+        # the build runs the C compiler in a child of the child: there, the process tree's CPU after
+        # the import (interpreter start-up and the second call included, ~0.05 s)
+        out[key] = (wf, cpu - ci if key == "cold_cache" else cf)
+        out["import"] = (wi, ci)
         out["second"] = (ws, ws)
         out["numba_at_import"] = (nb, nb)
+        out[f"numba_after_{key}"] = (nb_after, nb_after)
+    for _ in range(2):  # the first run fills numba's JIT cache
+        stdout, _, _ = child([py, "-c", jit])
+    wn, cn, wj, cj = (float(v) for v in stdout.split())
+    out["numba_import"] = (wn, cn)
+    out["jit_warm"] = (wj, cj)
+    from analysis.models.bk_series_compiled import module_path
+
+    env_path = Path(env["NUMBA_CACHE_DIR"])
+    aot = next(env_path.glob(module_path().name.split(".")[0] + "*"), None)
+    out["module_mb"] = ((aot.stat().st_size / 1e6) if aot else float("nan"),) * 2
     gonio = Path(py).with_name("gonio")
     for key, args in (("gonio_series", ["vh-series", "--param", "sigma=0.5", "T=2"]),
                       ("gonio_closed", ["vh-rough", "--param", "slope=0.3"])):
         best = (np.inf, np.inf)
         for _ in range(2):
-            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            t0 = time.perf_counter()
-            subprocess.run([str(gonio), "model", *args], capture_output=True, cwd=ROOT, check=True)
-            wall = time.perf_counter() - t0
-            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+            _, wall, cpu = child([str(gonio), "model", *args])
             best = min(best, (wall, cpu), key=lambda x: x[1])
         out[key] = best
     return out
@@ -203,6 +245,12 @@ def main() -> tuple[str, list[dict]]:
         new = exp_equivalents(gaussian_series, g_n, q_n, TARGET_TOL)
         old = exp_equivalents(base.gaussian_series, g_n, q_n, TARGET_TOL) if base else (float("nan"),) * 2
         by_size.append((n, new, old))
+    gs, qs = sandpaper_sample(np.random.default_rng(3), N_DENSE)
+    sand = []
+    for tol in (1e-10, 1e-15):
+        r = gaussian_series(gs, qs, tol)
+        eq, rate = exp_equivalents(gaussian_series, gs, qs, tol)
+        sand.append((tol, eq, rate, float(r.n_terms.mean()), float(r.quadrature.mean())))
     cold = _cold_start()
     at_target = next(r for r in rows if r[0] == "gauss" and r[1] == TARGET_TOL)
     met = at_target[4] <= TARGET_EXP_EQ and at_target[2] <= TARGET_TOL
@@ -249,33 +297,55 @@ def main() -> tuple[str, list[dict]]:
         out.append(f"| baseline | {why} | | | | | | |")
     out += [
         "",
-        f"By call size (gauss, tol {TARGET_TOL:.0e}, mixed sample; a fit evaluates 18 angles per call):",
+        f"The demo's fit regime (sandpaper, very rough: sigma 0.3-30 um, sigma/T 0.1-3, lambda 0.4 um, "
+        f"theta 0-90 deg in 5 deg steps; {gs.size} points; fits use tol 1e-15):",
         "",
-        "| points per call | exp-equivalents / point, now | evaluations/s, now | exp-equivalents / point, "
-        "previous | evaluations/s, previous |",
+        "| tol | np.exp-equivalents / point | CPU ns / point | mean terms or nodes | Gauss-Hermite share |",
         "|---|---|---|---|---|",
     ]
-    for n, (eq, rate), (beq, brate) in by_size:
-        out.append(f"| {n} | {eq:.0f} | {rate:.3g} | {beq:.0f} | {brate:.3g} |")
+    for tol, eq, rate, mn, qs_ in sand:
+        out.append(f"| {tol:.0e} | {eq:.0f} | {1e9 / rate:.0f} | {mn:.1f} | {qs_:.0%} |")
     out += [
         "",
-        "Cold start (fresh interpreters; numba is imported only when a series is first evaluated, "
-        f"`import analysis.models` imports it: {'yes' if cold['numba_at_import'][0] else 'no'}):",
+        f"By call size (gauss, tol {TARGET_TOL:.0e}, mixed sample; a fit evaluates 18 angles per call). "
+        "The ratio is lower at 18 points only because np.exp on 18 floats costs several times more per "
+        "element (its call overhead) than on 20000: per point the series itself is dearer in small "
+        "calls (the absolute columns).",
+        "",
+        "| points per call | exp-equivalents / point, now | CPU ns / point, now | CPU ns / element of "
+        "np.exp | exp-equivalents / point, previous | evaluations/s, previous |",
+        "|---|---|---|---|---|---|",
+    ]
+    for n, (eq, rate), (beq, brate) in by_size:
+        out.append(f"| {n} | {eq:.0f} | {1e9 / rate:.0f} | {EXP_TIME[n] * 1e9:.1f} | {beq:.0f} "
+                   f"| {brate:.3g} |")
+    out += [
+        "",
+        "Cold start (fresh interpreters). The kernel is an extension module compiled ahead of time "
+        "(`analysis/models/bk_series_compiled.py`: numba.pycc, built once per installation into numba's "
+        "cache folder, loaded without numba); numba's JIT dispatcher is the fallback where it cannot be "
+        "built. `import analysis.models` imports numba: "
+        f"{'yes' if cold['numba_at_import'][0] else 'no'}; a series call with the module built imports "
+        f"numba: {'yes' if cold['numba_after_warm_cache'][0] else 'no'}. Module size "
+        f"{cold['module_mb'][0]:.2f} MB.",
         "",
         "| step | wall s | CPU s |",
         "|---|---|---|",
         f"| `import analysis.models` | {cold['import'][0]:.2f} | {cold['import'][1]:.2f} |",
-        "| first series call, empty numba cache (numba import + compile, once per install) | "
-        f"{cold['cold_cache'][0]:.2f} | {cold['cold_cache'][1]:.2f} |",
-        "| first series call, filled cache (numba import + cache load, every process) | "
-        f"{cold['warm_cache'][0]:.2f} | {cold['warm_cache'][1]:.2f} |",
+        "| first series call, empty cache folder (numba import + compile + C compile of the module, once "
+        f"per install) | {cold['cold_cache'][0]:.2f} | {cold['cold_cache'][1]:.2f} |",
+        "| first series call, module built (load it + tables, every process) | "
+        f"{cold['warm_cache'][0]:.3f} | {cold['warm_cache'][1]:.3f} |",
         f"| second call | {cold['second'][0]:.5f} | – |",
-        f"| `gonio model vh-series` (whole command, filled cache) | {cold['gonio_series'][0]:.2f} "
+        f"| for comparison: `import numba` alone | {cold['numba_import'][0]:.2f} "
+        f"| {cold['numba_import'][1]:.2f} |",
+        "| for comparison: numba JIT dispatcher, first call with its disk cache filled (after numba's "
+        f"import; the fallback, and every process before this change) | {cold['jit_warm'][0]:.2f} "
+        f"| {cold['jit_warm'][1]:.2f} |",
+        f"| `gonio model vh-series` (whole command, module built) | {cold['gonio_series'][0]:.2f} "
         f"| {cold['gonio_series'][1]:.2f} |",
-        f"| `gonio model vh-rough` (no series: numba not imported) | {cold['gonio_closed'][0]:.2f} "
+        f"| `gonio model vh-rough` (no series) | {cold['gonio_closed'][0]:.2f} "
         f"| {cold['gonio_closed'][1]:.2f} |",
-        "| first series call, filled cache, scipy.optimize already imported (as in `gonio analyze`) | "
-        f"{cold['after_scipy'][0]:.2f} | {cold['after_scipy'][1]:.2f} |",
         "",
         "Method: per point, the cheapest exact representation. Terms that decrease from m = 1, or a "
         "narrow peak: the integer terms summed outward from the peak (ln m! from a double-double "
@@ -302,11 +372,12 @@ def main() -> tuple[str, list[dict]]:
             "np.exp-equivalents/point", "the same ratio for calls of the size a fit makes",
             f"<= {TARGET_EXP_EQ:.0f}", fit_size[0] <= TARGET_EXP_EQ),
         figures.figure(
-            "B-K series, first call with an empty numba cache", cold["cold_cache"][1], "s CPU",
-            "numba import + compile, once per install (fresh interpreter)"),
+            "B-K series, first call with an empty cache folder", cold["cold_cache"][1], "s CPU",
+            "build of the ahead-of-time module (numba import + compile + C compile), once per install"),
         figures.figure(
-            "B-K series, first call with a filled cache", cold["warm_cache"][1], "s CPU",
-            "numba import + cache load, paid by every process that evaluates a series"),
+            "B-K series, first call with the module built", cold["warm_cache"][1], "s CPU",
+            "load of the compiled module + tables, paid by every process that evaluates a series "
+            f"(numba's JIT path: {cold['numba_import'][1] + cold['jit_warm'][1]:.2f} s)"),
     ]
     return "\n".join(out), figs
 

@@ -10,8 +10,9 @@ Both series are Poisson expectations of a smooth weight h(m):
 with g = sigma^2 vz^2 and q = |vxy| T (both dimensionless). The summand t_m is never formed as
 g^m / m! in floating point. Its logarithm l(m) is evaluated directly and the sum is a log-sum-exp.
 
-Algorithm (per point, in the compiled kernel bk_series_kernel.py; numba, cached on disk, imported
-only when a series is first evaluated), choosing the cheapest exact representation:
+Algorithm (per point, in the compiled kernel bk_series_kernel.py: numba, run as an extension module
+compiled ahead of time, bk_series_compiled.py, loaded when a series is first evaluated), choosing
+the cheapest exact representation:
 1. Peak. Gauss: m0 = g exp(W(2a/g^2)/2) solves ln(m/g) = a/m^2 (a = q^2/4), uniformly good from
    the Poisson peak m ~ g to the a-dominated m ~ sqrt(a / ln(m/g)); exp: m0 = g. Where
    t_2 <= t_1 (Gaussian terms are log-concave) the walk starts at m = 1 and no peak is needed.
@@ -20,11 +21,13 @@ only when a series is first evaluated), choosing the cheapest exact representati
    m = 1): the integer terms are summed outward from the peak until a geometric bound of each tail
    is below tol/2 of the partial sum. Both kinds are log-concave in m (gauss for m >= 2, exp for
    m >= 4: l'' <= -1/(m+1) + 2/m^2), so the ratio of the last two terms bounds all later ones.
-   Terms are exp of exponents relative to the start term, ln m! from a double-double table
-   (long double Stirling series), so they keep their absolute accuracy where m ln g ~ 1e5; the
-   start term itself is evaluated in Loader's form (below).
+   The terms relative to the start term are a running product (g/m outwards to the right, m/g to
+   the left; ~2 ulp of relative rounding per term) times h(m)/h(m_c) (one exp per term for gauss,
+   none for exp), so they keep their relative accuracy where m ln g ~ 1e5; the start term itself
+   is evaluated in Loader's form (below), or from the double-double ln m! table for m <= 15.
 3. Strided walk (wide peaks, window below m ~ 4096, m = 1 at least 2D + 10 below the peak in
-   ln t, D = ln(8/tol)): the same walk on every h-th integer, times h, i.e. the trapezoidal rule
+   ln t, D = ln(8/tol)): the walk on every h-th integer (terms as exp of exponents relative to the
+   start, ln m! from a double-double table, long double Stirling series), times h, i.e. the trapezoidal rule
    of the smooth summand on integer nodes. By the Poisson summation formula its aliasing is the
    characteristic function of the peak at 2 pi/h, exp(-w^2 (1 - cos 2 pi/h)) for a Poisson peak;
    h is the largest stride keeping 4 of those below tol/4, with w taken 15 % smaller because the
