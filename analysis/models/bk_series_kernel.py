@@ -220,15 +220,16 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
 @njit(cache=True, error_model="numpy")
 def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi: np.ndarray,
            llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
-    """The exact walk (stride 1) of _walk by recurrence: the Poisson factor of t_m / t_mc is carried
-    as a product (g/m to the right, m/g to the left; relative rounding ~2 ulp per term, ~1e-14 over
-    the longest walks), h(m)/h(mc) is formed per term (one exp for gauss, none for exp). The stopping
-    rules are those of _walk."""
+    """The exact walk (stride 1) of _walk by recurrence, with its stopping rules. Gauss: each term is
+    the previous one times its ratio, t_(m+1)/t_m = g/(m+1) m/(m+1) exp(p/(m(m+1))) (one exp of a
+    moderate argument per term: the Poisson and the exp(-p/m) factors, which can under- and
+    overflow on their own where g -> 0 and p is large, are never formed apart). Exp: the Poisson
+    ratio g/m as a product times h(m)/h(mc) (no exp). Relative rounding ~3 ulp per term, ~1e-14
+    over the longest walks."""
     ntab = lhi.size
     mc = min(max(mc, 1), ntab - 2)
     fmc = float(mc)
-    hc = 1.0 / _hexp(fmc, p) if not gauss else fmc
-    pc = p * invm[mc]
+    hc = 1.0 if gauss else 1.0 / _hexp(fmc, p)
     mlc = 2 if gauss else 4
     half = 0.5 * tol
     s = 1.0
@@ -236,21 +237,22 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
     shift = 0.0
     tail_r = math.inf
     eprev = 1.0
-    pois = 1.0
+    cur = 1.0  # gauss: the term t_m / t_mc; exp: the Poisson ratio
     m = mc
     while m + 1 < ntab:
         m += 1
-        pois *= g * invm[m]
         if gauss:
-            e = pois * (hc * invm[m]) * math.exp(pc - p * invm[m])
+            cur *= (g * invm[m]) * ((m - 1) * invm[m]) * math.exp(p * (invm[m - 1] * invm[m]))
+            e = cur
         else:
-            e = pois * (_hexp(float(m), p) * hc)
+            cur *= g * invm[m]
+            e = cur * (_hexp(float(m), p) * hc)
         s += e
         n += 1
         if e > 1e200:  # started far left of the peak: rescale
             s /= e
             eprev /= e
-            pois /= e
+            cur /= e
             shift += math.log(e)
             e = 1.0
         if e == 0.0 and m - 1 >= mlc:
@@ -262,22 +264,24 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
         eprev = e
     tail_l = 0.0
     eprev = math.exp(-shift) if shift != 0.0 else 1.0
-    pois = eprev
+    cur = eprev
     ginv = 1.0 / g
     m = mc
     while m > 1:
-        pois *= m * ginv
-        m -= 1
-        if gauss:
-            e = pois * (hc * invm[m]) * math.exp(pc - p * invm[m])
+        if gauss:  # t_(m-1)/t_m = m/g m/(m-1) exp(-p/(m(m-1)))
+            cur *= (m * ginv) * (m * invm[m - 1]) * math.exp(-p * (invm[m] * invm[m - 1]))
+            m -= 1
+            e = cur
         else:
-            e = pois * (_hexp(float(m), p) * hc)
+            cur *= m * ginv
+            m -= 1
+            e = cur * (_hexp(float(m), p) * hc)
         s += e
         n += 1
         if e > 1e200:
             s /= e
             eprev /= e
-            pois /= e
+            cur /= e
             shift += math.log(e)
             e = 1.0
         if m > 1 and m >= mlc and (e == 0.0 or (e < eprev and e * e <= half * s * (eprev - e))):
@@ -288,7 +292,7 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
         lref = _l_real(gauss, fmc, g, lng, p, mc - g)
     else:
         lref = (mc - 1) * lng - g + lhi[mc] + llo[mc]
-        lref += -pc if gauss else math.log(_hexp(fmc, p))
+        lref += -p * invm[mc] if gauss else math.log(_hexp(fmc, p))
     return lref + shift + math.log(s), n, (tail_r + tail_l) / s
 
 

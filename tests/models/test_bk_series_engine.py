@@ -204,6 +204,21 @@ def test_grazing_and_zero_g_limits() -> None:
     assert gaussian_series(0.0, 3.0, over_g=True).log_value == pytest.approx(-9.0 / 4.0, abs=1e-15)
 
 
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_grazing_with_a_long_correlation_length_against_mpmath(kind: str) -> None:
+    """theta -> 90 deg with T >> sigma: g ~ 1e-27 and q ~ 5e3 (the sandpaper demo's multistart grid
+    reaches them). The terms peak at m ~ 300, where the Poisson factor alone underflows and
+    exp(-q^2/4m) alone overflows: the walk must never form them apart (it once returned NaN)."""
+    g = np.array([1.439e-27, 6.8e-28, 1e-12, 1e-5, 0.3])
+    q = np.array([5099.0, 3403.0, 1e3, 300.0, 2e3])
+    for tol in (1e-10, 1e-15):
+        res = FUNCS[kind](g, q, tol=tol)
+        assert np.all(np.isfinite(res.log_value)) and np.all(res.n_terms < 2000)
+        for gi, qi, lv in zip(g, q, res.log_value, strict=True):
+            lr = float(mp.log(series_mp(kind, float(gi), float(qi))))
+            assert abs(lv - lr) <= max(10 * tol, 1e-12) * max(1.0, abs(lr)), f"{kind} g={gi} q={qi} tol={tol}"
+
+
 def test_a_cached_compiled_kernel_does_not_import_numba() -> None:
     """Commands pay neither numba's import nor its cache load once the ahead-of-time module is built
     (bench: cold-start table); before any series is evaluated nothing compiled is imported at all."""
