@@ -78,15 +78,12 @@ def _peak_m(gauss: bool, g: float, lng: float, p: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _peak_refine(gauss: bool, u: float, lng: float, p: float, steps: int) -> float:
-    """Newton steps in u = ln m on the Stirling model of l'(m) = 0; returns m* >= 1."""
-    for _ in range(steps):
-        m = math.exp(u)
-        d1, d2 = _dl(gauss, m, lng, p)
-        du = m * d2
-        step = -d1 / du if du < 0.0 else (0.5 if d1 > 0 else -0.5)
-        u = max(u + min(max(step, -2.0), 2.0), 0.0)
-    return math.exp(u)
+def _newton_u(m: float, d1: float, d2: float) -> float:
+    """One Newton step in u = ln m on the Stirling model of l'(m) = 0 (d1, d2: l', l'' at m),
+    limited to a factor e^2; returns the new m >= 1."""
+    du = m * d2
+    step = -d1 / du if du < 0.0 else (0.5 if d1 > 0 else -0.5)
+    return max(m * math.exp(min(max(step, -2.0), 2.0)), 1.0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -349,14 +346,14 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
     if mc <= 8:
         lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
         return lv, b, n
-    _, d2 = _dl(gauss, m0, lng, p)
+    d1, d2 = _dl(gauss, m0, lng, p)
     w = 1.0 / math.sqrt(max(-d2, 1e-300))
     w = min(w, 4.0 * math.sqrt(m0 + 1.0))
     if m0 + 16.0 * w > _STRIDE_MAX:
         # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
         # off by a small fraction of w, so one Newton step from the start is enough
         # (bench/bench_series.py measures the achieved error).
-        mstar = _peak_refine(gauss, math.log(m0), lng, p, 1)
+        mstar = _newton_u(m0, d1, d2)
         _, d2 = _dl(gauss, mstar, lng, p)
         w = 1.0 / math.sqrt(max(-d2, 1e-300))
         c3 = abs(_c3(gauss, mstar, p, w))
@@ -390,7 +387,9 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
         if hstride >= 2 and x1 < -(2.0 * D + 10.0):
             lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
             if n > 0:
-                return lv, b + 4.0 * math.exp(-we * we * (1.0 - math.cos(2.0 * math.pi / hstride))), n
+                # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
+                # is at most 4 exp(-lalias) = tol/4
+                return lv, b + 0.25 * tol, n
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n
 
