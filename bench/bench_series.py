@@ -245,6 +245,15 @@ def main() -> tuple[str, list[dict]]:
         new = exp_equivalents(gaussian_series, g_n, q_n, TARGET_TOL)
         old = exp_equivalents(base.gaussian_series, g_n, q_n, TARGET_TOL) if base else (float("nan"),) * 2
         by_size.append((n, new, old))
+    rt = gaussian_series(gd, qd, TARGET_TOL)
+    lg_ = np.log(gd)
+    first = lg_ - np.log(4.0) + 0.125 * qd * qd <= 0.0  # t_2 <= t_1: terms decrease from m = 1
+    classes = []
+    for name, sel in (("terms decreasing from m = 1 (exact walk from 1)", first),
+                      ("peak inside, exact or strided walk", ~first & ~rt.quadrature),
+                      ("Gauss-Hermite", rt.quadrature)):
+        _, rate = exp_equivalents(gaussian_series, gd[sel].copy(), qd[sel].copy(), TARGET_TOL, rounds=3)
+        classes.append((name, int(sel.sum()), 1e9 / rate, float(rt.n_terms[sel].mean())))
     gs, qs = sandpaper_sample(np.random.default_rng(3), N_DENSE)
     sand = []
     for tol in (1e-10, 1e-15):
@@ -295,6 +304,17 @@ def main() -> tuple[str, list[dict]]:
                    "| – | – |")
     if not base:
         out.append(f"| baseline | {why} | | | | | | |")
+    total = sum(c[1] * c[2] for c in classes)
+    out += [
+        "",
+        f"Where the time goes (gauss, tol {TARGET_TOL:.0e}, the {gd.size} mixed points by method; each "
+        "class timed alone, best CPU time of 3 rounds):",
+        "",
+        "| method | points | CPU ns / point | mean terms or nodes | share of the time |",
+        "|---|---|---|---|---|",
+    ]
+    for name, n_, ns, mn in classes:
+        out.append(f"| {name} | {n_} | {ns:.0f} | {mn:.1f} | {n_ * ns / total:.0%} |")
     out += [
         "",
         f"The demo's fit regime (sandpaper, very rough: sigma 0.3-30 um, sigma/T 0.1-3, lambda 0.4 um, "
@@ -348,10 +368,11 @@ def main() -> tuple[str, list[dict]]:
         f"| {cold['gonio_closed'][1]:.2f} |",
         "",
         "Method: per point, the cheapest exact representation. Terms that decrease from m = 1, or a "
-        "narrow peak: the integer terms summed outward from the peak (ln m! from a double-double "
-        "table, exponents relative to the peak) until a geometric bound of each tail (the terms are "
+        "narrow peak: the integer terms summed outward from the peak (each the previous one times "
+        "its ratio) until a geometric bound of each tail (the terms are "
         "log-concave) is below tol/2. A wide peak below m ~ 4096: the same walk with a stride h > 1 "
-        "(trapezoidal rule on integer nodes; aliasing bounded through the Poisson characteristic "
+        "(terms from a double-double ln m! table; trapezoidal rule on integer nodes; aliasing bounded "
+        "through the Poisson characteristic "
         "function exp(-w^2 (1 - cos 2 pi/h)) with margins). Beyond: Gauss-Hermite on the real summand "
         "in Loader's deviance form, nodes from the calibrated skewness table. See `bench/series.png`.",
     ]
@@ -371,6 +392,10 @@ def main() -> tuple[str, list[dict]]:
             f"B-K series cost at {min(SIZES)} points per call (a fit's size)", fit_size[0],
             "np.exp-equivalents/point", "the same ratio for calls of the size a fit makes",
             f"<= {TARGET_EXP_EQ:.0f}", fit_size[0] <= TARGET_EXP_EQ),
+        figures.figure(
+            "B-K series cost in the demo's fit regime, tol 1e-15", 1e9 / sand[1][2], "ns CPU/point",
+            f"gaussian_series on {gs.size} sandpaper-like points (sigma 0.3-30 um, lambda 0.4 um, "
+            "19 angles)"),
         figures.figure(
             "B-K series, first call with an empty cache folder", cold["cold_cache"][1], "s CPU",
             "build of the ahead-of-time module (numba import + compile + C compile), once per install"),
