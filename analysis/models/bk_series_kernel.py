@@ -1,7 +1,9 @@
 """Compiled (numba) per-point kernel of the B-K diffuse series; the algorithm is described in
-bk_series.py, which is the only importer (lazily, so that commands that evaluate no series never
-import numba). Compiled code is cached on disk (``cache=True``): a command pays the compilation
-once per installation, later commands only load it (bench/results/series.md gives both times).
+bk_series.py. Imported (lazily, so that commands that evaluate no series never import numba) only
+by bk_series_compiled.py, which compiles ``series_kernel`` ahead of time into an extension module
+(built once per installation, loaded without numba), and falls back to this module's JIT
+dispatcher, whose code is cached on disk (``cache=True``), where that module cannot be built
+(bench/results/series.md gives the times).
 
 All functions work on one point (g, p) at a time, with p = q^2/4 (gauss) or q^2 (exp), and
 return ln(S/g). ``gauss`` selects the correlation: True for Eq. 1, False for the exponential one.
