@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import hashlib
 import importlib.machinery
-import importlib.metadata
 import importlib.util
 import os
 import platform
 import sys
-import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -40,11 +38,21 @@ def cache_dir() -> Path:
     return Path(env) if env else Path(__file__).with_name("__pycache__")
 
 
+def _numba_stamp() -> str:
+    """numba's installation, without importing it (nor importlib.metadata: ~50 ms): the path, size
+    and modification time of its __init__.py, which an upgrade or a reinstall changes."""
+    spec = importlib.util.find_spec("numba")
+    if spec is None or spec.origin is None:
+        raise ImportError("numba is not installed")
+    st = os.stat(spec.origin)
+    return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
+
+
 def module_path() -> Path:
     """The compiled module's file, named by a hash of everything that makes it valid: the kernel's
-    source, this signature, numba's version and the interpreter."""
+    source, this signature, numba's installation and the interpreter."""
     h = hashlib.sha256(KERNEL_SOURCE.read_bytes())
-    for part in (SIGNATURE, importlib.metadata.version("numba"), sys.version, platform.machine()):
+    for part in (SIGNATURE, _numba_stamp(), sys.version, platform.machine()):
         h.update(part.encode())
     return cache_dir() / f"{PREFIX}{h.hexdigest()[:16]}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
 
@@ -64,6 +72,8 @@ def _load(path: Path) -> Callable[..., int]:
 
 def build(path: Path) -> None:
     """Compile the kernel into the extension module ``path`` (numba.pycc; imports numba)."""
+    import tempfile  # only here: its import is ~5 ms of every process's first series call
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # numba.pycc announces its future deprecation
         from numba.pycc import CC
