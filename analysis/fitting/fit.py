@@ -100,36 +100,65 @@ def _candidates(p: Parameter, spec: _models.ModelSpec, guessed: Mapping[str, Seq
     return out
 
 
-def _grid(ps: ParameterSet, spec: _models.ModelSpec, guessed: Mapping[str, Sequence[float]]) -> np.ndarray:
-    """Internal coordinates of the start grid (rows), at most GRID_LIMIT, evenly thinned."""
-    axes = [np.asarray(p.to_internal(np.array(_candidates(p, spec, guessed))), dtype=float) for p in ps.free]
+def _grid(
+    ps: ParameterSet, spec: _models.ModelSpec, guessed: Mapping[str, Sequence[float]]
+) -> tuple[np.ndarray, tuple[int, ...] | None]:
+    """(internal coordinates of the start grid (rows), the mesh shape): every combination of the
+    free parameters' sorted start values, or at most GRID_LIMIT rows evenly thinned (shape None)."""
+    axes = [np.unique(np.asarray(p.to_internal(np.array(_candidates(p, spec, guessed))), dtype=float))
+            for p in ps.free]
     mesh = np.meshgrid(*axes, indexing="ij")
     grid = np.column_stack([m.ravel() for m in mesh]) if axes else np.zeros((1, 0))
+    shape: tuple[int, ...] | None = tuple(a.size for a in axes)
     if len(grid) > GRID_LIMIT:
         idx = np.unique(np.linspace(0, len(grid) - 1, GRID_LIMIT).round().astype(int))
-        grid = grid[idx]
-    return grid
+        grid, shape = grid[idx], None
+    return grid, shape
 
 
-def _diverse_starts(grid: np.ndarray, cost: np.ndarray, multistart: int) -> tuple[np.ndarray, int | None]:
-    """(rows of `grid` to refine, the profiled coordinate): the `multistart` best rows by chi^2,
-    plus, where several parameters are free, the best row for every start value of the parameter
-    with the fewest values (n, say), which `solve` then profiles. A weakly determined parameter can
-    have several basins (chi^2(n) is multimodal when few angles are valid): the best rows overall
-    may all lie in one of them (tests/analysis/test_fit_basins.py)."""
+def _grid_minima(cost: np.ndarray, shape: tuple[int, ...] | None) -> np.ndarray:
+    """Indices of the grid rows that are local minima of chi^2 on the mesh (no neighbour along
+    any axis is lower), best first; every finite row, best first, when the mesh was thinned."""
     order = np.argsort(cost, kind="stable")
     order = order[cost[order] < BAD_COST]
-    picked = list(order[:multistart])
+    if shape is None or not shape:
+        return order
+    c = cost.reshape(shape)
+    low = np.ones(shape, dtype=bool)
+    for ax in range(len(shape)):
+        pad = [(0, 0)] * len(shape)
+        pad[ax] = (1, 1)
+        cp = np.pad(c, pad, constant_values=np.inf)
+        ahead = np.take(cp, range(2, shape[ax] + 2), axis=ax)
+        behind = np.take(cp, range(0, shape[ax]), axis=ax)
+        low &= (c <= ahead) & (c <= behind)
+    return order[low.ravel()[order]]
+
+
+def _diverse_starts(
+    grid: np.ndarray, shape: tuple[int, ...] | None, cost: np.ndarray, multistart: int
+) -> tuple[np.ndarray, np.ndarray, int | None]:
+    """(rows of `grid` to refine, rows to profile, the profiled coordinate): the `multistart` best
+    local minima of chi^2 on the grid (distinct basins: two rows of one basin would end at the same
+    optimum), plus, where several parameters are free, the best row for every start value of the
+    parameter with the fewest values (n, say), which `solve` profiles: a weakly determined
+    parameter can have several basins (chi^2(n) is multimodal when few angles are valid), and the
+    best rows overall may all lie in one of them (tests/analysis/test_fit_basins.py)."""
+    order = np.argsort(cost, kind="stable")
+    order = order[cost[order] < BAD_COST]
+    profiled: list[int] = []
     j: int | None = None
     if grid.shape[1] > 1 and order.size:
         counts = [np.unique(grid[:, j]).size for j in range(grid.shape[1])]
         j = int(np.argmin(counts))
         column = grid[order, j]
         for value in np.unique(column):
-            best = int(order[np.flatnonzero(column == value)[0]])  # order is sorted by cost
-            if best not in picked:
-                picked.append(best)
-    return np.asarray(picked, dtype=int), j
+            profiled.append(int(order[np.flatnonzero(column == value)[0]]))  # order is sorted by cost
+    # a row that is also profiled is refined there (at its own value of the profiled coordinate)
+    picked = [int(i) for i in _grid_minima(cost, shape) if int(i) not in profiled][:multistart]
+    if not picked and not profiled and order.size:
+        picked = [int(order[0])]
+    return np.asarray(picked, dtype=int), np.asarray(profiled, dtype=int), j
 
 
 def _geometry(theta_i: Any, theta_r: Any, phi_r: Any, n: int, name: str) -> tuple[np.ndarray, ...]:
@@ -201,13 +230,14 @@ def fit_model(
     u = np.zeros(0)
     if ps.free:
         guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
-        grid = _grid(ps, spec, guessed)
+        grid, shape = _grid(ps, spec, guessed)
         with np.errstate(all="ignore"):
             cost = prob.costs(prob.shapes(grid))
-        order, weakest = _diverse_starts(grid, cost, multistart)
-        if order.size == 0:
+        picked, profiled, weakest = _diverse_starts(grid, shape, cost, multistart)
+        if picked.size + profiled.size == 0:
             return _failed(why="model cannot be evaluated at any start", **base)
-        sol = solve(prob, grid[order], tolerance, max(20, max_evaluations // (2 * len(ps.free) + 1)), weakest)
+        max_iterations = max(20, max_evaluations // (2 * len(ps.free) + 1))
+        sol = solve(prob, grid[picked], tolerance, max_iterations, weakest, grid[profiled])
         if not sol.cost < BAD_COST:
             return _failed(why=sol.message, **base)
         u, converged, message = sol.u, sol.converged, sol.message

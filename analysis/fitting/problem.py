@@ -36,7 +36,7 @@ from analysis.models import PreparedModel
 
 H_REL = 1e-6
 BAD_COST = 1e300
-H2_REL = 1e-4  # second-difference step of the Hessian (internal coordinates)
+H2_REL = 1e-4  # the optimiser's stencil step (Problem.local; internal coordinates)
 EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one to the tolerance
 EXTRA_ITERATIONS = 5  # once one start has converged, the others get this many more iterations
 
@@ -84,44 +84,52 @@ class Problem:
         df = (f[:, 1::2, :] - f[:, 2::2, :]) / np.where(span > 0, span, np.inf)[None, :, :]
         return f[:, 0, :], np.transpose(df, (0, 2, 1))
 
-    def stencil2(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """f (n, m), df/du (n, m, p) and the Hessian (m, p, p) of the projected chi^2, from one model
-        call: the central-difference stencil of `stencil` plus, at step H2_REL max(1, |u|) (shortened
-        at a bound), the axis points and the four diagonal points of every pair, whose projected
-        chi^2 give the second differences."""
+    def local(self, us: np.ndarray, free: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """(r (m, n), J (m, n, p), cost (m,), H (m, p, p)) at the rows of `us` from one model call:
+        the projected residuals, their Jacobian and the Hessian of the projected chi^2 in the `free`
+        coordinates (all when None; the others get zero columns and rows).
+
+        Stencil per row, with steps a_j = min(h_j, upper - u_j), b_j = min(h_j, u_j - lower),
+        h_j = H2_REL max(1, |u_j|): the centre, u + a_j e_j, u - b_j e_j for each free j and
+        u + a_j e_j + a_k e_k for each pair: 1 + 2q + q (q - 1) / 2 points for q free coordinates.
+            df/du_j = (f(u + a_j e_j) - f(u - b_j e_j)) / (a_j + b_j)          (central where a = b)
+            H_jj = 2 ((c_j+ - c_0) / a_j - (c_0 - c_j-) / b_j) / (a_j + b_j)
+            H_jk = (c_jk++ - c_j+ - c_k+ + c_0) / (a_j a_k)
+        with c the projected chi^2 at each point; NaN where a step has no room (at a bound): the
+        optimiser then uses J^T J there."""
         m, p = us.shape
-        if p == 0:
-            return self.shapes(us), np.zeros((self.y.size, m, 0)), np.zeros((m, 0, 0))
-        scale = np.maximum(1.0, np.abs(us))
-        h = H_REL * scale
-        up = np.minimum(us + h, self.upper)
-        dn = np.maximum(us - h, self.lower)
-        room = np.minimum(self.upper - us, us - self.lower)
-        h2 = np.minimum(H2_REL * scale, room)  # symmetric steps inside the box
-        first, second = _stencil_pattern(p)
-        pts = us[None] + first[:, None, :] * h[None] + second[:, None, :] * h2[None]  # (K, m, p)
-        pts = np.clip(pts, self.lower, self.upper)
-        n_pts = first.shape[0]
-        pairs = [(j, k) for j in range(p) for k in range(j + 1, p)]
-        f = self.shapes(pts.reshape(n_pts * m, p)).reshape(self.y.size, n_pts, m)
-        span = (up - dn).T
-        df = (f[:, 1 : 2 * p + 1 : 2, :] - f[:, 2 : 2 * p + 1 : 2, :]) / np.where(span > 0, span, np.inf)[
-            None
-        ]
-        c = self.costs(f[:, [0, *range(2 * p + 1, n_pts)], :].reshape(self.y.size, -1)).reshape(-1, m)
-        c0, axes, mixed = c[0], c[1 : 2 * p + 1], c[2 * p + 1 :]
-        hh = h2.T  # (p, m)
-        ok = hh > 0
-        hs = np.where(ok, hh, 1.0)
+        n = self.y.size
+        cols = np.arange(p) if free is None else np.flatnonzero(free)
+        q = cols.size
+        up_mask, dn_mask, pairs = _local_pattern(q)
+        uc = us[:, cols]
+        h = H2_REL * np.maximum(1.0, np.abs(uc))
+        a = np.minimum(uc + h, self.upper[cols]) - uc  # (m, q), >= 0
+        b = uc - np.maximum(uc - h, self.lower[cols])
+        n_pts = up_mask.shape[0]
+        pts = np.repeat(us[None], n_pts, axis=0)
+        pts[:, :, cols] += up_mask[:, None, :] * a[None] - dn_mask[:, None, :] * b[None]
+        f = self.shapes(pts.reshape(n_pts * m, p)).reshape(n, n_pts, m)
+        span = (a + b).T  # (q, m)
+        df = np.zeros((n, m, p))
+        if q:
+            d = (f[:, 1 : 1 + q, :] - f[:, 1 + q : 1 + 2 * q, :]) / np.where(span > 0, span, np.inf)[None]
+            df[:, :, cols] = np.transpose(d, (0, 2, 1))
+        r, jac, cost = self.residual_jacobian(f[:, 0, :], df)
         hess = np.zeros((m, p, p))
-        diag = (axes[0::2] - 2.0 * c0 + axes[1::2]) / (hs * hs)
-        hess[:, range(p), range(p)] = np.where(ok, diag, np.nan).T
-        for q, (j, k) in enumerate(pairs):
-            pp, pm, mp, mm = mixed[4 * q : 4 * q + 4]
-            v = (pp - pm - mp + mm) / (4.0 * hs[j] * hs[k])
-            v = np.where(ok[j] & ok[k], v, np.nan)
-            hess[:, j, k] = hess[:, k, j] = v
-        return f[:, 0, :], np.transpose(df, (0, 2, 1)), hess
+        if q:
+            c = self.costs(f.reshape(n, n_pts * m)).reshape(n_pts, m)
+            c0, cu, cd, cp = c[0], c[1 : 1 + q], c[1 + q : 1 + 2 * q], c[1 + 2 * q :]
+            at, bt = a.T, b.T
+            ok = (at > 0) & (bt > 0)
+            sa, sb = np.where(ok, at, 1.0), np.where(ok, bt, 1.0)
+            diag = np.where(ok, 2.0 * ((cu - c0) / sa - (c0 - cd) / sb) / (sa + sb), np.nan)
+            hess[:, cols, cols] = diag.T
+            for t, (j, k) in enumerate(pairs):
+                okjk = (at[j] > 0) & (at[k] > 0)
+                v = (cp[t] - cu[j] - cu[k] + c0) / (np.where(okjk, at[j], 1.0) * np.where(okjk, at[k], 1.0))
+                hess[:, cols[j], cols[k]] = hess[:, cols[k], cols[j]] = np.where(okjk, v, np.nan)
+        return r, jac, cost, hess
 
     # -------------------------------------------------------------- projection
     def scales(self, f: np.ndarray) -> np.ndarray:
@@ -170,7 +178,12 @@ class Solution:
 
 
 def solve(
-    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, profile: int | None = None
+    prob: Problem,
+    starts: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    profile: int | None = None,
+    profile_starts: np.ndarray | None = None,
 ) -> Solution:
     """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
     to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`; both
@@ -178,23 +191,31 @@ def solve(
     also where the residuals are not small; Gauss-Newton curvature alone lets a start on a ridge
     look converged before the start in the right basin).
 
-    profile: a coordinate first held at each start's value while the others are refined (a coarse
-    chi^2 profile along it), then freed. A weakly determined parameter (n with few valid angles)
-    has several basins, and a start whose other coordinates are far off walks out of its own."""
+    profile, profile_starts: a coarse chi^2 profile along coordinate `profile`: each row of
+    `profile_starts` is refined with that coordinate held at its value; the rows that bracket a local
+    minimum of the profile (`profile_brackets`: the basins along it) then join `starts`, freed. A weakly determined parameter (n with few valid angles) has several
+    basins, and a start whose other coordinates are far off walks out of its own."""
     with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
-        return _solve(prob, starts, tol, max_iterations, profile)
+        return _solve(prob, starts, tol, max_iterations, profile, profile_starts)
 
 
 def _solve(
-    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, profile: int | None
+    prob: Problem,
+    starts: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    profile: int | None,
+    profile_starts: np.ndarray | None,
 ) -> Solution:
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
     it0 = 0
-    if profile is not None and u.shape[1] > 1:
+    if profile is not None and profile_starts is not None and len(profile_starts) and u.shape[1] > 1:
         fix = np.zeros(u.shape[1], dtype=bool)
         fix[profile] = True
-        u, _, _, it0, _ = _levenberg_marquardt(prob, u, explore, max_iterations, fix=fix, budget=False)
+        up = _inside(np.asarray(profile_starts, dtype=float), prob.lower, prob.upper)
+        up, cp, _, it0, _ = _levenberg_marquardt(prob, up, explore, max_iterations, fix=fix, budget=False)
+        u = np.concatenate([u, up[profile_brackets(up[:, profile], cp)]], axis=0)
     u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
     it1 += it0
     best = int(np.argmin(cost))
@@ -212,6 +233,24 @@ def _solve(
     return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2)
 
 
+def profile_brackets(held: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """Indices of the points of a coarse chi^2 profile (values `held`, chi^2 `cost`) that bracket its
+    local minima: each point no neighbour in the held value undercuts, and its neighbours on both
+    sides (the profile's minimum lies between them; points at the same held value: the best one)."""
+    ok = np.flatnonzero(cost < BAD_COST)
+    if ok.size == 0:
+        return ok
+    order = ok[np.lexsort((cost[ok], held[ok]))]
+    first = np.concatenate([[True], held[order][1:] != held[order][:-1]])
+    order = order[first]  # the best point per held value
+    c = cost[order]
+    left = np.concatenate([[np.inf], c[:-1]])
+    right = np.concatenate([c[1:], [np.inf]])
+    low = (c <= left) & (c <= right)
+    bracket = low | np.concatenate([low[1:], [False]]) | np.concatenate([[False], low[:-1]])
+    return order[bracket]
+
+
 def _levenberg_marquardt(
     prob: Problem,
     u: np.ndarray,
@@ -224,21 +263,22 @@ def _levenberg_marquardt(
     """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
     state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
 
-    Per start: solve (J^T J + lam D) d = -J^T r (D = diag(J^T J), coordinates at a bound whose
-    descent points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
+    Per start: solve (A + lam D) d = -J^T r (D = diag(A), coordinates at a bound whose descent
+    points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
     predicted decrease sets lam (accepted: lam * max(1/10, 1 - (2 rho - 1)^3); rejected: lam * nu,
-    nu doubling; the curvature is the Hessian of the projected chi^2 where it is positive definite,
-    else J^T J). Converged: an accepted step whose actual and predicted relative decreases are
-    both <= tol, a relative step <= tol, a scaled gradient <= tol, or a zero cost. Once one start
-    has converged the others get EXTRA_ITERATIONS more; after that a start goes on only while the
-    minimum of its local quadratic model (cost - g^T A^-1 g) lies below the converged cost
-    (`budget`; off, every start runs to convergence). `fix`: coordinates held where they are."""
+    nu doubling); the curvature A is the Hessian of the projected chi^2 / 2 where it is positive
+    definite on the coordinates that move, else J^T J. Converged: an accepted step whose actual and
+    predicted relative decreases are both <= tol, a relative step <= tol, a scaled gradient <= tol,
+    or a zero cost. Once one start has converged the others get EXTRA_ITERATIONS more; after that a
+    start goes on only while the minimum of its local quadratic model (cost - g^T A^-1 g) lies below
+    the converged cost (`budget`; off, every start runs to convergence). `fix`: coordinates held
+    where they are (not differentiated: the stencil covers the free ones only)."""
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
+    free = None if fix is None else ~fix
     if state is None:
-        f, df, hess = prob.stencil2(u)
-        r, jac, cost = prob.residual_jacobian(f, df)
+        r, jac, cost, hess = prob.local(u, free)
     else:  # (r, jac, cost, hess) at u from a previous run
         r, jac, cost, hess = (x.copy() for x in state)
     lam = np.full(m, 1e-3)
@@ -255,32 +295,31 @@ def _levenberg_marquardt(
         J, rr, ui, c0 = jac[idx], r[idx], u[idx], cost[idx]
         jt = np.swapaxes(J, 1, 2)
         g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
-        A = _curvature(jt @ J, 0.5 * hess[idx])
         frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
         if fix is not None:
             frozen |= fix[None, :]
-        g = np.where(frozen, 0.0, g)
         keep = ~frozen
+        A = _curvature(jt @ J, 0.5 * hess[idx], keep)
+        g = np.where(frozen, 0.0, g)
         A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
         d = np.diagonal(A, axis1=1, axis2=2)
         dscale = np.maximum(d, 1e-12 * np.maximum(d.max(axis=1, keepdims=True), 1e-300))
         gnorm = np.max(np.abs(g) / np.sqrt(dscale), axis=1) / np.sqrt(np.maximum(c0, 1e-300))
-        M = A + (lam[idx, None] * dscale)[:, :, None] * eye + np.where(keep, 0.0, 1.0)[:, :, None] * eye
-        try:
-            step = -np.linalg.solve(M, g[:, :, None])[:, :, 0]
+        held = np.where(keep, 0.0, 1.0)[:, :, None] * eye
+        try:  # the damped step and the local quadratic model's minimum (the multistart budget)
+            rhs = np.concatenate([g[:, :, None], g[:, :, None]], axis=2)
+            both = np.stack([A + (lam[idx, None] * dscale)[:, :, None] * eye + held,
+                             A + (1e-12 * dscale)[:, :, None] * eye + held])
+            sol = np.linalg.solve(both, rhs[None])
+            step, full = -sol[0, :, :, 0], -sol[1, :, :, 1]
+            bottom[idx] = c0 + np.sum(g * full, axis=1)
         except np.linalg.LinAlgError:  # a singular damped system: a damped gradient step
             step = -g / (dscale * (1.0 + lam[idx, None]))
-        try:  # the local quadratic model's minimum (the multistart budget)
-            reg = (1e-12 * dscale + np.where(keep, 0.0, 1.0))[:, :, None] * eye
-            full = -np.linalg.solve(A + reg, g[:, :, None])[:, :, 0]
-            bottom[idx] = c0 + np.sum(g * full, axis=1)
-        except np.linalg.LinAlgError:
             bottom[idx] = -np.inf
         trial = np.clip(ui + step, lo, hi)
         step = trial - ui
         pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
-        ft, dft, ht = prob.stencil2(trial)
-        rt, jt_new, ct = prob.residual_jacobian(ft, dft)
+        rt, jt_new, ct, ht = prob.local(trial, free)
         actual = c0 - ct
         better = ct < c0
         rho = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), 0.0)
@@ -307,35 +346,38 @@ def _levenberg_marquardt(
 
 
 @functools.lru_cache(maxsize=8)
-def _stencil_pattern(p: int) -> tuple[np.ndarray, np.ndarray]:
-    """Multipliers of the first-order (H_REL) and second-order (H2_REL) steps of `stencil2`'s
-    points: the centre, +-e_j, then +-e_j and the four (+-e_j +-e_k) of every pair at the larger step."""
-    first, second = [np.zeros(p)], [np.zeros(p)]
-    eye = np.eye(p)
-    for j in range(p):
-        first += [eye[j], -eye[j]]
-        second += [np.zeros(p), np.zeros(p)]
-    for j in range(p):
-        first += [np.zeros(p), np.zeros(p)]
-        second += [eye[j], -eye[j]]
-    for j in range(p):
-        for k in range(j + 1, p):
-            for sj, sk in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-                first.append(np.zeros(p))
-                second.append(sj * eye[j] + sk * eye[k])
-    return np.array(first), np.array(second)
+def _local_pattern(q: int) -> tuple[np.ndarray, np.ndarray, tuple[tuple[int, int], ...]]:
+    """(up, down, pairs) of `Problem.local`'s stencil for q free coordinates: per point, which
+    coordinates take their up step a_j and which their down step b_j (the centre, each up, each
+    down, then both up steps of every pair)."""
+    pairs = tuple((j, k) for j in range(q) for k in range(j + 1, q))
+    up = np.zeros((1 + 2 * q + len(pairs), q))
+    dn = np.zeros_like(up)
+    for j in range(q):
+        up[1 + j, j] = 1.0
+        dn[1 + q + j, j] = 1.0
+    for t, (j, k) in enumerate(pairs):
+        up[1 + 2 * q + t, [j, k]] = 1.0
+    return up, dn, pairs
 
 
-def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray) -> np.ndarray:
-    """Per start, the Hessian of cost / 2 where it is finite and positive definite (Newton steps,
-    quadratic convergence also for non-zero residuals), else J^T J (Gauss-Newton, always >= 0)."""
-    ok = np.all(np.isfinite(hessian), axis=(1, 2))
-    h = np.where(ok[:, None, None], hessian, gauss_newton)
-    if h.shape[1] == 1:
-        return np.where((ok & (h[:, 0, 0] > 0))[:, None, None], h, gauss_newton)
-    ev = np.linalg.eigvalsh(h)
-    pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
-    return np.where(pd[:, None, None], h, gauss_newton)
+def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Per start, the Hessian of cost / 2 where it is finite and positive definite on the `keep`
+    coordinates (Newton steps, quadratic convergence also for non-zero residuals), else J^T J
+    (Gauss-Newton, always >= 0). The held coordinates' rows do not take part in the test."""
+    both = keep[:, :, None] & keep[:, None, :]
+    hk = np.where(both, hessian, 0.0)
+    ok = np.all(np.isfinite(hk), axis=(1, 2))
+    hk = np.where(ok[:, None, None], hk, 0.0)
+    if hk.shape[1] == 1:
+        pd = ok & (hk[:, 0, 0] > 0)
+    else:
+        diag = np.diagonal(hk, axis1=1, axis2=2)
+        fill = np.max(np.abs(diag), axis=1)  # within the kept block's eigenvalue range
+        hk = hk + (np.where(keep, 0.0, 1.0) * fill[:, None])[:, :, None] * np.eye(hk.shape[1])
+        ev = np.linalg.eigvalsh(hk)
+        pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
+    return np.where(pd[:, None, None], hessian, gauss_newton)
 
 
 def _inside(u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:

@@ -186,7 +186,7 @@ def test_batched_model_calls_match_single_calls_on_the_fit_grid():
     y = evaluate("vh-series", ANGLES, sigma=2.0, T=4.0, wavelength=0.4)
     spec = model_spec("vh-series")
     ps = _parameters(spec, {"wavelength": 0.4})
-    grid = _grid(ps, spec, {"slope": (0.5,)})
+    grid, _ = _grid(ps, spec, {"slope": (0.5,)})
     prob = Problem(prepare("vh-series", ANGLES[:, None]), y / y[0], np.full(ANGLES.size, 0.01), ps)
     batched = prob.shapes(grid)
     single = np.column_stack([prob.shapes(u[None, :])[:, 0] for u in grid])
