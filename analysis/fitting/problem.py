@@ -193,8 +193,9 @@ def solve(
 
     profile, profile_starts: a coarse chi^2 profile along coordinate `profile`: each row of
     `profile_starts` is refined with that coordinate held at its value; the rows that bracket a local
-    minimum of the profile (`profile_brackets`: the basins along it) then join `starts`, freed. A weakly determined parameter (n with few valid angles) has several
-    basins, and a start whose other coordinates are far off walks out of its own."""
+    minimum of the profile (`profile_brackets`: the basins along it) then join `starts`, freed. A
+    weakly determined parameter (n with few valid angles) has several basins, and a start whose
+    other coordinates are far off walks out of its own."""
     with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
         return _solve(prob, starts, tol, max_iterations, profile, profile_starts)
 
