@@ -38,7 +38,8 @@ H_REL = 1e-6
 BAD_COST = 1e300
 H2_REL = 1e-4  # the optimiser's stencil step (Problem.local; internal coordinates)
 EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one to the tolerance
-EXTRA_ITERATIONS = 5  # once one start has converged, the others get this many more iterations
+EXTRA_ITERATIONS = 1  # once one start has converged, the others get this many more iterations
+PROFILE_TOL = 1e-2  # the coarse chi^2 profile's tolerance: it only ranks its points
 
 
 class Problem:
@@ -87,48 +88,87 @@ class Problem:
     def local(self, us: np.ndarray, free: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """(r (m, n), J (m, n, p), cost (m,), H (m, p, p)) at the rows of `us` from one model call:
         the projected residuals, their Jacobian and the Hessian of the projected chi^2 in the `free`
-        coordinates (all when None; the others get zero columns and rows).
+        coordinates (all when None; the others get zero columns and rows, and are not evaluated).
 
-        Stencil per row, with steps a_j = min(h_j, upper - u_j), b_j = min(h_j, u_j - lower),
-        h_j = H2_REL max(1, |u_j|): the centre, u + a_j e_j, u - b_j e_j for each free j and
-        u + a_j e_j + a_k e_k for each pair: 1 + 2q + q (q - 1) / 2 points for q free coordinates.
-            df/du_j = (f(u + a_j e_j) - f(u - b_j e_j)) / (a_j + b_j)          (central where a = b)
-            H_jj = 2 ((c_j+ - c_0) / a_j - (c_0 - c_j-) / b_j) / (a_j + b_j)
-            H_jk = (c_jk++ - c_j+ - c_k+ + c_0) / (a_j a_k)
-        with c the projected chi^2 at each point; NaN where a step has no room (at a bound): the
-        optimiser then uses J^T J there."""
+        Per row and free coordinate j, steps h_j = H_REL max(1, |u_j|) for J and
+        k_j = H2_REL max(1, |u_j|) for H, each shortened at a bound (up a, down b):
+            df/du_j = (f(u + a_j e_j) - f(u - b_j e_j)) / (a_j + b_j)        (central where a = b)
+            H_jj = 2 ((c(u + a_j e_j) - c_0) / a_j - (c_0 - c(u - b_j e_j)) / b_j) / (a_j + b_j)
+            H_jk = (c_jk++ + c_jk-- - c_j+ - c_j- - c_k+ - c_k- + 2 c_0) / (2 k_j k_k)
+        (second-step points; the mixed form needs room on both sides, else NaN), with c the projected
+        chi^2 at each point: 1 + 4q + q (q - 1) points for q free coordinates (the optimiser uses J^T J
+        where H is NaN or not positive definite)."""
         m, p = us.shape
         n = self.y.size
-        cols = np.arange(p) if free is None else np.flatnonzero(free)
-        q = cols.size
+        every = free is None or bool(np.all(free))
+        cols = slice(None) if every else np.flatnonzero(free)
+        q = p if every else cols.size  # type: ignore[union-attr]
         up_mask, dn_mask, pairs = _local_pattern(q)
-        uc = us[:, cols]
-        h = H2_REL * np.maximum(1.0, np.abs(uc))
-        a = np.minimum(uc + h, self.upper[cols]) - uc  # (m, q), >= 0
-        b = uc - np.maximum(uc - h, self.lower[cols])
+        uc = us if every else us[:, cols]
+        lo, hi = (self.lower, self.upper) if every else (self.lower[cols], self.upper[cols])
+        mag = np.maximum(1.0, np.abs(uc))
+        h = np.concatenate([H_REL * mag, H2_REL * mag], axis=1)  # (m, 2q): J steps, H steps
+        uu = np.concatenate([uc, uc], axis=1)
+        a = np.minimum(uu + h, np.concatenate([hi, hi])) - uu  # >= 0
+        b = uu - np.maximum(uu - h, np.concatenate([lo, lo]))
         n_pts = up_mask.shape[0]
-        pts = np.repeat(us[None], n_pts, axis=0)
-        pts[:, :, cols] += up_mask[:, None, :] * a[None] - dn_mask[:, None, :] * b[None]
-        f = self.shapes(pts.reshape(n_pts * m, p)).reshape(n, n_pts, m)
-        span = (a + b).T  # (q, m)
-        df = np.zeros((n, m, p))
-        if q:
-            d = (f[:, 1 : 1 + q, :] - f[:, 1 + q : 1 + 2 * q, :]) / np.where(span > 0, span, np.inf)[None]
-            df[:, :, cols] = np.transpose(d, (0, 2, 1))
-        r, jac, cost = self.residual_jacobian(f[:, 0, :], df)
-        hess = np.zeros((m, p, p))
-        if q:
-            c = self.costs(f.reshape(n, n_pts * m)).reshape(n_pts, m)
-            c0, cu, cd, cp = c[0], c[1 : 1 + q], c[1 + q : 1 + 2 * q], c[1 + 2 * q :]
-            at, bt = a.T, b.T
-            ok = (at > 0) & (bt > 0)
-            sa, sb = np.where(ok, at, 1.0), np.where(ok, bt, 1.0)
-            diag = np.where(ok, 2.0 * ((cu - c0) / sa - (c0 - cd) / sb) / (sa + sb), np.nan)
-            hess[:, cols, cols] = diag.T
-            for t, (j, k) in enumerate(pairs):
-                okjk = (at[j] > 0) & (at[k] > 0)
-                v = (cp[t] - cu[j] - cu[k] + c0) / (np.where(okjk, at[j], 1.0) * np.where(okjk, at[k], 1.0))
-                hess[:, cols[j], cols[k]] = hess[:, cols[k], cols[j]] = np.where(okjk, v, np.nan)
+        delta = up_mask[:, None, :] * a[None] - dn_mask[:, None, :] * b[None]  # (n_pts, m, 2q)
+        delta = delta[:, :, :q] + delta[:, :, q:]
+        if every:
+            pts = us[None] + delta
+        else:
+            pts = np.repeat(us[None], n_pts, axis=0)
+            pts[:, :, cols] += delta
+        f = self.shapes(pts.reshape(n_pts * m, p))  # (n, n_pts * m), point-major columns
+        fin = np.isfinite(f)
+        good = fin.all(axis=0)
+        if not good.all():
+            f = np.where(fin, f, 0.0)
+        den = self.w2 @ (f * f)
+        sc = np.divide(self.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
+        res = self.w[:, None] * (self.y[:, None] - sc * f)  # (n, n_pts * m)
+        c = np.einsum("ij,ij->j", res, res)
+        c = np.where(good & np.isfinite(c), c, BAD_COST).reshape(n_pts, m)
+        f3 = f.reshape(n, n_pts, m)
+        f0, s0 = f3[:, 0, :], sc[:m]
+        span = (a[:, :q] + b[:, :q]).T  # (q, m)
+        dfq = (f3[:, 1 : 1 + q, :] - f3[:, 1 + q : 1 + 2 * q, :]) / np.where(span > 0, span, np.inf)[None]
+        dfq = np.transpose(dfq, (2, 0, 1))  # (m, n, q)
+        den0 = np.where(den[:m] > 0, den[:m], 1.0)
+        wf0 = (self.w2[:, None] * f0).T  # (m, n)
+        ds = (np.einsum("n,mnq->mq", self.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq))
+        ds /= den0[:, None]
+        jq = -self.w[None, :, None] * (s0[:, None, None] * dfq + f0.T[:, :, None] * ds[:, None, :])
+        ok = np.isfinite(jq).all(axis=(1, 2))
+        cost = np.where(ok, c[0], BAD_COST)
+        if not ok.all():
+            jq = np.where(ok[:, None, None], jq, 0.0)
+        if every:
+            jac = jq
+        else:
+            jac = np.zeros((m, n, p))
+            jac[:, :, cols] = jq
+        r = res[:, :m].T
+        c0 = c[0]
+        cu, cd = c[1 + 2 * q : 1 + 3 * q], c[1 + 3 * q : 1 + 4 * q]
+        at, bt = a[:, q:].T, b[:, q:].T  # (q, m)
+        room = (at > 0) & (bt > 0)
+        sa, sb = np.where(room, at, 1.0), np.where(room, bt, 1.0)
+        hq = np.empty((m, q, q))
+        idx = np.arange(q)
+        hq[:, idx, idx] = np.where(room, 2.0 * ((cu - c0) / sa - (c0 - cd) / sb) / (sa + sb), np.nan).T
+        sym = at == bt
+        base = 1 + 4 * q
+        for t, (j, k) in enumerate(pairs):
+            pp, mm = c[base + 2 * t], c[base + 2 * t + 1]
+            ok_jk = room[j] & room[k] & sym[j] & sym[k]
+            v = (pp + mm - cu[j] - cd[j] - cu[k] - cd[k] + 2.0 * c0) / (2.0 * sa[j] * sa[k])
+            hq[:, j, k] = hq[:, k, j] = np.where(ok_jk, v, np.nan)
+        if every:
+            hess = hq
+        else:
+            hess = np.zeros((m, p, p))
+            hess[:, cols[:, None], cols[None, :]] = hq  # type: ignore[index]
         return r, jac, cost, hess
 
     # -------------------------------------------------------------- projection
@@ -215,7 +255,8 @@ def _solve(
         fix = np.zeros(u.shape[1], dtype=bool)
         fix[profile] = True
         up = _inside(np.asarray(profile_starts, dtype=float), prob.lower, prob.upper)
-        up, cp, _, it0, _ = _levenberg_marquardt(prob, up, explore, max_iterations, fix=fix, budget=False)
+        coarse = max(tol, PROFILE_TOL)
+        up, cp, _, it0, _ = _levenberg_marquardt(prob, up, coarse, max_iterations, fix=fix, budget=False)
         u = np.concatenate([u, up[profile_brackets(up[:, profile], cp)]], axis=0)
     u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
     it1 += it0
@@ -283,6 +324,7 @@ def _levenberg_marquardt(
     else:  # (r, jac, cost, hess) at u from a previous run
         r, jac, cost, hess = (x.copy() for x in state)
     lam = np.full(m, 1e-3)
+    shrink = np.ones(m)
     nu = np.full(m, 2.0)
     active = cost < BAD_COST
     converged = np.zeros(m, dtype=bool)
@@ -317,7 +359,7 @@ def _levenberg_marquardt(
         except np.linalg.LinAlgError:  # a singular damped system: a damped gradient step
             step = -g / (dscale * (1.0 + lam[idx, None]))
             bottom[idx] = -np.inf
-        trial = np.clip(ui + step, lo, hi)
+        trial = np.clip(ui + shrink[idx, None] * step, lo, hi)
         step = trial - ui
         pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
         rt, jt_new, ct, ht = prob.local(trial, free)
@@ -335,6 +377,12 @@ def _levenberg_marquardt(
         rej = idx[~better]
         lam[rej] *= nu[rej]
         nu[rej] *= 2.0
+        # quadratic interpolation along the rejected step: c(t) = c0 + t gd + t^2 (ct - c0 - gd)
+        gd = 2.0 * np.sum(g * step, axis=1)[~better]
+        curv = (ct - c0)[~better] - gd
+        tstar = np.where(curv > 0, -gd / (2.0 * np.where(curv > 0, curv, 1.0)), 0.5)
+        shrink[rej] = np.clip(tstar, 0.1, 0.5)
+        shrink[acc] = 1.0
         done |= nu[idx] > 2.0**40
         converged[idx[done]] = True
         active[idx[done]] = False
@@ -348,17 +396,21 @@ def _levenberg_marquardt(
 
 @functools.lru_cache(maxsize=8)
 def _local_pattern(q: int) -> tuple[np.ndarray, np.ndarray, tuple[tuple[int, int], ...]]:
-    """(up, down, pairs) of `Problem.local`'s stencil for q free coordinates: per point, which
-    coordinates take their up step a_j and which their down step b_j (the centre, each up, each
-    down, then both up steps of every pair)."""
+    """(up, down, pairs) of `Problem.local`'s stencil for q free coordinates: per point, which of
+    the 2q steps (J steps of the q coordinates, then their H steps) go up and which go down: the
+    centre, each J step up, each down, each H step up, each down, then for every pair (j, k) both
+    H steps up and both down."""
     pairs = tuple((j, k) for j in range(q) for k in range(j + 1, q))
-    up = np.zeros((1 + 2 * q + len(pairs), q))
+    up = np.zeros((1 + 4 * q + 2 * len(pairs), 2 * q))
     dn = np.zeros_like(up)
     for j in range(q):
         up[1 + j, j] = 1.0
         dn[1 + q + j, j] = 1.0
+        up[1 + 2 * q + j, q + j] = 1.0
+        dn[1 + 3 * q + j, q + j] = 1.0
     for t, (j, k) in enumerate(pairs):
-        up[1 + 2 * q + t, [j, k]] = 1.0
+        up[1 + 4 * q + 2 * t, [q + j, q + k]] = 1.0
+        dn[1 + 4 * q + 2 * t + 1, [q + j, q + k]] = 1.0
     return up, dn, pairs
 
 
