@@ -113,12 +113,29 @@ class ParameterSet:
     def model_kwargs(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The model's own parameters for the rows of u (ties applied, tie inputs that are not
         model parameters dropped), natural units, one value per row."""
-        values = self.coordinates(u)
+        u = np.atleast_2d(u)
+        log, lo, hi = self._natural_map()
+        e = np.exp(np.clip(u, -700.0, 700.0))
+        v = e if log.all() else np.where(log, e, u)
+        v = np.clip(v, lo, hi)
+        values = {p.name: v[:, j] for j, p in enumerate(self.free)}
         for t in self.ties:
             values[t.name] = t.value(values)
         for t in self.ties:
             values.pop(t.denominator, None)
         return values
+
+    def _natural_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(log space?, lower, upper) of the free parameters as arrays, computed once."""
+        cached = self.__dict__.get("_map")
+        if cached is None:
+            cached = (
+                np.array([p.log for p in self.free], dtype=bool),
+                np.array([p.lower for p in self.free], dtype=float),
+                np.array([p.upper for p in self.free], dtype=float),
+            )
+            self.__dict__["_map"] = cached
+        return cached
 
     def natural(self, u: Sequence[float]) -> dict[str, float]:
         """model_kwargs of one vector, as floats."""

@@ -85,7 +85,9 @@ class Problem:
         df = (f[:, 1::2, :] - f[:, 2::2, :]) / np.where(span > 0, span, np.inf)[None, :, :]
         return f[:, 0, :], np.transpose(df, (0, 2, 1))
 
-    def local(self, us: np.ndarray, free: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+    def local(
+        self, us: np.ndarray, free: np.ndarray | None = None, precise: bool = True
+    ) -> tuple[np.ndarray, ...]:
         """(r (m, n), J (m, n, p), cost (m,), H (m, p, p)) at the rows of `us` from one model call:
         the projected residuals, their Jacobian and the Hessian of the projected chi^2 in the `free`
         coordinates (all when None; the others get zero columns and rows, and are not evaluated).
@@ -97,23 +99,30 @@ class Problem:
             H_jk = (c_jk++ + c_jk-- - c_j+ - c_j- - c_k+ - c_k- + 2 c_0) / (2 k_j k_k)
         (second-step points; the mixed form needs room on both sides, else NaN), with c the projected
         chi^2 at each point: 1 + 4q + q (q - 1) points for q free coordinates (the optimiser uses J^T J
-        where H is NaN or not positive definite)."""
+        where H is NaN or not positive definite). precise=False: J from the H points as well (relative
+        error ~ k^2 ~ 1e-8, enough to explore), 1 + 2q + q (q - 1) points."""
         m, p = us.shape
         n = self.y.size
         every = free is None or bool(np.all(free))
         cols = slice(None) if every else np.flatnonzero(free)
         q = p if every else cols.size  # type: ignore[union-attr]
-        up_mask, dn_mask, pairs = _local_pattern(q)
+        up_mask, dn_mask, pairs = _local_pattern(q, precise)
         uc = us if every else us[:, cols]
         lo, hi = (self.lower, self.upper) if every else (self.lower[cols], self.upper[cols])
         mag = np.maximum(1.0, np.abs(uc))
-        h = np.concatenate([H_REL * mag, H2_REL * mag], axis=1)  # (m, 2q): J steps, H steps
-        uu = np.concatenate([uc, uc], axis=1)
-        a = np.minimum(uu + h, np.concatenate([hi, hi])) - uu  # >= 0
-        b = uu - np.maximum(uu - h, np.concatenate([lo, lo]))
+        if precise:  # (m, 2q): J steps, H steps
+            h = np.concatenate([H_REL * mag, H2_REL * mag], axis=1)
+            uu, lo, hi = np.concatenate([uc, uc], axis=1), np.concatenate([lo, lo]), np.concatenate([hi, hi])
+        else:
+            h, uu = H2_REL * mag, uc
+        a = np.minimum(uu + h, hi) - uu  # >= 0
+        b = uu - np.maximum(uu - h, lo)
         n_pts = up_mask.shape[0]
-        delta = up_mask[:, None, :] * a[None] - dn_mask[:, None, :] * b[None]  # (n_pts, m, 2q)
-        delta = delta[:, :, :q] + delta[:, :, q:]
+        delta = up_mask[:, None, :] * a[None] - dn_mask[:, None, :] * b[None]  # (n_pts, m, 2q | q)
+        if precise:
+            delta = delta[:, :, :q] + delta[:, :, q:]
+        jo, ho = 1, (1 + 2 * q if precise else 1)  # rows of the J and of the H axis points
+        hc = q if precise else 0  # columns of the H steps in a, b
         if every:
             pts = us[None] + delta
         else:
@@ -132,7 +141,7 @@ class Problem:
         f3 = f.reshape(n, n_pts, m)
         f0, s0 = f3[:, 0, :], sc[:m]
         span = (a[:, :q] + b[:, :q]).T  # (q, m)
-        dfq = (f3[:, 1 : 1 + q, :] - f3[:, 1 + q : 1 + 2 * q, :]) / np.where(span > 0, span, np.inf)[None]
+        dfq = (f3[:, jo : jo + q, :] - f3[:, jo + q : jo + 2 * q, :]) / np.where(span > 0, span, np.inf)[None]
         dfq = np.transpose(dfq, (2, 0, 1))  # (m, n, q)
         den0 = np.where(den[:m] > 0, den[:m], 1.0)
         wf0 = (self.w2[:, None] * f0).T  # (m, n)
@@ -150,15 +159,15 @@ class Problem:
             jac[:, :, cols] = jq
         r = res[:, :m].T
         c0 = c[0]
-        cu, cd = c[1 + 2 * q : 1 + 3 * q], c[1 + 3 * q : 1 + 4 * q]
-        at, bt = a[:, q:].T, b[:, q:].T  # (q, m)
+        cu, cd = c[ho : ho + q], c[ho + q : ho + 2 * q]
+        at, bt = a[:, hc:].T, b[:, hc:].T  # (q, m)
         room = (at > 0) & (bt > 0)
         sa, sb = np.where(room, at, 1.0), np.where(room, bt, 1.0)
         hq = np.empty((m, q, q))
         idx = np.arange(q)
         hq[:, idx, idx] = np.where(room, 2.0 * ((cu - c0) / sa - (c0 - cd) / sb) / (sa + sb), np.nan).T
         sym = at == bt
-        base = 1 + 4 * q
+        base = ho + 2 * q
         for t, (j, k) in enumerate(pairs):
             pp, mm = c[base + 2 * t], c[base + 2 * t + 1]
             ok_jk = room[j] & room[k] & sym[j] & sym[k]
@@ -256,9 +265,11 @@ def _solve(
         fix[profile] = True
         up = _inside(np.asarray(profile_starts, dtype=float), prob.lower, prob.upper)
         coarse = max(tol, PROFILE_TOL)
-        up, cp, _, it0, _ = _levenberg_marquardt(prob, up, coarse, max_iterations, fix=fix, budget=False)
+        up, cp, _, it0, _ = _levenberg_marquardt(
+            prob, up, coarse, max_iterations, fix=fix, budget=False, precise=False
+        )
         u = np.concatenate([u, up[profile_brackets(up[:, profile], cp)]], axis=0)
-    u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
+    u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations, precise=explore <= tol)
     it1 += it0
     best = int(np.argmin(cost))
     if not cost[best] < BAD_COST:
@@ -266,9 +277,7 @@ def _solve(
     it2 = 0
     if explore > tol:
         keep = slice(best, best + 1)
-        u2, cost2, conv2, it2, _ = _levenberg_marquardt(
-            prob, u[keep], tol, max_iterations, tuple(x[keep] for x in state)
-        )
+        u2, cost2, conv2, it2, _ = _levenberg_marquardt(prob, u[keep], tol, max_iterations)
         u, cost, conv, best = u2, cost2, conv2, 0
     ok = bool(conv[best])
     msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
@@ -301,6 +310,7 @@ def _levenberg_marquardt(
     state: tuple[np.ndarray, ...] | None = None,
     fix: np.ndarray | None = None,
     budget: bool = True,
+    precise: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
     """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
     state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
@@ -320,7 +330,7 @@ def _levenberg_marquardt(
     u = u.copy()
     free = None if fix is None else ~fix
     if state is None:
-        r, jac, cost, hess = prob.local(u, free)
+        r, jac, cost, hess = prob.local(u, free, precise)
     else:  # (r, jac, cost, hess) at u from a previous run
         r, jac, cost, hess = (x.copy() for x in state)
     lam = np.full(m, 1e-3)
@@ -362,7 +372,7 @@ def _levenberg_marquardt(
         trial = np.clip(ui + shrink[idx, None] * step, lo, hi)
         step = trial - ui
         pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
-        rt, jt_new, ct, ht = prob.local(trial, free)
+        rt, jt_new, ct, ht = prob.local(trial, free, precise)
         actual = c0 - ct
         better = ct < c0
         rho = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), 0.0)
@@ -394,23 +404,25 @@ def _levenberg_marquardt(
     return u, cost, converged, it, (r, jac, cost, hess)
 
 
-@functools.lru_cache(maxsize=8)
-def _local_pattern(q: int) -> tuple[np.ndarray, np.ndarray, tuple[tuple[int, int], ...]]:
+@functools.lru_cache(maxsize=16)
+def _local_pattern(q: int, precise: bool) -> tuple[np.ndarray, np.ndarray, tuple[tuple[int, int], ...]]:
     """(up, down, pairs) of `Problem.local`'s stencil for q free coordinates: per point, which of
-    the 2q steps (J steps of the q coordinates, then their H steps) go up and which go down: the
-    centre, each J step up, each down, each H step up, each down, then for every pair (j, k) both
-    H steps up and both down."""
+    the steps (precise: the q J steps, then the q H steps; else the q H steps) go up and which go
+    down: the centre, (precise: each J step up, each down,) each H step up, each down, then for
+    every pair (j, k) both H steps up and both down."""
     pairs = tuple((j, k) for j in range(q) for k in range(j + 1, q))
-    up = np.zeros((1 + 4 * q + 2 * len(pairs), 2 * q))
+    hc, ho = (q, 1 + 2 * q) if precise else (0, 1)
+    up = np.zeros((ho + 2 * q + 2 * len(pairs), hc + q))
     dn = np.zeros_like(up)
     for j in range(q):
-        up[1 + j, j] = 1.0
-        dn[1 + q + j, j] = 1.0
-        up[1 + 2 * q + j, q + j] = 1.0
-        dn[1 + 3 * q + j, q + j] = 1.0
+        if precise:
+            up[1 + j, j] = 1.0
+            dn[1 + q + j, j] = 1.0
+        up[ho + j, hc + j] = 1.0
+        dn[ho + q + j, hc + j] = 1.0
     for t, (j, k) in enumerate(pairs):
-        up[1 + 4 * q + 2 * t, [q + j, q + k]] = 1.0
-        dn[1 + 4 * q + 2 * t + 1, [q + j, q + k]] = 1.0
+        up[ho + 2 * q + 2 * t, [hc + j, hc + k]] = 1.0
+        dn[ho + 2 * q + 2 * t + 1, [hc + j, hc + k]] = 1.0
     return up, dn, pairs
 
 

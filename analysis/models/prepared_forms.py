@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .bk_closed_forms import ROUGH_WAVELENGTH_UM
+from .bk_series import DEFAULT_TOL, exponential_series, gaussian_series
 from .geometry import Geometry
 
 Form = Callable[..., np.ndarray]
@@ -174,5 +175,48 @@ def rough_form(factor: str) -> Callable[[Geometry], Form | None]:
             return c0 * mu(n) * inv * np.exp(q * inv)
 
         return f_fr
+
+    return build
+
+
+def series_form(factor: str, correlation: str) -> Callable[[Geometry], Form | None]:
+    """The full B-K series (Eq. 1, Gaussian correlation; or the exponential-correlation series of
+    models.md) with geometrical factor `factor`, in the log form of bk_closed_forms._diffuse with its
+    angle-only logarithms computed once:
+
+        ln I = ln c + 2 ln T + 2 ln(k sigma) + ln G + ln(S / g),   k = 2 pi / lambda,
+        G = num^2 / ci^2 (bk), ci s^2 (vh), mu ci^2 s^2 (fresnel),  c = pi (Gaussian), 2 pi (exp.)
+
+    with S / g from the series engine (bk_series, at its default tolerance) at g = (k sigma s)^2,
+    q = k rho T; sigma = 0 or T = 0 give ln 0 = -inf, I = 0 (the reference's limits)."""
+    engine = gaussian_series if correlation == "gauss" else exponential_series
+    ln_c = float(np.log(np.pi if correlation == "gauss" else 2.0 * np.pi))
+
+    def build(geo: Geometry) -> Form | None:
+        if not _regular(geo):
+            return None
+        s2, rho, ci = geo.csum**2, geo.rho, geo.ci
+        mu = _mu(geo) if factor == "fresnel" else None
+        if factor == "fresnel" and mu is None:
+            return None
+        if factor == "bk":
+            ln_geo = ln_c + 2.0 * (np.log(geo.beckmann_numerator) - np.log(ci))
+        elif factor == "vh":
+            ln_geo = ln_c + np.log(ci) + np.log(s2)
+        else:
+            ln_geo = ln_c + 2.0 * np.log(ci) + np.log(s2)
+
+        def f(sigma: Any, T: Any, wavelength: Any, n: Any = None) -> np.ndarray:
+            k = 2.0 * np.pi / wavelength
+            ks = k * sigma
+            g = ks * ks * s2
+            ln_s_over_g = engine(g, k * T * rho, DEFAULT_TOL, over_g=True).log_value
+            with np.errstate(divide="ignore", over="ignore"):
+                ln_i = ln_geo + 2.0 * (np.log(T) + np.log(ks)) + ln_s_over_g
+                if mu is not None:
+                    ln_i = ln_i + np.log(mu(n))
+                return np.exp(ln_i)
+
+        return f
 
     return build

@@ -272,6 +272,7 @@ def _specs() -> dict[str, ModelSpec]:
                 mk_series(factor, "gauss"),
                 error_bound=SERIES_ERROR_BOUND,
                 error_bound_grazing=SERIES_ERROR_BOUND * 10,
+                form=pf.series_form(factor, "gauss"),
                 knowledge=series_knowledge,
             ),
             ModelSpec(
@@ -282,6 +283,7 @@ def _specs() -> dict[str, ModelSpec]:
                 mk_series(factor, "exp"),
                 error_bound=SERIES_ERROR_BOUND,
                 error_bound_grazing=SERIES_ERROR_BOUND * 10,
+                form=pf.series_form(factor, "exp"),
                 knowledge=series_knowledge,
             ),
             ModelSpec(
