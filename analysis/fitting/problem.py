@@ -345,22 +345,30 @@ def _levenberg_marquardt(
     while active.any() and it < max_iterations:
         it += 1
         idx = np.flatnonzero(active)
-        J, rr, ui, c0 = jac[idx], r[idx], u[idx], cost[idx]
-        jt = np.swapaxes(J, 1, 2)
-        g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
-        frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
-        if fix is not None:
-            frozen |= fix[None, :]
-        keep = ~frozen
-        A = _curvature(jt @ J, 0.5 * hess[idx], keep)
-        g = np.where(frozen, 0.0, g)
-        A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
+        if idx.size == m:
+            J, rr, ui, c0, hh = jac, r, u.copy(), cost.copy(), hess
+        else:
+            J, rr, ui, c0, hh = jac[idx], r[idx], u[idx], cost[idx], hess[idx]
+        g = np.einsum("mnp,mn->mp", J, rr)  # gradient of cost / 2
+        gn = np.einsum("mnp,mnq->mpq", J, J)
+        low, high = ui <= lo, ui >= hi
+        if fix is None and not (low.any() or high.any()):
+            A = _curvature(gn, 0.5 * hh, None)
+            held = 0.0
+        else:  # frozen: held coordinates and those at a bound whose descent points outwards
+            frozen = (low & (g > 0)) | (high & (g < 0))
+            if fix is not None:
+                frozen |= fix[None, :]
+            keep = ~frozen
+            A = _curvature(gn, 0.5 * hh, keep)
+            g = np.where(frozen, 0.0, g)
+            A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
+            held = np.where(keep, 0.0, 1.0)[:, :, None] * eye
         d = np.diagonal(A, axis1=1, axis2=2)
         dscale = np.maximum(d, 1e-12 * np.maximum(d.max(axis=1, keepdims=True), 1e-300))
         gnorm = np.max(np.abs(g) / np.sqrt(dscale), axis=1) / np.sqrt(np.maximum(c0, 1e-300))
-        held = np.where(keep, 0.0, 1.0)[:, :, None] * eye
         try:  # the damped step and the local quadratic model's minimum (the multistart budget)
-            rhs = np.concatenate([g[:, :, None], g[:, :, None]], axis=2)
+            rhs = np.stack([g, g], axis=2)
             both = np.stack([A + (lam[idx, None] * dscale)[:, :, None] * eye + held,
                              A + (1e-12 * dscale)[:, :, None] * eye + held])
             sol = np.linalg.solve(both, rhs[None])
@@ -426,20 +434,30 @@ def _local_pattern(q: int, precise: bool) -> tuple[np.ndarray, np.ndarray, tuple
     return up, dn, pairs
 
 
-def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray, keep: np.ndarray) -> np.ndarray:
+def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
     """Per start, the Hessian of cost / 2 where it is finite and positive definite on the `keep`
-    coordinates (Newton steps, quadratic convergence also for non-zero residuals), else J^T J
-    (Gauss-Newton, always >= 0). The held coordinates' rows do not take part in the test."""
-    both = keep[:, :, None] & keep[:, None, :]
-    hk = np.where(both, hessian, 0.0)
+    coordinates (None: all; Newton steps, quadratic convergence also for non-zero residuals), else
+    J^T J (Gauss-Newton, always >= 0). The held coordinates' rows do not take part in the test;
+    positive definite: smallest eigenvalue > 1e-10 of the largest."""
+    p = hessian.shape[1]
+    if keep is None:
+        hk = hessian
+    else:
+        hk = np.where(keep[:, :, None] & keep[:, None, :], hessian, 0.0)
     ok = np.all(np.isfinite(hk), axis=(1, 2))
     hk = np.where(ok[:, None, None], hk, 0.0)
-    if hk.shape[1] == 1:
+    if p == 1:
         pd = ok & (hk[:, 0, 0] > 0)
+    elif p == 2 and keep is None:  # the 2 x 2 eigenvalues in closed form
+        a, b, c = hk[:, 0, 0], hk[:, 0, 1], hk[:, 1, 1]
+        half = 0.5 * (a + c)
+        top = half + np.sqrt(np.maximum(half * half - (a * c - b * b), 0.0))
+        pd = ok & (top > 0) & ((a * c - b * b) > 1e-10 * top * top)
     else:
-        diag = np.diagonal(hk, axis1=1, axis2=2)
-        fill = np.max(np.abs(diag), axis=1)  # within the kept block's eigenvalue range
-        hk = hk + (np.where(keep, 0.0, 1.0) * fill[:, None])[:, :, None] * np.eye(hk.shape[1])
+        if keep is not None:
+            diag = np.diagonal(hk, axis1=1, axis2=2)
+            fill = np.max(np.abs(diag), axis=1)  # within the kept block's eigenvalue range
+            hk = hk + (np.where(keep, 0.0, 1.0) * fill[:, None])[:, :, None] * np.eye(p)
         ev = np.linalg.eigvalsh(hk)
         pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
     return np.where(pd[:, None, None], hessian, gauss_newton)

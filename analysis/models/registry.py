@@ -372,12 +372,14 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     checked against mpmath; `prepare` gives the faster split for repeated calls at one geometry).
     """
     spec = resolve(name)
-    values = spec.defaults()
-    for key, value in params.items():
-        values[spec.param(key).name] = value
-    arrays = {p.name: _check_value(spec, p, values[p.name]) for p in spec.params}
+    for key in params:
+        if key not in spec.param_names:
+            spec.param(key)  # ValueError naming the model, the parameter and the known ones
+    arrays = {p.name: _check_value(spec, p, params.get(p.name, p.default)) for p in spec.params}
     geo = geometry(theta_i, theta_r, phi_r)
-    shape = np.broadcast_shapes(geo.ci.shape, *(a.shape for a in arrays.values()))
+    shape = geo.ci.shape
+    if any(a.ndim for a in arrays.values()):
+        shape = np.broadcast_shapes(shape, *(a.shape for a in arrays.values()))
     out = spec.func(geo, **arrays)
     if np.shape(out) == shape:
         return np.array(out, dtype=float)
