@@ -8,8 +8,11 @@ Model:  y_i = s f(theta_i, theta_r, phi_r; p) + e_i,  e_i ~ N(0, sd_i^2),  with 
   models with T = sigma / slope tied);
 - profiles the scale out (variable projection, problem.py);
 - starts from a grid: each parameter's default and the registry's `starts`, plus the model's
-  `guess` from the data (the two-image slope estimate, co-located geometry only); the best
-  `multistart` grid points by chi^2 are refined together by Levenberg-Marquardt (problem.solve);
+  `guess` from the data (the two-image slope estimate, co-located geometry only), costed in one
+  model call; the best `multistart` local minima of chi^2 on the grid (distinct basins) and, with
+  several free parameters, the brackets of the local minima of a coarse chi^2 profile along the
+  parameter with the fewest start values are refined together by Levenberg-Marquardt
+  (problem.solve);
 - covariance from the Jacobian of the weighted residuals in (s, p) at the optimum,
       C = b (J^T J)^+,  b = max(1, chi^2 / (n - k))  (covariance="scaled", the default)
   or b = 1 (covariance="unscaled": the stderr taken as true); 95 % intervals with the normal

@@ -10,13 +10,19 @@ so the optimiser only sees r(p) = w (y - s*(p) f(p)). Its Jacobian follows from 
 One Jacobian: df/dp comes from central differences (step 1e-6 max(1, |u|) in the internal
 coordinates, shortened at a bound), computed for every parameter vector of a batch in one call of
 the prepared model (`analysis.models.prepare`), with the parameter vectors as a trailing axis. The
-same routine serves the optimiser and the covariance.
+same routine serves the optimiser and the covariance. The optimiser's `Problem.local` adds, in the
+same model call, the points whose projected chi^2 give its Hessian (second differences at step
+1e-4 max(1, |u|)); while exploring it takes J from those points too (1 + 2q + q(q - 1) model rows
+per start for q free coordinates; a coordinate held by the profile is not differentiated).
 
 Optimiser (`solve`): Levenberg-Marquardt with Marquardt's diagonal scaling, run on all starts of the
 multistart at once (one model call per iteration for the whole batch), box bounds by projection
 with an active set (a coordinate at its bound whose descent direction points outwards is frozen
 for that step). A start stops when a step changes the cost by less than `tol` relative, moves the
-coordinates by less than `tol` relative, or the gradient's scaled norm falls below `tol`.
+coordinates by less than `tol` relative, or the gradient's scaled norm falls below `tol`. The
+starts are distinct basins (fit.py: local minima of chi^2 on the start mesh; the brackets of the
+local minima of a coarse chi^2 profile along the weakest parameter), refined to EXPLORE_TOL; the
+best one then to `tol` with the precise J.
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
@@ -324,7 +330,9 @@ def _levenberg_marquardt(
     or a zero cost. Once one start has converged the others get EXTRA_ITERATIONS more; after that a
     start goes on only while the minimum of its local quadratic model (cost - g^T A^-1 g) lies below
     the converged cost (`budget`; off, every start runs to convergence). `fix`: coordinates held
-    where they are (not differentiated: the stencil covers the free ones only)."""
+    where they are (not differentiated: the stencil covers the free ones only). A rejected step is
+    also shortened for the next try by the minimum of the parabola through the cost and slope at u
+    and the cost at the trial (factor 0.1 .. 0.5). precise: J at the precise step (`Problem.local`)."""
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
