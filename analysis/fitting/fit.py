@@ -12,7 +12,7 @@ Model:  y_i = s f(theta_i, theta_r, phi_r; p) + e_i,  e_i ~ N(0, sd_i^2),  with 
   model call; the best `multistart` local minima of chi^2 on the grid (distinct basins) and, with
   several free parameters, the brackets of the local minima of a coarse chi^2 profile along the
   parameter with the fewest start values are refined together by Levenberg-Marquardt
-  (problem.solve);
+  (problem.solve), each first moved to the vertex of the parabola through its grid neighbours;
 - covariance from the Jacobian of the weighted residuals in (s, p) at the optimum,
       C = b (J^T J)^+,  b = max(1, chi^2 / (n - k))  (covariance="scaled", the default)
   or b = 1 (covariance="unscaled": the stderr taken as true); 95 % intervals with the normal
@@ -121,13 +121,16 @@ def _grid(
 
 def _grid_minima(cost: np.ndarray, shape: tuple[int, ...] | None) -> np.ndarray:
     """Indices of the grid rows that are local minima of chi^2 on the mesh (no neighbour along
-    any axis is lower), best first; every finite row, best first, when the mesh was thinned."""
+    any axis is lower, some neighbour is higher: a plateau, where the model vanishes, is no
+    basin), best first (the best row when there is none); every finite row, best first, when the
+    mesh was thinned."""
     order = np.argsort(cost, kind="stable")
     order = order[cost[order] < BAD_COST]
     if shape is None or not shape:
         return order
     c = cost.reshape(shape)
     low = np.ones(shape, dtype=bool)
+    strict = np.zeros(shape, dtype=bool)  # lower than some neighbour: not inside a plateau
     for ax in range(len(shape)):
         pad = [(0, 0)] * len(shape)
         pad[ax] = (1, 1)
@@ -135,7 +138,9 @@ def _grid_minima(cost: np.ndarray, shape: tuple[int, ...] | None) -> np.ndarray:
         ahead = np.take(cp, range(2, shape[ax] + 2), axis=ax)
         behind = np.take(cp, range(0, shape[ax]), axis=ax)
         low &= (c <= ahead) & (c <= behind)
-    return order[low.ravel()[order]]
+        strict |= ((c < ahead) & (ahead < BAD_COST)) | ((c < behind) & (behind < BAD_COST))
+    minima = order[(low & strict).ravel()[order]]
+    return minima if minima.size else order[:1]
 
 
 def _diverse_starts(
@@ -162,6 +167,40 @@ def _diverse_starts(
     if not picked and not profiled and order.size:
         picked = [int(order[0])]
     return np.asarray(picked, dtype=int), np.asarray(profiled, dtype=int), j
+
+
+def _vertex_starts(
+    grid: np.ndarray, shape: tuple[int, ...] | None, cost: np.ndarray, rows: np.ndarray, held: int | None
+) -> np.ndarray:
+    """The start coordinates of grid `rows`, each coordinate but `held` moved to the vertex of the
+    parabola through chi^2 at the row and its two neighbours along that axis of the mesh (where
+    both exist, are finite and curve upwards), kept between them: a start nearer its basin's
+    minimum, in the same grid cell. The rows unchanged when the mesh was thinned."""
+    starts = grid[rows].copy()
+    if shape is None or not shape or rows.size == 0:
+        return starts
+    c = cost.reshape(shape)
+    index = np.unravel_index(rows, shape)
+    for ax in range(len(shape)):
+        if ax == held or shape[ax] < 3:
+            continue
+        i = index[ax]
+        inner = (i > 0) & (i < shape[ax] - 1)
+        if not inner.any():
+            continue
+        im, ip = index[:ax] + (np.maximum(i - 1, 0),) + index[ax + 1 :], index[:ax] + (
+            np.minimum(i + 1, shape[ax] - 1),) + index[ax + 1 :]
+        c0, cm, cp = c[index], c[im], c[ip]
+        x0 = starts[:, ax]
+        xm, xp = grid[np.ravel_multi_index(im, shape), ax], grid[np.ravel_multi_index(ip, shape), ax]
+        dm, dp = x0 - xm, xp - x0
+        with np.errstate(all="ignore"):
+            sm, sp = (c0 - cm) / dm, (cp - c0) / dp  # secant slopes
+            curv = (sp - sm) / (0.5 * (dm + dp))
+            vertex = x0 - 0.5 * (sm * dp + sp * dm) / (0.5 * (dm + dp)) / curv
+        ok = inner & (curv > 0) & np.isfinite(vertex) & (np.maximum(cm, cp) < BAD_COST)
+        starts[:, ax] = np.where(ok, np.clip(vertex, xm, xp), x0)
+    return starts
 
 
 def _geometry(theta_i: Any, theta_r: Any, phi_r: Any, n: int, name: str) -> tuple[np.ndarray, ...]:
@@ -240,7 +279,9 @@ def fit_model(
         if picked.size + profiled.size == 0:
             return _failed(why="model cannot be evaluated at any start", **base)
         max_iterations = max(20, max_evaluations // (2 * len(ps.free) + 1))
-        sol = solve(prob, grid[picked], tolerance, max_iterations, weakest, grid[profiled])
+        starts = _vertex_starts(grid, shape, cost, picked, None)
+        profile_starts = _vertex_starts(grid, shape, cost, profiled, weakest)
+        sol = solve(prob, starts, tolerance, max_iterations, weakest, profile_starts)
         if not sol.cost < BAD_COST:
             return _failed(why=sol.message, **base)
         u, converged, message = sol.u, sol.converged, sol.message

@@ -45,7 +45,8 @@ BAD_COST = 1e300
 H2_REL = 1e-4  # the optimiser's stencil step (Problem.local; internal coordinates)
 EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one to the tolerance
 EXTRA_ITERATIONS = 1  # once one start has converged, the others get this many more iterations
-PROFILE_TOL = 1e-2  # the coarse chi^2 profile's tolerance: it only ranks its points
+TIE = 1e-9  # chi^2 values equal within this relative (+ absolute) difference are a tie
+PROFILE_TOL = 1e-4  # the coarse chi^2 profile: it only ranks its points, but a loose stop can stall far off
 
 
 class Problem:
@@ -60,6 +61,8 @@ class Problem:
         self.evaluations = 0
         self.calls = 0
         self.lower, self.upper = params.bounds()
+        # internal coordinates of the parameters' defaults (start values): ties are broken towards them
+        self.home = np.array([float(p.to_internal(p.value)) for p in params.free], dtype=float)
         held = params.held
         self._held = {k: v for k, v in held.items()}
 
@@ -266,6 +269,8 @@ def _solve(
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
     it0 = 0
+    if u.shape[0] == 1 and (profile_starts is None or len(profile_starts) == 0):  # one basin: no exploring
+        explore = tol
     if profile is not None and profile_starts is not None and len(profile_starts) and u.shape[1] > 1:
         fix = np.zeros(u.shape[1], dtype=bool)
         fix[profile] = True
@@ -274,16 +279,24 @@ def _solve(
         up, cp, _, it0, _ = _levenberg_marquardt(
             prob, up, coarse, max_iterations, fix=fix, budget=False, precise=False
         )
-        u = np.concatenate([u, up[profile_brackets(up[:, profile], cp)]], axis=0)
+        picked = profile_brackets(up[:, profile], cp)
+        home = int(np.argmin(np.abs(up[:, profile] - prob.home[profile])))  # the default's value
+        picked = np.union1d(picked, [home]) if cp[home] < BAD_COST else picked
+        u = np.concatenate([u, up[picked]], axis=0)
     u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations, precise=explore <= tol)
     it1 += it0
     best = int(np.argmin(cost))
+    ties = np.flatnonzero(cost <= cost[best] + TIE * (1.0 + cost[best]))
+    if ties.size > 1:  # equal chi^2 (a flat direction): the optimum nearest the registry defaults
+        best = int(ties[np.argmin(np.sum((u[ties] - prob.home) ** 2, axis=1))])
     if not cost[best] < BAD_COST:
         return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
     it2 = 0
     if explore > tol:
         keep = slice(best, best + 1)
-        u2, cost2, conv2, it2, _ = _levenberg_marquardt(prob, u[keep], tol, max_iterations)
+        u2, cost2, conv2, it2, _ = _levenberg_marquardt(  # precise J from its first trial step on
+            prob, u[keep], tol, max_iterations, tuple(x[keep] for x in state)
+        )
         u, cost, conv, best = u2, cost2, conv2, 0
     ok = bool(conv[best])
     msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
@@ -292,8 +305,9 @@ def _solve(
 
 def profile_brackets(held: np.ndarray, cost: np.ndarray) -> np.ndarray:
     """Indices of the points of a coarse chi^2 profile (values `held`, chi^2 `cost`) that bracket its
-    local minima: each point no neighbour in the held value undercuts, and its neighbours on both
-    sides (the profile's minimum lies between them; points at the same held value: the best one)."""
+    local minima: each point no neighbour in the held value undercuts and some neighbour exceeds
+    (not inside a plateau), and its neighbours on both sides (the profile's minimum lies between
+    them; points at the same held value: the best one)."""
     ok = np.flatnonzero(cost < BAD_COST)
     if ok.size == 0:
         return ok
@@ -303,7 +317,10 @@ def profile_brackets(held: np.ndarray, cost: np.ndarray) -> np.ndarray:
     c = cost[order]
     left = np.concatenate([[np.inf], c[:-1]])
     right = np.concatenate([c[1:], [np.inf]])
-    low = (c <= left) & (c <= right)
+    strict = ((c < left) & (left < BAD_COST)) | ((c < right) & (right < BAD_COST))  # not in a plateau
+    low = (c <= left) & (c <= right) & strict
+    if not low.any():
+        low = c == c.min()
     bracket = low | np.concatenate([low[1:], [False]]) | np.concatenate([[False], low[:-1]])
     return order[bracket]
 
@@ -408,7 +425,7 @@ def _levenberg_marquardt(
         curv = (ct - c0)[~better] - gd
         tstar = np.where(curv > 0, -gd / (2.0 * np.where(curv > 0, curv, 1.0)), 0.5)
         shrink[rej] = np.clip(tstar, 0.1, 0.5)
-        shrink[acc] = 1.0
+        shrink[acc] = np.minimum(1.0, 2.0 * shrink[acc])  # regrown after accepted steps
         done |= nu[idx] > 2.0**40
         converged[idx[done]] = True
         active[idx[done]] = False
