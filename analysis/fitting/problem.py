@@ -343,8 +343,9 @@ def _levenberg_marquardt(
     predicted decrease sets lam (accepted: lam * max(1/10, 1 - (2 rho - 1)^3); rejected: lam * nu,
     nu doubling); the curvature A is the Hessian of the projected chi^2 / 2 where it is positive
     definite on the coordinates that move, else J^T J. Converged: an accepted step whose actual and
-    predicted relative decreases are both <= tol, a relative step <= tol, a scaled gradient <= tol,
-    or a zero cost. Once one start has converged the others get EXTRA_ITERATIONS more; after that a
+    predicted relative decreases are both <= tol, or, without evaluating the trial, a relative step
+    <= tol, a scaled gradient <= tol, a predicted relative decrease <= tol / 100, or a zero cost.
+    Once one start has converged the others get EXTRA_ITERATIONS more; after that a
     start goes on only while the minimum of its local quadratic model (cost - g^T A^-1 g) lies below
     the converged cost (`budget`; off, every start runs to convergence). `fix`: coordinates held
     where they are (not differentiated: the stencil covers the free ones only). A rejected step is
@@ -404,14 +405,22 @@ def _levenberg_marquardt(
             bottom[idx] = -np.inf
         trial = np.clip(ui + shrink[idx, None] * step, lo, hi)
         step = trial - ui
+        moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
         pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
+        # converged before the trial is evaluated: a tiny step, gradient or predicted decrease
+        stop = (moved <= tol) | (gnorm <= tol) | (c0 == 0.0) | ((pred >= 0) & (pred <= 1e-2 * tol * c0))
+        if stop.any():
+            converged[idx[stop]] = True
+            active[idx[stop]] = False
+            go = ~stop
+            if not go.any():
+                continue
+            idx, ui, c0, g, A, step, trial, pred = (x[go] for x in (idx, ui, c0, g, A, step, trial, pred))
         rt, jt_new, ct, ht = prob.local(trial, free, precise)
         actual = c0 - ct
         better = ct < c0
         rho = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), 0.0)
-        moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
-        small = better & (actual <= tol * c0) & (pred <= tol * c0)
-        done = small | (moved <= tol) | (gnorm <= tol) | (c0 == 0.0)
+        done = better & (actual <= tol * c0) & (pred <= tol * c0)
         acc = idx[better]
         u[acc], r[acc], jac[acc], cost[acc] = trial[better], rt[better], jt_new[better], ct[better]
         hess[acc] = ht[better]
