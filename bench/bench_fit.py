@@ -8,6 +8,8 @@ the cost of a prepared model and of `evaluate` against a bare numpy expression; 
    the same run on the same data, interleaved seed by seed: `scipy.optimize.curve_fit` around
    `evaluate` (TRF inside the registry bounds, scale as a free parameter, the registry defaults as
    start, no profiling, no multi-start) — what a user writes in five lines. Target: >= 3x faster.
+   Times are this process's CPU time (time.process_time): on a shared machine the wall time of a
+   few-millisecond fit mostly measures the other processes.
 2. Overhead. Every closed-form model on 18 co-located angles: the same closed form written as a
    bare numpy expression (trigonometry included, checked equal to `evaluate` to 1e-10), the
    `analysis.models.prepare` callable and `evaluate`; best of 7 repeats. Targets: prepared <= 2x,
@@ -70,7 +72,7 @@ def _baseline(
     def f(theta: np.ndarray, s: float, *p: float) -> np.ndarray:
         return s * evaluate(model, theta, **fixed, **dict(zip(names, p, strict=True)))
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     try:
         popt, _ = curve_fit(
             f, ANGLES, y, p0=p0, sigma=se, absolute_sigma=True, bounds=(lb, ub), max_nfev=4000
@@ -79,7 +81,7 @@ def _baseline(
         slope = vals["slope"] if "slope" in vals else vals["sigma"] / vals["T"]
     except (RuntimeError, ValueError):
         slope = None
-    return slope, time.perf_counter() - t0
+    return slope, time.process_time() - t0
 
 
 _C = 0.55**2 / (4.0 * np.pi)  # the very-rough forms' constant lambda^2 / (4 pi), lambda = 0.55 um
@@ -221,9 +223,9 @@ def main() -> tuple[str, list[dict]]:
             errs, hits, times, b_errs, b_times, b_fail = [], 0, [], [], [], 0
             for seed in range(seeds):
                 y, se = _data(model, truth, rel, seed)
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 fit = fit_model(model, y, se, ANGLES, fixed=fixed)
-                times.append(time.perf_counter() - t0)
+                times.append(time.process_time() - t0)
                 p = fit.params.get("slope")
                 if p is not None:
                     errs.append(abs(p.value - m_true) / m_true)
@@ -254,12 +256,15 @@ def main() -> tuple[str, list[dict]]:
         "",
         f"Machine: {platform.machine()}, {cores} cores, Python {platform.python_version()}, load average "
         f"{load:.1f} at the end (a shared machine: every time is an upper bound; the speed-ups compare runs "
-        f"interleaved on the same data); the whole benchmark took {wall:.1f} s. Data: the model's own "
+        "interleaved on the same data; the fit times are CPU times of this process); the whole benchmark "
+        f"took {wall:.1f} s. Data: the model's own "
         "co-located curve at 0..85 deg (18 angles), noise sd = rel x (0.15 + f), normalised by the noisy "
         "0 deg value. `analysis.fitting.fit_model`: registry bounds, log-space positive parameters, the "
         "scale profiled out, one batched model call per Levenberg-Marquardt iteration for all starts "
         "(Newton curvature from second differences where positive definite), two-image start + grid "
-        "multi-start (4). Baseline: `scipy.optimize.curve_fit` around `evaluate` (TRF, registry bounds) "
+        "multi-start refined from distinct basins (the 4 best local minima of chi^2 on the grid, the "
+        "brackets of a coarse profile's minima along the weakest parameter). Baseline: "
+        "`scipy.optimize.curve_fit` around `evaluate` (TRF, registry bounds) "
         "from the registry defaults, scale free; a failure is an exception or a slope off by more than "
         "50 %. Target: speed-up >= 3 at equal or better error.",
         "",
