@@ -285,7 +285,9 @@ def fit_model(
         if not sol.cost < BAD_COST:
             return _failed(why=sol.message, **base)
         u, converged, message = sol.u, sol.converged, sol.message
-    jac, f, s = full_jacobian(prob, u)
+        jac, f, s = full_jacobian(prob, u, sol.f, sol.df)
+    else:
+        jac, f, s = full_jacobian(prob, u)
     if not np.all(np.isfinite(f)):
         return _failed(why="model is not finite at the fitted angles", **base)
     pred = s * f

@@ -97,9 +97,10 @@ class Problem:
     def local(
         self, us: np.ndarray, free: np.ndarray | None = None, precise: bool = True
     ) -> tuple[np.ndarray, ...]:
-        """(r (m, n), J (m, n, p), cost (m,), H (m, p, p)) at the rows of `us` from one model call:
-        the projected residuals, their Jacobian and the Hessian of the projected chi^2 in the `free`
-        coordinates (all when None; the others get zero columns and rows, and are not evaluated).
+        """(r (m, n), J (m, n, p), cost (m,), H (m, p, p), f (m, n), df/du (m, n, p)) at the rows of
+        `us` from one model call: the projected residuals, their Jacobian, the Hessian of the projected
+        chi^2, the model and its derivatives in the `free` coordinates (all when None; the others get
+        zero columns and rows, and are not evaluated).
 
         Per row and free coordinate j, steps h_j = H_REL max(1, |u_j|) for J and
         k_j = H2_REL max(1, |u_j|) for H, each shortened at a bound (up a, down b):
@@ -162,10 +163,10 @@ class Problem:
         if not ok.all():
             jq = np.where(ok[:, None, None], jq, 0.0)
         if every:
-            jac = jq
+            jac, dfull = jq, dfq
         else:
-            jac = np.zeros((m, n, p))
-            jac[:, :, cols] = jq
+            jac, dfull = np.zeros((m, n, p)), np.zeros((m, n, p))
+            jac[:, :, cols], dfull[:, :, cols] = jq, dfq
         r = res[:, :m].T
         c0 = c[0]
         cu, cd = c[ho : ho + q], c[ho + q : ho + 2 * q]
@@ -187,7 +188,7 @@ class Problem:
         else:
             hess = np.zeros((m, p, p))
             hess[:, cols[:, None], cols[None, :]] = hq  # type: ignore[index]
-        return r, jac, cost, hess
+        return r, jac, cost, hess, np.array(f0.T), dfull
 
     # -------------------------------------------------------------- projection
     def scales(self, f: np.ndarray) -> np.ndarray:
@@ -233,6 +234,8 @@ class Solution:
     converged: bool
     message: str
     iterations: int
+    f: np.ndarray | None = None  # the model (n,) and df/du (n, p) at u from the precise stencil, if any
+    df: np.ndarray | None = None
 
 
 def solve(
@@ -291,16 +294,18 @@ def _solve(
         best = int(ties[np.argmin(np.sum((u[ties] - prob.home) ** 2, axis=1))])
     if not cost[best] < BAD_COST:
         return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
+    exact = state[6]
     it2 = 0
     if explore > tol:
         keep = slice(best, best + 1)
-        u2, cost2, conv2, it2, _ = _levenberg_marquardt(  # precise J from its first trial step on
+        u, cost, conv, it2, state = _levenberg_marquardt(  # precise J from its first trial step on
             prob, u[keep], tol, max_iterations, tuple(x[keep] for x in state)
         )
-        u, cost, conv, best = u2, cost2, conv2, 0
+        best, exact = 0, state[6]
     ok = bool(conv[best])
     msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
-    return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2)
+    f, df = (state[4][best].copy(), state[5][best].copy()) if exact[best] else (None, None)
+    return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2, f, df)
 
 
 def profile_brackets(held: np.ndarray, cost: np.ndarray) -> np.ndarray:
@@ -336,7 +341,8 @@ def _levenberg_marquardt(
     precise: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
     """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
-    state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
+    state) where state = (r, J, cost, Hessian, f, df/du, precise?) at u lets a later run continue
+    without re-evaluating (and the covariance use the precise f, df/du of the last accepted step).
 
     Per start: solve (A + lam D) d = -J^T r (D = diag(A), coordinates at a bound whose descent
     points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
@@ -356,9 +362,10 @@ def _levenberg_marquardt(
     u = u.copy()
     free = None if fix is None else ~fix
     if state is None:
-        r, jac, cost, hess = prob.local(u, free, precise)
-    else:  # (r, jac, cost, hess) at u from a previous run
-        r, jac, cost, hess = (x.copy() for x in state)
+        r, jac, cost, hess, f0, df = prob.local(u, free, precise)
+        exact = np.full(m, precise and fix is None)
+    else:  # (r, jac, cost, hess, f, df, exact) at u from a previous run
+        r, jac, cost, hess, f0, df, exact = (x.copy() for x in state)
     lam = np.full(m, 1e-3)
     shrink = np.ones(m)
     nu = np.full(m, 2.0)
@@ -416,14 +423,14 @@ def _levenberg_marquardt(
             if not go.any():
                 continue
             idx, ui, c0, g, A, step, trial, pred = (x[go] for x in (idx, ui, c0, g, A, step, trial, pred))
-        rt, jt_new, ct, ht = prob.local(trial, free, precise)
+        rt, jt_new, ct, ht, ft, dft = prob.local(trial, free, precise)
         actual = c0 - ct
         better = ct < c0
         rho = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), 0.0)
         done = better & (actual <= tol * c0) & (pred <= tol * c0)
         acc = idx[better]
         u[acc], r[acc], jac[acc], cost[acc] = trial[better], rt[better], jt_new[better], ct[better]
-        hess[acc] = ht[better]
+        hess[acc], f0[acc], df[acc], exact[acc] = ht[better], ft[better], dft[better], precise and fix is None
         lam[acc] *= np.maximum(0.1, 1.0 - (2.0 * rho[better] - 1.0) ** 3)
         nu[acc] = 2.0
         rej = idx[~better]
@@ -443,7 +450,7 @@ def _levenberg_marquardt(
             if it - first_done >= EXTRA_ITERATIONS:  # then go on only where the local model reaches below
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
-    return u, cost, converged, it, (r, jac, cost, hess)
+    return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
 
 
 @functools.lru_cache(maxsize=16)
@@ -502,14 +509,17 @@ def _inside(u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(u, lb), ub)
 
 
-def full_jacobian(prob: Problem, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(J (n, 1 + p), f (n,), s) of the unprojected weighted residuals w (y - s f(u)) in (s, u)."""
-    with np.errstate(all="ignore"):
-        f, df = prob.stencil(np.asarray(u, dtype=float)[None, :])
-    s = float(prob.scales(f)[0])
-    f0 = f[:, 0]
-    cols = [-prob.w * f0] + [-prob.w * s * df[:, 0, j] for j in range(df.shape[2])]
-    return np.column_stack(cols), f0, s
+def full_jacobian(
+    prob: Problem, u: np.ndarray, f: np.ndarray | None = None, df: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """(J (n, 1 + p), f (n,), s) of the unprojected weighted residuals w (y - s f(u)) in (s, u);
+    f (n,) and df/du (n, p) at u from the precise stencil when given (the optimiser's last step)."""
+    if f is None or df is None:
+        with np.errstate(all="ignore"):
+            fs, dfs = prob.stencil(np.asarray(u, dtype=float)[None, :])
+        f, df = fs[:, 0], dfs[:, 0, :]
+    s = float(prob.scales(f[:, None])[0])
+    return np.column_stack([-prob.w * f, -prob.w[:, None] * s * df]), f, s
 
 
 def covariance(jac: np.ndarray, s2: float) -> tuple[np.ndarray, float]:
