@@ -93,9 +93,11 @@ class FitConfig(_Strict):
     a relative and an absolute misfit term estimated per model by maximum likelihood
     (analysis.fitting.misfit: sd^2 = se^2 + (rel yhat)^2 + abs^2), so that a model of the wrong
     shape gets a fair fit instead of one pulled onto the tiny grazing-angle values, its intervals
-    include the misfit, and the models are ranked by the likelihood's AIC."""
+    include the misfit, and the models are ranked by the likelihood's AIC; "auto" (default) keeps
+    the measured errors for a model that passes the chi^2 goodness-of-fit test at p >= 1e-3 and
+    uses "misfit" for one that is rejected, ranking all by the likelihood's AIC."""
 
-    error_model: Literal["measured", "misfit"] = "measured"
+    error_model: Literal["auto", "measured", "misfit"] = "auto"
     tolerance: PositiveFloat = 1e-10
     max_evaluations: PositiveInt = 1000
     multistart: int = Field(4, ge=1, le=32)
@@ -104,10 +106,13 @@ class FitConfig(_Strict):
 
 class WhiteStandardConfig(_Strict):
     """The white reflectance standard of the plan's white-reference visit: its certified
-    reflectance factor (0..1] and that value's standard uncertainty (analysis.radiometry.white)."""
+    reflectance factor (0..1] and that value's standard uncertainty (analysis.radiometry.white).
+    drift: "interpolate" follows the lamp between several white visits (eq. W3); "none" uses
+    their mean at every angle."""
 
     reflectance: float = Field(gt=0.0, le=1.0)
     uncertainty: float = Field(0.0, ge=0.0, lt=1.0)
+    drift: Literal["interpolate", "none"] = "interpolate"
 
 
 class AnalysisConfig(_Strict):

@@ -61,6 +61,7 @@ from analysis.window import (
 )
 
 THUMB_WIDTH = 160
+DARK_FLOOR_FRACTION = 0.25  # dark frames more clipped at black than this read high (warned)
 SAME_ANGLE_DEG = 1e-6
 
 
@@ -137,12 +138,16 @@ def _excluded_visit(g: Sequence[FrameRecord], reasons: Sequence[str]) -> Visit:
     )
 
 
-def _average(frames: Sequence[LinearFrame], dark_rate: np.ndarray | None) -> Any:
-    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr)."""
-    from analysis.radiometry.hdr import is_bracketed, merge_visit
+def _average(
+    frames: Sequence[LinearFrame], dark_rate: np.ndarray | None, record: FrameRecord, cfg: AnalysisConfig
+) -> Any:
+    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr,
+    with the clip level of the visit's first frame `record`)."""
+    from analysis.radiometry.hdr import clip_signal, is_bracketed, merge_visit
 
     if is_bracketed(frames):
-        return merge_visit(frames, dark_rate)
+        clip = clip_signal(record.meta, cfg.response, cfg.gamma, cfg.response_lut)
+        return merge_visit(frames, dark_rate, clip)
     return average_frames(frames, dark_rate)
 
 
@@ -179,6 +184,13 @@ def measure_visits(
         dark_rate = dark_rate_image(dark_frames) if dark_frames else None
     if darks and dark_rate is not None:
         warnings.append(f"info: {len(darks)} dark frame(s) averaged and subtracted")
+        longest = max(f.exposure_s * f.gain for f in dark_frames) * (1 - 1e-9)
+        floor = float(np.mean([f.black.mean() for f in dark_frames if f.exposure_s * f.gain >= longest]))
+        if floor > DARK_FLOOR_FRACTION:
+            warnings.append(
+                f"dark frames: {100 * floor:.0f} % of their pixels at the floor: a camera that clips at its "
+                "black level reads its dark signal high there; record them bracketed or at a longer exposure"
+            )
     groups = _group(lights)
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
@@ -195,7 +207,7 @@ def measure_visits(
             loaded = excluded.load(groups[i], cfg)
             if not loaded:
                 continue
-            avg = _average(loaded, dark_rate)
+            avg = _average(loaded, dark_rate, groups[i][0], cfg)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
@@ -212,7 +224,7 @@ def measure_visits(
             if not loaded:
                 visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
                 continue
-            avg = _average(loaded, dark_rate)
+            avg = _average(loaded, dark_rate, g[0], cfg)
         theta = float(np.mean([r.angle for r in g]))
         view = float(geometry.view_deg(theta))
         if wc.mode == "fixed":
@@ -392,8 +404,10 @@ def _normalise_rows(rows: list[Measurement], cfg: AnalysisConfig, warnings: list
 
 def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitResult]:
     """Step 6: the requested models fitted to the valid measurements, with the configured error
-    model (`[analysis.fit] error_model`; "misfit": analysis.fitting.misfit, each fit carrying its
-    error model and the likelihood's AIC/BIC, by which the report then ranks)."""
+    model (`[analysis.fit] error_model`, analysis.fitting.misfit): "auto" (default) keeps the
+    measured errors where a model passes the chi^2 test at GOF_LEVEL and estimates the misfit term
+    where it is rejected; "misfit" estimates it for every model. Both give each fit its error
+    model and the likelihood's AIC/BIC, by which the report then ranks."""
     fc = config.fit
     data = (
         [m.normalized for m in good],
@@ -410,17 +424,17 @@ def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitRe
     )
     if fc.error_model == "measured":
         return fit_models(config.models, *data, fixed=config.fixed_parameters(), **options)
-    from analysis.fitting.misfit import fit_models_with_misfit
+    from analysis.fitting import misfit
     from analysis.fitting.regime import regime_warnings
 
-    with_misfit = fit_models_with_misfit(config.models, *data, fixed=config.fixed_parameters(), **options)
+    auto = fc.error_model == "auto"
+    fit_all = misfit.fit_models_with_auto_error_model if auto else misfit.fit_models_with_misfit
+    done = fit_all(config.models, *data, fixed=config.fixed_parameters(), **options)
     fits = {
-        name: dataclasses.replace(
-            mf.fit, aic=mf.aic, bic=mf.bic, error_model=mf.error_model.to_dict()
-        )
+        name: dataclasses.replace(mf.fit, aic=mf.aic, bic=mf.bic, error_model=mf.error_model.to_dict())
         if mf.ok
         else mf.fit
-        for name, mf in with_misfit.items()
+        for name, mf in done.items()
     }
     regime_warnings(fits)
     return fits
@@ -460,6 +474,11 @@ def analyze(
         fits = _fit(config, good)
     else:
         warnings.append(f"only {len(good)} valid angle(s): nothing fitted")
+    propagation = None
+    if fits and str(config.response).startswith("file:"):  # the response's own error (eqs. P1-P3)
+        from analysis.radiometry.propagate import propagate_response
+
+        fits, propagation = propagate_response(records, visits, rows, good, fits, config)
     for name, r in fits.items():
         warnings.extend(f"{name}: {w}" for w in r.warnings)
     ranking = rank_by_aic(fits)
@@ -478,5 +497,6 @@ def analyze(
         geometry=geometry,
         roughness_map=roughness_map,
         records=list(records),
+        response_propagation=propagation,
         seconds=time.perf_counter() - t0,
     )

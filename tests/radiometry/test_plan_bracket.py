@@ -11,16 +11,17 @@ from acquisition.config import PlanConfig
 from acquisition.plan import Step, build_plan, dry_run
 
 
-def test_a_bracket_multiplies_every_light_frame_by_its_stops():
+def test_a_bracket_multiplies_every_light_and_dark_frame_by_its_stops():
     cfg = PlanConfig(
         start=0, stop=10, step=5, frames_per_angle=2, dark_frames=3, bracket={"stops": [-1, 0, 2]}
     )
     steps = build_plan(cfg)
     light = [s for s in steps if s.kind == "light"]
-    assert len(light) == 3 * 2 * 3 and len([s for s in steps if s.kind == "dark"]) == 3
+    dark = [s for s in steps if s.kind == "dark"]
+    assert len(light) == 3 * 2 * 3 and len(dark) == 3 * 3
     first = [s for s in light if s.step == 0]
     assert [s.exposure_scale for s in first] == [0.5, 1.0, 4.0, 0.5, 1.0, 4.0]
-    assert all(s.exposure_scale == 1.0 for s in steps if s.kind == "dark")
+    assert [s.exposure_scale for s in dark] == [0.5, 1.0, 4.0] * 3  # the dark signal of each exposure
     rec = first[0].to_record()
     assert rec["exposure_scale"] == 0.5 and Step.from_record(rec) == first[0]
 
@@ -63,8 +64,9 @@ def test_a_bracketed_session_records_the_exposures(tmp_path):
     light = [f.record for f in data.frames if f.record["kind"] == "light" and f.record["step"] == 1]
     assert [r["exposure_s"] for r in light] == pytest.approx([0.0025, 0.01, 0.08])
     white = [f.record for f in data.frames if f.record["kind"] == "white"]
-    assert len(white) == 2 * 3 and white[0]["meta"]["target"] == "reference"
-    after = [f.record for f in data.frames if f.record["step"] > white[0]["step"]]
+    assert len(white) == 2 * 2 * 3 and white[0]["meta"]["target"] == "reference"  # before and after
+    assert {r["step"] for r in white} == {0, 4}
+    after = [f.record for f in data.frames if f.record["kind"] != "white" and f.record["step"] > 0]
     assert all("target" not in r["meta"] for r in after)
     events = [e for e in data.events if e.get("kind") in ("dark-check", "invalid-frame")]
     assert not events  # the dark check judges only the shortest exposure of a bracket
@@ -98,3 +100,29 @@ def test_a_resumed_bracketed_session_holds_the_same_bytes(tmp_path, mode):
     a = {(f.record["step"], f.record["repeat"]): f.record["sha256"] for f in read_session(full).frames}
     b = {(f.record["step"], f.record["repeat"]): f.record["sha256"] for f in read_session(part).frames}
     assert a == b
+
+
+def test_white_visits_before_after_and_every_n_angles():
+    def kinds(**white):
+        cfg = PlanConfig(
+            start=0,
+            stop=15,
+            step=5,
+            return_sweep=white.pop("ret", False),
+            white_reference={"angle_deg": 60, "frames": 1, **white},
+        )
+        return [s.kind[0] + (f"{s.angle_deg:g}" if s.kind == "light" else "") for s in build_plan(cfg)]
+
+    assert kinds() == ["l0", "l5", "l10", "l15", "w"]
+    assert kinds(before=True) == ["w", "l0", "l5", "l10", "l15", "w"]
+    assert kinds(every=2) == ["l0", "l5", "w", "l10", "l15", "w"]  # no second visit right after
+    assert kinds(before=True, ret=True) == [
+        "w",
+        "l0",
+        "l5",
+        "l10",
+        "l15",
+        "w",
+        *["l15", "l10", "l5", "l0"],
+        "w",
+    ]
