@@ -129,6 +129,13 @@ def _grid_minima(cost: np.ndarray, shape: tuple[int, ...] | None) -> np.ndarray:
     if shape is None or not shape:
         return order
     c = cost.reshape(shape)
+    if len(shape) == 1:  # one free parameter: the neighbours along the line
+        ahead = np.append(c[1:], np.inf)
+        behind = np.insert(c[:-1], 0, np.inf)
+        low = (c <= ahead) & (c <= behind)
+        low &= ((c < ahead) & (ahead < BAD_COST)) | ((c < behind) & (behind < BAD_COST))
+        minima = order[low[order]]
+        return minima if minima.size else order[:1]
     low = np.ones(shape, dtype=bool)
     strict = np.zeros(shape, dtype=bool)  # lower than some neighbour: not inside a plateau
     for ax in range(len(shape)):

@@ -173,9 +173,13 @@ class Problem:
         at, bt = a[:, hc:].T, b[:, hc:].T  # (q, m)
         room = (at > 0) & (bt > 0)
         sa, sb = np.where(room, at, 1.0), np.where(room, bt, 1.0)
-        hq = np.empty((m, q, q))
-        idx = np.arange(q)
-        hq[:, idx, idx] = np.where(room, 2.0 * ((cu - c0) / sa - (c0 - cd) / sb) / (sa + sb), np.nan).T
+        diag = np.where(room, 2.0 * ((cu - c0) / sa - (c0 - cd) / sb) / (sa + sb), np.nan).T  # (m, q)
+        if q == 1:
+            hq = diag[:, :, None]
+        else:
+            hq = np.empty((m, q, q))
+            idx = np.arange(q)
+            hq[:, idx, idx] = diag
         sym = at == bt
         base = ho + 2 * q
         for t, (j, k) in enumerate(pairs):
@@ -400,16 +404,12 @@ def _levenberg_marquardt(
         d = np.diagonal(A, axis1=1, axis2=2)
         dscale = np.maximum(d, 1e-12 * np.maximum(d.max(axis=1, keepdims=True), 1e-300))
         gnorm = np.max(np.abs(g) / np.sqrt(dscale), axis=1) / np.sqrt(np.maximum(c0, 1e-300))
-        try:  # the damped step and the local quadratic model's minimum (the multistart budget)
-            rhs = np.stack([g, g], axis=2)
-            both = np.stack([A + (lam[idx, None] * dscale)[:, :, None] * eye + held,
-                             A + (1e-12 * dscale)[:, :, None] * eye + held])
-            sol = np.linalg.solve(both, rhs[None])
-            step, full = -sol[0, :, :, 0], -sol[1, :, :, 1]
-            bottom[idx] = c0 + np.sum(g * full, axis=1)
-        except np.linalg.LinAlgError:  # a singular damped system: a damped gradient step
-            step = -g / (dscale * (1.0 + lam[idx, None]))
-            bottom[idx] = -np.inf
+        if p == 1:  # the same two solves as scalars
+            a1 = A[:, 0, 0] + (held if np.isscalar(held) else held[:, 0, 0])
+            step = -g / (a1 + lam[idx] * dscale[:, 0])[:, None]
+            bottom[idx] = c0 - g[:, 0] ** 2 / (a1 + 1e-12 * dscale[:, 0])
+        else:
+            step, bottom[idx] = _damped_step(A, g, dscale, lam[idx], held, eye, c0)
         trial = np.clip(ui + shrink[idx, None] * step, lo, hi)
         step = trial - ui
         moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
@@ -451,6 +451,24 @@ def _levenberg_marquardt(
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
     return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
+
+
+def _damped_step(
+    A: np.ndarray, g: np.ndarray, dscale: np.ndarray, lam: np.ndarray, held: np.ndarray | float,
+    eye: np.ndarray, c0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(the damped step -(A + lam D + held)^-1 g, the local quadratic model's minimum
+    c0 - g^T (A + 1e-12 D + held)^-1 g, the multistart budget) per start, both systems in one solve;
+    a singular damped system gives a damped gradient step and no bound on the minimum."""
+    try:
+        rhs = np.stack([g, g], axis=2)
+        both = np.stack([A + (lam[:, None] * dscale)[:, :, None] * eye + held,
+                         A + (1e-12 * dscale)[:, :, None] * eye + held])
+        sol = np.linalg.solve(both, rhs[None])
+        step, full = -sol[0, :, :, 0], -sol[1, :, :, 1]
+        return step, c0 + np.sum(g * full, axis=1)
+    except np.linalg.LinAlgError:
+        return -g / (dscale * (1.0 + lam[:, None])), np.full(c0.shape, -np.inf)
 
 
 @functools.lru_cache(maxsize=16)
