@@ -8,8 +8,11 @@ Model:  y_i = s f(theta_i, theta_r, phi_r; p) + e_i,  e_i ~ N(0, sd_i^2),  with 
   models with T = sigma / slope tied);
 - profiles the scale out (variable projection, problem.py);
 - starts from a grid: each parameter's default and the registry's `starts`, plus the model's
-  `guess` from the data (the two-image slope estimate, co-located geometry only); the best
-  `multistart` grid points by chi^2 are refined together by Levenberg-Marquardt (problem.solve);
+  `guess` from the data (the two-image slope estimate, co-located geometry only), costed in one
+  model call; the best `multistart` local minima of chi^2 on the grid (distinct basins) and, with
+  several free parameters, the brackets of the local minima of a coarse chi^2 profile along the
+  parameter with the fewest start values are refined together by Levenberg-Marquardt
+  (problem.solve), each first moved to the vertex of the parabola through its grid neighbours;
 - covariance from the Jacobian of the weighted residuals in (s, p) at the optimum,
       C = b (J^T J)^+,  b = max(1, chi^2 / (n - k))  (covariance="scaled", the default)
   or b = 1 (covariance="unscaled": the stderr taken as true); 95 % intervals with the normal
@@ -100,36 +103,111 @@ def _candidates(p: Parameter, spec: _models.ModelSpec, guessed: Mapping[str, Seq
     return out
 
 
-def _grid(ps: ParameterSet, spec: _models.ModelSpec, guessed: Mapping[str, Sequence[float]]) -> np.ndarray:
-    """Internal coordinates of the start grid (rows), at most GRID_LIMIT, evenly thinned."""
-    axes = [np.asarray(p.to_internal(np.array(_candidates(p, spec, guessed))), dtype=float) for p in ps.free]
+def _grid(
+    ps: ParameterSet, spec: _models.ModelSpec, guessed: Mapping[str, Sequence[float]]
+) -> tuple[np.ndarray, tuple[int, ...] | None]:
+    """(internal coordinates of the start grid (rows), the mesh shape): every combination of the
+    free parameters' sorted start values, or at most GRID_LIMIT rows evenly thinned (shape None)."""
+    axes = [np.unique(np.asarray(p.to_internal(np.array(_candidates(p, spec, guessed))), dtype=float))
+            for p in ps.free]
     mesh = np.meshgrid(*axes, indexing="ij")
     grid = np.column_stack([m.ravel() for m in mesh]) if axes else np.zeros((1, 0))
+    shape: tuple[int, ...] | None = tuple(a.size for a in axes)
     if len(grid) > GRID_LIMIT:
         idx = np.unique(np.linspace(0, len(grid) - 1, GRID_LIMIT).round().astype(int))
-        grid = grid[idx]
-    return grid
+        grid, shape = grid[idx], None
+    return grid, shape
 
 
-def _diverse_starts(grid: np.ndarray, cost: np.ndarray, multistart: int) -> tuple[np.ndarray, int | None]:
-    """(rows of `grid` to refine, the profiled coordinate): the `multistart` best rows by chi^2,
-    plus, where several parameters are free, the best row for every start value of the parameter
-    with the fewest values (n, say), which `solve` then profiles. A weakly determined parameter can
-    have several basins (chi^2(n) is multimodal when few angles are valid): the best rows overall
-    may all lie in one of them (tests/analysis/test_fit_basins.py)."""
+def _grid_minima(cost: np.ndarray, shape: tuple[int, ...] | None) -> np.ndarray:
+    """Indices of the grid rows that are local minima of chi^2 on the mesh (no neighbour along
+    any axis is lower, some neighbour is higher: a plateau, where the model vanishes, is no
+    basin), best first (the best row when there is none); every finite row, best first, when the
+    mesh was thinned."""
     order = np.argsort(cost, kind="stable")
     order = order[cost[order] < BAD_COST]
-    picked = list(order[:multistart])
+    if shape is None or not shape:
+        return order
+    c = cost.reshape(shape)
+    if len(shape) == 1:  # one free parameter: the neighbours along the line
+        ahead = np.append(c[1:], np.inf)
+        behind = np.insert(c[:-1], 0, np.inf)
+        low = (c <= ahead) & (c <= behind)
+        low &= ((c < ahead) & (ahead < BAD_COST)) | ((c < behind) & (behind < BAD_COST))
+        minima = order[low[order]]
+        return minima if minima.size else order[:1]
+    low = np.ones(shape, dtype=bool)
+    strict = np.zeros(shape, dtype=bool)  # lower than some neighbour: not inside a plateau
+    for ax in range(len(shape)):
+        pad = [(0, 0)] * len(shape)
+        pad[ax] = (1, 1)
+        cp = np.pad(c, pad, constant_values=np.inf)
+        ahead = np.take(cp, range(2, shape[ax] + 2), axis=ax)
+        behind = np.take(cp, range(0, shape[ax]), axis=ax)
+        low &= (c <= ahead) & (c <= behind)
+        strict |= ((c < ahead) & (ahead < BAD_COST)) | ((c < behind) & (behind < BAD_COST))
+    minima = order[(low & strict).ravel()[order]]
+    return minima if minima.size else order[:1]
+
+
+def _diverse_starts(
+    grid: np.ndarray, shape: tuple[int, ...] | None, cost: np.ndarray, multistart: int
+) -> tuple[np.ndarray, np.ndarray, int | None]:
+    """(rows of `grid` to refine, rows to profile, the profiled coordinate): the `multistart` best
+    local minima of chi^2 on the grid (distinct basins: two rows of one basin would end at the same
+    optimum), plus, where several parameters are free, the best row for every start value of the
+    parameter with the fewest values (n, say), which `solve` profiles: a weakly determined
+    parameter can have several basins (chi^2(n) is multimodal when few angles are valid), and the
+    best rows overall may all lie in one of them (tests/analysis/test_fit_basins.py)."""
+    order = np.argsort(cost, kind="stable")
+    order = order[cost[order] < BAD_COST]
+    profiled: list[int] = []
     j: int | None = None
     if grid.shape[1] > 1 and order.size:
         counts = [np.unique(grid[:, j]).size for j in range(grid.shape[1])]
         j = int(np.argmin(counts))
         column = grid[order, j]
         for value in np.unique(column):
-            best = int(order[np.flatnonzero(column == value)[0]])  # order is sorted by cost
-            if best not in picked:
-                picked.append(best)
-    return np.asarray(picked, dtype=int), j
+            profiled.append(int(order[np.flatnonzero(column == value)[0]]))  # order is sorted by cost
+    # a row that is also profiled is refined there (at its own value of the profiled coordinate)
+    picked = [int(i) for i in _grid_minima(cost, shape) if int(i) not in profiled][:multistart]
+    if not picked and not profiled and order.size:
+        picked = [int(order[0])]
+    return np.asarray(picked, dtype=int), np.asarray(profiled, dtype=int), j
+
+
+def _vertex_starts(
+    grid: np.ndarray, shape: tuple[int, ...] | None, cost: np.ndarray, rows: np.ndarray, held: int | None
+) -> np.ndarray:
+    """The start coordinates of grid `rows`, each coordinate but `held` moved to the vertex of the
+    parabola through chi^2 at the row and its two neighbours along that axis of the mesh (where
+    both exist, are finite and curve upwards), kept between them: a start nearer its basin's
+    minimum, in the same grid cell. The rows unchanged when the mesh was thinned."""
+    starts = grid[rows].copy()
+    if shape is None or not shape or rows.size == 0:
+        return starts
+    c = cost.reshape(shape)
+    index = np.unravel_index(rows, shape)
+    for ax in range(len(shape)):
+        if ax == held or shape[ax] < 3:
+            continue
+        i = index[ax]
+        inner = (i > 0) & (i < shape[ax] - 1)
+        if not inner.any():
+            continue
+        im, ip = index[:ax] + (np.maximum(i - 1, 0),) + index[ax + 1 :], index[:ax] + (
+            np.minimum(i + 1, shape[ax] - 1),) + index[ax + 1 :]
+        c0, cm, cp = c[index], c[im], c[ip]
+        x0 = starts[:, ax]
+        xm, xp = grid[np.ravel_multi_index(im, shape), ax], grid[np.ravel_multi_index(ip, shape), ax]
+        dm, dp = x0 - xm, xp - x0
+        with np.errstate(all="ignore"):
+            sm, sp = (c0 - cm) / dm, (cp - c0) / dp  # secant slopes
+            curv = (sp - sm) / (0.5 * (dm + dp))
+            vertex = x0 - 0.5 * (sm * dp + sp * dm) / (0.5 * (dm + dp)) / curv
+        ok = inner & (curv > 0) & np.isfinite(vertex) & (np.maximum(cm, cp) < BAD_COST)
+        starts[:, ax] = np.where(ok, np.clip(vertex, xm, xp), x0)
+    return starts
 
 
 def _geometry(theta_i: Any, theta_r: Any, phi_r: Any, n: int, name: str) -> tuple[np.ndarray, ...]:
@@ -203,24 +281,29 @@ def fit_model(
     converged, message = True, "linear: scale only"
     u = np.zeros(0)
     if ps.free:
-        if start is not None and all(p.name in start for p in ps.free):
+        if start is not None and all(p.name in start for p in ps.free):  # a warm start alone
             at = [float(np.clip(start[p.name], p.lower, p.upper)) for p in ps.free]
-            grid = np.array([[float(p.to_internal(np.array([v]))[0])
-                              for p, v in zip(ps.free, at, strict=True)]])
-            order, weakest = np.zeros(1, dtype=int), None
+            starts = np.array([[float(p.to_internal(np.array([v]))[0])
+                                for p, v in zip(ps.free, at, strict=True)]])
+            profile_starts, weakest = None, None
         else:
             guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
-            grid = _grid(ps, spec, guessed)
+            grid, shape = _grid(ps, spec, guessed)
             with np.errstate(all="ignore"):
                 cost = prob.costs(prob.shapes(grid))
-            order, weakest = _diverse_starts(grid, cost, multistart)
-        if order.size == 0:
-            return _failed(why="model cannot be evaluated at any start", **base)
-        sol = solve(prob, grid[order], tolerance, max(20, max_evaluations // (2 * len(ps.free) + 1)), weakest)
+            picked, profiled, weakest = _diverse_starts(grid, shape, cost, multistart)
+            if picked.size + profiled.size == 0:
+                return _failed(why="model cannot be evaluated at any start", **base)
+            starts = _vertex_starts(grid, shape, cost, picked, None)
+            profile_starts = _vertex_starts(grid, shape, cost, profiled, weakest)
+        max_iterations = max(20, max_evaluations // (2 * len(ps.free) + 1))
+        sol = solve(prob, starts, tolerance, max_iterations, weakest, profile_starts)
         if not sol.cost < BAD_COST:
             return _failed(why=sol.message, **base)
         u, converged, message = sol.u, sol.converged, sol.message
-    jac, f, s = full_jacobian(prob, u)
+        jac, f, s = full_jacobian(prob, u, sol.f, sol.df)
+    else:
+        jac, f, s = full_jacobian(prob, u)
     if not np.all(np.isfinite(f)):
         return _failed(why="model is not finite at the fitted angles", **base)
     pred = s * f

@@ -10,13 +10,19 @@ so the optimiser only sees r(p) = w (y - s*(p) f(p)). Its Jacobian follows from 
 One Jacobian: df/dp comes from central differences (step 1e-6 max(1, |u|) in the internal
 coordinates, shortened at a bound), computed for every parameter vector of a batch in one call of
 the prepared model (`analysis.models.prepare`), with the parameter vectors as a trailing axis. The
-same routine serves the optimiser and the covariance.
+same routine serves the optimiser and the covariance. The optimiser's `Problem.local` adds, in the
+same model call, the points whose projected chi^2 give its Hessian (second differences at step
+1e-4 max(1, |u|)); while exploring it takes J from those points too (1 + 2q + q(q - 1) model rows
+per start for q free coordinates; a coordinate held by the profile is not differentiated).
 
 Optimiser (`solve`): Levenberg-Marquardt with Marquardt's diagonal scaling, run on all starts of the
 multistart at once (one model call per iteration for the whole batch), box bounds by projection
 with an active set (a coordinate at its bound whose descent direction points outwards is frozen
 for that step). A start stops when a step changes the cost by less than `tol` relative, moves the
-coordinates by less than `tol` relative, or the gradient's scaled norm falls below `tol`.
+coordinates by less than `tol` relative, or the gradient's scaled norm falls below `tol`. The
+starts are distinct basins (fit.py: local minima of chi^2 on the start mesh; the brackets of the
+local minima of a coarse chi^2 profile along the weakest parameter), refined to EXPLORE_TOL; the
+best one then to `tol` with the precise J.
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
@@ -36,9 +42,11 @@ from analysis.models import PreparedModel
 
 H_REL = 1e-6
 BAD_COST = 1e300
-H2_REL = 1e-4  # second-difference step of the Hessian (internal coordinates)
+H2_REL = 1e-4  # the optimiser's stencil step (Problem.local; internal coordinates)
 EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one to the tolerance
-EXTRA_ITERATIONS = 5  # once one start has converged, the others get this many more iterations
+EXTRA_ITERATIONS = 1  # once one start has converged, the others get this many more iterations
+TIE = 1e-9  # chi^2 values equal within this relative (+ absolute) difference are a tie
+PROFILE_TOL = 1e-4  # the coarse chi^2 profile: it only ranks its points, but a loose stop can stall far off
 
 
 class Problem:
@@ -53,6 +61,8 @@ class Problem:
         self.evaluations = 0
         self.calls = 0
         self.lower, self.upper = params.bounds()
+        # internal coordinates of the parameters' defaults (start values): ties are broken towards them
+        self.home = np.array([float(p.to_internal(p.value)) for p in params.free], dtype=float)
         held = params.held
         self._held = {k: v for k, v in held.items()}
 
@@ -84,44 +94,105 @@ class Problem:
         df = (f[:, 1::2, :] - f[:, 2::2, :]) / np.where(span > 0, span, np.inf)[None, :, :]
         return f[:, 0, :], np.transpose(df, (0, 2, 1))
 
-    def stencil2(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """f (n, m), df/du (n, m, p) and the Hessian (m, p, p) of the projected chi^2, from one model
-        call: the central-difference stencil of `stencil` plus, at step H2_REL max(1, |u|) (shortened
-        at a bound), the axis points and the four diagonal points of every pair, whose projected
-        chi^2 give the second differences."""
+    def local(
+        self, us: np.ndarray, free: np.ndarray | None = None, precise: bool = True
+    ) -> tuple[np.ndarray, ...]:
+        """(r (m, n), J (m, n, p), cost (m,), H (m, p, p), f (m, n), df/du (m, n, p)) at the rows of
+        `us` from one model call: the projected residuals, their Jacobian, the Hessian of the projected
+        chi^2, the model and its derivatives in the `free` coordinates (all when None; the others get
+        zero columns and rows, and are not evaluated).
+
+        Per row and free coordinate j, steps h_j = H_REL max(1, |u_j|) for J and
+        k_j = H2_REL max(1, |u_j|) for H, each shortened at a bound (up a, down b):
+            df/du_j = (f(u + a_j e_j) - f(u - b_j e_j)) / (a_j + b_j)        (central where a = b)
+            H_jj = 2 ((c(u + a_j e_j) - c_0) / a_j - (c_0 - c(u - b_j e_j)) / b_j) / (a_j + b_j)
+            H_jk = (c_jk++ + c_jk-- - c_j+ - c_j- - c_k+ - c_k- + 2 c_0) / (2 k_j k_k)
+        (second-step points; the mixed form needs room on both sides, else NaN), with c the projected
+        chi^2 at each point: 1 + 4q + q (q - 1) points for q free coordinates (the optimiser uses J^T J
+        where H is NaN or not positive definite). precise=False: J from the H points as well (relative
+        error ~ k^2 ~ 1e-8, enough to explore), 1 + 2q + q (q - 1) points."""
         m, p = us.shape
-        if p == 0:
-            return self.shapes(us), np.zeros((self.y.size, m, 0)), np.zeros((m, 0, 0))
-        scale = np.maximum(1.0, np.abs(us))
-        h = H_REL * scale
-        up = np.minimum(us + h, self.upper)
-        dn = np.maximum(us - h, self.lower)
-        room = np.minimum(self.upper - us, us - self.lower)
-        h2 = np.minimum(H2_REL * scale, room)  # symmetric steps inside the box
-        first, second = _stencil_pattern(p)
-        pts = us[None] + first[:, None, :] * h[None] + second[:, None, :] * h2[None]  # (K, m, p)
-        pts = np.clip(pts, self.lower, self.upper)
-        n_pts = first.shape[0]
-        pairs = [(j, k) for j in range(p) for k in range(j + 1, p)]
-        f = self.shapes(pts.reshape(n_pts * m, p)).reshape(self.y.size, n_pts, m)
-        span = (up - dn).T
-        df = (f[:, 1 : 2 * p + 1 : 2, :] - f[:, 2 : 2 * p + 1 : 2, :]) / np.where(span > 0, span, np.inf)[
-            None
-        ]
-        c = self.costs(f[:, [0, *range(2 * p + 1, n_pts)], :].reshape(self.y.size, -1)).reshape(-1, m)
-        c0, axes, mixed = c[0], c[1 : 2 * p + 1], c[2 * p + 1 :]
-        hh = h2.T  # (p, m)
-        ok = hh > 0
-        hs = np.where(ok, hh, 1.0)
-        hess = np.zeros((m, p, p))
-        diag = (axes[0::2] - 2.0 * c0 + axes[1::2]) / (hs * hs)
-        hess[:, range(p), range(p)] = np.where(ok, diag, np.nan).T
-        for q, (j, k) in enumerate(pairs):
-            pp, pm, mp, mm = mixed[4 * q : 4 * q + 4]
-            v = (pp - pm - mp + mm) / (4.0 * hs[j] * hs[k])
-            v = np.where(ok[j] & ok[k], v, np.nan)
-            hess[:, j, k] = hess[:, k, j] = v
-        return f[:, 0, :], np.transpose(df, (0, 2, 1)), hess
+        n = self.y.size
+        every = free is None or bool(np.all(free))
+        cols = slice(None) if every else np.flatnonzero(free)
+        q = p if every else cols.size  # type: ignore[union-attr]
+        up_mask, dn_mask, pairs = _local_pattern(q, precise)
+        uc = us if every else us[:, cols]
+        lo, hi = (self.lower, self.upper) if every else (self.lower[cols], self.upper[cols])
+        mag = np.maximum(1.0, np.abs(uc))
+        if precise:  # (m, 2q): J steps, H steps
+            h = np.concatenate([H_REL * mag, H2_REL * mag], axis=1)
+            uu, lo, hi = np.concatenate([uc, uc], axis=1), np.concatenate([lo, lo]), np.concatenate([hi, hi])
+        else:
+            h, uu = H2_REL * mag, uc
+        a = np.minimum(uu + h, hi) - uu  # >= 0
+        b = uu - np.maximum(uu - h, lo)
+        n_pts = up_mask.shape[0]
+        delta = up_mask[:, None, :] * a[None] - dn_mask[:, None, :] * b[None]  # (n_pts, m, 2q | q)
+        if precise:
+            delta = delta[:, :, :q] + delta[:, :, q:]
+        jo, ho = 1, (1 + 2 * q if precise else 1)  # rows of the J and of the H axis points
+        hc = q if precise else 0  # columns of the H steps in a, b
+        if every:
+            pts = us[None] + delta
+        else:
+            pts = np.repeat(us[None], n_pts, axis=0)
+            pts[:, :, cols] += delta
+        f = self.shapes(pts.reshape(n_pts * m, p))  # (n, n_pts * m), point-major columns
+        fin = np.isfinite(f)
+        good = fin.all(axis=0)
+        if not good.all():
+            f = np.where(fin, f, 0.0)
+        den = self.w2 @ (f * f)
+        sc = np.divide(self.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
+        res = self.w[:, None] * (self.y[:, None] - sc * f)  # (n, n_pts * m)
+        c = np.einsum("ij,ij->j", res, res)
+        c = np.where(good & np.isfinite(c), c, BAD_COST).reshape(n_pts, m)
+        f3 = f.reshape(n, n_pts, m)
+        f0, s0 = f3[:, 0, :], sc[:m]
+        span = (a[:, :q] + b[:, :q]).T  # (q, m)
+        dfq = (f3[:, jo : jo + q, :] - f3[:, jo + q : jo + 2 * q, :]) / np.where(span > 0, span, np.inf)[None]
+        dfq = np.transpose(dfq, (2, 0, 1))  # (m, n, q)
+        den0 = np.where(den[:m] > 0, den[:m], 1.0)
+        wf0 = (self.w2[:, None] * f0).T  # (m, n)
+        ds = (np.einsum("n,mnq->mq", self.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq))
+        ds /= den0[:, None]
+        jq = -self.w[None, :, None] * (s0[:, None, None] * dfq + f0.T[:, :, None] * ds[:, None, :])
+        ok = np.isfinite(jq).all(axis=(1, 2))
+        cost = np.where(ok, c[0], BAD_COST)
+        if not ok.all():
+            jq = np.where(ok[:, None, None], jq, 0.0)
+        if every:
+            jac, dfull = jq, dfq
+        else:
+            jac, dfull = np.zeros((m, n, p)), np.zeros((m, n, p))
+            jac[:, :, cols], dfull[:, :, cols] = jq, dfq
+        r = res[:, :m].T
+        c0 = c[0]
+        cu, cd = c[ho : ho + q], c[ho + q : ho + 2 * q]
+        at, bt = a[:, hc:].T, b[:, hc:].T  # (q, m)
+        room = (at > 0) & (bt > 0)
+        sa, sb = np.where(room, at, 1.0), np.where(room, bt, 1.0)
+        diag = np.where(room, 2.0 * ((cu - c0) / sa - (c0 - cd) / sb) / (sa + sb), np.nan).T  # (m, q)
+        if q == 1:
+            hq = diag[:, :, None]
+        else:
+            hq = np.empty((m, q, q))
+            idx = np.arange(q)
+            hq[:, idx, idx] = diag
+        sym = at == bt
+        base = ho + 2 * q
+        for t, (j, k) in enumerate(pairs):
+            pp, mm = c[base + 2 * t], c[base + 2 * t + 1]
+            ok_jk = room[j] & room[k] & sym[j] & sym[k]
+            v = (pp + mm - cu[j] - cd[j] - cu[k] - cd[k] + 2.0 * c0) / (2.0 * sa[j] * sa[k])
+            hq[:, j, k] = hq[:, k, j] = np.where(ok_jk, v, np.nan)
+        if every:
+            hess = hq
+        else:
+            hess = np.zeros((m, p, p))
+            hess[:, cols[:, None], cols[None, :]] = hq  # type: ignore[index]
+        return r, jac, cost, hess, np.array(f0.T), dfull
 
     # -------------------------------------------------------------- projection
     def scales(self, f: np.ndarray) -> np.ndarray:
@@ -167,10 +238,17 @@ class Solution:
     converged: bool
     message: str
     iterations: int
+    f: np.ndarray | None = None  # the model (n,) and df/du (n, p) at u from the precise stencil, if any
+    df: np.ndarray | None = None
 
 
 def solve(
-    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, profile: int | None = None
+    prob: Problem,
+    starts: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    profile: int | None = None,
+    profile_starts: np.ndarray | None = None,
 ) -> Solution:
     """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
     to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`; both
@@ -178,38 +256,82 @@ def solve(
     also where the residuals are not small; Gauss-Newton curvature alone lets a start on a ridge
     look converged before the start in the right basin).
 
-    profile: a coordinate first held at each start's value while the others are refined (a coarse
-    chi^2 profile along it), then freed. A weakly determined parameter (n with few valid angles)
-    has several basins, and a start whose other coordinates are far off walks out of its own."""
+    profile, profile_starts: a coarse chi^2 profile along coordinate `profile`: each row of
+    `profile_starts` is refined with that coordinate held at its value; the rows that bracket a local
+    minimum of the profile (`profile_brackets`: the basins along it) then join `starts`, freed. A
+    weakly determined parameter (n with few valid angles) has several basins, and a start whose
+    other coordinates are far off walks out of its own."""
     with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
-        return _solve(prob, starts, tol, max_iterations, profile)
+        return _solve(prob, starts, tol, max_iterations, profile, profile_starts)
 
 
 def _solve(
-    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, profile: int | None
+    prob: Problem,
+    starts: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    profile: int | None,
+    profile_starts: np.ndarray | None,
 ) -> Solution:
     u = _inside(np.atleast_2d(np.asarray(starts, dtype=float)), prob.lower, prob.upper)
     explore = max(tol, EXPLORE_TOL)
     it0 = 0
-    if profile is not None and u.shape[1] > 1:
+    if u.shape[0] == 1 and (profile_starts is None or len(profile_starts) == 0):  # one basin: no exploring
+        explore = tol
+    if profile is not None and profile_starts is not None and len(profile_starts) and u.shape[1] > 1:
         fix = np.zeros(u.shape[1], dtype=bool)
         fix[profile] = True
-        u, _, _, it0, _ = _levenberg_marquardt(prob, u, explore, max_iterations, fix=fix, budget=False)
-    u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations)
+        up = _inside(np.asarray(profile_starts, dtype=float), prob.lower, prob.upper)
+        coarse = max(tol, PROFILE_TOL)
+        up, cp, _, it0, _ = _levenberg_marquardt(
+            prob, up, coarse, max_iterations, fix=fix, budget=False, precise=False
+        )
+        picked = profile_brackets(up[:, profile], cp)
+        home = int(np.argmin(np.abs(up[:, profile] - prob.home[profile])))  # the default's value
+        picked = np.union1d(picked, [home]) if cp[home] < BAD_COST else picked
+        u = np.concatenate([u, up[picked]], axis=0)
+    u, cost, conv, it1, state = _levenberg_marquardt(prob, u, explore, max_iterations, precise=explore <= tol)
     it1 += it0
     best = int(np.argmin(cost))
+    ties = np.flatnonzero(cost <= cost[best] + TIE * (1.0 + cost[best]))
+    if ties.size > 1:  # equal chi^2 (a flat direction): the optimum nearest the registry defaults
+        best = int(ties[np.argmin(np.sum((u[ties] - prob.home) ** 2, axis=1))])
     if not cost[best] < BAD_COST:
         return Solution(u[best].copy(), float(cost[best]), False, "the model is not finite at any start", it1)
+    exact = state[6]
     it2 = 0
     if explore > tol:
         keep = slice(best, best + 1)
-        u2, cost2, conv2, it2, _ = _levenberg_marquardt(
+        u, cost, conv, it2, state = _levenberg_marquardt(  # precise J from its first trial step on
             prob, u[keep], tol, max_iterations, tuple(x[keep] for x in state)
         )
-        u, cost, conv, best = u2, cost2, conv2, 0
+        best, exact = 0, state[6]
     ok = bool(conv[best])
     msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
-    return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2)
+    f, df = (state[4][best].copy(), state[5][best].copy()) if exact[best] else (None, None)
+    return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2, f, df)
+
+
+def profile_brackets(held: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """Indices of the points of a coarse chi^2 profile (values `held`, chi^2 `cost`) that bracket its
+    local minima: each point no neighbour in the held value undercuts and some neighbour exceeds
+    (not inside a plateau), and its neighbours on both sides (the profile's minimum lies between
+    them; points at the same held value: the best one)."""
+    ok = np.flatnonzero(cost < BAD_COST)
+    if ok.size == 0:
+        return ok
+    order = ok[np.lexsort((cost[ok], held[ok]))]
+    first = np.concatenate([[True], held[order][1:] != held[order][:-1]])
+    order = order[first]  # the best point per held value
+    c = cost[order]
+    left = np.concatenate([[np.inf], c[:-1]])
+    right = np.concatenate([c[1:], [np.inf]])
+    strict = ((c < left) & (left < BAD_COST)) | ((c < right) & (right < BAD_COST))  # not in a plateau
+    low = (c <= left) & (c <= right) & strict
+    if not low.any():
+        low = c == c.min()
+    bracket = low | np.concatenate([low[1:], [False]]) | np.concatenate([[False], low[:-1]])
+    return order[bracket]
 
 
 def _levenberg_marquardt(
@@ -220,28 +342,36 @@ def _levenberg_marquardt(
     state: tuple[np.ndarray, ...] | None = None,
     fix: np.ndarray | None = None,
     budget: bool = True,
+    precise: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
     """Batched Levenberg-Marquardt with Nielsen's damping update; (u, cost, converged, iterations,
-    state) where state = (r, J, cost, Hessian) at u lets a later run continue without re-evaluating.
+    state) where state = (r, J, cost, Hessian, f, df/du, precise?) at u lets a later run continue
+    without re-evaluating (and the covariance use the precise f, df/du of the last accepted step).
 
-    Per start: solve (J^T J + lam D) d = -J^T r (D = diag(J^T J), coordinates at a bound whose
-    descent points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
+    Per start: solve (A + lam D) d = -J^T r (D = diag(A), coordinates at a bound whose descent
+    points outwards frozen), try u + d clipped to the bounds; the gain ratio rho = actual /
     predicted decrease sets lam (accepted: lam * max(1/10, 1 - (2 rho - 1)^3); rejected: lam * nu,
-    nu doubling; the curvature is the Hessian of the projected chi^2 where it is positive definite,
-    else J^T J). Converged: an accepted step whose actual and predicted relative decreases are
-    both <= tol, a relative step <= tol, a scaled gradient <= tol, or a zero cost. Once one start
-    has converged the others get EXTRA_ITERATIONS more; after that a start goes on only while the
-    minimum of its local quadratic model (cost - g^T A^-1 g) lies below the converged cost
-    (`budget`; off, every start runs to convergence). `fix`: coordinates held where they are."""
+    nu doubling); the curvature A is the Hessian of the projected chi^2 / 2 where it is positive
+    definite on the coordinates that move, else J^T J. Converged: an accepted step whose actual and
+    predicted relative decreases are both <= tol, or, without evaluating the trial, a relative step
+    <= tol, a scaled gradient <= tol, a predicted relative decrease <= tol / 100, or a zero cost.
+    Once one start has converged the others get EXTRA_ITERATIONS more; after that a
+    start goes on only while the minimum of its local quadratic model (cost - g^T A^-1 g) lies below
+    the converged cost (`budget`; off, every start runs to convergence). `fix`: coordinates held
+    where they are (not differentiated: the stencil covers the free ones only). A rejected step is
+    also shortened for the next try by the minimum of the parabola through the cost and slope at u
+    and the cost at the trial (factor 0.1 .. 0.5). precise: J at the precise step (`Problem.local`)."""
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
+    free = None if fix is None else ~fix
     if state is None:
-        f, df, hess = prob.stencil2(u)
-        r, jac, cost = prob.residual_jacobian(f, df)
-    else:  # (r, jac, cost, hess) at u from a previous run
-        r, jac, cost, hess = (x.copy() for x in state)
+        r, jac, cost, hess, f0, df = prob.local(u, free, precise)
+        exact = np.full(m, precise and fix is None)
+    else:  # (r, jac, cost, hess, f, df, exact) at u from a previous run
+        r, jac, cost, hess, f0, df, exact = (x.copy() for x in state)
     lam = np.full(m, 1e-3)
+    shrink = np.ones(m)
     nu = np.full(m, 2.0)
     active = cost < BAD_COST
     converged = np.zeros(m, dtype=bool)
@@ -252,49 +382,66 @@ def _levenberg_marquardt(
     while active.any() and it < max_iterations:
         it += 1
         idx = np.flatnonzero(active)
-        J, rr, ui, c0 = jac[idx], r[idx], u[idx], cost[idx]
-        jt = np.swapaxes(J, 1, 2)
-        g = (jt @ rr[:, :, None])[:, :, 0]  # gradient of cost / 2
-        A = _curvature(jt @ J, 0.5 * hess[idx])
-        frozen = ((ui <= lo) & (g > 0)) | ((ui >= hi) & (g < 0))
-        if fix is not None:
-            frozen |= fix[None, :]
-        g = np.where(frozen, 0.0, g)
-        keep = ~frozen
-        A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
+        if idx.size == m:
+            J, rr, ui, c0, hh = jac, r, u.copy(), cost.copy(), hess
+        else:
+            J, rr, ui, c0, hh = jac[idx], r[idx], u[idx], cost[idx], hess[idx]
+        g = np.einsum("mnp,mn->mp", J, rr)  # gradient of cost / 2
+        gn = np.einsum("mnp,mnq->mpq", J, J)
+        low, high = ui <= lo, ui >= hi
+        if fix is None and not (low.any() or high.any()):
+            A = _curvature(gn, 0.5 * hh, None)
+            held = 0.0
+        else:  # frozen: held coordinates and those at a bound whose descent points outwards
+            frozen = (low & (g > 0)) | (high & (g < 0))
+            if fix is not None:
+                frozen |= fix[None, :]
+            keep = ~frozen
+            A = _curvature(gn, 0.5 * hh, keep)
+            g = np.where(frozen, 0.0, g)
+            A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0)
+            held = np.where(keep, 0.0, 1.0)[:, :, None] * eye
         d = np.diagonal(A, axis1=1, axis2=2)
         dscale = np.maximum(d, 1e-12 * np.maximum(d.max(axis=1, keepdims=True), 1e-300))
         gnorm = np.max(np.abs(g) / np.sqrt(dscale), axis=1) / np.sqrt(np.maximum(c0, 1e-300))
-        M = A + (lam[idx, None] * dscale)[:, :, None] * eye + np.where(keep, 0.0, 1.0)[:, :, None] * eye
-        try:
-            step = -np.linalg.solve(M, g[:, :, None])[:, :, 0]
-        except np.linalg.LinAlgError:  # a singular damped system: a damped gradient step
-            step = -g / (dscale * (1.0 + lam[idx, None]))
-        try:  # the local quadratic model's minimum (the multistart budget)
-            reg = (1e-12 * dscale + np.where(keep, 0.0, 1.0))[:, :, None] * eye
-            full = -np.linalg.solve(A + reg, g[:, :, None])[:, :, 0]
-            bottom[idx] = c0 + np.sum(g * full, axis=1)
-        except np.linalg.LinAlgError:
-            bottom[idx] = -np.inf
-        trial = np.clip(ui + step, lo, hi)
+        if p == 1:  # the same two solves as scalars
+            a1 = A[:, 0, 0] + (held if np.isscalar(held) else held[:, 0, 0])
+            step = -g / (a1 + lam[idx] * dscale[:, 0])[:, None]
+            bottom[idx] = c0 - g[:, 0] ** 2 / (a1 + 1e-12 * dscale[:, 0])
+        else:
+            step, bottom[idx] = _damped_step(A, g, dscale, lam[idx], held, eye, c0)
+        trial = np.clip(ui + shrink[idx, None] * step, lo, hi)
         step = trial - ui
+        moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
         pred = -(2.0 * np.sum(g * step, axis=1) + np.einsum("mp,mpq,mq->m", step, A, step))
-        ft, dft, ht = prob.stencil2(trial)
-        rt, jt_new, ct = prob.residual_jacobian(ft, dft)
+        # converged before the trial is evaluated: a tiny step, gradient or predicted decrease
+        stop = (moved <= tol) | (gnorm <= tol) | (c0 == 0.0) | ((pred >= 0) & (pred <= 1e-2 * tol * c0))
+        if stop.any():
+            converged[idx[stop]] = True
+            active[idx[stop]] = False
+            go = ~stop
+            if not go.any():
+                continue
+            idx, ui, c0, g, A, step, trial, pred = (x[go] for x in (idx, ui, c0, g, A, step, trial, pred))
+        rt, jt_new, ct, ht, ft, dft = prob.local(trial, free, precise)
         actual = c0 - ct
         better = ct < c0
         rho = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), 0.0)
-        moved = np.max(np.abs(step) / (np.abs(ui) + tol), axis=1) if p else np.zeros(idx.size)
-        small = better & (actual <= tol * c0) & (pred <= tol * c0)
-        done = small | (moved <= tol) | (gnorm <= tol) | (c0 == 0.0)
+        done = better & (actual <= tol * c0) & (pred <= tol * c0)
         acc = idx[better]
         u[acc], r[acc], jac[acc], cost[acc] = trial[better], rt[better], jt_new[better], ct[better]
-        hess[acc] = ht[better]
+        hess[acc], f0[acc], df[acc], exact[acc] = ht[better], ft[better], dft[better], precise and fix is None
         lam[acc] *= np.maximum(0.1, 1.0 - (2.0 * rho[better] - 1.0) ** 3)
         nu[acc] = 2.0
         rej = idx[~better]
         lam[rej] *= nu[rej]
         nu[rej] *= 2.0
+        # quadratic interpolation along the rejected step: c(t) = c0 + t gd + t^2 (ct - c0 - gd)
+        gd = 2.0 * np.sum(g * step, axis=1)[~better]
+        curv = (ct - c0)[~better] - gd
+        tstar = np.where(curv > 0, -gd / (2.0 * np.where(curv > 0, curv, 1.0)), 0.5)
+        shrink[rej] = np.clip(tstar, 0.1, 0.5)
+        shrink[acc] = np.minimum(1.0, 2.0 * shrink[acc])  # regrown after accepted steps
         done |= nu[idx] > 2.0**40
         converged[idx[done]] = True
         active[idx[done]] = False
@@ -303,39 +450,76 @@ def _levenberg_marquardt(
             if it - first_done >= EXTRA_ITERATIONS:  # then go on only where the local model reaches below
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
-    return u, cost, converged, it, (r, jac, cost, hess)
+    return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
 
 
-@functools.lru_cache(maxsize=8)
-def _stencil_pattern(p: int) -> tuple[np.ndarray, np.ndarray]:
-    """Multipliers of the first-order (H_REL) and second-order (H2_REL) steps of `stencil2`'s
-    points: the centre, +-e_j, then +-e_j and the four (+-e_j +-e_k) of every pair at the larger step."""
-    first, second = [np.zeros(p)], [np.zeros(p)]
-    eye = np.eye(p)
-    for j in range(p):
-        first += [eye[j], -eye[j]]
-        second += [np.zeros(p), np.zeros(p)]
-    for j in range(p):
-        first += [np.zeros(p), np.zeros(p)]
-        second += [eye[j], -eye[j]]
-    for j in range(p):
-        for k in range(j + 1, p):
-            for sj, sk in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-                first.append(np.zeros(p))
-                second.append(sj * eye[j] + sk * eye[k])
-    return np.array(first), np.array(second)
+def _damped_step(
+    A: np.ndarray, g: np.ndarray, dscale: np.ndarray, lam: np.ndarray, held: np.ndarray | float,
+    eye: np.ndarray, c0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(the damped step -(A + lam D + held)^-1 g, the local quadratic model's minimum
+    c0 - g^T (A + 1e-12 D + held)^-1 g, the multistart budget) per start, both systems in one solve;
+    a singular damped system gives a damped gradient step and no bound on the minimum."""
+    try:
+        rhs = np.stack([g, g], axis=2)
+        both = np.stack([A + (lam[:, None] * dscale)[:, :, None] * eye + held,
+                         A + (1e-12 * dscale)[:, :, None] * eye + held])
+        sol = np.linalg.solve(both, rhs[None])
+        step, full = -sol[0, :, :, 0], -sol[1, :, :, 1]
+        return step, c0 + np.sum(g * full, axis=1)
+    except np.linalg.LinAlgError:
+        return -g / (dscale * (1.0 + lam[:, None])), np.full(c0.shape, -np.inf)
 
 
-def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray) -> np.ndarray:
-    """Per start, the Hessian of cost / 2 where it is finite and positive definite (Newton steps,
-    quadratic convergence also for non-zero residuals), else J^T J (Gauss-Newton, always >= 0)."""
-    ok = np.all(np.isfinite(hessian), axis=(1, 2))
-    h = np.where(ok[:, None, None], hessian, gauss_newton)
-    if h.shape[1] == 1:
-        return np.where((ok & (h[:, 0, 0] > 0))[:, None, None], h, gauss_newton)
-    ev = np.linalg.eigvalsh(h)
-    pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
-    return np.where(pd[:, None, None], h, gauss_newton)
+@functools.lru_cache(maxsize=16)
+def _local_pattern(q: int, precise: bool) -> tuple[np.ndarray, np.ndarray, tuple[tuple[int, int], ...]]:
+    """(up, down, pairs) of `Problem.local`'s stencil for q free coordinates: per point, which of
+    the steps (precise: the q J steps, then the q H steps; else the q H steps) go up and which go
+    down: the centre, (precise: each J step up, each down,) each H step up, each down, then for
+    every pair (j, k) both H steps up and both down."""
+    pairs = tuple((j, k) for j in range(q) for k in range(j + 1, q))
+    hc, ho = (q, 1 + 2 * q) if precise else (0, 1)
+    up = np.zeros((ho + 2 * q + 2 * len(pairs), hc + q))
+    dn = np.zeros_like(up)
+    for j in range(q):
+        if precise:
+            up[1 + j, j] = 1.0
+            dn[1 + q + j, j] = 1.0
+        up[ho + j, hc + j] = 1.0
+        dn[ho + q + j, hc + j] = 1.0
+    for t, (j, k) in enumerate(pairs):
+        up[ho + 2 * q + 2 * t, [hc + j, hc + k]] = 1.0
+        dn[ho + 2 * q + 2 * t + 1, [hc + j, hc + k]] = 1.0
+    return up, dn, pairs
+
+
+def _curvature(gauss_newton: np.ndarray, hessian: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
+    """Per start, the Hessian of cost / 2 where it is finite and positive definite on the `keep`
+    coordinates (None: all; Newton steps, quadratic convergence also for non-zero residuals), else
+    J^T J (Gauss-Newton, always >= 0). The held coordinates' rows do not take part in the test;
+    positive definite: smallest eigenvalue > 1e-10 of the largest."""
+    p = hessian.shape[1]
+    if keep is None:
+        hk = hessian
+    else:
+        hk = np.where(keep[:, :, None] & keep[:, None, :], hessian, 0.0)
+    ok = np.all(np.isfinite(hk), axis=(1, 2))
+    hk = np.where(ok[:, None, None], hk, 0.0)
+    if p == 1:
+        pd = ok & (hk[:, 0, 0] > 0)
+    elif p == 2 and keep is None:  # the 2 x 2 eigenvalues in closed form
+        a, b, c = hk[:, 0, 0], hk[:, 0, 1], hk[:, 1, 1]
+        half = 0.5 * (a + c)
+        top = half + np.sqrt(np.maximum(half * half - (a * c - b * b), 0.0))
+        pd = ok & (top > 0) & ((a * c - b * b) > 1e-10 * top * top)
+    else:
+        if keep is not None:
+            diag = np.diagonal(hk, axis1=1, axis2=2)
+            fill = np.max(np.abs(diag), axis=1)  # within the kept block's eigenvalue range
+            hk = hk + (np.where(keep, 0.0, 1.0) * fill[:, None])[:, :, None] * np.eye(p)
+        ev = np.linalg.eigvalsh(hk)
+        pd = ok & (ev[:, 0] > 1e-10 * np.maximum(np.abs(ev[:, -1]), 1e-300))
+    return np.where(pd[:, None, None], hessian, gauss_newton)
 
 
 def _inside(u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
@@ -343,14 +527,17 @@ def _inside(u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(u, lb), ub)
 
 
-def full_jacobian(prob: Problem, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(J (n, 1 + p), f (n,), s) of the unprojected weighted residuals w (y - s f(u)) in (s, u)."""
-    with np.errstate(all="ignore"):
-        f, df = prob.stencil(np.asarray(u, dtype=float)[None, :])
-    s = float(prob.scales(f)[0])
-    f0 = f[:, 0]
-    cols = [-prob.w * f0] + [-prob.w * s * df[:, 0, j] for j in range(df.shape[2])]
-    return np.column_stack(cols), f0, s
+def full_jacobian(
+    prob: Problem, u: np.ndarray, f: np.ndarray | None = None, df: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """(J (n, 1 + p), f (n,), s) of the unprojected weighted residuals w (y - s f(u)) in (s, u);
+    f (n,) and df/du (n, p) at u from the precise stencil when given (the optimiser's last step)."""
+    if f is None or df is None:
+        with np.errstate(all="ignore"):
+            fs, dfs = prob.stencil(np.asarray(u, dtype=float)[None, :])
+        f, df = fs[:, 0], dfs[:, 0, :]
+    s = float(prob.scales(f[:, None])[0])
+    return np.column_stack([-prob.w * f, -prob.w[:, None] * s * df]), f, s
 
 
 def covariance(jac: np.ndarray, s2: float) -> tuple[np.ndarray, float]:
