@@ -180,6 +180,22 @@ def curve_deviations(
     return np.where(have[:, None], d - d[ref], 0.0)
 
 
+def white_drift_stderr(
+    visits: Sequence[Any], devs: Mapping[int, np.ndarray], inflation: float
+) -> float | None:
+    """The response's relative standard error of the lamp drift read from the white standard, the
+    ratio L_w(last) / L_w(first) of its first and last valid visits (analysis.radiometry.white):
+    the two windows sit at different codes when the lamp drifts, so the curve's error does not
+    cancel. Eq. P2 on e_j = d_j(last) - d_j(first); None with fewer than two such visits."""
+    whites = sorted(
+        (v for v in visits if v.kind == "white" and v.step in devs and v.t is not None), key=lambda v: v.t
+    )
+    if len(whites) < 2:
+        return None
+    e = devs[whites[-1].step] - devs[whites[0].step]
+    return float(angle_stderr(e[None, :], inflation)[0])
+
+
 def angle_stderr(e: np.ndarray, inflation: float) -> np.ndarray:
     """Eq. P2: the relative standard error of each angle's normalised value (rows)."""
     j = e.shape[1]
@@ -301,5 +317,6 @@ def propagate_response(
             for i, m in enumerate(rows)
         ],
         "fits": per_fit,
+        "white_drift_rel_stderr": white_drift_stderr(visits, devs, k),
     }
     return out, info

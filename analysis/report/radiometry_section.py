@@ -115,7 +115,12 @@ def _times(rows: Sequence[Any], visits: Sequence[Any]) -> list[float | None]:
 
 
 def _white(
-    cfg: Any, visits: Sequence[Any], rows: Sequence[Any], warnings: list[str], drift: Any = None
+    cfg: Any,
+    visits: Sequence[Any],
+    rows: Sequence[Any],
+    warnings: list[str],
+    drift: Any = None,
+    propagation: Mapping[str, Any] | None = None,
 ) -> dict[str, Any] | None:
     whites = [v for v in visits if v.kind == "white"]
     if not whites:
@@ -150,6 +155,13 @@ def _white(
     ref = min(factors, key=lambda f: abs(f["angle_deg"] - cfg.reference_angle_deg), default=None)
     shown = white_level(times, [v.mean for v in ok], [v.stderr for v in ok])  # as measured
     lamp = shown.drift()
+    u_resp = None if propagation is None else propagation.get("white_drift_rel_stderr")
+    if lamp is not None and u_resp is not None:  # the response's error of the visits' ratio
+        extra = (1.0 + lamp["relative_change"]) * float(u_resp)
+        grow = math.hypot(lamp["stderr"], extra) / lamp["stderr"] if lamp["stderr"] > 0 else 1.0
+        lamp["stderr"] *= grow
+        lamp["per_minute_stderr"] *= grow
+        lamp["response_rel_stderr"] = float(u_resp)
     if lamp is not None and not session_drift and abs(lamp["relative_change"]) > 3.0 * lamp["stderr"]:
         warnings.append(
             f"white reference: the lamp drifted {100 * lamp['relative_change']:+.2f} ± "
@@ -211,7 +223,7 @@ def radiometry_report(
             )
     flat = _flat(cfg, visits)
     hdr = _hdr(records)
-    white = _white(cfg, visits, rows, warnings, drift)
+    white = _white(cfg, visits, rows, warnings, drift, propagation)
     if response["mode"] != "file" and flat is None and hdr is None and white is None:
         return None
     return {"response": response, "flat": flat, "hdr": hdr, "white_reference": white}
