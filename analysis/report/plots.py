@@ -1,5 +1,7 @@
-"""Report figures as inline PNG (base64), drawn with matplotlib's Agg canvas (no pyplot state,
-no display). Each function returns a `data:image/png;base64,...` URI."""
+"""Report figures as inline PNG (base64). Line plots are drawn with matplotlib's Agg canvas (no
+pyplot state, no display), laid out by its tight layout engine and drawn once; the contact sheet is
+one image composed with numpy and OpenCV (no subplots). Each function returns a
+`data:image/png;base64,...` URI. PNGs are written at zlib level 3 (fast; lossless like any PNG)."""
 
 from __future__ import annotations
 
@@ -11,22 +13,35 @@ from typing import Any
 
 import numpy as np
 
+PNG_COMPRESS_LEVEL = 3  # zlib level: about as small as level 6 and faster; level 9 is ~7x slower
+
 
 def figure(w: float, h: float) -> Any:
-    """A matplotlib Figure (w x h inches, 100 dpi) on the Agg canvas: no GUI backend imported."""
+    """A matplotlib Figure (w x h inches, 100 dpi) on the Agg canvas, with the tight layout engine
+    (labels kept inside the figure in the one draw that `png_uri` makes): no GUI backend imported."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(w, h), dpi=100)
+    fig = Figure(figsize=(w, h), dpi=100, layout="tight")
     FigureCanvasAgg(fig)
     return fig
 
 
 def png_uri(fig: Any) -> str:
-    """The figure as a PNG data: URI, for a self-contained report.html."""
+    """The figure as a PNG data: URI, for a self-contained report.html (one draw, fast zlib level)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=100, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def image_uri(image: np.ndarray) -> str:
+    """A uint8 image (H x W grey, or H x W x 3 in OpenCV's BGR order) as a PNG data: URI."""
+    import cv2  # PNG encoding only
+
+    ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESS_LEVEL])
+    if not ok:
+        raise ValueError(f"PNG encoding failed for an image of shape {image.shape}")
+    return "data:image/png;base64," + base64.b64encode(data.tobytes()).decode("ascii")
 
 
 def _order(fits: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -140,39 +155,61 @@ def residual_plot(
     return png_uri(fig)
 
 
+# the contact sheet's layout (pixels) and colours (BGR)
+SHEET_COLUMNS = 7
+SHEET_PAD = 6
+SHEET_LABEL = 16
+VALID_BGR = (0, 200, 0)
+INVALID_BGR = (0, 0, 220)
+
+
+def _outline(mask: np.ndarray) -> np.ndarray:
+    """The mask's boundary pixels: in the mask with a 4-neighbour outside it (or on the edge)."""
+    m = np.pad(mask, 1, constant_values=False)
+    inner = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
+    return mask & ~inner
+
+
+def _label(v: Any) -> str:
+    """'45 deg' (plus ' ref/for' for a non-light or return visit and ' x' when invalid): Hershey
+    fonts are ASCII."""
+    tag = "" if v.sweep == "forward" and v.kind == "light" else f" {v.kind[:3]}/{v.sweep[:3]}"
+    return f"{v.angle_deg:g} deg{tag}" + ("" if v.stats.valid else " x")
+
+
 def contact_sheet(visits: Sequence[Any]) -> str:
-    """Thumbnails of every light visit with its window outlined (green: valid, red: invalid)."""
+    """Thumbnails of every light visit with its window outlined (green: valid, red: invalid), as
+    one image: grey levels clip(thumb / p99.5, 0, 1)^(1/2.2) with p99.5 the largest 99.5th
+    percentile over the thumbnails, the angle under each, up to SHEET_COLUMNS per row."""
+    import cv2  # drawing text and PNG encoding only
+
     shown = [v for v in visits if v.thumb is not None and v.kind != "dark"]
     if not shown:
-        fig = figure(4, 1)
-        fig.text(0.5, 0.5, "no frames", ha="center")
-        return png_uri(fig)
-    cols = min(7, len(shown))
+        sheet = np.full((40, 200, 3), 255, np.uint8)
+        cv2.putText(sheet, "no frames", (60, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        return image_uri(sheet)
+    th = max(v.thumb.shape[0] for v in shown)
+    tw = max(v.thumb.shape[1] for v in shown)
+    cols = min(SHEET_COLUMNS, len(shown))
     rows = int(math.ceil(len(shown) / cols))
-    fig = figure(1.6 * cols, 1.45 * rows)
+    cell_w, cell_h = tw + SHEET_PAD, th + SHEET_LABEL + SHEET_PAD
+    sheet = np.full((rows * cell_h + SHEET_PAD, cols * cell_w + SHEET_PAD, 3), 255, np.uint8)
     peak = max(float(np.percentile(v.thumb, 99.5)) for v in shown) or 1.0
     for k, v in enumerate(shown):
-        ax = fig.add_subplot(rows, cols, k + 1)
-        img = np.clip(v.thumb / peak, 0.0, 1.0) ** (1 / 2.2)
-        ax.imshow(img, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+        x0 = SHEET_PAD + (k % cols) * cell_w
+        y0 = SHEET_PAD + (k // cols) * cell_h
+        h, w = v.thumb.shape[:2]
+        grey = np.clip(v.thumb / peak, 0.0, 1.0) ** (1 / 2.2)
+        cell = sheet[y0 : y0 + h, x0 : x0 + w]
+        cell[:] = np.round(255.0 * grey).astype(np.uint8)[:, :, None]
         m = v.thumb_mask
+        colour = VALID_BGR if v.stats.valid else INVALID_BGR
         if m is not None and m.shape == v.thumb.shape and m.any() and not m.all() and min(m.shape) >= 2:
-            ax.contour(
-                v.thumb_mask.astype(float),
-                levels=[0.5],
-                colors=["lime" if v.stats.valid else "red"],
-                linewidths=0.8,
-            )
-        tag = "" if v.sweep == "forward" and v.kind == "light" else f" {v.kind[:3]}/{v.sweep[:3]}"
-        ax.set_title(
-            f"{v.angle_deg:g}°{tag}" + ("" if v.stats.valid else " ✗"),
-            fontsize=7,
-            color="black" if v.stats.valid else "red",
-        )
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.subplots_adjust(wspace=0.05, hspace=0.3)
-    return png_uri(fig)
+            cell[_outline(m)] = colour
+        text = (0, 0, 0) if v.stats.valid else INVALID_BGR
+        cv2.putText(sheet, _label(v), (x0, y0 + th + SHEET_LABEL - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, text, 1,
+                    cv2.LINE_AA)
+    return image_uri(sheet)
 
 
 def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
@@ -192,5 +229,4 @@ def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
     ax2.set_xlabel("commanded (deg)")
     ax2.set_ylabel("measured − commanded (deg)")
     ax2.grid(alpha=0.3)
-    fig.subplots_adjust(wspace=0.35)
     return png_uri(fig)
