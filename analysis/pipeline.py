@@ -72,15 +72,19 @@ def _as_records(frames: Sequence[FrameRecord | Mapping[str, Any]]) -> list[Frame
 
 
 def _thumbnail(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Block-mean thumbnail (<= THUMB_WIDTH px wide) of an image and the block-any of a mask."""
+    """Block-mean thumbnail (<= THUMB_WIDTH px wide; k x k blocks, OpenCV's area resampling, float32)
+    of an image and the block-any of a mask (rows, then columns: two cheap reductions)."""
+    import cv2  # the area resampling only
+
     h, w = image.shape[:2]
     k = max(1, int(math.ceil(w / THUMB_WIDTH)))
     hh, ww = (h // k) * k, (w // k) * k
     if hh == 0 or ww == 0:
         return image.astype(np.float32), mask.copy()
-    img = image[:hh, :ww].reshape(hh // k, k, ww // k, k).mean(axis=(1, 3), dtype=np.float64)
-    msk = mask[:hh, :ww].reshape(hh // k, k, ww // k, k).any(axis=(1, 3))
-    return img.astype(np.float32), msk
+    img = np.ascontiguousarray(image[:hh, :ww], dtype=np.float32)
+    small = cv2.resize(img, (ww // k, hh // k), interpolation=cv2.INTER_AREA) if k > 1 else img.copy()
+    msk = mask[:hh, :ww].reshape(hh // k, k, ww).any(axis=1).reshape(hh // k, ww // k, k).any(axis=2)
+    return small, msk
 
 
 class _Excluded:
@@ -182,6 +186,7 @@ def measure_visits(
     groups = _group(lights)
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
+    detected: dict[int, tuple[np.ndarray, str]] = {}
     if wc.mode == "auto":
         views = [float(geometry.view_deg(g[0].angle)) for g in groups]
         lit = [math.cos(math.radians(g[0].angle)) for g in groups]
@@ -198,6 +203,7 @@ def measure_visits(
             avg = _average(loaded, dark_rate)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
+            detected[i] = (region, why)  # choose_window reuses it for this visit
             first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
             if region.any():
                 outline = outline_of(region, views[i])
@@ -222,7 +228,8 @@ def measure_visits(
         elif outline is None:
             win = Window(np.zeros(avg.radiance.shape, dtype=bool), (0, 0, 0, 0), "none", "sample not found")
         else:
-            win = choose_window(avg.radiance, view, outline, wc.margin_px, wc.min_pixels)
+            found = detected.pop(i, None)
+            win = choose_window(avg.radiance, view, outline, wc.margin_px, wc.min_pixels, found)
         st = window_stats(
             avg.radiance,
             avg.frames,

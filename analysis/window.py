@@ -1,8 +1,8 @@
 """The sample window of each frame and its statistics.
 
 Detection (`detect_sample`): smooth, threshold at Otsu's level, open (morphology), keep the
-largest connected region, fill its holes and erode it by `margin_px` (a Euclidean distance
-transform, so the margin is exact). The sample rotates about a vertical axis, so in an
+largest connected region, fill its holes and erode it by `margin_px` (erosion by a disk of
+that radius, so the margin is exact Euclidean). The sample rotates about a vertical axis, so in an
 orthographic view its projected width is W(theta) = W0 * cos(theta) about the axis column while
 its height stays (`predicted_window`). A frame where the sample is too dark to detect (very rough
 samples at grazing angles) or where the detection disagrees with that geometry gets the predicted
@@ -97,7 +97,9 @@ class SampleOutline:
 
 def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
     """Otsu's threshold: the level maximising the between-class variance of a histogram of `bins`
-    equal bins over [min, max] (float32 values are binned in float32: one pass, no copy to float64)."""
+    equal bins over [min, max] (float32 values are binned in float32: one pass, no copy to float64).
+
+    A value v falls in bin floor((v - min) * bins / (max - min)), the maximum in the last bin."""
     v = np.asarray(values)
     if v.dtype != np.float32:
         v = v.astype(np.float64)
@@ -110,9 +112,10 @@ def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
     if hi <= lo:
         return lo
     scale = bins / (hi - lo)
-    idx = ((v - v.dtype.type(lo)) * v.dtype.type(scale)).astype(np.int32)
-    np.clip(idx, 0, bins - 1, out=idx)
-    hist = np.bincount(idx, minlength=bins).astype(np.float64)
+    pos = np.subtract(v, v.dtype.type(lo))  # >= 0, so truncation below is the floor
+    pos *= v.dtype.type(scale)
+    np.minimum(pos, bins - 1, out=pos)
+    hist = _bin_counts(pos, bins)
     edges = lo + np.arange(bins + 1) * (hi - lo) / bins
     centres = 0.5 * (edges[:-1] + edges[1:])
     w0 = np.cumsum(hist)
@@ -122,6 +125,17 @@ def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
     m1 = (s0[-1] - s0) / np.maximum(w1, 1.0)
     between = w0 * w1 * (m0 - m1) ** 2
     return float(edges[int(np.argmax(between)) + 1])
+
+
+def _bin_counts(pos: np.ndarray, bins: int) -> np.ndarray:
+    """Counts of floor(pos) for pos in [0, bins) (float64): OpenCV's histogram of the uint8 bin
+    numbers when bins <= 256 (several times faster than np.bincount), else np.bincount."""
+    if bins <= 256:
+        import cv2  # the histogram kernel only
+
+        idx = pos.astype(np.uint8).reshape(1, -1)
+        return cv2.calcHist([idx], [0], None, [bins], [0, bins]).ravel().astype(np.float64)
+    return np.bincount(pos.astype(np.int64), minlength=bins).astype(np.float64)
 
 
 def _empty(shape: tuple[int, ...], source: str, note: str) -> Window:
@@ -136,11 +150,21 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
     return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
 
 
+def disk(radius: int) -> np.ndarray:
+    """The structuring element {(dx, dy): dx^2 + dy^2 <= radius^2} (uint8, (2r+1) x (2r+1))."""
+    r = int(radius)
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return (xx * xx + yy * yy <= r * r).astype(np.uint8)
+
+
 def erode(mask: np.ndarray, margin_px: int) -> np.ndarray:
     """Keep pixels farther than margin_px from any non-mask pixel (frame border counts as outside).
 
-    The exact Euclidean distance transform (OpenCV, DIST_MASK_PRECISE) of the mask's bounding box
-    padded by one pixel of background: the cost grows with the sample, not with the frame."""
+    Exact Euclidean: a pixel is kept when no background pixel lies within the closed disk of
+    radius margin_px about it, which is the erosion by `disk(margin_px)` (the same pixels as an
+    exact distance transform thresholded at margin_px, several times cheaper). Only the mask's
+    bounding box padded by one pixel of background is processed: the cost grows with the sample,
+    not with the frame."""
     if margin_px <= 0:
         return mask.copy()
     import cv2  # image-processing kernels only; no camera is opened
@@ -150,8 +174,8 @@ def erode(mask: np.ndarray, margin_px: int) -> np.ndarray:
     if x1 <= x0:
         return out
     padded = np.pad(mask[y0:y1, x0:x1], 1, constant_values=False).astype(np.uint8)
-    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    out[y0:y1, x0:x1] = dist > margin_px
+    kept = cv2.erode(padded, disk(margin_px), borderType=cv2.BORDER_CONSTANT, borderValue=0)[1:-1, 1:-1]
+    out[y0:y1, x0:x1] = kept.view(bool)
     return out
 
 
@@ -171,20 +195,24 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     smooth = cv2.GaussianBlur(img, (13, 13), 1.5, borderType=cv2.BORDER_REFLECT)
     thr = otsu_threshold(smooth)
     fg = smooth > thr
-    n_fg = int(fg.sum())
+    n_fg = int(cv2.countNonZero(fg.view(np.uint8)))
     if n_fg == 0 or n_fg == fg.size:
         return empty, "uniform frame: no sample against a background"
-    m1, m0 = float(smooth[fg].mean()), float(smooth[~fg].mean())
-    pooled = float(np.sqrt(0.5 * (smooth[fg].var() + smooth[~fg].var())))
+    # class means and (population) standard deviations, one masked pass each, float64 accumulation
+    mean1, sd1 = cv2.meanStdDev(smooth, mask=fg.view(np.uint8))
+    mean0, sd0 = cv2.meanStdDev(smooth, mask=(~fg).view(np.uint8))
+    m1, m0, s1, s0 = (float(x[0, 0]) for x in (mean1, mean0, sd1, sd0))
+    pooled = float(np.sqrt(0.5 * (s1 * s1 + s0 * s0)))
     if m1 - m0 <= MIN_SEPARATION * pooled:
         return empty, f"low contrast (class separation {(m1 - m0) / max(pooled, 1e-30):.1f} sd)"
-    # opening with a 5 x 5 square, outside the frame counting as background
-    u8 = np.pad(fg, 2, constant_values=False).astype(np.uint8)
-    u8 = cv2.morphologyEx(u8, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))[2:-2, 2:-2]
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(u8), connectivity=4)
+    # opening with a 5 x 5 square, outside the frame counting as background (both steps)
+    u8 = cv2.morphologyEx(fg.view(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8),
+                          borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    # labels without OpenCV's per-component statistics (several times slower); sizes by counting
+    n, labels = cv2.connectedComponents(u8, connectivity=4)
     if n <= 1:
         return empty, "no region left after opening"
-    sizes = stats[1:, cv2.CC_STAT_AREA]
+    sizes = np.bincount(labels.ravel(), minlength=n)[1:]
     best = int(np.argmax(sizes)) + 1
     if sizes[best - 1] < min_pixels:
         return empty, f"largest bright region has {int(sizes[best - 1])} px (< {min_pixels})"
@@ -243,14 +271,20 @@ def fixed_window(shape: tuple[int, ...], fixed: Sequence[int], theta_deg: float)
 
 
 def choose_window(
-    image: np.ndarray, theta_deg: float, outline: SampleOutline | None, margin_px: int, min_pixels: int
+    image: np.ndarray,
+    theta_deg: float,
+    outline: SampleOutline | None,
+    margin_px: int,
+    min_pixels: int,
+    detection: tuple[np.ndarray, str] | None = None,
 ) -> Window:
     """Detected window when the detection agrees with the geometry, else the predicted one.
 
-    Agreement: width within 10 % + 4 px of W0 cos(theta) and axis within 5 % of W0 + 4 px."""
+    Agreement: width within 10 % + 4 px of W0 cos(theta) and axis within 5 % of W0 + 4 px.
+    detection: `detect_sample(image, min_pixels)` when the caller has already made it (not redone)."""
     if outline is not None and np.cos(np.radians(theta_deg)) * outline.width_at(0.0) < 1.0:
         return _empty(image.shape, "none", "sample edge-on: projected width below one pixel")
-    region, why = detect_sample(image, min_pixels)
+    region, why = detection if detection is not None else detect_sample(image, min_pixels)
     if region.any():
         found = outline_of(region, theta_deg)
         if outline is None:
@@ -391,12 +425,14 @@ def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float,
     m = np.ascontiguousarray(mask[y0:y1, x0:x1], dtype=np.uint8)
     # outputs whose 9 rows are all inside: the mask eroded by the column kernel (outside = 0)
     inside = cv2.erode(m, np.ones((k, 1), np.uint8), anchor=(0, k // 2), borderType=cv2.BORDER_CONSTANT,
-                       borderValue=0).astype(bool)
-    count = int(np.count_nonzero(inside))
+                       borderValue=0)
+    count = int(cv2.countNonZero(inside))
     if count == 0:
         return 0.0, 0
-    r = acc[inside].astype(np.float64)
-    return float(np.dot(r, r) / (count * float(np.dot(HIGHPASS, HIGHPASS)))), count
+    # sum of squares over the mask in float64, without a gathered copy (nor a threaded BLAS dot,
+    # which stalls on a busy machine)
+    squares = float(cv2.norm(acc, cv2.NORM_L2SQR, mask=inside))
+    return squares / (count * float(np.sum(HIGHPASS * HIGHPASS))), count
 
 
 def temporal_stderr(
@@ -516,7 +552,11 @@ def window_stats(
         return WindowStats(
             0.0, 0.0, 0, nf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, f"no sample pixels: {reason}"
         )
-    vals = radiance[window.mask].astype(np.float64)
+    # everything below reads only the window's bounding box (the mask is empty outside it)
+    x0, y0, x1, y1 = window.bbox
+    box = (slice(y0, y1), slice(x0, x1))
+    inner = window.mask[box]
+    vals = radiance[box][inner].astype(np.float64)
     if not np.all(np.isfinite(vals)):
         return WindowStats(0.0, 0.0, n, nf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, "non-finite pixel values")
     mean = float(vals.mean())
@@ -525,14 +565,14 @@ def window_stats(
     subs = subwindow_means(radiance, window, subwindows)
     se_sub = float(subs.std(ddof=1) / np.sqrt(subs.size)) if subs.size >= 2 else 0.0
     if nf >= 2:
-        fm = np.array([window_mean(f, window.mask) for f in frame_images])
+        fm = np.array([window_mean(f[box], inner) for f in frame_images])
         se_fr = float(fm.std(ddof=1) / np.sqrt(nf))
     else:
         se_fr = 0.0
     se_t = temporal_stderr(radiance, frame_images, window, se_fr)
     profile, rows = column_profile(radiance, window, mean)
-    sat = float(np.count_nonzero(saturated[window.mask]) / n)
-    blk = float(np.count_nonzero(black[window.mask]) / n)
+    sat = float(np.count_nonzero(saturated[box][inner]) / n)
+    blk = float(np.count_nonzero(black[box][inner]) / n)
     se = se_t
     valid, reason = True, ""
     if n < min_pixels:
