@@ -361,10 +361,16 @@ def load_frame_checked(
                 frame = LinearFrame(*parts, frame.exposure_s, frame.gain, None, (x0, y0), full)
     except (ValueError, OSError) as exc:
         raise FrameError(record, str(exc)) from None
+    check_shape(record, frame, shape)
+    return frame
+
+
+def check_shape(record: FrameRecord, frame: LinearFrame, shape: tuple[int, ...] | None) -> None:
+    """FrameError naming the file and the angle when `frame` (its file's full frame when only a box
+    was read) differs in shape from `shape`, the session's (None: any shape)."""
     full = frame.full_shape or frame.signal.shape
     if shape is not None and tuple(full) != tuple(shape):
         raise FrameError(record, f"shape {tuple(full)} differs from the session's {tuple(shape)}")
-    return frame
 
 
 @dataclass

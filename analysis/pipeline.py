@@ -24,6 +24,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -35,6 +36,7 @@ from analysis.frames import (
     FrameRecord,
     LinearFrame,
     average_frames,
+    check_shape,
     dark_rate_image,
     load_frame_checked,
 )
@@ -87,6 +89,9 @@ def _thumbnail(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndar
     return small, msk
 
 
+Decoded = LinearFrame | FrameError  # one frame file decoded, or why it could not be
+
+
 class _Excluded:
     """Frames left out with their reasons (a damaged frame excludes itself, not the session); the
     first decoded frame fixes the session's frame shape. With a fixed window only its box is read
@@ -100,14 +105,38 @@ class _Excluded:
         self.origin = (0, 0)
         self._flat: np.ndarray | None = None  # the flat field, read once (analysis.radiometry.flat)
 
-    def load(self, recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[LinearFrame]:
-        out = []
+    def decode(self, recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[tuple[FrameRecord, Decoded]]:
+        """Each record's decoded frame or its FrameError. Changes no state (the shape check, the
+        bookkeeping and the flat field are `accept`'s), so it can run in the decoding thread."""
+        out: list[tuple[FrameRecord, Decoded]] = []
         for r in recs:
             try:
-                frame = load_frame_checked(r, cfg.response, cfg.gamma, cfg.response_lut, self.shape, self.box)
+                frame = load_frame_checked(r, cfg.response, cfg.gamma, cfg.response_lut, None, self.box)
             except FrameError as exc:
-                self.warnings.append(f"frame excluded: {exc}")
-                self.reasons.setdefault(r.step, []).append(str(exc))
+                out.append((r, exc))
+                continue
+            out.append((r, frame))
+        return out
+
+    def load(self, recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[LinearFrame]:
+        """`decode` then `accept`."""
+        return self.accept(self.decode(recs, cfg), cfg)
+
+    def accept(
+        self, decoded: Sequence[tuple[FrameRecord, Decoded]], cfg: AnalysisConfig
+    ) -> list[LinearFrame]:
+        """The usable frames of `decode`'s output, in order: a failed decode or a frame whose shape
+        differs from the session's (the first accepted frame's) is left out with its reason."""
+        out = []
+        for r, frame in decoded:
+            if not isinstance(frame, FrameError):
+                try:
+                    check_shape(r, frame, self.shape)
+                except FrameError as exc:
+                    frame = exc
+            if isinstance(frame, FrameError):
+                self.warnings.append(f"frame excluded: {frame}")
+                self.reasons.setdefault(r.step, []).append(str(frame))
                 continue
             self.shape = self.shape or (frame.full_shape or frame.signal.shape)
             self.origin = frame.origin
@@ -155,6 +184,61 @@ def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
     for r in records:
         groups.setdefault((r.step, r.angle_deg, r.kind, r.sweep), []).append(r)
     return [sorted(g, key=lambda r: r.repeat) for _, g in sorted(groups.items(), key=lambda kv: kv[0])]
+
+
+def _measure_visit(
+    g: Sequence[FrameRecord],
+    avg: Any,
+    cfg: AnalysisConfig,
+    geometry: RigGeometry,
+    outline: SampleOutline | None,
+    excluded: _Excluded,
+    found: tuple[np.ndarray, str] | None,
+) -> Visit:
+    """Step 3 for one visit: its window (fixed, detected or predicted; `found` is a detection
+    already made on `avg`) and statistics, and its thumbnail."""
+    wc = cfg.window
+    theta = float(np.mean([r.angle for r in g]))
+    view = float(geometry.view_deg(theta))
+    if wc.mode == "fixed":
+        assert wc.fixed is not None
+        (ox, oy), (x, y, w, h) = excluded.origin, wc.fixed  # only the window's box was read
+        win = fixed_window(avg.radiance.shape, (x - ox, y - oy, w, h), view)
+    elif outline is None:
+        win = Window(np.zeros(avg.radiance.shape, dtype=bool), (0, 0, 0, 0), "none", "sample not found")
+    else:
+        win = choose_window(avg.radiance, view, outline, wc.margin_px, wc.min_pixels, found)
+    st = window_stats(
+        avg.radiance,
+        avg.frames,
+        avg.saturated,
+        avg.black,
+        win,
+        wc.min_pixels,
+        cfg.saturation_fraction,
+        cfg.black_fraction,
+        wc.subwindows,
+    )
+    times = [r.t_mid for r in g if r.t_mid is not None]
+    thumb, tmask = _thumbnail(avg.radiance, win.mask)
+    if excluded.box is not None and win.mask.any():  # the box's coordinates -> the frame's
+        (ox, oy), b = excluded.origin, win.bbox
+        win = Window(win.mask, (b[0] + ox, b[1] + oy, b[2] + ox, b[3] + oy), win.source, win.note)
+    return Visit(
+        step=g[0].step,
+        angle_deg=float(g[0].angle_deg),
+        measured_deg=theta,
+        kind=g[0].kind,
+        sweep=g[0].sweep,
+        t=float(np.mean(times)) if times else None,
+        frames=len(g),
+        mean=st.mean,
+        stderr=st.stderr,
+        stats=st,
+        window=win,
+        thumb=thumb,
+        thumb_mask=tmask,
+    )
 
 
 def measure_visits(
@@ -211,58 +295,26 @@ def measure_visits(
         if outline is None:
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
     visits = []
-    for i, g in enumerate(groups):
-        avg = cache.pop(i, None)
-        if avg is None:
-            loaded = excluded.load(g, cfg) if g[0].step not in excluded.reasons else []
-            if not loaded:
-                visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
-                continue
-            avg = _average(loaded, dark_rate)
-        theta = float(np.mean([r.angle for r in g]))
-        view = float(geometry.view_deg(theta))
-        if wc.mode == "fixed":
-            assert wc.fixed is not None
-            (ox, oy), (x, y, w, h) = excluded.origin, wc.fixed  # only the window's box was read
-            win = fixed_window(avg.radiance.shape, (x - ox, y - oy, w, h), view)
-        elif outline is None:
-            win = Window(np.zeros(avg.radiance.shape, dtype=bool), (0, 0, 0, 0), "none", "sample not found")
-        else:
-            found = detected.pop(i, None)
-            win = choose_window(avg.radiance, view, outline, wc.margin_px, wc.min_pixels, found)
-        st = window_stats(
-            avg.radiance,
-            avg.frames,
-            avg.saturated,
-            avg.black,
-            win,
-            wc.min_pixels,
-            cfg.saturation_fraction,
-            cfg.black_fraction,
-            wc.subwindows,
-        )
-        times = [r.t_mid for r in g if r.t_mid is not None]
-        thumb, tmask = _thumbnail(avg.radiance, win.mask)
-        if excluded.box is not None and win.mask.any():  # the box's coordinates -> the frame's
-            (ox, oy), b = excluded.origin, win.bbox
-            win = Window(win.mask, (b[0] + ox, b[1] + oy, b[2] + ox, b[3] + oy), win.source, win.note)
-        visits.append(
-            Visit(
-                step=g[0].step,
-                angle_deg=float(g[0].angle_deg),
-                measured_deg=theta,
-                kind=g[0].kind,
-                sweep=g[0].sweep,
-                t=float(np.mean(times)) if times else None,
-                frames=len(g),
-                mean=st.mean,
-                stderr=st.stderr,
-                stats=st,
-                window=win,
-                thumb=thumb,
-                thumb_mask=tmask,
-            )
-        )
+    # the frames stream: one worker thread decodes the next visit's files (OpenCV and LibRaw
+    # release the GIL) while this one is measured; at most two visits' frames are held at once
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="decode") as pool:
+        ahead: dict[int, Future[list[tuple[FrameRecord, Decoded]]]] = {}
+        for i, g in enumerate(groups):
+            nxt = i + 1
+            if nxt < len(groups) and nxt not in cache and nxt not in ahead:
+                ahead[nxt] = pool.submit(excluded.decode, groups[nxt], cfg)
+            avg = cache.pop(i, None)
+            if avg is None:
+                job = ahead.pop(i, None)
+                decoded = job.result() if job is not None else excluded.decode(g, cfg)
+                loaded = excluded.accept(decoded, cfg) if g[0].step not in excluded.reasons else []
+                del decoded
+                if not loaded:
+                    visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
+                    continue
+                avg = _average(loaded, dark_rate)
+                del loaded
+            visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, detected.pop(i, None)))
     # eqs. W2-W3 of analysis.window: each window's texture-sampling correction against the
     # reference's; the window's width follows the camera's view of the sample (theta - alpha)
     views = [float(geometry.view_deg(v.measured_deg)) for v in visits]

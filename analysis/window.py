@@ -463,7 +463,7 @@ def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[n
     rows = int(counts.max()) if counts.size else 0
     if rows == 0 or mean <= 0.0:
         return np.zeros(0), rows
-    sums = np.where(m, radiance[y0:y1, x0:x1], 0.0).sum(axis=0, dtype=np.float64)
+    sums = np.einsum("ij,ij->j", radiance[y0:y1, x0:x1], m, dtype=np.float64)  # masked column sums
     keep = counts >= 0.5 * rows
     return sums[keep] / counts[keep] / mean - 1.0, rows
 
@@ -524,6 +524,17 @@ def add_texture_sampling(
     return out
 
 
+def _mean_std(image: np.ndarray, mask: np.ndarray, n: int) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof 1; 0 for one pixel) of the n pixels of `image`
+    under `mask`, in one pass with float64 accumulation (OpenCV's meanStdDev; no gathered copy)."""
+    import cv2  # the masked mean/standard deviation kernel
+
+    img = image if image.dtype in (np.float32, np.float64) else image.astype(np.float32)
+    mean, sd = cv2.meanStdDev(np.ascontiguousarray(img), mask=np.ascontiguousarray(mask).view(np.uint8))
+    m, s = float(mean[0, 0]), float(sd[0, 0])
+    return m, (s * float(np.sqrt(n / (n - 1))) if n > 1 else 0.0)
+
+
 def window_stats(
     radiance: np.ndarray,
     frame_images: Sequence[np.ndarray],
@@ -556,11 +567,9 @@ def window_stats(
     x0, y0, x1, y1 = window.bbox
     box = (slice(y0, y1), slice(x0, x1))
     inner = window.mask[box]
-    vals = radiance[box][inner].astype(np.float64)
-    if not np.all(np.isfinite(vals)):
+    mean, std = _mean_std(radiance[box], inner, n)
+    if not (np.isfinite(mean) and np.isfinite(std)):  # a NaN or inf pixel makes both sums non-finite
         return WindowStats(0.0, 0.0, n, nf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, "non-finite pixel values")
-    mean = float(vals.mean())
-    std = float(vals.std(ddof=1)) if n > 1 else 0.0
     se_pix = std / np.sqrt(n)
     subs = subwindow_means(radiance, window, subwindows)
     se_sub = float(subs.std(ddof=1) / np.sqrt(subs.size)) if subs.size >= 2 else 0.0

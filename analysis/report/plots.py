@@ -16,14 +16,24 @@ import numpy as np
 PNG_COMPRESS_LEVEL = 3  # zlib level: about as small as level 6 and faster; level 9 is ~7x slower
 
 
-def figure(w: float, h: float) -> Any:
-    """A matplotlib Figure (w x h inches, 100 dpi) on the Agg canvas, with the tight layout engine
-    (labels kept inside the figure in the one draw that `png_uri` makes): no GUI backend imported."""
+# margins of the report's own line plots (inches: left, right, bottom, top), room for the tick and
+# axis labels, the offset text and a title; fixed margins cost one draw, a layout engine ~1.7 draws
+MARGINS_IN = (0.8, 0.15, 0.55, 0.4)
+
+
+def figure(w: float, h: float, margins: tuple[float, float, float, float] | None = None) -> Any:
+    """A matplotlib Figure (w x h inches, 100 dpi) on the Agg canvas: no GUI backend imported.
+
+    margins (inches: left, right, bottom, top; one axes or a row of them): fixed subplot margins;
+    None: the tight layout engine keeps the labels inside the figure (the sections' figures)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(w, h), dpi=100, layout="tight")
+    fig = Figure(figsize=(w, h), dpi=100, layout=None if margins else "tight")
     FigureCanvasAgg(fig)
+    if margins:
+        left, right, bottom, top = margins
+        fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
     return fig
 
 
@@ -62,7 +72,7 @@ def fig7_plot(
     from analysis.models.geometry import COLOCATED
 
     geo = geometry if geometry is not None else COLOCATED
-    fig = figure(8.0, 5.0)
+    fig = figure(8.0, 5.0, MARGINS_IN)
     ax = fig.add_subplot(1, 1, 1)
     good = [m for m in measurements if m.valid]
     bad = [m for m in measurements if not m.valid]
@@ -138,7 +148,7 @@ def residual_plot(
     from analysis.models.geometry import COLOCATED
 
     geo = geometry if geometry is not None else COLOCATED
-    fig = figure(8.0, 3.6)
+    fig = figure(8.0, 3.6, MARGINS_IN)
     ax = fig.add_subplot(1, 1, 1)
     cmap = _cmap(len(fits))
     for i, name in enumerate(_order(fits, ranking)):
@@ -213,20 +223,17 @@ def contact_sheet(visits: Sequence[Any]) -> str:
 
 
 def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
-    """Commanded against measured angle, and the difference."""
-    fig = figure(8.0, 3.2)
+    """Measured minus commanded angle against the commanded one (one axes: the measured angles
+    themselves are in the measurements table), the largest deviation in the title."""
+    fig = figure(8.0, 3.2, MARGINS_IN)
     c = np.asarray(commanded, dtype=np.float64)
-    m = np.asarray(measured, dtype=np.float64)
-    ax1 = fig.add_subplot(1, 2, 1)
-    ax1.plot(c, m, "o", ms=3)
-    ax1.plot([0, 90], [0, 90], "-", color="gray", lw=0.8)
-    ax1.set_xlabel("commanded (deg)")
-    ax1.set_ylabel("measured (deg)")
-    ax1.grid(alpha=0.3)
-    ax2 = fig.add_subplot(1, 2, 2)
-    ax2.plot(c, m - c, "o", ms=3)
-    ax2.axhline(0.0, color="gray", lw=0.8)
-    ax2.set_xlabel("commanded (deg)")
-    ax2.set_ylabel("measured − commanded (deg)")
-    ax2.grid(alpha=0.3)
+    d = np.asarray(measured, dtype=np.float64) - c
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(c, d, "o", ms=3)
+    ax.axhline(0.0, color="gray", lw=0.8)
+    ax.set_xlabel("commanded (deg)")
+    ax.set_ylabel("measured − commanded (deg)")
+    if d.size:
+        ax.set_title(f"largest |measured − commanded| {float(np.max(np.abs(d))):.3g} deg", fontsize=9)
+    ax.grid(alpha=0.3)
     return png_uri(fig)
