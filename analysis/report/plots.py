@@ -8,10 +8,35 @@ from __future__ import annotations
 import base64
 import io
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
+_PRELOAD: list[threading.Thread] = []  # the one matplotlib import started by `preload_matplotlib`
+
+
+def preload_matplotlib() -> None:
+    """Start importing matplotlib's Figure and Agg canvas in a background thread (once), so that the
+    import (~0.4 s of CPU, most of it matplotlib writing its artists' docstrings) overlaps the work
+    done before the report is drawn: frame decoding and image kernels release the GIL. `figure`
+    imports them as usual: an import still running is waited for (Python's module lock), one that
+    failed is retried there and raises there. Not a daemon: the interpreter never exits mid-import."""
+    if _PRELOAD:
+        return
+
+    def run() -> None:
+        try:
+            import matplotlib.backends.backend_agg  # noqa: F401
+            import matplotlib.figure  # noqa: F401
+        except Exception:  # noqa: BLE001 (the main thread's own import reports it)
+            pass
+
+    thread = threading.Thread(target=run, name="matplotlib-import")
+    _PRELOAD.append(thread)
+    thread.start()
+
 
 PNG_COMPRESS_LEVEL = 3  # zlib level: about as small as level 6 and faster; level 9 is ~7x slower
 

@@ -12,7 +12,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -206,6 +206,9 @@ class Report:
     data: dict[str, Any]
     json_path: Path | None = None
     html_path: Path | None = None
+    # wall seconds of the steps that made it, by name (filled by whoever ran them, e.g.
+    # gonio.commands.analyze.analyze_session: imports, read, map, analysis, fits, report)
+    timings: dict[str, float] = field(default_factory=dict)
 
     @property
     def fits(self) -> dict[str, Any]:

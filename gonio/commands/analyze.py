@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -172,11 +173,24 @@ def analyze_session(
     map_model: also fit this model at every pixel (K x K block: map_block) first, on `scheduler`
     (None: local threads); the map files go into the report folder and the map into the report
     (report.json `map`, the "Roughness map" section of report.html). A map that cannot be made
-    (e.g. no sample found) leaves a report whose `map` holds the reason, then raises ValueError."""
+    (e.g. no sample found) leaves a report whose `map` holds the reason, then raises ValueError.
+
+    The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported),
+    read (session, checksums, config), map, analysis (`analyze()`: frames, windows, normalisation
+    and the fits), fits (their sum, inside analysis) and report (report.json and report.html,
+    matplotlib's import included); cpu: the CPU seconds of the whole call, every thread."""
+    t0, cpu0 = time.perf_counter(), time.process_time()
     from acquisition.reader import read_session
     from analysis.pipeline import analyze
     from analysis.report import write_report
+    from gonio.config import apply_overrides  # noqa: F401 (analysis_config's: timed as an import)
 
+    timings = {"imports": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    if html:  # matplotlib's import overlaps reading and measuring the frames
+        from analysis.report.plots import preload_matplotlib
+
+        preload_matplotlib()
     check_map_args(map_model, map_block)
     data = read_session(session)
     cfg = analysis_config(data.config, list(overrides or []), models)
@@ -190,6 +204,7 @@ def analyze_session(
     records = frame_records(data)
     roughness_map: dict[str, Any] | None = None
     failure: ValueError | None = None
+    timings["read"] = time.perf_counter() - t0
     if map_model:
         from analysis.maps.session import map_records
 
@@ -202,8 +217,16 @@ def analyze_session(
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
+        timings["map"] = time.perf_counter() - t0 - timings["read"]
+    t0 = time.perf_counter()
     result = analyze(records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map)
+    timings["analysis"] = time.perf_counter() - t0
+    timings["fits"] = sum(f.seconds for f in result.fits.values())
+    t0 = time.perf_counter()
     report = write_report(result, out_dir, html=html)
+    timings["report"] = time.perf_counter() - t0
+    timings["cpu"] = time.process_time() - cpu0
+    report.timings = timings
     if failure is not None:
         raise ValueError(f"--map {map_model}: {failure}") from failure
     return report

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from gonio.commands import add_set_option
 
@@ -36,38 +38,67 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
+@dataclass
+class DemoRun:
+    """One demo: the capture's result, the session folder, the report (None when the capture did
+    not complete) and the wall seconds of the capture, of the analysis step (analyze_session:
+    analysis, report and map; its parts in `report.timings`) and of the whole demo."""
+
+    capture: Any
+    session: Path
+    report: Any
+    t_capture: float
+    t_after_capture: float
+    t_total: float
+
+
+def run_demo(
+    config: Path, overrides: list[str], out: Path | None, map_model: str | None = None, map_block: int = 1
+) -> DemoRun:
+    """Capture `config` on the simulated rig into OUT/<UTC stamp>-<config>/ and analyse it (the
+    report in its analysis/ folder); what `gonio demo` runs (bench/bench_demo.py times it)."""
+    from gonio import backends
+    from gonio.commands.analyze import analyze_session, check_map_args
+    from gonio.config import load_config
+
+    check_map_args(map_model, map_block)  # before anything is captured
+    t0 = time.perf_counter()
+    from analysis.report.plots import preload_matplotlib
+
+    preload_matplotlib()  # the report's matplotlib import overlaps the capture
+    cfg = load_config(config, overrides)
+    if cfg.camera.backend != "sim":
+        raise ValueError(f"{config}: gonio demo runs on the simulated camera (camera.backend = 'sim')")
+    root = out or Path("demo-output")
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    session = root / f"{stamp}-{Path(config).stem}"
+    n = 1
+    while session.exists():  # a session is never overwritten: a second run gets its own folder
+        n += 1
+        session = root / f"{stamp}-{Path(config).stem}-{n}"
+    result = backends.capture_config(cfg, session)
+    t_capture = time.perf_counter() - t0
+    if result.status != "complete":
+        return DemoRun(result, session, None, t_capture, 0.0, time.perf_counter() - t0)
+    t_a0 = time.perf_counter()
+    report = analyze_session(session, map_model=map_model, map_block=map_block)
+    t_end = time.perf_counter()
+    return DemoRun(result, session, report, t_capture, t_end - t_a0, t_end - t0)
+
+
 def run(args: argparse.Namespace) -> int:
     """Capture, analyse, report."""
     import sys
 
-    from gonio import backends
-    from gonio.commands.analyze import analyze_session, check_map_args, interval_text, map_line, slope_line
-    from gonio.config import load_config
+    from gonio.commands.analyze import interval_text, map_line, slope_line
 
-    map_model = getattr(args, "map", None)
-    map_block = getattr(args, "map_block", 1)
-    check_map_args(map_model, map_block)  # before anything is captured
-    t0 = time.perf_counter()
-    cfg = load_config(args.config, args.overrides)
-    if cfg.camera.backend != "sim":
-        raise ValueError(f"{args.config}: gonio demo runs on the simulated camera (camera.backend = 'sim')")
-    root = args.out or Path("demo-output")
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    session = root / f"{stamp}-{Path(args.config).stem}"
-    n = 1
-    while session.exists():  # a session is never overwritten: a second run gets its own folder
-        n += 1
-        session = root / f"{stamp}-{Path(args.config).stem}-{n}"
-    result = backends.capture_config(cfg, session)
-    t_capture = time.perf_counter() - t0
-    if result.status != "complete":
+    demo = run_demo(args.config, args.overrides, args.out, getattr(args, "map", None),
+                    getattr(args, "map_block", 1))
+    result, report = demo.capture, demo.report
+    if report is None:
         print(f"gonio demo: capture {result.status} ({result.reason})", file=sys.stderr)
         return result.exit_code
-    t_a0 = time.perf_counter()
-    report = analyze_session(session, map_model=map_model, map_block=map_block)
-    t_total = time.perf_counter() - t0
-    t_analysis = time.perf_counter() - t_a0
-    print(f"session: {session} ({result.frames_written} frames, captured in {t_capture:.1f} s)")
+    print(f"session: {demo.session} ({result.frames_written} frames, captured in {demo.t_capture:.1f} s)")
     print(slope_line(report))
     rows = [(n, f) for n, f in report.fits.items() if f.ok]
     rows.sort(key=lambda nf: nf[1].aic)
@@ -81,12 +112,29 @@ def run(args: argparse.Namespace) -> int:
     if line:
         print(line)
     print(f"report: {report.html_path}")
-    m = report.data.get("map") or {}
-    t_map = sum(float(v) for v in (m.get("timings") or {}).values() if v is not None)
-    extra = f", map {t_map:.1f} s" if m and not m.get("error") else ""
-    t_fits = sum(f.seconds for f in report.fits.values())
-    print(
-        f"demo took {t_total:.1f} s (capture {t_capture:.1f} s, analysis {t_analysis:.1f} s"
-        f" of which {len(report.fits)} fits {t_fits:.2f} s{extra})"
-    )
+    print(timing_line(report.timings, len(report.fits), demo.t_capture, demo.t_total, demo.t_after_capture))
     return 0
+
+
+def timing_line(t: dict[str, float], n_fits: int, capture: float, total: float, after_capture: float) -> str:
+    """Two lines: 'demo took T s: capture, analysis, report [, map]' and what the analysis covers:
+    the imports it needs + reading the session + `analyze()` (frames and windows, normalisation, the
+    fits) against its targets (issue 10: analysis <= 1 s, fits <= 0.2 s). The report is writing
+    report.json and report.html (matplotlib's import included)."""
+    fits = t.get("fits", 0.0)
+    frames = max(t.get("analysis", 0.0) - fits, 0.0)
+    analysis = t.get("imports", 0.0) + t.get("read", 0.0) + t.get("analysis", 0.0)
+    parts = [f"capture {capture:.2f} s", f"analysis {analysis:.2f} s", f"report {t.get('report', 0.0):.2f} s"]
+    if "map" in t:
+        parts.append(f"map {t['map']:.2f} s")
+    rest = after_capture - analysis - t.get("report", 0.0) - t.get("map", 0.0)
+    if rest >= 0.05:
+        parts.append(f"other {rest:.2f} s")
+    head = f"demo took {total:.1f} s: " + ", ".join(parts)
+    a_verdict = "<=" if analysis <= 1.0 else "ABOVE"
+    f_verdict = "<=" if fits <= 0.2 else "ABOVE"
+    return head + (
+        f"\n  analysis = imports {t.get('imports', 0.0):.2f} + reading the session {t.get('read', 0.0):.2f}"
+        f" + frames and windows {frames:.2f} + {n_fits} fits {fits:.2f} s"
+        f" (targets: analysis {a_verdict} 1 s, fits {f_verdict} 0.2 s)"
+    )

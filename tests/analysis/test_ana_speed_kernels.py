@@ -1,0 +1,161 @@
+"""The faster kernels of the window detection, the streamed frames and the report give the same
+answers as the straightforward ones they replaced: erosion by a disk = the exact distance
+transform thresholded, Otsu's histogram = np.bincount of the same bins, the opening without
+padding = the padded opening; a damaged frame is still excluded (by name) when frames are decoded
+in the background; the contact sheet is one image with the windows outlined in their colours; the
+demo's timing line says what each figure covers."""
+
+from __future__ import annotations
+
+import base64
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+
+from analysis import window as W
+from analysis.config import AnalysisConfig
+from analysis.frames import FrameRecord
+from analysis.models import evaluate
+from analysis.pipeline import analyze
+from analysis.report import plots
+from gonio.commands.demo import timing_line
+
+
+def _masks(seed: int, count: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(count):
+        h, w = (int(v) for v in rng.integers(4, 90, 2))
+        m = rng.random((h, w)) < rng.uniform(0.3, 0.98)
+        if k % 2:  # blobs as well as salt and pepper
+            m = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
+        out.append(m)
+    return out
+
+
+def _erode_by_distance(mask: np.ndarray, margin: int) -> np.ndarray:
+    """The previous erosion: exact Euclidean distance transform of the padded bbox, > margin."""
+    out = np.zeros(mask.shape, dtype=bool)
+    x0, y0, x1, y1 = W._bbox(mask)
+    if x1 <= x0:
+        return out
+    padded = np.pad(mask[y0:y1, x0:x1], 1, constant_values=False).astype(np.uint8)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    out[y0:y1, x0:x1] = dist > margin
+    return out
+
+
+def test_erosion_by_a_disk_is_the_exact_euclidean_margin():
+    for mask in _masks(11, 120):
+        for margin in (1, 2, 3, 5, 8, 12):
+            assert np.array_equal(W.erode(mask, margin), _erode_by_distance(mask, margin)), margin
+
+
+def test_otsu_histogram_counts_the_same_bins_as_bincount():
+    rng = np.random.default_rng(5)
+    for dtype in (np.float32, np.float64):
+        v = np.concatenate([rng.normal(0.1, 0.03, 5000), rng.normal(0.7, 0.05, 3000)]).astype(dtype)
+        lo, hi = float(v.min()), float(v.max())
+        if dtype == np.float32:
+            idx = ((v - np.float32(lo)) * np.float32(256 / (hi - lo))).astype(np.int32)
+        else:
+            idx = ((v - lo) * (256 / (hi - lo))).astype(np.int32)
+        expect = np.bincount(np.clip(idx, 0, 255), minlength=256)
+        pos = np.subtract(v, v.dtype.type(lo))
+        pos *= v.dtype.type(256 / (hi - lo))
+        np.minimum(pos, 255, out=pos)
+        assert np.array_equal(W._bin_counts(pos, 256), expect.astype(np.float64))
+        assert abs(np.mean(v > W.otsu_threshold(v)) - 3 / 8) < 0.005  # the two modes split
+
+
+def test_opening_without_padding_is_the_padded_opening():
+    k5 = np.ones((5, 5), np.uint8)
+    for fg in _masks(12, 200):
+        padded = cv2.morphologyEx(np.pad(fg, 2, constant_values=False).astype(np.uint8), cv2.MORPH_OPEN, k5)
+        direct = cv2.morphologyEx(fg.view(np.uint8), cv2.MORPH_OPEN, k5, borderType=cv2.BORDER_CONSTANT,
+                                  borderValue=0)
+        assert np.array_equal(padded[2:-2, 2:-2], direct)
+
+
+def _levels(theta):
+    return 0.5 * evaluate("vh-rough", theta, slope=0.55) / evaluate("vh-rough", 0.0, slope=0.55)
+
+
+def test_a_damaged_frame_is_excluded_by_name_with_streamed_decoding(tmp_path, synth):
+    recs = synth.make_session(tmp_path / "s", _levels, seed=7)
+    victim = next(r for r in recs if r["angle_deg"] == 30.0)
+    Path(victim["path"]).write_bytes(b"not an image")
+    window = {"margin_px": 3, "min_pixels": 40}
+    cfg = AnalysisConfig.model_validate({"models": ["vh-rough"], "window": window})
+    result = analyze([FrameRecord.from_mapping(r) for r in recs], cfg, {"id": "damaged"})
+    excluded = [w for w in result.warnings if w.startswith("frame excluded: ")]
+    assert len(excluded) == 1 and Path(victim["path"]).name in excluded[0] and "30 deg" in excluded[0]
+    m30 = next(m for m in result.measurements if m.angle_deg == 30.0)
+    assert not m30.valid and "every frame excluded" in m30.reason
+    assert sum(m.valid for m in result.measurements) == 17  # the others (90 deg has no sample pixels)
+    p = result.fits["vh-rough"].params["slope"]
+    assert p.ci95[0] <= 0.55 <= p.ci95[1]
+
+
+def _visit(angle: float, valid: bool, shape=(30, 40)):
+    thumb = np.full(shape, 0.5, dtype=np.float32)
+    mask = np.zeros(shape, dtype=bool)
+    mask[5:25, 10:30] = True
+    return SimpleNamespace(thumb=thumb, thumb_mask=mask, kind="light", sweep="forward", angle_deg=angle,
+                           stats=SimpleNamespace(valid=valid))
+
+
+def _decode(uri: str) -> np.ndarray:
+    assert uri.startswith("data:image/png;base64,")
+    img = cv2.imdecode(np.frombuffer(base64.b64decode(uri.split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None
+    return img
+
+
+def test_contact_sheet_is_one_image_with_the_windows_outlined():
+    visits = [_visit(5.0 * k, valid=k != 8) for k in range(9)]  # 7 + 2: two rows
+    img = _decode(plots.contact_sheet(visits))
+    cell_w, cell_h = 40 + plots.SHEET_PAD, 30 + plots.SHEET_LABEL + plots.SHEET_PAD
+    assert img.shape == (2 * cell_h + plots.SHEET_PAD, 7 * cell_w + plots.SHEET_PAD, 3)
+    pad = plots.SHEET_PAD
+
+    def cell(k):
+        y, x = pad + (k // 7) * cell_h, pad + (k % 7) * cell_w
+        return img[y : y + 30, x : x + 40].astype(int)
+
+    first, bad = cell(0), cell(8)
+    assert tuple(first[5, 20]) == plots.VALID_BGR and tuple(first[15, 10]) == plots.VALID_BGR  # the outline
+    assert tuple(bad[5, 20]) == plots.INVALID_BGR
+    grey = round(255 * (0.5 / 0.5) ** (1 / 2.2))  # every thumbnail at the 99.5th percentile: white
+    assert np.all(first[15, 15] == grey) and np.all(first[2, 2] == grey)
+    assert np.all(img[-2, -2] == 255)  # the empty cells and the margin stay white
+    assert _decode(plots.contact_sheet([])).shape[0] > 0
+
+
+def test_outline_is_the_mask_boundary():
+    m = np.zeros((8, 9), dtype=bool)
+    m[2:6, 3:8] = True
+    ring = plots._outline(m)
+    assert ring.sum() == 2 * 5 + 2 * 2 and not ring[3, 4] and ring[2, 3] and ring[5, 7]
+
+
+def test_demo_timing_line_states_what_each_figure_covers():
+    t = {"imports": 0.1, "read": 0.05, "analysis": 0.6, "fits": 0.25, "report": 0.4}
+    line = timing_line(t, 10, capture=0.9, total=2.1, after_capture=1.16)
+    head, detail = line.splitlines()
+    assert head.startswith("demo took 2.1 s: capture 0.90 s, analysis 0.75 s, report 0.40 s")
+    assert "imports 0.10 + reading the session 0.05 + frames and windows 0.35 + 10 fits 0.25 s" in detail
+    assert "analysis <= 1 s" in detail and "fits ABOVE 0.2 s" in detail
+    t["fits"] = 0.15
+    assert "fits <= 0.2 s" in timing_line(t, 10, 0.9, 2.0, 1.16)
+    assert "map 3.00 s" in timing_line({**t, "map": 3.0}, 10, 0.9, 5.0, 4.2)
+
+
+@pytest.mark.parametrize("margin", [0, -1])
+def test_erosion_without_margin_copies(margin):
+    m = np.eye(5, dtype=bool)
+    out = W.erode(m, margin)
+    assert np.array_equal(out, m) and out is not m
