@@ -1,5 +1,5 @@
 """Fits: noise level -> error of the fitted slope against the truth -> time per fit, per model;
-the cost of a prepared model and of `evaluate` against a bare numpy expression; the demo's fits.
+the cost of a prepared model and of `evaluate` against a bare numpy expression.
 
 1. Fits. Data: the co-located curve of the model itself (0..85 deg in 5 deg steps), normalised,
    with Gaussian noise sd = rel * (0.15 + f), divided by the noisy 0 deg value, as
@@ -12,9 +12,7 @@ the cost of a prepared model and of `evaluate` against a bare numpy expression; 
    bare numpy expression (trigonometry included, checked equal to `evaluate` to 1e-10), the
    `analysis.models.prepare` callable and `evaluate`; best of 7 repeats. Targets: prepared <= 2x,
    evaluate <= 10x the bare expression.
-3. Demo. `configs/sim-sandpaper.toml` captured on the simulated rig, then `gonio analyze` of it:
-   the ten fits' total time (report.json fits[*].seconds) and the whole analysis (read, frames,
-   windows, fits, report.json and report.html). Targets: fits <= 0.2 s, analysis <= 1 s.
+The demo's analysis is timed by bench/bench_demo.py.
 """
 
 from __future__ import annotations
@@ -179,33 +177,6 @@ def _overhead() -> tuple[list[str], list[float], list[float]]:
     return rows, prep_ratio, eval_ratio
 
 
-def _demo() -> tuple[list[str], float, float]:
-    """Rows of the demo table (capture the sandpaper, analyse it with the report); the second
-    run's fits total and whole analysis, s."""
-    import tempfile
-
-    from gonio.backends import capture_config
-    from gonio.commands.analyze import analyze_session
-    from gonio.config import load_config
-
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        session = Path(tmp) / "demo"
-        capture_config(load_config(ROOT / "configs" / "sim-sandpaper.toml"), session)
-        for run in range(2):  # the first run also pays imports (matplotlib) and caches
-            t0 = time.perf_counter()
-            report = analyze_session(session, Path(tmp) / f"report{run}")
-            wall = time.perf_counter() - t0
-            fits = {n: f.seconds for n, f in report.fits.items()}
-            slowest = max(fits, key=lambda n: fits[n])
-            total = sum(fits.values())
-            rows.append(
-                f"| {run + 1} | {len(fits)} | {total:.3f} ({'met' if total <= 0.2 else 'MISSED'}) | "
-                f"{slowest} {fits[slowest]:.3f} | {wall:.2f} ({'met' if wall <= 1.0 else 'MISSED'}) |"
-            )
-    return rows, total, wall
-
-
 def main() -> tuple[str, list[dict]]:
     """The Markdown section and its figures (bench/figures.py)."""
     import warnings
@@ -245,7 +216,6 @@ def main() -> tuple[str, list[dict]]:
                 f"{1e3 * np.median(b_times):.1f} | {speedup:.1f} ({'met' if speedup >= 3 else 'MISSED'}) |"
             )
     overhead, prep_ratio, eval_ratio = _overhead()
-    demo, demo_fits, demo_wall = _demo()
     wall = time.perf_counter() - t_all
     cores = len(__import__("os").sched_getaffinity(0))
     load = __import__("os").getloadavg()[0]
@@ -278,13 +248,6 @@ def main() -> tuple[str, list[dict]]:
         "| model | bare numpy us | prepared us | prepared / bare | evaluate us | evaluate / bare |",
         "|---|---|---|---|---|---|",
     ]
-    dem = [
-        "",
-        "### The demo's analysis (`configs/sim-sandpaper.toml`, 640 x 480, 19 angles, ten models)",
-        "",
-        "| run | fits | fits total s (target 0.2) | slowest fit s | whole analysis s (target 1) |",
-        "|---|---|---|---|---|",
-    ]
     import figures
 
     figs = [
@@ -301,14 +264,8 @@ def main() -> tuple[str, list[dict]]:
         figures.figure("evaluate / bare numpy", (min(eval_ratio), max(eval_ratio)), "x",
                        "time of evaluate(name, 18 angles, **params) (validates) / the bare numpy "
                        "expression, over every closed-form model", "<= 10x", max(eval_ratio) <= 10.0),
-        figures.figure("demo: ten fits", demo_fits, "s",
-                       "sum of the ten fits' times in the demo analysis (second run)", "<= 0.2 s",
-                       demo_fits <= 0.2),
-        figures.figure("demo: whole analysis", demo_wall, "s",
-                       "analyze_session on the demo session with report.json and report.html (second run)",
-                       "<= 1 s", demo_wall <= 1.0),
     ]
-    return "\n".join(head + rows + over + overhead + dem + demo), figs
+    return "\n".join(head + rows + over + overhead), figs
 
 
 if __name__ == "__main__":
