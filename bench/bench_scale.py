@@ -14,7 +14,7 @@ Peak RSS = the child's ru_maxrss. 24 MP uses fewer angles (said in the table) to
 short; its RAW (DNG) frames are decoded without demosaicing. Targets (issue 13, at 2 MP x 19
 angles): analyze <= 3x decode, map <= 6x decode. The machine is shared: timings are upper bounds.
 Run as `python bench/bench_scale.py` (writes bench/results/scale.md and scale.json) or through
-bench/run_all.py.
+bench/run_all.py; `python bench/bench_scale.py 0.3 2` runs only those sizes and only prints.
 """
 
 from __future__ import annotations
@@ -92,10 +92,13 @@ def _child(step: str, session: Path, out: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def main() -> tuple[str, list[dict]]:
+def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
+    """The table (and figures) for every size, or only those whose label starts with one of
+    `labels` (e.g. ["0.3", "2"] while iterating)."""
     rows, figs = [], []
+    sizes = [s for s in SIZES if not labels or any(s[0].startswith(x) for x in labels)]
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as d:
-        for label, w, h, output, step in SIZES:
+        for label, w, h, output, step in sizes:
             session = Path(d) / label.replace(" ", "_")
             t0 = time.perf_counter()
             _capture(w, h, output, step, session)
@@ -143,6 +146,8 @@ def main() -> tuple[str, list[dict]]:
 
 
 if __name__ == "__main__":
-    result = main()
-    save("scale", result, HERE / "results")
+    some = sys.argv[1:]  # size labels: a partial run prints its rows and keeps bench/results/scale.*
+    result = main(some or None)
+    if not some:
+        save("scale", result, HERE / "results")
     print(result[0])
