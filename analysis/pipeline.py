@@ -301,7 +301,7 @@ def measure_visits(
         ahead: dict[int, Future[list[tuple[FrameRecord, Decoded]]]] = {}
         for i, g in enumerate(groups):
             nxt = i + 1
-            if nxt < len(groups) and nxt not in cache and nxt not in ahead:
+            if nxt < len(groups) and nxt not in cache and groups[nxt][0].step not in excluded.reasons:
                 ahead[nxt] = pool.submit(excluded.decode, groups[nxt], cfg)
             avg = cache.pop(i, None)
             if avg is None:

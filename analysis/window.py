@@ -216,8 +216,9 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     best = int(np.argmax(sizes)) + 1
     if sizes[best - 1] < min_pixels:
         return empty, f"largest bright region has {int(sizes[best - 1])} px (< {min_pixels})"
-    # holes filled: background not 4-connected to the frame border
-    outside = np.pad((labels != best).astype(np.uint8), 1, constant_values=1)
+    # holes filled: background not 4-connected to the frame border (a ring of background around)
+    outside = cv2.copyMakeBorder(cv2.compare(labels, best, cv2.CMP_NE), 1, 1, 1, 1, cv2.BORDER_CONSTANT,
+                                 value=255)
     reach = np.zeros((outside.shape[0] + 2, outside.shape[1] + 2), np.uint8)
     cv2.floodFill(outside, reach, (0, 0), 2, flags=4)
     region = (outside[1:-1, 1:-1] != 2)

@@ -14,7 +14,7 @@ in the same process, as the command does. Beside it, `gonio analyze` of one demo
 - fits: the sum of the fits' own times (`FitResult.seconds`);
 - analysis = imports + read + `analyze()` (frames and windows + fits);
 - report: report.json and report.html (matplotlib's import and every plot included);
-- CPU: CPU seconds of the whole analysis step (analysis and report), every thread.
+- CPU: CPU seconds of every thread up to the end of `analyze()` and while the report is written.
 
 Targets (issue 10, judged on the demo): the ten fits <= 0.2 s and the whole analysis <= 1 s, so
 the analysis without the fits <= 0.8 s. Report writing has no number in the issue ("fast too"): it
@@ -73,13 +73,13 @@ def _parts(t: dict) -> dict:
     analysis = t["imports"] + t["read"] + t["analysis"]
     return {"imports": t["imports"], "read": t["read"], "frames": frames, "fits": t["fits"],
             "analysis": analysis, "without_fits": analysis - t["fits"], "report": t["report"],
-            "wall": t["wall"], "cpu": t["cpu"]}
+            "wall": t["wall"], "cpu_analysis": t["cpu_analysis"], "cpu_report": t["cpu_report"]}
 
 
 def _row(label: str, p: dict) -> str:
     return (f"| {label} | {p['imports']:.3f} | {p['read']:.3f} | {p['frames']:.3f} | {p['fits']:.3f} | "
             f"{p['analysis']:.3f} | {p['without_fits']:.3f} | {p['report']:.3f} | {p['wall']:.3f} | "
-            f"{p['cpu']:.2f} |")
+            f"{p['cpu_analysis']:.2f} / {p['cpu_report']:.2f} |")
 
 
 def _median(runs: list[dict]) -> dict:
@@ -117,10 +117,11 @@ def main() -> tuple[str, list[dict]]:
         "session, checksums, config; frames and windows = `analyze()` minus the fits; analysis = imports + "
         "read + `analyze()`; report = report.json + report.html, matplotlib's import included (started in "
         "a background thread when the command starts: part of it overlaps the capture or the analysis). "
-        "CPU = CPU seconds of the whole analysis step (analysis and report), every thread.",
+        "CPU = CPU seconds of every thread up to the end of `analyze()` (imports, read, frames, fits) and "
+        "while the report is written (a busy machine inflates wall times far more than CPU times).",
         "",
         "| run | imports | read | frames and windows | fits | analysis | analysis without fits | report | "
-        "wall (analysis + report) | CPU |",
+        "wall (analysis + report) | CPU analysis / report |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [_row(f"gonio demo {k + 1}", p) for k, p in enumerate(demo)]
@@ -147,6 +148,10 @@ def main() -> tuple[str, list[dict]]:
         figure("demo: analysis without the fits", med["without_fits"], "s",
                "the demo's analysis minus its fits' times: imports, reading, frames and windows "
                f"(median of {RUNS} `gonio demo` runs)", "<= 0.8 s", without_ok),
+        figure("demo: analysis CPU", med["cpu_analysis"], "s",
+               "CPU seconds of every thread of the demo's analysis (imports, reading, frames, windows, the "
+               f"ten fits; median of {RUNS} `gonio demo` runs): about the wall time it would take on an idle "
+               "machine"),
         figure("demo: report writing", med["report"], "s",
                "write_report of the demo analysis: report.json and report.html with its plots, matplotlib's "
                f"import included (median of {RUNS} `gonio demo` runs)"),

@@ -178,7 +178,9 @@ def analyze_session(
     The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported),
     read (session, checksums, config), map, analysis (`analyze()`: frames, windows, normalisation
     and the fits), fits (their sum, inside analysis) and report (report.json and report.html,
-    matplotlib's import included); cpu: the CPU seconds of the whole call, every thread."""
+    matplotlib's import included); cpu_analysis and cpu_report: CPU seconds of every thread up to the
+    end of `analyze()` and while the report is written (the background matplotlib import is counted
+    where it runs)."""
     t0, cpu0 = time.perf_counter(), time.process_time()
     from acquisition.reader import read_session
     from analysis.pipeline import analyze
@@ -222,10 +224,11 @@ def analyze_session(
     result = analyze(records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map)
     timings["analysis"] = time.perf_counter() - t0
     timings["fits"] = sum(f.seconds for f in result.fits.values())
-    t0 = time.perf_counter()
+    t0, cpu1 = time.perf_counter(), time.process_time()
     report = write_report(result, out_dir, html=html)
     timings["report"] = time.perf_counter() - t0
-    timings["cpu"] = time.process_time() - cpu0
+    timings["cpu_analysis"] = cpu1 - cpu0
+    timings["cpu_report"] = time.process_time() - cpu1
     report.timings = timings
     if failure is not None:
         raise ValueError(f"--map {map_model}: {failure}") from failure
