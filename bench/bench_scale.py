@@ -93,10 +93,10 @@ def _child(step: str, session: Path, out: Path) -> dict:
 
 
 def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
-    """The table (and figures) for every size, or only those whose label starts with one of
-    `labels` (e.g. ["0.3", "2"] while iterating)."""
+    """The table (and figures) for every size, or only those whose label's first word is one of
+    `labels` (e.g. ["0.3", "2"] while iterating: the label's first word)."""
     rows, figs = [], []
-    sizes = [s for s in SIZES if not labels or any(s[0].startswith(x) for x in labels)]
+    sizes = [s for s in SIZES if not labels or s[0].split()[0] in labels]
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as d:
         for label, w, h, output, step in sizes:
             session = Path(d) / label.replace(" ", "_")
