@@ -8,6 +8,8 @@ demo's timing line says what each figure covers."""
 from __future__ import annotations
 
 import base64
+import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -159,3 +161,30 @@ def test_erosion_without_margin_copies(margin):
     m = np.eye(5, dtype=bool)
     out = W.erode(m, margin)
     assert np.array_equal(out, m) and out is not m
+
+
+def test_analyze_session_timings_add_up(tmp_path, capture_scene):
+    from gonio.commands.analyze import analyze_session
+
+    small = ["scene.sensor.width=320", "scene.sensor.height=240"]
+    session = capture_scene("sim-sandpaper.toml", tmp_path / "s", small)
+    t0 = time.perf_counter()
+    rep = analyze_session(session, tmp_path / "r", models="corrected-bk,lambert")
+    wall = time.perf_counter() - t0
+    t = rep.timings
+    assert set(t) >= {"imports", "read", "analysis", "fits", "report", "cpu_analysis", "cpu_report"}
+    assert "map" not in t and all(v >= 0.0 for v in t.values())
+    assert t["fits"] == pytest.approx(sum(f.seconds for f in rep.fits.values()))
+    assert t["fits"] <= t["analysis"]
+    assert t["analysis"] == pytest.approx(rep.result.seconds, abs=0.05)
+    assert t["imports"] + t["read"] + t["analysis"] + t["report"] <= wall
+    assert rep.html_path is not None and rep.html_path.read_text().count("data:image/png;base64,") >= 4
+
+
+def test_matplotlib_preload_is_started_once_and_finishes():
+    plots.preload_matplotlib()
+    plots.preload_matplotlib()
+    assert len(plots._PRELOAD) == 1
+    plots._PRELOAD[0].join(timeout=120)
+    assert not plots._PRELOAD[0].is_alive() and "matplotlib.figure" in sys.modules
+    assert plots.png_uri(plots.figure(2.0, 1.0)).startswith("data:image/png;base64,")
