@@ -5,7 +5,8 @@
 acquisition package. Steps:
 
 1. dark frames (kind "dark") -> mean dark rate image, subtracted from every light frame;
-2. each visit (step) of the stage: its frames decoded, exposure and gain divided out, averaged;
+2. each visit (step) of the stage: its frames decoded (one visit ahead, in a worker thread: the
+   frames stream, about two visits in memory), exposure and gain divided out, averaged;
 3. the sample outline detected on the most frontal visit; every visit's window detected or
    predicted from the geometry (`analysis.window`), its statistics computed;
 4. light drift corrected from repeated references or a return sweep (`analysis.normalise`);
