@@ -64,6 +64,7 @@ from analysis.window import (
 )
 
 THUMB_WIDTH = 160
+DARK_FLOOR_FRACTION = 0.25  # dark frames more clipped at black than this read high (warned)
 SAME_ANGLE_DEG = 1e-6
 
 
@@ -171,12 +172,16 @@ def _excluded_visit(g: Sequence[FrameRecord], reasons: Sequence[str]) -> Visit:
     )
 
 
-def _average(frames: Sequence[LinearFrame], dark_rate: np.ndarray | None) -> Any:
-    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr)."""
-    from analysis.radiometry.hdr import is_bracketed, merge_visit
+def _average(
+    frames: Sequence[LinearFrame], dark_rate: np.ndarray | None, record: FrameRecord, cfg: AnalysisConfig
+) -> Any:
+    """A visit's mean radiance image: the HDR merge when it is bracketed (analysis.radiometry.hdr,
+    with the clip level of the visit's first frame `record`)."""
+    from analysis.radiometry.hdr import clip_signal, is_bracketed, merge_visit
 
     if is_bracketed(frames):
-        return merge_visit(frames, dark_rate)
+        clip = clip_signal(record.meta, cfg.response, cfg.gamma, cfg.response_lut)
+        return merge_visit(frames, dark_rate, clip)
     return average_frames(frames, dark_rate)
 
 
@@ -268,6 +273,13 @@ def measure_visits(
         dark_rate = dark_rate_image(dark_frames) if dark_frames else None
     if darks and dark_rate is not None:
         warnings.append(f"info: {len(darks)} dark frame(s) averaged and subtracted")
+        longest = max(f.exposure_s * f.gain for f in dark_frames) * (1 - 1e-9)
+        floor = float(np.mean([f.black.mean() for f in dark_frames if f.exposure_s * f.gain >= longest]))
+        if floor > DARK_FLOOR_FRACTION:
+            warnings.append(
+                f"dark frames: {100 * floor:.0f} % of their pixels at the floor: a camera that clips at its "
+                "black level reads its dark signal high there; record them bracketed or at a longer exposure"
+            )
     groups = _group(lights)
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
@@ -285,7 +297,7 @@ def measure_visits(
             loaded = excluded.load(groups[i], cfg)
             if not loaded:
                 continue
-            avg = _average(loaded, dark_rate)
+            avg = _average(loaded, dark_rate, groups[i][0], cfg)
             cache[i] = avg
             region, why = detect_sample(avg.radiance, wc.min_pixels)
             detected[i] = (region, why)  # choose_window reuses it for this visit
@@ -313,7 +325,7 @@ def measure_visits(
                 if not loaded:
                     visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
                     continue
-                avg = _average(loaded, dark_rate)
+                avg = _average(loaded, dark_rate, g[0], cfg)
                 del loaded
             visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, detected.pop(i, None)))
     # eqs. W2-W3 of analysis.window: each window's texture-sampling correction against the
@@ -520,6 +532,11 @@ def analyze(
         fits = _fit(config, good)
     else:
         warnings.append(f"only {len(good)} valid angle(s): nothing fitted")
+    propagation = None
+    if fits and str(config.response).startswith("file:"):  # the response's own error (eqs. P1-P3)
+        from analysis.radiometry.propagate import propagate_response
+
+        fits, propagation = propagate_response(records, visits, rows, good, fits, config)
     for name, r in fits.items():
         warnings.extend(f"{name}: {w}" for w in r.warnings)
     ranking = rank_by_aic(fits)
@@ -538,5 +555,6 @@ def analyze(
         geometry=geometry,
         roughness_map=roughness_map,
         records=list(records),
+        response_propagation=propagation,
         seconds=time.perf_counter() - t0,
     )
