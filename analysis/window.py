@@ -527,13 +527,12 @@ def add_texture_sampling(
 
 def _mean_std(image: np.ndarray, mask: np.ndarray, n: int) -> tuple[float, float]:
     """Mean and sample standard deviation (ddof 1; 0 for one pixel) of the n pixels of `image`
-    under `mask`, in one pass with float64 accumulation (OpenCV's meanStdDev; no gathered copy)."""
-    import cv2  # the masked mean/standard deviation kernel
-
-    img = image if image.dtype in (np.float32, np.float64) else image.astype(np.float32)
-    mean, sd = cv2.meanStdDev(np.ascontiguousarray(img), mask=np.ascontiguousarray(mask).view(np.uint8))
-    m, s = float(mean[0, 0]), float(sd[0, 0])
-    return m, (s * float(np.sqrt(n / (n - 1))) if n > 1 else 0.0)
+    under `mask`: the pixels gathered as they are (no float64 copy), both sums accumulated in
+    float64, the variance from the deviations (two passes: exact enough with a hot pixel, where
+    E[x^2] - E[x]^2 loses digits)."""
+    vals = image[mask]
+    mean = float(vals.mean(dtype=np.float64))
+    return mean, (float(vals.std(ddof=1, dtype=np.float64)) if n > 1 else 0.0)
 
 
 def window_stats(
