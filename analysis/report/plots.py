@@ -1,32 +1,82 @@
-"""Report figures as inline PNG (base64), drawn with matplotlib's Agg canvas (no pyplot state,
-no display). Each function returns a `data:image/png;base64,...` URI."""
+"""Report figures as inline PNG (base64). Line plots are drawn with matplotlib's Agg canvas (no
+pyplot state, no display), laid out by its tight layout engine and drawn once; the contact sheet is
+one image composed with numpy and OpenCV (no subplots). Each function returns a
+`data:image/png;base64,...` URI. PNGs are written at zlib level 3 (fast; lossless like any PNG)."""
 
 from __future__ import annotations
 
 import base64
 import io
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
+_PRELOAD: list[threading.Thread] = []  # the one matplotlib import started by `preload_matplotlib`
 
-def figure(w: float, h: float) -> Any:
-    """A matplotlib Figure (w x h inches, 100 dpi) on the Agg canvas: no GUI backend imported."""
+
+def preload_matplotlib() -> None:
+    """Start importing matplotlib's Figure and Agg canvas in a background thread (once), so that the
+    import (~0.4 s of CPU, most of it matplotlib writing its artists' docstrings) overlaps the work
+    done before the report is drawn: frame decoding and image kernels release the GIL. `figure`
+    imports them as usual: an import still running is waited for (Python's module lock), one that
+    failed is retried there and raises there. Not a daemon: the interpreter never exits mid-import."""
+    if _PRELOAD:
+        return
+
+    def run() -> None:
+        try:
+            import matplotlib.backends.backend_agg  # noqa: F401
+            import matplotlib.figure  # noqa: F401
+        except Exception:  # noqa: BLE001 (the main thread's own import reports it)
+            pass
+
+    thread = threading.Thread(target=run, name="matplotlib-import")
+    _PRELOAD.append(thread)
+    thread.start()
+
+
+PNG_COMPRESS_LEVEL = 3  # zlib level: about as small as level 6 and faster; level 9 is ~7x slower
+
+
+# margins of the report's own line plots (inches: left, right, bottom, top), room for the tick and
+# axis labels, the offset text and a title; fixed margins cost one draw, a layout engine ~1.7 draws
+MARGINS_IN = (0.8, 0.15, 0.55, 0.4)
+
+
+def figure(w: float, h: float, margins: tuple[float, float, float, float] | None = None) -> Any:
+    """A matplotlib Figure (w x h inches, 100 dpi) on the Agg canvas: no GUI backend imported.
+
+    margins (inches: left, right, bottom, top; one axes or a row of them): fixed subplot margins;
+    None: the tight layout engine keeps the labels inside the figure (the sections' figures)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(w, h), dpi=100)
+    fig = Figure(figsize=(w, h), dpi=100, layout=None if margins else "tight")
     FigureCanvasAgg(fig)
+    if margins:
+        left, right, bottom, top = margins
+        fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h)
     return fig
 
 
 def png_uri(fig: Any) -> str:
-    """The figure as a PNG data: URI, for a self-contained report.html."""
+    """The figure as a PNG data: URI, for a self-contained report.html (one draw, fast zlib level)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=100, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def image_uri(image: np.ndarray) -> str:
+    """A uint8 image (H x W grey, or H x W x 3 in OpenCV's BGR order) as a PNG data: URI."""
+    import cv2  # PNG encoding only
+
+    ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESS_LEVEL])
+    if not ok:
+        raise ValueError(f"PNG encoding failed for an image of shape {image.shape}")
+    return "data:image/png;base64," + base64.b64encode(data.tobytes()).decode("ascii")
 
 
 def _order(fits: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -47,7 +97,7 @@ def fig7_plot(
     from analysis.models.geometry import COLOCATED
 
     geo = geometry if geometry is not None else COLOCATED
-    fig = figure(8.0, 5.0)
+    fig = figure(8.0, 5.0, MARGINS_IN)
     ax = fig.add_subplot(1, 1, 1)
     good = [m for m in measurements if m.valid]
     bad = [m for m in measurements if not m.valid]
@@ -123,7 +173,7 @@ def residual_plot(
     from analysis.models.geometry import COLOCATED
 
     geo = geometry if geometry is not None else COLOCATED
-    fig = figure(8.0, 3.6)
+    fig = figure(8.0, 3.6, MARGINS_IN)
     ax = fig.add_subplot(1, 1, 1)
     cmap = _cmap(len(fits))
     for i, name in enumerate(_order(fits, ranking)):
@@ -140,57 +190,75 @@ def residual_plot(
     return png_uri(fig)
 
 
+# the contact sheet's layout (pixels) and colours (BGR)
+SHEET_COLUMNS = 7
+SHEET_PAD = 6
+SHEET_LABEL = 16
+VALID_BGR = (0, 200, 0)
+INVALID_BGR = (0, 0, 220)
+
+
+def _outline(mask: np.ndarray) -> np.ndarray:
+    """The mask's boundary pixels: in the mask with a 4-neighbour outside it (or on the edge)."""
+    m = np.pad(mask, 1, constant_values=False)
+    inner = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
+    return mask & ~inner
+
+
+def _label(v: Any) -> str:
+    """'45 deg' (plus ' ref/for' for a non-light or return visit and ' x' when invalid): Hershey
+    fonts are ASCII."""
+    tag = "" if v.sweep == "forward" and v.kind == "light" else f" {v.kind[:3]}/{v.sweep[:3]}"
+    return f"{v.angle_deg:g} deg{tag}" + ("" if v.stats.valid else " x")
+
+
 def contact_sheet(visits: Sequence[Any]) -> str:
-    """Thumbnails of every light visit with its window outlined (green: valid, red: invalid)."""
+    """Thumbnails of every light visit with its window outlined (green: valid, red: invalid), as
+    one image: grey levels clip(thumb / p99.5, 0, 1)^(1/2.2) with p99.5 the largest 99.5th
+    percentile over the thumbnails, the angle under each, up to SHEET_COLUMNS per row."""
+    import cv2  # drawing text and PNG encoding only
+
     shown = [v for v in visits if v.thumb is not None and v.kind != "dark"]
     if not shown:
-        fig = figure(4, 1)
-        fig.text(0.5, 0.5, "no frames", ha="center")
-        return png_uri(fig)
-    cols = min(7, len(shown))
+        sheet = np.full((40, 200, 3), 255, np.uint8)
+        cv2.putText(sheet, "no frames", (60, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        return image_uri(sheet)
+    th = max(v.thumb.shape[0] for v in shown)
+    tw = max(v.thumb.shape[1] for v in shown)
+    cols = min(SHEET_COLUMNS, len(shown))
     rows = int(math.ceil(len(shown) / cols))
-    fig = figure(1.6 * cols, 1.45 * rows)
+    cell_w, cell_h = tw + SHEET_PAD, th + SHEET_LABEL + SHEET_PAD
+    sheet = np.full((rows * cell_h + SHEET_PAD, cols * cell_w + SHEET_PAD, 3), 255, np.uint8)
     peak = max(float(np.percentile(v.thumb, 99.5)) for v in shown) or 1.0
     for k, v in enumerate(shown):
-        ax = fig.add_subplot(rows, cols, k + 1)
-        img = np.clip(v.thumb / peak, 0.0, 1.0) ** (1 / 2.2)
-        ax.imshow(img, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+        x0 = SHEET_PAD + (k % cols) * cell_w
+        y0 = SHEET_PAD + (k // cols) * cell_h
+        h, w = v.thumb.shape[:2]
+        grey = np.clip(v.thumb / peak, 0.0, 1.0) ** (1 / 2.2)
+        cell = sheet[y0 : y0 + h, x0 : x0 + w]
+        cell[:] = np.round(255.0 * grey).astype(np.uint8)[:, :, None]
         m = v.thumb_mask
+        colour = VALID_BGR if v.stats.valid else INVALID_BGR
         if m is not None and m.shape == v.thumb.shape and m.any() and not m.all() and min(m.shape) >= 2:
-            ax.contour(
-                v.thumb_mask.astype(float),
-                levels=[0.5],
-                colors=["lime" if v.stats.valid else "red"],
-                linewidths=0.8,
-            )
-        tag = "" if v.sweep == "forward" and v.kind == "light" else f" {v.kind[:3]}/{v.sweep[:3]}"
-        ax.set_title(
-            f"{v.angle_deg:g}°{tag}" + ("" if v.stats.valid else " ✗"),
-            fontsize=7,
-            color="black" if v.stats.valid else "red",
-        )
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.subplots_adjust(wspace=0.05, hspace=0.3)
-    return png_uri(fig)
+            cell[_outline(m)] = colour
+        text = (0, 0, 0) if v.stats.valid else INVALID_BGR
+        cv2.putText(sheet, _label(v), (x0, y0 + th + SHEET_LABEL - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, text, 1,
+                    cv2.LINE_AA)
+    return image_uri(sheet)
 
 
 def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
-    """Commanded against measured angle, and the difference."""
-    fig = figure(8.0, 3.2)
+    """Measured minus commanded angle against the commanded one (one axes: the measured angles
+    themselves are in the measurements table), the largest deviation in the title."""
+    fig = figure(8.0, 3.2, MARGINS_IN)
     c = np.asarray(commanded, dtype=np.float64)
-    m = np.asarray(measured, dtype=np.float64)
-    ax1 = fig.add_subplot(1, 2, 1)
-    ax1.plot(c, m, "o", ms=3)
-    ax1.plot([0, 90], [0, 90], "-", color="gray", lw=0.8)
-    ax1.set_xlabel("commanded (deg)")
-    ax1.set_ylabel("measured (deg)")
-    ax1.grid(alpha=0.3)
-    ax2 = fig.add_subplot(1, 2, 2)
-    ax2.plot(c, m - c, "o", ms=3)
-    ax2.axhline(0.0, color="gray", lw=0.8)
-    ax2.set_xlabel("commanded (deg)")
-    ax2.set_ylabel("measured − commanded (deg)")
-    ax2.grid(alpha=0.3)
-    fig.subplots_adjust(wspace=0.35)
+    d = np.asarray(measured, dtype=np.float64) - c
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(c, d, "o", ms=3)
+    ax.axhline(0.0, color="gray", lw=0.8)
+    ax.set_xlabel("commanded (deg)")
+    ax.set_ylabel("measured − commanded (deg)")
+    if d.size:
+        ax.set_title(f"largest |measured − commanded| {float(np.max(np.abs(d))):.3g} deg", fontsize=9)
+    ax.grid(alpha=0.3)
     return png_uri(fig)
