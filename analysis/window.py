@@ -6,8 +6,8 @@ largest connected region, fill its holes. The window is the rectangle of pixels 
 the outline's rows less the margin (`edge_window`); where the edges cannot be measured, or that
 rectangle leaves the region (a pinhole view's slanted top and bottom), the region eroded by a
 disk of radius `margin_px` (an exact Euclidean margin). The thresholded region itself is no
-measure of the edges: its outline follows the texture row by row and may include a background column (the demo's
-0 deg window sat 7 px from one edge and 8 px from the other, issue 13). The sample rotates about a
+measure of the edges: its outline follows the texture row by row and may include a background
+column (the demo's 0 deg window sat 7 px from one edge and 8 px from the other, issue 13). The sample rotates about a
 vertical axis, so in an orthographic view its projected width is W(theta) = W0 * cos(theta) about
 the axis column while its height stays (`predicted_window`). A frame where the sample is too dark
 to detect (very rough samples at grazing angles) or where the detection disagrees with that
