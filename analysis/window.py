@@ -4,15 +4,15 @@ Detection (`detect_sample`): smooth, threshold at Otsu's level, open (morphology
 largest connected region, fill its holes. The window is the rectangle of pixels whose centres lie
 `margin_px` inside the sample's sub-pixel left and right edges (`sample_edges`, eq. W4) and inside
 the outline's rows less the margin (`edge_window`); where the edges cannot be measured, or that
-rectangle leaves the region (a pinhole view's slanted top and bottom), the region eroded by a
-disk of radius `margin_px` (an exact Euclidean margin). The thresholded region itself is no
-measure of the edges: its outline follows the texture row by row and may include a background
-column (the demo's 0 deg window sat 7 px from one edge and 8 px from the other, issue 13). The sample rotates about a
-vertical axis, so in an orthographic view its projected width is W(theta) = W0 * cos(theta) about
-the axis column while its height stays (`predicted_window`). A frame where the sample is too dark
-to detect (very rough samples at grazing angles) or where the detection disagrees with that
-geometry gets the predicted window; 90 deg gets an empty window. A configured fixed window shrinks
-the same way (`fixed_window`).
+rectangle leaves the region (a pinhole view's slanted top and bottom), the region eroded by a disk
+of radius `margin_px` (an exact Euclidean margin). The thresholded region itself is no measure of
+the edges: its outline follows the texture row by row and may include a background column (the
+demo's 0 deg window sat 7 px from one edge and 8 px from the other, issue 13). The sample rotates
+about a vertical axis, so in an orthographic view its projected width is W(theta) = W0 *
+cos(theta) about the axis column while its height stays (`predicted_window`). A frame where the
+sample is too dark to detect (very rough samples at grazing angles) or where the detection
+disagrees with that geometry gets the predicted window; 90 deg gets an empty window. A configured
+fixed window shrinks the same way (`fixed_window`).
 
 Statistics (`window_stats`, `add_texture_sampling`): mean, standard deviation, pixel count, clip
 fractions, and a standard error from a stated noise model. The sample's texture is a fixed
