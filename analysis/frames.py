@@ -17,6 +17,7 @@ records); analysis never imports acquisition.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis.radiometry.assumed import forward_curve, lattice_means, sensor_lattice
 from analysis.raw_validate import InvalidRawError, is_raw_suffix, opened_raw, phase_black, validate_mosaic
 
 
@@ -141,6 +143,17 @@ def response_lut(response: str, gamma: float = 2.2, lut: Sequence[float] | None 
     raise ValueError(f"unknown response {response!r}; expected srgb, linear, gamma or lut")
 
 
+@functools.lru_cache(maxsize=16)
+def _lattice_table(response: str, gamma: float, black: int, white: int) -> np.ndarray:
+    """Eq. A1 (analysis.radiometry.assumed) for an assumed curve on a stated sensor lattice."""
+    encode = forward_curve(response, gamma)
+    assert encode is not None  # only called for srgb / gamma / linear
+    table = lattice_means(encode, black, white, response_lut(response, gamma))
+    table = table.astype(np.float32)
+    table.flags.writeable = False
+    return table
+
+
 def read_pixels(path: Path) -> np.ndarray:
     """Decode a PNG/TIFF (any depth, grey or colour) with OpenCV, unchanged (uint8/uint16)."""
     import cv2  # lazy: analysis of RAW sessions does not need OpenCV
@@ -191,7 +204,11 @@ def linearise_pixels(
     if fmt == "srgb8":
         if pixels.dtype != np.uint8:
             raise ValueError(f"{name}: pixel_format srgb8 needs 8-bit pixels, got {pixels.dtype}")
-        table = response_lut(response, gamma, lut).astype(np.float32)
+        lattice = sensor_lattice(meta) if response in ("srgb", "gamma", "linear") else None
+        if lattice is not None:  # the sensor's DN lattice is stated: the mean-preserving eq. A1
+            table = _lattice_table(response, gamma, *lattice)
+        else:
+            table = response_lut(response, gamma, lut).astype(np.float32)
         if table.ndim == 2 and pixels.ndim == 3 and pixels.shape[2] == table.shape[1]:
             lin = table[pixels, np.arange(table.shape[1])]  # one curve per channel
         else:
