@@ -2,24 +2,33 @@
 
 An 8-bit file made from an N-bit sensor quantises twice: the ADC gives integer DN, then the tone
 curve T maps each DN's linear signal s(DN) = (DN - black) / (white - black), clipped to [0, 1],
-to the code z(DN) = rint(255 T(s(DN))). The plain inverse g(z) = T^-1(z / 255) is the signal at
-the code's centre, not the mean signal of the DNs the code holds. Where a code holds one or two
-DNs (the dark codes: sRGB's linear segment has 1.22 DN per code on a 12-bit sensor) the two
-lattices beat with a period of a few DN, and pixel noise of about a DN does not average the beat
-out: E[g(z) | x] - x is a ripple of +-0.3 % of the level at code 9 (sim-wallpaper, 70 deg, where
-the png8 window mean sat +0.30 % = 5 sigma above the same seed's png16 one). Where a code holds
-many DNs (the bright codes) the centre is off the bins' mean by the curve's convexity (Jensen).
+to the code z(DN) = rint(255 T(s(DN))). The plain inverse T^-1(z / 255) is the signal at the
+code's centre, not the mean signal of the DNs the code holds. Where a code holds one or a few DNs
+the two lattices beat with a period of a few DN, and pixel noise of a DN or two does not average
+the beat out: the window mean ripples by a few 1e-3 of the level (sim-wallpaper at 70 deg, code
+~9: the png8 window mean sat +0.30 %, 5 sigma, above the same seed's png16 one; over seeds 1-10
+the slope's mean pull was +4.1). Where a code holds many DNs the centre reads high by the curve's
+convexity (Jensen).
 
 When the frame states its sensor lattice (meta `sensor_black_level`, `sensor_white_level`: the
-simulated camera's files, or a camera whose ADC is known) the inverse is the mean over the DNs
-each code holds, each DN counted once (a locally flat prior over the lattice):
+simulated camera's files, or a camera whose ADC is known) the table starts from the mean over the
+DNs each code holds, each DN counted once (a locally flat prior over the lattice):
 
-    g(z) = mean { s(DN) : z(DN) = z },    DN = 0 .. white (DN below black read as s = 0)      (A1)
+    A1(z) = mean { s(DN) : z(DN) = z },    DN = 0 .. white (DN below black read as s = 0)     (A1)
 
-With noise wider than a DN the average of eq. A1 over a pixel's noise is its level to second
-order in the density's curvature (eq. R3's condition, analysis.radiometry.response, met by
-construction instead of fitted). Codes no DN gives keep T^-1(z / 255). Pixels clipped at code 0
-(below black) stay unrecoverable: the window's black fraction flags them (analysis.window).
+Where the noise spans a code the code's rounding error is uniform and independent of the level,
+so E[T^-1(V + u)] = x + T^-1''(V) dv^2 / 24 (dv = 1/255): the centre reads high by that, the
+bin mean of eq. A1 by twice that. The table is therefore
+
+    g(z) = A1(z) - [T^-1(z+1) - 2 T^-1(z) + T^-1(z-1)] / 12     (T^-1 at the code centres)     (A2)
+
+the bins' mean where the curve is straight (sRGB's linear segment) and the centre minus the
+rounding's excess where it bends: eq. R3's condition (analysis.radiometry.response) to leading
+order, by construction. Measured (tests/analysis/test_assumed_response.py): textured dark
+windows within 8.5e-4 of their level from sRGB code 8 up (plain inverse: 5.9e-3), but up to
++0.29 % at codes 5-7, where codes hold one or two DNs and the noise barely spans one.
+Codes no DN gives keep T^-1(z / 255). Pixels clipped at code 0 (below black) stay
+unrecoverable: the window's black fraction flags them (analysis.window).
 """
 
 from __future__ import annotations
@@ -56,7 +65,12 @@ def lattice_means(encode: Callable[[np.ndarray], np.ndarray], black: int, white:
     code = np.rint(255.0 * encode(s)).astype(np.intp)
     n = np.bincount(code, minlength=256)[:256]
     total = np.bincount(code, s, minlength=256)[:256]
-    return np.where(n > 0, total / np.maximum(n, 1), fallback)
+    means = np.where(n > 0, total / np.maximum(n, 1), fallback)
+    # eq. A2: a code's DNs fill its bin, whose mean sits T^-1''(v) dv^2 / 24 above the centre, and the
+    # noise's uniform rounding adds as much again: minus the centre's second difference / 12
+    curvature = np.zeros(256)
+    curvature[1:-1] = fallback[2:] - 2.0 * fallback[1:-1] + fallback[:-2]
+    return np.maximum(means - curvature / 12.0, 0.0)
 
 
 def sensor_lattice(meta: dict | object) -> tuple[int, int] | None:
