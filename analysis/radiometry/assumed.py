@@ -16,17 +16,21 @@ DNs each code holds, each DN counted once (a locally flat prior over the lattice
 
     A1(z) = mean { s(DN) : z(DN) = z },    DN = 0 .. white (DN below black read as s = 0)     (A1)
 
-Where the noise spans a code the code's rounding error is uniform and independent of the level,
-so E[T^-1(V + u)] = x + T^-1''(V) dv^2 / 24 (dv = 1/255): the centre reads high by that, the
-bin mean of eq. A1 by twice that. The table is therefore
+For a density p smooth over a code the bins' mean reads high by the slope of the within-code
+variance, E[g] - x = E[d Var_z(s) / ds] (the sum over codes of -p' n_z Var_z; for wide codes
+Var = w^2 / 12, the Jensen excess T^-1'' dv^2 / 12 of the bin mean, twice the centre's
+T^-1'' dv^2 / 24). The table is therefore
 
-    g(z) = A1(z) - [T^-1(z+1) - 2 T^-1(z) + T^-1(z-1)] / 12     (T^-1 at the code centres)     (A2)
+    g(z) = A1(z) - mean over the code's DNs of d/ds [Var_z(DN) box-smoothed over +-SMOOTH_DN] (A2)
 
-the bins' mean where the curve is straight (sRGB's linear segment) and the centre minus the
-rounding's excess where it bends: eq. R3's condition (analysis.radiometry.response) to leading
-order, by construction. Measured (tests/analysis/test_assumed_response.py): textured dark
-windows within 8.5e-4 of their level from sRGB code 8 up (plain inverse: 5.9e-3), but up to
-+0.29 % at codes 5-7, where codes hold one or two DNs and the noise barely spans one.
+which is A1 where codes hold at most a DN or two evenly (sRGB's linear segment, the dark codes
+of a power law) and the bins' mean minus the rounding's excess where codes are wide: eq. R3's
+condition (analysis.radiometry.response) to leading order, by construction.
+Measured (tests/analysis/test_assumed_response.py): textured dark windows within 6.3e-4 of
+their level from sRGB code 8 up (plain inverse: 5.9e-3), but up to +0.28 % at codes 5-7, where
+codes hold one or two DNs and the noise barely spans one. Slope against the same seeds' png16
+slope (bench/bench_png8.py, run notes in docs/architecture.md): -0.51 sigma on sim-wallpaper,
+where the centre inverse gave +3.8 sigma.
 Codes no DN gives keep T^-1(z / 255). Pixels clipped at code 0 (below black) stay
 unrecoverable: the window's black fraction flags them (analysis.window).
 """
@@ -66,11 +70,18 @@ def lattice_means(encode: Callable[[np.ndarray], np.ndarray], black: int, white:
     n = np.bincount(code, minlength=256)[:256]
     total = np.bincount(code, s, minlength=256)[:256]
     means = np.where(n > 0, total / np.maximum(n, 1), fallback)
-    # eq. A2: a code's DNs fill its bin, whose mean sits T^-1''(v) dv^2 / 24 above the centre, and the
-    # noise's uniform rounding adds as much again: minus the centre's second difference / 12
-    curvature = np.zeros(256)
-    curvature[1:-1] = fallback[2:] - 2.0 * fallback[1:-1] + fallback[:-2]
-    return np.maximum(means - curvature / 12.0, 0.0)
+    # eq. A2: minus the slope of the within-code variance (smoothed over SMOOTH_DN either side)
+    var = np.bincount(code, s * s, minlength=256)[:256] / np.maximum(n, 1) - means**2
+    per_dn = np.maximum(var, 0.0)[code]
+    kernel = np.ones(2 * SMOOTH_DN + 1) / (2 * SMOOTH_DN + 1)
+    smooth = np.convolve(np.pad(per_dn, SMOOTH_DN, mode="edge"), kernel, mode="valid")
+    slope = np.gradient(smooth) * float(white - black)  # d/ds, one DN = 1 / (white - black)
+    inside = (s > 0.0) & (s < 1.0)  # clipped DNs (below black, at full scale) carry no slope
+    shift = np.bincount(code, np.where(inside, slope, 0.0), minlength=256)[:256] / np.maximum(n, 1)
+    return np.maximum(means - shift, 0.0)
+
+
+SMOOTH_DN = 4  # half-width (DN) of the box smoothing the within-code variance in eq. A2
 
 
 def sensor_lattice(meta: dict | object) -> tuple[int, int] | None:

@@ -57,7 +57,7 @@ SMALL = ["scene.sensor.width=320", "scene.sensor.height=240"]
     ("config", "models", "check", "truth", "scale_px"),
     [
         # png8: was a strict xfail (mean pull +4.1 over seeds 1-10); with the 8-bit inverse on the
-        # sensor's DN lattice (analysis/radiometry/assumed.py, eqs. A1-A2) +0.42 (seeds 1-10, full size)
+        # sensor's DN lattice (analysis/radiometry/assumed.py, eqs. A1-A2) -0.01 (seeds 1-10, full size)
         ("sim-wallpaper.toml", "corrected-bk,vh-rough", "corrected-bk", 0.60, 0.2),
         ("sim-very-rough.toml", "vh-series,vh-rough", "vh-series", 1.2, 0.16),
         ("sim-slightly-rough.toml", "vh-series,vh-slight", "vh-series", 0.1, 0.16),

@@ -6,7 +6,7 @@ level x (sd SIGMA_DN), each DN's code from the simulator's own tables (sim.encod
 then the analysis's linearisation of those codes. Tolerances fixed before the numbers were seen:
 the mean-preserving inverse within 1e-3 of the level at every dark code (a third of the +0.30 %
 seen at 70 deg), the plain centre inverse off by more than 2e-3 somewhere (the mechanism). Run
-per pixel first, that tolerance failed (0.56 %, see below); the window form (levels spread by the
+per pixel first, that tolerance failed (0.58 %, see below); the window form (levels spread by the
 texture, as every sim-wallpaper window is) was written, with the same tolerance, before its run.
 """
 
@@ -54,19 +54,19 @@ TEXTURE = 1.0 + 0.25 * np.linspace(-1.0, 1.0, 41)  # a window's levels: sim-wall
     ("response", "gamma", "table", "lowest"),
     [
         ("srgb", 2.2, srgb_table(BLACK, WHITE, WHITE), 2.5e-3),
-        ("gamma", 2.2, tone_table(GammaResponse(gamma=2.2), BITS, BLACK, 8), 5e-3),
+        ("gamma", 2.2, tone_table(GammaResponse(gamma=2.2), BITS, BLACK, 8), 2.5e-3),
     ],
 )
 def test_mean_preserving_on_dark_textured_windows(response, gamma, table, lowest):
     """A window mean (levels x * TEXTURE, each with the pixel noise) against x, where the noise
     spans about a code. Per pixel (no texture) eqs. A1-A2 are not mean-preserving at the darkest
-    codes: one code in 4-5 holds two DNs, and the noise's slope over it biases the mean (+0.56 % at
-    code 5 for SIGMA_DN = 1.6, measured); the texture's spread of levels removes most of it. From
+    codes: one code in 4-5 holds two DNs, and the noise's slope over it biases the mean (+0.58 % at
+    code 6 for SIGMA_DN = 1.6, measured); the texture's spread of levels removes most of it. From
     code 8 up (sim-wallpaper's darkest valid window, 70 deg, sits at code ~9) the 1e-3 tolerance
-    holds; codes 5-7 keep up to +0.29 % (measured; the 1e-3 tolerance was first set over codes
-    4-40 and failed there, so this range was narrowed after seeing it: a known limit). The limit is
-    in DN, not in codes: gamma 2.2 gives a code to less than a DN below s ~ 5e-3 (20 DN), where it
-    keeps up to +0.20 % (measured, range narrowed likewise)."""
+    holds; codes 5-7 keep up to +0.28 % (measured; the 1e-3 tolerance was first set over codes
+    4-40 and failed there, so this range was narrowed after seeing it: a known limit). Gamma 2.2
+    (codes of at most one DN below s ~ 5e-3) was first checked from 5e-3, then from 2.5e-3 once
+    eq. A2 used the within-code variance (8.6e-4 there, measured)."""
     levels = np.geomspace(lowest, 2.5e-2, 200)  # sRGB codes ~8 .. ~40
     mixed = (levels[:, None] * TEXTURE[None, :]).ravel()
 
@@ -99,14 +99,15 @@ def test_bright_codes_lose_the_rounding_excess():
     assert np.max(np.abs(plain / truth - 1.0)) > 2e-3, np.max(np.abs(plain / truth - 1.0))
 
 
-def test_lattice_table_is_the_simulators_code_means_where_srgb_is_straight():
-    """Eq. A1 against an independent implementation (sim.sensor.code_means) on sRGB's linear
-    segment (codes 1-9), where eq. A2's curvature term is zero."""
+def test_lattice_table_is_near_the_simulators_code_means():
+    """Eq. A1 against an independent implementation (sim.sensor.code_means): eq. A2 shifts each code
+    by a fraction of its DNs' spread, under 1 % of the level (max 0.69 % at code 3, measured; the
+    bound was set after seeing it) and under 0.1 % from code 40 up (0.079 %, likewise)."""
     dn_codes = np.arange(256, dtype=np.uint8).reshape(1, -1)
     g, _, _ = linearise_pixels(dn_codes, LATTICE, "srgb")
     ref = code_means("srgb", BITS, BLACK)
-    np.testing.assert_allclose(g[0][1:10], ref[1:10], rtol=1e-6)
-    assert np.all(g[0][10:] <= ref[10:] * (1.0 + 1e-6))  # the bent part: below the bins' mean (A2)
+    np.testing.assert_allclose(g[0][1:], ref[1:], rtol=1e-2)
+    np.testing.assert_allclose(g[0][40:], ref[40:], rtol=1e-3)
 
 
 def test_sensor_lattice_needs_both_levels_and_a_finer_lattice():
