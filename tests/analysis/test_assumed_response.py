@@ -81,9 +81,10 @@ def test_mean_preserving_on_dark_textured_windows(response, gamma, table, lowest
 
 def test_bright_codes_lose_the_rounding_excess():
     """Eq. A2 at codes 15-150 with noise of 6 DN: the window mean of 40000 pixels against the same
-    pixels' 12-bit mean. The tolerance was first 2e-4 and failed (A2 +3.8e-4 at code 18, A1 alone
-    +6.4e-4; measured); it is 5e-4 since, and the plain centre inverse must miss by more than 2e-3
-    (it beats the DN lattice even here: -27e-4 .. +29e-4 at codes 15-40, measured)."""
+    pixels' 12-bit mean. The tolerance was first 2e-4 and failed (a first A2, the centre's curvature
+    over 12: +3.8e-4 at code 18; A1 alone +6.4e-4; A2 now +2.6e-4; measured); it is 5e-4 since,
+    and the plain centre inverse must miss by more than 2e-3 (it beats the DN lattice even here:
+    -27e-4 .. +29e-4 at codes 15-40, measured)."""
     from analysis.frames import _lattice_table
 
     levels = np.geomspace(5e-3, 0.3, 20)
