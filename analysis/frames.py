@@ -5,7 +5,9 @@ A frame file is decoded to *linear signal* in units of the sensor's full scale,
 and divided by exposure time (s) and gain (linear) to give a radiance in full-scale units per
 second, R = s / (t_exp * gain). RAW files are read as CFA values with rawpy (no demosaicing: a
 window mean needs none). 8-bit gamma frames ("srgb8") are linearised with the sRGB curve
-(IEC 61966-2-1), a power law or a lookup table. Colour frames are averaged over channels.
+(IEC 61966-2-1), a power law or a lookup table; where the frame states its sensor's DN lattice
+(meta sensor_black_level / sensor_white_level) an assumed curve is inverted mean-preservingly
+(analysis/radiometry/assumed.py, eqs. A1-A2). Colour frames are averaged over channels.
 
 Besides the signal, every decoded frame carries two masks: `saturated` (code at or above the
 white level: clipped high) and `black` (code at the ADC floor 0: clipped low). Both bias a mean,
@@ -145,9 +147,10 @@ def response_lut(response: str, gamma: float = 2.2, lut: Sequence[float] | None 
 
 @functools.lru_cache(maxsize=16)
 def _lattice_table(response: str, gamma: float, black: int, white: int) -> np.ndarray:
-    """Eq. A1 (analysis.radiometry.assumed) for an assumed curve on a stated sensor lattice."""
+    """Eqs. A1-A2 (analysis.radiometry.assumed) for an assumed curve on a stated sensor lattice."""
     encode = forward_curve(response, gamma)
-    assert encode is not None  # only called for srgb / gamma / linear
+    if encode is None:
+        raise ValueError(f"response {response!r} states no forward curve for the sensor lattice")
     table = lattice_means(encode, black, white, response_lut(response, gamma))
     table = table.astype(np.float32)
     table.flags.writeable = False
@@ -205,7 +208,7 @@ def linearise_pixels(
         if pixels.dtype != np.uint8:
             raise ValueError(f"{name}: pixel_format srgb8 needs 8-bit pixels, got {pixels.dtype}")
         lattice = sensor_lattice(meta) if response in ("srgb", "gamma", "linear") else None
-        if lattice is not None:  # the sensor's DN lattice is stated: the mean-preserving eq. A1
+        if lattice is not None:  # the sensor's DN lattice is stated: eqs. A1-A2
             table = _lattice_table(response, gamma, *lattice)
         else:
             table = response_lut(response, gamma, lut).astype(np.float32)

@@ -37,7 +37,8 @@ unrecoverable: the window's black fraction flags them (analysis.window).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -62,8 +63,9 @@ def forward_curve(response: str, gamma: float) -> Callable[[np.ndarray], np.ndar
 
 def lattice_means(encode: Callable[[np.ndarray], np.ndarray], black: int, white: int,
                   fallback: np.ndarray) -> np.ndarray:
-    """Eq. A1: the 256-entry code -> mean linear signal table of a sensor with DN 0 .. white and
-    the given black level; codes that no DN produces keep `fallback` (T^-1 at the code centre)."""
+    """Eqs. A1-A2: the 256-entry code -> linear signal table (s in [0, 1]) of a sensor with DN
+    0 .. white and the given black level under the encoding T; codes that no DN produces keep
+    `fallback` (T^-1 at the code centre)."""
     dn = np.arange(white + 1, dtype=np.float64)
     s = np.clip((dn - black) / float(white - black), 0.0, 1.0)
     code = np.rint(255.0 * encode(s)).astype(np.intp)
@@ -84,7 +86,7 @@ def lattice_means(encode: Callable[[np.ndarray], np.ndarray], black: int, white:
 SMOOTH_DN = 4  # half-width (DN) of the box smoothing the within-code variance in eq. A2
 
 
-def sensor_lattice(meta: dict | object) -> tuple[int, int] | None:
+def sensor_lattice(meta: Mapping[str, Any]) -> tuple[int, int] | None:
     """(black, white) DN of the sensor behind an 8-bit file when its metadata states them (and
     they make a lattice finer than the file: white - black >= 255), else None."""
     get = getattr(meta, "get", None)
