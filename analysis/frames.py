@@ -5,7 +5,9 @@ A frame file is decoded to *linear signal* in units of the sensor's full scale,
 and divided by exposure time (s) and gain (linear) to give a radiance in full-scale units per
 second, R = s / (t_exp * gain). RAW files are read as CFA values with rawpy (no demosaicing: a
 window mean needs none). 8-bit gamma frames ("srgb8") are linearised with the sRGB curve
-(IEC 61966-2-1), a power law or a lookup table. Colour frames are averaged over channels.
+(IEC 61966-2-1), a power law or a lookup table; where the frame states its sensor's DN lattice
+(meta sensor_black_level / sensor_white_level) an assumed curve is inverted mean-preservingly
+(analysis/radiometry/assumed.py, eqs. A1-A2). Colour frames are averaged over channels.
 
 Besides the signal, every decoded frame carries two masks: `saturated` (code at or above the
 white level: clipped high) and `black` (code at the ADC floor 0: clipped low). Both bias a mean,
@@ -17,6 +19,7 @@ records); analysis never imports acquisition.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis.radiometry.assumed import forward_curve, lattice_means, sensor_lattice
 from analysis.raw_validate import InvalidRawError, is_raw_suffix, opened_raw, phase_black, validate_mosaic
 
 
@@ -141,6 +145,18 @@ def response_lut(response: str, gamma: float = 2.2, lut: Sequence[float] | None 
     raise ValueError(f"unknown response {response!r}; expected srgb, linear, gamma or lut")
 
 
+@functools.lru_cache(maxsize=16)
+def _lattice_table(response: str, gamma: float, black: int, white: int) -> np.ndarray:
+    """Eqs. A1-A2 (analysis.radiometry.assumed) for an assumed curve on a stated sensor lattice."""
+    encode = forward_curve(response, gamma)
+    if encode is None:
+        raise ValueError(f"response {response!r} states no forward curve for the sensor lattice")
+    table = lattice_means(encode, black, white, response_lut(response, gamma))
+    table = table.astype(np.float32)
+    table.flags.writeable = False
+    return table
+
+
 def read_pixels(path: Path) -> np.ndarray:
     """Decode a PNG/TIFF (any depth, grey or colour) with OpenCV, unchanged (uint8/uint16)."""
     import cv2  # lazy: analysis of RAW sessions does not need OpenCV
@@ -191,7 +207,11 @@ def linearise_pixels(
     if fmt == "srgb8":
         if pixels.dtype != np.uint8:
             raise ValueError(f"{name}: pixel_format srgb8 needs 8-bit pixels, got {pixels.dtype}")
-        table = response_lut(response, gamma, lut).astype(np.float32)
+        lattice = sensor_lattice(meta) if response in ("srgb", "gamma", "linear") else None
+        if lattice is not None:  # the sensor's DN lattice is stated: eqs. A1-A2
+            table = _lattice_table(response, gamma, *lattice)
+        else:
+            table = response_lut(response, gamma, lut).astype(np.float32)
         if table.ndim == 2 and pixels.ndim == 3 and pixels.shape[2] == table.shape[1]:
             lin = table[pixels, np.arange(table.shape[1])]  # one curve per channel
         else:
