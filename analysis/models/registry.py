@@ -335,9 +335,12 @@ def _unknown_param_message(spec: ModelSpec, key: str) -> str:
     return f"model {spec.name!r} has no parameter {key!r}{hint}; parameters: {names}"
 
 
-def _check_value(spec: ModelSpec, p: ParamSpec, value: Any) -> np.ndarray:
-    if type(value) is float and p.lower <= value <= p.upper:  # the common scalar case, NaN excluded
-        return np.asarray(value)
+def _check_value(spec: ModelSpec, p: ParamSpec, value: Any) -> np.ndarray | float:
+    """`value` checked against p's bounds: a Python float in bounds as is (the common scalar case,
+    NaN excluded; Python arithmetic on it is cheaper than on a 0-d array), else a float array;
+    ValueError naming the model, the parameter and its bounds."""
+    if type(value) is float and p.lower <= value <= p.upper:
+        return value
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -362,25 +365,67 @@ def check_params(name: str, params: Mapping[str, Any]) -> None:
         _check_value(spec, spec.param(key), value)
 
 
+_TINY = float(np.finfo(float).tiny)  # the smallest normal double
+Bound = tuple[Geometry, Callable[..., np.ndarray] | None]
+_BOUND_CACHE: dict[tuple[Any, ...], Bound] = {}
+_BOUND_CACHE_SIZE = 64
+
+
+def _angle_key(x: Any) -> tuple[Any, ...] | None:
+    """A hashable key of an angle argument (its float64 bytes and shape); None for None."""
+    if x is None:
+        return None
+    a = np.asarray(x, dtype=float)
+    return (a.shape, a.tobytes())
+
+
+def _bound(spec: ModelSpec, theta_i: Any, theta_r: Any, phi_r: Any) -> Bound:
+    """The geometry (checked) and the model's prepared form at it, remembered for the last
+    `_BOUND_CACHE_SIZE` (model, angles) pairs: a user evaluating one geometry many times pays the
+    angle check, the trigonometry and the form's geometry part once. Keys are the angles' float64
+    bytes, so equal angles hit and any other value (including a bad one) is checked afresh."""
+    key = (spec.name, spec.form, _angle_key(theta_i), _angle_key(theta_r), _angle_key(phi_r))
+    hit = _BOUND_CACHE.get(key)
+    if hit is not None:
+        return hit
+    geo = geometry(theta_i, theta_r, phi_r)
+    bound = (geo, spec.form(geo) if spec.form is not None else None)
+    if len(_BOUND_CACHE) >= _BOUND_CACHE_SIZE:
+        _BOUND_CACHE.pop(next(iter(_BOUND_CACHE)), None)
+    _BOUND_CACHE[key] = bound
+    return bound
+
+
 def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, **params: Any) -> np.ndarray:
     """Radiance of model ``name`` (A = rho = E0 = 1, no specular spike) at angles in degrees.
 
     theta_i, theta_r in [0, 90] deg, phi_r in B-K convention (180 = back-scatter); theta_r=None is
     the co-located rig (theta_r = theta_i, phi_r = 180). Angles and parameters broadcast against
     each other; the result has the broadcast shape. Omitted parameters take their defaults.
-    Validates its input and evaluates the reference implementation (the one whose error bound is
-    checked against mpmath; `prepare` gives the faster split for repeated calls at one geometry).
+    Validates its input, then evaluates the model's prepared form (prepared_forms.py, the equation
+    split into geometry and parameter parts, checked against the reference implementation and
+    against mpmath in tests/models); where the form does not apply (a singular geometry) or any
+    result is not a finite normal double (underflow, a limit), the whole call is evaluated by the
+    reference implementation, whose error bound is the documented one.
     """
     spec = resolve(name)
+    names = spec.param_names
     for key in params:
-        if key not in spec.param_names:
+        if key not in names:
             spec.param(key)  # ValueError naming the model, the parameter and the known ones
     arrays = {p.name: _check_value(spec, p, params.get(p.name, p.default)) for p in spec.params}
-    geo = geometry(theta_i, theta_r, phi_r)
+    geo, form = _bound(spec, theta_i, theta_r, phi_r)
     shape = geo.ci.shape
-    if any(a.ndim for a in arrays.values()):
-        shape = np.broadcast_shapes(shape, *(a.shape for a in arrays.values()))
-    out = spec.func(geo, **arrays)
+    if any(np.ndim(a) for a in arrays.values()):
+        shape = np.broadcast_shapes(shape, *(np.shape(a) for a in arrays.values()))
+    out = None
+    if form is not None:
+        with np.errstate(all="ignore"):
+            out = form(**arrays)
+        if not (out.size and out.min() >= _TINY and out.max() < np.inf):  # NaN fails both
+            out = None
+    if out is None:
+        out = spec.func(geo, **arrays)
     if np.shape(out) == shape:
         return np.array(out, dtype=float)
     return np.array(np.broadcast_to(out, shape), dtype=float)

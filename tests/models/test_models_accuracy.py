@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import model_reference as ref  # noqa: E402
 
 from analysis.models import REGISTRY, evaluate  # noqa: E402
+from analysis.models.geometry import geometry  # noqa: E402
 
 TINY, HUGE = 1e-300, 1e300
 
@@ -64,13 +65,19 @@ def _params(name: str, rng: np.random.Generator, ti, tr, phi, n: int) -> dict[st
 MODELS = sorted(REGISTRY)
 
 
+@pytest.mark.parametrize("path", ["evaluate", "reference"])
 @pytest.mark.parametrize("name", MODELS)
-def test_model_matches_mpmath(name: str) -> None:
+def test_model_matches_mpmath(name: str, path: str) -> None:
+    """`evaluate` (the prepared form, the reference where the form does not apply) and the reference
+    implementation itself, both against mpmath."""
     rng = np.random.default_rng(zlib.crc32(name.encode()))
     n = 18 if "series" in name else 60
     ti, tr, phi = _angles(rng, n)
     params = _params(name, rng, ti, tr, phi, n)
-    got = evaluate(name, ti, tr, phi, **params)
+    if path == "evaluate":
+        got = evaluate(name, ti, tr, phi, **params)
+    else:
+        got = np.broadcast_to(REGISTRY[name].func(geometry(ti, tr, phi), **params), (n,))
     assert got.shape == (n,)
     assert np.all(np.isfinite(got)) and np.all(got >= 0)
     checked = 0

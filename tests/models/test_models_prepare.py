@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from analysis.models import REGISTRY, evaluate, measurement_angles, prepare
+from analysis.models.geometry import geometry
 
 STAGE = np.arange(0.0, 86.0, 5.0)
 GEOMETRIES = {
@@ -25,6 +26,11 @@ def _params(spec, rng):
     return out
 
 
+def normal_of(x: np.ndarray) -> np.ndarray:
+    """Where x is a finite normal double (where the forms are held to the reference)."""
+    return np.isfinite(x) & (np.abs(x) > 1e-290)
+
+
 @pytest.mark.parametrize("geo", list(GEOMETRIES))
 @pytest.mark.parametrize("name", list(REGISTRY))
 def test_prepared_model_equals_evaluate(name: str, geo: str) -> None:
@@ -36,6 +42,10 @@ def test_prepared_model_equals_evaluate(name: str, geo: str) -> None:
         want = evaluate(name, ti, tr, phi, **params)
         with np.errstate(all="ignore"):
             got = f(**params)
+            # evaluate runs the prepared form too: both are held to the reference implementation
+            ref = REGISTRY[name].func(geometry(ti, tr, phi), **params)
+        ref = np.broadcast_to(ref, want.shape)
+        np.testing.assert_allclose(want[normal_of(ref)], ref[normal_of(ref)], rtol=2e-12, atol=0.0)
         normal = np.isfinite(want) & (np.abs(want) > 1e-290)
         assert np.array_equal(np.isfinite(got), np.isfinite(want)) or not np.all(np.isfinite(want))
         np.testing.assert_allclose(got[normal], want[normal], rtol=2e-12, atol=0.0)
