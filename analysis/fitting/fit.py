@@ -275,7 +275,11 @@ def fit_model(
             f"{', '.join(ps.names)}); no degrees of freedom, nothing fitted"
         )
         return _failed(why=why, **base)
-    prepared = _models.prepare(spec.name, ti[:, None], tr[:, None], phi[:, None])
+    colocated = _models.is_colocated(ti, tr, phi)
+    if colocated:  # the same values, without the second set of trigonometry
+        prepared = _models.prepare(spec.name, ti[:, None])
+    else:
+        prepared = _models.prepare(spec.name, ti[:, None], tr[:, None], phi[:, None])
     prob = Problem(prepared, yv, sd, ps)
     warnings: list[str] = []
     converged, message = True, "linear: scale only"
@@ -358,7 +362,7 @@ def fit_model(
         dof,
         cond,
         warnings,
-        _models.is_colocated(ti, tr, phi),
+        colocated,
     )
     corr_names = ["scale", *ps.names]
     for a in range(len(corr_names)):

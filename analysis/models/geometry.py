@@ -46,8 +46,8 @@ def cosd(x: ArrayLike) -> np.ndarray:
 def check_polar(name: str, theta: ArrayLike) -> np.ndarray:
     """theta as a float array, raising ValueError unless every value is finite and in [0, 90] deg."""
     t = np.asarray(theta, dtype=float)
-    if t.size and t.min() >= 0.0 and t.max() <= 90.0:  # NaN fails both comparisons
-        return t
+    if t.size and np.minimum.reduce(t, axis=None) >= 0.0 and np.maximum.reduce(t, axis=None) <= 90.0:
+        return t  # NaN fails both comparisons
     bad = ~np.isfinite(t) | (t < 0.0) | (t > 90.0)
     if np.any(bad):
         first = float(t[bad].flat[0]) if t.ndim else float(t)
@@ -115,10 +115,10 @@ class Geometry:
 def _polar_cos_sin(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cosd, sind of polar angles already checked to lie in [0, 90] deg, bitwise equal to `cosd` and
     `sind` there: below 45 deg from the angle itself, above from its exact complement 90 - t."""
-    r = np.deg2rad(t)
-    q = np.deg2rad(90.0 - t)
+    r = np.deg2rad(np.minimum(t, 90.0 - t))  # t itself up to 45 deg, else 90 - t (exact there)
+    c, s = np.cos(r), np.sin(r)
     low = t <= 45.0
-    return np.where(low, np.cos(r), np.sin(q)), np.where(low, np.sin(r), np.cos(q))
+    return np.where(low, c, s), np.where(low, s, c)
 
 
 def _azimuth_cos_sin(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -43,13 +43,14 @@ def _regular(geo: Geometry) -> bool:
 
 def _transmittance(c: np.ndarray, c2: np.ndarray) -> Callable[[Any], np.ndarray]:
     """1 - f(theta, n) (Eq. 10, fresnel.py's cancellation-free form) as a function of n, with
-    cos theta and cos^2 theta precomputed; valid for cos theta > 0."""
+    cos theta and cos^2 theta precomputed; valid for cos theta > 0; exactly 1 at n = 1."""
 
     def t(n: Any) -> np.ndarray:
         ct = np.sqrt((n - 1.0) * (n + 1.0) + c2) / n
         ds = c + n * ct
         dp = n * c + ct
-        return np.minimum(2.0 * n * c * ct * (1.0 / (ds * ds) + 1.0 / (dp * dp)), 1.0)
+        t_n = np.minimum(2.0 * n * c * ct * (1.0 / (ds * ds) + 1.0 / (dp * dp)), 1.0)
+        return np.where(n == 1.0, 1.0, t_n)  # no interface: exactly 1, as fresnel.py
 
     return t
 

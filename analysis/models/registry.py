@@ -389,7 +389,8 @@ def _bound(spec: ModelSpec, theta_i: Any, theta_r: Any, phi_r: Any) -> Bound:
     if hit is not None:
         return hit
     geo = geometry(theta_i, theta_r, phi_r)
-    bound = (geo, spec.form(geo) if spec.form is not None else None)
+    with np.errstate(all="ignore"):  # a geometry term's log(0) is caught by the result check
+        bound = (geo, spec.form(geo) if spec.form is not None else None)
     if len(_BOUND_CACHE) >= _BOUND_CACHE_SIZE:
         _BOUND_CACHE.pop(next(iter(_BOUND_CACHE)), None)
     _BOUND_CACHE[key] = bound
@@ -405,8 +406,9 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     Validates its input, then evaluates the model's prepared form (prepared_forms.py, the equation
     split into geometry and parameter parts, checked against the reference implementation and
     against mpmath in tests/models); where the form does not apply (a singular geometry) or any
-    result is not a finite normal double (underflow, a limit), the whole call is evaluated by the
-    reference implementation, whose error bound is the documented one.
+    result is not a finite normal double (underflow, a limit), those results come from the
+    reference implementation, whose error bound is the documented one (so every element equals a
+    scalar call at its own angles and parameters).
     """
     spec = resolve(name)
     names = spec.param_names
@@ -418,17 +420,43 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     shape = geo.ci.shape
     if any(np.ndim(a) for a in arrays.values()):
         shape = np.broadcast_shapes(shape, *(np.shape(a) for a in arrays.values()))
-    out = None
     if form is not None:
         with np.errstate(all="ignore"):
             out = form(**arrays)
-        if not (out.size and out.min() >= _TINY and out.max() < np.inf):  # NaN fails both
-            out = None
-    if out is None:
-        out = spec.func(geo, **arrays)
+        if out.size == 0 or (np.minimum.reduce(out, axis=None) >= _TINY
+                             and np.maximum.reduce(out, axis=None) < np.inf):  # NaN fails both
+            return _shaped(out, shape)
+    return _shaped(_by_element(spec, geo, arrays, shape), shape)
+
+
+def _shaped(out: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """`out` as a new float array of the broadcast `shape`."""
     if np.shape(out) == shape:
         return np.array(out, dtype=float)
     return np.array(np.broadcast_to(out, shape), dtype=float)
+
+
+def _by_element(
+    spec: ModelSpec, geo: Geometry, arrays: Mapping[str, Any], shape: tuple[int, ...]
+) -> np.ndarray:
+    """Each element as `evaluate` has it in a call of its own: the prepared form where its geometry
+    is regular (cos theta_i, cos theta_r > 0) and its result a finite normal double, else the
+    reference implementation."""
+    out = np.array(np.broadcast_to(spec.func(geo, **arrays), shape), dtype=float)
+    if spec.form is None:
+        return out
+    g = [np.broadcast_to(x, shape) for x in (geo.ci, geo.si, geo.cr, geo.sr, geo.cp, geo.sp)]
+    ok = (g[0] > 0.0) & (g[2] > 0.0)
+    if not ok.any():
+        return out
+    with np.errstate(all="ignore"):
+        form = spec.form(Geometry(*(x[ok] for x in g)))
+        if form is None:
+            return out
+        fo = np.broadcast_to(form(**{k: np.broadcast_to(v, shape)[ok] for k, v in arrays.items()}),
+                             (int(ok.sum()),))
+    out[ok] = np.where((fo >= _TINY) & (fo < np.inf), fo, out[ok])
+    return out
 
 
 def register(spec: ModelSpec) -> ModelSpec:
