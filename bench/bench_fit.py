@@ -12,8 +12,10 @@ the cost of a prepared model and of `evaluate` against a bare numpy expression.
    few-millisecond fit mostly measures the other processes.
 2. Overhead. Every closed-form model on 18 co-located angles: the same closed form written as a
    bare numpy expression (trigonometry included, checked equal to `evaluate` to 1e-10), the
-   `analysis.models.prepare` callable and `evaluate`; best of 7 repeats. Targets: prepared <= 2x,
-   evaluate <= 10x the bare expression.
+   `analysis.models.prepare` callable and `evaluate`, repeated at one geometry and at a geometry it
+   has not seen (its memo cleared); best of 7 repeats. Targets: prepared <= 2x, evaluate <= 10x the
+   bare expression. The fit baseline calls the same `evaluate`: a faster `evaluate` is a faster
+   baseline.
 The demo's analysis is timed by bench/bench_demo.py.
 """
 
@@ -143,13 +145,15 @@ _BARE_PARAMS = {
 }
 
 
-def _overhead() -> tuple[list[str], list[float], list[float]]:
-    """Rows of the prepare/evaluate overhead table, the prepared/bare and evaluate/bare ratios."""
+def _overhead() -> tuple[list[str], list[float], list[float], list[float]]:
+    """Rows of the prepare/evaluate overhead table, the prepared/bare, evaluate/bare and
+    evaluate-at-a-new-geometry/bare ratios."""
     import timeit
 
-    from analysis.models import REGISTRY, evaluate, prepare
+    from analysis.models import REGISTRY, evaluate, prepare, registry
 
     rows: list[str] = []
+    cold_ratio: list[float] = []
     prep_ratio: list[float] = []
     eval_ratio: list[float] = []
     for name, spec in REGISTRY.items():
@@ -169,14 +173,22 @@ def _overhead() -> tuple[list[str], list[float], list[float]]:
         tb = best(lambda name=name: _bare(name, ANGLES))
         tp = best(lambda f=f, params=params: f(**params))
         te = best(lambda name=name, params=params: evaluate(name, ANGLES, **params), 500)
+
+        def cold(name: str = name, params: dict = params) -> None:
+            registry._BOUND_CACHE.clear()  # a geometry evaluate has not seen: check, trig, form built
+            evaluate(name, ANGLES, **params)
+
+        tc = best(cold, 500)
         prep_ratio.append(tp / tb)
         eval_ratio.append(te / tb)
+        cold_ratio.append(tc / tb)
         rows.append(
             f"| {name} | {1e6 * tb:.1f} | {1e6 * tp:.1f} | {tp / tb:.2f} "
             f"({'met' if tp <= 2 * tb else 'MISSED'}) | {1e6 * te:.1f} | {te / tb:.1f} "
-            f"({'met' if te <= 10 * tb else 'MISSED'}) |"
+            f"({'met' if te <= 10 * tb else 'MISSED'}) | {1e6 * tc:.1f} | {tc / tb:.1f} "
+            f"({'met' if tc <= 10 * tb else 'MISSED'}) |"
         )
-    return rows, prep_ratio, eval_ratio
+    return rows, prep_ratio, eval_ratio, cold_ratio
 
 
 def main() -> tuple[str, list[dict]]:
@@ -217,7 +229,7 @@ def main() -> tuple[str, list[dict]]:
                 f"{(f'{np.median(b_errs):.2e}' if b_errs else '–')} | {b_fail}/{seeds} | "
                 f"{1e3 * np.median(b_times):.1f} | {speedup:.1f} ({'met' if speedup >= 3 else 'MISSED'}) |"
             )
-    overhead, prep_ratio, eval_ratio = _overhead()
+    overhead, prep_ratio, eval_ratio, cold_ratio = _overhead()
     wall = time.perf_counter() - t_all
     cores = len(__import__("os").sched_getaffinity(0))
     load = __import__("os").getloadavg()[0]
@@ -248,10 +260,15 @@ def main() -> tuple[str, list[dict]]:
         "",
         "Best of 7 repeats. Targets: `prepare(name, angles)(**params)` <= 2x, `evaluate` (validates its "
         "input) <= 10x the same closed form as a bare numpy expression (trigonometry included). The "
-        "combined diffuse + lobe models are left out (no bare expression written for them).",
+        "combined diffuse + lobe models are left out (no bare expression written for them). `evaluate` "
+        "checks its parameters on every call and remembers the checked geometry and the model's prepared "
+        "form for the last 64 (model, angles) pairs: \"evaluate\" is a repeated call at one geometry (as "
+        "in a user's loop or curve_fit), \"new geometry\" a call whose geometry it has not seen (the "
+        "memo cleared before each call: angle check, trigonometry and the form's geometry part).",
         "",
-        "| model | bare numpy us | prepared us | prepared / bare | evaluate us | evaluate / bare |",
-        "|---|---|---|---|---|---|",
+        "| model | bare numpy us | prepared us | prepared / bare | evaluate us | evaluate / bare | "
+        "evaluate, new geometry us | new geometry / bare |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     import figures
 
@@ -269,6 +286,10 @@ def main() -> tuple[str, list[dict]]:
         figures.figure("evaluate / bare numpy", (min(eval_ratio), max(eval_ratio)), "x",
                        "time of evaluate(name, 18 angles, **params) (validates) / the bare numpy "
                        "expression, over every closed-form model", "<= 10x", max(eval_ratio) <= 10.0),
+        figures.figure("evaluate at a new geometry / bare numpy", (min(cold_ratio), max(cold_ratio)), "x",
+                       "time of evaluate(name, 18 angles, **params) at a geometry it has not seen "
+                       "(memo cleared) / the bare numpy expression, over every closed-form model",
+                       "<= 10x", max(cold_ratio) <= 10.0),
     ]
     return "\n".join(head + rows + over + overhead), figs
 
