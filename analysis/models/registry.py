@@ -369,6 +369,7 @@ _TINY = float(np.finfo(float).tiny)  # the smallest normal double
 Bound = tuple[Geometry, Callable[..., np.ndarray] | None]
 _BOUND_CACHE: dict[tuple[Any, ...], Bound] = {}
 _BOUND_CACHE_SIZE = 64
+_BOUND_CACHE_MAX_POINTS = 4096  # larger geometries are not remembered (memory: 64 x a frame's angles)
 
 
 def _angle_key(x: Any) -> tuple[Any, ...] | None:
@@ -381,18 +382,24 @@ def _angle_key(x: Any) -> tuple[Any, ...] | None:
 
 def _bound(spec: ModelSpec, theta_i: Any, theta_r: Any, phi_r: Any) -> Bound:
     """The geometry (checked) and the model's prepared form at it, remembered for the last
-    `_BOUND_CACHE_SIZE` (model, angles) pairs: a user evaluating one geometry many times pays the
-    angle check, the trigonometry and the form's geometry part once. Keys are the angles' float64
-    bytes, so equal angles hit and any other value (including a bad one) is checked afresh."""
-    key = (spec.name, spec.form, _angle_key(theta_i), _angle_key(theta_r), _angle_key(phi_r))
-    hit = _BOUND_CACHE.get(key)
+    `_BOUND_CACHE_SIZE` (model, angles) pairs of at most `_BOUND_CACHE_MAX_POINTS` angles each: a
+    user evaluating one geometry many times pays the angle check, the trigonometry and the form's
+    geometry part once. Keys are the angles' float64 bytes, so equal angles hit and any other value
+    (including a bad one) is checked afresh; larger geometries are computed every time."""
+    small = all(x is None or np.size(x) <= _BOUND_CACHE_MAX_POINTS for x in (theta_i, theta_r, phi_r))
+    key = None
+    if small:
+        key = (spec.name, spec.form, _angle_key(theta_i), _angle_key(theta_r), _angle_key(phi_r))
+    hit = None if key is None else _BOUND_CACHE.get(key)
     if hit is not None:
         return hit
     geo = geometry(theta_i, theta_r, phi_r)
     with np.errstate(all="ignore"):  # a geometry term's log(0) is caught by the result check
         bound = (geo, spec.form(geo) if spec.form is not None else None)
-    if len(_BOUND_CACHE) >= _BOUND_CACHE_SIZE:
-        _BOUND_CACHE.pop(next(iter(_BOUND_CACHE)), None)
+    if key is None or geo.ci.size > _BOUND_CACHE_MAX_POINTS:
+        return bound
+    while len(_BOUND_CACHE) >= _BOUND_CACHE_SIZE:
+        _BOUND_CACHE.pop(next(iter(_BOUND_CACHE), None), None)
     _BOUND_CACHE[key] = bound
     return bound
 
