@@ -8,7 +8,10 @@ dispatcher, whose code is cached on disk (``cache=True``), where that module can
 All functions work on one point (g, p) at a time, with p = q^2/4 (gauss) or q^2 (exp), and
 return ln(S/g). ``gauss`` selects the correlation: True for Eq. 1, False for the exponential one.
 Tables (ln m!, ln m, 1/m) and the Gauss-Hermite rules are passed in as arrays so that the cached
-machine code does not embed them.
+machine code does not embed them. The functions that take those arrays are inlined into
+``series_kernel`` (``inline="always"``): a call that passes arrays to a compiled function that is not
+inlined increments and decrements each array's reference count (atomic operations), which cost ~10 %
+of the kernel's time (measured with perf; bench/results/series.md).
 """
 
 from __future__ import annotations
@@ -48,8 +51,10 @@ def _dl(gauss: bool, m: float, lng: float, p: float) -> tuple[float, float]:
     """l'(m) and l''(m) of the Stirling model of the log summand."""
     psi, tri = _psi1(m)
     if gauss:
-        d1 = -1.0 / m + p / (m * m)
-        d2 = 1.0 / (m * m) - 2.0 * p / (m * m * m)
+        r = 1.0 / m  # one division: they are the dearest arithmetic here
+        pr = p * r
+        d1 = r * (pr - 1.0)
+        d2 = r * r * (1.0 - 2.0 * pr)
     else:
         s = m * m + p
         d1 = 1.0 / m - 3.0 * m / s
@@ -88,7 +93,7 @@ def _newton_u(m: float, d1: float, d2: float) -> float:
     return max(m * math.exp(min(max(step, -2.0), 2.0)), 1.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _l_real(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) -> float:
     """ln(t_m / g) at real m > 15 in Loader's form (bk_series.py, step 3):
     ln Poisson = -bd0(m, g) - ln(2 pi m)/2 - stirlerr(m), diff = m - g exactly.
@@ -134,7 +139,7 @@ def _hexp(m: float, b: float) -> float:
     return m / (s * math.sqrt(s))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: float, lhi: np.ndarray,
           llo: np.ndarray, invm: np.ndarray) -> float:
     """t_m / t_mc * e^-shift from the tables, with exponents relative to mc so that they keep
@@ -146,7 +151,7 @@ def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: 
     return math.exp(x) * (_hexp(float(m), p) * hc)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: float, lhi: np.ndarray,
           llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
     """Sum of the terms at m = mc + j h, times h, walking out from mc until the tails are bounded.
@@ -216,7 +221,7 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi: np.ndarray,
            llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
     """The exact walk (stride 1) of _walk by recurrence, with its stopping rules. Gauss: each term is
@@ -312,7 +317,7 @@ def _c3(gauss: bool, m: float, p: float, w: float) -> float:
     return sw * sw * sw * l3 / 6.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: float, gh: np.ndarray,
                 k: int, n: int) -> float:
     """ln(integral of t(m)/g dm): n-node Gauss-Hermite rule k centred at m*, scale sqrt(2) w.
@@ -327,12 +332,13 @@ def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: fl
     return lref + math.log(sw * s)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarray, llo: np.ndarray,
-         invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float,
+         invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
          lalias: float) -> tuple[float, float, int]:
     """ln(S/g), relative bound and terms (nodes, negative, for Gauss-Hermite) at one point g > 0.
-    lhi, llo, invm: the table rows of the kind; D = ln(8/tol), lalias = ln(16/tol) (per call).
+    lhi, llo, invm: the table rows of the kind; D = ln(8/tol), zl = sqrt(2 D), lalias = ln(16/tol)
+    (per call).
 
     Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
     whose window stays below m = 4096: strided walk on integer nodes, exact walk if the stride
@@ -368,13 +374,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                 j = jj
                 ok = True
                 break
-        zl = math.sqrt(2.0 * D)
         lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
         if (ok and lo_edge >= 16.0) or far:
             k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
             nn = int(rules[j, 2]) if ok else gh.shape[1]
             lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn)
-            return lv, tol + 2.0 * math.exp(-2.0 * math.pi**2 * w * w), -nn
+            # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
+            return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
         mc = int(mstar + 0.5)
     # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
     # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
@@ -410,6 +416,7 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     llo = tabs[1] if gauss else tabs[3]
     invm = tabs[4]
     D = math.log(1.0 / tol) + math.log(8.0)
+    zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
     for i in range(g.size):
         gi = g[i]
@@ -425,7 +432,7 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
             n = 1
         else:
             lng = math.log(gi)
-            lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, lalias)
+            lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, zl, lalias)
             if not over_g:
                 lv += lng
         out[0, i] = lv
