@@ -10,8 +10,9 @@ return ln(S/g). ``gauss`` selects the correlation: True for Eq. 1, False for the
 Tables (ln m!, ln m, 1/m) and the Gauss-Hermite rules are passed in as arrays so that the cached
 machine code does not embed them. The functions that take those arrays are inlined into
 ``series_kernel`` (``inline="always"``): a call that passes arrays to a compiled function that is not
-inlined increments and decrements each array's reference count (atomic operations), which cost ~10 %
-of the kernel's time (measured with perf; bench/results/series.md).
+inlined increments and decrements each array's reference count (atomic operations): perf showed
+NRT_incref/NRT_decref in ~6 % of the samples, and inlining cut the kernel's CPU time on the mixed
+sample by ~10 % (312 vs 346 ns per point, best of 10 rounds, tol 1e-10).
 """
 
 from __future__ import annotations
