@@ -8,11 +8,13 @@ dispatcher, whose code is cached on disk (``cache=True``), where that module can
 All functions work on one point (g, p) at a time, with p = q^2/4 (gauss) or q^2 (exp), and
 return ln(S/g). ``gauss`` selects the correlation: True for Eq. 1, False for the exponential one.
 Tables (ln m!, ln m, 1/m) and the Gauss-Hermite rules are passed in as arrays so that the cached
-machine code does not embed them. The functions that take those arrays are inlined into
-``series_kernel`` (``inline="always"``): a call that passes arrays to a compiled function that is not
-inlined increments and decrements each array's reference count (atomic operations): perf showed
-NRT_incref/NRT_decref in ~6 % of the samples, and inlining cut the kernel's CPU time on the mixed
-sample by ~10 % (312 vs 346 ns per point, best of 10 rounds, tol 1e-10).
+machine code does not embed them. ``_one``, ``_walk`` and ``_quadrature``, which take those arrays,
+are inlined into ``series_kernel`` (``inline="always"``, each has one call site): a call that passes
+arrays to a compiled function that is not inlined increments and decrements each array's reference
+count (atomic operations); perf showed NRT_incref/NRT_decref in ~6 % of the samples. Inlining them
+cut the kernel's CPU time on the mixed sample by ~8 % (320 vs 346 ns per point, tol 1e-10, best of
+8 rounds) for ~1 s more compilation; inlining also ``_walk1`` (three call sites), ``_term`` and
+``_l_real`` gained ~2 % more but tripled the compile time (14 s instead of 5 s of JIT CPU).
 """
 
 from __future__ import annotations
@@ -94,7 +96,7 @@ def _newton_u(m: float, d1: float, d2: float) -> float:
     return max(m * math.exp(min(max(step, -2.0), 2.0)), 1.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _l_real(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) -> float:
     """ln(t_m / g) at real m > 15 in Loader's form (bk_series.py, step 3):
     ln Poisson = -bd0(m, g) - ln(2 pi m)/2 - stirlerr(m), diff = m - g exactly.
@@ -140,7 +142,7 @@ def _hexp(m: float, b: float) -> float:
     return m / (s * math.sqrt(s))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: float, lhi: np.ndarray,
           llo: np.ndarray, invm: np.ndarray) -> float:
     """t_m / t_mc * e^-shift from the tables, with exponents relative to mc so that they keep
@@ -222,7 +224,7 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi: np.ndarray,
            llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
     """The exact walk (stride 1) of _walk by recurrence, with its stopping rules. Gauss: each term is
