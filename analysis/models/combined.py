@@ -53,15 +53,22 @@ def _diffuse_parts(geo: Geometry) -> tuple[np.ndarray, np.ndarray]:
     return np.array(geo.ci, dtype=float), term
 
 
+def _weighted_lobe(diffuse_fraction: Any, shape: np.ndarray, q: np.ndarray, slope: Any) -> np.ndarray:
+    """(1 - d) L / L_0: inf on the documented divergence (theta_i = theta_r = 90 deg forward) while
+    the lobe has weight, and exactly 0 at d = 1 (no lobe: the diffuse model's value, not 0 * inf)."""
+    with np.errstate(invalid="ignore"):  # inf * exp(0) on the divergence only
+        lobe = shape * np.exp(q / (slope * slope))
+    w = 1.0 - np.asarray(diffuse_fraction, dtype=float)
+    return np.where(w > 0.0, w * np.where(w > 0.0, lobe, 0.0), 0.0)
+
+
 def lambert_lobe_form(geo: Geometry) -> Callable[..., np.ndarray]:
     """d cos theta_i + (1 - d) L / L_0 (module docstring) bound to `geo` (analysis.models.prepare)."""
     diffuse = np.array(geo.ci, dtype=float)
     shape, q = _lobe_parts(geo)
 
     def f(diffuse_fraction: Any, slope: Any) -> np.ndarray:
-        with np.errstate(invalid="ignore"):  # inf * exp(0) on the documented divergence only
-            lobe = shape * np.exp(q / (slope * slope))
-        return diffuse_fraction * diffuse + (1.0 - diffuse_fraction) * lobe
+        return diffuse_fraction * diffuse + _weighted_lobe(diffuse_fraction, shape, q, slope)
 
     return f
 
@@ -74,9 +81,7 @@ def oren_nayar_lobe_form(geo: Geometry) -> Callable[..., np.ndarray]:
     def f(sigma_alpha: Any, diffuse_fraction: Any, slope: Any) -> np.ndarray:
         s2 = (sigma_alpha * (np.pi / 180.0)) ** 2
         a, b = 1.0 - 0.5 * s2 / (s2 + 0.33), 0.45 * s2 / (s2 + 0.09)
-        with np.errstate(invalid="ignore"):
-            lobe = shape * np.exp(q / (slope * slope))
-        return diffuse_fraction * (ci + (b / a) * term) + (1.0 - diffuse_fraction) * lobe
+        return diffuse_fraction * (ci + (b / a) * term) + _weighted_lobe(diffuse_fraction, shape, q, slope)
 
     return f
 
