@@ -91,12 +91,27 @@ DETECT_PIXELS = 400
 
 
 def _reduce(image: np.ndarray, f: int) -> np.ndarray:
-    """f x f block means of an image (edge remainders dropped), float32."""
+    """f x f block means of an image (edge remainders dropped), float32.
+
+    Bit for bit `x.reshape(h/f, f, w/f, f).mean(axis=(1, 3))`: numpy sums each block row's f
+    pixels in order, then the f row sums in order, then divides by f²; for f < 8 (where numpy's
+    inner sum is sequential, no pairwise blocks) the same additions run as whole-array slice adds,
+    4-10x faster than numpy's reduction over two strided axes (~25 ms per 2 MP frame at f = 3;
+    tests/analysis/test_ana_speed_kernels.py)."""
     if f <= 1:
         return np.asarray(image)
     h, w = (image.shape[0] // f) * f, (image.shape[1] // f) * f
-    x = np.asarray(image[:h, :w], dtype=np.float32)
-    return x.reshape(h // f, f, w // f, f).mean(axis=(1, 3))
+    x = np.asarray(image[:h, :w], dtype=np.float32).reshape(h // f, f, w // f, f)
+    if f >= 8:
+        return x.mean(axis=(1, 3))
+    rows = x[..., 0].copy()
+    for j in range(1, f):
+        rows += x[..., j]
+    out = rows[:, 0].copy()
+    for i in range(1, f):
+        out += rows[:, i]
+    out /= f * f
+    return out
 
 
 def _full_edge(profile: np.ndarray, coarse: int, f: int, rising: bool) -> int:

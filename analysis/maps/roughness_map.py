@@ -186,9 +186,20 @@ def _fit_pixels(
 ) -> np.ndarray:
     """fit_stack on a (J, P) slice of pixels; returns (_ROWS, P)."""
     p = flat.shape[1]
-    vals = flat.astype(np.float64)
     modelled = var_log is not None or (smooth is not None and noise is not None)
-    if smooth is not None and noise is not None:
+    # n free with the noise model: the weights below in one compiled pass (the n-free solver loads
+    # numba anyway; vh-rough and fixed n keep their numpy path and import no numba)
+    fused = smooth is not None and noise is not None and design.table is not None and fixed_n is None
+    vals = None if fused else flat.astype(np.float64)
+    if fused:
+        from analysis.maps.scan_kernel import entry_weights
+
+        w, log_i, corr = (np.empty(flat.shape) for _ in range(3))
+        gain, floor = float(noise.gain), float(noise.floor_var)
+        entry_weights(flat, smooth, gain, floor, snr_min * snr_min, w, log_i, corr)
+        np.log(log_i, out=log_i)  # ln I (ln 1 = 0 where left out) + Var(ln I) / 2, Eq. N2
+        log_i += corr
+    elif smooth is not None and noise is not None:
         # Eq. (N2) from the smoothed intensity, fused (each (J, P) temporary costs a pass)
         sm = smooth.astype(np.float64)
         with np.errstate(invalid="ignore"):
@@ -221,8 +232,9 @@ def _fit_pixels(
         ok = np.isfinite(vals) & (vals > 0)
         w = np.where(ok, vals, 0.0)
         log_i = np.log(np.where(ok, vals, 1.0))
-    peak = w.max(axis=0)
-    w /= np.where(peak > 0, peak, 1.0)
+    if not fused:  # the compiled pass divides by the peak itself
+        peak = w.max(axis=0)
+        w /= np.where(peak > 0, peak, 1.0)
     out = np.zeros((_ROWS, p))
     if design.table is None:
         fit = fit_vh(log_i, w, design.t, design.offset, slope_bounds, reweight=not modelled)

@@ -350,3 +350,48 @@ def marginal_var(
         bbar = sb / tot
         var_n[m] = max(snn / tot - nbar * nbar, 0.0)
         var_b[m] = max(sbb / tot - bbar * bbar, 0.0) + var_beta_n[m]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def entry_weights(
+    vals: np.ndarray,
+    smooth: np.ndarray,
+    gain: float,
+    floor_var: float,
+    snr2: float,
+    w: np.ndarray,
+    safe: np.ndarray,
+    corr: np.ndarray,
+) -> None:
+    """The weights of `roughness_map._fit_pixels` (Eq. N2) in one pass instead of ~15 numpy
+    passes, the same floating-point operations in the same order. vals, smooth: (J, P) intensity
+    and its smoothed copy (NaN = masked); an entry is kept when Î > 0, Î² ≥ snr2 V(Î) and I > 0,
+    V(Î) = floor_var + gain Î. Fills (J, P) float64: w = Î² / V(Î) divided by its column's peak
+    (0 where left out), safe = I (1 where left out, for ln I) and corr = V(Î) / (2 Î²) (0 there)."""
+    n_ang, n_pix = vals.shape
+    peak = np.zeros(n_pix)
+    for j in range(n_ang):
+        for p in range(n_pix):
+            sm = np.float64(smooth[j, p])
+            v = np.float64(vals[j, p])
+            ok = sm > 0.0
+            if not ok:
+                sm = 1.0
+            var = sm * gain
+            var += floor_var
+            s2 = sm * sm
+            ok = ok and s2 >= snr2 * var and v > 0.0
+            if ok:
+                wj = s2 / var
+                w[j, p] = wj
+                safe[j, p] = v
+                corr[j, p] = var / sm / sm * 0.5
+                peak[p] = max(peak[p], wj)
+            else:
+                w[j, p] = 0.0
+                safe[j, p] = 1.0
+                corr[j, p] = 0.0
+    for p in range(n_pix):
+        if peak[p] > 0.0:
+            for j in range(n_ang):
+                w[j, p] /= peak[p]

@@ -188,3 +188,68 @@ def test_matplotlib_preload_is_started_once_and_finishes():
     plots._PRELOAD[0].join(timeout=120)
     assert not plots._PRELOAD[0].is_alive() and "matplotlib.figure" in sys.modules
     assert plots.png_uri(plots.figure(2.0, 1.0)).startswith("data:image/png;base64,")
+
+
+@pytest.mark.parametrize("f", [2, 3, 5, 7, 8, 10])
+def test_detection_block_means_are_numpys_mean_bit_for_bit(f):
+    """register._reduce (slice adds for f < 8) against the reshape mean it replaces, on a
+    lognormal image whose sides are no multiple of f (edge remainders dropped)."""
+    from analysis.maps.register import _reduce
+
+    rng = np.random.default_rng(f)
+    img = (rng.lognormal(size=(203, 331)) * 900.0).astype(np.float32)
+    h, w = (203 // f) * f, (331 // f) * f
+    ref = img[:h, :w].reshape(h // f, f, w // f, f).mean(axis=(1, 3))
+    got = _reduce(img, f)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, ref)
+
+
+def _numpy_entry_weights(vals, smooth, gain, floor_var, snr_min):
+    """The numpy weights of roughness_map._fit_pixels before the compiled pass (Eq. N2)."""
+    vals = vals.astype(np.float64)
+    sm = smooth.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = sm > 0
+    np.copyto(sm, 1.0, where=~ok)
+    var = sm * gain
+    var += floor_var
+    s2 = sm * sm
+    ok &= s2 >= (snr_min * snr_min) * var
+    with np.errstate(invalid="ignore"):
+        ok &= vals > 0
+    w = np.divide(s2, var, out=s2)
+    w[~ok] = 0.0
+    log_i = np.log(np.where(ok, vals, 1.0))
+    var /= sm
+    var /= sm
+    var *= 0.5
+    var[~ok] = 0.0
+    log_i += var
+    peak = w.max(axis=0)
+    w /= np.where(peak > 0, peak, 1.0)
+    return w, log_i
+
+
+def test_compiled_map_weights_are_the_numpy_weights_bit_for_bit():
+    """scan_kernel.entry_weights (+ np.log) against the numpy passes it replaces, on float32
+    slices with masked (NaN), non-positive, low-signal entries and one all-masked pixel."""
+    from analysis.maps.scan_kernel import entry_weights
+
+    rng = np.random.default_rng(21)
+    smooth = rng.lognormal(3.0, 1.5, size=(19, 3000)).astype(np.float32)
+    vals = (smooth * rng.normal(1.0, 0.2, size=smooth.shape)).astype(np.float32)
+    vals[rng.random(vals.shape) < 0.02] = np.nan
+    vals[rng.random(vals.shape) < 0.02] = -1.0
+    smooth[rng.random(smooth.shape) < 0.01] = np.nan
+    smooth[:, 7] = np.nan
+    big_v, big_s = np.vstack([vals, vals]), np.vstack([smooth, smooth])
+    for v, s in ((vals, smooth), (big_v[::2, 100:2100], big_s[::2, 100:2100])):  # strided slices too
+        ref_w, ref_y = _numpy_entry_weights(v, s, 0.7, 4.0, 5.0)
+        w, y, corr = (np.empty(v.shape) for _ in range(3))
+        entry_weights(v, s, 0.7, 4.0, 25.0, w, y, corr)
+        np.log(y, out=y)
+        y += corr
+        assert 0.05 < np.mean(ref_w == 0) < 0.9  # the cuts are exercised
+        np.testing.assert_array_equal(w, ref_w)
+        np.testing.assert_array_equal(y, ref_y)
