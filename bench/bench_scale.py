@@ -10,7 +10,10 @@ fresh process (so that its peak resident memory is its own):
 - map: `gonio analyze SESSION --models corrected-bk --map corrected-bk` (n free; detection,
   registration, noise model, per-pixel fit, map files, report).
 
-Peak RSS = the child's ru_maxrss. 24 MP uses fewer angles (said in the table) to keep the run
+Peak RSS = the child's ru_maxrss. The project's modules are compiled to bytecode first
+(`compileall`, into the git-ignored __pycache__ folders), as an installed package's are: with
+PYTHONDONTWRITEBYTECODE set (this machine's shells) every child would otherwise compile ~60 modules
+from source (~0.25 s CPU per command). 24 MP uses fewer angles (said in the table) to keep the run
 short; its RAW (DNG) frames are decoded without demosaicing. Targets (issue 13, at 2 MP x 19
 angles): analyze <= 3x decode, map <= 6x decode. The machine is shared: timings are upper bounds.
 Run as `python bench/bench_scale.py` (writes bench/results/scale.md and scale.json) or through
@@ -19,6 +22,7 @@ bench/run_all.py; `python bench/bench_scale.py 0.3 2` runs only those sizes and 
 
 from __future__ import annotations
 
+import compileall
 import json
 import os
 import subprocess
@@ -96,6 +100,8 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
     """The table (and figures) for every size, or only those whose label's first word is one of
     `labels` (e.g. ["0.3", "2"] while iterating: the label's first word)."""
     rows, figs = [], []
+    for pkg in ("rig", "sim", "acquisition", "analysis", "gonio"):
+        compileall.compile_dir(ROOT / pkg, quiet=1)
     sizes = [s for s in SIZES if not labels or s[0].split()[0] in labels]
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as d:
         for label, w, h, output, step in sizes:
