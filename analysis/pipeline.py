@@ -99,8 +99,14 @@ class _Excluded:
     first decoded frame fixes the session's frame shape. With a fixed window only its box is read
     (`box`, x0, y0, x1, y1: a RAW file window-only, no full-frame array); `origin` is where it lies."""
 
-    def __init__(self, warnings: list[str], box: tuple[int, int, int, int] | None = None) -> None:
+    def __init__(
+        self,
+        warnings: list[str],
+        box: tuple[int, int, int, int] | None = None,
+        decoded: dict[str, LinearFrame] | None = None,
+    ) -> None:
         self.warnings = warnings
+        self.decoded = decoded if box is None else None  # frames decoded before (the map's), by path
         self.shape: tuple[int, ...] | None = None
         self.reasons: dict[int, list[str]] = {}
         self.box = box
@@ -112,6 +118,11 @@ class _Excluded:
         bookkeeping and the flat field are `accept`'s), so it can run in the decoding thread."""
         out: list[tuple[FrameRecord, Decoded]] = []
         for r in recs:
+            # a frame the map decoded already (load_frame, same arguments) is used once and let go
+            ready = self.decoded.pop(str(r.path), None) if self.decoded is not None else None
+            if ready is not None:
+                out.append((r, ready))
+                continue
             try:
                 frame = load_frame_checked(r, cfg.response, cfg.gamma, cfg.response_lut, None, self.box)
             except FrameError as exc:
@@ -252,8 +263,13 @@ def measure_visits(
     cfg: AnalysisConfig,
     warnings: list[str],
     geometry: RigGeometry = COLOCATED,
+    decoded: dict[str, LinearFrame] | None = None,
 ) -> tuple[list[Visit], SampleOutline | None]:
     """Steps 1-3 of the module docstring: per-visit window statistics (no NaN; invalid with reason).
+
+    decoded: frames already decoded by `load_frame` with this configuration's response (the map's,
+    `analysis.maps.session.map_frames`), keyed by str(record.path): used instead of decoding the
+    file again and removed from the dict once used (not with a fixed window, which reads a box).
 
     The window's foreshortening follows the view angle theta - alpha between the sample normal and
     the camera (`geometry.view_deg`): the outline is taken from the most frontal view."""
@@ -267,7 +283,7 @@ def measure_visits(
     # the fixed window's box, its corner on even pixels: the CFA phase and the subwindow grid's
     # rounding (half to even) stay those of the full frame, so every number is the same
     box = None if fx is None else (fx[0] // 2 * 2, fx[1] // 2 * 2, fx[0] + fx[2], fx[1] + fx[3])
-    excluded = _Excluded(warnings, box)
+    excluded = _Excluded(warnings, box, decoded)
     if darks:
         dark_frames = excluded.load(darks, cfg)
         dark_rate = dark_rate_image(dark_frames) if dark_frames else None
@@ -508,17 +524,19 @@ def analyze(
     *,
     geometry: RigGeometry = COLOCATED,
     roughness_map: Mapping[str, Any] | None = None,
+    decoded: dict[str, LinearFrame] | None = None,
 ) -> AnalysisResult:
     """Run the whole analysis (module docstring) and return its data; nothing is written (use
     `analysis.report.write_report`). session_info: id, created, status, config summary, rig, and
     optional `warnings` (strings) and `frames` (commanded/measured angles) from the reader.
     geometry: where light and camera were (the session's [geometry]). roughness_map: optional
     per-pixel map made beforehand (`{"summary": map_summary.json dict, "files": {key: path}}`, e.g.
-    from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report."""
+    from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report.
+    decoded: frames the map decoded already (`measure_visits`)."""
     t0 = time.perf_counter()
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
-    visits, outline = measure_visits(records, config, warnings, geometry)
+    visits, outline = measure_visits(records, config, warnings, geometry, decoded)
     drift = estimate_drift(visits, config, warnings)
     rows = combine_visits(visits, drift, config, geometry)
     _normalise_rows(rows, config, warnings)

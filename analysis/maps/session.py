@@ -18,23 +18,29 @@ from typing import Any
 
 import numpy as np
 
-from analysis.frames import FrameRecord, average_frames, dark_rate_image, load_frame
+from analysis.frames import FrameRecord, LinearFrame, average_frames, dark_rate_image, load_frame
 from analysis.maps.roughness_map import MapResult, roughness_map
 from analysis.models.geometry import RigGeometry
 
 
 def map_frames(
-    records: Sequence[FrameRecord], cfg: Any
+    records: Sequence[FrameRecord], cfg: Any, decoded: dict[str, LinearFrame] | None = None
 ) -> tuple[list[tuple[float, np.ndarray]], list[np.ndarray]]:
     """(angle_deg, radiance) per angle and the clip mask of each, from the session's records.
 
-    cfg: an analysis.config.AnalysisConfig (its response curve decodes 8-bit frames)."""
+    cfg: an analysis.config.AnalysisConfig (its response curve decodes 8-bit frames); decoded: a
+    dict that receives every decoded frame by str(record.path), for the window analysis to use
+    instead of decoding the files again (`analysis.pipeline.measure_visits`)."""
 
     def load(rs: Sequence[FrameRecord]) -> list[Any]:
-        return [
-            load_frame(r, cfg.response, getattr(cfg, "gamma", 2.2), getattr(cfg, "response_lut", None))
-            for r in rs
-        ]
+        out = []
+        gamma, lut = getattr(cfg, "gamma", 2.2), getattr(cfg, "response_lut", None)
+        for r in rs:
+            frame = load_frame(r, cfg.response, gamma, lut)
+            if decoded is not None:
+                decoded[str(r.path)] = frame
+            out.append(frame)
+        return out
 
     darks = [r for r in records if r.kind == "dark"]
     lights = [r for r in records if r.kind == "light"]
@@ -63,11 +69,12 @@ def map_records(
     scheduler: str | None = None,
     out_dir: Path | None = None,
     geometry: RigGeometry | None = None,
+    decoded: dict[str, LinearFrame] | None = None,
 ) -> MapResult:
     """The roughness map of a session (module docstring); outputs go into out_dir. geometry: the
     session's rig (`gonio.commands.analyze.session_geometry`; None: co-located), the same the
-    window fit uses."""
-    frames, masks = map_frames(records, cfg)
+    window fit uses. decoded: receives the decoded frames (`map_frames`)."""
+    frames, masks = map_frames(records, cfg, decoded)
     margin = float(getattr(getattr(cfg, "window", None), "margin_px", 2))
     fixed = dict(getattr(cfg, "fixed_params", {}) or {})
     fixed_n = float(fixed["n"]) if "n" in fixed else None

@@ -206,6 +206,7 @@ def analyze_session(
     records = frame_records(data)
     roughness_map: dict[str, Any] | None = None
     failure: ValueError | None = None
+    decoded: dict[str, Any] = {}  # the map's decoded frames, which the window analysis reuses
     timings["read"] = time.perf_counter() - t0
     if map_model:
         from analysis.maps.session import map_records
@@ -214,14 +215,16 @@ def analyze_session(
         if note:
             info["warnings"] = [*info["warnings"], note]
         try:
-            res = map_records(records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry)
+            res = map_records(records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry, decoded)
             roughness_map = {"summary": res.summary, "files": res.files}
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
         timings["map"] = time.perf_counter() - t0 - timings["read"]
     t0 = time.perf_counter()
-    result = analyze(records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map)
+    result = analyze(
+        records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map, decoded=decoded
+    )
     timings["analysis"] = time.perf_counter() - t0
     timings["fits"] = sum(f.seconds for f in result.fits.values())
     t0, cpu1 = time.perf_counter(), time.process_time()

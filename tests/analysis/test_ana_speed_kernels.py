@@ -253,3 +253,43 @@ def test_compiled_map_weights_are_the_numpy_weights_bit_for_bit():
         assert 0.05 < np.mean(ref_w == 0) < 0.9  # the cuts are exercised
         np.testing.assert_array_equal(w, ref_w)
         np.testing.assert_array_equal(y, ref_y)
+
+
+def test_map_and_window_analysis_decode_each_frame_once(tmp_path, capture_scene, monkeypatch):
+    """`gonio analyze --map`: the window analysis reuses the frames the map decoded (one decode
+    per frame file), and its report is the one a separate decode gives."""
+    import json
+
+    import analysis.frames as frames_mod
+    import analysis.maps.session as map_session
+    from gonio.commands.analyze import analyze_session
+
+    small = ["scene.sensor.width=320", "scene.sensor.height=240", "plan.step=10.0"]
+    session = capture_scene("sim-sandpaper.toml", tmp_path / "s", small)
+    alone = analyze_session(session, tmp_path / "alone", models="corrected-bk")
+    calls: list[str] = []
+    real = frames_mod.load_frame
+
+    def counted(record, *args, **kw):
+        calls.append(str(record.path))
+        return real(record, *args, **kw)
+
+    monkeypatch.setattr(frames_mod, "load_frame", counted)  # the pipeline's (load_frame_checked)
+    monkeypatch.setattr(map_session, "load_frame", counted)  # the map's
+    both = analyze_session(session, tmp_path / "both", models="corrected-bk", map_model="corrected-bk")
+    assert calls and len(calls) == len(set(calls))  # every file decoded, none twice
+    keep = ("fits", "measurements", "visits")
+    a = json.loads((tmp_path / "alone" / "report.json").read_text())
+    b = json.loads((tmp_path / "both" / "report.json").read_text())
+    for key in keep:
+        if key in a:
+            assert _without_seconds(a[key]) == _without_seconds(b[key]), key
+    assert alone.fits["corrected-bk"].params == both.fits["corrected-bk"].params  # the fitted values
+
+
+def _without_seconds(obj):
+    if isinstance(obj, dict):
+        return {k: _without_seconds(v) for k, v in obj.items() if k != "seconds"}
+    if isinstance(obj, list):
+        return [_without_seconds(v) for v in obj]
+    return obj
