@@ -188,3 +188,108 @@ def test_matplotlib_preload_is_started_once_and_finishes():
     plots._PRELOAD[0].join(timeout=120)
     assert not plots._PRELOAD[0].is_alive() and "matplotlib.figure" in sys.modules
     assert plots.png_uri(plots.figure(2.0, 1.0)).startswith("data:image/png;base64,")
+
+
+@pytest.mark.parametrize("f", [2, 3, 5, 7, 8, 10])
+def test_detection_block_means_are_numpys_mean_bit_for_bit(f):
+    """register._reduce (slice adds for f < 8) against the reshape mean it replaces, on a
+    lognormal image whose sides are no multiple of f (edge remainders dropped)."""
+    from analysis.maps.register import _reduce
+
+    rng = np.random.default_rng(f)
+    img = (rng.lognormal(size=(203, 331)) * 900.0).astype(np.float32)
+    h, w = (203 // f) * f, (331 // f) * f
+    ref = img[:h, :w].reshape(h // f, f, w // f, f).mean(axis=(1, 3))
+    got = _reduce(img, f)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, ref)
+
+
+def _numpy_entry_weights(vals, smooth, gain, floor_var, snr_min):
+    """The numpy weights of roughness_map._fit_pixels before the compiled pass (Eq. N2)."""
+    vals = vals.astype(np.float64)
+    sm = smooth.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = sm > 0
+    np.copyto(sm, 1.0, where=~ok)
+    var = sm * gain
+    var += floor_var
+    s2 = sm * sm
+    ok &= s2 >= (snr_min * snr_min) * var
+    with np.errstate(invalid="ignore"):
+        ok &= vals > 0
+    w = np.divide(s2, var, out=s2)
+    w[~ok] = 0.0
+    log_i = np.log(np.where(ok, vals, 1.0))
+    var /= sm
+    var /= sm
+    var *= 0.5
+    var[~ok] = 0.0
+    log_i += var
+    peak = w.max(axis=0)
+    w /= np.where(peak > 0, peak, 1.0)
+    return w, log_i
+
+
+def test_compiled_map_weights_are_the_numpy_weights_bit_for_bit():
+    """scan_kernel.entry_weights (+ np.log) against the numpy passes it replaces, on float32
+    slices with masked (NaN), non-positive, low-signal entries and one all-masked pixel."""
+    from analysis.maps.scan_kernel import entry_weights
+
+    rng = np.random.default_rng(21)
+    smooth = rng.lognormal(3.0, 1.5, size=(19, 3000)).astype(np.float32)
+    vals = (smooth * rng.normal(1.0, 0.2, size=smooth.shape)).astype(np.float32)
+    vals[rng.random(vals.shape) < 0.02] = np.nan
+    vals[rng.random(vals.shape) < 0.02] = -1.0
+    smooth[rng.random(smooth.shape) < 0.01] = np.nan
+    smooth[:, 7] = np.nan
+    big_v, big_s = np.vstack([vals, vals]), np.vstack([smooth, smooth])
+    for v, s in ((vals, smooth), (big_v[::2, 100:2100], big_s[::2, 100:2100])):  # strided slices too
+        ref_w, ref_y = _numpy_entry_weights(v, s, 0.7, 4.0, 5.0)
+        w, y, corr = (np.empty(v.shape) for _ in range(3))
+        entry_weights(v, s, 0.7, 4.0, 25.0, w, y, corr)
+        np.log(y, out=y)
+        y += corr
+        assert 0.05 < np.mean(ref_w == 0) < 0.9  # the cuts are exercised
+        np.testing.assert_array_equal(w, ref_w)
+        np.testing.assert_array_equal(y, ref_y)
+
+
+def test_map_and_window_analysis_decode_each_frame_once(tmp_path, capture_scene, monkeypatch):
+    """`gonio analyze --map`: the window analysis reuses the frames the map decoded (one decode
+    per frame file), and its report is the one a separate decode gives."""
+    import json
+
+    import analysis.frames as frames_mod
+    import analysis.maps.session as map_session
+    from gonio.commands.analyze import analyze_session
+
+    small = ["scene.sensor.width=320", "scene.sensor.height=240", "plan.step=10.0"]
+    session = capture_scene("sim-sandpaper.toml", tmp_path / "s", small)
+    alone = analyze_session(session, tmp_path / "alone", models="corrected-bk")
+    calls: list[str] = []
+    real = frames_mod.load_frame
+
+    def counted(record, *args, **kw):
+        calls.append(str(record.path))
+        return real(record, *args, **kw)
+
+    monkeypatch.setattr(frames_mod, "load_frame", counted)  # the pipeline's (load_frame_checked)
+    monkeypatch.setattr(map_session, "load_frame", counted)  # the map's
+    both = analyze_session(session, tmp_path / "both", models="corrected-bk", map_model="corrected-bk")
+    assert calls and len(calls) == len(set(calls))  # every file decoded, none twice
+    keep = ("fits", "measurements", "visits")
+    a = json.loads((tmp_path / "alone" / "report.json").read_text())
+    b = json.loads((tmp_path / "both" / "report.json").read_text())
+    for key in keep:
+        if key in a:
+            assert _without_seconds(a[key]) == _without_seconds(b[key]), key
+    assert alone.fits["corrected-bk"].params == both.fits["corrected-bk"].params  # the fitted values
+
+
+def _without_seconds(obj):
+    if isinstance(obj, dict):
+        return {k: _without_seconds(v) for k, v in obj.items() if k != "seconds"}
+    if isinstance(obj, list):
+        return [_without_seconds(v) for v in obj]
+    return obj
