@@ -196,6 +196,32 @@ def white_drift_stderr(
     return float(angle_stderr(e[None, :], inflation)[0])
 
 
+def white_factor_stderr(
+    rows: Sequence[Any], visits: Sequence[Any], devs: Mapping[int, np.ndarray], inflation: float
+) -> list[float | None]:
+    """The response's relative standard error of each row's reflectance factor L(theta) / L_w
+    (analysis.radiometry.white, eq. W1): eq. P2 on e_j = d_j(theta) - d_j(white), the row's light
+    visits against the mean of the white visits (the sample and the standard sit at different
+    codes, so the curve's error does not cancel). None where a row or the white has no deviation."""
+    whites = [devs[v.step] for v in visits if v.kind == "white" and v.step in devs]
+    if not whites:
+        return [None] * len(rows)
+    white = np.mean(whites, axis=0)
+    by_angle: dict[float, list[np.ndarray]] = {}
+    for v in visits:
+        if v.kind == "light" and v.step in devs:
+            by_angle.setdefault(round(v.angle_deg, 6), []).append(devs[v.step])
+    out: list[float | None] = []
+    for m in rows:
+        got = by_angle.get(round(m.angle_deg, 6))
+        if not got or not m.valid:
+            out.append(None)
+            continue
+        e = np.mean(got, axis=0) - white
+        out.append(float(angle_stderr(e[None, :], inflation)[0]))
+    return out
+
+
 def angle_stderr(e: np.ndarray, inflation: float) -> np.ndarray:
     """Eq. P2: the relative standard error of each angle's normalised value (rows)."""
     j = e.shape[1]
@@ -318,5 +344,6 @@ def propagate_response(
         ],
         "fits": per_fit,
         "white_drift_rel_stderr": white_drift_stderr(visits, devs, k),
+        "white_factor_rel_stderr": white_factor_stderr(rows, visits, devs, k),
     }
     return out, info

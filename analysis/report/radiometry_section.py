@@ -132,7 +132,7 @@ def _white(
             "no absolute reflectance factor"
         )
         return None
-    from analysis.radiometry.white import reflectance_factors, white_level
+    from analysis.radiometry.white import Z95, reflectance_factors, white_level
 
     ok = [v for v in whites if v.stats.valid]
     if not ok:
@@ -152,6 +152,14 @@ def _white(
     mean, se = level.at(None)
     angle = float(np.mean([v.measured_deg for v in ok]))
     factors = reflectance_factors(rows, level, angle, std.reflectance, std.uncertainty, _times(rows, visits))
+    per_row = None if propagation is None else propagation.get("white_factor_rel_stderr")
+    if per_row is not None and len(per_row) == len(factors):  # the response's error of L / L_w
+        for f, u in zip(factors, per_row, strict=True):
+            if u is None or f.get("reflectance_factor") is None:
+                continue
+            rf = f["reflectance_factor"]
+            se = math.hypot(f["stderr"], rf * u)
+            f.update(stderr=se, ci95=[rf - Z95 * se, rf + Z95 * se], response_rel_stderr=u)
     ref = min(factors, key=lambda f: abs(f["angle_deg"] - cfg.reference_angle_deg), default=None)
     shown = white_level(times, [v.mean for v in ok], [v.stderr for v in ok])  # as measured
     lamp = shown.drift()
