@@ -155,6 +155,15 @@ def visit_deviations(
     return out
 
 
+def _light_deviations(visits: Sequence[Any], devs: Mapping[int, np.ndarray]) -> dict[float, list[np.ndarray]]:
+    """The light visits' d_j of eq. P1 grouped by commanded angle (deg, rounded to 1e-6)."""
+    by_angle: dict[float, list[np.ndarray]] = {}
+    for v in visits:
+        if v.kind == "light" and v.step in devs:
+            by_angle.setdefault(round(v.angle_deg, 6), []).append(devs[v.step])
+    return by_angle
+
+
 def curve_deviations(
     rows: Sequence[Any], visits: Sequence[Any], devs: Mapping[int, np.ndarray], reference_deg: float
 ) -> np.ndarray | None:
@@ -162,10 +171,7 @@ def curve_deviations(
     None when the reference angle has none."""
     if not devs:
         return None
-    by_angle: dict[float, list[np.ndarray]] = {}
-    for v in visits:
-        if v.kind == "light" and v.step in devs:
-            by_angle.setdefault(round(v.angle_deg, 6), []).append(devs[v.step])
+    by_angle = _light_deviations(visits, devs)
     j = len(next(iter(devs.values())))
     d = np.zeros((len(rows), j))
     have = np.zeros(len(rows), dtype=bool)
@@ -207,10 +213,7 @@ def white_factor_stderr(
     if not whites:
         return [None] * len(rows)
     white = np.mean(whites, axis=0)
-    by_angle: dict[float, list[np.ndarray]] = {}
-    for v in visits:
-        if v.kind == "light" and v.step in devs:
-            by_angle.setdefault(round(v.angle_deg, 6), []).append(devs[v.step])
+    by_angle = _light_deviations(visits, devs)
     out: list[float | None] = []
     for m in rows:
         got = by_angle.get(round(m.angle_deg, 6))
