@@ -1,6 +1,6 @@
 """The session writer: an append-only `manifest.jsonl` plus `frames/`, crash-safe at every instant.
 
-Format: docs/architecture.md, "Session format". Writing order (each step completes before the next):
+Format: docs/session-format.md. Writing order (each step completes before the next):
 
 1. creation: the folder is assembled under a hidden temporary name next to the target (start record
    written and fsynced) and renamed into place, so a session either exists with its start record or

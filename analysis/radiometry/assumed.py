@@ -29,7 +29,7 @@ condition (analysis.radiometry.response) to leading order, by construction.
 Measured (tests/analysis/test_assumed_response.py): textured dark windows within 6.3e-4 of
 their level from sRGB code 8 up (plain inverse: 5.9e-3), but up to +0.28 % at codes 5-7, where
 codes hold one or two DNs and the noise barely spans one. Slope against the same seeds' png16
-slope (bench/bench_png8.py, run notes in docs/architecture.md): -0.51 sigma on sim-wallpaper,
+slope (bench/bench_png8.py, run notes in docs/decisions.md): -0.51 sigma on sim-wallpaper,
 where the centre inverse gave +3.8 sigma.
 Codes no DN gives keep T^-1(z / 255). Pixels clipped at code 0 (below black) stay
 unrecoverable: the window's black fraction flags them (analysis.window).

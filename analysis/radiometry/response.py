@@ -27,7 +27,7 @@ CORRECTION_ITERATIONS passes. The correction is smooth on purpose: eq. R3 constr
 through the noise-blurred code histogram, so a code-to-code ripple is invisible to window means
 and left as Robertson found it. On configs/sim-webcam.toml (seed 5) the fit of the calibrated
 webcam had reduced chi^2 5.9 (the slope's interval 2.8x a 16-bit linear camera's) without it and
-0.54 with it (1.03x; 1.32x once the curve's own error is propagated); docs/architecture.md,
+0.54 with it (1.03x; 1.32x once the curve's own error is propagated); docs/decisions.md,
 "Radiometry". The knots are 1-2 codes apart below code 8, closer than a noise of one code lets
 eq. R3 resolve: there the correction can oscillate (tests/radiometry/test_radiometry_units.py).
 
