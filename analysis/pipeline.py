@@ -516,6 +516,35 @@ def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitRe
     return fits
 
 
+def _warn_dark_codes(visits: Sequence[Visit], records: Sequence[FrameRecord], config: AnalysisConfig,
+                     warnings: list[str]) -> None:
+    """Warn where a valid 8-bit window sits below the code from which the assumed curve's inverse
+    is trusted (analysis.radiometry.assumed.DARK_CODE); the level is the visit's radiance times
+    its frames' exposure and gain (the signal the codes encoded)."""
+    if config.response not in ("srgb", "gamma", "linear"):
+        return
+    first: dict[int, FrameRecord] = {}
+    for r in records:
+        if r.kind == "light" and str(r.meta.get("pixel_format", "")) == "srgb8":
+            first.setdefault(r.step, r)
+    if not first:
+        return
+    from analysis.radiometry.assumed import dark_code_warning, window_code
+
+    codes: dict[float, float] = {}
+    for v in visits:
+        r = first.get(v.step)
+        if r is None or v.kind != "light" or not v.stats.valid:
+            continue
+        z = window_code(float(v.mean) * r.exposure_s * r.gain, config.response, config.gamma)
+        if z is not None:  # an angle visited twice (return sweep, reference): its darker window
+            a = float(v.angle_deg)
+            codes[a] = min(codes.get(a, math.inf), z)
+    line = dark_code_warning(codes)
+    if line is not None:
+        warnings.append(line)
+
+
 def analyze(
     frames: Sequence[FrameRecord | Mapping[str, Any]],
     config: AnalysisConfig,
@@ -537,6 +566,7 @@ def analyze(
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
     visits, outline = measure_visits(records, config, warnings, geometry, decoded)
+    _warn_dark_codes(visits, records, config, warnings)
     drift = estimate_drift(visits, config, warnings)
     rows = combine_visits(visits, drift, config, geometry)
     _normalise_rows(rows, config, warnings)

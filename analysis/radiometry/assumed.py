@@ -102,3 +102,34 @@ def sensor_lattice(meta: Mapping[str, Any]) -> tuple[int, int] | None:
     if b < 0 or w - b < 255 or w > 2**20:
         return None
     return b, w
+
+
+# Below this 8-bit code the inverse of an assumed curve is not trusted to the windows' own error:
+# eqs. A1-A2 keep textured windows within 6.3e-4 of their level from code 8 up but read up to
+# +0.28 % high at codes 5-7 (tests/analysis/test_assumed_response.py, measured), where a code holds
+# one or two DNs and the noise barely spans one; the centre inverse is worse still there.
+DARK_CODE = 8.0
+
+
+def window_code(level: float, response: str, gamma: float) -> float | None:
+    """The 8-bit code (0-255, fractional) at which a window of linear signal `level` (full-scale
+    units, exposure and gain not divided out) sits under the assumed curve, or None where the
+    curve's forward direction is not stated ("lut", a response file)."""
+    encode = forward_curve(response, gamma)
+    if encode is None or not np.isfinite(level):
+        return None
+    return float(255.0 * encode(np.asarray([max(level, 0.0)]))[0])
+
+
+def dark_code_warning(codes: Mapping[float, float]) -> str | None:
+    """One warning line naming the angles (deg) whose window sits below DARK_CODE, or None.
+    codes: angle (deg) -> the window's 8-bit code (`window_code`)."""
+    dark = {a: z for a, z in codes.items() if z < DARK_CODE}
+    if not dark:
+        return None
+    where = ", ".join(f"{a:g} deg (code {z:.1f})" for a, z in sorted(dark.items()))
+    return (
+        f"8-bit windows below code {DARK_CODE:g}: {where}; the assumed curve's inverse reads such "
+        "dark windows up to +0.3 % high (eqs. A1-A2, measured), more than their standard error "
+        "may say: a longer exposure or a bracket avoids it"
+    )
