@@ -210,6 +210,20 @@ def _vertex_starts(
     return starts
 
 
+def _cell_brackets(
+    grid: np.ndarray, shape: tuple[int, ...] | None, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray | None:
+    """One free parameter: per grid row of `rows` (a local minimum of chi^2 on the line, or the best
+    row) the interval between its grid neighbours (a bound where it has none), which holds a local
+    minimum of chi^2: `newton_1d` keeps the start inside it. None for several parameters."""
+    if shape is None or len(shape) != 1 or rows.size == 0:
+        return None
+    x = grid[:, 0]
+    below = np.where(rows > 0, x[np.maximum(rows - 1, 0)], lower[0])
+    above = np.where(rows < x.size - 1, x[np.minimum(rows + 1, x.size - 1)], upper[0])
+    return np.column_stack([below, above])
+
+
 def _geometry(theta_i: Any, theta_r: Any, phi_r: Any, n: int, name: str) -> tuple[np.ndarray, ...]:
     ti = np.asarray(theta_i, dtype=np.float64).ravel()
     tr = ti.copy() if theta_r is None else np.asarray(theta_r, dtype=np.float64).ravel()
@@ -289,7 +303,7 @@ def fit_model(
             at = [float(np.clip(start[p.name], p.lower, p.upper)) for p in ps.free]
             starts = np.array([[float(p.to_internal(np.array([v]))[0])
                                 for p, v in zip(ps.free, at, strict=True)]])
-            profile_starts, weakest = None, None
+            profile_starts, weakest, brackets = None, None, None
         else:
             guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
             grid, shape = _grid(ps, spec, guessed)
@@ -300,8 +314,9 @@ def fit_model(
                 return _failed(why="model cannot be evaluated at any start", **base)
             starts = _vertex_starts(grid, shape, cost, picked, None)
             profile_starts = _vertex_starts(grid, shape, cost, profiled, weakest)
+            brackets = _cell_brackets(grid, shape, picked, prob.lower, prob.upper)
         max_iterations = max(20, max_evaluations // (2 * len(ps.free) + 1))
-        sol = solve(prob, starts, tolerance, max_iterations, weakest, profile_starts)
+        sol = solve(prob, starts, tolerance, max_iterations, weakest, profile_starts, brackets)
         if not sol.cost < BAD_COST:
             return _failed(why=sol.message, **base)
         u, converged, message = sol.u, sol.converged, sol.message

@@ -58,6 +58,7 @@ class Problem:
         self.y, self.w = y, 1.0 / sd
         self.w2 = self.w * self.w
         self.w2y = self.w2 * y
+        self.wy, self.wcol = (self.w * y)[:, None], self.w[:, None]
         self.evaluations = 0
         self.calls = 0
         self.lower, self.upper = params.bounds()
@@ -249,6 +250,7 @@ def solve(
     max_iterations: int,
     profile: int | None = None,
     profile_starts: np.ndarray | None = None,
+    brackets: np.ndarray | None = None,
 ) -> Solution:
     """Multistart Levenberg-Marquardt (module docstring): every row of `starts` is refined at once
     to EXPLORE_TOL (enough to tell which basin each start lies in), then the best one to `tol`; both
@@ -260,8 +262,13 @@ def solve(
     `profile_starts` is refined with that coordinate held at its value; the rows that bracket a local
     minimum of the profile (`profile_brackets`: the basins along it) then join `starts`, freed. A
     weakly determined parameter (n with few valid angles) has several basins, and a start whose
-    other coordinates are far off walks out of its own."""
+    other coordinates are far off walks out of its own.
+
+    One free coordinate (and no profile): `newton_1d` instead, every start inside its bracket
+    (`brackets` (m, 2), internal coordinates; None: the bounds)."""
     with np.errstate(all="ignore"):  # non-finite trial models are costed BAD_COST, not warned about
+        if np.shape(starts)[-1] == 1 and (profile_starts is None or len(profile_starts) == 0):
+            return newton_1d(prob, starts, tol, max_iterations, brackets)
         return _solve(prob, starts, tol, max_iterations, profile, profile_starts)
 
 
@@ -310,6 +317,130 @@ def _solve(
     msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
     f, df = (state[4][best].copy(), state[5][best].copy()) if exact[best] else (None, None)
     return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2, f, df)
+
+
+def _profile_1d(prob: Problem, us: list[float]) -> tuple[list[tuple[float, float, float]], np.ndarray]:
+    """Per value u of the one free coordinate in `us`: (chi^2, d chi^2/du, d^2 chi^2/du^2) of the
+    projected problem, and the model values f (n, 5 m) at the points u, u + a1, u - b1, u + a2,
+    u - b2 of every u (columns 5 j .. 5 j + 4), from one model call: steps H_REL max(1, |u|) (a1,
+    b1: the slope and df/du) and H2_REL max(1, |u|) (a2, b2: the curvature), each shortened at a
+    bound,
+        c' = (c(u + a1) - c(u - b1)) / (a1 + b1),
+        c'' = 2 ((c(u + a2) - c) / a2 - (c - c(u - b2)) / b2) / (a2 + b2)   (NaN at a bound).
+    A u where the model is not finite at any of its points costs BAD_COST (slope 0). Python
+    floats: the multistart has a few starts, and numpy's per-call overhead would dominate."""
+    lo, hi = float(prob.lower[0]), float(prob.upper[0])
+    pts: list[float] = []
+    for u in us:
+        mag = max(1.0, abs(u))
+        h1, h2 = H_REL * mag, H2_REL * mag
+        pts += [u, min(u + h1, hi), max(u - h1, lo), min(u + h2, hi), max(u - h2, lo)]
+    f = prob.shapes(np.array(pts)[:, None])  # (n, 5 m)
+    clean = bool(np.isfinite(f).all())
+    fz = f if clean else np.where(np.isfinite(f), f, 0.0)
+    den = prob.w2 @ (fz * fz)
+    sc = np.divide(prob.w2y @ fz, den, out=np.zeros_like(den), where=den > 0)
+    res = prob.wy - prob.wcol * (sc * fz)
+    c = np.einsum("ij,ij->j", res, res)
+    if not clean:
+        c = np.where(np.isfinite(f).all(axis=0), c, np.inf)
+    cs = c.tolist()
+    out: list[tuple[float, float, float]] = []
+    for j in range(len(us)):
+        u0, u1, u2, u3, u4 = pts[5 * j : 5 * j + 5]
+        c0, c1, c2, c3, c4 = cs[5 * j : 5 * j + 5]
+        if not all(math.isfinite(x) for x in (c0, c1, c2, c3, c4)):
+            out.append((BAD_COST, 0.0, math.nan))
+            continue
+        a, b = u3 - u0, u0 - u4
+        curv = 2.0 * ((c3 - c0) / a - (c0 - c4) / b) / (a + b) if a > 0 and b > 0 else math.nan
+        out.append((c0, (c1 - c2) / (u1 - u2), curv))
+    return out, f
+
+
+def newton_1d(
+    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, brackets: np.ndarray | None = None
+) -> Solution:
+    """The multistart of a problem with one free coordinate u: every start refined by Newton's
+    method on the projected chi^2 c(u) (`_profile_1d`: one model call per iteration for all
+    starts), safeguarded by a bracket of the start's basin (`brackets` (m, 2), e.g. its grid
+    neighbours; None: the bounds) that every iteration narrows by the sign of c' (the minimum lies
+    downhill). Per start and iteration: the Newton point u - c'/c'' where c'' > 0 and it lies
+    inside the bracket, else the midpoint towards the bracket's downhill end; a trial that does not
+    lower c is rejected and becomes that end. Converged (as `_levenberg_marquardt`): a step <= tol
+    relative, a zero slope or cost, a predicted decrease c'^2 / (2 c'') <= tol / 100 relative, or an
+    accepted step whose actual and predicted relative decreases are both <= tol; a start at a bound
+    whose slope points outwards stops there. The best start (ties: nearest the registry defaults)
+    is the solution, with f and df/du at it (the H_REL points) for the covariance."""
+    lo, hi = float(prob.lower[0]), float(prob.upper[0])
+    u = [min(max(float(x), lo), hi) for x in np.asarray(starts, dtype=float).reshape(-1)]
+    m = len(u)
+    if brackets is None:
+        b_lo, b_hi = [lo] * m, [hi] * m
+    else:
+        br = np.asarray(brackets, dtype=float).reshape(m, 2).tolist()
+        b_lo = [max(min(x[0], v), lo) for x, v in zip(br, u, strict=True)]
+        b_hi = [min(max(x[1], v), hi) for x, v in zip(br, u, strict=True)]
+    state, fcols = _profile_1d(prob, u)
+    cols = [fcols[:, 5 * j : 5 * j + 3] for j in range(m)]  # f at u, u + a1, u - b1 per start
+    converged = [False] * m
+    active = [st[0] < BAD_COST for st in state]
+    it = 0
+    while any(active) and it < max_iterations:
+        it += 1
+        trial: list[int] = []
+        targets: list[float] = []
+        preds: list[float] = []
+        for j in range(m):
+            if not active[j]:
+                continue
+            c0, g, h = state[j]
+            uj = u[j]
+            if g > 0:
+                b_hi[j] = min(b_hi[j], uj)
+            elif g < 0:
+                b_lo[j] = max(b_lo[j], uj)
+            newton = h > 0  # False for NaN
+            t = uj - g / h if newton else math.nan
+            if not (newton and b_lo[j] < t < b_hi[j]):
+                t = 0.5 * (uj + (b_lo[j] if g > 0 else b_hi[j]))
+            pred = 0.5 * g * g / h if newton else math.inf
+            if abs(t - uj) <= tol * (abs(uj) + tol) or g == 0.0 or c0 == 0.0 or pred <= 1e-2 * tol * c0:
+                converged[j], active[j] = True, False
+                continue
+            trial.append(j)
+            targets.append(t)
+            preds.append(pred)
+        if not trial:
+            break
+        new, fcols = _profile_1d(prob, targets)
+        for k, j in enumerate(trial):
+            ct = new[k][0]
+            c0, t = state[j][0], targets[k]
+            if ct <= c0:
+                u[j], state[j] = t, new[k]
+                cols[j] = fcols[:, 5 * k : 5 * k + 3]
+                if c0 - ct <= tol * c0 and preds[k] <= tol * c0:
+                    converged[j], active[j] = True, False
+            elif t > u[j]:
+                b_hi[j] = min(b_hi[j], t)
+            else:
+                b_lo[j] = max(b_lo[j], t)
+    cost = np.array([st[0] for st in state])
+    best = int(np.argmin(cost))
+    ties = np.flatnonzero(cost <= cost[best] + TIE * (1.0 + cost[best]))
+    if ties.size > 1:  # equal chi^2 (a flat direction): the optimum nearest the registry defaults
+        best = int(ties[np.argmin(np.abs(np.asarray(u)[ties] - prob.home[0]))])
+    ub = np.array([u[best]])
+    if not cost[best] < BAD_COST:
+        return Solution(ub, float(cost[best]), False, "the model is not finite at any start", it)
+    ok = converged[best]
+    msg = "converged" if ok else f"iteration limit ({max_iterations}) reached"
+    fb = cols[best]
+    h1 = H_REL * max(1.0, abs(u[best]))
+    lo_u, hi_u = max(u[best] - h1, lo), min(u[best] + h1, hi)
+    df = (fb[:, 1] - fb[:, 2]) / (hi_u - lo_u)
+    return Solution(ub, float(cost[best]), ok, msg, it, fb[:, 0].copy(), df[:, None])
 
 
 def profile_brackets(held: np.ndarray, cost: np.ndarray) -> np.ndarray:
