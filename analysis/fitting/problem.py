@@ -366,8 +366,9 @@ def newton_1d(
     starts), safeguarded by a bracket of the start's basin (`brackets` (m, 2), e.g. its grid
     neighbours; None: the bounds) that every iteration narrows by the sign of c' (the minimum lies
     downhill). Per start and iteration: the Newton point u - c'/c'' where c'' > 0 and it lies
-    inside the bracket, else the midpoint towards the bracket's downhill end; a trial that does not
-    lower c is rejected and becomes that end. Converged (as `_levenberg_marquardt`): a step <= tol
+    inside the bracket, else the bound where the Newton point lies beyond one (once per start), else
+    the midpoint towards the bracket's downhill end; a trial that does not lower c is rejected and
+    becomes that end. Converged (as `_levenberg_marquardt`): a step <= tol
     relative, a zero slope or cost, a predicted decrease c'^2 / (2 c'') <= tol / 100 relative, or an
     accepted step whose actual and predicted relative decreases are both <= tol; a start at a bound
     whose slope points outwards stops there. The best start (ties: nearest the registry defaults)
@@ -384,6 +385,7 @@ def newton_1d(
     state, fcols = _profile_1d(prob, u)
     cols = [fcols[:, 5 * j : 5 * j + 3] for j in range(m)]  # f at u, u + a1, u - b1 per start
     converged = [False] * m
+    projected = [False] * m  # tried the bound the Newton point lay beyond (once per start)
     active = [st[0] < BAD_COST for st in state]
     it = 0
     while any(active) and it < max_iterations:
@@ -403,7 +405,12 @@ def newton_1d(
             newton = h > 0  # False for NaN
             t = uj - g / h if newton else math.nan
             if not (newton and b_lo[j] < t < b_hi[j]):
-                t = 0.5 * (uj + (b_lo[j] if g > 0 else b_hi[j]))
+                end = b_lo[j] if g > 0 else b_hi[j]
+                beyond = newton and (t <= end if g > 0 else t >= end)
+                if beyond and end in (lo, hi) and not projected[j]:  # the Newton point lies past a bound
+                    t, projected[j] = end, True
+                else:
+                    t = 0.5 * (uj + end)
             pred = 0.5 * g * g / h if newton else math.inf
             if abs(t - uj) <= tol * (abs(uj) + tol) or g == 0.0 or c0 == 0.0 or pred <= 1e-2 * tol * c0:
                 converged[j], active[j] = True, False
