@@ -13,6 +13,8 @@ Model:  y_i = s f(theta_i, theta_r, phi_r; p) + e_i,  e_i ~ N(0, sd_i^2),  with 
   several free parameters, the brackets of the local minima of a coarse chi^2 profile along the
   parameter with the fewest start values are refined together by Levenberg-Marquardt
   (problem.solve), each first moved to the vertex of the parabola through its grid neighbours;
+  with one free parameter, by a Newton iteration kept between the start's grid neighbours
+  (problem.newton_1d);
 - covariance from the Jacobian of the weighted residuals in (s, p) at the optimum,
       C = b (J^T J)^+,  b = max(1, chi^2 / (n - k))  (covariance="scaled", the default)
   or b = 1 (covariance="unscaled": the stderr taken as true); 95 % intervals with the normal

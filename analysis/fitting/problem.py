@@ -24,6 +24,12 @@ starts are distinct basins (fit.py: local minima of chi^2 on the start mesh; the
 local minima of a coarse chi^2 profile along the weakest parameter), refined to EXPLORE_TOL; the
 best one then to `tol` with the precise J.
 
+One free coordinate (`newton_1d`): Newton's method on the projected chi^2 c(u), every start at once
+(one model call per iteration: u and two step pairs per start, c' and c'' from them), each start
+kept inside the bracket of its basin (its grid neighbours), with the bookkeeping in Python floats:
+for a few starts numpy's per-call overhead cost more than the model (vh-rough: ~0.45 ms of a 2.9 ms
+fit per LM iteration). The same stopping rules; every start refined to `tol` (cheap in one dimension).
+
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
 variance along them), with b = 1 (stderr taken as true) or b = max(1, chi^2 / dof) (Birge ratio).
