@@ -55,9 +55,10 @@ def slope_estimate(angles_deg: Any, values: Any) -> float | None:
     use = (np.arange(a.size) != i0) & (v >= 0.05 * v0) & (v <= 0.95 * v0) & (a < 85.0) & (a - a0 >= 1.0)
     if not use.any():
         return None
-    ak, vk = a[use], v[use]
-    c1, c2 = float(cosd(a0)), cosd(ak)
-    t1, t2 = float(sind(a0)) / c1, sind(ak) / c2
+    vk = v[use]
+    c_all, s_all = cosd(a), sind(a)  # the trigonometry once for the reference and the pairs
+    c1, c2 = float(c_all[i0]), c_all[use]
+    t1, t2 = float(s_all[i0]) / c1, s_all[use] / c2
     with np.errstate(divide="ignore", invalid="ignore"):
         m2 = (t1 - t2) * (t1 + t2) / (4.0 * (np.log(c2 / c1) + np.log(vk) - math.log(v0)))
     m2 = m2[np.isfinite(m2) & (m2 > 0.0)]
