@@ -52,6 +52,7 @@ H2_REL = 1e-4  # the optimiser's stencil step (Problem.local; internal coordinat
 EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one to the tolerance
 EXTRA_ITERATIONS = 1  # once one start has converged, the others get this many more iterations
 TIE = 1e-9  # chi^2 values equal within this relative (+ absolute) difference are a tie
+TWO_IN_FLOATS = True  # two coordinates: _levenberg_marquardt_2 (tests compare it with the array code)
 PROFILE_TOL = 1e-4  # the coarse chi^2 profile: it only ranks its points, but a loose stop can stall far off
 
 
@@ -535,6 +536,8 @@ def _levenberg_marquardt(
     where they are (not differentiated: the stencil covers the free ones only). A rejected step is
     also shortened for the next try by the minimum of the parabola through the cost and slope at u
     and the cost at the trial (factor 0.1 .. 0.5). precise: J at the precise step (`Problem.local`)."""
+    if u.shape[1] == 2 and TWO_IN_FLOATS:
+        return _levenberg_marquardt_2(prob, u, tol, max_iterations, state, fix, budget, precise)
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
     u = u.copy()
@@ -625,6 +628,261 @@ def _levenberg_marquardt(
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
     return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
+
+
+def _stencil_2(
+    prob: Problem, us: np.ndarray, fc: list[int], precise: bool
+) -> tuple[np.ndarray, ...]:
+    """`Problem.local` for two coordinates (the same points, steps and formulas) with the per-start
+    bookkeeping in Python floats: (r (m, n), J (m, n, 2), cost (m,), H (m, 2, 2), f (m, n),
+    df/du (m, n, 2)); `fc` the free coordinates (one or both)."""
+    m = us.shape[0]
+    n = prob.y.size
+    q = len(fc)
+    lo, hi = prob.lower.tolist(), prob.upper.tolist()
+    rows = us.tolist()
+    pts: list[list[float]] = []
+    hsteps: list[tuple[list[float], list[float]]] = []
+    spans: list[list[float]] = []
+    for row in rows:
+        aj, bj, ah, bh = [], [], [], []
+        for j in fc:
+            mag = max(1.0, abs(row[j]))
+            h, k = H_REL * mag, H2_REL * mag
+            aj.append(min(row[j] + h, hi[j]) - row[j])
+            bj.append(row[j] - max(row[j] - h, lo[j]))
+            ah.append(min(row[j] + k, hi[j]) - row[j])
+            bh.append(row[j] - max(row[j] - k, lo[j]))
+        pts.append(row)
+        ja, jb = (aj, bj) if precise else (ah, bh)
+        for sign in (1, -1) if precise else ():
+            for t, j in enumerate(fc):
+                pt = list(row)
+                pt[j] = row[j] + aj[t] if sign > 0 else row[j] + (-bj[t])
+                pts.append(pt)
+        for sign in (1, -1):
+            for t, j in enumerate(fc):
+                pt = list(row)
+                pt[j] = row[j] + ah[t] if sign > 0 else row[j] + (-bh[t])
+                pts.append(pt)
+        if q == 2:
+            pts.append([row[0] + ah[0], row[1] + ah[1]])
+            pts.append([row[0] + (-bh[0]), row[1] + (-bh[1])])
+        hsteps.append((ah, bh))
+        spans.append([ja[t] + jb[t] for t in range(q)])
+    npts = len(pts) // m
+    f = prob.shapes(np.array(pts))  # (n, m npts), start-major columns
+    fin = np.isfinite(f)
+    good = fin.all(axis=0)
+    if not good.all():
+        f = np.where(fin, f, 0.0)
+    den = prob.w2 @ (f * f)
+    sc = np.divide(prob.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
+    res = prob.w[:, None] * (prob.y[:, None] - sc * f)
+    c = np.einsum("ij,ij->j", res, res)
+    c = np.where(good & np.isfinite(c), c, BAD_COST)
+    f3 = f.reshape(n, m, npts)
+    f0 = f3[:, :, 0].T  # (m, n)
+    s0 = sc[::npts]
+    span = np.array(spans)  # (m, q)
+    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / np.where(span > 0, span, np.inf)[None]
+    dfq = np.transpose(dfq, (1, 0, 2))  # (m, n, q)
+    den0 = np.where(den[::npts] > 0, den[::npts], 1.0)
+    wf0 = prob.w2[None, :] * f0
+    ds = np.einsum("n,mnq->mq", prob.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq)
+    ds /= den0[:, None]
+    jq = -prob.w[None, :, None] * (s0[:, None, None] * dfq + f0[:, :, None] * ds[:, None, :])
+    ok = np.isfinite(jq).all(axis=(1, 2))
+    cs = c.reshape(m, npts)
+    cost = np.where(ok, cs[:, 0], BAD_COST)
+    if not ok.all():
+        jq = np.where(ok[:, None, None], jq, 0.0)
+    if q == 2:
+        jac, dfull = jq, dfq
+    else:
+        jac, dfull = np.zeros((m, n, 2)), np.zeros((m, n, 2))
+        jac[:, :, fc[0]], dfull[:, :, fc[0]] = jq[:, :, 0], dfq[:, :, 0]
+    r = res[:, ::npts].T
+    cl = cs.tolist()
+    ho = 1 + 2 * q if precise else 1
+    hess = np.zeros((m, 2, 2))
+    hl = hess.tolist()
+    for s in range(m):
+        cc = cl[s]
+        c0 = cc[0]
+        ah, bh = hsteps[s]
+        cu, cd = cc[ho : ho + q], cc[ho + q : ho + 2 * q]
+        room = [ah[t] > 0 and bh[t] > 0 for t in range(q)]
+        sa = [ah[t] if room[t] else 1.0 for t in range(q)]
+        sb = [bh[t] if room[t] else 1.0 for t in range(q)]
+        for t, j in enumerate(fc):
+            hl[s][j][j] = (2.0 * ((cu[t] - c0) / sa[t] - (c0 - cd[t]) / sb[t]) / (sa[t] + sb[t])
+                           if room[t] else math.nan)
+        if q == 2:
+            pp, mm = cc[ho + 2 * q], cc[ho + 2 * q + 1]
+            sym = ah[0] == bh[0] and ah[1] == bh[1]
+            v = ((pp + mm - cu[0] - cd[0] - cu[1] - cd[1] + 2.0 * c0) / (2.0 * sa[0] * sa[1])
+                 if room[0] and room[1] and sym else math.nan)
+            hl[s][0][1] = hl[s][1][0] = v
+    return r, jac, cost, np.array(hl), np.array(f0), dfull
+
+
+def _levenberg_marquardt_2(
+    prob: Problem,
+    u: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    state: tuple[np.ndarray, ...] | None = None,
+    fix: np.ndarray | None = None,
+    budget: bool = True,
+    precise: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
+    """`_levenberg_marquardt` for two coordinates, step by step the same algorithm, with the
+    per-start arithmetic (curvature choice, the damped 2 x 2 solve, trial, gain ratio, damping)
+    in Python floats and the stencil from `_stencil_2`: for the few starts of a multistart numpy's
+    per-call overhead cost more than the model (vh-series: ~0.45 ms of ~0.6 ms per iteration)."""
+    lo, hi = prob.lower.tolist(), prob.upper.tolist()
+    m = u.shape[0]
+    u = np.array(u, dtype=float)
+    fixed = [False, False] if fix is None else [bool(x) for x in fix]
+    fc = [j for j in range(2) if not fixed[j]]
+    if state is None:
+        r, jac, cost, hess, f0, df = _stencil_2(prob, u, fc, precise)
+        exact = np.full(m, precise and fix is None)
+    else:
+        r, jac, cost, hess, f0, df, exact = (x.copy() for x in state)
+    lam, shrink, nu = [1e-3] * m, [1.0] * m, [2.0] * m
+    active = (cost < BAD_COST).tolist()
+    converged = [False] * m
+    bottom = [-math.inf] * m
+    it = 0
+    first_done: int | None = None
+    while any(active) and it < max_iterations:
+        it += 1
+        idx = [s for s in range(m) if active[s]]
+        gl = np.einsum("mnp,mn->mp", jac[idx], r[idx]).tolist()
+        nl = np.einsum("mnp,mnq->mpq", jac[idx], jac[idx]).tolist()
+        hl = hess[idx].tolist()
+        ul = u[idx].tolist()
+        cl = cost[idx].tolist()
+        bounded = fix is not None or any(
+            x <= lo[j] or x >= hi[j] for row in ul for j, x in enumerate(row)
+        )
+        trial_rows: list[int] = []
+        trials: list[list[float]] = []
+        info: list[tuple[float, list[float], list[float], list[list[float]]]] = []
+        for t, s in enumerate(idx):
+            g, gn, h, ui, c0 = gl[t], nl[t], hl[t], ul[t], cl[t]
+            hh = [[0.5 * h[0][0], 0.5 * h[0][1]], [0.5 * h[1][0], 0.5 * h[1][1]]]
+            if not bounded:
+                keep = [True, True]
+                A = hh if _pd_closed(hh) else gn
+            else:
+                frozen = [fixed[j] or (ui[j] <= lo[j] and g[j] > 0) or (ui[j] >= hi[j] and g[j] < 0)
+                          for j in range(2)]
+                keep = [not x for x in frozen]
+                A = hh if _pd_kept(hh, keep) else gn
+                g = [0.0 if frozen[j] else g[j] for j in range(2)]
+                A = [[A[i][j] if keep[i] and keep[j] else 0.0 for j in range(2)] for i in range(2)]
+            held = [0.0 if keep[j] else 1.0 for j in range(2)]
+            d = [A[0][0], A[1][1]]
+            dmax = max(max(d), 1e-300)
+            dscale = [max(x, 1e-12 * dmax) for x in d]
+            gnorm = max(abs(g[j]) / math.sqrt(dscale[j]) for j in range(2)) / math.sqrt(max(c0, 1e-300))
+            x1 = _solve_2(A, held, [lam[s] * dscale[0], lam[s] * dscale[1]], g)
+            x2 = _solve_2(A, held, [1e-12 * dscale[0], 1e-12 * dscale[1]], g)
+            if x1 is None or x2 is None:  # singular: a damped gradient step, no bound on the minimum
+                step = [-g[j] / (dscale[j] * (1.0 + lam[s])) for j in range(2)]
+                bottom[s] = -math.inf
+            else:
+                step = [-x1[0], -x1[1]]
+                bottom[s] = c0 + (g[0] * -x2[0] + g[1] * -x2[1])
+            trial = [min(max(ui[j] + shrink[s] * step[j], lo[j]), hi[j]) for j in range(2)]
+            step = [trial[j] - ui[j] for j in range(2)]
+            moved = max(abs(step[j]) / (abs(ui[j]) + tol) for j in range(2))
+            quad = sum(step[i] * A[i][j] * step[j] for i in range(2) for j in range(2))
+            pred = -(2.0 * (g[0] * step[0] + g[1] * step[1]) + quad)
+            if moved <= tol or gnorm <= tol or c0 == 0.0 or (0 <= pred <= 1e-2 * tol * c0):
+                converged[s], active[s] = True, False
+                continue
+            trial_rows.append(s)
+            trials.append(trial)
+            info.append((pred, g, step, A))
+        if trial_rows:
+            rt, jt, ct, ht, ft, dft = _stencil_2(prob, np.array(trials), fc, precise)
+            ctl = ct.tolist()
+            acc, acc_at = [], []
+            for k, s in enumerate(trial_rows):
+                pred, g, step, _ = info[k]
+                c0, cn = float(cost[s]), ctl[k]
+                actual = c0 - cn
+                better = cn < c0
+                rho = actual / pred if pred > 0 else 0.0
+                done = better and actual <= tol * c0 and pred <= tol * c0
+                if better:
+                    acc.append(s)
+                    acc_at.append(k)
+                    lam[s] *= max(0.1, 1.0 - (2.0 * rho - 1.0) ** 3)
+                    nu[s] = 2.0
+                    shrink[s] = min(1.0, 2.0 * shrink[s])
+                else:
+                    lam[s] *= nu[s]
+                    nu[s] *= 2.0
+                    gd = 2.0 * (g[0] * step[0] + g[1] * step[1])
+                    curv = (cn - c0) - gd
+                    tstar = -gd / (2.0 * curv) if curv > 0 else 0.5
+                    shrink[s] = min(max(tstar, 0.1), 0.5)
+                if done or nu[s] > 2.0**40:
+                    converged[s], active[s] = True, False
+            if acc:
+                u[acc] = np.array(trials)[acc_at]
+                r[acc], jac[acc], cost[acc] = rt[acc_at], jt[acc_at], ct[acc_at]
+                hess[acc], f0[acc], df[acc] = ht[acc_at], ft[acc_at], dft[acc_at]
+                exact[acc] = precise and fix is None
+        if budget and any(converged):  # once one start has converged, the others get a budget
+            first_done = it if first_done is None else first_done
+            if it - first_done >= EXTRA_ITERATIONS:
+                best = min(float(cost[s]) for s in range(m) if converged[s])
+                for s in range(m):
+                    active[s] = active[s] and bottom[s] < best * (1.0 - 1e-6)
+    return u, cost, np.array(converged), it, (r, jac, cost, hess, f0, df, exact)
+
+
+def _pd_closed(h: list[list[float]]) -> bool:
+    """`_curvature`'s 2 x 2 test: finite, positive definite (det > 1e-10 of the top eigenvalue^2)."""
+    a, b, c = h[0][0], h[0][1], h[1][1]
+    if not all(math.isfinite(x) for x in (a, b, c, h[1][0])):
+        return False
+    half = 0.5 * (a + c)
+    top = half + math.sqrt(max(half * half - (a * c - b * b), 0.0))
+    return top > 0 and (a * c - b * b) > 1e-10 * top * top
+
+
+def _pd_kept(h: list[list[float]], keep: list[bool]) -> bool:
+    """`_curvature`'s test on the kept block: the held rows filled with the largest |diagonal| of
+    the block, then smallest eigenvalue > 1e-10 of the largest."""
+    hk = [[h[i][j] if keep[i] and keep[j] else 0.0 for j in range(2)] for i in range(2)]
+    if not all(math.isfinite(x) for row in hk for x in row):
+        return False
+    fill = max(abs(hk[0][0]), abs(hk[1][1]))
+    a = hk[0][0] + (0.0 if keep[0] else fill)
+    c = hk[1][1] + (0.0 if keep[1] else fill)
+    b = hk[0][1]
+    half, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    ev0, ev1 = half - rad, half + rad
+    return ev0 > 1e-10 * max(abs(ev1), 1e-300)
+
+
+def _solve_2(
+    A: list[list[float]], held: list[float], damp: list[float], g: list[float]
+) -> list[float] | None:
+    """(A + diag(damp) + diag(held))^-1 g for 2 x 2; None when singular."""
+    a, b = A[0][0] + damp[0] + held[0], A[0][1]
+    c, d = A[1][0], A[1][1] + damp[1] + held[1]
+    det = a * d - b * c
+    if det == 0.0 or not math.isfinite(det):
+        return None
+    return [(d * g[0] - b * g[1]) / det, (a * g[1] - c * g[0]) / det]
 
 
 def _damped_step(
