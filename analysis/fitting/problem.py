@@ -29,6 +29,10 @@ One free coordinate (`newton_1d`): Newton's method on the projected chi^2 c(u), 
 kept inside the bracket of its basin (its grid neighbours), with the bookkeeping in Python floats:
 for a few starts numpy's per-call overhead cost more than the model (vh-rough: ~0.45 ms of a 2.9 ms
 fit per LM iteration). The same stopping rules; every start refined to `tol` (cheap in one dimension).
+Two free coordinates (`_levenberg_marquardt_2`, `_stencil_2`): the same Levenberg-Marquardt, step for
+step (same points, formulas, damping and stops; tests/analysis/test_fit_two_coordinates.py), with
+the per-start arithmetic in Python floats (vh-series: ~0.45 ms of numpy overhead per iteration
+became ~0.3 ms).
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
