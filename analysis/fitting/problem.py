@@ -31,8 +31,8 @@ for a few starts numpy's per-call overhead cost more than the model (vh-rough: ~
 fit per LM iteration). The same stopping rules; every start refined to `tol` (cheap in one dimension).
 Two free coordinates (`_levenberg_marquardt_2`, `_stencil_2`): the same Levenberg-Marquardt, step for
 step (same points, formulas, damping and stops; tests/analysis/test_fit_two_coordinates.py), with
-the per-start arithmetic in Python floats (vh-series: ~0.45 ms of numpy overhead per iteration
-became ~0.3 ms).
+the per-start arithmetic in Python floats (vh-series, two starts: ~0.68 ms per iteration became
+~0.49 ms, of which the model's own call is ~0.15 ms; a shared machine, CPU time).
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
