@@ -330,35 +330,23 @@ def _solve(
     return Solution(u[best].copy(), float(cost[best]), ok, msg, it1 + it2, f, df)
 
 
-def _profile_1d(
-    prob: Problem, us: list[float], coord: int = 0, rows: np.ndarray | None = None, coarse: bool = False
-) -> tuple[list[tuple[float, float, float]], np.ndarray]:
-    """Per value u of the free coordinate `coord` in `us` (the other coordinates those of the start's
-    row of `rows` (m, p), held): (chi^2, d chi^2/du, d^2 chi^2/du^2) of the projected problem, and
-    the model values f (n, k m) at the points u, u + a1, u - b1, u + a2, u - b2 of every u (k = 5,
-    columns k j .. k j + k - 1), from one model call: steps H_REL max(1, |u|) (a1, b1: the slope
-    and df/du) and H2_REL max(1, |u|) (a2, b2: the curvature), each shortened at a bound,
+def _profile_1d(prob: Problem, us: list[float]) -> tuple[list[tuple[float, float, float]], np.ndarray]:
+    """Per value u of the one free coordinate in `us`: (chi^2, d chi^2/du, d^2 chi^2/du^2) of the
+    projected problem, and the model values f (n, 5 m) at the points u, u + a1, u - b1, u + a2,
+    u - b2 of every u (columns 5 j .. 5 j + 4), from one model call: steps H_REL max(1, |u|) (a1,
+    b1: the slope and df/du) and H2_REL max(1, |u|) (a2, b2: the curvature), each shortened at a
+    bound,
         c' = (c(u + a1) - c(u - b1)) / (a1 + b1),
-        c'' = 2 ((c(u + a2) - c) / a2 - (c - c(u - b2)) / b2) / (a2 + b2)   (NaN at a bound);
-    coarse: the points u, u + a2, u - b2 alone (k = 3; c' from them: enough for a coarse profile).
+        c'' = 2 ((c(u + a2) - c) / a2 - (c - c(u - b2)) / b2) / (a2 + b2)   (NaN at a bound).
     A u where the model is not finite at any of its points costs BAD_COST (slope 0). Python
     floats: the multistart has a few starts, and numpy's per-call overhead would dominate."""
-    lo, hi = float(prob.lower[coord]), float(prob.upper[coord])
-    k = 3 if coarse else 5
+    lo, hi = float(prob.lower[0]), float(prob.upper[0])
     pts: list[float] = []
     for u in us:
         mag = max(1.0, abs(u))
         h1, h2 = H_REL * mag, H2_REL * mag
-        if coarse:
-            pts += [u, min(u + h2, hi), max(u - h2, lo)]
-        else:
-            pts += [u, min(u + h1, hi), max(u - h1, lo), min(u + h2, hi), max(u - h2, lo)]
-    if rows is None:
-        at = np.array(pts)[:, None]
-    else:
-        at = np.repeat(rows, k, axis=0)
-        at[:, coord] = pts
-    f = prob.shapes(at)  # (n, k m)
+        pts += [u, min(u + h1, hi), max(u - h1, lo), min(u + h2, hi), max(u - h2, lo)]
+    f = prob.shapes(np.array(pts)[:, None])  # (n, 5 m)
     clean = bool(np.isfinite(f).all())
     fz = f if clean else np.where(np.isfinite(f), f, 0.0)
     den = prob.w2 @ (fz * fz)
@@ -370,29 +358,34 @@ def _profile_1d(
     cs = c.tolist()
     out: list[tuple[float, float, float]] = []
     for j in range(len(us)):
-        pj, cj = pts[k * j : k * j + k], cs[k * j : k * j + k]
-        if not all(math.isfinite(x) for x in cj):
+        u0, u1, u2, u3, u4 = pts[5 * j : 5 * j + 5]
+        c0, c1, c2, c3, c4 = cs[5 * j : 5 * j + 5]
+        if not all(math.isfinite(x) for x in (c0, c1, c2, c3, c4)):
             out.append((BAD_COST, 0.0, math.nan))
             continue
-        u0, c0 = pj[0], cj[0]
-        u3, u4, c3, c4 = (pj[1], pj[2], cj[1], cj[2]) if coarse else (pj[3], pj[4], cj[3], cj[4])
         a, b = u3 - u0, u0 - u4
         curv = 2.0 * ((c3 - c0) / a - (c0 - c4) / b) / (a + b) if a > 0 and b > 0 else math.nan
-        out.append((c0, (cj[1] - cj[2]) / (pj[1] - pj[2]), curv))
+        out.append((c0, (c1 - c2) / (u1 - u2), curv))
     return out, f
 
 
-def _newton_rows(
-    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, brackets: np.ndarray | None = None,
-    coord: int = 0, coarse: bool = False,
-) -> tuple[list[float], list[tuple[float, float, float]], list[np.ndarray], list[bool], int]:
-    """`newton_1d`'s iteration along coordinate `coord` of every row of `starts` (m, p) (the other
-    coordinates held): (u per row, its (chi^2, c', c''), f at u, u + a1, u - b1 (n, 3; coarse:
-    u, u + a2, u - b2), converged per row, iterations)."""
-    lo, hi = float(prob.lower[coord]), float(prob.upper[coord])
-    starts = np.atleast_2d(np.asarray(starts, dtype=float))
-    rows = None if starts.shape[1] == 1 else starts.copy()
-    u = [min(max(float(x), lo), hi) for x in starts[:, coord]]
+def newton_1d(
+    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, brackets: np.ndarray | None = None
+) -> Solution:
+    """The multistart of a problem with one free coordinate u: every start refined by Newton's
+    method on the projected chi^2 c(u) (`_profile_1d`: one model call per iteration for all
+    starts), safeguarded by a bracket of the start's basin (`brackets` (m, 2), e.g. its grid
+    neighbours; None: the bounds) that every iteration narrows by the sign of c' (the minimum lies
+    downhill). Per start and iteration: the Newton point u - c'/c'' where c'' > 0 and it lies
+    inside the bracket, else the bound where the Newton point lies beyond one (once per start), else
+    the midpoint towards the bracket's downhill end; a trial that does not lower c is rejected and
+    becomes that end. Converged (as `_levenberg_marquardt`): a step <= tol
+    relative, a zero slope or cost, a predicted decrease c'^2 / (2 c'') <= tol / 100 relative, or an
+    accepted step whose actual and predicted relative decreases are both <= tol; a start at a bound
+    whose slope points outwards stops there. The best start (ties: nearest the registry defaults)
+    is the solution, with f and df/du at it (the H_REL points) for the covariance."""
+    lo, hi = float(prob.lower[0]), float(prob.upper[0])
+    u = [min(max(float(x), lo), hi) for x in np.asarray(starts, dtype=float).reshape(-1)]
     m = len(u)
     if brackets is None:
         b_lo, b_hi = [lo] * m, [hi] * m
@@ -400,9 +393,8 @@ def _newton_rows(
         br = np.asarray(brackets, dtype=float).reshape(m, 2).tolist()
         b_lo = [max(min(x[0], v), lo) for x, v in zip(br, u, strict=True)]
         b_hi = [min(max(x[1], v), hi) for x, v in zip(br, u, strict=True)]
-    k = 3 if coarse else 5
-    state, fcols = _profile_1d(prob, u, coord, rows, coarse)
-    cols = [fcols[:, k * j : k * j + 3] for j in range(m)]  # f at u and its two slope points
+    state, fcols = _profile_1d(prob, u)
+    cols = [fcols[:, 5 * j : 5 * j + 3] for j in range(m)]  # f at u, u + a1, u - b1 per start
     converged = [False] * m
     projected = [False] * m  # tried the bound the Newton point lay beyond (once per start)
     active = [st[0] < BAD_COST for st in state]
@@ -439,41 +431,19 @@ def _newton_rows(
             preds.append(pred)
         if not trial:
             break
-        new, fcols = _profile_1d(prob, targets, coord, None if rows is None else rows[trial], coarse)
-        for n_, j in enumerate(trial):
-            ct = new[n_][0]
-            c0, t = state[j][0], targets[n_]
+        new, fcols = _profile_1d(prob, targets)
+        for k, j in enumerate(trial):
+            ct = new[k][0]
+            c0, t = state[j][0], targets[k]
             if ct <= c0:
-                u[j], state[j] = t, new[n_]
-                cols[j] = fcols[:, k * n_ : k * n_ + 3]
-                if c0 - ct <= tol * c0 and preds[n_] <= tol * c0:
+                u[j], state[j] = t, new[k]
+                cols[j] = fcols[:, 5 * k : 5 * k + 3]
+                if c0 - ct <= tol * c0 and preds[k] <= tol * c0:
                     converged[j], active[j] = True, False
             elif t > u[j]:
                 b_hi[j] = min(b_hi[j], t)
             else:
                 b_lo[j] = max(b_lo[j], t)
-    return u, state, cols, converged, it
-
-
-def newton_1d(
-    prob: Problem, starts: np.ndarray, tol: float, max_iterations: int, brackets: np.ndarray | None = None
-) -> Solution:
-    """The multistart of a problem with one free coordinate u: every start refined by Newton's
-    method on the projected chi^2 c(u) (`_profile_1d`: one model call per iteration for all
-    starts), safeguarded by a bracket of the start's basin (`brackets` (m, 2), e.g. its grid
-    neighbours; None: the bounds) that every iteration narrows by the sign of c' (the minimum lies
-    downhill). Per start and iteration: the Newton point u - c'/c'' where c'' > 0 and it lies
-    inside the bracket, else the bound where the Newton point lies beyond one (once per start), else
-    the midpoint towards the bracket's downhill end; a trial that does not lower c is rejected and
-    becomes that end. Converged (as `_levenberg_marquardt`): a step <= tol relative, a zero slope
-    or cost, a predicted decrease c'^2 / (2 c'') <= tol / 100 relative, or an accepted step whose
-    actual and predicted relative decreases are both <= tol; a start at a bound whose slope points
-    outwards stops there. The best start (ties: nearest the registry defaults) is the solution,
-    with f and df/du at it (the H_REL points) for the covariance."""
-    lo, hi = float(prob.lower[0]), float(prob.upper[0])
-    u, state, cols, converged, it = _newton_rows(
-        prob, np.reshape(starts, (-1, 1)), tol, max_iterations, brackets
-    )
     cost = np.array([st[0] for st in state])
     best = int(np.argmin(cost))
     ties = np.flatnonzero(cost <= cost[best] + TIE * (1.0 + cost[best]))
