@@ -30,6 +30,19 @@ SQRT2 = math.sqrt(2.0)
 # its 6-8 nodes cost less than the ~17 strided terms (and the tables end at 2^15)
 _STRIDE_MAX = 4096.0
 
+# _exp_small: exp(x) by its Taylor polynomial of degree 8 where |x| <= this (see there)
+_EXP_SMALL = 0.0526
+
+
+@njit(cache=True, error_model="numpy")
+def _exp_small(x: float) -> float:
+    """e^x for |x| <= _EXP_SMALL = 0.0526 by its Taylor polynomial of degree 8 (Horner), ~4x cheaper
+    than a libm call. Relative error: truncation |x|^9/9! e^(2|x|) <= 1.1e-17, rounding of Horner
+    near 1 <= 1.1 u (u = 2^-53, each inner step is damped by |x| <= 0.053), in all <= 1.4e-16
+    (tests/models/test_bk_series_engine.py checks it against mpmath)."""
+    return 1.0 + x * (1.0 + x * (0.5 + x * (1.0 / 6.0 + x * (1.0 / 24.0 + x * (1.0 / 120.0 + x * (
+        1.0 / 720.0 + x * (1.0 / 5040.0 + x * (1.0 / 40320.0))))))))
+
 
 @njit(cache=True, error_model="numpy")
 def _lnh(gauss: bool, m: float, lnm: float, p: float) -> float:
@@ -184,16 +197,14 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
         e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
         s += e
         n += 1
-        if e > 1e200:  # started far left of the peak: rescale
-            s /= e
-            eprev /= e
-            shift += math.log(e)
-            e = 1.0
-        if e == 0.0 and m - h >= mlc:  # underflowed past the peak (tiny g)
-            tail_r = 0.0
-            break
-        if e < eprev and m - h >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev
-            tail_r = e * e / (eprev - e)
+        if e > eprev:  # still rising: the walk started left of the peak
+            if e > 1e200:  # far left: rescale
+                s /= e
+                eprev /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m - h >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev (or e = 0)
+            tail_r = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
     tail_l = 0.0
@@ -206,12 +217,13 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
         e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
         s += e
         n += 1
-        if e > 1e200:
-            s /= e
-            eprev /= e
-            shift += math.log(e)
-            e = 1.0
-        if m > 1 and m >= mlc and (e == 0.0 or (e < eprev and e * e <= half * s * (eprev - e))):
+        if e > eprev:
+            if e > 1e200:
+                s /= e
+                eprev /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m > 1 and m >= mlc and e * e <= half * s * (eprev - e):
             tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
@@ -224,7 +236,7 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi: np.ndarray,
            llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
     """The exact walk (stride 1) of _walk by recurrence, with its stopping rules. Gauss: each term is
@@ -246,27 +258,29 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
     eprev = 1.0
     cur = 1.0  # gauss: the term t_m / t_mc; exp: the Poisson ratio
     m = mc
+    a = invm[mc]
     while m + 1 < ntab:
         m += 1
         if gauss:
-            cur *= (g * invm[m]) * ((m - 1) * invm[m]) * math.exp(p * (invm[m - 1] * invm[m]))
+            b = invm[m]
+            x = p * (a * b)
+            a = b
+            cur *= (g * b) * (1.0 - b) * (_exp_small(x) if x <= _EXP_SMALL else math.exp(x))
             e = cur
         else:
             cur *= g * invm[m]
             e = cur * (_hexp(float(m), p) * hc)
         s += e
         n += 1
-        if e > 1e200:  # started far left of the peak: rescale
-            s /= e
-            eprev /= e
-            cur /= e
-            shift += math.log(e)
-            e = 1.0
-        if e == 0.0 and m - 1 >= mlc:
-            tail_r = 0.0
-            break
-        if e < eprev and m - 1 >= mlc and e * e <= half * s * (eprev - e):
-            tail_r = e * e / (eprev - e)
+        if e > eprev:  # still rising: the walk started left of the peak
+            if e > 1e200:  # far left: rescale
+                s /= e
+                eprev /= e
+                cur /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m - 1 >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev (or e = 0)
+            tail_r = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
     tail_l = 0.0
@@ -274,9 +288,13 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
     cur = eprev
     ginv = 1.0 / g
     m = mc
+    b = invm[mc]
     while m > 1:
         if gauss:  # t_(m-1)/t_m = m/g m/(m-1) exp(-p/(m(m-1)))
-            cur *= (m * ginv) * (m * invm[m - 1]) * math.exp(-p * (invm[m] * invm[m - 1]))
+            a = b
+            b = invm[m - 1]
+            x = p * (a * b)
+            cur *= (m * ginv) * (m * b) * (_exp_small(-x) if x <= _EXP_SMALL else math.exp(-x))
             m -= 1
             e = cur
         else:
@@ -285,13 +303,14 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
             e = cur * (_hexp(float(m), p) * hc)
         s += e
         n += 1
-        if e > 1e200:
-            s /= e
-            eprev /= e
-            cur /= e
-            shift += math.log(e)
-            e = 1.0
-        if m > 1 and m >= mlc and (e == 0.0 or (e < eprev and e * e <= half * s * (eprev - e))):
+        if e > eprev:
+            if e > 1e200:
+                s /= e
+                eprev /= e
+                cur /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m > 1 and m >= mlc and e * e <= half * s * (eprev - e):
             tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
@@ -348,59 +367,57 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
     would be 1 or the peak lies too close to m = 1. Beyond: Gauss-Hermite on the real summand,
     with the node count from the calibrated |c3| table (exact or strided walk if none fits)."""
     ntab = lhi.size
-    # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
-    if gauss and lng - math.log(4.0) + 0.5 * p <= 0.0:
-        lv, n, b = _walk1(gauss, g, lng, p, 1, tol, lhi, llo, invm)
-        return lv, b, n
-    m0 = _peak_m(gauss, g, lng, p)
-    mc = int(m0 + 0.5)
-    if mc <= 8:
-        lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
-        return lv, b, n
-    d1, d2 = _dl(gauss, m0, lng, p)
-    w = 1.0 / math.sqrt(max(-d2, 1e-300))
-    w = min(w, 4.0 * math.sqrt(m0 + 1.0))
-    if m0 + 16.0 * w > _STRIDE_MAX:
-        # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
-        # off by a small fraction of w, so one Newton step from the start is enough
-        # (bench/bench_series.py measures the achieved error).
-        mstar = _newton_u(m0, d1, d2)
-        _, d2 = _dl(gauss, mstar, lng, p)
+    m0 = 1.0
+    mc = 1  # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
+    if not (gauss and lng - math.log(4.0) + 0.5 * p <= 0.0):
+        m0 = _peak_m(gauss, g, lng, p)
+        mc = int(m0 + 0.5)
+    if mc > 8:
+        d1, d2 = _dl(gauss, m0, lng, p)
         w = 1.0 / math.sqrt(max(-d2, 1e-300))
-        c3 = abs(_c3(gauss, mstar, p, w))
-        far = mstar + 16.0 * w > ntab - 8
-        nr = rules.shape[0]
-        j = nr - 1
-        ok = False
-        for jj in range(nr):
-            if c3 <= rules[jj, 0]:
-                j = jj
-                ok = True
-                break
-        lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
-        if (ok and lo_edge >= 16.0) or far:
-            k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
-            nn = int(rules[j, 2]) if ok else gh.shape[1]
-            lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn)
-            # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
-            return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
-        mc = int(mstar + 0.5)
-    # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
-    # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
-    # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
-    # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
-    we = 0.85 * w
-    if we * we > 0.5 * lalias:
-        hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
-        # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
-        x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
-        x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
-        if hstride >= 2 and x1 < -(2.0 * D + 10.0):
-            lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
-            if n > 0:
-                # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
-                # is at most 4 exp(-lalias) = tol/4
-                return lv, b + 0.25 * tol, n
+        w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+        if m0 + 16.0 * w > _STRIDE_MAX:
+            # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
+            # off by a small fraction of w, so one Newton step from the start is enough
+            # (bench/bench_series.py measures the achieved error).
+            mstar = _newton_u(m0, d1, d2)
+            _, d2 = _dl(gauss, mstar, lng, p)
+            w = 1.0 / math.sqrt(max(-d2, 1e-300))
+            c3 = abs(_c3(gauss, mstar, p, w))
+            far = mstar + 16.0 * w > ntab - 8
+            nr = rules.shape[0]
+            j = nr - 1
+            ok = False
+            for jj in range(nr):
+                if c3 <= rules[jj, 0]:
+                    j = jj
+                    ok = True
+                    break
+            lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
+            if (ok and lo_edge >= 16.0) or far:
+                k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
+                nn = int(rules[j, 2]) if ok else gh.shape[1]
+                lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn)
+                # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
+                return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
+            mc = int(mstar + 0.5)
+        # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
+        # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
+        # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
+        # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
+        we = 0.85 * w
+        if we * we > 0.5 * lalias:
+            hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
+            # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
+            x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
+            x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
+            if hstride >= 2 and x1 < -(2.0 * D + 10.0):
+                lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
+                if n > 0:
+                    # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
+                    # is at most 4 exp(-lalias) = tol/4
+                    return lv, b + 0.25 * tol, n
+    # the one call site of the exact walk (inlined: no reference counting of the table arguments)
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n
 
