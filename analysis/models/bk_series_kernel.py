@@ -29,20 +29,9 @@ SQRT2 = math.sqrt(2.0)
 # strided walks on the ln m! tables while the window stays below this m; Gauss-Hermite beyond, where
 # its 6-8 nodes cost less than the ~17 strided terms (and the tables end at 2^15)
 _STRIDE_MAX = 4096.0
-
-# _exp_small: exp(x) by its Taylor polynomial of degree 8 where |x| <= this (see there)
-_EXP_SMALL = 0.0526
-
-
-@njit(cache=True, error_model="numpy")
-def _exp_small(x: float) -> float:
-    """e^x for |x| <= _EXP_SMALL = 0.0526 by its Taylor polynomial of degree 8 (Horner), ~4x cheaper
-    than a libm call. Relative error: truncation |x|^9/9! e^(2|x|) <= 1.1e-17, rounding of Horner
-    near 1 <= 1.1 u (u = 2^-53, each inner step is damped by |x| <= 0.053), in all <= 1.4e-16
-    (tests/models/test_bk_series_engine.py checks it against mpmath)."""
-    return 1.0 + x * (1.0 + x * (0.5 + x * (1.0 / 6.0 + x * (1.0 / 24.0 + x * (1.0 / 120.0 + x * (
-        1.0 / 720.0 + x * (1.0 / 5040.0 + x * (1.0 / 40320.0))))))))
-
+# series_kernel visits the points of calls from this size on grouped by ln g, in this many groups
+_GROUP_MIN = 256
+_NGROUP = 64
 
 @njit(cache=True, error_model="numpy")
 def _lnh(gauss: bool, m: float, lnm: float, p: float) -> float:
@@ -76,6 +65,19 @@ def _dl(gauss: bool, m: float, lng: float, p: float) -> tuple[float, float]:
         d1 = 1.0 / m - 3.0 * m / s
         d2 = -1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
     return lng - psi + d1, -tri + d2
+
+
+@njit(cache=True, error_model="numpy")
+def _d2(gauss: bool, m: float, p: float) -> float:
+    """l''(m) of _dl alone (the same expressions, without the digamma and its log)."""
+    r = 1.0 / (m + 1.0)
+    r2 = r * r
+    tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
+    if gauss:
+        rm = 1.0 / m
+        return -tri + rm * rm * (1.0 - 2.0 * p * rm)
+    s = m * m + p
+    return -tri - 1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
 
 
 @njit(cache=True, error_model="numpy")
@@ -265,7 +267,7 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
             b = invm[m]
             x = p * (a * b)
             a = b
-            cur *= (g * b) * (1.0 - b) * (_exp_small(x) if x <= _EXP_SMALL else math.exp(x))
+            cur *= (g * b) * (1.0 - b) * math.exp(x)
             e = cur
         else:
             cur *= g * invm[m]
@@ -294,7 +296,7 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
             a = b
             b = invm[m - 1]
             x = p * (a * b)
-            cur *= (m * ginv) * (m * b) * (_exp_small(-x) if x <= _EXP_SMALL else math.exp(-x))
+            cur *= (m * ginv) * (m * b) * math.exp(-x)
             m -= 1
             e = cur
         else:
@@ -373,13 +375,14 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
         m0 = _peak_m(gauss, g, lng, p)
         mc = int(m0 + 0.5)
     if mc > 8:
-        d1, d2 = _dl(gauss, m0, lng, p)
+        d2 = _d2(gauss, m0, p)  # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
         w = 1.0 / math.sqrt(max(-d2, 1e-300))
         w = min(w, 4.0 * math.sqrt(m0 + 1.0))
         if m0 + 16.0 * w > _STRIDE_MAX:
             # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
             # off by a small fraction of w, so one Newton step from the start is enough
             # (bench/bench_series.py measures the achieved error).
+            d1, d2 = _dl(gauss, m0, lng, p)
             mstar = _newton_u(m0, d1, d2)
             _, d2 = _dl(gauss, mstar, lng, p)
             w = 1.0 / math.sqrt(max(-d2, 1e-300))
@@ -406,12 +409,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
         # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
         # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
         we = 0.85 * w
-        if we * we > 0.5 * lalias:
-            hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
+        if we * we > 0.5 * lalias:  # then 1 - lalias/we^2 > -1: the acos is below pi and h >= 2
             # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
             x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
             x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
-            if hstride >= 2 and x1 < -(2.0 * D + 10.0):
+            far1 = x1 < -(2.0 * D + 10.0)
+            hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we))) if far1 else 1
+            if hstride >= 2:
                 lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
                 if n > 0:
                     # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
@@ -420,6 +424,16 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
     # the one call site of the exact walk (inlined: no reference counting of the table arguments)
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n
+
+
+@njit(cache=True, error_model="numpy")
+def _group(lng: float) -> int:
+    """The group of a point in series_kernel's visiting order: floor(ln g) + 32, clipped to 0..63."""
+    if lng < -32.0:
+        return 0
+    if lng >= 31.0:
+        return _NGROUP - 1
+    return int(lng + 32.0)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # dask threads of the maps run it in parallel
@@ -438,26 +452,69 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     D = math.log(1.0 / tol) + math.log(8.0)
     zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
-    for i in range(g.size):
-        gi = g[i]
-        qi = q[i]
-        if not (gi >= 0.0 and gi < math.inf):
+    npt = g.size
+    # Large calls evaluate the points grouped by floor(ln g) (a stable counting sort; inputs gathered
+    # into and results scattered back from contiguous copies), so that neighbours take the same method
+    # and walks of similar length: the branches predict (on the mixed sample in random order a few
+    # % of the time, bench/results/series.md). Small calls (a fit's 18 angles, already ordered) skip it.
+    grouped = npt >= _GROUP_MIN
+    gs, qs, ls = g, q, g  # ls (ln g) is read only when grouped
+    o3, nt, qd = out, nterms, quad
+    order = nterms  # read only when grouped
+    if grouped:
+        ls = np.empty(npt)
+        counts = np.zeros(_NGROUP + 1, np.int64)
+    for i in range(npt):  # every value is checked before any is evaluated
+        if not (g[i] >= 0.0 and g[i] < math.inf):
             return 1
-        if not (qi >= 0.0 and qi < math.inf):
+        if not (q[i] >= 0.0 and q[i] < math.inf):
             return 2
+        if grouped:
+            ls[i] = math.log(g[i]) if g[i] > 0.0 else -math.inf
+            counts[_group(ls[i]) + 1] += 1
+    if grouped:
+        for j in range(_NGROUP):
+            counts[j + 1] += counts[j]
+        order = np.empty(npt, np.int64)
+        gs = np.empty(npt)
+        qs = np.empty(npt)
+        lsorted = np.empty(npt)
+        for i in range(npt):
+            k = _group(ls[i])
+            j = counts[k]
+            counts[k] = j + 1
+            order[j] = i
+            gs[j] = g[i]
+            qs[j] = q[i]
+            lsorted[j] = ls[i]
+        ls = lsorted
+        o3 = np.empty((3, npt))
+        nt = np.empty(npt, np.int64)
+        qd = np.empty(npt, np.bool_)
+    for j in range(npt):
+        gi = gs[j]
+        qi = qs[j]
         p = 0.25 * qi * qi if gauss else qi * qi
         if gi == 0.0:  # only m = 1 survives: S/g = h(1), S = 0
             lv = _lnh(gauss, 1.0, 0.0, p) if over_g else -math.inf
             b = 0.0
             n = 1
         else:
-            lng = math.log(gi)
+            lng = ls[j] if grouped else math.log(gi)
             lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, zl, lalias)
             if not over_g:
                 lv += lng
-        out[0, i] = lv
-        out[1, i] = math.exp(lv) if lv < 709.0 else math.inf
-        out[2, i] = b
-        nterms[i] = n if n > 0 else -n
-        quad[i] = n < 0
+        o3[0, j] = lv
+        o3[1, j] = math.exp(lv) if lv < 709.0 else math.inf
+        o3[2, j] = b
+        nt[j] = n if n > 0 else -n
+        qd[j] = n < 0
+    if grouped:
+        for j in range(npt):
+            i = order[j]
+            out[0, i] = o3[0, j]
+            out[1, i] = o3[1, j]
+            out[2, i] = o3[2, j]
+            nterms[i] = nt[j]
+            quad[i] = qd[j]
     return 0
