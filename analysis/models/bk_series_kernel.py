@@ -13,9 +13,18 @@ are inlined into ``series_kernel`` (``inline="always"``, each has one call site)
 arrays to a compiled function that is not inlined increments and decrements each array's reference
 count (atomic operations); perf showed NRT_incref/NRT_decref in ~6 % of the samples. Inlining them
 cut the kernel's CPU time on the mixed sample by ~8 % (320 vs 346 ns per point, tol 1e-10, best of
-8 rounds) for ~1 s more compilation; inlining also ``_walk1`` (three call sites), ``_term`` and
-``_l_real`` gained ~2 % more but tripled the compile time (14 s instead of 5 s of JIT CPU).
-"""
+8 rounds) for ~1 s more compilation. ``_walk1`` now has one call site too (the end of ``_one``) and
+is inlined.
+
+Per-point cost (issue 10 item 4, gauss, tol 1e-10, 20000 mixed points, JIT, CPU ns per point, best
+of interleaved rounds on a shared machine): 322 before this revision, 290 after, from (a) the walks'
+stop tests as one rising/falling branch per term (the exact-walk class 528 -> 481 ns), (b) l'' alone
+(``_d2``, no digamma log) where only the peak's width is needed, acos only where a strided walk is
+possible, (c) large calls evaluated grouped by ln g so that the branches predict (a few %). Tried and
+not kept (no net gain measured): a degree-8 Taylor polynomial instead of libm exp for the small
+ratio arguments (exact walks -4 %, walks from m = 1 +5 %); an exp with its own 64-entry table
+(slower in the walks than glibc's); the tables interleaved per m for the strided walk's lookups
+(the trial, which built them per call, was slower)."""
 
 from __future__ import annotations
 
@@ -246,7 +255,11 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
     moderate argument per term: the Poisson and the exp(-p/m) factors, which can under- and
     overflow on their own where g -> 0 and p is large, are never formed apart). Exp: the Poisson
     ratio g/m as a product times h(m)/h(mc) (no exp). Relative rounding ~3 ulp per term, ~1e-14
-    over the longest walks."""
+    over the longest walks.
+
+    Stop test (each side, as _walk): a term above its predecessor is still left of the peak (rescaled
+    if > 1e200); a term below it (or 0) ends the side once m is in the log-concave range and
+    e R/(1-R) <= tol/2 of the partial sum, R = e/eprev, the geometric bound of everything beyond."""
     ntab = lhi.size
     mc = min(max(mc, 1), ntab - 2)
     fmc = float(mc)
@@ -384,7 +397,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
             # (bench/bench_series.py measures the achieved error).
             d1, d2 = _dl(gauss, m0, lng, p)
             mstar = _newton_u(m0, d1, d2)
-            _, d2 = _dl(gauss, mstar, lng, p)
+            d2 = _d2(gauss, mstar, p)
             w = 1.0 / math.sqrt(max(-d2, 1e-300))
             c3 = abs(_c3(gauss, mstar, p, w))
             far = mstar + 16.0 * w > ntab - 8

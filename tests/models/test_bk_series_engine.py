@@ -290,3 +290,41 @@ def test_any_input_layout_reaches_the_one_compiled_signature() -> None:
     assert np.array_equal(gaussian_series(g, q).value, gaussian_series(g.copy(), q.copy()).value)
     st = np.arange(12.0)[::3]
     assert np.array_equal(gaussian_series(st, 1.0).value, gaussian_series(st.copy(), 1.0).value)
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_grouped_evaluation_does_not_depend_on_the_order(kind: str) -> None:
+    """Calls of >= 256 points are evaluated grouped by ln g (the kernel gathers, evaluates and scatters
+    back): every point's value, terms, method and bound are those of the same point evaluated alone
+    in a small (ungrouped) call, whatever the order of the input."""
+    rng = np.random.default_rng(21)
+    g, q = _sample(rng, 1200, gmax_exp=8.0)
+    g[::97] = 0.0  # g = 0 points take their own branch
+    perm = rng.permutation(g.size)
+    for tol in (1e-10, 1e-15):
+        ref = [FUNCS[kind](g[i:i + 200], q[i:i + 200], tol) for i in range(0, g.size, 200)]
+        big = FUNCS[kind](g, q, tol)
+        shuffled = FUNCS[kind](g[perm], q[perm], tol)
+        for field in ("log_value", "value", "n_terms", "quadrature", "bound"):
+            small = np.concatenate([getattr(r, field) for r in ref])
+            assert np.array_equal(getattr(big, field), small), field
+            assert np.array_equal(getattr(shuffled, field), small[perm]), field
+
+
+def test_a_bad_value_anywhere_in_a_large_call_is_reported() -> None:
+    """Every value is checked before any is evaluated, also where the call is grouped."""
+    g = np.geomspace(1e-3, 1e3, 1000)
+    q = np.ones_like(g)
+    with pytest.raises(ValueError, match="g must be"):
+        gaussian_series(np.concatenate([g, [np.nan]]), np.concatenate([q, [1.0]]))
+    with pytest.raises(ValueError, match="vxy_t must be"):
+        exponential_series(np.concatenate([g, [1.0]]), np.concatenate([q, [-1.0]]))
+
+
+def test_walks_end_where_the_terms_underflow() -> None:
+    """g = 1e-300: the terms after m = 2 are 0; the walk ends there with a zero tail (it once ran on
+    where two successive terms were both 0)."""
+    for fn in FUNCS.values():
+        r = fn(np.array([1e-300, 1e-200]), np.array([0.0, 2.0]), 1e-10)
+        assert np.all(r.n_terms <= 6) and np.all(r.bound == 0.0)
+        assert np.all(np.isfinite(r.log_value))
