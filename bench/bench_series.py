@@ -39,6 +39,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "models"))
 
 BASELINE_COMMIT = "80abeead32faa52599e6f458679c0c192ca76202"  # numpy log-space engine (issue 10)
+# the compiled kernel before the SERIES3 revision (its JIT form, timed in the same run on the same points)
+KERNEL_COMMIT = "ad06ee18fac5e7298fa670389101906e257e1d4c"
+KERNEL = "analysis/models/bk_series_kernel.py"
 ENGINE = "analysis/models/bk_series.py"
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14, 1e-15)
 TARGET_TOL = 1e-10
@@ -90,6 +93,39 @@ def _baseline_module():
     assert spec.loader is not None
     spec.loader.exec_module(mod)
     return mod, ""
+
+
+def _jit_gaussian(commit: str | None):
+    """gaussian_series through the JIT form (numba, not cached) of the kernel at ``commit`` (None: the
+    working tree's), with today's tables (which the kernel of KERNEL_COMMIT shares); or None with the
+    reason. Both sides of the before/after comparison are compiled the same way."""
+    if commit is None:
+        src = (ROOT / KERNEL).read_text()
+    else:
+        try:
+            src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{KERNEL}"],
+                                 capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError) as exc:
+            return None, f"kernel of {commit[:7]} not available ({exc})"
+    name = f"bk_series_kernel_{commit[:7] if commit else 'now'}"
+    path = Path(tempfile.mkdtemp()) / f"{name}.py"
+    path.write_text(src.replace("cache=True", "cache=False"))
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    from analysis.models import bk_series
+
+    def gaussian(g: np.ndarray, q: np.ndarray, tol: float):
+        tabs, gh, rules = bk_series._tables()
+        level = "loose" if tol >= 1e-7 else ("mid" if tol >= 1e-11 else "tight")
+        out = np.empty((3, g.size))
+        nterms = np.empty(g.size, dtype=np.int64)
+        quad = np.empty(g.size, dtype=np.bool_)
+        mod.series_kernel(True, g, q, float(tol), False, tabs, gh, rules[level], out, nterms, quad)
+        return out, nterms
+
+    return gaussian, ""
 
 
 def _err(lv: np.ndarray, ref_log: np.ndarray) -> np.ndarray:
@@ -239,6 +275,19 @@ def main() -> tuple[str, list[dict]]:
             r = base.gaussian_series(g_ref, q_ref, tol)
             eq, rate = exp_equivalents(base.gaussian_series, gd, qd, tol)
             base_rows.append((tol, float(_err(r.log_value, ref_log["gauss"]).max()), eq, rate))
+    prev, why_prev = _jit_gaussian(KERNEL_COMMIT)
+    now_jit, _ = _jit_gaussian(None)
+    prev_rows = []  # (tol, err vs mpmath before, now: exp-eq, ns; before: exp-eq, ns), alternating
+    if prev and now_jit:
+        for tol in (1e-10, 1e-15):
+            e_prev = float(_err(prev(g_ref, q_ref, tol)[0][0], ref_log["gauss"]).max())
+            res: dict[str, list[tuple[float, float]]] = {"now": [], "prev": []}
+            for _ in range(5):
+                res["now"].append(exp_equivalents(now_jit, gd, qd, tol, rounds=3))
+                res["prev"].append(exp_equivalents(prev, gd, qd, tol, rounds=3))
+            agg = {k: (float(np.median([r[0] for r in v])), 1e9 / max(r[1] for r in v))
+                   for k, v in res.items()}
+            prev_rows.append((tol, e_prev, *agg["now"], *agg["prev"]))
     by_size = []
     for n in SIZES:
         g_n, q_n = gd[:n].copy(), qd[:n].copy()
@@ -304,6 +353,22 @@ def main() -> tuple[str, list[dict]]:
                    "| – | – |")
     if not base:
         out.append(f"| baseline | {why} | | | | | | |")
+    out += [
+        "",
+        f"Before and after this revision's kernel changes: the kernel of commit {KERNEL_COMMIT[:7]} and the "
+        "working tree's, both in their JIT form (compiled alike), on the same tables and the same "
+        f"{gd.size} mixed points, gauss; five alternating measurements of each (exp-equivalents: median; "
+        "CPU ns: best).",
+        "",
+        "| requested tol | max error vs mpmath, before | np.exp-equivalents / point, before | now | "
+        "CPU ns / point, before | now | change of CPU time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for tol, e_prev, now_eq, now_ns, prev_eq, prev_ns in prev_rows:
+        out.append(f"| {tol:.0e} | {e_prev:.1e} | {prev_eq:.0f} | {now_eq:.0f} | {prev_ns:.0f} "
+                   f"| {now_ns:.0f} | {now_ns / prev_ns - 1:+.0%} |")
+    if not prev:
+        out.append(f"| {why_prev} | | | | | | |")
     total = sum(c[1] * c[2] for c in classes)
     out += [
         "",
@@ -374,7 +439,9 @@ def main() -> tuple[str, list[dict]]:
         "(terms from a double-double ln m! table; trapezoidal rule on integer nodes; aliasing bounded "
         "through the Poisson characteristic "
         "function exp(-w^2 (1 - cos 2 pi/h)) with margins). Beyond: Gauss-Hermite on the real summand "
-        "in Loader's deviance form, nodes from the calibrated skewness table. See `bench/series.png`.",
+        "in Loader's deviance form, nodes from the calibrated skewness table. Calls of 256 points or more "
+        "are evaluated grouped by ln g (counting sort) so that neighbouring points take the same branches. "
+        "See `bench/series.png`.",
     ]
     import figures
 

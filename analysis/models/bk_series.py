@@ -42,7 +42,7 @@ the cheapest exact representation:
 The work is bounded: about 2 sqrt(2 D) w / h terms for any width (h grows with w), at most a few
 hundred where a wide peak touches m = 1 (g ~ 30-60), and 6-32 nodes beyond. The result carries the
 number of terms or nodes, whether quadrature was used, and the bound reached. Calls of 256 points or
-more are evaluated grouped by floor(ln g) (a stable counting sort in the kernel: neighbouring points
+more are evaluated grouped by quarters of ln g (a stable counting sort in the kernel: neighbouring points
 then take the same method and branches predict); each point's result does not depend on the order.
 bench/bench_series.py measures error against mpmath and cost in np.exp-equivalents per point.
 """

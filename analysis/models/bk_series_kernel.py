@@ -40,7 +40,7 @@ SQRT2 = math.sqrt(2.0)
 _STRIDE_MAX = 4096.0
 # series_kernel visits the points of calls from this size on grouped by ln g, in this many groups
 _GROUP_MIN = 256
-_NGROUP = 64
+_NGROUP = 256
 
 @njit(cache=True, error_model="numpy")
 def _lnh(gauss: bool, m: float, lnm: float, p: float) -> float:
@@ -441,12 +441,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
 
 @njit(cache=True, error_model="numpy")
 def _group(lng: float) -> int:
-    """The group of a point in series_kernel's visiting order: floor(ln g) + 32, clipped to 0..63."""
+    """The group of a point in series_kernel's visiting order: floor(4 (ln g + 32)), clipped to 0..255
+    (quarters of ln g from g = e^-32 to e^32; 64 groups of whole units were ~1 % slower)."""
     if lng < -32.0:
         return 0
-    if lng >= 31.0:
+    if lng >= 31.75:
         return _NGROUP - 1
-    return int(lng + 32.0)
+    return int(4.0 * (lng + 32.0))
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # dask threads of the maps run it in parallel
@@ -466,7 +467,7 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
     npt = g.size
-    # Large calls evaluate the points grouped by floor(ln g) (a stable counting sort; inputs gathered
+    # Large calls evaluate the points grouped by floor(4 ln g) (a stable counting sort; inputs gathered
     # into and results scattered back from contiguous copies), so that neighbours take the same method
     # and walks of similar length: the branches predict (on the mixed sample in random order a few
     # % of the time, bench/results/series.md). Small calls (a fit's 18 angles, already ordered) skip it.
