@@ -13,9 +13,18 @@ are inlined into ``series_kernel`` (``inline="always"``, each has one call site)
 arrays to a compiled function that is not inlined increments and decrements each array's reference
 count (atomic operations); perf showed NRT_incref/NRT_decref in ~6 % of the samples. Inlining them
 cut the kernel's CPU time on the mixed sample by ~8 % (320 vs 346 ns per point, tol 1e-10, best of
-8 rounds) for ~1 s more compilation; inlining also ``_walk1`` (three call sites), ``_term`` and
-``_l_real`` gained ~2 % more but tripled the compile time (14 s instead of 5 s of JIT CPU).
-"""
+8 rounds) for ~1 s more compilation. ``_walk1`` now has one call site too (the end of ``_one``) and
+is inlined.
+
+Per-point cost (issue 10 item 4, gauss, tol 1e-10, 20000 mixed points, JIT, CPU ns per point, best
+of interleaved rounds on a shared machine): 322 before this revision, 290 after, from (a) the walks'
+stop tests as one rising/falling branch per term (the exact-walk class 528 -> 481 ns), (b) l'' alone
+(``_d2``, no digamma log) where only the peak's width is needed, acos only where a strided walk is
+possible, (c) large calls evaluated grouped by ln g so that the branches predict (a few %). Tried and
+not kept (no net gain measured): a degree-8 Taylor polynomial instead of libm exp for the small
+ratio arguments (exact walks -4 %, walks from m = 1 +5 %); an exp with its own 64-entry table
+(slower in the walks than glibc's); the tables interleaved per m for the strided walk's lookups
+(the trial, which built them per call, was slower)."""
 
 from __future__ import annotations
 
@@ -29,7 +38,9 @@ SQRT2 = math.sqrt(2.0)
 # strided walks on the ln m! tables while the window stays below this m; Gauss-Hermite beyond, where
 # its 6-8 nodes cost less than the ~17 strided terms (and the tables end at 2^15)
 _STRIDE_MAX = 4096.0
-
+# series_kernel visits the points of calls from this size on grouped by ln g, in this many groups
+_GROUP_MIN = 256
+_NGROUP = 256
 
 @njit(cache=True, error_model="numpy")
 def _lnh(gauss: bool, m: float, lnm: float, p: float) -> float:
@@ -63,6 +74,19 @@ def _dl(gauss: bool, m: float, lng: float, p: float) -> tuple[float, float]:
         d1 = 1.0 / m - 3.0 * m / s
         d2 = -1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
     return lng - psi + d1, -tri + d2
+
+
+@njit(cache=True, error_model="numpy")
+def _d2(gauss: bool, m: float, p: float) -> float:
+    """l''(m) of _dl alone (the same expressions, without the digamma and its log)."""
+    r = 1.0 / (m + 1.0)
+    r2 = r * r
+    tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
+    if gauss:
+        rm = 1.0 / m
+        return -tri + rm * rm * (1.0 - 2.0 * p * rm)
+    s = m * m + p
+    return -tri - 1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
 
 
 @njit(cache=True, error_model="numpy")
@@ -184,16 +208,14 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
         e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
         s += e
         n += 1
-        if e > 1e200:  # started far left of the peak: rescale
-            s /= e
-            eprev /= e
-            shift += math.log(e)
-            e = 1.0
-        if e == 0.0 and m - h >= mlc:  # underflowed past the peak (tiny g)
-            tail_r = 0.0
-            break
-        if e < eprev and m - h >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev
-            tail_r = e * e / (eprev - e)
+        if e > eprev:  # still rising: the walk started left of the peak
+            if e > 1e200:  # far left: rescale
+                s /= e
+                eprev /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m - h >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev (or e = 0)
+            tail_r = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
     tail_l = 0.0
@@ -206,12 +228,13 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
         e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
         s += e
         n += 1
-        if e > 1e200:
-            s /= e
-            eprev /= e
-            shift += math.log(e)
-            e = 1.0
-        if m > 1 and m >= mlc and (e == 0.0 or (e < eprev and e * e <= half * s * (eprev - e))):
+        if e > eprev:
+            if e > 1e200:
+                s /= e
+                eprev /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m > 1 and m >= mlc and e * e <= half * s * (eprev - e):
             tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
@@ -224,7 +247,7 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi: np.ndarray,
            llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
     """The exact walk (stride 1) of _walk by recurrence, with its stopping rules. Gauss: each term is
@@ -232,7 +255,11 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
     moderate argument per term: the Poisson and the exp(-p/m) factors, which can under- and
     overflow on their own where g -> 0 and p is large, are never formed apart). Exp: the Poisson
     ratio g/m as a product times h(m)/h(mc) (no exp). Relative rounding ~3 ulp per term, ~1e-14
-    over the longest walks."""
+    over the longest walks.
+
+    Stop test (each side, as _walk): a term above its predecessor is still left of the peak (rescaled
+    if > 1e200); a term below it (or 0) ends the side once m is in the log-concave range and
+    e R/(1-R) <= tol/2 of the partial sum, R = e/eprev, the geometric bound of everything beyond."""
     ntab = lhi.size
     mc = min(max(mc, 1), ntab - 2)
     fmc = float(mc)
@@ -246,27 +273,29 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
     eprev = 1.0
     cur = 1.0  # gauss: the term t_m / t_mc; exp: the Poisson ratio
     m = mc
+    a = invm[mc]
     while m + 1 < ntab:
         m += 1
         if gauss:
-            cur *= (g * invm[m]) * ((m - 1) * invm[m]) * math.exp(p * (invm[m - 1] * invm[m]))
+            b = invm[m]
+            x = p * (a * b)
+            a = b
+            cur *= (g * b) * (1.0 - b) * math.exp(x)
             e = cur
         else:
             cur *= g * invm[m]
             e = cur * (_hexp(float(m), p) * hc)
         s += e
         n += 1
-        if e > 1e200:  # started far left of the peak: rescale
-            s /= e
-            eprev /= e
-            cur /= e
-            shift += math.log(e)
-            e = 1.0
-        if e == 0.0 and m - 1 >= mlc:
-            tail_r = 0.0
-            break
-        if e < eprev and m - 1 >= mlc and e * e <= half * s * (eprev - e):
-            tail_r = e * e / (eprev - e)
+        if e > eprev:  # still rising: the walk started left of the peak
+            if e > 1e200:  # far left: rescale
+                s /= e
+                eprev /= e
+                cur /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m - 1 >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev (or e = 0)
+            tail_r = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
     tail_l = 0.0
@@ -274,9 +303,13 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
     cur = eprev
     ginv = 1.0 / g
     m = mc
+    b = invm[mc]
     while m > 1:
         if gauss:  # t_(m-1)/t_m = m/g m/(m-1) exp(-p/(m(m-1)))
-            cur *= (m * ginv) * (m * invm[m - 1]) * math.exp(-p * (invm[m] * invm[m - 1]))
+            a = b
+            b = invm[m - 1]
+            x = p * (a * b)
+            cur *= (m * ginv) * (m * b) * math.exp(-x)
             m -= 1
             e = cur
         else:
@@ -285,13 +318,14 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
             e = cur * (_hexp(float(m), p) * hc)
         s += e
         n += 1
-        if e > 1e200:
-            s /= e
-            eprev /= e
-            cur /= e
-            shift += math.log(e)
-            e = 1.0
-        if m > 1 and m >= mlc and (e == 0.0 or (e < eprev and e * e <= half * s * (eprev - e))):
+        if e > eprev:
+            if e > 1e200:
+                s /= e
+                eprev /= e
+                cur /= e
+                shift += math.log(e)
+                e = 1.0
+        elif m > 1 and m >= mlc and e * e <= half * s * (eprev - e):
             tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
             break
         eprev = e
@@ -348,61 +382,72 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
     would be 1 or the peak lies too close to m = 1. Beyond: Gauss-Hermite on the real summand,
     with the node count from the calibrated |c3| table (exact or strided walk if none fits)."""
     ntab = lhi.size
-    # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
-    if gauss and lng - math.log(4.0) + 0.5 * p <= 0.0:
-        lv, n, b = _walk1(gauss, g, lng, p, 1, tol, lhi, llo, invm)
-        return lv, b, n
-    m0 = _peak_m(gauss, g, lng, p)
-    mc = int(m0 + 0.5)
-    if mc <= 8:
-        lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
-        return lv, b, n
-    d1, d2 = _dl(gauss, m0, lng, p)
-    w = 1.0 / math.sqrt(max(-d2, 1e-300))
-    w = min(w, 4.0 * math.sqrt(m0 + 1.0))
-    if m0 + 16.0 * w > _STRIDE_MAX:
-        # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
-        # off by a small fraction of w, so one Newton step from the start is enough
-        # (bench/bench_series.py measures the achieved error).
-        mstar = _newton_u(m0, d1, d2)
-        _, d2 = _dl(gauss, mstar, lng, p)
+    m0 = 1.0
+    mc = 1  # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
+    if not (gauss and lng - math.log(4.0) + 0.5 * p <= 0.0):
+        m0 = _peak_m(gauss, g, lng, p)
+        mc = int(m0 + 0.5)
+    if mc > 8:
+        d2 = _d2(gauss, m0, p)  # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
         w = 1.0 / math.sqrt(max(-d2, 1e-300))
-        c3 = abs(_c3(gauss, mstar, p, w))
-        far = mstar + 16.0 * w > ntab - 8
-        nr = rules.shape[0]
-        j = nr - 1
-        ok = False
-        for jj in range(nr):
-            if c3 <= rules[jj, 0]:
-                j = jj
-                ok = True
-                break
-        lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
-        if (ok and lo_edge >= 16.0) or far:
-            k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
-            nn = int(rules[j, 2]) if ok else gh.shape[1]
-            lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn)
-            # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
-            return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
-        mc = int(mstar + 0.5)
-    # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
-    # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
-    # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
-    # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
-    we = 0.85 * w
-    if we * we > 0.5 * lalias:
-        hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we)))
-        # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
-        x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
-        x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
-        if hstride >= 2 and x1 < -(2.0 * D + 10.0):
-            lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
-            if n > 0:
-                # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
-                # is at most 4 exp(-lalias) = tol/4
-                return lv, b + 0.25 * tol, n
+        w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+        if m0 + 16.0 * w > _STRIDE_MAX:
+            # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
+            # off by a small fraction of w, so one Newton step from the start is enough
+            # (bench/bench_series.py measures the achieved error).
+            d1, d2 = _dl(gauss, m0, lng, p)
+            mstar = _newton_u(m0, d1, d2)
+            d2 = _d2(gauss, mstar, p)
+            w = 1.0 / math.sqrt(max(-d2, 1e-300))
+            c3 = abs(_c3(gauss, mstar, p, w))
+            far = mstar + 16.0 * w > ntab - 8
+            nr = rules.shape[0]
+            j = nr - 1
+            ok = False
+            for jj in range(nr):
+                if c3 <= rules[jj, 0]:
+                    j = jj
+                    ok = True
+                    break
+            lo_edge = mstar - max(zl, SQRT2 * rules[j, 3]) * w if ok else 0.0
+            if (ok and lo_edge >= 16.0) or far:
+                k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
+                nn = int(rules[j, 2]) if ok else gh.shape[1]
+                lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn)
+                # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
+                return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
+            mc = int(mstar + 0.5)
+        # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
+        # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
+        # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
+        # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
+        we = 0.85 * w
+        if we * we > 0.5 * lalias:  # then 1 - lalias/we^2 > -1: the acos is below pi and h >= 2
+            # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
+            x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
+            x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
+            far1 = x1 < -(2.0 * D + 10.0)
+            hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we))) if far1 else 1
+            if hstride >= 2:
+                lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
+                if n > 0:
+                    # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
+                    # is at most 4 exp(-lalias) = tol/4
+                    return lv, b + 0.25 * tol, n
+    # the one call site of the exact walk (inlined: no reference counting of the table arguments)
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n
+
+
+@njit(cache=True, error_model="numpy")
+def _group(lng: float) -> int:
+    """The group of a point in series_kernel's visiting order: floor(4 (ln g + 32)), clipped to 0..255
+    (quarters of ln g from g = e^-32 to e^32; 64 groups of whole units were ~1 % slower)."""
+    if lng < -32.0:
+        return 0
+    if lng >= 31.75:
+        return _NGROUP - 1
+    return int(4.0 * (lng + 32.0))
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # dask threads of the maps run it in parallel
@@ -421,26 +466,69 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     D = math.log(1.0 / tol) + math.log(8.0)
     zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
-    for i in range(g.size):
-        gi = g[i]
-        qi = q[i]
-        if not (gi >= 0.0 and gi < math.inf):
+    npt = g.size
+    # Large calls evaluate the points grouped by floor(4 ln g) (a stable counting sort; inputs gathered
+    # into and results scattered back from contiguous copies), so that neighbours take the same method
+    # and walks of similar length: the branches predict (on the mixed sample in random order a few
+    # % of the time, bench/results/series.md). Small calls (a fit's 18 angles, already ordered) skip it.
+    grouped = npt >= _GROUP_MIN
+    gs, qs, ls = g, q, g  # ls (ln g) is read only when grouped
+    o3, nt, qd = out, nterms, quad
+    order = nterms  # read only when grouped
+    if grouped:
+        ls = np.empty(npt)
+        counts = np.zeros(_NGROUP + 1, np.int64)
+    for i in range(npt):  # every value is checked before any is evaluated
+        if not (g[i] >= 0.0 and g[i] < math.inf):
             return 1
-        if not (qi >= 0.0 and qi < math.inf):
+        if not (q[i] >= 0.0 and q[i] < math.inf):
             return 2
+        if grouped:
+            ls[i] = math.log(g[i]) if g[i] > 0.0 else -math.inf
+            counts[_group(ls[i]) + 1] += 1
+    if grouped:
+        for j in range(_NGROUP):
+            counts[j + 1] += counts[j]
+        order = np.empty(npt, np.int64)
+        gs = np.empty(npt)
+        qs = np.empty(npt)
+        lsorted = np.empty(npt)
+        for i in range(npt):
+            k = _group(ls[i])
+            j = counts[k]
+            counts[k] = j + 1
+            order[j] = i
+            gs[j] = g[i]
+            qs[j] = q[i]
+            lsorted[j] = ls[i]
+        ls = lsorted
+        o3 = np.empty((3, npt))
+        nt = np.empty(npt, np.int64)
+        qd = np.empty(npt, np.bool_)
+    for j in range(npt):
+        gi = gs[j]
+        qi = qs[j]
         p = 0.25 * qi * qi if gauss else qi * qi
         if gi == 0.0:  # only m = 1 survives: S/g = h(1), S = 0
             lv = _lnh(gauss, 1.0, 0.0, p) if over_g else -math.inf
             b = 0.0
             n = 1
         else:
-            lng = math.log(gi)
+            lng = ls[j] if grouped else math.log(gi)
             lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, zl, lalias)
             if not over_g:
                 lv += lng
-        out[0, i] = lv
-        out[1, i] = math.exp(lv) if lv < 709.0 else math.inf
-        out[2, i] = b
-        nterms[i] = n if n > 0 else -n
-        quad[i] = n < 0
+        o3[0, j] = lv
+        o3[1, j] = math.exp(lv) if lv < 709.0 else math.inf
+        o3[2, j] = b
+        nt[j] = n if n > 0 else -n
+        qd[j] = n < 0
+    if grouped:
+        for j in range(npt):
+            i = order[j]
+            out[0, i] = o3[0, j]
+            out[1, i] = o3[1, j]
+            out[2, i] = o3[2, j]
+            nterms[i] = nt[j]
+            quad[i] = qd[j]
     return 0
