@@ -71,7 +71,9 @@ class Tie:
 
     def value(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
         """The tied parameter's value from the fitted ones (natural units), clipped to its bounds."""
-        return np.clip(values[self.numerator] / values[self.denominator], self.lower, self.upper)
+        # min(max(.)) is np.clip's value (NaN kept) without its Python-level dispatch
+        ratio = values[self.numerator] / values[self.denominator]
+        return np.minimum(np.maximum(ratio, self.lower), self.upper)
 
 
 def make_parameter(
@@ -113,11 +115,12 @@ class ParameterSet:
     def model_kwargs(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The model's own parameters for the rows of u (ties applied, tie inputs that are not
         model parameters dropped), natural units, one value per row."""
-        u = np.atleast_2d(u)
-        log, lo, hi = self._natural_map()
-        e = np.exp(np.clip(u, -700.0, 700.0))
-        v = e if log.all() else np.where(log, e, u)
-        v = np.clip(v, lo, hi)
+        if u.ndim != 2:
+            u = np.atleast_2d(u)
+        log, lo, hi, all_log = self._natural_map()
+        e = np.exp(np.minimum(np.maximum(u, -700.0), 700.0))  # np.clip's values, without its dispatch
+        v = e if all_log else np.where(log, e, u)
+        v = np.minimum(np.maximum(v, lo), hi)
         values = {p.name: v[:, j] for j, p in enumerate(self.free)}
         for t in self.ties:
             values[t.name] = t.value(values)
@@ -125,14 +128,15 @@ class ParameterSet:
             values.pop(t.denominator, None)
         return values
 
-    def _natural_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(log space?, lower, upper) of the free parameters as arrays, computed once."""
+    def _natural_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """(log space?, lower, upper, all in log space?) of the free parameters, computed once."""
         cached = self.__dict__.get("_map")
         if cached is None:
             cached = (
                 np.array([p.log for p in self.free], dtype=bool),
                 np.array([p.lower for p in self.free], dtype=float),
                 np.array([p.upper for p in self.free], dtype=float),
+                all(p.log for p in self.free),
             )
             self.__dict__["_map"] = cached
         return cached

@@ -85,7 +85,8 @@ class Problem:
         self.calls += 1
         kwargs = self.params.model_kwargs(us)
         f = self.model(**self._held, **kwargs)
-        return np.broadcast_to(f, (self.y.size, us.shape[0]))
+        shape = (self.y.size, us.shape[0])
+        return f if getattr(f, "shape", None) == shape else np.broadcast_to(f, shape)
 
     def stencil(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """f (n, m) and df/du (n, m, p) by central differences, one model call for the batch."""
@@ -609,67 +610,70 @@ def _stencil_2(
 ) -> tuple[np.ndarray, ...]:
     """`Problem.local` for two coordinates (the same points, steps and formulas) with the per-start
     bookkeeping in Python floats: (r (m, n), J (m, n, 2), cost (m,), H (m, 2, 2), f (m, n),
-    df/du (m, n, 2)); `fc` the free coordinates (one or both)."""
+    df/du (m, n, 2)); `fc` the free coordinates (one or both). The points are laid out per start
+    (centre, [J steps up, down,] H steps up, down, [both H steps up, both down]); the steps and
+    points as arrays, the finiteness masks only where something is not finite."""
     m = us.shape[0]
     n = prob.y.size
     q = len(fc)
-    lo, hi = prob.lower.tolist(), prob.upper.tolist()
-    rows = us.tolist()
-    pts: list[list[float]] = []
-    hsteps: list[tuple[list[float], list[float]]] = []
-    spans: list[list[float]] = []
-    for row in rows:
-        aj, bj, ah, bh = [], [], [], []
-        for j in fc:
-            mag = max(1.0, abs(row[j]))
-            h, k = H_REL * mag, H2_REL * mag
-            aj.append(min(row[j] + h, hi[j]) - row[j])
-            bj.append(row[j] - max(row[j] - h, lo[j]))
-            ah.append(min(row[j] + k, hi[j]) - row[j])
-            bh.append(row[j] - max(row[j] - k, lo[j]))
-        pts.append(row)
-        ja, jb = (aj, bj) if precise else (ah, bh)
-        for sign in (1, -1) if precise else ():
-            for t, j in enumerate(fc):
-                pt = list(row)
-                pt[j] = row[j] + aj[t] if sign > 0 else row[j] + (-bj[t])
-                pts.append(pt)
-        for sign in (1, -1):
-            for t, j in enumerate(fc):
-                pt = list(row)
-                pt[j] = row[j] + ah[t] if sign > 0 else row[j] + (-bh[t])
-                pts.append(pt)
-        if q == 2:
-            pts.append([row[0] + ah[0], row[1] + ah[1]])
-            pts.append([row[0] + (-bh[0]), row[1] + (-bh[1])])
-        hsteps.append((ah, bh))
-        spans.append([ja[t] + jb[t] for t in range(q)])
-    npts = len(pts) // m
-    f = prob.shapes(np.array(pts))  # (n, m npts), start-major columns
+    uc = us if q == 2 else us[:, fc]
+    lo, hi = (prob.lower, prob.upper) if q == 2 else (prob.lower[fc], prob.upper[fc])
+    mag = np.maximum(1.0, np.abs(uc))
+    ah = np.minimum(uc + H2_REL * mag, hi) - uc  # (m, q)
+    bh = uc - np.maximum(uc - H2_REL * mag, lo)
+    if precise:
+        aj = np.minimum(uc + H_REL * mag, hi) - uc
+        bj = uc - np.maximum(uc - H_REL * mag, lo)
+        ja, jb = aj, bj
+    else:
+        ja, jb = ah, bh
+    ho = 1 + 2 * q if precise else 1
+    npts = ho + 2 * q + (2 if q == 2 else 0)
+    pts = np.repeat(us[:, None, :], npts, axis=1)  # (m, npts, 2)
+    for t, j in enumerate(fc):
+        if precise:
+            pts[:, 1 + t, j] = uc[:, t] + aj[:, t]
+            pts[:, 1 + q + t, j] = uc[:, t] + (-bj[:, t])
+        pts[:, ho + t, j] = uc[:, t] + ah[:, t]
+        pts[:, ho + q + t, j] = uc[:, t] + (-bh[:, t])
+    if q == 2:
+        pts[:, ho + 4, :] = us + ah
+        pts[:, ho + 5, :] = us + (-bh)
+    f = prob.shapes(pts.reshape(m * npts, 2))  # (n, m npts), start-major columns
     fin = np.isfinite(f)
-    good = fin.all(axis=0)
-    if not good.all():
+    clean = bool(fin.all())
+    if not clean:
+        good = fin.all(axis=0)
         f = np.where(fin, f, 0.0)
     den = prob.w2 @ (f * f)
     sc = np.divide(prob.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
     res = prob.w[:, None] * (prob.y[:, None] - sc * f)
     c = np.einsum("ij,ij->j", res, res)
-    c = np.where(good & np.isfinite(c), c, BAD_COST)
+    if not clean:
+        c = np.where(good & np.isfinite(c), c, BAD_COST)
+    elif not np.isfinite(c).all():
+        c = np.where(np.isfinite(c), c, BAD_COST)
     f3 = f.reshape(n, m, npts)
     f0 = f3[:, :, 0].T  # (m, n)
     s0 = sc[::npts]
-    span = np.array(spans)  # (m, q)
-    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / np.where(span > 0, span, np.inf)[None]
+    span = ja + jb  # (m, q)
+    if not (span > 0).all():
+        span = np.where(span > 0, span, np.inf)
+    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / span[None]
     dfq = np.transpose(dfq, (1, 0, 2))  # (m, n, q)
-    den0 = np.where(den[::npts] > 0, den[::npts], 1.0)
+    d0 = den[::npts]
+    den0 = d0 if (d0 > 0).all() else np.where(d0 > 0, d0, 1.0)
     wf0 = prob.w2[None, :] * f0
     ds = np.einsum("n,mnq->mq", prob.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq)
     ds /= den0[:, None]
     jq = -prob.w[None, :, None] * (s0[:, None, None] * dfq + f0[:, :, None] * ds[:, None, :])
-    ok = np.isfinite(jq).all(axis=(1, 2))
     cs = c.reshape(m, npts)
-    cost = np.where(ok, cs[:, 0], BAD_COST)
-    if not ok.all():
+    jfin = np.isfinite(jq)
+    if jfin.all():
+        cost = cs[:, 0].copy()
+    else:
+        ok = jfin.all(axis=(1, 2))
+        cost = np.where(ok, cs[:, 0], BAD_COST)
         jq = np.where(ok[:, None, None], jq, 0.0)
     if q == 2:
         jac, dfull = jq, dfq
@@ -678,26 +682,25 @@ def _stencil_2(
         jac[:, :, fc[0]], dfull[:, :, fc[0]] = jq[:, :, 0], dfq[:, :, 0]
     r = res[:, ::npts].T
     cl = cs.tolist()
-    ho = 1 + 2 * q if precise else 1
-    hess = np.zeros((m, 2, 2))
-    hl = hess.tolist()
+    al, bl = ah.tolist(), bh.tolist()
+    nan = math.nan
+    hl = []
     for s in range(m):
         cc = cl[s]
         c0 = cc[0]
-        ah, bh = hsteps[s]
-        cu, cd = cc[ho : ho + q], cc[ho + q : ho + 2 * q]
-        room = [ah[t] > 0 and bh[t] > 0 for t in range(q)]
-        sa = [ah[t] if room[t] else 1.0 for t in range(q)]
-        sb = [bh[t] if room[t] else 1.0 for t in range(q)]
+        a_s, b_s = al[s], bl[s]
+        h = [[0.0, 0.0], [0.0, 0.0]]
         for t, j in enumerate(fc):
-            hl[s][j][j] = (2.0 * ((cu[t] - c0) / sa[t] - (c0 - cd[t]) / sb[t]) / (sa[t] + sb[t])
-                           if room[t] else math.nan)
+            a, b = a_s[t], b_s[t]
+            h[j][j] = (2.0 * ((cc[ho + t] - c0) / a - (c0 - cc[ho + q + t]) / b) / (a + b)
+                       if a > 0 and b > 0 else nan)
         if q == 2:
-            pp, mm = cc[ho + 2 * q], cc[ho + 2 * q + 1]
-            sym = ah[0] == bh[0] and ah[1] == bh[1]
-            v = ((pp + mm - cu[0] - cd[0] - cu[1] - cd[1] + 2.0 * c0) / (2.0 * sa[0] * sa[1])
-                 if room[0] and room[1] and sym else math.nan)
-            hl[s][0][1] = hl[s][1][0] = v
+            a0, a1, b0, b1 = a_s[0], a_s[1], b_s[0], b_s[1]
+            room = a0 > 0 and b0 > 0 and a1 > 0 and b1 > 0
+            h[0][1] = h[1][0] = ((cc[ho + 4] + cc[ho + 5] - cc[ho] - cc[ho + 2] - cc[ho + 1] - cc[ho + 3]
+                                  + 2.0 * c0) / (2.0 * a0 * a1)
+                                 if room and a0 == b0 and a1 == b1 else nan)
+        hl.append(h)
     return r, jac, cost, np.array(hl), np.array(f0), dfull
 
 
@@ -734,11 +737,13 @@ def _levenberg_marquardt_2(
     while any(active) and it < max_iterations:
         it += 1
         idx = [s for s in range(m) if active[s]]
-        gl = np.einsum("mnp,mn->mp", jac[idx], r[idx]).tolist()
-        nl = np.einsum("mnp,mnq->mpq", jac[idx], jac[idx]).tolist()
-        hl = hess[idx].tolist()
-        ul = u[idx].tolist()
-        cl = cost[idx].tolist()
+        if len(idx) == m:  # every start active: no gathered copies
+            jx, rx, hx, ux, cx = jac, r, hess, u, cost
+        else:
+            jx, rx, hx, ux, cx = jac[idx], r[idx], hess[idx], u[idx], cost[idx]
+        gl = np.einsum("mnp,mn->mp", jx, rx).tolist()
+        nl = np.einsum("mnp,mnq->mpq", jx, jx).tolist()
+        hl, ul, cl = hx.tolist(), ux.tolist(), cx.tolist()
         bounded = fix is not None or any(
             x <= lo[j] or x >= hi[j] for row in ul for j, x in enumerate(row)
         )
@@ -808,7 +813,10 @@ def _levenberg_marquardt_2(
                     shrink[s] = min(max(tstar, 0.1), 0.5)
                 if done or nu[s] > 2.0**40:
                     converged[s], active[s] = True, False
-            if acc:
+            if len(acc) == m:  # every start moved: the trial arrays are the new state
+                u, r, jac, cost, hess, f0, df = np.array(trials), rt, jt, ct, ht, ft, dft
+                exact = np.full(m, precise and fix is None)
+            elif acc:
                 u[acc] = np.array(trials)[acc_at]
                 r[acc], jac[acc], cost[acc] = rt[acc_at], jt[acc_at], ct[acc_at]
                 hess[acc], f0[acc], df[acc] = ht[acc_at], ft[acc_at], dft[acc_at]
