@@ -69,7 +69,7 @@ class Problem:
         self.y, self.w = y, 1.0 / sd
         self.w2 = self.w * self.w
         self.w2y = self.w2 * y
-        self.wy, self.wcol = (self.w * y)[:, None], self.w[:, None]
+        self.wy, self.wcol, self.ycol = (self.w * y)[:, None], self.w[:, None], y[:, None]
         self.evaluations = 0
         self.calls = 0
         self.lower, self.upper = params.bounds()
@@ -646,8 +646,12 @@ def _stencil_2(
         good = fin.all(axis=0)
         f = np.where(fin, f, 0.0)
     den = prob.w2 @ (f * f)
-    sc = np.divide(prob.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
-    res = prob.w[:, None] * (prob.y[:, None] - sc * f)
+    positive = bool((den > 0).all())
+    if positive:  # np.divide's values where den > 0, without its masked form
+        sc = (prob.w2y @ f) / den
+    else:
+        sc = np.divide(prob.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
+    res = prob.wcol * (prob.ycol - sc * f)
     c = np.einsum("ij,ij->j", res, res)
     if not clean:
         c = np.where(good & np.isfinite(c), c, BAD_COST)
@@ -662,7 +666,7 @@ def _stencil_2(
     dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / span[None]
     dfq = np.transpose(dfq, (1, 0, 2))  # (m, n, q)
     d0 = den[::npts]
-    den0 = d0 if (d0 > 0).all() else np.where(d0 > 0, d0, 1.0)
+    den0 = d0 if positive else np.where(d0 > 0, d0, 1.0)
     wf0 = prob.w2[None, :] * f0
     ds = np.einsum("n,mnq->mq", prob.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq)
     ds /= den0[:, None]
@@ -749,7 +753,7 @@ def _levenberg_marquardt_2(
         )
         trial_rows: list[int] = []
         trials: list[list[float]] = []
-        info: list[tuple[float, list[float], list[float], list[list[float]]]] = []
+        info: list[tuple[float, float]] = []  # (predicted decrease, g . step) per trial
         for t, s in enumerate(idx):
             g, gn, h, ui, c0 = gl[t], nl[t], hl[t], ul[t], cl[t]
             hh = [[0.5 * h[0][0], 0.5 * h[0][1]], [0.5 * h[1][0], 0.5 * h[1][1]]]
@@ -763,36 +767,43 @@ def _levenberg_marquardt_2(
                 A = hh if _pd_kept(hh, keep) else gn
                 g = [0.0 if frozen[j] else g[j] for j in range(2)]
                 A = [[A[i][j] if keep[i] and keep[j] else 0.0 for j in range(2)] for i in range(2)]
-            held = [0.0 if keep[j] else 1.0 for j in range(2)]
-            d = [A[0][0], A[1][1]]
-            dmax = max(max(d), 1e-300)
-            dscale = [max(x, 1e-12 * dmax) for x in d]
-            gnorm = max(abs(g[j]) / math.sqrt(dscale[j]) for j in range(2)) / math.sqrt(max(c0, 1e-300))
-            x1 = _solve_2(A, held, [lam[s] * dscale[0], lam[s] * dscale[1]], g)
-            x2 = _solve_2(A, held, [1e-12 * dscale[0], 1e-12 * dscale[1]], g)
-            if x1 is None or x2 is None:  # singular: a damped gradient step, no bound on the minimum
-                step = [-g[j] / (dscale[j] * (1.0 + lam[s])) for j in range(2)]
+            # the damped and the undamped 2 x 2 solves ((A + diag(damp) + diag(held))^-1 g), the trial,
+            # its length and the predicted decrease, as scalars
+            a00, a01, a10, a11 = A[0][0], A[0][1], A[1][0], A[1][1]
+            g0, g1 = g[0], g[1]
+            h0, h1 = (0.0 if keep[0] else 1.0), (0.0 if keep[1] else 1.0)
+            tiny = 1e-12 * max(max(a00, a11), 1e-300)
+            ds0, ds1 = max(a00, tiny), max(a11, tiny)
+            gnorm = max(abs(g0) / math.sqrt(ds0), abs(g1) / math.sqrt(ds1)) / math.sqrt(max(c0, 1e-300))
+            ls = lam[s]
+            p00, p11 = a00 + ls * ds0 + h0, a11 + ls * ds1 + h1
+            q00, q11 = a00 + 1e-12 * ds0 + h0, a11 + 1e-12 * ds1 + h1
+            det1, det2 = p00 * p11 - a01 * a10, q00 * q11 - a01 * a10
+            if det1 == 0.0 or not math.isfinite(det1) or det2 == 0.0 or not math.isfinite(det2):
+                # singular: a damped gradient step, no bound on the minimum
+                st0, st1 = -g0 / (ds0 * (1.0 + ls)), -g1 / (ds1 * (1.0 + ls))
                 bottom[s] = -math.inf
             else:
-                step = [-x1[0], -x1[1]]
-                bottom[s] = c0 + (g[0] * -x2[0] + g[1] * -x2[1])
-            trial = [min(max(ui[j] + shrink[s] * step[j], lo[j]), hi[j]) for j in range(2)]
-            step = [trial[j] - ui[j] for j in range(2)]
-            moved = max(abs(step[j]) / (abs(ui[j]) + tol) for j in range(2))
-            quad = sum(step[i] * A[i][j] * step[j] for i in range(2) for j in range(2))
-            pred = -(2.0 * (g[0] * step[0] + g[1] * step[1]) + quad)
+                st0, st1 = -((p11 * g0 - a01 * g1) / det1), -((p00 * g1 - a10 * g0) / det1)
+                bottom[s] = c0 + (g0 * -((q11 * g0 - a01 * g1) / det2) + g1 * -((q00 * g1 - a10 * g0) / det2))
+            u0, u1, sh = ui[0], ui[1], shrink[s]
+            trial = [min(max(u0 + sh * st0, lo[0]), hi[0]), min(max(u1 + sh * st1, lo[1]), hi[1])]
+            st0, st1 = trial[0] - u0, trial[1] - u1
+            moved = max(abs(st0) / (abs(u0) + tol), abs(st1) / (abs(u1) + tol))
+            quad = st0 * a00 * st0 + st0 * a01 * st1 + st1 * a10 * st0 + st1 * a11 * st1
+            pred = -(2.0 * (g0 * st0 + g1 * st1) + quad)
             if moved <= tol or gnorm <= tol or c0 == 0.0 or (0 <= pred <= 1e-2 * tol * c0):
                 converged[s], active[s] = True, False
                 continue
             trial_rows.append(s)
             trials.append(trial)
-            info.append((pred, g, step, A))
+            info.append((pred, g0 * st0 + g1 * st1))
         if trial_rows:
             rt, jt, ct, ht, ft, dft = _stencil_2(prob, np.array(trials), fc, precise)
             ctl = ct.tolist()
             acc, acc_at = [], []
             for k, s in enumerate(trial_rows):
-                pred, g, step, _ = info[k]
+                pred, g_step = info[k]
                 c0, cn = float(cost[s]), ctl[k]
                 actual = c0 - cn
                 better = cn < c0
@@ -807,7 +818,7 @@ def _levenberg_marquardt_2(
                 else:
                     lam[s] *= nu[s]
                     nu[s] *= 2.0
-                    gd = 2.0 * (g[0] * step[0] + g[1] * step[1])
+                    gd = 2.0 * g_step
                     curv = (cn - c0) - gd
                     tstar = -gd / (2.0 * curv) if curv > 0 else 0.5
                     shrink[s] = min(max(tstar, 0.1), 0.5)
@@ -853,18 +864,6 @@ def _pd_kept(h: list[list[float]], keep: list[bool]) -> bool:
     half, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
     ev0, ev1 = half - rad, half + rad
     return ev0 > 1e-10 * max(abs(ev1), 1e-300)
-
-
-def _solve_2(
-    A: list[list[float]], held: list[float], damp: list[float], g: list[float]
-) -> list[float] | None:
-    """(A + diag(damp) + diag(held))^-1 g for 2 x 2; None when singular."""
-    a, b = A[0][0] + damp[0] + held[0], A[0][1]
-    c, d = A[1][0], A[1][1] + damp[1] + held[1]
-    det = a * d - b * c
-    if det == 0.0 or not math.isfinite(det):
-        return None
-    return [(d * g[0] - b * g[1]) / det, (a * g[1] - c * g[0]) / det]
 
 
 def _damped_step(
