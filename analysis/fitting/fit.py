@@ -140,14 +140,15 @@ def _grid_minima(cost: np.ndarray, shape: tuple[int, ...] | None) -> np.ndarray:
         return minima if minima.size else order[:1]
     low = np.ones(shape, dtype=bool)
     strict = np.zeros(shape, dtype=bool)  # lower than some neighbour: not inside a plateau
-    for ax in range(len(shape)):
-        pad = [(0, 0)] * len(shape)
-        pad[ax] = (1, 1)
-        cp = np.pad(c, pad, constant_values=np.inf)
-        ahead = np.take(cp, range(2, shape[ax] + 2), axis=ax)
-        behind = np.take(cp, range(0, shape[ax]), axis=ax)
-        low &= (c <= ahead) & (c <= behind)
-        strict |= ((c < ahead) & (ahead < BAD_COST)) | ((c < behind) & (behind < BAD_COST))
+    finite = c < BAD_COST
+    for ax in range(len(shape)):  # each row against its neighbour ahead and behind along ax (none: inf)
+        head = tuple(slice(None, -1) if a == ax else slice(None) for a in range(len(shape)))
+        tail = tuple(slice(1, None) if a == ax else slice(None) for a in range(len(shape)))
+        lo, hi = c[head], c[tail]  # pairs (row, the next row along ax)
+        low[head] &= lo <= hi
+        low[tail] &= hi <= lo
+        strict[head] |= (lo < hi) & finite[tail]
+        strict[tail] |= (hi < lo) & finite[head]
     minima = order[(low & strict).ravel()[order]]
     return minima if minima.size else order[:1]
 
@@ -165,7 +166,11 @@ def _diverse_starts(
     order = order[cost[order] < BAD_COST]
     profiled: list[int] = []
     j: int | None = None
-    if grid.shape[1] > 1 and order.size:
+    if grid.shape[1] > 1 and order.size and shape is not None:  # a full mesh: its axes' sorted values
+        j = int(np.argmin(shape))
+        _, first = np.unique(np.unravel_index(order, shape)[j], return_index=True)
+        profiled = order[first].tolist()  # the best row (order is sorted by cost) per value, ascending
+    elif grid.shape[1] > 1 and order.size:
         counts = [np.unique(grid[:, j]).size for j in range(grid.shape[1])]
         j = int(np.argmin(counts))
         column = grid[order, j]
