@@ -32,7 +32,11 @@ fit per LM iteration). The same stopping rules; every start refined to `tol` (ch
 Two free coordinates (`_levenberg_marquardt_2`, `_stencil_2`): the same Levenberg-Marquardt, step for
 step (same points, formulas, damping and stops; tests/analysis/test_fit_two_coordinates.py), with
 the per-start arithmetic in Python floats (vh-series, two starts: ~0.68 ms per iteration became
-~0.49 ms, of which the model's own call is ~0.15 ms; a shared machine, CPU time).
+~0.49 ms, of which the model's own call is ~0.15 ms; a shared machine, CPU time). Then the stencil's
+points and steps as arrays, its masked divides and finiteness masks only where needed, the 2 x 2
+solves unrolled, no gathered copies when every start is active: the explore phase's iteration
+(bench seeds, 8.6 calls per fit) ~0.44-0.49 ms -> ~0.34-0.38 ms, its model call (Problem.shapes)
+~0.16-0.18 -> ~0.13-0.14 ms, the steps bitwise the same.
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
@@ -721,7 +725,8 @@ def _levenberg_marquardt_2(
     """`_levenberg_marquardt` for two coordinates, step by step the same algorithm, with the
     per-start arithmetic (curvature choice, the damped 2 x 2 solve, trial, gain ratio, damping)
     in Python floats and the stencil from `_stencil_2`: for the few starts of a multistart numpy's
-    per-call overhead cost more than the model (vh-series: ~0.45 ms of ~0.6 ms per iteration)."""
+    per-call overhead cost more than the model (vh-series: ~0.45 ms of ~0.6 ms per iteration, now
+    ~0.22 ms of ~0.35 ms; module docstring)."""
     lo, hi = prob.lower.tolist(), prob.upper.tolist()
     m = u.shape[0]
     u = np.array(u, dtype=float)
