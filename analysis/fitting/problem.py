@@ -32,7 +32,11 @@ fit per LM iteration). The same stopping rules; every start refined to `tol` (ch
 Two free coordinates (`_levenberg_marquardt_2`, `_stencil_2`): the same Levenberg-Marquardt, step for
 step (same points, formulas, damping and stops; tests/analysis/test_fit_two_coordinates.py), with
 the per-start arithmetic in Python floats (vh-series, two starts: ~0.68 ms per iteration became
-~0.49 ms, of which the model's own call is ~0.15 ms; a shared machine, CPU time).
+~0.49 ms, of which the model's own call is ~0.15 ms; a shared machine, CPU time). Then the stencil's
+points and steps as arrays, its masked divides and finiteness masks only where needed, the 2 x 2
+solves unrolled, no gathered copies when every start is active: the explore phase's iteration
+(bench seeds, 8.6 calls per fit) ~0.44-0.49 ms -> ~0.34-0.38 ms, its model call (Problem.shapes)
+~0.16-0.18 -> ~0.13-0.14 ms, the steps bitwise the same.
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
@@ -69,7 +73,7 @@ class Problem:
         self.y, self.w = y, 1.0 / sd
         self.w2 = self.w * self.w
         self.w2y = self.w2 * y
-        self.wy, self.wcol = (self.w * y)[:, None], self.w[:, None]
+        self.wy, self.wcol, self.ycol = (self.w * y)[:, None], self.w[:, None], y[:, None]
         self.evaluations = 0
         self.calls = 0
         self.lower, self.upper = params.bounds()
@@ -85,7 +89,8 @@ class Problem:
         self.calls += 1
         kwargs = self.params.model_kwargs(us)
         f = self.model(**self._held, **kwargs)
-        return np.broadcast_to(f, (self.y.size, us.shape[0]))
+        shape = (self.y.size, us.shape[0])
+        return f if getattr(f, "shape", None) == shape else np.broadcast_to(f, shape)
 
     def stencil(self, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """f (n, m) and df/du (n, m, p) by central differences, one model call for the batch."""
@@ -609,67 +614,74 @@ def _stencil_2(
 ) -> tuple[np.ndarray, ...]:
     """`Problem.local` for two coordinates (the same points, steps and formulas) with the per-start
     bookkeeping in Python floats: (r (m, n), J (m, n, 2), cost (m,), H (m, 2, 2), f (m, n),
-    df/du (m, n, 2)); `fc` the free coordinates (one or both)."""
+    df/du (m, n, 2)); `fc` the free coordinates (one or both). The points are laid out per start
+    (centre, [J steps up, down,] H steps up, down, [both H steps up, both down]); the steps and
+    points as arrays, the finiteness masks only where something is not finite."""
     m = us.shape[0]
     n = prob.y.size
     q = len(fc)
-    lo, hi = prob.lower.tolist(), prob.upper.tolist()
-    rows = us.tolist()
-    pts: list[list[float]] = []
-    hsteps: list[tuple[list[float], list[float]]] = []
-    spans: list[list[float]] = []
-    for row in rows:
-        aj, bj, ah, bh = [], [], [], []
-        for j in fc:
-            mag = max(1.0, abs(row[j]))
-            h, k = H_REL * mag, H2_REL * mag
-            aj.append(min(row[j] + h, hi[j]) - row[j])
-            bj.append(row[j] - max(row[j] - h, lo[j]))
-            ah.append(min(row[j] + k, hi[j]) - row[j])
-            bh.append(row[j] - max(row[j] - k, lo[j]))
-        pts.append(row)
-        ja, jb = (aj, bj) if precise else (ah, bh)
-        for sign in (1, -1) if precise else ():
-            for t, j in enumerate(fc):
-                pt = list(row)
-                pt[j] = row[j] + aj[t] if sign > 0 else row[j] + (-bj[t])
-                pts.append(pt)
-        for sign in (1, -1):
-            for t, j in enumerate(fc):
-                pt = list(row)
-                pt[j] = row[j] + ah[t] if sign > 0 else row[j] + (-bh[t])
-                pts.append(pt)
-        if q == 2:
-            pts.append([row[0] + ah[0], row[1] + ah[1]])
-            pts.append([row[0] + (-bh[0]), row[1] + (-bh[1])])
-        hsteps.append((ah, bh))
-        spans.append([ja[t] + jb[t] for t in range(q)])
-    npts = len(pts) // m
-    f = prob.shapes(np.array(pts))  # (n, m npts), start-major columns
+    uc = us if q == 2 else us[:, fc]
+    lo, hi = (prob.lower, prob.upper) if q == 2 else (prob.lower[fc], prob.upper[fc])
+    mag = np.maximum(1.0, np.abs(uc))
+    ah = np.minimum(uc + H2_REL * mag, hi) - uc  # (m, q)
+    bh = uc - np.maximum(uc - H2_REL * mag, lo)
+    if precise:
+        aj = np.minimum(uc + H_REL * mag, hi) - uc
+        bj = uc - np.maximum(uc - H_REL * mag, lo)
+        ja, jb = aj, bj
+    else:
+        ja, jb = ah, bh
+    ho = 1 + 2 * q if precise else 1
+    npts = ho + 2 * q + (2 if q == 2 else 0)
+    pts = np.repeat(us[:, None, :], npts, axis=1)  # (m, npts, 2)
+    for t, j in enumerate(fc):
+        if precise:
+            pts[:, 1 + t, j] = uc[:, t] + aj[:, t]
+            pts[:, 1 + q + t, j] = uc[:, t] + (-bj[:, t])
+        pts[:, ho + t, j] = uc[:, t] + ah[:, t]
+        pts[:, ho + q + t, j] = uc[:, t] + (-bh[:, t])
+    if q == 2:
+        pts[:, ho + 4, :] = us + ah
+        pts[:, ho + 5, :] = us + (-bh)
+    f = prob.shapes(pts.reshape(m * npts, 2))  # (n, m npts), start-major columns
     fin = np.isfinite(f)
-    good = fin.all(axis=0)
-    if not good.all():
+    clean = bool(fin.all())
+    if not clean:
+        good = fin.all(axis=0)
         f = np.where(fin, f, 0.0)
     den = prob.w2 @ (f * f)
-    sc = np.divide(prob.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
-    res = prob.w[:, None] * (prob.y[:, None] - sc * f)
+    positive = bool((den > 0).all())
+    if positive:  # np.divide's values where den > 0, without its masked form
+        sc = (prob.w2y @ f) / den
+    else:
+        sc = np.divide(prob.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
+    res = prob.wcol * (prob.ycol - sc * f)
     c = np.einsum("ij,ij->j", res, res)
-    c = np.where(good & np.isfinite(c), c, BAD_COST)
+    if not clean:
+        c = np.where(good & np.isfinite(c), c, BAD_COST)
+    elif not np.isfinite(c).all():
+        c = np.where(np.isfinite(c), c, BAD_COST)
     f3 = f.reshape(n, m, npts)
     f0 = f3[:, :, 0].T  # (m, n)
     s0 = sc[::npts]
-    span = np.array(spans)  # (m, q)
-    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / np.where(span > 0, span, np.inf)[None]
+    span = ja + jb  # (m, q)
+    if not (span > 0).all():
+        span = np.where(span > 0, span, np.inf)
+    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / span[None]
     dfq = np.transpose(dfq, (1, 0, 2))  # (m, n, q)
-    den0 = np.where(den[::npts] > 0, den[::npts], 1.0)
+    d0 = den[::npts]
+    den0 = d0 if positive else np.where(d0 > 0, d0, 1.0)
     wf0 = prob.w2[None, :] * f0
     ds = np.einsum("n,mnq->mq", prob.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq)
     ds /= den0[:, None]
     jq = -prob.w[None, :, None] * (s0[:, None, None] * dfq + f0[:, :, None] * ds[:, None, :])
-    ok = np.isfinite(jq).all(axis=(1, 2))
     cs = c.reshape(m, npts)
-    cost = np.where(ok, cs[:, 0], BAD_COST)
-    if not ok.all():
+    jfin = np.isfinite(jq)
+    if jfin.all():
+        cost = cs[:, 0].copy()
+    else:
+        ok = jfin.all(axis=(1, 2))
+        cost = np.where(ok, cs[:, 0], BAD_COST)
         jq = np.where(ok[:, None, None], jq, 0.0)
     if q == 2:
         jac, dfull = jq, dfq
@@ -678,26 +690,25 @@ def _stencil_2(
         jac[:, :, fc[0]], dfull[:, :, fc[0]] = jq[:, :, 0], dfq[:, :, 0]
     r = res[:, ::npts].T
     cl = cs.tolist()
-    ho = 1 + 2 * q if precise else 1
-    hess = np.zeros((m, 2, 2))
-    hl = hess.tolist()
+    al, bl = ah.tolist(), bh.tolist()
+    nan = math.nan
+    hl = []
     for s in range(m):
         cc = cl[s]
         c0 = cc[0]
-        ah, bh = hsteps[s]
-        cu, cd = cc[ho : ho + q], cc[ho + q : ho + 2 * q]
-        room = [ah[t] > 0 and bh[t] > 0 for t in range(q)]
-        sa = [ah[t] if room[t] else 1.0 for t in range(q)]
-        sb = [bh[t] if room[t] else 1.0 for t in range(q)]
+        a_s, b_s = al[s], bl[s]
+        h = [[0.0, 0.0], [0.0, 0.0]]
         for t, j in enumerate(fc):
-            hl[s][j][j] = (2.0 * ((cu[t] - c0) / sa[t] - (c0 - cd[t]) / sb[t]) / (sa[t] + sb[t])
-                           if room[t] else math.nan)
+            a, b = a_s[t], b_s[t]
+            h[j][j] = (2.0 * ((cc[ho + t] - c0) / a - (c0 - cc[ho + q + t]) / b) / (a + b)
+                       if a > 0 and b > 0 else nan)
         if q == 2:
-            pp, mm = cc[ho + 2 * q], cc[ho + 2 * q + 1]
-            sym = ah[0] == bh[0] and ah[1] == bh[1]
-            v = ((pp + mm - cu[0] - cd[0] - cu[1] - cd[1] + 2.0 * c0) / (2.0 * sa[0] * sa[1])
-                 if room[0] and room[1] and sym else math.nan)
-            hl[s][0][1] = hl[s][1][0] = v
+            a0, a1, b0, b1 = a_s[0], a_s[1], b_s[0], b_s[1]
+            room = a0 > 0 and b0 > 0 and a1 > 0 and b1 > 0
+            h[0][1] = h[1][0] = ((cc[ho + 4] + cc[ho + 5] - cc[ho] - cc[ho + 2] - cc[ho + 1] - cc[ho + 3]
+                                  + 2.0 * c0) / (2.0 * a0 * a1)
+                                 if room and a0 == b0 and a1 == b1 else nan)
+        hl.append(h)
     return r, jac, cost, np.array(hl), np.array(f0), dfull
 
 
@@ -714,7 +725,8 @@ def _levenberg_marquardt_2(
     """`_levenberg_marquardt` for two coordinates, step by step the same algorithm, with the
     per-start arithmetic (curvature choice, the damped 2 x 2 solve, trial, gain ratio, damping)
     in Python floats and the stencil from `_stencil_2`: for the few starts of a multistart numpy's
-    per-call overhead cost more than the model (vh-series: ~0.45 ms of ~0.6 ms per iteration)."""
+    per-call overhead cost more than the model (vh-series: ~0.45 ms of ~0.6 ms per iteration, now
+    ~0.22 ms of ~0.35 ms; module docstring)."""
     lo, hi = prob.lower.tolist(), prob.upper.tolist()
     m = u.shape[0]
     u = np.array(u, dtype=float)
@@ -734,17 +746,19 @@ def _levenberg_marquardt_2(
     while any(active) and it < max_iterations:
         it += 1
         idx = [s for s in range(m) if active[s]]
-        gl = np.einsum("mnp,mn->mp", jac[idx], r[idx]).tolist()
-        nl = np.einsum("mnp,mnq->mpq", jac[idx], jac[idx]).tolist()
-        hl = hess[idx].tolist()
-        ul = u[idx].tolist()
-        cl = cost[idx].tolist()
+        if len(idx) == m:  # every start active: no gathered copies
+            jx, rx, hx, ux, cx = jac, r, hess, u, cost
+        else:
+            jx, rx, hx, ux, cx = jac[idx], r[idx], hess[idx], u[idx], cost[idx]
+        gl = np.einsum("mnp,mn->mp", jx, rx).tolist()
+        nl = np.einsum("mnp,mnq->mpq", jx, jx).tolist()
+        hl, ul, cl = hx.tolist(), ux.tolist(), cx.tolist()
         bounded = fix is not None or any(
             x <= lo[j] or x >= hi[j] for row in ul for j, x in enumerate(row)
         )
         trial_rows: list[int] = []
         trials: list[list[float]] = []
-        info: list[tuple[float, list[float], list[float], list[list[float]]]] = []
+        info: list[tuple[float, float]] = []  # (predicted decrease, g . step) per trial
         for t, s in enumerate(idx):
             g, gn, h, ui, c0 = gl[t], nl[t], hl[t], ul[t], cl[t]
             hh = [[0.5 * h[0][0], 0.5 * h[0][1]], [0.5 * h[1][0], 0.5 * h[1][1]]]
@@ -758,36 +772,43 @@ def _levenberg_marquardt_2(
                 A = hh if _pd_kept(hh, keep) else gn
                 g = [0.0 if frozen[j] else g[j] for j in range(2)]
                 A = [[A[i][j] if keep[i] and keep[j] else 0.0 for j in range(2)] for i in range(2)]
-            held = [0.0 if keep[j] else 1.0 for j in range(2)]
-            d = [A[0][0], A[1][1]]
-            dmax = max(max(d), 1e-300)
-            dscale = [max(x, 1e-12 * dmax) for x in d]
-            gnorm = max(abs(g[j]) / math.sqrt(dscale[j]) for j in range(2)) / math.sqrt(max(c0, 1e-300))
-            x1 = _solve_2(A, held, [lam[s] * dscale[0], lam[s] * dscale[1]], g)
-            x2 = _solve_2(A, held, [1e-12 * dscale[0], 1e-12 * dscale[1]], g)
-            if x1 is None or x2 is None:  # singular: a damped gradient step, no bound on the minimum
-                step = [-g[j] / (dscale[j] * (1.0 + lam[s])) for j in range(2)]
+            # the damped and the undamped 2 x 2 solves ((A + diag(damp) + diag(held))^-1 g), the trial,
+            # its length and the predicted decrease, as scalars
+            a00, a01, a10, a11 = A[0][0], A[0][1], A[1][0], A[1][1]
+            g0, g1 = g[0], g[1]
+            h0, h1 = (0.0 if keep[0] else 1.0), (0.0 if keep[1] else 1.0)
+            tiny = 1e-12 * max(max(a00, a11), 1e-300)
+            ds0, ds1 = max(a00, tiny), max(a11, tiny)
+            gnorm = max(abs(g0) / math.sqrt(ds0), abs(g1) / math.sqrt(ds1)) / math.sqrt(max(c0, 1e-300))
+            ls = lam[s]
+            p00, p11 = a00 + ls * ds0 + h0, a11 + ls * ds1 + h1
+            q00, q11 = a00 + 1e-12 * ds0 + h0, a11 + 1e-12 * ds1 + h1
+            det1, det2 = p00 * p11 - a01 * a10, q00 * q11 - a01 * a10
+            if det1 == 0.0 or not math.isfinite(det1) or det2 == 0.0 or not math.isfinite(det2):
+                # singular: a damped gradient step, no bound on the minimum
+                st0, st1 = -g0 / (ds0 * (1.0 + ls)), -g1 / (ds1 * (1.0 + ls))
                 bottom[s] = -math.inf
             else:
-                step = [-x1[0], -x1[1]]
-                bottom[s] = c0 + (g[0] * -x2[0] + g[1] * -x2[1])
-            trial = [min(max(ui[j] + shrink[s] * step[j], lo[j]), hi[j]) for j in range(2)]
-            step = [trial[j] - ui[j] for j in range(2)]
-            moved = max(abs(step[j]) / (abs(ui[j]) + tol) for j in range(2))
-            quad = sum(step[i] * A[i][j] * step[j] for i in range(2) for j in range(2))
-            pred = -(2.0 * (g[0] * step[0] + g[1] * step[1]) + quad)
+                st0, st1 = -((p11 * g0 - a01 * g1) / det1), -((p00 * g1 - a10 * g0) / det1)
+                bottom[s] = c0 + (g0 * -((q11 * g0 - a01 * g1) / det2) + g1 * -((q00 * g1 - a10 * g0) / det2))
+            u0, u1, sh = ui[0], ui[1], shrink[s]
+            trial = [min(max(u0 + sh * st0, lo[0]), hi[0]), min(max(u1 + sh * st1, lo[1]), hi[1])]
+            st0, st1 = trial[0] - u0, trial[1] - u1
+            moved = max(abs(st0) / (abs(u0) + tol), abs(st1) / (abs(u1) + tol))
+            quad = st0 * a00 * st0 + st0 * a01 * st1 + st1 * a10 * st0 + st1 * a11 * st1
+            pred = -(2.0 * (g0 * st0 + g1 * st1) + quad)
             if moved <= tol or gnorm <= tol or c0 == 0.0 or (0 <= pred <= 1e-2 * tol * c0):
                 converged[s], active[s] = True, False
                 continue
             trial_rows.append(s)
             trials.append(trial)
-            info.append((pred, g, step, A))
+            info.append((pred, g0 * st0 + g1 * st1))
         if trial_rows:
             rt, jt, ct, ht, ft, dft = _stencil_2(prob, np.array(trials), fc, precise)
             ctl = ct.tolist()
             acc, acc_at = [], []
             for k, s in enumerate(trial_rows):
-                pred, g, step, _ = info[k]
+                pred, g_step = info[k]
                 c0, cn = float(cost[s]), ctl[k]
                 actual = c0 - cn
                 better = cn < c0
@@ -802,13 +823,16 @@ def _levenberg_marquardt_2(
                 else:
                     lam[s] *= nu[s]
                     nu[s] *= 2.0
-                    gd = 2.0 * (g[0] * step[0] + g[1] * step[1])
+                    gd = 2.0 * g_step
                     curv = (cn - c0) - gd
                     tstar = -gd / (2.0 * curv) if curv > 0 else 0.5
                     shrink[s] = min(max(tstar, 0.1), 0.5)
                 if done or nu[s] > 2.0**40:
                     converged[s], active[s] = True, False
-            if acc:
+            if len(acc) == m:  # every start moved: the trial arrays are the new state
+                u, r, jac, cost, hess, f0, df = np.array(trials), rt, jt, ct, ht, ft, dft
+                exact = np.full(m, precise and fix is None)
+            elif acc:
                 u[acc] = np.array(trials)[acc_at]
                 r[acc], jac[acc], cost[acc] = rt[acc_at], jt[acc_at], ct[acc_at]
                 hess[acc], f0[acc], df[acc] = ht[acc_at], ft[acc_at], dft[acc_at]
@@ -845,18 +869,6 @@ def _pd_kept(h: list[list[float]], keep: list[bool]) -> bool:
     half, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
     ev0, ev1 = half - rad, half + rad
     return ev0 > 1e-10 * max(abs(ev1), 1e-300)
-
-
-def _solve_2(
-    A: list[list[float]], held: list[float], damp: list[float], g: list[float]
-) -> list[float] | None:
-    """(A + diag(damp) + diag(held))^-1 g for 2 x 2; None when singular."""
-    a, b = A[0][0] + damp[0] + held[0], A[0][1]
-    c, d = A[1][0], A[1][1] + damp[1] + held[1]
-    det = a * d - b * c
-    if det == 0.0 or not math.isfinite(det):
-        return None
-    return [(d * g[0] - b * g[1]) / det, (a * g[1] - c * g[0]) / det]
 
 
 def _damped_step(
