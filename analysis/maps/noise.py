@@ -166,8 +166,6 @@ def _pilot_residual_var(
 
 def _regress(mean: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     """(σ0², g) of Eq. (N1) from v_j against Ī_j: non-negative least squares in relative terms."""
-    from scipy.optimize import nnls
-
     top = max(float(np.max(np.abs(mean))) if mean.size else 1.0, 1e-300)
     tiny = (_TINY * top) ** 2
     use = np.isfinite(v) & (v >= 0) & np.isfinite(mean)
@@ -176,8 +174,29 @@ def _regress(mean: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     im = np.maximum(mean[use], 0.0)
     scale = 1.0 / (v[use] + tiny)
     cols = np.stack([np.ones_like(im), im / top], axis=1)
-    sol, _ = nnls(cols * scale[:, None], v[use] * scale)
+    sol = nnls2(cols * scale[:, None], v[use] * scale)
     return max(float(sol[0]), tiny), float(sol[1]) / top
+
+
+def nnls2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """argmin ||a x − b||₂ over x ≥ 0 for a of two columns (m, 2): the problem is convex, so its
+    minimum is the unconstrained least-squares solution where that is ≥ 0, else the better of
+    the two one-column solutions clipped at 0 (the optimum then lies on a face x_i = 0). Exact,
+    as `scipy.optimize.nnls` (tests/analysis/test_map_fast_paths.py), whose import costs ~0.4 s of
+    every `gonio analyze --map`."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    cands = []
+    sol = np.linalg.lstsq(a, b, rcond=None)[0]
+    if np.all(sol >= 0):
+        cands.append(sol)
+    for i in (0, 1):
+        aa = float(a[:, i] @ a[:, i])
+        x = np.zeros(2)
+        x[i] = max(float(a[:, i] @ b) / aa, 0.0) if aa > 0 else 0.0
+        cands.append(x)
+    res = [float(np.sum((a @ x - b) ** 2)) for x in cands]
+    return cands[int(np.argmin(res))]
 
 
 def estimate_noise(

@@ -44,6 +44,7 @@ every output: no NaN is ever written. Outputs (when out_dir is given), see `MAP_
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -272,7 +273,13 @@ def _compute(
     chunk: int,
     **kw: Any,
 ) -> np.ndarray:
-    """fit_stack over (J, chunk, chunk) blocks with dask (threaded, or a distributed scheduler)."""
+    """fit_stack over blocks of pixels. scheduler None / "threads": strips of rows on a thread pool
+    with one thread per core (the solvers' compiled kernels release the GIL), "sync": the strips
+    in the calling thread; "processes" or a dask.distributed address: (J, chunk, chunk) blocks
+    with dask. Every pixel's fit is its own, so the partition does not change the answers."""
+    local_pool = {None: True, "threads": True, "sync": False, "synchronous": False, "single-threaded": False}
+    if scheduler in local_pool:
+        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, **kw)
     import dask.array as da
 
     chunks = (stack.shape[0], chunk, chunk)
@@ -288,23 +295,11 @@ def _compute(
         chunks=((_ROWS,), arr.chunks[1], arr.chunks[2]),
         **kw,
     )
-    local = {
-        None: "threads",
-        "threads": "threads",
-        "processes": "processes",
-        "sync": "sync",
-        "synchronous": "sync",
-        "single-threaded": "sync",
-    }
-    if scheduler in local:
+    if scheduler == "processes":
         # the scheduler function itself: a name makes dask import dask.distributed to look for a
         # client (0.4 s of a cold command), which a local run does not need
-        if local[scheduler] == "threads":
-            from dask.threaded import get
-        elif local[scheduler] == "sync":
-            from dask.local import get_sync as get
-        else:
-            from dask.multiprocessing import get
+        from dask.multiprocessing import get
+
         return np.asarray(res.compute(scheduler=get))
     try:
         from distributed import Client
@@ -320,6 +315,35 @@ def _compute(
         return np.asarray(client.compute(res).result())
     finally:
         client.close()
+
+
+def _compute_strips(
+    stack: np.ndarray, smooth: np.ndarray, design: Design, threads: bool, chunk: int, **kw: Any
+) -> np.ndarray:
+    """fit_stack over strips of rows (about chunk² pixels each; a strip of a C-ordered stack is a
+    view that reshapes to (J, pixels) without a copy), on a thread pool of one thread per core
+    (threads) or in this thread. Replaces dask's threaded scheduler, whose import (~0.4 s) and
+    graph cost more than they gave here."""
+    j, ny, nx = stack.shape
+    rows = max(1, min(ny, (chunk * chunk) // max(nx, 1)))
+    edges = list(range(0, ny, rows))
+    out = np.empty((_ROWS, ny, nx))
+
+    def one(r0: int) -> None:
+        r1 = min(r0 + rows, ny)
+        out[:, r0:r1] = fit_stack(stack[:, r0:r1], design, smooth=smooth[:, r0:r1], **kw)
+
+    workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if not threads or workers <= 1 or len(edges) <= 1:
+        for r0 in edges:
+            one(r0)
+        return out
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(workers, len(edges))) as pool:
+        for f in [pool.submit(one, r0) for r0 in edges]:
+            f.result()
+    return out
 
 
 def _finite(obj: Any) -> Any:

@@ -48,9 +48,52 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from analysis.maps.solve_vh import slope_bounds_to_beta
+
+
+def not_a_knot_coefficients(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Piecewise-polynomial coefficients (4, K − 1, ...) of the not-a-knot cubic spline through
+    (x_k, y_k) along axis 0 (K ≥ 4), the same as `scipy.interpolate.CubicSpline(x, y).c` (to
+    rounding; tests/analysis/test_map_fast_paths.py): on [x_k, x_{k+1}] the spline is
+    c0 s³ + c1 s² + c2 s + c3, s = x − x_k. The slopes s_k solve the tridiagonal system
+
+        dx_k s_{k−1} + 2 (dx_{k−1} + dx_k) s_k + dx_{k−1} s_{k+1} = 3 (dx_k δ_{k−1} + dx_{k−1} δ_k),
+
+    δ_k = (y_{k+1} − y_k) / dx_k, with the not-a-knot end rows (a continuous third derivative at
+    x_1 and x_{K−2}), by Thomas elimination (its pivots stay ≥ dx_1 here); then
+    c3 = y_k, c2 = s_k, c1 = (δ_k − s_k) / dx_k − τ_k, c0 = τ_k / dx_k,
+    τ_k = (s_k + s_{k+1} − 2 δ_k) / dx_k. Written out because importing scipy.interpolate costs
+    ~0.5 s of CPU in every `gonio analyze --map`."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    n = x.size
+    if n < 4 or y.shape[0] != n:
+        raise ValueError("not_a_knot_coefficients: need >= 4 nodes and one value row per node")
+    dx = np.diff(x).reshape((n - 1,) + (1,) * (y.ndim - 1))
+    slope = np.diff(y, axis=0) / dx
+    h = dx.ravel()
+    lower, diag, upper = np.zeros(n), np.zeros(n), np.zeros(n)  # row k: lower at k−1, upper at k+1
+    rhs = np.empty_like(y)
+    diag[1:-1] = 2.0 * (h[:-1] + h[1:])
+    lower[1:-1] = h[1:]
+    upper[1:-1] = h[:-1]
+    rhs[1:-1] = 3.0 * (dx[1:] * slope[:-1] + dx[:-1] * slope[1:])
+    d0, d1 = x[2] - x[0], x[-1] - x[-3]
+    diag[0], upper[0] = h[1], d0
+    rhs[0] = ((dx[0] + 2.0 * d0) * dx[1] * slope[0] + dx[0] ** 2 * slope[1]) / d0
+    diag[-1], lower[-1] = h[-2], d1
+    rhs[-1] = (dx[-1] ** 2 * slope[-2] + (2.0 * d1 + dx[-1]) * dx[-2] * slope[-1]) / d1
+    for k in range(1, n):  # forward elimination
+        f = lower[k] / diag[k - 1]
+        diag[k] -= f * upper[k - 1]
+        rhs[k] -= f * rhs[k - 1]
+    s = np.empty_like(y)
+    s[-1] = rhs[-1] / diag[-1]
+    for k in range(n - 2, -1, -1):  # back substitution
+        s[k] = (rhs[k] - upper[k] * s[k + 1]) / diag[k]
+    tau = (s[:-1] + s[1:] - 2.0 * slope) / dx
+    return np.stack([tau / dx, (slope - s[:-1]) / dx - tau, s[:-1], y[:-1]])
 
 
 @dataclass
@@ -73,8 +116,8 @@ class FresnelTable:
         steps = np.diff(z)
         if not np.allclose(steps, steps[0], rtol=1e-6, atol=0.0):
             raise ValueError("FresnelTable: n grid must be uniform in ln(n - 1)")
-        spline = CubicSpline(z, np.asarray(self.values, dtype=np.float64), axis=0, bc_type="not-a-knot")
-        self._coef = np.ascontiguousarray(spline.c.transpose(0, 2, 1))  # (4, J, K-1)
+        coef = not_a_knot_coefficients(z, np.asarray(self.values, dtype=np.float64))
+        self._coef = np.ascontiguousarray(coef.transpose(0, 2, 1))  # (4, J, K-1)
         self._z0 = float(z[0])
         self._h = float(steps.mean())
 

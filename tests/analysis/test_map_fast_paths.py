@@ -1,0 +1,75 @@
+"""The map's own replacements of library calls whose imports cost more than the work (the
+not-a-knot spline of `FresnelTable`, the two-column NNLS of the noise model) agree with the
+libraries, and the thread-pool strips give the same map as dask's blocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.interpolate import CubicSpline
+from scipy.optimize import nnls
+
+from analysis.maps import roughness_map
+from analysis.maps.design import build_design
+from analysis.maps.noise import nnls2
+from analysis.maps.solve_corrected_bk import not_a_knot_coefficients
+
+ANGLES = np.arange(0.0, 90.0, 5.0)
+
+
+def test_not_a_knot_coefficients_match_scipy_cubic_spline() -> None:
+    design = build_design("corrected-bk", ANGLES)
+    z = np.log(design.table.n_grid - 1.0)
+    ours = not_a_knot_coefficients(z, design.table.values)
+    ref = CubicSpline(z, design.table.values, axis=0, bc_type="not-a-knot").c
+    assert np.max(np.abs(ours - ref)) <= 1e-12 * np.max(np.abs(ref))
+    rng = np.random.default_rng(3)
+    for k in (4, 5, 9, 40):  # uneven nodes, several columns
+        x = np.sort(rng.uniform(-2.0, 3.0, k))
+        y = rng.normal(size=(k, 3))
+        ref = CubicSpline(x, y, axis=0, bc_type="not-a-knot").c
+        assert np.allclose(not_a_knot_coefficients(x, y), ref, rtol=1e-10, atol=1e-10)
+    with pytest.raises(ValueError, match=">= 4 nodes"):
+        not_a_knot_coefficients(np.arange(3.0), np.zeros(3))
+
+
+def test_nnls2_matches_scipy_nnls_on_every_face() -> None:
+    rng = np.random.default_rng(5)
+    faces = set()
+    for _ in range(400):
+        a = np.abs(rng.normal(size=(12, 2))) * rng.uniform(0.1, 10.0, 2)
+        b = a @ rng.normal(0.0, 1.0, 2) + rng.normal(0.0, 0.3, 12)
+        ours, (ref, _) = nnls2(a, b), nnls(a, b)
+        assert np.all(ours >= 0)
+        assert np.sum((a @ ours - b) ** 2) <= np.sum((a @ ref - b) ** 2) * (1 + 1e-12) + 1e-24
+        assert np.allclose(ours, ref, rtol=1e-8, atol=1e-10)
+        faces.add(tuple(ours > 0))
+    assert faces == {(True, True), (True, False), (False, True), (False, False)}
+
+
+def _stack(rng: np.random.Generator) -> dict[float, np.ndarray]:
+    from analysis.models import evaluate
+
+    v, u = np.mgrid[0:48, 0:40] / 40.0
+    m = 0.5 + 0.2 * u
+    n = 1.5 + 0.3 * v
+    return {
+        float(a): rng.poisson(4e4 * np.asarray(evaluate("corrected-bk", float(a), slope=m, n=n))).astype(
+            np.float32
+        )
+        for a in ANGLES
+    }
+
+
+def test_thread_strips_give_the_same_map_as_dask_blocks() -> None:
+    frames = _stack(np.random.default_rng(7))
+    kw = {"registered": True, "chunk": 16}
+    pool = roughness_map(frames, "corrected-bk", **kw)
+    sync = roughness_map(frames, "corrected-bk", scheduler="sync", **kw)
+    blocks = roughness_map(frames, "corrected-bk", scheduler="processes", **kw)
+    for other in (sync, blocks):
+        assert np.array_equal(pool.slope, other.slope)
+        assert np.array_equal(pool.n, other.n)
+        assert np.array_equal(pool.n_sigma, other.n_sigma)
+        assert np.array_equal(pool.valid, other.valid)
+    assert pool.valid.all()
