@@ -45,23 +45,32 @@ def sigma_scale(value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: in
     x = np.asarray(value, dtype=np.float64)
     s2 = np.asarray(sigma, dtype=np.float64) ** 2
     ok = np.asarray(valid, dtype=bool) & np.isfinite(s2) & (s2 > 0)
-    q: list[np.ndarray] = []
+    uses: list[tuple[int, np.ndarray]] = []
     for axis in (0, 1):
         if x.shape[axis] < 2 * lag + 1:
             continue
-        xs, ss, oks = (np.moveaxis(a, axis, 0) for a in (x, s2, ok))
-        mid = slice(lag, -lag)
-        use = oks[mid] & oks[: -2 * lag] & oks[2 * lag :]
-        if not use.any():
-            continue
-        d = xs[mid][use] - 0.5 * (xs[: -2 * lag][use] + xs[2 * lag :][use])
-        var = ss[mid][use] + 0.25 * (ss[: -2 * lag][use] + ss[2 * lag :][use])
-        q.append(np.abs(d) / np.sqrt(var))
-    if not q:
+        oks = np.moveaxis(ok, axis, 0)
+        use = np.flatnonzero(oks[lag:-lag] & oks[: -2 * lag] & oks[2 * lag :])
+        if use.size:
+            uses.append((axis, use))
+    if not uses:
         return 1.0, 0
+    # every step-th triple of both axes in turn (evenly strided), computed for those only
+    total = sum(u.size for _, u in uses)
+    step = -(-total // MAX_TRIPLES) if total > MAX_TRIPLES else 1
+    q: list[np.ndarray] = []
+    offset = 0
+    for axis, use in uses:
+        pick = use[(-offset) % step :: step]
+        offset += use.size
+        xs, ss = (np.moveaxis(a, axis, 0) for a in (x, s2))
+        centre = xs[lag:-lag].reshape(-1)[pick]
+        d = centre - 0.5 * (xs[: -2 * lag].reshape(-1)[pick] + xs[2 * lag :].reshape(-1)[pick])
+        var = ss[lag:-lag].reshape(-1)[pick] + 0.25 * (
+            ss[: -2 * lag].reshape(-1)[pick] + ss[2 * lag :].reshape(-1)[pick]
+        )
+        q.append(np.abs(d) / np.sqrt(var))
     allq = np.concatenate(q)
-    if allq.size > MAX_TRIPLES:
-        allq = allq[:: -(-allq.size // MAX_TRIPLES)]
     if allq.size < MIN_TRIPLES:
         return 1.0, int(allq.size)
     k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL

@@ -53,7 +53,10 @@ def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: s
     ax.set_title(title, fontsize=10)
     bar = fig.colorbar(im, ax=ax)
     bar.set_label(label)
-    fig.tight_layout()
+    # fixed margins (inches: room for the tick labels, axis labels and title) instead of
+    # tight_layout, which draws the whole figure once more (~60 ms of CPU per map PNG)
+    fw = fig.get_figwidth()
+    fig.subplots_adjust(left=0.85 / fw, right=1.0 - 0.35 / fw, bottom=0.6 / 4.5, top=1.0 - 0.4 / 4.5)
     fig.savefig(path)
 
 

@@ -87,7 +87,7 @@ class MapResult:
     summary: statistics over valid pixels and the single-window fit of the same data;
     u, v: sample coordinates in [0, 1] (fraction of width from the left edge at 0 deg, of height
     from the top) of the map's column and row centres;
-    files: what was written; timings: seconds per stage."""
+    files: what was written; timings: seconds per stage (wall; *_cpu_s: CPU of all threads)."""
 
     model: str
     angles_deg: np.ndarray
@@ -127,9 +127,10 @@ def _pairs(frames_by_angle: Mapping[float, np.ndarray] | Sequence[tuple[float, n
     return out
 
 
-# Pixels per solver call inside a dask block: (angles x pixels) float64 work arrays of ~0.6 MB stay
-# in the cache, which makes the element-wise passes about 3x faster than whole 256 x 256 blocks.
-_SUB = 4096
+# Pixels per solver call inside a block: (angles x pixels) float64 work arrays of ~2.4 MB. With the
+# element-wise passes compiled, 16384 took ~5 % less CPU than 4096 at 2 MP (two interleaved runs
+# each, noisy) and a quarter of the per-call Python overhead.
+_SUB = 16384
 
 
 def fit_stack(
@@ -271,15 +272,19 @@ def _compute(
     design: Design,
     scheduler: str | None,
     chunk: int,
+    angles: np.ndarray | None = None,
     **kw: Any,
 ) -> np.ndarray:
-    """fit_stack over blocks of pixels. scheduler None / "threads": strips of rows on a thread pool
-    with one thread per core (the solvers' compiled kernels release the GIL), "sync": the strips
-    in the calling thread; "processes" or a dask.distributed address: (J, chunk, chunk) blocks
-    with dask. Every pixel's fit is its own, so the partition does not change the answers."""
+    """fit_stack over blocks of pixels of the frames `angles` (indices; None: all). scheduler
+    None / "threads": strips of rows on a thread pool with one thread per core (the solvers'
+    compiled kernels release the GIL), "sync": the strips in the calling thread; "processes" or a
+    dask.distributed address: (J, chunk, chunk) blocks with dask. Every pixel's fit is its own, so
+    the partition does not change the answers."""
     local_pool = {None: True, "threads": True, "sync": False, "synchronous": False, "single-threaded": False}
     if scheduler in local_pool:
-        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, **kw)
+        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, angles, **kw)
+    if angles is not None:
+        stack, smooth = stack[angles], smooth[angles]
     import dask.array as da
 
     chunks = (stack.shape[0], chunk, chunk)
@@ -318,20 +323,30 @@ def _compute(
 
 
 def _compute_strips(
-    stack: np.ndarray, smooth: np.ndarray, design: Design, threads: bool, chunk: int, **kw: Any
+    stack: np.ndarray,
+    smooth: np.ndarray,
+    design: Design,
+    threads: bool,
+    chunk: int,
+    angles: np.ndarray | None = None,
+    **kw: Any,
 ) -> np.ndarray:
     """fit_stack over strips of rows (about chunk² pixels each; a strip of a C-ordered stack is a
-    view that reshapes to (J, pixels) without a copy), on a thread pool of one thread per core
-    (threads) or in this thread. Replaces dask's threaded scheduler, whose import (~0.4 s) and
-    graph cost more than they gave here."""
-    j, ny, nx = stack.shape
+    view that reshapes to (J, pixels) without a copy; with `angles` each strip's frames are
+    gathered in its own task instead of copying the whole stack first), on a thread pool of one
+    thread per core (threads) or in this thread. Replaces dask's threaded scheduler, whose import
+    (~0.4 s) and graph cost more than they gave here."""
+    _, ny, nx = stack.shape
     rows = max(1, min(ny, (chunk * chunk) // max(nx, 1)))
     edges = list(range(0, ny, rows))
     out = np.empty((_ROWS, ny, nx))
 
     def one(r0: int) -> None:
         r1 = min(r0 + rows, ny)
-        out[:, r0:r1] = fit_stack(stack[:, r0:r1], design, smooth=smooth[:, r0:r1], **kw)
+        part, sm = stack[:, r0:r1], smooth[:, r0:r1]
+        if angles is not None:
+            part, sm = part[angles], sm[angles]
+        out[:, r0:r1] = fit_stack(part, design, smooth=sm, **kw)
 
     workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if not threads or workers <= 1 or len(edges) <= 1:
@@ -392,12 +407,18 @@ def _block_medians(values: np.ndarray, valid: np.ndarray, grid: int = BLOCK_GRID
     return out
 
 
-def _window_curve(stack: np.ndarray) -> tuple[np.ndarray, int]:
-    """Mean over the pixels finite (not masked) at every angle: what one window covering the map
-    would see. Values ≤ 0 are kept: dropping them would bias the mean of a low-signal angle up."""
-    ok = np.all(np.isfinite(stack), axis=0)
+def _window_curve(stack: np.ndarray | Sequence[np.ndarray]) -> tuple[np.ndarray, int]:
+    """Mean over the pixels finite (not masked) at every angle of a stack (or a list of frames):
+    what one window covering the map would see. Values ≤ 0 are kept: dropping them would bias the
+    mean of a low-signal angle up."""
+    sums = np.array([float(np.sum(frame, dtype=np.float64)) for frame in stack])
+    if np.all(np.isfinite(sums)):  # nothing masked (the common case): no gather of every frame
+        return sums / stack[0].size, int(stack[0].size)
+    ok = np.ones(stack[0].shape, dtype=bool)
+    for frame in stack:
+        ok &= np.isfinite(frame)
     if not ok.any():
-        ok = np.ones(stack.shape[1:], dtype=bool)
+        ok = np.ones(stack[0].shape, dtype=bool)
     return np.array([float(np.mean(frame[ok], dtype=np.float64)) for frame in stack]), int(ok.sum())
 
 
@@ -538,7 +559,7 @@ def roughness_map(
     out (summary `angles_cut`, with the reason); smooth: box size [sample pixels, after blocking]
     of the smoothed intensity that the weights are computed from (`analysis.maps.noise`)."""
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     pairs = _pairs(frames_by_angle)
     angles = np.array([a for a, _ in pairs])
     images = [im for _, im in pairs]
@@ -578,11 +599,10 @@ def roughness_map(
             )
         inset = inset_fraction(used_boxes, margin_px)
         sel = np.flatnonzero(keep)
+        # the kept frames only (what the fit uses): no copy of the whole stack for the others
         stack = register([images[k] for k in sel], used_boxes, shape, inset, [bad[k] for k in sel])
-        full = np.full((len(images),) + stack.shape[1:], np.nan, dtype=np.float32)
-        full[sel] = stack
-        stack = full
     timings["register_s"] = time.perf_counter() - t0
+    timings["register_cpu_s"] = time.process_time() - c0
     iu, iv = (0.0, 0.0) if registered else inset
     nv0, nu0 = stack.shape[1:]
     u = iu + (np.arange(nu0) + 0.5) / nu0 * (1.0 - 2.0 * iu)
@@ -594,9 +614,11 @@ def roughness_map(
         for k, reason in enumerate(_reasons(design.usable, keep))
         if reason
     ]
-    stack = block_mean(stack[keep], block)
+    if registered and not keep.all():
+        stack = stack[keep]
+    stack = block_mean(stack, block)
     sub = _restrict(design, keep)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     smoothed = smooth_stack(stack, smooth)
     pilot_n = np.array([1.5 if fixed_n is None else float(fixed_n)])
     pilot_offset = sub.offset if sub.table is None else sub.table(pilot_n)[0][:, 0]
@@ -633,11 +655,11 @@ def roughness_map(
         {"angle_deg": float(a), "var": float(v)}
         for a, v in zip(sub.angles_deg, noise.per_angle_var, strict=True)
     ]
-    if not good.all():
-        stack, smoothed = stack[good], smoothed[good]
+    fit_angles = None if good.all() else np.flatnonzero(good)
     sub = _restrict(sub, good)
     timings["noise_s"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
+    timings["noise_cpu_s"] = time.process_time() - c1
+    t1, c1 = time.perf_counter(), time.process_time()
     kw = {
         "slope_bounds": slope_bounds,
         "n_bounds": n_bounds,
@@ -645,14 +667,16 @@ def roughness_map(
         "noise": noise,
         "snr_min": snr_min,
     }
-    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), **kw)
+    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, **kw)
     del smoothed
+    fitted = stack if fit_angles is None else [stack[k] for k in fit_angles]  # views, no copy
     sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None)
     timings["fit_s"] = time.perf_counter() - t1
-    entries_cut = float(1.0 - rows[7].sum() / (stack.shape[0] * rows[7].size)) if rows[7].size else 0.0
+    timings["fit_cpu_s"] = time.process_time() - c1
+    entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
     valid = rows[4] > 0.5
     fits_n = model in BK_MODELS
-    curve, count = _window_curve(stack)
+    curve, count = _window_curve(fitted)
     with np.errstate(divide="ignore", invalid="ignore"):
         win_var = np.where(curve > 0, noise.var(curve) / np.where(curve > 0, curve, 1.0) ** 2 / count, np.inf)
     win = fit_stack(curve[:, None, None], sub, slope_bounds, n_bounds, fixed_n, win_var[:, None, None])
@@ -705,11 +729,12 @@ def roughness_map(
         timings=timings,
     )
     if out_dir is not None:
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         from analysis.maps.output import write_outputs
 
         result.files = write_outputs(result, Path(out_dir), MAP_FILES)
         timings["write_s"] = time.perf_counter() - t2
+        timings["write_cpu_s"] = time.process_time() - c2
     summary["timings"] = timings
     if result.files:
         text = json.dumps(_finite(summary), indent=2, allow_nan=False)
