@@ -1,12 +1,12 @@
-"""Per-pixel roughness maps: our vectorised, dask-chunked solvers against a Python loop of
+"""Per-pixel roughness maps: our vectorised solvers (row strips on a thread pool) against a Python loop of
 `scipy.optimize.curve_fit` over pixels, on the same pixels.
 
 Inputs: a 2-megapixel (1414 x 1414) sample region already in sample coordinates, 19 angles
 0..90 deg in 5 deg steps (90 deg is edge-on and unusable: the models vanish there, so 18 angles
 are fitted), a smooth spatial slope pattern m(u, v) in [0.35, 0.85] (and n(u, v) in [1.35, 1.9]
 for fresnel-rough), intensities from `analysis.models.evaluate` with shot noise at 5e4 e- at 0 deg.
-Ours: `analysis.maps.roughness_map(..., registered=True)` (threaded dask scheduler, 256 x 256
-chunks), both models on the full 2 MP.
+Ours: `analysis.maps.roughness_map(..., registered=True)` (row strips of ~256 x 256 pixels on a
+thread pool of one thread per core), both models on the full 2 MP.
 Baseline: per-pixel `curve_fit` on the same weighted log objective (the same angles, weights
 w = Î²/V(Î) and log-bias correction as ours, from the map's noise model and smoothed stack;
 trust-region reflective with the same bounds for fresnel-rough, started at m = 0.5, n = 1.5),
@@ -179,7 +179,7 @@ def main() -> tuple[str, list[dict]]:
         "",
         f"Inputs: {SIDE}x{SIDE} = {SIDE * SIDE / 1e6:.2f} MP sample region, {ANGLES.size} angles (0..90 deg; "
         "90 deg unusable, 18 fitted), shot noise at 5e4 e- at 0 deg, smooth m(u, v) in [0.35, 0.85] and "
-        "n(u, v) in [1.35, 1.89]. Ours: `roughness_map(registered=True)`, dask threads, 256x256 chunks, "
+        "n(u, v) in [1.35, 1.89]. Ours: `roughness_map(registered=True)`, row strips of ~256x256 pixels on a thread pool of one thread per core, "
         "both models on the full 2 MP (fresnel-rough: variable projection on n, a 28-node chi^2(n) scan, "
         "then exact Newton on the profile, both in compiled per-pixel kernels). "
         "Baselines measured in the same run, on the same weighted log objective (same angles, weights "
@@ -232,7 +232,7 @@ def main() -> tuple[str, list[dict]]:
         FIGS.append(figure(
             f"{model} map, 2 MP x 19 angles, registered", wall, "s",
             "wall time of roughness_map on a 1414 x 1414 stack already in sample coordinates (no "
-            "detection, no registration), dask threads", "< 5 s", wall < 5.0))
+            "detection, no registration), thread pool", "< 5 s", wall < 5.0))
         FIGS.append(figure(
             f"{model} map against {base}", int(agree.sum()) / idx.size * 100.0, "% same answer",
             f"share of the compared pixels ({idx.size}) where |m_ours - m_ref| < {AGREE_SIGMA:g} sigma_m; "
@@ -312,7 +312,7 @@ def _bias_table(rng: np.random.Generator, side: int = 256) -> list[str]:
         "3 e- Gaussian read noise, 19 angles 0..90 deg (at 75-85 deg the signal is ~1 e-). "
         "Previous: w = I, entries <= 0 dropped, every usable angle kept (`fit_stack` without a noise "
         "model; CPU: the solver alone). Ours: `roughness_map(registered=True)` (noise model from the data, "
-        "SNR cut k = 5; CPU: the whole call, design, noise model and dask included).",
+        "SNR cut k = 5; CPU: the whole call, design, noise model and threads included).",
         "",
         "| model | weights | median m | (median m - 0.63) / 0.63 | median n | IQR m | angles fitted | "
         "CPU [s] |",
