@@ -179,7 +179,8 @@ def main() -> tuple[str, list[dict]]:
         "",
         f"Inputs: {SIDE}x{SIDE} = {SIDE * SIDE / 1e6:.2f} MP sample region, {ANGLES.size} angles (0..90 deg; "
         "90 deg unusable, 18 fitted), shot noise at 5e4 e- at 0 deg, smooth m(u, v) in [0.35, 0.85] and "
-        "n(u, v) in [1.35, 1.89]. Ours: `roughness_map(registered=True)`, row strips of ~256x256 pixels on a thread pool of one thread per core, "
+        "n(u, v) in [1.35, 1.89]. Ours: `roughness_map(registered=True)`, row strips of ~256x256 "
+        "pixels on a thread pool of one thread per core, "
         "both models on the full 2 MP (fresnel-rough: variable projection on n, a 28-node chi^2(n) scan, "
         "then exact Newton on the profile, both in compiled per-pixel kernels). "
         "Baselines measured in the same run, on the same weighted log objective (same angles, weights "

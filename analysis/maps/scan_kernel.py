@@ -1,8 +1,9 @@
 """Compiled (numba) per-pixel χ²(n) scan and starts of `solve_corrected_bk` (steps 1-2 of its
 module docstring), one pass over each pixel's angles per scan node instead of ~20 passes of
 (nodes × pixels) array algebra. The numpy path (`_scan`, `_starts`) is the specification: the
-kernel computes the same quantities in the same order per pixel, only the sums run in a different
-order than BLAS (agreement to rounding, tests/analysis/test_map_solvers.py). Imported lazily by
+kernel computes the same quantities per pixel, only the sums run in a different order than BLAS
+and the scan pairs two of the specification's sums where only their difference is used
+(agreement to rounding, tests/analysis/test_map_solvers.py). Imported lazily by
 `solve_corrected_bk` only; compiled code is cached on disk (``cache=True``), as for the B-K series
 kernel, so a command pays the compilation once per installation.
 """
@@ -76,7 +77,7 @@ def scan_starts(
     syy0 = np.empty(blk)
     yc = np.empty((n_ang, blk))
     wdt = np.empty((n_ang, blk))
-    acc = np.empty((8, blk))
+    acc = np.empty((6, blk))
     for p0 in range(0, n_pix, blk):
         nb = min(blk, n_pix - p0)
         for q in range(nb):
@@ -109,9 +110,11 @@ def scan_starts(
                 sty0[q] += wj * dt * c
                 syy0[q] += wj * c * c
         for k in range(n_nodes):
-            for a in range(8):
+            for a in range(6):
                 for q in range(nb):
                     acc[a, q] = 0.0
+            # six sums per pixel (the numpy specification's eight, paired where they are only
+            # used together): Σ w L, Σ w L (L − 2 ỹ), Σ w L', Σ w L' (ỹ − L), Σ w δt L, Σ w δt L'
             for j in range(n_ang):
                 lv = lk[k, j]
                 dv = dk[k, j]
@@ -120,25 +123,24 @@ def scan_starts(
                     wl = wj * lv
                     c = yc[j, q]
                     wd = wdt[j, q]
+                    wdv = wj * dv
                     acc[0, q] += wl
-                    acc[1, q] += wl * lv
-                    acc[2, q] += wj * dv
-                    acc[3, q] += wl * dv
-                    acc[4, q] += wl * c
-                    acc[5, q] += wj * c * dv
-                    acc[6, q] += wd * lv
-                    acc[7, q] += wd * dv
+                    acc[1, q] += wl * (lv - 2.0 * c)
+                    acc[2, q] += wdv
+                    acc[3, q] += wdv * (c - lv)
+                    acc[4, q] += wd * lv
+                    acc[5, q] += wd * dv
             two_nm1 = -2.0 * (nodes[k] - 1.0)
             for q in range(nb):
                 safe0 = s0[q] if s0[q] > 0.0 else 1.0
                 safe_tt = stt[q] if stt[q] > 0.0 else 1.0
-                sty = sty0[q] - acc[6, q]
+                sty = sty0[q] - acc[4, q]
                 lbar = acc[0, q] / safe0
-                syy = acc[1, q] - 2.0 * acc[4, q] + syy0[q] - acc[0, q] * lbar
+                syy = acc[1, q] + syy0[q] - acc[0, q] * lbar
                 b = min(max(-sty / safe_tt, b_lo), b_hi)
                 beta[k, p0 + q] = b
                 chi2[k, p0 + q] = (b * stt[q] + 2.0 * sty) * b + syy
-                g[k, p0 + q] = two_nm1 * (acc[5, q] - acc[3, q] + acc[2, q] * lbar + b * acc[7, q])
+                g[k, p0 + q] = two_nm1 * (acc[3, q] + acc[2, q] * lbar + b * acc[5, q])
         for p in range(p0, p0 + nb):
             _starts_of(chi2, g, z, rel, p, starts, second)
 
