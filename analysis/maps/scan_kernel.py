@@ -206,7 +206,8 @@ def refine(
     """`_refine` of solve_corrected_bk (step 3) pixel by pixel: safeguarded Newton in z = ln(n − 1)
     on the exact profile, for the pixel columns `cols` of y, w (J, P) from the starts and brackets
     given (M,). coef: the FresnelTable spline coefficients (4, J, K − 1) on nodes z_first +
-    k z_step. Fills out (10, M): z, a, β, χ², then the 6 entries of JᵀWJ; iters (M,)."""
+    k z_step. Fills out (12, M): z, a, β, χ², the 6 entries of JᵀWJ, Σ w (t − t̄)² and the
+    number of angles with w > 0; iters (M,)."""
     n_ang = y.shape[0]
     n_int = coef.shape[2]
     lval = np.empty(n_ang)
@@ -217,10 +218,13 @@ def refine(
         s0 = 0.0
         st = 0.0
         sy = 0.0
+        used = 0
         for j in range(n_ang):
             s0 += w[j, p]
             st += w[j, p] * t[j]
             sy += w[j, p] * y[j, p]
+            if w[j, p] > 0.0:
+                used += 1
         safe0 = s0 if s0 > 0.0 else 1.0
         tb = st / safe0
         yb = sy / safe0
@@ -232,6 +236,8 @@ def refine(
             stt += w[j, p] * dt * dt
             sty0 += w[j, p] * dt * c
         safe_tt = stt if stt > 0.0 else 1.0
+        out[10, m] = stt
+        out[11, m] = used
         zc = z_start[m]
         lo = lo_start[m]
         hi = hi_start[m]

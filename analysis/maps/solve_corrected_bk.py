@@ -343,14 +343,6 @@ def _scan_starts_compiled(
     return chi2, beta, starts[0], starts[1], starts[2], second, starts[3], starts[4], starts[5]
 
 
-def _centred_tt(w: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Σ w (t − t̄)² per pixel of w (J, P), t̄ the w-weighted mean of t (J,)."""
-    s0 = w.sum(axis=0)
-    tbar = (t @ w) / np.where(s0 > 0, s0, 1.0)
-    dt = t[:, None] - tbar
-    return np.einsum("jp,jp,jp->p", w, dt, dt)
-
-
 def _refine_compiled(
     y: np.ndarray,
     w: np.ndarray,
@@ -365,11 +357,13 @@ def _refine_compiled(
     xtol: float,
     max_iter: int,
 ) -> tuple[np.ndarray, ...]:
-    """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns)."""
+    """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns, then
+    Σ w (t − t̄)² and the number of angles with w > 0 of each column, which the kernel has at
+    hand: the caller needs no more passes over w for them)."""
     from analysis.maps.scan_kernel import refine
 
     m = cols.size
-    out = np.empty((10, m))
+    out = np.empty((12, m))
     iters = np.zeros(m, dtype=np.int64)
     refine(
         np.ascontiguousarray(y),
@@ -391,7 +385,7 @@ def _refine_compiled(
         out,
         iters,
     )
-    return out[0], out[1], out[2], out[3], out[4:], iters
+    return out[0], out[1], out[2], out[3], out[4:10], iters, out[10], out[11]
 
 
 def _marginal_var(
@@ -607,7 +601,7 @@ def fit_corrected_bk(
     if not nb[0] < nb[1]:
         raise ValueError(f"n bounds {n_bounds} do not overlap the tabulated range {table.bounds}")
     eps_b, eps_n = 1e-9 * (bb[1] - bb[0]), 1e-9 * (nb[1] - nb[0])
-    n_used = np.count_nonzero(w > 0, axis=0)
+    n_used = None if compiled else np.count_nonzero(w > 0, axis=0)  # compiled: from the kernel
     px = None if compiled else _Pixels(y, w, tt)
     zg = np.log(scan_nodes(nb, k_coarse) - 1.0)
     zb = (float(zg[0]), float(zg[-1]))
@@ -623,9 +617,10 @@ def fit_corrected_bk(
     starts = (np.concatenate([z0, z2[alt]]), np.concatenate([lo, lo2[alt]]), np.concatenate([hi, hi2[alt]]))
     if compiled:
         cols = np.concatenate([np.arange(p), alt])
-        z_all, a_all, b_all, c_all, h_all, it_all = _refine_compiled(
+        z_all, a_all, b_all, c_all, h_all, it_all, stt_all, used_all = _refine_compiled(
             y, w, tt[:, 0], table, bb, cols, *starts, zb, xtol, max_iter
         )
+        stt_px, n_used = stt_all[:p], used_all[:p].astype(np.int64)
     else:
         both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
         z_all, a_all, b_all, c_all, h_all, it_all = _refine(both, table, bb, *starts, zb, xtol, max_iter)
@@ -652,7 +647,7 @@ def fit_corrected_bk(
     wide = determined & (np.sqrt(np.maximum(var[2], 0.0)) > 2.0 * np.interp(n, nodes, np.gradient(nodes)))
     if wide.any():
         k = np.flatnonzero(wide)
-        stt = _centred_tt(w[:, k], tt[:, 0]) if px is None else px.stt[k]
+        stt = stt_px[k] if px is None else px.stt[k]
         vbn = s2[k] / np.where(stt > 0, stt, 1.0)
         if compiled:
             from analysis.maps.scan_kernel import marginal_var
