@@ -228,7 +228,7 @@ def register(
         src = np.ascontiguousarray(img, dtype=np.float32)
         out[j] = cv2.remap(src, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         bad = None if masks is None else masks[j]
-        if bad is not None and np.any(bad):
+        if bad is not None and _any_under(bad, mx, my):
             spread = cv2.remap(
                 np.ascontiguousarray(bad, dtype=np.float32),
                 map_x,
@@ -238,6 +238,19 @@ def register(
             )
             out[j][spread > 0] = np.nan
     return out
+
+
+def _any_under(bad: np.ndarray, mx: np.ndarray, my: np.ndarray) -> bool:
+    """Whether a bad pixel lies among the bilinear neighbours of any output pixel: inside the
+    frame rectangle that the remap coordinates mx (columns) and my (rows) reach (floor .. floor + 1,
+    clamped to the frame as BORDER_REPLICATE does). Bad pixels elsewhere (the background) cannot
+    reach the stack, so their remap is skipped."""
+    h, w = bad.shape
+    r0 = min(max(int(np.floor(my.min())), 0), h - 1)
+    r1 = min(max(int(np.floor(my.max())) + 2, 1), h)
+    c0 = min(max(int(np.floor(mx.min())), 0), w - 1)
+    c1 = min(max(int(np.floor(mx.max())) + 2, 1), w)
+    return bool(np.any(bad[r0:r1, c0:c1]))
 
 
 def block_mean(stack: np.ndarray, block: int) -> np.ndarray:

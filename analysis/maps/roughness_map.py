@@ -1,4 +1,4 @@
-"""Per-pixel roughness maps: register, block, fit every pixel in dask chunks, write the outputs.
+"""Per-pixel roughness maps: register, block, fit every pixel in blocks on threads, write the outputs.
 
 `roughness_map(frames_by_angle, model)` takes plain data (no rig, sim or acquisition types):
 
@@ -26,11 +26,14 @@ below snr_min √V(Î) (`entries_cut_fraction`); entries that are not finite (ma
 ≤ 0 inside the kept ones get w = 0. The σ of every pixel is then scaled by one factor per parameter
 from the map's own second differences (`analysis.maps.calibrate`, Eqs. C1-C2: the resampled
 texture's error, which no pixel's residuals show; summary `sigma_calibration`). Solvers:
-`solve_vh` (closed form) and `solve_corrected_bk` (VarPro in n), on (J, chunk, chunk) blocks
-through `dask.array.map_blocks` so that memory stays bounded by the chunk size (the smoothed stack
-travels with the stack; the weights are computed per block). scheduler None: dask's local threaded scheduler;
-"threads" | "processes" | "sync": that local scheduler; anything else: the address of a
-`dask.distributed` scheduler (imported lazily, optional dependency `goniorig[distributed]`).
+`solve_vh` (closed form) and `solve_corrected_bk` (VarPro in n), on blocks of about chunk × chunk
+pixels so that the solvers' work memory stays bounded by the block (the smoothed stack travels with
+the stack; the weights are computed per block). scheduler None or "threads": strips of rows on a
+thread pool of one thread per core (the compiled kernels release the GIL); "sync": the same strips
+in the calling thread; "processes": (J, chunk, chunk) blocks through `dask.array.map_blocks` on
+dask's multiprocessing scheduler; anything else: the address of a `dask.distributed` scheduler
+(imported lazily, optional dependency `goniorig[distributed]`). dask is imported for those two
+only (its import and graph cost ~0.4 s of a local 2 MP map and gave nothing the pool does not).
 
 Known limit: with n free the median of the per-pixel slope sits ~0.3 % below the truth at
 sandpaper-like signal levels, because n is almost undetermined per pixel (σ_n ~ 1); that is the
@@ -262,7 +265,8 @@ def _fit_pixels(
 
 
 def _fit_block(stack: np.ndarray, smooth: np.ndarray, design: Design, **kw: Any) -> np.ndarray:
-    """fit_stack of one dask block (the stack and its smoothed copy side by side)."""
+    """fit_stack of one dask block (the stack and its smoothed copy side by side; "processes" and
+    dask.distributed only)."""
     return fit_stack(stack, design, smooth=smooth, **kw)
 
 

@@ -249,7 +249,7 @@ class _Pixels:
 
 
 # Columns per BLAS call in the scan: OpenBLAS runs products this small on the calling thread; one
-# large product would start its own thread pool inside each dask worker thread, and the two
+# large product would start its own thread pool inside each worker thread, and the two
 # oversubscribe the cores (measured: 2.4x the CPU time of the 2 MP map).
 _BLAS_COLS = 256
 

@@ -73,3 +73,20 @@ def test_thread_strips_give_the_same_map_as_dask_blocks() -> None:
         assert np.array_equal(pool.n_sigma, other.n_sigma)
         assert np.array_equal(pool.valid, other.valid)
     assert pool.valid.all()
+
+
+def test_register_masks_only_bad_pixels_within_reach() -> None:
+    from analysis.maps.register import SampleBox, register
+
+    img = np.ones((40, 60), dtype=np.float32)
+    box = SampleBox(10.0, 8.0, 50.0, 30.0)
+    far = np.zeros(img.shape, dtype=bool)
+    far[0, 0] = far[39, 59] = True  # background, beyond every interpolation neighbour
+    near = np.zeros(img.shape, dtype=bool)
+    near[20, 30] = True
+    edge = np.zeros(img.shape, dtype=bool)
+    edge[29, 49] = True  # the last row and column the sample coordinates reach
+    out = register([img, img, img], [box] * 3, (22, 40), (0.0, 0.0), [far, near, edge])
+    assert np.all(np.isfinite(out[0]))
+    assert 0 < np.count_nonzero(np.isnan(out[1])) <= 4
+    assert np.count_nonzero(np.isnan(out[2])) >= 1
