@@ -39,9 +39,12 @@ MAX_TRIPLES = 200_000
 _MEDIAN_ABS_NORMAL = 0.6744897501960817
 
 
-def sigma_scale(value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG) -> tuple[float, int]:
-    """(k, triples) of Eq. (C2) for one (rows, cols) map: value, its σ and the valid mask; pixels
-    with σ not finite or 0 are left out. k = 1.0 where fewer than MIN_TRIPLES triples exist."""
+def sigma_scale(
+    value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG, shape: bool = True
+) -> tuple[float, int]:
+    """(k, triples) of Eqs. (C2)-(C3) for one (rows, cols) map: value, its σ and the valid mask;
+    pixels with σ not finite or 0 are left out. k = 1.0 where fewer than MIN_TRIPLES triples
+    exist. shape False: Eq. (C2) alone (errors taken as normal)."""
     x = np.asarray(value, dtype=np.float64)
     s2 = np.asarray(sigma, dtype=np.float64) ** 2
     ok = np.asarray(valid, dtype=bool) & np.isfinite(s2) & (s2 > 0)
@@ -59,6 +62,7 @@ def sigma_scale(value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: in
     total = sum(u.size for _, u in uses)
     step = -(-total // MAX_TRIPLES) if total > MAX_TRIPLES else 1
     q: list[np.ndarray] = []
+    weights: list[np.ndarray] = []
     offset = 0
     for axis, use in uses:
         pick = use[(-offset) % step :: step]
@@ -69,14 +73,66 @@ def sigma_scale(value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: in
         var = ss[lag:-lag].reshape(-1)[pick] + 0.25 * (
             ss[: -2 * lag].reshape(-1)[pick] + ss[2 * lag :].reshape(-1)[pick]
         )
-        q.append(np.abs(d) / np.sqrt(var))
+        sd = np.sqrt(var)
+        q.append(np.abs(d) / sd)
+        if shape:
+            ends = np.stack([ss[: -2 * lag].reshape(-1)[pick], ss[2 * lag :].reshape(-1)[pick]])
+            a = np.concatenate([np.sqrt(ss[lag:-lag].reshape(-1)[pick])[None], 0.5 * np.sqrt(ends)])
+            weights.append(a / sd)
     allq = np.concatenate(q)
     if allq.size < MIN_TRIPLES:
         return 1.0, int(allq.size)
     k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL
+    if shape:
+        k *= shape_factor(x, s2, ok, np.concatenate(weights, axis=1), lag)
     if not np.isfinite(k) or k <= 0:
         return 1.0, int(allq.size)
     return k, int(allq.size)
+
+
+# The eight neighbours of Eq. (C3), in lags: (±1, ±1), (0, ±1), (±1, 0).
+_RING = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
+
+
+def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, weights: np.ndarray, lag: int = LAG) -> float:
+    """r of Eq. (C3): median |z| over the median of |a0 z0 − a1 z1 − a2 z2| for three independent
+    z from the distribution of the map's own scaled errors z = e / σ, a the weights of the map's
+    triples (weights (3, T): σ_p / sd D, σ_{p−L} / (2 sd D), σ_{p+L} / (2 sd D), Eq. C1).
+    r = 1 for normal errors; r < 1 where the errors are peaked with heavy tails (corrected-bk n
+    at 640 x 480: most pixels close, a few far), because the second difference blends three errors
+    towards a normal shape and its median then overstates the median of one error, which is what
+    σ has to describe (median |e| / σ = 0.6745).
+
+    z_p = (x_p − T_p) / σ_p, T_p the median of the eight neighbours at (±L, ±L), (0, ±L), (±L, 0)
+    (a symmetric set: its median is a linear truth at p exactly), on up to MAX_TRIPLES strided
+    pixels; triples drawn at random from those z and from the map's triple weights (fixed seed).
+    Approximations, measured on simulated sandpaper (tests/analysis/test_map_calibration.py): the
+    median of eight neighbours keeps some of their error, and z is taken independent of σ.
+    1.0 where fewer than MIN_TRIPLES pixels have all eight neighbours."""
+    ny, nx = x.shape
+    if ny < 2 * lag + 1 or nx < 2 * lag + 1 or weights.shape[1] < MIN_TRIPLES:
+        return 1.0
+    core = (slice(lag, ny - lag), slice(lag, nx - lag))
+
+    def shifted(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
+        return a[lag + dy * lag : ny - lag + dy * lag, lag + dx * lag : nx - lag + dx * lag]
+
+    good = ok[core].copy()
+    for dy, dx in _RING:
+        good &= shifted(ok, dy, dx)
+    idx = np.flatnonzero(good)
+    if idx.size < MIN_TRIPLES:
+        return 1.0
+    idx = idx[:: -(-idx.size // MAX_TRIPLES)]
+    ring = np.stack([shifted(x, dy, dx).reshape(-1)[idx] for dy, dx in _RING])
+    z = (x[core].reshape(-1)[idx] - np.median(ring, axis=0)) / np.sqrt(s2[core].reshape(-1)[idx])
+    rng = np.random.default_rng(0)
+    m = min(MAX_TRIPLES, max(weights.shape[1], z.size))
+    a = weights[:, rng.integers(0, weights.shape[1], m)]
+    zz = z[rng.integers(0, z.size, (3, m))]
+    blended = float(np.median(np.abs(a[0] * zz[0] - a[1] * zz[1] - a[2] * zz[2])))
+    r = float(np.median(np.abs(z))) / blended if blended > 0 else 1.0
+    return r if np.isfinite(r) and r > 0 else 1.0
 
 
 def calibrate_rows(rows: np.ndarray, fits_n: bool, lag: int = LAG) -> dict[str, Any]:

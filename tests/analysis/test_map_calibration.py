@@ -8,7 +8,8 @@ corrected-bk 0.43 (m) and 0.24 (n) (σ too large: n is barely determined per pix
 bounds, where the linearised σ_n ~ 1 is meaningless; 0.41 / 0.44 without texture). The fix: the
 marginal variances over the bounded n range where the linearisation does not resolve n
 (`solve_corrected_bk`, Eq. V2), then one scale per parameter from the map's own second
-differences (`analysis.maps.calibrate`, Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6).
+differences (`analysis.maps.calibrate`, Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6),
+times the shape factor of the errors' distribution (Eq. C3, chosen on 640 x 480 seeds 12-13).
 
 Checks, bounds fixed before these seeds (7-9) were run:
 - per seed, the median of |error| / σ over all valid pixels lies in [0.6, 0.75];
@@ -27,14 +28,15 @@ from analysis.maps.calibrate import LAG
 SMALL = ["scene.sensor.width=160", "scene.sensor.height=120", "scene.geometry.mm_per_px=0.32"]
 VH = ['scene.material.model="vh-rough"', "scene.material.params={slope=0.6}"]
 SEEDS = (7, 8, 9)
+SEEDS_640 = (20, 21, 22)
 
 
-def _map(capture_scene, root, extra, model, seed):
+def _map(capture_scene, root, extra, model, seed, size=SMALL):
     from acquisition.reader import read_session
     from analysis.maps.session import map_records
     from gonio.commands.analyze import analysis_config, frame_records
 
-    session = capture_scene("sim-sandpaper.toml", root / f"s{seed}", [*SMALL, *extra, f"scene.seed={seed}"])
+    session = capture_scene("sim-sandpaper.toml", root / f"s{seed}", [*size, *extra, f"scene.seed={seed}"])
     data = read_session(session)
     return map_records(frame_records(data), analysis_config(data.config, [], None), model)
 
@@ -83,6 +85,33 @@ def test_corrected_bk_map_sigma_is_calibrated(capture_scene, tmp_path):
 def test_vh_rough_map_sigma_is_calibrated(vh_maps):
     medians_ok, binomial_ok, *numbers = _calibrated(vh_maps, "slope", 0.6)
     assert medians_ok and binomial_ok, numbers
+
+
+@pytest.fixture(scope="module")
+def bk_maps_640(capture_scene, tmp_path_factory):
+    root = tmp_path_factory.mktemp("bk640")
+    return [_map(capture_scene, root, [], "corrected-bk", s, size=[]) for s in SEEDS_640]
+
+
+def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
+    """At the config's own 640 x 480 (grain ~4 px) the errors of n are peaked with heavy tails
+    (most pixels close, a few far: n is barely determined per pixel and bounded), so the median of
+    the second differences overstated the median of one error: σ_n ~20 % too wide with Eq. C2
+    alone (median 0.56 on seeds 12-13). With the shape factor of Eq. C3 (chosen on seeds 12-13):
+    0.70 there. Bounds as above, fixed before these held-out seeds (20-22) ran."""
+    medians, hits, total = _stats(bk_maps_640, "n", 1.5)
+    assert total >= 200, total
+    assert all(0.6 <= m <= 0.75 for m in medians), (medians, hits, total)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="sigma_n ~5 % too narrow at 640 x 480 after Eq. C3: held-out seeds 20-22 gave medians "
+    "0.709-0.714 and 2376 of 5040 grid pixels within 0.6745 sigma (two-sided p < 1e-3)",
+)
+def test_corrected_bk_n_sigma_binomial_at_640x480(bk_maps_640):
+    medians, hits, total = _stats(bk_maps_640, "n", 1.5)
+    assert binomtest(hits, total, 0.5).pvalue > 1e-3, (medians, hits, total)
 
 
 @pytest.mark.parametrize("scale", [0.7, 1.4])
