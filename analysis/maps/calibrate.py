@@ -90,6 +90,9 @@ def sigma_scale(
     return k, int(allq.size)
 
 
+# Pixels and random triples of the shape factor (Eq. C3): its median ratio then has a relative
+# error of ~0.6 % (a 2 MP map pays ~25 ms per parameter for it instead of ~100 ms at MAX_TRIPLES).
+SHAPE_PIXELS = 50_000
 # The eight neighbours of Eq. (C3), in lags: (±1, ±1), (0, ±1), (±1, 0).
 _RING = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
 
@@ -104,8 +107,8 @@ def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, weights: np.ndar
     σ has to describe (median |e| / σ = 0.6745).
 
     z_p = (x_p − T_p) / σ_p, T_p the median of the eight neighbours at (±L, ±L), (0, ±L), (±L, 0)
-    (a symmetric set: its median is a linear truth at p exactly), on up to MAX_TRIPLES strided
-    pixels; triples drawn at random from those z and from the map's triple weights (fixed seed).
+    (a symmetric set: its median is a linear truth at p exactly), on up to SHAPE_PIXELS strided
+    pixels; as many triples drawn at random from those z and the map's triple weights (fixed seed).
     Approximations, measured on simulated sandpaper (tests/analysis/test_map_calibration.py): the
     median of eight neighbours keeps some of their error, and z is taken independent of σ.
     1.0 where fewer than MIN_TRIPLES pixels have all eight neighbours."""
@@ -123,11 +126,14 @@ def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, weights: np.ndar
     idx = np.flatnonzero(good)
     if idx.size < MIN_TRIPLES:
         return 1.0
-    idx = idx[:: -(-idx.size // MAX_TRIPLES)]
-    ring = np.stack([shifted(x, dy, dx).reshape(-1)[idx] for dy, dx in _RING])
-    z = (x[core].reshape(-1)[idx] - np.median(ring, axis=0)) / np.sqrt(s2[core].reshape(-1)[idx])
+    idx = idx[:: -(-idx.size // SHAPE_PIXELS)]
+    # flat indices into the whole map (gathers of the picked pixels only, no copy of shifted views)
+    centre = (idx // (nx - 2 * lag) + lag) * nx + idx % (nx - 2 * lag) + lag
+    xf, sf = np.ravel(x), np.ravel(s2)
+    ring = np.stack([xf[centre + (dy * nx + dx) * lag] for dy, dx in _RING])
+    z = (xf[centre] - np.median(ring, axis=0)) / np.sqrt(sf[centre])
     rng = np.random.default_rng(0)
-    m = min(MAX_TRIPLES, max(weights.shape[1], z.size))
+    m = min(SHAPE_PIXELS, max(weights.shape[1], z.size))
     a = weights[:, rng.integers(0, weights.shape[1], m)]
     zz = z[rng.integers(0, z.size, (3, m))]
     blended = float(np.median(np.abs(a[0] * zz[0] - a[1] * zz[1] - a[2] * zz[2])))

@@ -98,7 +98,7 @@ def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
     (most pixels close, a few far: n is barely determined per pixel and bounded), so the median of
     the second differences overstated the median of one error: σ_n ~20 % too wide with Eq. C2
     alone (median 0.56 on seeds 12-13). With the shape factor of Eq. C3 (chosen on seeds 12-13):
-    0.70 there. Bounds as above, fixed before these held-out seeds (20-22) ran."""
+    0.69-0.71 there. Bounds as above, fixed before these held-out seeds (20-22) ran."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert total >= 200, total
     assert all(0.6 <= m <= 0.75 for m in medians), (medians, hits, total)
@@ -107,7 +107,7 @@ def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
 @pytest.mark.xfail(
     strict=True,
     reason="sigma_n ~5 % too narrow at 640 x 480 after Eq. C3: held-out seeds 20-22 gave medians "
-    "0.709-0.714 and 2376 of 5040 grid pixels within 0.6745 sigma (two-sided p < 1e-3)",
+    "0.703-0.715 and 2382 of 5040 grid pixels within 0.6745 sigma (two-sided p = 1e-4)",
 )
 def test_corrected_bk_n_sigma_binomial_at_640x480(bk_maps_640):
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
