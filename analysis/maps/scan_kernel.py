@@ -205,11 +205,12 @@ def refine(
 ) -> None:
     """`_refine` of solve_corrected_bk (step 3) pixel by pixel: safeguarded Newton in z = ln(n − 1)
     on the exact profile, for the pixel columns `cols` of y, w (J, P) from the starts and brackets
-    given (M,). coef: the FresnelTable spline coefficients (4, J, K − 1) on nodes z_first +
-    k z_step. Fills out (12, M): z, a, β, χ², the 6 entries of JᵀWJ, Σ w (t − t̄)² and the
+    given (M,). coef: the FresnelTable spline coefficients as (K − 1, J, 4) (`FresnelTable.
+    by_interval`: one interval's coefficients of every angle in ~9 cache lines, not 72) on nodes
+    z_first + k z_step. Fills out (12, M): z, a, β, χ², the 6 entries of JᵀWJ, Σ w (t − t̄)² and the
     number of angles with w > 0; iters (M,)."""
     n_ang = y.shape[0]
-    n_int = coef.shape[2]
+    n_int = coef.shape[0]
     lval = np.empty(n_ang)
     lz = np.empty(n_ang)
     lzz = np.empty(n_ang)
@@ -246,10 +247,10 @@ def refine(
             k = min(max(k, 0), n_int - 1)
             s = zc - (z_first + k * z_step)
             for j in range(n_ang):
-                c0 = coef[0, j, k]
-                c1 = coef[1, j, k]
-                c2 = coef[2, j, k]
-                c3 = coef[3, j, k]
+                c0 = coef[k, j, 0]
+                c1 = coef[k, j, 1]
+                c2 = coef[k, j, 2]
+                c3 = coef[k, j, 3]
                 lval[j] = ((c0 * s + c1) * s + c2) * s + c3
                 lz[j] = (c0 * (1.5 * s) + c1) * (2.0 * s) + c2
                 lzz[j] = (c0 * (3.0 * s) + c1) * 2.0

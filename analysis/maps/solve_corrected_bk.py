@@ -118,6 +118,8 @@ class FresnelTable:
             raise ValueError("FresnelTable: n grid must be uniform in ln(n - 1)")
         coef = not_a_knot_coefficients(z, np.asarray(self.values, dtype=np.float64))
         self._coef = np.ascontiguousarray(coef.transpose(0, 2, 1))  # (4, J, K-1)
+        # the same as (K-1, J, 4) for the compiled refine kernel, which reads one interval per pixel
+        self.by_interval = np.ascontiguousarray(coef.transpose(1, 2, 0))
         self._z0 = float(z[0])
         self._h = float(steps.mean())
 
@@ -369,7 +371,7 @@ def _refine_compiled(
         np.ascontiguousarray(y),
         np.ascontiguousarray(w),
         np.ascontiguousarray(t, dtype=np.float64),
-        table._coef,
+        table.by_interval,
         table._z0,
         table._h,
         float(bb[0]),
