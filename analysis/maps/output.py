@@ -38,8 +38,12 @@ def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: s
     fig = Figure(figsize=(min(10.0, 3.0 + 4.5 * aspect), 4.5), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
+    # colour limits from at most ~250k pixels (a strided grid): the 1st and 99th percentiles of
+    # 2 MP pixels cost a gather and a partition of millions of values for a display range
+    step = max(1, int(np.ceil(np.sqrt(values.size / 250_000))))
+    sv, sok = values[::step, ::step], valid[::step, ::step]
     if valid.any():
-        lo, hi = np.percentile(values[valid], [1, 99])
+        lo, hi = np.percentile(sv[sok] if sok.any() else values[valid], [1, 99])
         if hi <= lo:
             lo, hi = lo - 1e-3, hi + 1e-3
     else:
