@@ -16,7 +16,23 @@ when the errors of the three pixels are independent and the true x is linear ove
 
     k = median_p( |D_p| / √Var D_p ) / 0.6745                                                  (C2)
 
-(0.6745 = the median of |N(0, 1)|) and every σ is multiplied by k: shrunk as well as widened.
+(0.6745 = the median of |N(0, 1)|) and every σ is multiplied by k r: shrunk as well as widened.
+(C2) is exact for normal errors. Where the errors are peaked with heavy tails it is not: D blends
+three errors towards a normal shape, and its median then overstates the median of one error,
+which is what σ must describe (median |e| / σ = 0.6745). corrected-bk n at 640 x 480 (grain ~4 px)
+is such a case: most pixels near the truth, some far (n barely determined per pixel and bounded;
+median |z| / rms z 0.35 where a normal gives 0.67); σ_n came out ~20 % too wide (median
+|e| / σ 0.56), with k flat in the lag from 6 to 30 px (the lag was not the cause). So
+
+    r = median_p |z_p| / median |a0 z0 − a1 z1 − a2 z2|                                      (C3)
+
+the same median for three independent draws from the errors' own distribution, a the weights
+of the map's triples in (C1), z_p = (x_p − T_p) / σ_p with T_p the median of the eight pixels L
+away (`shape_factor`); r = 1 for normal errors. Measured (simulated sandpaper, σ_n, held-out
+seeds; tests/analysis/test_map_calibration.py): 640 x 480 median 0.70-0.72 (seeds 20-22; the
+two-sided binomial there still rejects: σ_n ~5 % too narrow, from T_p's own error and z taken
+independent of σ), 160 x 120 0.70-0.73 (seeds 7-9, was 0.62-0.65); slope at 160 x 120:
+vh-rough 0.65 as before, corrected-bk 0.66-0.685 (was 0.65-0.67).
 L = 6 pixels: beyond the resampling kernel (bilinear, the foreshortened footprint) and a few
 texture grains at the simulated frame sizes; the median ignores the pairs that straddle an edge
 between regions of different slope (each such edge spoils about 2L/width of the pairs). Chosen on
@@ -45,6 +61,15 @@ def sigma_scale(
     """(k, triples) of Eqs. (C2)-(C3) for one (rows, cols) map: value, its σ and the valid mask;
     pixels with σ not finite or 0 are left out. k = 1.0 where fewer than MIN_TRIPLES triples
     exist. shape False: Eq. (C2) alone (errors taken as normal)."""
+    k, r, triples = scale_parts(value, sigma, valid, lag, shape)
+    return k * r, triples
+
+
+def scale_parts(
+    value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG, shape: bool = True
+) -> tuple[float, float, int]:
+    """(k of Eq. C2, r of Eq. C3, triples) of `sigma_scale` (1.0, 1.0, n where undetermined;
+    r = 1.0 with shape False)."""
     x = np.asarray(value, dtype=np.float64)
     s2 = np.asarray(sigma, dtype=np.float64) ** 2
     ok = np.asarray(valid, dtype=bool) & np.isfinite(s2) & (s2 > 0)
@@ -57,7 +82,7 @@ def sigma_scale(
         if use.size:
             uses.append((axis, use))
     if not uses:
-        return 1.0, 0
+        return 1.0, 1.0, 0
     # every step-th triple of both axes in turn (evenly strided), computed for those only
     total = sum(u.size for _, u in uses)
     step = -(-total // MAX_TRIPLES) if total > MAX_TRIPLES else 1
@@ -81,13 +106,12 @@ def sigma_scale(
             weights.append(a / sd)
     allq = np.concatenate(q)
     if allq.size < MIN_TRIPLES:
-        return 1.0, int(allq.size)
+        return 1.0, 1.0, int(allq.size)
     k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL
-    if shape:
-        k *= shape_factor(x, s2, ok, np.concatenate(weights, axis=1), lag)
     if not np.isfinite(k) or k <= 0:
-        return 1.0, int(allq.size)
-    return k, int(allq.size)
+        return 1.0, 1.0, int(allq.size)
+    r = shape_factor(x, s2, ok, np.concatenate(weights, axis=1), lag) if shape else 1.0
+    return k, r, int(allq.size)
 
 
 # Pixels and random triples of the shape factor (Eq. C3): its median ratio then has a relative
@@ -143,16 +167,18 @@ def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, weights: np.ndar
 
 def calibrate_rows(rows: np.ndarray, fits_n: bool, lag: int = LAG) -> dict[str, Any]:
     """Scale the σ rows of a fitted (_ROWS, rows, cols) block of `roughness_map` in place (row 1:
-    σ_slope, row 3: σ_n when n is fitted) by Eq. (C2); returns the summary `sigma_calibration`."""
+    σ_slope, row 3: σ_n when n is fitted) by Eqs. (C2)-(C3); returns the summary
+    `sigma_calibration` (per parameter: scale = k r, shape_factor = r, triples)."""
     valid = rows[4] > 0.5
     out: dict[str, Any] = {
-        "equation": "sigma *= median(|D| / sd(D)) / 0.6745, D = x_p - (x_(p-L) + x_(p+L)) / 2",
+        "equation": "sigma *= r * median(|D| / sd(D)) / 0.6745, D = x_p - (x_(p-L) + x_(p+L)) / 2, "
+        "r = median(|z|) / median(|a0 z0 - a1 z1 - a2 z2|) of the errors' own distribution",
         "lag_px": int(lag),
     }
     pairs = [("slope", 0, 1)] + ([("n", 2, 3)] if fits_n else [])
     for name, iv, isg in pairs:
-        k, triples = sigma_scale(rows[iv], rows[isg], valid, lag)
+        k, r, triples = scale_parts(rows[iv], rows[isg], valid, lag)
         finite = np.isfinite(rows[isg])
-        rows[isg][finite] *= k
-        out[name] = {"scale": k, "triples": triples}
+        rows[isg][finite] *= k * r
+        out[name] = {"scale": k * r, "shape_factor": r, "triples": triples}
     return out
