@@ -38,8 +38,12 @@ def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: s
     fig = Figure(figsize=(min(10.0, 3.0 + 4.5 * aspect), 4.5), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
+    # colour limits from at most ~250k pixels (a strided grid): the 1st and 99th percentiles of
+    # 2 MP pixels cost a gather and a partition of millions of values for a display range
+    step = max(1, int(np.ceil(np.sqrt(values.size / 250_000))))
+    sv, sok = values[::step, ::step], valid[::step, ::step]
     if valid.any():
-        lo, hi = np.percentile(values[valid], [1, 99])
+        lo, hi = np.percentile(sv[sok] if sok.any() else values[valid], [1, 99])
         if hi <= lo:
             lo, hi = lo - 1e-3, hi + 1e-3
     else:
@@ -53,7 +57,10 @@ def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: s
     ax.set_title(title, fontsize=10)
     bar = fig.colorbar(im, ax=ax)
     bar.set_label(label)
-    fig.tight_layout()
+    # fixed margins (inches: room for the tick labels, axis labels and title) instead of
+    # tight_layout, which draws the whole figure once more (~60 ms of CPU per map PNG)
+    fw = fig.get_figwidth()
+    fig.subplots_adjust(left=0.85 / fw, right=1.0 - 0.35 / fw, bottom=0.6 / 4.5, top=1.0 - 0.4 / 4.5)
     fig.savefig(path)
 
 

@@ -1,8 +1,9 @@
 """Compiled (numba) per-pixel χ²(n) scan and starts of `solve_corrected_bk` (steps 1-2 of its
 module docstring), one pass over each pixel's angles per scan node instead of ~20 passes of
 (nodes × pixels) array algebra. The numpy path (`_scan`, `_starts`) is the specification: the
-kernel computes the same quantities in the same order per pixel, only the sums run in a different
-order than BLAS (agreement to rounding, tests/analysis/test_map_solvers.py). Imported lazily by
+kernel computes the same quantities per pixel, only the sums run in a different order than BLAS
+and the scan pairs two of the specification's sums where only their difference is used
+(agreement to rounding, tests/analysis/test_map_solvers.py). Imported lazily by
 `solve_corrected_bk` only; compiled code is cached on disk (``cache=True``), as for the B-K series
 kernel, so a command pays the compilation once per installation.
 """
@@ -76,7 +77,7 @@ def scan_starts(
     syy0 = np.empty(blk)
     yc = np.empty((n_ang, blk))
     wdt = np.empty((n_ang, blk))
-    acc = np.empty((8, blk))
+    acc = np.empty((6, blk))
     for p0 in range(0, n_pix, blk):
         nb = min(blk, n_pix - p0)
         for q in range(nb):
@@ -109,9 +110,11 @@ def scan_starts(
                 sty0[q] += wj * dt * c
                 syy0[q] += wj * c * c
         for k in range(n_nodes):
-            for a in range(8):
+            for a in range(6):
                 for q in range(nb):
                     acc[a, q] = 0.0
+            # six sums per pixel (the numpy specification's eight, paired where they are only
+            # used together): Σ w L, Σ w L (L − 2 ỹ), Σ w L', Σ w L' (ỹ − L), Σ w δt L, Σ w δt L'
             for j in range(n_ang):
                 lv = lk[k, j]
                 dv = dk[k, j]
@@ -120,25 +123,24 @@ def scan_starts(
                     wl = wj * lv
                     c = yc[j, q]
                     wd = wdt[j, q]
+                    wdv = wj * dv
                     acc[0, q] += wl
-                    acc[1, q] += wl * lv
-                    acc[2, q] += wj * dv
-                    acc[3, q] += wl * dv
-                    acc[4, q] += wl * c
-                    acc[5, q] += wj * c * dv
-                    acc[6, q] += wd * lv
-                    acc[7, q] += wd * dv
+                    acc[1, q] += wl * (lv - 2.0 * c)
+                    acc[2, q] += wdv
+                    acc[3, q] += wdv * (c - lv)
+                    acc[4, q] += wd * lv
+                    acc[5, q] += wd * dv
             two_nm1 = -2.0 * (nodes[k] - 1.0)
             for q in range(nb):
                 safe0 = s0[q] if s0[q] > 0.0 else 1.0
                 safe_tt = stt[q] if stt[q] > 0.0 else 1.0
-                sty = sty0[q] - acc[6, q]
+                sty = sty0[q] - acc[4, q]
                 lbar = acc[0, q] / safe0
-                syy = acc[1, q] - 2.0 * acc[4, q] + syy0[q] - acc[0, q] * lbar
+                syy = acc[1, q] + syy0[q] - acc[0, q] * lbar
                 b = min(max(-sty / safe_tt, b_lo), b_hi)
                 beta[k, p0 + q] = b
                 chi2[k, p0 + q] = (b * stt[q] + 2.0 * sty) * b + syy
-                g[k, p0 + q] = two_nm1 * (acc[5, q] - acc[3, q] + acc[2, q] * lbar + b * acc[7, q])
+                g[k, p0 + q] = two_nm1 * (acc[3, q] + acc[2, q] * lbar + b * acc[5, q])
         for p in range(p0, p0 + nb):
             _starts_of(chi2, g, z, rel, p, starts, second)
 
@@ -203,10 +205,12 @@ def refine(
 ) -> None:
     """`_refine` of solve_corrected_bk (step 3) pixel by pixel: safeguarded Newton in z = ln(n − 1)
     on the exact profile, for the pixel columns `cols` of y, w (J, P) from the starts and brackets
-    given (M,). coef: the FresnelTable spline coefficients (4, J, K − 1) on nodes z_first +
-    k z_step. Fills out (10, M): z, a, β, χ², then the 6 entries of JᵀWJ; iters (M,)."""
+    given (M,). coef: the FresnelTable spline coefficients as (K − 1, J, 4) (`FresnelTable.
+    by_interval`: one interval's coefficients of every angle in ~9 cache lines, not 72) on nodes
+    z_first + k z_step. Fills out (12, M): z, a, β, χ², the 6 entries of JᵀWJ, Σ w (t − t̄)² and the
+    number of angles with w > 0; iters (M,)."""
     n_ang = y.shape[0]
-    n_int = coef.shape[2]
+    n_int = coef.shape[0]
     lval = np.empty(n_ang)
     lz = np.empty(n_ang)
     lzz = np.empty(n_ang)
@@ -215,10 +219,13 @@ def refine(
         s0 = 0.0
         st = 0.0
         sy = 0.0
+        used = 0
         for j in range(n_ang):
             s0 += w[j, p]
             st += w[j, p] * t[j]
             sy += w[j, p] * y[j, p]
+            if w[j, p] > 0.0:
+                used += 1
         safe0 = s0 if s0 > 0.0 else 1.0
         tb = st / safe0
         yb = sy / safe0
@@ -230,6 +237,8 @@ def refine(
             stt += w[j, p] * dt * dt
             sty0 += w[j, p] * dt * c
         safe_tt = stt if stt > 0.0 else 1.0
+        out[10, m] = stt
+        out[11, m] = used
         zc = z_start[m]
         lo = lo_start[m]
         hi = hi_start[m]
@@ -238,10 +247,10 @@ def refine(
             k = min(max(k, 0), n_int - 1)
             s = zc - (z_first + k * z_step)
             for j in range(n_ang):
-                c0 = coef[0, j, k]
-                c1 = coef[1, j, k]
-                c2 = coef[2, j, k]
-                c3 = coef[3, j, k]
+                c0 = coef[k, j, 0]
+                c1 = coef[k, j, 1]
+                c2 = coef[k, j, 2]
+                c3 = coef[k, j, 3]
                 lval[j] = ((c0 * s + c1) * s + c2) * s + c3
                 lz[j] = (c0 * (1.5 * s) + c1) * (2.0 * s) + c2
                 lzz[j] = (c0 * (3.0 * s) + c1) * 2.0

@@ -48,9 +48,52 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from analysis.maps.solve_vh import slope_bounds_to_beta
+
+
+def not_a_knot_coefficients(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Piecewise-polynomial coefficients (4, K − 1, ...) of the not-a-knot cubic spline through
+    (x_k, y_k) along axis 0 (K ≥ 4), the same as `scipy.interpolate.CubicSpline(x, y).c` (to
+    rounding; tests/analysis/test_map_fast_paths.py): on [x_k, x_{k+1}] the spline is
+    c0 s³ + c1 s² + c2 s + c3, s = x − x_k. The slopes s_k solve the tridiagonal system
+
+        dx_k s_{k−1} + 2 (dx_{k−1} + dx_k) s_k + dx_{k−1} s_{k+1} = 3 (dx_k δ_{k−1} + dx_{k−1} δ_k),
+
+    δ_k = (y_{k+1} − y_k) / dx_k, with the not-a-knot end rows (a continuous third derivative at
+    x_1 and x_{K−2}), by Thomas elimination (its pivots stay ≥ dx_1 here); then
+    c3 = y_k, c2 = s_k, c1 = (δ_k − s_k) / dx_k − τ_k, c0 = τ_k / dx_k,
+    τ_k = (s_k + s_{k+1} − 2 δ_k) / dx_k. Written out because importing scipy.interpolate costs
+    ~0.5 s of CPU in every `gonio analyze --map`."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    n = x.size
+    if n < 4 or y.shape[0] != n:
+        raise ValueError("not_a_knot_coefficients: need >= 4 nodes and one value row per node")
+    dx = np.diff(x).reshape((n - 1,) + (1,) * (y.ndim - 1))
+    slope = np.diff(y, axis=0) / dx
+    h = dx.ravel()
+    lower, diag, upper = np.zeros(n), np.zeros(n), np.zeros(n)  # row k: lower at k−1, upper at k+1
+    rhs = np.empty_like(y)
+    diag[1:-1] = 2.0 * (h[:-1] + h[1:])
+    lower[1:-1] = h[1:]
+    upper[1:-1] = h[:-1]
+    rhs[1:-1] = 3.0 * (dx[1:] * slope[:-1] + dx[:-1] * slope[1:])
+    d0, d1 = x[2] - x[0], x[-1] - x[-3]
+    diag[0], upper[0] = h[1], d0
+    rhs[0] = ((dx[0] + 2.0 * d0) * dx[1] * slope[0] + dx[0] ** 2 * slope[1]) / d0
+    diag[-1], lower[-1] = h[-2], d1
+    rhs[-1] = (dx[-1] ** 2 * slope[-2] + (2.0 * d1 + dx[-1]) * dx[-2] * slope[-1]) / d1
+    for k in range(1, n):  # forward elimination
+        f = lower[k] / diag[k - 1]
+        diag[k] -= f * upper[k - 1]
+        rhs[k] -= f * rhs[k - 1]
+    s = np.empty_like(y)
+    s[-1] = rhs[-1] / diag[-1]
+    for k in range(n - 2, -1, -1):  # back substitution
+        s[k] = (rhs[k] - upper[k] * s[k + 1]) / diag[k]
+    tau = (s[:-1] + s[1:] - 2.0 * slope) / dx
+    return np.stack([tau / dx, (slope - s[:-1]) / dx - tau, s[:-1], y[:-1]])
 
 
 @dataclass
@@ -73,8 +116,10 @@ class FresnelTable:
         steps = np.diff(z)
         if not np.allclose(steps, steps[0], rtol=1e-6, atol=0.0):
             raise ValueError("FresnelTable: n grid must be uniform in ln(n - 1)")
-        spline = CubicSpline(z, np.asarray(self.values, dtype=np.float64), axis=0, bc_type="not-a-knot")
-        self._coef = np.ascontiguousarray(spline.c.transpose(0, 2, 1))  # (4, J, K-1)
+        coef = not_a_knot_coefficients(z, np.asarray(self.values, dtype=np.float64))
+        self._coef = np.ascontiguousarray(coef.transpose(0, 2, 1))  # (4, J, K-1)
+        # the same as (K-1, J, 4) for the compiled refine kernel, which reads one interval per pixel
+        self.by_interval = np.ascontiguousarray(coef.transpose(1, 2, 0))
         self._z0 = float(z[0])
         self._h = float(steps.mean())
 
@@ -206,7 +251,7 @@ class _Pixels:
 
 
 # Columns per BLAS call in the scan: OpenBLAS runs products this small on the calling thread; one
-# large product would start its own thread pool inside each dask worker thread, and the two
+# large product would start its own thread pool inside each worker thread, and the two
 # oversubscribe the cores (measured: 2.4x the CPU time of the 2 MP map).
 _BLAS_COLS = 256
 
@@ -300,14 +345,6 @@ def _scan_starts_compiled(
     return chi2, beta, starts[0], starts[1], starts[2], second, starts[3], starts[4], starts[5]
 
 
-def _centred_tt(w: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Σ w (t − t̄)² per pixel of w (J, P), t̄ the w-weighted mean of t (J,)."""
-    s0 = w.sum(axis=0)
-    tbar = (t @ w) / np.where(s0 > 0, s0, 1.0)
-    dt = t[:, None] - tbar
-    return np.einsum("jp,jp,jp->p", w, dt, dt)
-
-
 def _refine_compiled(
     y: np.ndarray,
     w: np.ndarray,
@@ -322,17 +359,19 @@ def _refine_compiled(
     xtol: float,
     max_iter: int,
 ) -> tuple[np.ndarray, ...]:
-    """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns)."""
+    """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns, then
+    Σ w (t − t̄)² and the number of angles with w > 0 of each column, which the kernel has at
+    hand: the caller needs no more passes over w for them)."""
     from analysis.maps.scan_kernel import refine
 
     m = cols.size
-    out = np.empty((10, m))
+    out = np.empty((12, m))
     iters = np.zeros(m, dtype=np.int64)
     refine(
         np.ascontiguousarray(y),
         np.ascontiguousarray(w),
         np.ascontiguousarray(t, dtype=np.float64),
-        table._coef,
+        table.by_interval,
         table._z0,
         table._h,
         float(bb[0]),
@@ -348,7 +387,7 @@ def _refine_compiled(
         out,
         iters,
     )
-    return out[0], out[1], out[2], out[3], out[4:], iters
+    return out[0], out[1], out[2], out[3], out[4:10], iters, out[10], out[11]
 
 
 def _marginal_var(
@@ -564,7 +603,7 @@ def fit_corrected_bk(
     if not nb[0] < nb[1]:
         raise ValueError(f"n bounds {n_bounds} do not overlap the tabulated range {table.bounds}")
     eps_b, eps_n = 1e-9 * (bb[1] - bb[0]), 1e-9 * (nb[1] - nb[0])
-    n_used = np.count_nonzero(w > 0, axis=0)
+    n_used = None if compiled else np.count_nonzero(w > 0, axis=0)  # compiled: from the kernel
     px = None if compiled else _Pixels(y, w, tt)
     zg = np.log(scan_nodes(nb, k_coarse) - 1.0)
     zb = (float(zg[0]), float(zg[-1]))
@@ -580,9 +619,10 @@ def fit_corrected_bk(
     starts = (np.concatenate([z0, z2[alt]]), np.concatenate([lo, lo2[alt]]), np.concatenate([hi, hi2[alt]]))
     if compiled:
         cols = np.concatenate([np.arange(p), alt])
-        z_all, a_all, b_all, c_all, h_all, it_all = _refine_compiled(
+        z_all, a_all, b_all, c_all, h_all, it_all, stt_all, used_all = _refine_compiled(
             y, w, tt[:, 0], table, bb, cols, *starts, zb, xtol, max_iter
         )
+        stt_px, n_used = stt_all[:p], used_all[:p].astype(np.int64)
     else:
         both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
         z_all, a_all, b_all, c_all, h_all, it_all = _refine(both, table, bb, *starts, zb, xtol, max_iter)
@@ -609,7 +649,7 @@ def fit_corrected_bk(
     wide = determined & (np.sqrt(np.maximum(var[2], 0.0)) > 2.0 * np.interp(n, nodes, np.gradient(nodes)))
     if wide.any():
         k = np.flatnonzero(wide)
-        stt = _centred_tt(w[:, k], tt[:, 0]) if px is None else px.stt[k]
+        stt = stt_px[k] if px is None else px.stt[k]
         vbn = s2[k] / np.where(stt > 0, stt, 1.0)
         if compiled:
             from analysis.maps.scan_kernel import marginal_var
