@@ -203,6 +203,17 @@ def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
     return [sorted(g, key=lambda r: r.repeat) for _, g in sorted(groups.items(), key=lambda kv: kv[0])]
 
 
+def _detects(
+    g: Sequence[FrameRecord], cfg: AnalysisConfig, geometry: RigGeometry, outline: SampleOutline | None
+) -> bool:
+    """Whether `_measure_visit` detects the sample in this visit's frame: `choose_window`'s case
+    (an automatic window, the outline known, the sample not edge-on)."""
+    if cfg.window.mode == "fixed" or outline is None:
+        return False
+    view = float(geometry.view_deg(float(np.mean([r.angle for r in g]))))
+    return not bool(np.cos(np.radians(view)) * outline.width_at(0.0) < 1.0)
+
+
 def _measure_visit(
     g: Sequence[FrameRecord],
     avg: Any,
@@ -323,10 +334,23 @@ def measure_visits(
                 break
         if outline is None:
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
-    visits = []
-    # the frames stream: one worker thread decodes the next visit's files (OpenCV and LibRaw
-    # release the GIL) while this one is measured; at most two visits' frames are held at once
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="decode") as pool:
+    visits: list[Visit] = []
+    # the frames stream, three stages on three threads: a worker decodes visit i + 1's files, a
+    # second one detects the sample in visit i's averaged frame, while this thread measures visit
+    # i - 1's window (OpenCV, LibRaw and numpy's kernels release the GIL); at most three visits'
+    # frames are held at once. Each visit's window and statistics are the same as in one thread.
+    pending: tuple[Sequence[FrameRecord], Any, int, Future[tuple[np.ndarray, str]] | None] | None = None
+
+    def finish() -> None:
+        """Measure the pending visit (its detection done by now or waited for)."""
+        g, avg, i, job = pending
+        found = detected.pop(i, None) if job is None else job.result()
+        visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, found))
+
+    with (
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="decode") as pool,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect") as finder,
+    ):
         ahead: dict[int, Future[list[tuple[FrameRecord, Decoded]]]] = {}
         for i, g in enumerate(groups):
             nxt = i + 1
@@ -339,11 +363,23 @@ def measure_visits(
                 loaded = excluded.accept(decoded, cfg) if g[0].step not in excluded.reasons else []
                 del decoded
                 if not loaded:
+                    if pending is not None:
+                        finish()
+                        pending = None
                     visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
                     continue
                 avg = _average(loaded, dark_rate, g[0], cfg)
                 del loaded
-            visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, detected.pop(i, None)))
+            found = None
+            if i not in detected and _detects(g, cfg, geometry, outline):
+                found = finder.submit(detect_sample, avg.radiance, wc.min_pixels)
+            if pending is not None:
+                finish()
+            pending = (g, avg, i, found)
+            del avg
+        if pending is not None:
+            finish()
+            pending = None
     # eqs. W2-W3 of analysis.window: each window's texture-sampling correction against the
     # reference's; the window's width follows the camera's view of the sample (theta - alpha)
     views = [float(geometry.view_deg(v.measured_deg)) for v in visits]

@@ -482,10 +482,19 @@ def window_mean(image: np.ndarray, mask: np.ndarray) -> float:
     return float(np.sum(image[mask], dtype=np.float64) / n)
 
 
-def subwindow_means(image: np.ndarray, window: Window, n: int = 4, min_block_px: int = 4) -> np.ndarray:
+def _pixels(image: np.ndarray, mask: np.ndarray, full: bool) -> np.ndarray:
+    """The pixels of `image` under `mask` (same shape) in row-major order, as `image[mask]` gives
+    them; `full`: the mask is all True (a rectangular window's box), a plain copy instead of a
+    masked gather (the same values in the same order, so every sum over them is the same)."""
+    return image.ravel() if full else image[mask]
+
+
+def subwindow_means(
+    image: np.ndarray, window: Window, n: int = 4, min_block_px: int = 4, full: bool = False
+) -> np.ndarray:
     """Means over an n x n grid of blocks of the window's bounding box (fewer columns or rows when
     the window is narrow, so that a block keeps >= 2 px across); blocks with < min_block_px
-    window pixels are dropped."""
+    window pixels are dropped. full: the window fills its bounding box (`_pixels`)."""
     x0, y0, x1, y1 = window.bbox
     nx = max(1, min(n, (x1 - x0) // 2))
     ny = max(1, min(n, (y1 - y0) // 2))
@@ -495,11 +504,10 @@ def subwindow_means(image: np.ndarray, window: Window, n: int = 4, min_block_px:
     for j in range(ny):
         for i in range(nx):
             m = window.mask[ys[j] : ys[j + 1], xs[i] : xs[i + 1]]
-            k = int(np.count_nonzero(m))
+            k = m.size if full else int(np.count_nonzero(m))
             if k >= min_block_px:
-                means.append(
-                    float(np.sum(image[ys[j] : ys[j + 1], xs[i] : xs[i + 1]][m], dtype=np.float64) / k)
-                )
+                block = _pixels(image[ys[j] : ys[j + 1], xs[i] : xs[i + 1]], m, full)
+                means.append(float(np.sum(block, dtype=np.float64) / k))
     return np.asarray(means, dtype=np.float64)
 
 
@@ -546,13 +554,16 @@ class WindowStats:
     profile_origin: float = 0.0
 
 
-def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
+def highpass_noise_variance(
+    image: np.ndarray, mask: np.ndarray, bbox: tuple[int, int, int, int] | None = None
+) -> tuple[float, int]:
     """Per-pixel temporal noise variance of a single frame over `mask` (eq. W1): the mean of
     (h * x)^2 / sum(h^2) along columns, over the outputs whose whole 9-row support lies in the
-    mask; and that number of outputs (0: the window is too short, variance 0)."""
+    mask; and that number of outputs (0: the window is too short, variance 0). bbox: the mask's
+    bounding box when known (a Window's), else found from the mask."""
     import cv2  # the 9-tap column filter
 
-    x0, y0, x1, y1 = _bbox(mask)
+    x0, y0, x1, y1 = _bbox(mask) if bbox is None else bbox
     k = HIGHPASS.size
     if y1 - y0 < k:
         return 0.0, 0
@@ -584,7 +595,7 @@ def temporal_stderr(
         stack = np.stack([np.asarray(f[y0:y1, x0:x1], dtype=np.float64)[m] for f in frame_images])
         var_pix = float(np.mean(stack.var(axis=0, ddof=1)))
         return max(float(np.sqrt(var_pix / (n * nf))), se_frames)
-    var_pix, count = highpass_noise_variance(radiance, window.mask)
+    var_pix, count = highpass_noise_variance(radiance, window.mask, window.bbox)
     if count == 0:  # too short for the high-pass: the pixel spread is an upper bound
         vals = radiance[window.mask].astype(np.float64)
         var_pix = float(vals.var(ddof=1)) if n > 1 else 0.0
@@ -743,12 +754,12 @@ def add_texture_sampling(
     return out
 
 
-def _mean_std(image: np.ndarray, mask: np.ndarray, n: int) -> tuple[float, float]:
+def _mean_std(image: np.ndarray, mask: np.ndarray, n: int, full: bool = False) -> tuple[float, float]:
     """Mean and sample standard deviation (ddof 1; 0 for one pixel) of the n pixels of `image`
     under `mask`: the pixels gathered as they are (no float64 copy), both sums accumulated in
     float64, the variance from the deviations (two passes: exact enough with a hot pixel, where
-    E[x^2] - E[x]^2 loses digits)."""
-    vals = image[mask]
+    E[x^2] - E[x]^2 loses digits). full: the mask is all True (`_pixels`)."""
+    vals = _pixels(image, mask, full)
     mean = float(vals.mean(dtype=np.float64))
     return mean, (float(vals.std(ddof=1, dtype=np.float64)) if n > 1 else 0.0)
 
@@ -785,20 +796,21 @@ def window_stats(
     x0, y0, x1, y1 = window.bbox
     box = (slice(y0, y1), slice(x0, x1))
     inner = window.mask[box]
-    mean, std = _mean_std(radiance[box], inner, n)
+    full = n == inner.size  # a rectangular window fills its box: copies, not masked gathers
+    mean, std = _mean_std(radiance[box], inner, n, full)
     if not (np.isfinite(mean) and np.isfinite(std)):  # a NaN or inf pixel makes both sums non-finite
         return WindowStats(0.0, 0.0, n, nf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, "non-finite pixel values")
     se_pix = std / np.sqrt(n)
     recorded_mean = mean  # the texture profile (W2) is of what the pixels recorded
-    sat_px = saturated[box][inner]
+    sat_px = _pixels(saturated[box], inner, full)
     se_censor = 0.0
     if nf == 1 and np.any(sat_px):  # eq. W5: what the saturated pixels did not record
-        vals = radiance[box][inner].astype(np.float64)
+        vals = _pixels(radiance[box], inner, full).astype(np.float64)
         excess, se_excess = censored_excess(vals, sat_px)
         frac = float(np.count_nonzero(sat_px)) / n
         mean += frac * excess
         se_censor = frac * se_excess
-    subs = subwindow_means(radiance, window, subwindows)
+    subs = subwindow_means(radiance, window, subwindows, full=full)
     se_sub = float(subs.std(ddof=1) / np.sqrt(subs.size)) if subs.size >= 2 else 0.0
     if nf >= 2:
         fm = np.array([window_mean(f[box], inner) for f in frame_images])
@@ -806,9 +818,8 @@ def window_stats(
     else:
         se_fr = 0.0
     se_t = float(np.hypot(temporal_stderr(radiance, frame_images, window, se_fr), se_censor))
-    profile, rows = column_profile(radiance, window, recorded_mean)
     sat = float(np.count_nonzero(sat_px) / n)
-    blk = float(np.count_nonzero(black[box][inner]) / n)
+    blk = float(np.count_nonzero(black[box] if full else black[box][inner]) / n)
     se = se_t
     valid, reason = True, ""
     if n < min_pixels:
@@ -827,6 +838,8 @@ def window_stats(
     elif se <= 0.0:
         valid, reason = False, "zero spread: standard error cannot be estimated"
     span, width, span_se, origin = None, 0.0, (0.0, 0.0), 0.0
+    profile: np.ndarray | None = None  # eq. W4's over the whole sample, else the window's (W2)
+    rows = y1 - y0 if full else 0
     e = window.edges
     if e is not None and e.width > 0.0:
         x0, y0, x1, y1 = window.bbox
@@ -842,6 +855,9 @@ def window_stats(
             profile, origin = cols / recorded_mean - 1.0, (a - e.left) / width
         else:
             span = None
+    if profile is None or not full:  # the window's own column profile (W2-W3) and its rows
+        own, rows = column_profile(radiance, window, recorded_mean)
+        profile = own if profile is None else profile
     return WindowStats(
         mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows,
         span, width, span_se, origin,
