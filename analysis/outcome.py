@@ -11,16 +11,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from analysis.config import AnalysisConfig
-from analysis.fitting import FitResult
 from analysis.frames import FrameRecord
 from analysis.models.geometry import COLOCATED, RigGeometry
 from analysis.normalise import Drift
 from analysis.window import SampleOutline, Window
+
+if TYPE_CHECKING:
+    from analysis.fitting import FitResult
 
 
 @dataclass

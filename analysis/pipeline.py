@@ -23,15 +23,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from analysis.config import AnalysisConfig
-from analysis.fitting import FitResult, fit_models, rank_by_aic
 from analysis.frames import (
     FrameError,
     FrameRecord,
@@ -63,9 +63,34 @@ from analysis.window import (
     window_stats,
 )
 
+if TYPE_CHECKING:
+    from analysis.fitting import FitResult
+
 THUMB_WIDTH = 160
 DARK_FLOOR_FRACTION = 0.25  # dark frames more clipped at black than this read high (warned)
 SAME_ANGLE_DEG = 1e-6
+
+
+def preload_fitting(error_model: str = "auto") -> threading.Thread:
+    """Start importing the fitter (analysis.fitting, and its misfit error model unless
+    `error_model` is "measured"; scipy.special is most of it, ~0.15 s) in a background thread, so
+    that the import overlaps decoding and measuring the frames (OpenCV, LibRaw and numpy's kernels
+    release the GIL). `_fit` imports them as usual: an import still running is waited for (Python's
+    module lock), one that failed is retried there and raises there. Returns the thread."""
+
+    def run() -> None:
+        try:
+            import analysis.fitting  # noqa: F401
+            import analysis.fitting.regime  # noqa: F401
+
+            if error_model != "measured":
+                import analysis.fitting.misfit  # noqa: F401
+        except Exception:  # noqa: BLE001 (the main thread's own import reports it)
+            pass
+
+    thread = threading.Thread(target=run, name="fitting-import")
+    thread.start()
+    return thread
 
 
 def _as_records(frames: Sequence[FrameRecord | Mapping[str, Any]]) -> list[FrameRecord]:
@@ -520,6 +545,8 @@ def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitRe
     measured errors where a model passes the chi^2 test at GOF_LEVEL and estimates the misfit term
     where it is rejected; "misfit" estimates it for every model. Both give each fit its error
     model and the likelihood's AIC/BIC, by which the report then ranks."""
+    from analysis.fitting import fit_models
+
     fc = config.fit
     data = (
         [m.normalized for m in good],
@@ -570,6 +597,7 @@ def analyze(
     from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report.
     decoded: frames the map decoded already (`measure_visits`)."""
     t0 = time.perf_counter()
+    preload_fitting(config.fit.error_model)  # overlaps the frames; joined by the import in _fit
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
     visits, outline = measure_visits(records, config, warnings, geometry, decoded)
@@ -595,6 +623,8 @@ def analyze(
         fits, propagation = propagate_response(records, visits, rows, good, fits, config)
     for name, r in fits.items():
         warnings.extend(f"{name}: {w}" for w in r.warnings)
+    from analysis.fitting import rank_by_aic
+
     ranking = rank_by_aic(fits)
     return AnalysisResult(
         config=config,

@@ -12,6 +12,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -257,8 +258,15 @@ def write_report(result: AnalysisResult, out_dir: Path | str | None, html: bool 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     json_path, html_path = out / "report.json", out / "report.html"
-    atomic_write(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
     if not html:
+        atomic_write(json_path, text)
         return Report(result, data, json_path, None)
-    atomic_write(html_path, render_html(data, result))
+    # report.json is written and fsynced in a worker thread while the page is drawn (the fsync
+    # waits on the disk, not the CPU); both are on disk when this returns, and its error is raised
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="report-json") as pool:
+        written = pool.submit(atomic_write, json_path, text)
+        page = render_html(data, result)
+        written.result()
+    atomic_write(html_path, page)
     return Report(result, data, json_path, html_path)

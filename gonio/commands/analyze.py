@@ -64,10 +64,10 @@ def analysis_config(recorded: dict[str, Any], overrides: list[str], models: str 
         err = exc.errors(include_url=False)[0]
         key = ".".join(["analysis", *(str(x) for x in err["loc"])])
         raise ConfigError(f"{key}: {err['msg'].removeprefix('Value error, ')}") from None
-    from analysis.fitting import model_spec
+    from analysis.models import resolve  # the fitter's model_spec, without importing the fitter
 
     for name in cfg.models:
-        model_spec(name)  # unknown names: ValueError before any frame is read
+        resolve(name)  # unknown names: ValueError before any frame is read
     return cfg
 
 
@@ -150,9 +150,9 @@ def check_map_args(model: str | None, block: int = 1) -> None:
 def _with_map_model(cfg: Any, model: str) -> tuple[Any, str | None]:
     """cfg with the map's model among the fitted ones (the map is compared with its single-window
     fit); the info line saying so, or None when it was already requested."""
-    from analysis.fitting import canonical_name
+    from analysis.models import resolve  # the fitter's canonical_name, without importing the fitter
 
-    if canonical_name(model) in {canonical_name(m) for m in cfg.models}:
+    if resolve(model).name in {resolve(m).name for m in cfg.models}:
         return cfg, None
     note = f"info: {model} added to the fitted models to compare the roughness map with its window fit"
     return cfg.model_copy(update={"models": [*cfg.models, model]}), note
