@@ -621,16 +621,16 @@ def censored_excess(values: np.ndarray, saturated: np.ndarray) -> tuple[float, f
     A tail that does not fall (mean(x - u) >= L / 2) gives the excess L with error L; saturated
     pixels the tail does not reach (fewer than n_sat / 10 expected above s: a hot pixel) none."""
     n_sat = int(np.count_nonzero(saturated))
-    free = values[~saturated]
-    if n_sat == 0 or free.size < CENSOR_TAIL_MIN:
+    if n_sat == 0 or values.size - n_sat < CENSOR_TAIL_MIN:
         return 0.0, 0.0
     s = float(np.min(values[saturated]))
-    below = free[free < s]
-    k = min(max(CENSOR_TAIL_MIN, CENSOR_TAIL_PER * n_sat), below.size)
+    below = values < s  # unsaturated and below s: every saturated value is >= s
+    n_below = int(np.count_nonzero(below))
+    k = min(max(CENSOR_TAIL_MIN, CENSOR_TAIL_PER * n_sat), n_below)
     if k < CENSOR_TAIL_MIN // 2:
         return 0.0, 0.0
-    tail = np.partition(below, below.size - k)[below.size - k :]
-    u = float(tail.min())
+    tail = np.sort(_largest(values, below, s, n_below, k))  # sorted: its sums do not depend on the order
+    u = float(tail[0])
     L = s - u
     m = float(np.mean(tail - u))
     if L <= 0.0 or m >= 0.5 * L:
@@ -647,6 +647,24 @@ def censored_excess(values: np.ndarray, saturated: np.ndarray) -> tuple[float, f
         return 0.0, 0.0
     # the excesses themselves vary (sd 1 / lambda each, n_sat of them) and lambda has 1 / sqrt(k)
     return float(1.0 / lam), float(np.sqrt(1.0 / n_sat + 1.0 / k) / lam)
+
+
+def _largest(values: np.ndarray, below: np.ndarray, s: float, n_below: int, k: int) -> np.ndarray:
+    """The k largest of values[below] (in no order; the same multiset as a partition of all of
+    them): candidates first taken at or above a level t that a 1-in-16 sample puts below the k-th
+    largest, all of them when that leaves fewer than k."""
+    step = 16
+    if n_below > 4 * step * k:
+        sample = values[::step]
+        sample = sample[sample < s]
+        c = 2 * (k // step) + 16  # ~2 k expected at or above t
+        if sample.size > c:
+            t = np.partition(sample, sample.size - c)[sample.size - c]
+            cand = values[below & (values >= t)]
+            if cand.size >= k:  # then every one of the k largest is >= t, so among them
+                return np.partition(cand, cand.size - k)[cand.size - k :]
+    vals = values[below]
+    return np.partition(vals, vals.size - k)[vals.size - k :]
 
 
 def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[np.ndarray, int]:

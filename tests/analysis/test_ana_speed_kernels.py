@@ -293,3 +293,42 @@ def _without_seconds(obj):
     if isinstance(obj, list):
         return [_without_seconds(v) for v in obj]
     return obj
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_rectangular_windows_statistics_from_its_box_are_the_gathered_ones_bit_for_bit(seed):
+    """A window that fills its box is read by copying the box, not through the mask: the mean,
+    standard deviation and sub-window means are those of the masked gather, bit for bit."""
+    rng = np.random.default_rng(seed)
+    h, w = (int(v) for v in rng.integers(20, 300, 2))
+    img = (rng.gamma(3.0, 1.0, (h, w)) * 1e-3).astype(np.float32)
+    x0, y0 = (int(v) for v in rng.integers(0, 8, 2))
+    x1, y1 = w - int(rng.integers(0, 8)), h - int(rng.integers(0, 8))
+    mask = np.zeros((h, w), bool)
+    mask[y0:y1, x0:x1] = True
+    win = W.Window(mask, (x0, y0, x1, y1), "detected")
+    inner = mask[y0:y1, x0:x1]
+    box = img[y0:y1, x0:x1]
+    n = int(inner.sum())
+    assert W._mean_std(box, inner, n, True) == W._mean_std(box, inner, n, False)
+    full = W.subwindow_means(img, win, 4, full=True)
+    gathered = W.subwindow_means(img, win, 4, full=False)
+    assert full.tobytes() == gathered.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_censored_tail_preselection_keeps_the_k_largest(seed):
+    """eq. W5's tail: the candidates above a sampled level hold the same k largest values as a
+    partition of every pixel below the saturation level (both branches: few and many candidates)."""
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(500, 300_000))
+    values = rng.exponential(1.0, n).astype(np.float32).astype(np.float64)
+    s = float(np.quantile(values, 0.999))
+    below = values < s
+    n_below = int(below.sum())
+    for k in (100, 200, 5000, n_below // 3, n_below):
+        if not 0 < k <= n_below:
+            continue
+        got = np.sort(W._largest(values, below, s, n_below, k))
+        ref = np.sort(np.partition(values[below], n_below - k)[n_below - k :])
+        assert got.tobytes() == ref.tobytes()
