@@ -10,7 +10,9 @@ fresh process (so that its peak resident memory is its own):
 - map: `gonio analyze SESSION --models corrected-bk --map corrected-bk` (n free; detection,
   registration, noise model, per-pixel fit, map files, report).
 
-Peak RSS = the child's ru_maxrss. The project's modules are compiled to bytecode first
+Peak RSS = the child's ru_maxrss; CPU = the child's user + system seconds over every thread
+(a loaded machine inflates wall times more than CPU times; the targets are on wall time).
+The project's modules are compiled to bytecode first
 (`compileall`, into the git-ignored __pycache__ folders), as an installed package's are: with
 PYTHONDONTWRITEBYTECODE set (this machine's shells) every child would otherwise compile ~60 modules
 from source (~0.25 s CPU per command). 24 MP uses fewer angles (said in the table) to keep the run
@@ -51,7 +53,10 @@ import json, resource, sys, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
 step, session, out = sys.argv[2], Path(sys.argv[3]), Path(sys.argv[4])
-t0 = time.perf_counter()
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+t0, c0 = time.perf_counter(), cpu()
 if step == "decode":
     from acquisition.reader import read_session
     from gonio.commands.analyze import analysis_config, frame_records
@@ -59,7 +64,7 @@ if step == "decode":
     data = read_session(session)
     recs = frame_records(data)
     cfg = analysis_config(data.config, [], None)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu()
     for r in recs:
         load_frame(r, cfg.response, cfg.gamma, cfg.response_lut)
     extra = {"frames": len(recs)}
@@ -72,7 +77,7 @@ else:
     extra = {}
     if step == "map":
         extra = json.loads((out / "map_summary.json").read_text())["timings"]
-print(json.dumps({"seconds": time.perf_counter() - t0,
+print(json.dumps({"seconds": time.perf_counter() - t0, "cpu_s": cpu() - c0,
                   "rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, **extra}))
 """
 
@@ -121,11 +126,13 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
         f"Load average at the end {os.getloadavg()[0]:.1f} on {len(os.sched_getaffinity(0))} cores (the "
         "machine is shared: every time is an upper bound). Simulated sandpaper sessions, corrected-bk "
         "(n free); each step in its own process. x decode = the step's wall time over decoding the "
-        "frames.",
+        "frames. CPU = user + system seconds of every thread of the step (2 cores: a step whose "
+        "threads overlap can take less wall time than CPU time).",
         "",
         "| frames | format | angles | decode [s] | analyze [s] (x decode) | map [s] (x decode) | "
-        "map: register / noise / fit / write [s] | peak RSS decode / analyze / map [MiB] |",
-        "|---|---|---|---|---|---|---|---|",
+        "map: register / noise / fit / write [s] | CPU decode / analyze / map [s] | "
+        "peak RSS decode / analyze / map [MiB] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for label, w, h, output, nf, _cap, dec, one, mp in rows:
         ds = dec["seconds"]
@@ -133,7 +140,8 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
             f"| {label} ({w}x{h}) | {output} | {nf} | {ds:.2f} | {one['seconds']:.2f} "
             f"({one['seconds'] / ds:.1f}x) | {mp['seconds']:.2f} ({mp['seconds'] / ds:.1f}x) | "
             f"{mp.get('register_s', 0):.2f} / {mp.get('noise_s', 0):.2f} / {mp.get('fit_s', 0):.2f} / "
-            f"{mp.get('write_s', 0):.2f} | {dec['rss_mib']:.0f} / {one['rss_mib']:.0f} / "
+            f"{mp.get('write_s', 0):.2f} | {dec['cpu_s']:.2f} / {one['cpu_s']:.2f} / {mp['cpu_s']:.2f} | "
+            f"{dec['rss_mib']:.0f} / {one['rss_mib']:.0f} / "
             f"{mp['rss_mib']:.0f} |"
         )
         if label == "2 MP":
