@@ -58,6 +58,7 @@ from analysis.window import (
     add_texture_sampling,
     choose_window,
     detect_sample,
+    expected_box,
     fixed_window,
     outline_of,
     window_stats,
@@ -397,7 +398,10 @@ def measure_visits(
                 del loaded
             found = None
             if i not in detected and _detects(g, cfg, geometry, outline):
-                found = finder.submit(detect_sample, avg.radiance, wc.min_pixels)
+                assert outline is not None  # _detects
+                view = float(geometry.view_deg(float(np.mean([r.angle for r in g]))))
+                box = expected_box(outline, view, avg.radiance.shape)  # the same region, found faster
+                found = finder.submit(detect_sample, avg.radiance, wc.min_pixels, box)
             if pending is not None:
                 finish()
             pending = (g, avg, i, found)

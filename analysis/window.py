@@ -227,12 +227,19 @@ def erode(mask: np.ndarray, margin_px: int) -> np.ndarray:
     return out
 
 
-def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray, str]:
+def detect_sample(
+    image: np.ndarray, min_pixels: int = 200, within: tuple[int, int, int, int] | None = None
+) -> tuple[np.ndarray, str]:
     """Sample region (bool mask, not eroded) of a radiance image, or an empty mask and the reason.
 
     Gaussian smoothing (sigma 1.5 px), Otsu threshold, opening with a 5x5 square, the largest
     connected component, holes filled. Rejects a split whose class separation is below
-    MIN_SEPARATION (no sample against the background)."""
+    MIN_SEPARATION (no sample against the background).
+
+    within: a box (x0, y0, x1, y1) where the sample is expected (the geometry's prediction): the
+    smoothing, threshold and class separation are the whole frame's, the opening, labels and hole
+    filling only the box's, where that provably gives the whole frame's region (`_region_in_box`);
+    otherwise, and without a box, the whole frame's."""
     import cv2  # image-processing kernels only (Gaussian, opening, labels, flood fill)
 
     img = np.ascontiguousarray(image, dtype=np.float32)
@@ -253,6 +260,10 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     pooled = float(np.sqrt(0.5 * (s1 * s1 + s0 * s0)))
     if m1 - m0 <= MIN_SEPARATION * pooled:
         return empty, f"low contrast (class separation {(m1 - m0) / max(pooled, 1e-30):.1f} sd)"
+    if within is not None:
+        region = _region_in_box(fg, n_fg, within, min_pixels)
+        if region is not None:
+            return region, ""
     # opening with a 5 x 5 square, outside the frame counting as background (both steps)
     u8 = cv2.morphologyEx(fg.view(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8),
                           borderType=cv2.BORDER_CONSTANT, borderValue=0)
@@ -271,6 +282,67 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     cv2.floodFill(outside, reach, (0, 0), 2, flags=4)
     region = (outside[1:-1, 1:-1] != 2)
     return region, ""
+
+
+# how far the 5 x 5 opening reaches: erosion then dilation, 2 px each
+OPEN_REACH = 4
+
+
+def _region_in_box(
+    fg: np.ndarray, n_fg: int, box: tuple[int, int, int, int], min_pixels: int
+) -> np.ndarray | None:
+    """`detect_sample`'s region from the foreground `fg` (n_fg pixels) labelled only inside `box`,
+    or None where that may differ from labelling the whole frame. The same region when:
+    - the opening is the frame's inside the box: it is computed over the box grown by its reach
+      (OPEN_REACH px), outside the frame counting as background as in the frame's;
+    - the box's largest component touches none of the box's border pixels inside the frame (its
+      sides on the frame's border lead nowhere), so it is a component of the frame (a 4-connected
+      path out of the box crosses that border), and its holes are the frame's (everything outside
+      the box is background reaching the frame's border, as the box's padding is in the box);
+    - it is strictly larger than every other component of the box, and than the pixels of the box's
+      components on its border plus every foreground pixel outside the box (the opening only
+      removes pixels): no component of the frame is as large (argmax's first-label tie rule never
+      decides)."""
+    import cv2  # opening, labels and flood fill
+
+    h, w = fg.shape
+    x0, y0 = max(int(box[0]), 0), max(int(box[1]), 0)
+    x1, y1 = min(int(box[2]), w), min(int(box[3]), h)
+    if x1 - x0 < 3 or y1 - y0 < 3 or (x1 - x0) * (y1 - y0) >= 0.9 * h * w:
+        return None  # too small to hold a sample, or too large to save anything
+    r = OPEN_REACH
+    ex0, ey0, ex1, ey1 = max(x0 - r, 0), max(y0 - r, 0), min(x1 + r, w), min(y1 + r, h)
+    grown = np.ascontiguousarray(fg[ey0:ey1, ex0:ex1]).view(np.uint8)
+    opened = cv2.morphologyEx(grown, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8),
+                              borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    u8 = np.ascontiguousarray(opened[y0 - ey0 : y1 - ey0, x0 - ex0 : x1 - ex0])
+    n, labels = cv2.connectedComponents(u8, connectivity=4)
+    if n <= 1:
+        return None
+    sizes = np.bincount(labels.ravel(), minlength=n)
+    sizes[0] = 0
+    best = int(np.argmax(sizes))
+    size = int(sizes[best])
+    if size < min_pixels:
+        return None
+    # the box's border inside the frame (a side on the frame's own border leads nowhere)
+    sides = [(y0 > 0, labels[0]), (y1 < h, labels[-1]), (x0 > 0, labels[:, 0]), (x1 < w, labels[:, -1])]
+    ring = np.unique(np.concatenate([side for inner, side in sides if inner]))
+    if best in ring:
+        return None
+    others = sizes.copy()
+    others[best] = 0
+    outside = n_fg - int(cv2.countNonZero(np.ascontiguousarray(fg[y0:y1, x0:x1]).view(np.uint8)))
+    if int(others.max()) >= size or int(sizes[ring].sum()) + outside >= size:
+        return None
+    # holes filled: background not 4-connected to the box's border (a ring of background around)
+    out = cv2.copyMakeBorder(cv2.compare(labels, best, cv2.CMP_NE), 1, 1, 1, 1, cv2.BORDER_CONSTANT,
+                             value=255)
+    reach = np.zeros((out.shape[0] + 2, out.shape[1] + 2), np.uint8)
+    cv2.floodFill(out, reach, (0, 0), 2, flags=4)
+    region = np.zeros((h, w), dtype=bool)
+    region[y0:y1, x0:x1] = out[1:-1, 1:-1] != 2
+    return region
 
 
 # The sample's edge is searched from EDGE_ZONE px outside a detected edge (the detection's blur,
@@ -343,6 +415,22 @@ def _rect_mask(shape: tuple[int, ...], left: float, right: float, y0: float, y1:
     cols = (cx >= left) & (cx < right)
     rows = (cy >= y0) & (cy < y1)
     return rows[:, None] & cols[None, :]
+
+
+def expected_box(
+    outline: SampleOutline, theta_deg: float, shape: tuple[int, ...]
+) -> tuple[int, int, int, int]:
+    """Where the sample should lie at theta (deg): its predicted width W0 cos(theta) about the axis
+    and the outline's rows, widened by 10 % of W0 + 16 px on either side (and 5 % of its height +
+    16 px above and below); clipped to the frame. A box for `detect_sample(within=...)`."""
+    h, w = shape[:2]
+    pad_x = 0.1 * outline.width_at(0.0) + 16.0
+    pad_y = 0.05 * (outline.y1 - outline.y0) + 16.0
+    half = 0.5 * outline.width_at(theta_deg) + pad_x
+    x0 = int(np.floor(outline.axis_x - half))
+    x1 = int(np.ceil(outline.axis_x + half))
+    y0, y1 = int(np.floor(outline.y0 - pad_y)), int(np.ceil(outline.y1 + pad_y))
+    return max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
 
 
 def predicted_window(

@@ -332,3 +332,63 @@ def test_the_censored_tail_preselection_keeps_the_k_largest(seed):
         got = np.sort(W._largest(values, below, s, n_below, k))
         ref = np.sort(np.partition(values[below], n_below - k)[n_below - k :])
         assert got.tobytes() == ref.tobytes()
+
+
+def _scene(rng: np.random.Generator) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
+    """A textured bright sample (with dark holes, sometimes cut by the frame's border) and bright
+    blobs of any size on a noisy background; and the boxes of the sample and of every blob."""
+    h, w = (int(v) for v in rng.integers(60, 200, 2))
+    img = rng.normal(0.05, 0.01, (h, w))
+    x0, y0 = int(rng.integers(-10, w // 3)), int(rng.integers(-10, h // 3))
+    x1, y1 = int(rng.integers(2 * w // 3, w + 10)), int(rng.integers(2 * h // 3, h + 10))
+    img[max(y0, 0) : y1, max(x0, 0) : x1] += rng.uniform(0.5, 1.0) * rng.gamma(20.0, 0.05, (h, w))[
+        max(y0, 0) : y1, max(x0, 0) : x1
+    ]
+    boxes = [(x0, y0, x1, y1)]
+    for _ in range(int(rng.integers(0, 4))):  # holes inside, blobs outside (some larger than the sample)
+        cx, cy, r = int(rng.integers(0, w)), int(rng.integers(0, h)), int(rng.integers(2, max(3, w // 3)))
+        yy, xx = np.ogrid[:h, :w]
+        img[(xx - cx) ** 2 + (yy - cy) ** 2 <= r * r] = rng.choice([0.05, 0.9])
+        boxes.append((cx - r, cy - r, cx + r + 1, cy + r + 1))
+    return img.astype(np.float32), boxes
+
+
+def test_detection_inside_a_box_is_the_whole_frames_region_bit_for_bit():
+    """detect_sample(within=box) labels only the box where that provably gives the frame's region:
+    the same region and reason as the whole frame's, for boxes that hold, cut or miss the sample,
+    and the box is really used in most of these frames."""
+    rng = np.random.default_rng(7)
+    used = 0
+    calls = 0
+    real = W._region_in_box
+
+    def counted(*args: object) -> np.ndarray | None:
+        nonlocal used
+        out = real(*args)
+        used += out is not None
+        return out
+
+    W._region_in_box = counted
+    try:
+        for _ in range(300):
+            img, boxes = _scene(rng)
+            h, w = img.shape
+            ref, why = W.detect_sample(img, 50)
+            x0, y0 = int(rng.integers(-5, w // 2)), int(rng.integers(-5, h // 2))
+            box = (x0, y0, x0 + int(rng.integers(3, w + 10)), y0 + int(rng.integers(3, h + 10)))
+            pick = rng.random()
+            if ref.any() and pick < 0.5:  # a box around the region, as the pipeline predicts it
+                bx0, by0, bx1, by1 = W._bbox(ref)
+                m = int(rng.integers(0, 12))
+                box = (bx0 - m, by0 - m, bx1 + m, by1 + m)
+            elif pick < 0.8:  # around the sample or a blob, whichever is the largest region
+                bx0, by0, bx1, by1 = boxes[int(rng.integers(0, len(boxes)))]
+                m = int(rng.integers(0, 12))
+                box = (bx0 - m, by0 - m, bx1 + m, by1 + m)
+            got, why2 = W.detect_sample(img, 50, box)
+            calls += 1
+            assert why2 == why
+            assert got.tobytes() == ref.tobytes()
+    finally:
+        W._region_in_box = real
+    assert used >= 20, (used, calls)
