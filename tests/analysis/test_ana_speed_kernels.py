@@ -379,11 +379,11 @@ def test_detection_inside_a_box_is_the_whole_frames_region_bit_for_bit():
             pick = rng.random()
             if ref.any() and pick < 0.5:  # a box around the region, as the pipeline predicts it
                 bx0, by0, bx1, by1 = W._bbox(ref)
-                m = int(rng.integers(0, 12))
+                m = int(rng.integers(-3, 12))  # some cut the region by a few pixels
                 box = (bx0 - m, by0 - m, bx1 + m, by1 + m)
             elif pick < 0.8:  # around the sample or a blob, whichever is the largest region
                 bx0, by0, bx1, by1 = boxes[int(rng.integers(0, len(boxes)))]
-                m = int(rng.integers(0, 12))
+                m = int(rng.integers(-3, 12))  # some cut the region by a few pixels
                 box = (bx0 - m, by0 - m, bx1 + m, by1 + m)
             got, why2 = W.detect_sample(img, 50, box)
             calls += 1
