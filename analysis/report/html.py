@@ -5,6 +5,7 @@ from __future__ import annotations
 import html
 import json
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from analysis.outcome import AnalysisResult
@@ -237,41 +238,45 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     meta = {k: data.get(k) for k in ("schema", "generated", "software")}
     meta["session"] = sess
     meta["analysis"] = data.get("analysis")
-    parts = [
-        "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
-        f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",
-        f"<h1>{esc(title)}</h1>",
-        f"<p class=small>generated {esc(data.get('generated'))} · status {esc(sess.get('status'))} · "
-        f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
-        _summary(data, [sec.headline(d) for sec, d in zip(SECTIONS, section_data, strict=True)]),
-        "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
-        f"<img alt='normalised radiance and models' "
-        f"src='{plots.fig7_plot(measurements, fits, ranking, geometry=geo)}'>",
-        "<h2>Residuals</h2>",
-        f"<img alt='residuals' src='{plots.residual_plot(fits, ranking, stage, geo)}'>",
-        "<h2>Ranking (AIC)</h2>",
-        _ranking(data),
-        "<h2>Parameters</h2>",
-        params_table(data),
-        "<h2>Correlation matrices</h2>",
-        "<p class=small>In the fitted coordinates (log space for positive parameters; sigma-T models use "
-        "log sigma and log slope).</p>",
-        _correlations(data),
-        *[sec.html(d, result) for sec, d in zip(SECTIONS, section_data, strict=True)],
-        "<h2>Measurements</h2>",
-        _measurements(data),
-        "<h2>Frames and detected windows</h2>",
-        f"<img alt='contact sheet' src='{plots.contact_sheet(visits)}'>",
-        "<h2>Commanded against measured angle</h2>",
-        (
-            f"<img alt='angles' src='{plots.angle_plot(commanded, measured)}'>"
-            if commanded
-            else "<p>no measured angles recorded</p>"
-        ),
-        f"<h2>Warnings ({len(warnings)})</h2>",
-        warn_html,
-        "<h2>Metadata</h2>",
-        f"<pre>{esc(json.dumps(meta, indent=2, allow_nan=False))}</pre>",
-        "</body></html>",
-    ]
+    # the contact sheet (numpy and OpenCV, which release the GIL) is composed in a worker thread
+    # while the line plots before it are drawn (matplotlib, which holds it)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="contact-sheet") as pool:
+        sheet = pool.submit(plots.contact_sheet, visits)
+        parts = [
+            "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
+            f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",
+            f"<h1>{esc(title)}</h1>",
+            f"<p class=small>generated {esc(data.get('generated'))} · status {esc(sess.get('status'))} · "
+            f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
+            _summary(data, [sec.headline(d) for sec, d in zip(SECTIONS, section_data, strict=True)]),
+            "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
+            f"<img alt='normalised radiance and models' "
+            f"src='{plots.fig7_plot(measurements, fits, ranking, geometry=geo)}'>",
+            "<h2>Residuals</h2>",
+            f"<img alt='residuals' src='{plots.residual_plot(fits, ranking, stage, geo)}'>",
+            "<h2>Ranking (AIC)</h2>",
+            _ranking(data),
+            "<h2>Parameters</h2>",
+            params_table(data),
+            "<h2>Correlation matrices</h2>",
+            "<p class=small>In the fitted coordinates (log space for positive parameters; sigma-T models use "
+            "log sigma and log slope).</p>",
+            _correlations(data),
+            *[sec.html(d, result) for sec, d in zip(SECTIONS, section_data, strict=True)],
+            "<h2>Measurements</h2>",
+            _measurements(data),
+            "<h2>Frames and detected windows</h2>",
+            f"<img alt='contact sheet' src='{sheet.result()}'>",
+            "<h2>Commanded against measured angle</h2>",
+            (
+                f"<img alt='angles' src='{plots.angle_plot(commanded, measured)}'>"
+                if commanded
+                else "<p>no measured angles recorded</p>"
+            ),
+            f"<h2>Warnings ({len(warnings)})</h2>",
+            warn_html,
+            "<h2>Metadata</h2>",
+            f"<pre>{esc(json.dumps(meta, indent=2, allow_nan=False))}</pre>",
+            "</body></html>",
+        ]
     return "\n".join(parts)
