@@ -6,9 +6,11 @@ acquisition package. Steps:
 
 1. dark frames (kind "dark") -> mean dark rate image, subtracted from every light frame;
 2. each visit (step) of the stage: its frames decoded (one visit ahead, in a worker thread: the
-   frames stream, about two visits in memory), exposure and gain divided out, averaged;
-3. the sample outline detected on the most frontal visit; every visit's window detected or
-   predicted from the geometry (`analysis.window`), its statistics computed;
+   frames stream, at most three visits in memory), exposure and gain divided out, averaged;
+3. the sample outline detected on the most frontal visit; every visit's window detected (in a
+   second worker thread, one visit ahead of its statistics; inside the box the geometry predicts,
+   `analysis.window.expected_box`) or predicted from the geometry (`analysis.window`), its
+   statistics computed; the fitter's import runs in a third thread meanwhile (`preload_fitting`);
 4. light drift corrected from repeated references or a return sweep (`analysis.normalise`);
 5. visits at the same commanded angle combined (inverse-variance mean), normalised by the
    reference angle;
