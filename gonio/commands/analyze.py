@@ -175,26 +175,34 @@ def analyze_session(
     (report.json `map`, the "Roughness map" section of report.html). A map that cannot be made
     (e.g. no sample found) leaves a report whose `map` holds the reason, then raises ValueError.
 
-    The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported),
-    read (session, checksums, config), map, analysis (`analyze()`: frames, windows, normalisation
+    The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported; the
+    session is read in a thread meanwhile), read (what is left of reading the session and its
+    checksums, and the config), map, analysis (`analyze()`: frames, windows, normalisation
     and the fits), fits (their sum, inside analysis) and report (report.json and report.html,
     matplotlib's import included); cpu_analysis and cpu_report: CPU seconds of every thread up to the
     end of `analyze()` and while the report is written (the background matplotlib import is counted
     where it runs)."""
     t0, cpu0 = time.perf_counter(), time.process_time()
+    from concurrent.futures import ThreadPoolExecutor
+
     from acquisition.reader import read_session
-    from analysis.pipeline import analyze
-    from analysis.report import write_report
-    from gonio.config import apply_overrides  # noqa: F401 (analysis_config's: timed as an import)
 
-    timings = {"imports": time.perf_counter() - t0}
-    t0 = time.perf_counter()
-    if html:  # matplotlib's import overlaps reading and measuring the frames
-        from analysis.report.plots import preload_matplotlib
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="read-session") as pool:
+        # the session is read (checksums: hashlib releases the GIL) while the analysis' modules are
+        # imported; a bad --map is still reported first
+        reading = pool.submit(read_session, session)
+        from analysis.pipeline import analyze
+        from analysis.report import write_report
+        from gonio.config import apply_overrides  # noqa: F401 (analysis_config's: timed as an import)
 
-        preload_matplotlib()
-    check_map_args(map_model, map_block)
-    data = read_session(session)
+        timings = {"imports": time.perf_counter() - t0}
+        t0 = time.perf_counter()
+        if html:  # matplotlib's import overlaps reading and measuring the frames
+            from analysis.report.plots import preload_matplotlib
+
+            preload_matplotlib()
+        check_map_args(map_model, map_block)
+        data = reading.result()
     cfg = analysis_config(data.config, list(overrides or []), models)
     if not data.frames:
         raise ValueError(f"{session}: the session holds no readable frames")
