@@ -113,10 +113,26 @@ def _thumbnail(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndar
     hh, ww = (h // k) * k, (w // k) * k
     if hh == 0 or ww == 0:
         return image.astype(np.float32), mask.copy()
-    img = np.ascontiguousarray(image[:hh, :ww], dtype=np.float32)
+    img = image[:hh, :ww]  # OpenCV reads the rows in place (no contiguous copy of the frame)
+    img = img if img.dtype == np.float32 and img.strides[1] == 4 else np.ascontiguousarray(img, np.float32)
     small = cv2.resize(img, (ww // k, hh // k), interpolation=cv2.INTER_AREA) if k > 1 else img.copy()
-    msk = mask[:hh, :ww].reshape(hh // k, k, ww).any(axis=1).reshape(hh // k, ww // k, k).any(axis=2)
-    return small, msk
+    return small, _block_any(mask[:hh, :ww], k)
+
+
+def _block_any(mask: np.ndarray, k: int) -> np.ndarray:
+    """Whether each k x k block of `mask` (sides multiples of k) holds a True pixel, from the
+    blocks of its bounding box only (the mask is empty outside it)."""
+    h, w = mask.shape
+    out = np.zeros((h // k, w // k), dtype=bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return out
+    by0, by1 = rows[0] // k, rows[-1] // k + 1
+    bx0, bx1 = cols[0] // k, cols[-1] // k + 1
+    part = mask[by0 * k : by1 * k, bx0 * k : bx1 * k]
+    ny, nx = by1 - by0, bx1 - bx0
+    out[by0:by1, bx0:bx1] = part.reshape(ny, k, nx * k).any(axis=1).reshape(ny, nx, k).any(axis=2)
+    return out
 
 
 Decoded = LinearFrame | FrameError  # one frame file decoded, or why it could not be

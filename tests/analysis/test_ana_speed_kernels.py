@@ -392,3 +392,21 @@ def test_detection_inside_a_box_is_the_whole_frames_region_bit_for_bit():
     finally:
         W._region_in_box = real
     assert used >= 20, (used, calls)
+
+
+def test_thumbnail_mask_from_the_bounding_box_is_the_whole_masks_block_any():
+    """The thumbnail's block-any over the mask's bounding box only is the whole mask's reshape-any."""
+    from analysis.pipeline import _block_any
+
+    rng = np.random.default_rng(11)
+    for t in range(200):
+        k = int(rng.integers(1, 12))
+        h, w = k * int(rng.integers(1, 30)), k * int(rng.integers(1, 30))
+        m = np.zeros((h, w), bool)
+        if t % 4:
+            y0, x0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+            m[y0 : int(rng.integers(y0, h)) + 1, x0 : int(rng.integers(x0, w)) + 1] = True
+            if t % 3 == 0:
+                m &= rng.random((h, w)) < 0.3
+        ref = m.reshape(h // k, k, w).any(axis=1).reshape(h // k, w // k, k).any(axis=2)
+        assert np.array_equal(_block_any(m, k), ref)
