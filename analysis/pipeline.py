@@ -6,9 +6,11 @@ acquisition package. Steps:
 
 1. dark frames (kind "dark") -> mean dark rate image, subtracted from every light frame;
 2. each visit (step) of the stage: its frames decoded (one visit ahead, in a worker thread: the
-   frames stream, about two visits in memory), exposure and gain divided out, averaged;
-3. the sample outline detected on the most frontal visit; every visit's window detected or
-   predicted from the geometry (`analysis.window`), its statistics computed;
+   frames stream, at most three visits in memory), exposure and gain divided out, averaged;
+3. the sample outline detected on the most frontal visit; every visit's window detected (in a
+   second worker thread, one visit ahead of its statistics; inside the box the geometry predicts,
+   `analysis.window.expected_box`) or predicted from the geometry (`analysis.window`), its
+   statistics computed; the fitter's import runs in a third thread meanwhile (`preload_fitting`);
 4. light drift corrected from repeated references or a return sweep (`analysis.normalise`);
 5. visits at the same commanded angle combined (inverse-variance mean), normalised by the
    reference angle;
@@ -23,15 +25,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from analysis.config import AnalysisConfig
-from analysis.fitting import FitResult, fit_models, rank_by_aic
 from analysis.frames import (
     FrameError,
     FrameRecord,
@@ -58,14 +60,40 @@ from analysis.window import (
     add_texture_sampling,
     choose_window,
     detect_sample,
+    expected_box,
     fixed_window,
     outline_of,
     window_stats,
 )
 
+if TYPE_CHECKING:
+    from analysis.fitting import FitResult
+
 THUMB_WIDTH = 160
 DARK_FLOOR_FRACTION = 0.25  # dark frames more clipped at black than this read high (warned)
 SAME_ANGLE_DEG = 1e-6
+
+
+def preload_fitting(error_model: str = "auto") -> threading.Thread:
+    """Start importing the fitter (analysis.fitting, and its misfit error model unless
+    `error_model` is "measured"; scipy.special is most of it, ~0.15 s) in a background thread, so
+    that the import overlaps decoding and measuring the frames (OpenCV, LibRaw and numpy's kernels
+    release the GIL). `_fit` imports them as usual: an import still running is waited for (Python's
+    module lock), one that failed is retried there and raises there. Returns the thread."""
+
+    def run() -> None:
+        try:
+            import analysis.fitting  # noqa: F401
+            import analysis.fitting.regime  # noqa: F401
+
+            if error_model != "measured":
+                import analysis.fitting.misfit  # noqa: F401
+        except Exception:  # noqa: BLE001 (the main thread's own import reports it)
+            pass
+
+    thread = threading.Thread(target=run, name="fitting-import")
+    thread.start()
+    return thread
 
 
 def _as_records(frames: Sequence[FrameRecord | Mapping[str, Any]]) -> list[FrameRecord]:
@@ -85,10 +113,26 @@ def _thumbnail(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndar
     hh, ww = (h // k) * k, (w // k) * k
     if hh == 0 or ww == 0:
         return image.astype(np.float32), mask.copy()
-    img = np.ascontiguousarray(image[:hh, :ww], dtype=np.float32)
+    img = image[:hh, :ww]  # OpenCV reads the rows in place (no contiguous copy of the frame)
+    img = img if img.dtype == np.float32 and img.strides[1] == 4 else np.ascontiguousarray(img, np.float32)
     small = cv2.resize(img, (ww // k, hh // k), interpolation=cv2.INTER_AREA) if k > 1 else img.copy()
-    msk = mask[:hh, :ww].reshape(hh // k, k, ww).any(axis=1).reshape(hh // k, ww // k, k).any(axis=2)
-    return small, msk
+    return small, _block_any(mask[:hh, :ww], k)
+
+
+def _block_any(mask: np.ndarray, k: int) -> np.ndarray:
+    """Whether each k x k block of `mask` (sides multiples of k) holds a True pixel, from the
+    blocks of its bounding box only (the mask is empty outside it)."""
+    h, w = mask.shape
+    out = np.zeros((h // k, w // k), dtype=bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return out
+    by0, by1 = rows[0] // k, rows[-1] // k + 1
+    bx0, bx1 = cols[0] // k, cols[-1] // k + 1
+    part = mask[by0 * k : by1 * k, bx0 * k : bx1 * k]
+    ny, nx = by1 - by0, bx1 - bx0
+    out[by0:by1, bx0:bx1] = part.reshape(ny, k, nx * k).any(axis=1).reshape(ny, nx, k).any(axis=2)
+    return out
 
 
 Decoded = LinearFrame | FrameError  # one frame file decoded, or why it could not be
@@ -201,6 +245,17 @@ def _group(records: Sequence[FrameRecord]) -> list[list[FrameRecord]]:
     for r in records:
         groups.setdefault((r.step, r.angle_deg, r.kind, r.sweep), []).append(r)
     return [sorted(g, key=lambda r: r.repeat) for _, g in sorted(groups.items(), key=lambda kv: kv[0])]
+
+
+def _detects(
+    g: Sequence[FrameRecord], cfg: AnalysisConfig, geometry: RigGeometry, outline: SampleOutline | None
+) -> bool:
+    """Whether `_measure_visit` detects the sample in this visit's frame: `choose_window`'s case
+    (an automatic window, the outline known, the sample not edge-on)."""
+    if cfg.window.mode == "fixed" or outline is None:
+        return False
+    view = float(geometry.view_deg(float(np.mean([r.angle for r in g]))))
+    return not bool(np.cos(np.radians(view)) * outline.width_at(0.0) < 1.0)
 
 
 def _measure_visit(
@@ -323,10 +378,23 @@ def measure_visits(
                 break
         if outline is None:
             warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
-    visits = []
-    # the frames stream: one worker thread decodes the next visit's files (OpenCV and LibRaw
-    # release the GIL) while this one is measured; at most two visits' frames are held at once
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="decode") as pool:
+    visits: list[Visit] = []
+    # the frames stream, three stages on three threads: a worker decodes visit i + 1's files, a
+    # second one detects the sample in visit i's averaged frame, while this thread measures visit
+    # i - 1's window (OpenCV, LibRaw and numpy's kernels release the GIL); at most three visits'
+    # frames are held at once. Each visit's window and statistics are the same as in one thread.
+    pending: tuple[Sequence[FrameRecord], Any, int, Future[tuple[np.ndarray, str]] | None] | None = None
+
+    def finish() -> None:
+        """Measure the pending visit (its detection done by now or waited for)."""
+        g, avg, i, job = pending
+        found = detected.pop(i, None) if job is None else job.result()
+        visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, found))
+
+    with (
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="decode") as pool,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect") as finder,
+    ):
         ahead: dict[int, Future[list[tuple[FrameRecord, Decoded]]]] = {}
         for i, g in enumerate(groups):
             nxt = i + 1
@@ -339,11 +407,26 @@ def measure_visits(
                 loaded = excluded.accept(decoded, cfg) if g[0].step not in excluded.reasons else []
                 del decoded
                 if not loaded:
+                    if pending is not None:
+                        finish()
+                        pending = None
                     visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
                     continue
                 avg = _average(loaded, dark_rate, g[0], cfg)
                 del loaded
-            visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, detected.pop(i, None)))
+            found = None
+            if i not in detected and _detects(g, cfg, geometry, outline):
+                assert outline is not None  # _detects
+                view = float(geometry.view_deg(float(np.mean([r.angle for r in g]))))
+                box = expected_box(outline, view, avg.radiance.shape)  # the same region, found faster
+                found = finder.submit(detect_sample, avg.radiance, wc.min_pixels, box)
+            if pending is not None:
+                finish()
+            pending = (g, avg, i, found)
+            del avg
+        if pending is not None:
+            finish()
+            pending = None
     # eqs. W2-W3 of analysis.window: each window's texture-sampling correction against the
     # reference's; the window's width follows the camera's view of the sample (theta - alpha)
     views = [float(geometry.view_deg(v.measured_deg)) for v in visits]
@@ -484,6 +567,8 @@ def _fit(config: AnalysisConfig, good: Sequence[Measurement]) -> dict[str, FitRe
     measured errors where a model passes the chi^2 test at GOF_LEVEL and estimates the misfit term
     where it is rejected; "misfit" estimates it for every model. Both give each fit its error
     model and the likelihood's AIC/BIC, by which the report then ranks."""
+    from analysis.fitting import fit_models
+
     fc = config.fit
     data = (
         [m.normalized for m in good],
@@ -563,6 +648,7 @@ def analyze(
     from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report.
     decoded: frames the map decoded already (`measure_visits`)."""
     t0 = time.perf_counter()
+    preload_fitting(config.fit.error_model)  # overlaps the frames; joined by the import in _fit
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
     visits, outline = measure_visits(records, config, warnings, geometry, decoded)
@@ -589,6 +675,8 @@ def analyze(
         fits, propagation = propagate_response(records, visits, rows, good, fits, config)
     for name, r in fits.items():
         warnings.extend(f"{name}: {w}" for w in r.warnings)
+    from analysis.fitting import rank_by_aic
+
     ranking = rank_by_aic(fits)
     return AnalysisResult(
         config=config,

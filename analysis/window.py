@@ -227,12 +227,19 @@ def erode(mask: np.ndarray, margin_px: int) -> np.ndarray:
     return out
 
 
-def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray, str]:
+def detect_sample(
+    image: np.ndarray, min_pixels: int = 200, within: tuple[int, int, int, int] | None = None
+) -> tuple[np.ndarray, str]:
     """Sample region (bool mask, not eroded) of a radiance image, or an empty mask and the reason.
 
     Gaussian smoothing (sigma 1.5 px), Otsu threshold, opening with a 5x5 square, the largest
     connected component, holes filled. Rejects a split whose class separation is below
-    MIN_SEPARATION (no sample against the background)."""
+    MIN_SEPARATION (no sample against the background).
+
+    within: a box (x0, y0, x1, y1) where the sample is expected (the geometry's prediction): the
+    smoothing, threshold and class separation are the whole frame's, the opening, labels and hole
+    filling only the box's, where that provably gives the whole frame's region (`_region_in_box`);
+    otherwise, and without a box, the whole frame's."""
     import cv2  # image-processing kernels only (Gaussian, opening, labels, flood fill)
 
     img = np.ascontiguousarray(image, dtype=np.float32)
@@ -253,6 +260,10 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     pooled = float(np.sqrt(0.5 * (s1 * s1 + s0 * s0)))
     if m1 - m0 <= MIN_SEPARATION * pooled:
         return empty, f"low contrast (class separation {(m1 - m0) / max(pooled, 1e-30):.1f} sd)"
+    if within is not None:
+        region = _region_in_box(fg, n_fg, within, min_pixels)
+        if region is not None:
+            return region, ""
     # opening with a 5 x 5 square, outside the frame counting as background (both steps)
     u8 = cv2.morphologyEx(fg.view(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8),
                           borderType=cv2.BORDER_CONSTANT, borderValue=0)
@@ -271,6 +282,67 @@ def detect_sample(image: np.ndarray, min_pixels: int = 200) -> tuple[np.ndarray,
     cv2.floodFill(outside, reach, (0, 0), 2, flags=4)
     region = (outside[1:-1, 1:-1] != 2)
     return region, ""
+
+
+# how far the 5 x 5 opening reaches: erosion then dilation, 2 px each
+OPEN_REACH = 4
+
+
+def _region_in_box(
+    fg: np.ndarray, n_fg: int, box: tuple[int, int, int, int], min_pixels: int
+) -> np.ndarray | None:
+    """`detect_sample`'s region from the foreground `fg` (n_fg pixels) labelled only inside `box`,
+    or None where that may differ from labelling the whole frame. The same region when:
+    - the opening is the frame's inside the box: it is computed over the box grown by its reach
+      (OPEN_REACH px), outside the frame counting as background as in the frame's;
+    - the box's largest component touches none of the box's border pixels inside the frame (its
+      sides on the frame's border lead nowhere), so it is a component of the frame (a 4-connected
+      path out of the box crosses that border), and its holes are the frame's (everything outside
+      the box is background reaching the frame's border, as the box's padding is in the box);
+    - it is strictly larger than every other component of the box, and than the pixels of the box's
+      components on its border plus every foreground pixel outside the box (the opening only
+      removes pixels): no component of the frame is as large (argmax's first-label tie rule never
+      decides)."""
+    import cv2  # opening, labels and flood fill
+
+    h, w = fg.shape
+    x0, y0 = max(int(box[0]), 0), max(int(box[1]), 0)
+    x1, y1 = min(int(box[2]), w), min(int(box[3]), h)
+    if x1 - x0 < 3 or y1 - y0 < 3 or (x1 - x0) * (y1 - y0) >= 0.9 * h * w:
+        return None  # too small to hold a sample, or too large to save anything
+    r = OPEN_REACH
+    ex0, ey0, ex1, ey1 = max(x0 - r, 0), max(y0 - r, 0), min(x1 + r, w), min(y1 + r, h)
+    grown = np.ascontiguousarray(fg[ey0:ey1, ex0:ex1]).view(np.uint8)
+    opened = cv2.morphologyEx(grown, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8),
+                              borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    u8 = np.ascontiguousarray(opened[y0 - ey0 : y1 - ey0, x0 - ex0 : x1 - ex0])
+    n, labels = cv2.connectedComponents(u8, connectivity=4)
+    if n <= 1:
+        return None
+    sizes = np.bincount(labels.ravel(), minlength=n)
+    sizes[0] = 0
+    best = int(np.argmax(sizes))
+    size = int(sizes[best])
+    if size < min_pixels:
+        return None
+    # the box's border inside the frame (a side on the frame's own border leads nowhere)
+    sides = [(y0 > 0, labels[0]), (y1 < h, labels[-1]), (x0 > 0, labels[:, 0]), (x1 < w, labels[:, -1])]
+    ring = np.unique(np.concatenate([side for inner, side in sides if inner]))
+    if best in ring:
+        return None
+    others = sizes.copy()
+    others[best] = 0
+    outside = n_fg - int(cv2.countNonZero(np.ascontiguousarray(fg[y0:y1, x0:x1]).view(np.uint8)))
+    if int(others.max()) >= size or int(sizes[ring].sum()) + outside >= size:
+        return None
+    # holes filled: background not 4-connected to the box's border (a ring of background around)
+    out = cv2.copyMakeBorder(cv2.compare(labels, best, cv2.CMP_NE), 1, 1, 1, 1, cv2.BORDER_CONSTANT,
+                             value=255)
+    reach = np.zeros((out.shape[0] + 2, out.shape[1] + 2), np.uint8)
+    cv2.floodFill(out, reach, (0, 0), 2, flags=4)
+    region = np.zeros((h, w), dtype=bool)
+    region[y0:y1, x0:x1] = out[1:-1, 1:-1] != 2
+    return region
 
 
 # The sample's edge is searched from EDGE_ZONE px outside a detected edge (the detection's blur,
@@ -343,6 +415,22 @@ def _rect_mask(shape: tuple[int, ...], left: float, right: float, y0: float, y1:
     cols = (cx >= left) & (cx < right)
     rows = (cy >= y0) & (cy < y1)
     return rows[:, None] & cols[None, :]
+
+
+def expected_box(
+    outline: SampleOutline, theta_deg: float, shape: tuple[int, ...]
+) -> tuple[int, int, int, int]:
+    """Where the sample should lie at theta (deg): its predicted width W0 cos(theta) about the axis
+    and the outline's rows, widened by 10 % of W0 + 16 px on either side (and 5 % of its height +
+    16 px above and below); clipped to the frame. A box for `detect_sample(within=...)`."""
+    h, w = shape[:2]
+    pad_x = 0.1 * outline.width_at(0.0) + 16.0
+    pad_y = 0.05 * (outline.y1 - outline.y0) + 16.0
+    half = 0.5 * outline.width_at(theta_deg) + pad_x
+    x0 = int(np.floor(outline.axis_x - half))
+    x1 = int(np.ceil(outline.axis_x + half))
+    y0, y1 = int(np.floor(outline.y0 - pad_y)), int(np.ceil(outline.y1 + pad_y))
+    return max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
 
 
 def predicted_window(
@@ -482,10 +570,19 @@ def window_mean(image: np.ndarray, mask: np.ndarray) -> float:
     return float(np.sum(image[mask], dtype=np.float64) / n)
 
 
-def subwindow_means(image: np.ndarray, window: Window, n: int = 4, min_block_px: int = 4) -> np.ndarray:
+def _pixels(image: np.ndarray, mask: np.ndarray, full: bool) -> np.ndarray:
+    """The pixels of `image` under `mask` (same shape) in row-major order, as `image[mask]` gives
+    them; `full`: the mask is all True (a rectangular window's box), a plain copy instead of a
+    masked gather (the same values in the same order, so every sum over them is the same)."""
+    return image.ravel() if full else image[mask]
+
+
+def subwindow_means(
+    image: np.ndarray, window: Window, n: int = 4, min_block_px: int = 4, full: bool = False
+) -> np.ndarray:
     """Means over an n x n grid of blocks of the window's bounding box (fewer columns or rows when
     the window is narrow, so that a block keeps >= 2 px across); blocks with < min_block_px
-    window pixels are dropped."""
+    window pixels are dropped. full: the window fills its bounding box (`_pixels`)."""
     x0, y0, x1, y1 = window.bbox
     nx = max(1, min(n, (x1 - x0) // 2))
     ny = max(1, min(n, (y1 - y0) // 2))
@@ -495,11 +592,10 @@ def subwindow_means(image: np.ndarray, window: Window, n: int = 4, min_block_px:
     for j in range(ny):
         for i in range(nx):
             m = window.mask[ys[j] : ys[j + 1], xs[i] : xs[i + 1]]
-            k = int(np.count_nonzero(m))
+            k = m.size if full else int(np.count_nonzero(m))
             if k >= min_block_px:
-                means.append(
-                    float(np.sum(image[ys[j] : ys[j + 1], xs[i] : xs[i + 1]][m], dtype=np.float64) / k)
-                )
+                block = _pixels(image[ys[j] : ys[j + 1], xs[i] : xs[i + 1]], m, full)
+                means.append(float(np.sum(block, dtype=np.float64) / k))
     return np.asarray(means, dtype=np.float64)
 
 
@@ -546,13 +642,16 @@ class WindowStats:
     profile_origin: float = 0.0
 
 
-def highpass_noise_variance(image: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
+def highpass_noise_variance(
+    image: np.ndarray, mask: np.ndarray, bbox: tuple[int, int, int, int] | None = None
+) -> tuple[float, int]:
     """Per-pixel temporal noise variance of a single frame over `mask` (eq. W1): the mean of
     (h * x)^2 / sum(h^2) along columns, over the outputs whose whole 9-row support lies in the
-    mask; and that number of outputs (0: the window is too short, variance 0)."""
+    mask; and that number of outputs (0: the window is too short, variance 0). bbox: the mask's
+    bounding box when known (a Window's), else found from the mask."""
     import cv2  # the 9-tap column filter
 
-    x0, y0, x1, y1 = _bbox(mask)
+    x0, y0, x1, y1 = _bbox(mask) if bbox is None else bbox
     k = HIGHPASS.size
     if y1 - y0 < k:
         return 0.0, 0
@@ -584,7 +683,7 @@ def temporal_stderr(
         stack = np.stack([np.asarray(f[y0:y1, x0:x1], dtype=np.float64)[m] for f in frame_images])
         var_pix = float(np.mean(stack.var(axis=0, ddof=1)))
         return max(float(np.sqrt(var_pix / (n * nf))), se_frames)
-    var_pix, count = highpass_noise_variance(radiance, window.mask)
+    var_pix, count = highpass_noise_variance(radiance, window.mask, window.bbox)
     if count == 0:  # too short for the high-pass: the pixel spread is an upper bound
         vals = radiance[window.mask].astype(np.float64)
         var_pix = float(vals.var(ddof=1)) if n > 1 else 0.0
@@ -610,16 +709,16 @@ def censored_excess(values: np.ndarray, saturated: np.ndarray) -> tuple[float, f
     A tail that does not fall (mean(x - u) >= L / 2) gives the excess L with error L; saturated
     pixels the tail does not reach (fewer than n_sat / 10 expected above s: a hot pixel) none."""
     n_sat = int(np.count_nonzero(saturated))
-    free = values[~saturated]
-    if n_sat == 0 or free.size < CENSOR_TAIL_MIN:
+    if n_sat == 0 or values.size - n_sat < CENSOR_TAIL_MIN:
         return 0.0, 0.0
     s = float(np.min(values[saturated]))
-    below = free[free < s]
-    k = min(max(CENSOR_TAIL_MIN, CENSOR_TAIL_PER * n_sat), below.size)
+    below = values < s  # unsaturated and below s: every saturated value is >= s
+    n_below = int(np.count_nonzero(below))
+    k = min(max(CENSOR_TAIL_MIN, CENSOR_TAIL_PER * n_sat), n_below)
     if k < CENSOR_TAIL_MIN // 2:
         return 0.0, 0.0
-    tail = np.partition(below, below.size - k)[below.size - k :]
-    u = float(tail.min())
+    tail = np.sort(_largest(values, below, s, n_below, k))  # sorted: its sums do not depend on the order
+    u = float(tail[0])
     L = s - u
     m = float(np.mean(tail - u))
     if L <= 0.0 or m >= 0.5 * L:
@@ -636,6 +735,24 @@ def censored_excess(values: np.ndarray, saturated: np.ndarray) -> tuple[float, f
         return 0.0, 0.0
     # the excesses themselves vary (sd 1 / lambda each, n_sat of them) and lambda has 1 / sqrt(k)
     return float(1.0 / lam), float(np.sqrt(1.0 / n_sat + 1.0 / k) / lam)
+
+
+def _largest(values: np.ndarray, below: np.ndarray, s: float, n_below: int, k: int) -> np.ndarray:
+    """The k largest of values[below] (in no order; the same multiset as a partition of all of
+    them): candidates first taken at or above a level t that a 1-in-16 sample puts below the k-th
+    largest, all of them when that leaves fewer than k."""
+    step = 16
+    if n_below > 4 * step * k:
+        sample = values[::step]
+        sample = sample[sample < s]
+        c = 2 * (k // step) + 16  # ~2 k expected at or above t
+        if sample.size > c:
+            t = np.partition(sample, sample.size - c)[sample.size - c]
+            cand = values[below & (values >= t)]
+            if cand.size >= k:  # then every one of the k largest is >= t, so among them
+                return np.partition(cand, cand.size - k)[cand.size - k :]
+    vals = values[below]
+    return np.partition(vals, vals.size - k)[vals.size - k :]
 
 
 def column_profile(radiance: np.ndarray, window: Window, mean: float) -> tuple[np.ndarray, int]:
@@ -743,12 +860,12 @@ def add_texture_sampling(
     return out
 
 
-def _mean_std(image: np.ndarray, mask: np.ndarray, n: int) -> tuple[float, float]:
+def _mean_std(image: np.ndarray, mask: np.ndarray, n: int, full: bool = False) -> tuple[float, float]:
     """Mean and sample standard deviation (ddof 1; 0 for one pixel) of the n pixels of `image`
     under `mask`: the pixels gathered as they are (no float64 copy), both sums accumulated in
     float64, the variance from the deviations (two passes: exact enough with a hot pixel, where
-    E[x^2] - E[x]^2 loses digits)."""
-    vals = image[mask]
+    E[x^2] - E[x]^2 loses digits). full: the mask is all True (`_pixels`)."""
+    vals = _pixels(image, mask, full)
     mean = float(vals.mean(dtype=np.float64))
     return mean, (float(vals.std(ddof=1, dtype=np.float64)) if n > 1 else 0.0)
 
@@ -785,20 +902,21 @@ def window_stats(
     x0, y0, x1, y1 = window.bbox
     box = (slice(y0, y1), slice(x0, x1))
     inner = window.mask[box]
-    mean, std = _mean_std(radiance[box], inner, n)
+    full = n == inner.size  # a rectangular window fills its box: copies, not masked gathers
+    mean, std = _mean_std(radiance[box], inner, n, full)
     if not (np.isfinite(mean) and np.isfinite(std)):  # a NaN or inf pixel makes both sums non-finite
         return WindowStats(0.0, 0.0, n, nf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, "non-finite pixel values")
     se_pix = std / np.sqrt(n)
     recorded_mean = mean  # the texture profile (W2) is of what the pixels recorded
-    sat_px = saturated[box][inner]
+    sat_px = _pixels(saturated[box], inner, full)
     se_censor = 0.0
     if nf == 1 and np.any(sat_px):  # eq. W5: what the saturated pixels did not record
-        vals = radiance[box][inner].astype(np.float64)
+        vals = _pixels(radiance[box], inner, full).astype(np.float64)
         excess, se_excess = censored_excess(vals, sat_px)
         frac = float(np.count_nonzero(sat_px)) / n
         mean += frac * excess
         se_censor = frac * se_excess
-    subs = subwindow_means(radiance, window, subwindows)
+    subs = subwindow_means(radiance, window, subwindows, full=full)
     se_sub = float(subs.std(ddof=1) / np.sqrt(subs.size)) if subs.size >= 2 else 0.0
     if nf >= 2:
         fm = np.array([window_mean(f[box], inner) for f in frame_images])
@@ -806,9 +924,8 @@ def window_stats(
     else:
         se_fr = 0.0
     se_t = float(np.hypot(temporal_stderr(radiance, frame_images, window, se_fr), se_censor))
-    profile, rows = column_profile(radiance, window, recorded_mean)
     sat = float(np.count_nonzero(sat_px) / n)
-    blk = float(np.count_nonzero(black[box][inner]) / n)
+    blk = float(np.count_nonzero(black[box] if full else black[box][inner]) / n)
     se = se_t
     valid, reason = True, ""
     if n < min_pixels:
@@ -827,6 +944,8 @@ def window_stats(
     elif se <= 0.0:
         valid, reason = False, "zero spread: standard error cannot be estimated"
     span, width, span_se, origin = None, 0.0, (0.0, 0.0), 0.0
+    profile: np.ndarray | None = None  # eq. W4's over the whole sample, else the window's (W2)
+    rows = y1 - y0 if full else 0
     e = window.edges
     if e is not None and e.width > 0.0:
         x0, y0, x1, y1 = window.bbox
@@ -842,6 +961,9 @@ def window_stats(
             profile, origin = cols / recorded_mean - 1.0, (a - e.left) / width
         else:
             span = None
+    if profile is None or not full:  # the window's own column profile (W2-W3) and its rows
+        own, rows = column_profile(radiance, window, recorded_mean)
+        profile = own if profile is None else profile
     return WindowStats(
         mean, std, n, nf, se, se_pix, se_sub, se_fr, sat, blk, valid, reason, se_t, 0.0, profile, rows,
         span, width, span_se, origin,

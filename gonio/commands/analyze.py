@@ -64,10 +64,10 @@ def analysis_config(recorded: dict[str, Any], overrides: list[str], models: str 
         err = exc.errors(include_url=False)[0]
         key = ".".join(["analysis", *(str(x) for x in err["loc"])])
         raise ConfigError(f"{key}: {err['msg'].removeprefix('Value error, ')}") from None
-    from analysis.fitting import model_spec
+    from analysis.models import resolve  # the fitter's model_spec, without importing the fitter
 
     for name in cfg.models:
-        model_spec(name)  # unknown names: ValueError before any frame is read
+        resolve(name)  # unknown names: ValueError before any frame is read
     return cfg
 
 
@@ -150,9 +150,9 @@ def check_map_args(model: str | None, block: int = 1) -> None:
 def _with_map_model(cfg: Any, model: str) -> tuple[Any, str | None]:
     """cfg with the map's model among the fitted ones (the map is compared with its single-window
     fit); the info line saying so, or None when it was already requested."""
-    from analysis.fitting import canonical_name
+    from analysis.models import resolve  # the fitter's canonical_name, without importing the fitter
 
-    if canonical_name(model) in {canonical_name(m) for m in cfg.models}:
+    if resolve(model).name in {resolve(m).name for m in cfg.models}:
         return cfg, None
     note = f"info: {model} added to the fitted models to compare the roughness map with its window fit"
     return cfg.model_copy(update={"models": [*cfg.models, model]}), note
@@ -175,26 +175,34 @@ def analyze_session(
     (report.json `map`, the "Roughness map" section of report.html). A map that cannot be made
     (e.g. no sample found) leaves a report whose `map` holds the reason, then raises ValueError.
 
-    The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported),
-    read (session, checksums, config), map, analysis (`analyze()`: frames, windows, normalisation
+    The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported; the
+    session is read in a thread meanwhile), read (what is left of reading the session and its
+    checksums, and the config), map, analysis (`analyze()`: frames, windows, normalisation
     and the fits), fits (their sum, inside analysis) and report (report.json and report.html,
     matplotlib's import included); cpu_analysis and cpu_report: CPU seconds of every thread up to the
     end of `analyze()` and while the report is written (the background matplotlib import is counted
     where it runs)."""
     t0, cpu0 = time.perf_counter(), time.process_time()
+    from concurrent.futures import ThreadPoolExecutor
+
     from acquisition.reader import read_session
-    from analysis.pipeline import analyze
-    from analysis.report import write_report
-    from gonio.config import apply_overrides  # noqa: F401 (analysis_config's: timed as an import)
 
-    timings = {"imports": time.perf_counter() - t0}
-    t0 = time.perf_counter()
-    if html:  # matplotlib's import overlaps reading and measuring the frames
-        from analysis.report.plots import preload_matplotlib
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="read-session") as pool:
+        # the session is read (checksums: hashlib releases the GIL) while the analysis' modules are
+        # imported; a bad --map is still reported first
+        reading = pool.submit(read_session, session)
+        from analysis.pipeline import analyze
+        from analysis.report import write_report
+        from gonio.config import apply_overrides  # noqa: F401 (analysis_config's: timed as an import)
 
-        preload_matplotlib()
-    check_map_args(map_model, map_block)
-    data = read_session(session)
+        timings = {"imports": time.perf_counter() - t0}
+        t0 = time.perf_counter()
+        if html:  # matplotlib's import overlaps reading and measuring the frames
+            from analysis.report.plots import preload_matplotlib
+
+            preload_matplotlib()
+        check_map_args(map_model, map_block)
+        data = reading.result()
     cfg = analysis_config(data.config, list(overrides or []), models)
     if not data.frames:
         raise ValueError(f"{session}: the session holds no readable frames")

@@ -293,3 +293,120 @@ def _without_seconds(obj):
     if isinstance(obj, list):
         return [_without_seconds(v) for v in obj]
     return obj
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_rectangular_windows_statistics_from_its_box_are_the_gathered_ones_bit_for_bit(seed):
+    """A window that fills its box is read by copying the box, not through the mask: the mean,
+    standard deviation and sub-window means are those of the masked gather, bit for bit."""
+    rng = np.random.default_rng(seed)
+    h, w = (int(v) for v in rng.integers(20, 300, 2))
+    img = (rng.gamma(3.0, 1.0, (h, w)) * 1e-3).astype(np.float32)
+    x0, y0 = (int(v) for v in rng.integers(0, 8, 2))
+    x1, y1 = w - int(rng.integers(0, 8)), h - int(rng.integers(0, 8))
+    mask = np.zeros((h, w), bool)
+    mask[y0:y1, x0:x1] = True
+    win = W.Window(mask, (x0, y0, x1, y1), "detected")
+    inner = mask[y0:y1, x0:x1]
+    box = img[y0:y1, x0:x1]
+    n = int(inner.sum())
+    assert W._mean_std(box, inner, n, True) == W._mean_std(box, inner, n, False)
+    full = W.subwindow_means(img, win, 4, full=True)
+    gathered = W.subwindow_means(img, win, 4, full=False)
+    assert full.tobytes() == gathered.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_censored_tail_preselection_keeps_the_k_largest(seed):
+    """eq. W5's tail: the candidates above a sampled level hold the same k largest values as a
+    partition of every pixel below the saturation level (both branches: few and many candidates)."""
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(500, 300_000))
+    values = rng.exponential(1.0, n).astype(np.float32).astype(np.float64)
+    s = float(np.quantile(values, 0.999))
+    below = values < s
+    n_below = int(below.sum())
+    for k in (100, 200, 5000, n_below // 3, n_below):
+        if not 0 < k <= n_below:
+            continue
+        got = np.sort(W._largest(values, below, s, n_below, k))
+        ref = np.sort(np.partition(values[below], n_below - k)[n_below - k :])
+        assert got.tobytes() == ref.tobytes()
+
+
+def _scene(rng: np.random.Generator) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
+    """A textured bright sample (with dark holes, sometimes cut by the frame's border) and bright
+    blobs of any size on a noisy background; and the boxes of the sample and of every blob."""
+    h, w = (int(v) for v in rng.integers(60, 200, 2))
+    img = rng.normal(0.05, 0.01, (h, w))
+    x0, y0 = int(rng.integers(-10, w // 3)), int(rng.integers(-10, h // 3))
+    x1, y1 = int(rng.integers(2 * w // 3, w + 10)), int(rng.integers(2 * h // 3, h + 10))
+    img[max(y0, 0) : y1, max(x0, 0) : x1] += rng.uniform(0.5, 1.0) * rng.gamma(20.0, 0.05, (h, w))[
+        max(y0, 0) : y1, max(x0, 0) : x1
+    ]
+    boxes = [(x0, y0, x1, y1)]
+    for _ in range(int(rng.integers(0, 4))):  # holes inside, blobs outside (some larger than the sample)
+        cx, cy, r = int(rng.integers(0, w)), int(rng.integers(0, h)), int(rng.integers(2, max(3, w // 3)))
+        yy, xx = np.ogrid[:h, :w]
+        img[(xx - cx) ** 2 + (yy - cy) ** 2 <= r * r] = rng.choice([0.05, 0.9])
+        boxes.append((cx - r, cy - r, cx + r + 1, cy + r + 1))
+    return img.astype(np.float32), boxes
+
+
+def test_detection_inside_a_box_is_the_whole_frames_region_bit_for_bit():
+    """detect_sample(within=box) labels only the box where that provably gives the frame's region:
+    the same region and reason as the whole frame's, for boxes that hold, cut or miss the sample,
+    and the box is really used in most of these frames."""
+    rng = np.random.default_rng(7)
+    used = 0
+    calls = 0
+    real = W._region_in_box
+
+    def counted(*args: object) -> np.ndarray | None:
+        nonlocal used
+        out = real(*args)
+        used += out is not None
+        return out
+
+    W._region_in_box = counted
+    try:
+        for _ in range(300):
+            img, boxes = _scene(rng)
+            h, w = img.shape
+            ref, why = W.detect_sample(img, 50)
+            x0, y0 = int(rng.integers(-5, w // 2)), int(rng.integers(-5, h // 2))
+            box = (x0, y0, x0 + int(rng.integers(3, w + 10)), y0 + int(rng.integers(3, h + 10)))
+            pick = rng.random()
+            if ref.any() and pick < 0.5:  # a box around the region, as the pipeline predicts it
+                bx0, by0, bx1, by1 = W._bbox(ref)
+                m = int(rng.integers(-3, 12))  # some cut the region by a few pixels
+                box = (bx0 - m, by0 - m, bx1 + m, by1 + m)
+            elif pick < 0.8:  # around the sample or a blob, whichever is the largest region
+                bx0, by0, bx1, by1 = boxes[int(rng.integers(0, len(boxes)))]
+                m = int(rng.integers(-3, 12))  # some cut the region by a few pixels
+                box = (bx0 - m, by0 - m, bx1 + m, by1 + m)
+            got, why2 = W.detect_sample(img, 50, box)
+            calls += 1
+            assert why2 == why
+            assert got.tobytes() == ref.tobytes()
+    finally:
+        W._region_in_box = real
+    assert used >= 20, (used, calls)
+
+
+def test_thumbnail_mask_from_the_bounding_box_is_the_whole_masks_block_any():
+    """The thumbnail's block-any over the mask's bounding box only is the whole mask's reshape-any."""
+    from analysis.pipeline import _block_any
+
+    rng = np.random.default_rng(11)
+    for t in range(200):
+        k = int(rng.integers(1, 12))
+        h, w = k * int(rng.integers(1, 30)), k * int(rng.integers(1, 30))
+        m = np.zeros((h, w), bool)
+        if t % 4:
+            y0, x0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+            m[y0 : int(rng.integers(y0, h)) + 1, x0 : int(rng.integers(x0, w)) + 1] = True
+            if t % 3 == 0:
+                m &= rng.random((h, w)) < 0.3
+        ref = m.reshape(h // k, k, w).any(axis=1).reshape(h // k, w // k, k).any(axis=2)
+        assert np.array_equal(_block_any(m, k), ref)
