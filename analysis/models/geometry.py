@@ -48,16 +48,23 @@ def check_polar(name: str, theta: ArrayLike) -> np.ndarray:
     t = np.asarray(theta, dtype=float)
     if t.size and np.minimum.reduce(t, axis=None) >= 0.0 and np.maximum.reduce(t, axis=None) <= 90.0:
         return t  # NaN fails both comparisons
+    _raise_bad_polar(name, t)
+    return t
+
+
+def _raise_bad_polar(name: str, t: np.ndarray) -> None:
+    """ValueError naming the first polar angle of `t` that is not finite in [0, 90] deg (none: return)."""
     bad = ~np.isfinite(t) | (t < 0.0) | (t > 90.0)
     if np.any(bad):
         first = float(t[bad].flat[0]) if t.ndim else float(t)
         raise ValueError(f"{name} must be in [0, 90] degrees (got {first!r})")
-    return t
 
 
 def check_azimuth(name: str, phi: ArrayLike) -> np.ndarray:
     """phi as a float array, raising ValueError unless finite and in [-360, 360] deg."""
     p = np.asarray(phi, dtype=float)
+    if p.size and np.maximum.reduce(np.abs(p), axis=None) <= 360.0:
+        return p  # NaN fails the comparison
     bad = ~np.isfinite(p) | (np.abs(p) > 360.0)
     if np.any(bad):
         first = float(p[bad].flat[0]) if p.ndim else float(p)
@@ -65,44 +72,174 @@ def check_azimuth(name: str, phi: ArrayLike) -> np.ndarray:
     return p
 
 
-@dataclass(frozen=True)
+class _Polar:
+    """A checked polar angle t in [0, 90] deg whose cosine and sine are computed on first use, bitwise
+    equal to `cosd` and `sind` there: below 45 deg from the angle itself, above from its exact
+    complement 90 - t (`r` = that angle in radians, computed by the check)."""
+
+    __slots__ = ("_c", "_r", "_s", "t")
+
+    def __init__(self, t: np.ndarray, r: np.ndarray) -> None:
+        self.t, self._r = t, r
+        self._c: np.ndarray | None = None
+        self._s: np.ndarray | None = None
+
+    def _both(self) -> None:
+        c, s = np.cos(self._r), np.sin(self._r)
+        low = self.t <= 45.0
+        self._c, self._s = np.where(low, c, s), np.where(low, s, c)
+
+    @property
+    def cos(self) -> np.ndarray:
+        """cosd(t)."""
+        if self._c is None:
+            self._both()
+        return self._c  # type: ignore[return-value]
+
+    @property
+    def sin(self) -> np.ndarray:
+        """sind(t)."""
+        if self._s is None:
+            self._both()
+        return self._s  # type: ignore[return-value]
+
+
+def _polar(name: str, theta: ArrayLike) -> _Polar:
+    """theta checked (finite, in [0, 90] deg; ValueError naming `name` and the first bad value) with
+    one reduction: min(t, 90 - t) >= 0 holds exactly for t in [0, 90] (NaN and +-inf fail it), and
+    min(t, 90 - t) in radians is the argument of the cosine and sine."""
+    t = np.asarray(theta, dtype=float)
+    m = np.minimum(t, 90.0 - t)
+    if not (t.size and np.minimum.reduce(m, axis=None) >= 0.0):
+        _raise_bad_polar(name, t)
+    return _Polar(t, np.deg2rad(m))
+
+
 class Geometry:
     """Sines and cosines of one broadcast set of directions (dimensionless, B-K convention).
 
-    ci, si: cos/sin theta_i; cr, sr: cos/sin theta_r; cp, sp: cos/sin phi_r.
-    Derived (wave-vector components divided by k = 2 pi / lambda):
+    ci, si: cos/sin theta_i; cr, sr: cos/sin theta_r; cp, sp: cos/sin phi_r, each of the broadcast
+    `shape`. Derived (wave-vector components divided by k = 2 pi / lambda):
       vx/k = si - sr cp, vy/k = -sr sp, -vz/k = ci + cr (= ``csum``), rho = |vxy|/k.
-    """
+    Built by `geometry` from checked angles, every field is computed on first use and kept (a model
+    that needs cos theta_i only pays no other trigonometry); `colocated` (theta_r = theta_i, phi_r =
+    180 deg by construction) lets the derived fields skip the terms that are exact there
+    (cp = -1, sp = 0). `Geometry(ci, si, cr, sr, cp, sp)` takes the six arrays as they are."""
 
-    ci: np.ndarray
-    si: np.ndarray
-    cr: np.ndarray
-    sr: np.ndarray
-    cp: np.ndarray
-    sp: np.ndarray
+    __slots__ = ("_azimuth", "_ci", "_cp", "_cr", "_csum", "_num", "_pos", "_rho", "_si", "_sp", "_sr",
+                 "_ti", "_tr", "colocated", "shape")
+
+    def __init__(self, ci: np.ndarray, si: np.ndarray, cr: np.ndarray, sr: np.ndarray, cp: np.ndarray,
+                 sp: np.ndarray) -> None:
+        """The geometry of six given arrays of one shape (no check, nothing computed)."""
+        self._ci, self._si, self._cr, self._sr, self._cp, self._sp = ci, si, cr, sr, cp, sp
+        self._ti = self._tr = self._azimuth = None
+        self._csum = self._rho = self._num = self._pos = None
+        self.colocated = False
+        self.shape: tuple[int, ...] = np.shape(ci)
+
+    @classmethod
+    def _lazy(cls, ti: _Polar, tr: _Polar | None = None, phi: np.ndarray | None = None) -> Geometry:
+        """The geometry of checked angles, each field computed on first use (`geometry`)."""
+        g = cls.__new__(cls)
+        g._ci = g._si = g._cr = g._sr = g._cp = g._sp = None
+        g._csum = g._rho = g._num = g._pos = None
+        g._ti, g._tr, g._azimuth = ti, tr, phi
+        g.colocated = tr is None
+        if tr is None:
+            g.shape = ti.t.shape
+        else:
+            shapes = (ti.t.shape, tr.t.shape, np.shape(phi))
+            try:
+                g.shape = np.broadcast_shapes(*shapes)
+            except ValueError:
+                msg = "theta_i, theta_r and phi_r do not broadcast together (shapes {}, {}, {})"
+                raise ValueError(msg.format(*shapes)) from None
+        return g
+
+    def _full(self, x: np.ndarray) -> np.ndarray:
+        """x broadcast to the geometry's shape (itself when it has it)."""
+        return x if x.shape == self.shape else np.broadcast_to(x, self.shape)
+
+    @property
+    def ci(self) -> np.ndarray:
+        """cos theta_i."""
+        if self._ci is None:
+            self._ci = self._full(self._ti.cos)  # type: ignore[union-attr]
+        return self._ci
+
+    @property
+    def si(self) -> np.ndarray:
+        """sin theta_i."""
+        if self._si is None:
+            self._si = self._full(self._ti.sin)  # type: ignore[union-attr]
+        return self._si
+
+    @property
+    def cr(self) -> np.ndarray:
+        """cos theta_r (cos theta_i co-located)."""
+        if self._cr is None:
+            self._cr = self.ci if self._tr is None else self._full(self._tr.cos)
+        return self._cr
+
+    @property
+    def sr(self) -> np.ndarray:
+        """sin theta_r (sin theta_i co-located)."""
+        if self._sr is None:
+            self._sr = self.si if self._tr is None else self._full(self._tr.sin)
+        return self._sr
+
+    def _phi_cos_sin(self) -> None:
+        if self._azimuth is None:  # co-located: phi_r = 180 deg
+            self._cp, self._sp = np.full(self.shape, -1.0), np.zeros(self.shape)
+        else:
+            cp, sp = _azimuth_cos_sin(self._azimuth)
+            self._cp, self._sp = self._full(cp), self._full(sp)
+
+    @property
+    def cp(self) -> np.ndarray:
+        """cos phi_r."""
+        if self._cp is None:
+            self._phi_cos_sin()
+        return self._cp  # type: ignore[return-value]
+
+    @property
+    def sp(self) -> np.ndarray:
+        """sin phi_r."""
+        if self._sp is None:
+            self._phi_cos_sin()
+        return self._sp  # type: ignore[return-value]
 
     @property
     def csum(self) -> np.ndarray:
         """-vz / k = cos theta_i + cos theta_r (in [0, 2]); computed once."""
-        cached = self.__dict__.get("_csum")
-        if cached is None:
-            cached = self.ci + self.cr
-            object.__setattr__(self, "_csum", cached)
-        return cached
+        if self._csum is None:
+            self._csum = self.ci + self.cr
+        return self._csum
 
     @property
     def rho(self) -> np.ndarray:
-        """|v_xy| / k = sqrt((si - sr cos phi_r)^2 + (sr sin phi_r)^2) (in [0, 2]); computed once."""
-        cached = self.__dict__.get("_rho")
-        if cached is None:
-            cached = np.hypot(self.si - self.sr * self.cp, self.sr * self.sp)
-            object.__setattr__(self, "_rho", cached)
-        return cached
+        """|v_xy| / k = sqrt((si - sr cos phi_r)^2 + (sr sin phi_r)^2) (in [0, 2]); computed once.
+        Co-located |si + si|, bitwise the same (si - si (-1) = si + si, hypot(x, 0) = |x|)."""
+        if self._rho is None:
+            if self.colocated:
+                si = self.si
+                self._rho = np.abs(si + si)
+            else:
+                self._rho = np.hypot(self.si - self.sr * self.cp, self.sr * self.sp)
+        return self._rho
 
     @property
     def beckmann_numerator(self) -> np.ndarray:
-        """1 + cos ti cos tr - sin ti sin tr cos phi_r, the numerator of F (Eq. 2), in [0, 3]."""
-        return 1.0 + self.ci * self.cr - self.si * self.sr * self.cp
+        """1 + cos ti cos tr - sin ti sin tr cos phi_r, the numerator of F (Eq. 2), in [0, 3]; computed
+        once. Co-located (1 + ci ci) + si si, bitwise the same (x - y (-1) = x + y)."""
+        if self._num is None:
+            if self.colocated:
+                ci, si = self.ci, self.si
+                self._num = (1.0 + ci * ci) + si * si
+            else:
+                self._num = 1.0 + self.ci * self.cr - self.si * self.sr * self.cp
+        return self._num
 
     @property
     def tilt_ratio(self) -> np.ndarray:
@@ -111,14 +248,35 @@ class Geometry:
         safe = np.where(cs > 0, cs, 1.0)
         return np.where(cs > 0, rho / safe, np.where(rho > 0, np.inf, 0.0))
 
+    def _positive(self) -> tuple[bool, bool, bool]:
+        """(cos ti > 0, cos tr > 0, cos ti + cos tr > 0) everywhere (True when empty); computed once."""
+        if self._pos is None:
+            ci = self.ci
+            pi = bool(ci.size == 0 or np.minimum.reduce(ci, axis=None) > 0.0)
+            if self.colocated:
+                self._pos = (pi, pi, pi)  # cos tr = cos ti, and ci + ci > 0 exactly where ci > 0
+            else:
+                cr, cs = self.cr, self.csum
+                self._pos = (pi, bool(cr.size == 0 or np.minimum.reduce(cr, axis=None) > 0.0),
+                             bool(cs.size == 0 or np.minimum.reduce(cs, axis=None) > 0.0))
+        return self._pos
 
-def _polar_cos_sin(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """cosd, sind of polar angles already checked to lie in [0, 90] deg, bitwise equal to `cosd` and
-    `sind` there: below 45 deg from the angle itself, above from its exact complement 90 - t."""
-    r = np.deg2rad(np.minimum(t, 90.0 - t))  # t itself up to 45 deg, else 90 - t (exact there)
-    c, s = np.cos(r), np.sin(r)
-    low = t <= 45.0
-    return np.where(low, c, s), np.where(low, s, c)
+    @property
+    def no_grazing(self) -> bool:
+        """cos theta_i > 0 and cos theta_r > 0 everywhere (no direction at 90 deg; True when empty)."""
+        p = self._positive()
+        return p[0] and p[1]
+
+    @property
+    def regular(self) -> bool:
+        """cos theta_i > 0 and cos theta_i + cos theta_r > 0 everywhere: none of the singular points
+        that the reference implementations treat as limits (True when empty)."""
+        p = self._positive()
+        return p[0] and p[2]
+
+    def __repr__(self) -> str:
+        """Shape and whether co-located (the arrays are computed on first use)."""
+        return f"Geometry(shape={self.shape}, colocated={self.colocated})"
 
 
 def _azimuth_cos_sin(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -134,16 +292,15 @@ def _azimuth_cos_sin(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def geometry(theta_i: ArrayLike, theta_r: ArrayLike | None = None, phi_r: ArrayLike = 180.0) -> Geometry:
     """Geometry from angles in degrees; ``theta_r=None`` is the co-located rig (theta_r = theta_i,
-    phi_r = 180 deg). Raises ValueError for polar angles outside [0, 90] deg."""
-    ti = check_polar("theta_i", theta_i)
-    ci, si = _polar_cos_sin(ti)
+    phi_r = 180 deg, `phi_r` unused). Raises ValueError for polar angles outside [0, 90] deg, azimuths
+    outside [-360, 360] deg or angles that do not broadcast. The angles are checked here; sines and
+    cosines are computed when a model first asks for them."""
+    ti = _polar("theta_i", theta_i)
     if theta_r is None:
-        return Geometry(ci, si, ci, si, np.full(ci.shape, -1.0), np.zeros(ci.shape))
-    tr = check_polar("theta_r", theta_r)
-    cr, sr = _polar_cos_sin(tr)
-    cp, sp = _azimuth_cos_sin(check_azimuth("phi_r", phi_r))
-    ci, si, cr, sr, cp, sp = np.broadcast_arrays(ci, si, cr, sr, cp, sp)
-    return Geometry(ci, si, cr, sr, cp, sp)
+        return Geometry._lazy(ti)
+    tr = _polar("theta_r", theta_r)
+    phi = check_azimuth("phi_r", phi_r)
+    return Geometry._lazy(ti, tr, phi)
 
 
 def colocated(theta: ArrayLike) -> Geometry:

@@ -36,11 +36,6 @@ _ROUGH_C = ROUGH_WAVELENGTH_UM**2 / (4.0 * np.pi)
 _DEG = np.pi / 180.0
 
 
-def _regular(geo: Geometry) -> bool:
-    """No point with cos theta_i = 0 or cos theta_i + cos theta_r = 0 (the limits of the reference)."""
-    return bool(geo.ci.size == 0 or (geo.ci.min() > 0.0 and geo.csum.min() > 0.0))
-
-
 def _transmittance(c: np.ndarray, c2: np.ndarray) -> Callable[[Any], np.ndarray]:
     """1 - f(theta, n) (Eq. 10, fresnel.py's cancellation-free form) as a function of n, with
     cos theta and cos^2 theta precomputed; valid for cos theta > 0; exactly 1 at n = 1."""
@@ -50,6 +45,8 @@ def _transmittance(c: np.ndarray, c2: np.ndarray) -> Callable[[Any], np.ndarray]
         ds = c + n * ct
         dp = n * c + ct
         t_n = np.minimum(2.0 * n * c * ct * (1.0 / (ds * ds) + 1.0 / (dp * dp)), 1.0)
+        if type(n) is float:  # the common scalar case without np.where's copy
+            return t_n if n != 1.0 else np.ones(t_n.shape)
         return np.where(n == 1.0, 1.0, t_n)  # no interface: exactly 1, as fresnel.py
 
     return t
@@ -58,10 +55,10 @@ def _transmittance(c: np.ndarray, c2: np.ndarray) -> Callable[[Any], np.ndarray]
 def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
     """mu(n) = T(ti, n) T(tr, n); squared once when theta_r = theta_i everywhere; None when a
     direction is grazing (the reference handles the n = 1 limit there)."""
-    if geo.ci.size and not (geo.ci.min() > 0.0 and geo.cr.min() > 0.0):
+    if not geo.no_grazing:
         return None
     ti = _transmittance(geo.ci, geo.ci * geo.ci)
-    if np.array_equal(geo.ci, geo.cr):
+    if geo.colocated or np.array_equal(geo.ci, geo.cr):
 
         def mu_same(n: Any) -> np.ndarray:
             t = ti(n)
@@ -73,18 +70,22 @@ def _mu(geo: Geometry) -> Callable[[Any], np.ndarray] | None:
 
 
 def lambert_form(geo: Geometry) -> Form | None:
-    """Lambert: cos theta_i."""
-    ci = np.array(geo.ci, dtype=float)
+    """Lambert: cos theta_i (a new array each call)."""
+    ci = geo.ci
     return lambda: ci.copy()
 
 
 def oren_nayar_form(geo: Geometry) -> Form | None:
-    """Eq. 7 with its geometry term max(0, -cos phi_r) sin alpha ci tan beta precomputed."""
-    ti_is_beta = geo.ci >= geo.cr
-    s_alpha = np.where(ti_is_beta, geo.sr, geo.si)
-    c_beta = np.where(ti_is_beta, 1.0, np.where(geo.cr > 0, geo.cr, 1.0))
-    ci_tan_beta = np.where(ti_is_beta, geo.si, geo.ci * geo.sr / c_beta)
-    term = np.maximum(0.0, -geo.cp) * s_alpha * ci_tan_beta
+    """Eq. 7 with its geometry term max(0, -cos phi_r) sin alpha ci tan beta precomputed; co-located
+    (alpha = beta = theta, cos phi_r = -1) it is si si, bitwise the general expression's value."""
+    if geo.colocated:
+        term = geo.si * geo.si
+    else:
+        ti_is_beta = geo.ci >= geo.cr
+        s_alpha = np.where(ti_is_beta, geo.sr, geo.si)
+        c_beta = np.where(ti_is_beta, 1.0, np.where(geo.cr > 0, geo.cr, 1.0))
+        ci_tan_beta = np.where(ti_is_beta, geo.si, geo.ci * geo.sr / c_beta)
+        term = np.maximum(0.0, -geo.cp) * s_alpha * ci_tan_beta
     ci = geo.ci
 
     def f(sigma_alpha: Any) -> np.ndarray:
@@ -114,7 +115,7 @@ def slight_form(factor: str) -> Callable[[Geometry], Form | None]:
     """Eq. 3 with geometrical factor `factor` ("bk", "vh", "fresnel")."""
 
     def build(geo: Geometry) -> Form | None:
-        if not _regular(geo):
+        if not geo.regular:
             return None
         s2, rho2, ci = geo.csum**2, geo.rho**2, geo.ci
         if factor == "bk":
@@ -155,7 +156,7 @@ def rough_form(factor: str) -> Callable[[Geometry], Form | None]:
     """Eq. 4 with geometrical factor `factor` (co-located bk: Eq. 5, vh: Eq. 6)."""
 
     def build(geo: Geometry) -> Form | None:
-        if not _regular(geo):
+        if not geo.regular:
             return None
         s, ci = geo.csum, geo.ci
         q = -0.25 * (geo.rho / s) ** 2  # -tilt^2 / 4
@@ -194,7 +195,7 @@ def series_form(factor: str, correlation: str) -> Callable[[Geometry], Form | No
     ln_c = float(np.log(np.pi if correlation == "gauss" else 2.0 * np.pi))
 
     def build(geo: Geometry) -> Form | None:
-        if not _regular(geo):
+        if not geo.regular:
             return None
         s2, rho, ci = geo.csum**2, geo.rho, geo.ci
         mu = _mu(geo) if factor == "fresnel" else None

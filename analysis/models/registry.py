@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -99,10 +100,15 @@ class ModelSpec:
     form: Callable[[Geometry], Callable[..., np.ndarray] | None] | None = field(default=None, repr=False)
     knowledge: ModelKnowledge = field(default_factory=lambda: ModelKnowledge())
 
-    @property
+    @cached_property
     def param_names(self) -> tuple[str, ...]:
         """Parameter names in their canonical order."""
         return tuple(p.name for p in self.params)
+
+    @cached_property
+    def param_set(self) -> frozenset[str]:
+        """Parameter names as a set (for checking keyword arguments)."""
+        return frozenset(self.param_names)
 
     def defaults(self) -> dict[str, float]:
         """Default value of every parameter."""
@@ -372,36 +378,59 @@ _BOUND_CACHE_SIZE = 64
 _BOUND_CACHE_MAX_POINTS = 4096  # larger geometries are not remembered (memory: 64 x a frame's angles)
 
 
-def _angle_key(x: Any) -> tuple[Any, ...] | None:
-    """A hashable key of an angle argument (its float64 bytes and shape); None for None."""
-    if x is None:
-        return None
-    a = np.asarray(x, dtype=float)
-    return (a.shape, a.tobytes())
+def _checked_params(spec: ModelSpec, params: Mapping[str, Any]) -> tuple[dict[str, Any], bool]:
+    """Every parameter of `spec` (given or default) checked against its bounds (`_check_value`), and
+    whether all are scalars; unknown keys first (ValueError naming the model and the known ones)."""
+    if params and not params.keys() <= spec.param_set:
+        for key in params:
+            spec.param(key)  # ValueError naming the model, the parameter and the known ones
+    arrays: dict[str, Any] = {}
+    scalars = True
+    for p in spec.params:
+        value = params.get(p.name, p.default)
+        if not (type(value) is float and p.lower <= value <= p.upper):  # the common case: as is
+            value = _check_value(spec, p, value)
+            scalars = scalars and value.ndim == 0  # type: ignore[union-attr]
+        arrays[p.name] = value
+    return arrays, scalars
 
 
-def _bound(spec: ModelSpec, theta_i: Any, theta_r: Any, phi_r: Any) -> Bound:
-    """The geometry (checked) and the model's prepared form at it, remembered for the last
-    `_BOUND_CACHE_SIZE` (model, angles) pairs of at most `_BOUND_CACHE_MAX_POINTS` angles each: a
-    user evaluating one geometry many times pays the angle check, the trigonometry and the form's
-    geometry part once. Keys are the angles' float64 bytes, so equal angles hit and any other value
-    (including a bad one) is checked afresh; larger geometries are computed every time."""
-    small = all(x is None or np.size(x) <= _BOUND_CACHE_MAX_POINTS for x in (theta_i, theta_r, phi_r))
-    key = None
-    if small:
-        key = (spec.name, spec.form, _angle_key(theta_i), _angle_key(theta_r), _angle_key(phi_r))
-    hit = None if key is None else _BOUND_CACHE.get(key)
-    if hit is not None:
-        return hit
-    geo = geometry(theta_i, theta_r, phi_r)
-    with np.errstate(all="ignore"):  # a geometry term's log(0) is caught by the result check
-        bound = (geo, spec.form(geo) if spec.form is not None else None)
-    if key is None or geo.ci.size > _BOUND_CACHE_MAX_POINTS:
-        return bound
+def _angles(theta_i: Any, theta_r: Any, phi_r: Any) -> tuple[tuple[Any, ...], tuple[Any, ...] | None]:
+    """The angles as float arrays (phi_r as given when a Python float) and their memo key: the float64
+    bytes and shapes (a float azimuth by value: equal azimuths, 0 and -0 included, give bitwise equal
+    cosines and sines); None for geometries of more than `_BOUND_CACHE_MAX_POINTS` angles."""
+    ti = np.asarray(theta_i, dtype=float)
+    tr = None if theta_r is None else np.asarray(theta_r, dtype=float)
+    phi = phi_r if type(phi_r) is float else np.asarray(phi_r, dtype=float)
+    angles = (ti, tr, phi)
+    big = _BOUND_CACHE_MAX_POINTS
+    if ti.size > big or (tr is not None and tr.size > big) or (type(phi) is not float and phi.size > big):
+        return angles, None
+    key = (ti.shape, ti.tobytes(), None if tr is None else (tr.shape, tr.tobytes()),
+           phi if type(phi) is float else (phi.shape, phi.tobytes()))
+    return angles, key
+
+
+def _remember(key: tuple[Any, ...] | None, bound: Bound) -> None:
+    """Keep `bound` for the last `_BOUND_CACHE_SIZE` keys, if it is small enough."""
+    if key is None or bound[0].ci.size > _BOUND_CACHE_MAX_POINTS:
+        return
     while len(_BOUND_CACHE) >= _BOUND_CACHE_SIZE:
         _BOUND_CACHE.pop(next(iter(_BOUND_CACHE), None), None)
     _BOUND_CACHE[key] = bound
-    return bound
+
+
+@np.errstate(all="ignore")  # a geometry term's log(0) or an overflow is caught by the result check
+def _form_at(spec: ModelSpec, geo: Geometry, arrays: Mapping[str, Any]) -> tuple[Bound, np.ndarray | None]:
+    """The model's prepared form at `geo` and its result for `arrays` (None without a form)."""
+    form = spec.form(geo) if spec.form is not None else None
+    return (geo, form), (None if form is None else form(**arrays))
+
+
+@np.errstate(all="ignore")
+def _call(form: Callable[..., np.ndarray], arrays: Mapping[str, Any]) -> np.ndarray:
+    """`form(**arrays)` with floating-point warnings off (its result is checked)."""
+    return form(**arrays)
 
 
 def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, **params: Any) -> np.ndarray:
@@ -416,24 +445,43 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     result is not a finite normal double (underflow, a limit), those results come from the
     reference implementation, whose error bound is the documented one (so every element equals a
     scalar call at its own angles and parameters).
+
+    The checked geometry and the form bound to it are remembered for the last `_BOUND_CACHE_SIZE`
+    (model, angles) pairs of at most `_BOUND_CACHE_MAX_POINTS` angles each: a user evaluating one
+    geometry many times pays the angle check, the trigonometry and the form's geometry part once.
+    Keys are the angles' float64 bytes, so equal angles hit and any other value (including a bad
+    one) is checked afresh. Parameters are checked on every call.
     """
-    spec = resolve(name)
-    names = spec.param_names
-    for key in params:
-        if key not in names:
-            spec.param(key)  # ValueError naming the model, the parameter and the known ones
-    arrays = {p.name: _check_value(spec, p, params.get(p.name, p.default)) for p in spec.params}
-    geo, form = _bound(spec, theta_i, theta_r, phi_r)
-    shape = geo.ci.shape
-    if any(np.ndim(a) for a in arrays.values()):
-        shape = np.broadcast_shapes(shape, *(np.shape(a) for a in arrays.values()))
-    if form is not None:
-        with np.errstate(all="ignore"):
-            out = form(**arrays)
-        if out.size == 0 or (np.minimum.reduce(out, axis=None) >= _TINY
-                             and np.maximum.reduce(out, axis=None) < np.inf):  # NaN fails both
-            return _shaped(out, shape)
+    spec = REGISTRY.get(name) if type(name) is str else None
+    if spec is None:
+        spec = resolve(name)
+    arrays, scalars = _checked_params(spec, params)
+    angles, key = _angles(theta_i, theta_r, phi_r)
+    if key is not None:
+        key = (spec.name, spec.form, *key)
+    hit = None if key is None else _BOUND_CACHE.get(key)
+    geo = geometry(*angles) if hit is None else hit[0]
+    shape = geo.shape if scalars else _broadcast_shape(spec, geo.shape, arrays)
+    if hit is None:
+        bound, out = _form_at(spec, geo, arrays)
+        _remember(key, bound)
+    else:
+        out = None if hit[1] is None else _call(hit[1], arrays)
+    if out is not None and (out.size == 0 or (np.minimum.reduce(out, axis=None) >= _TINY
+                                               and np.maximum.reduce(out, axis=None) < np.inf)):
+        return _shaped(out, shape)  # NaN fails both
     return _shaped(_by_element(spec, geo, arrays, shape), shape)
+
+
+def _broadcast_shape(spec: ModelSpec, shape: tuple[int, ...], arrays: Mapping[str, Any]) -> tuple[int, ...]:
+    """The shape of the angles broadcast with the parameters'; ValueError naming them if they do not."""
+    shapes = {k: np.shape(a) for k, a in arrays.items()}
+    try:
+        return np.broadcast_shapes(shape, *shapes.values())
+    except ValueError:
+        got = ", ".join(f"{k} {v}" for k, v in shapes.items() if v)
+        raise ValueError(f"model {spec.name!r}: parameter shapes ({got}) do not broadcast with the "
+                         f"angles' shape {shape}") from None
 
 
 def _shaped(out: Any, shape: tuple[int, ...]) -> np.ndarray:
