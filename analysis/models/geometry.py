@@ -77,31 +77,36 @@ class _Polar:
     equal to `cosd` and `sind` there: below 45 deg from the angle itself, above from its exact
     complement 90 - t (`r` = that angle in radians, computed by the check)."""
 
-    __slots__ = ("_c", "_r", "_s", "t")
+    __slots__ = ("_c", "_cos_r", "_low", "_r", "_s", "_sin_r", "t")
 
     def __init__(self, t: np.ndarray, r: np.ndarray) -> None:
         self.t, self._r = t, r
         self._c: np.ndarray | None = None
         self._s: np.ndarray | None = None
+        self._low: np.ndarray | None = None
 
-    def _both(self) -> None:
-        c, s = np.cos(self._r), np.sin(self._r)
-        low = self.t <= 45.0
-        self._c, self._s = np.where(low, c, s), np.where(low, s, c)
+    def _trig(self) -> np.ndarray:
+        """t <= 45 deg (where cos t = cos r), with cos r and sin r; computed once."""
+        if self._low is None:
+            self._cos_r, self._sin_r = np.cos(self._r), np.sin(self._r)
+            self._low = self.t <= _FORTY_FIVE
+        return self._low
 
     @property
     def cos(self) -> np.ndarray:
         """cosd(t)."""
         if self._c is None:
-            self._both()
-        return self._c  # type: ignore[return-value]
+            low = self._trig()
+            self._c = np.where(low, self._cos_r, self._sin_r)
+        return self._c
 
     @property
     def sin(self) -> np.ndarray:
         """sind(t)."""
         if self._s is None:
-            self._both()
-        return self._s  # type: ignore[return-value]
+            low = self._trig()
+            self._s = np.where(low, self._sin_r, self._cos_r)
+        return self._s
 
 
 def _polar(name: str, theta: ArrayLike) -> _Polar:
@@ -109,10 +114,14 @@ def _polar(name: str, theta: ArrayLike) -> _Polar:
     one reduction: min(t, 90 - t) >= 0 holds exactly for t in [0, 90] (NaN and +-inf fail it), and
     min(t, 90 - t) in radians is the argument of the cosine and sine."""
     t = np.asarray(theta, dtype=float)
-    m = np.minimum(t, 90.0 - t)
+    m = np.minimum(t, _NINETY - t)
     if not (t.size and np.minimum.reduce(m, axis=None) >= 0.0):
         _raise_bad_polar(name, t)
     return _Polar(t, np.deg2rad(m))
+
+
+_NINETY = np.array(90.0)  # 0-d arrays: the same arithmetic as the Python floats, without their conversion
+_FORTY_FIVE = np.array(45.0)
 
 
 class Geometry:
@@ -126,35 +135,37 @@ class Geometry:
     180 deg by construction) lets the derived fields skip the terms that are exact there
     (cp = -1, sp = 0). `Geometry(ci, si, cr, sr, cp, sp)` takes the six arrays as they are."""
 
-    __slots__ = ("_azimuth", "_ci", "_cp", "_cr", "_csum", "_num", "_pos", "_rho", "_si", "_sp", "_sr",
-                 "_ti", "_tr", "colocated", "shape")
+    # computed on first use: None until then (class defaults; an instance holds what it has computed)
+    _ci = _si = _cr = _sr = _cp = _sp = _csum = _rho = _num = None
+    _no_grazing: bool | None = None
+    _regular: bool | None = None
+    _ti: _Polar | None = None
+    _tr: _Polar | None = None
+    _azimuth: np.ndarray | float | None = None
 
     def __init__(self, ci: np.ndarray, si: np.ndarray, cr: np.ndarray, sr: np.ndarray, cp: np.ndarray,
                  sp: np.ndarray) -> None:
         """The geometry of six given arrays of one shape (no check, nothing computed)."""
         self._ci, self._si, self._cr, self._sr, self._cp, self._sp = ci, si, cr, sr, cp, sp
-        self._ti = self._tr = self._azimuth = None
-        self._csum = self._rho = self._num = self._pos = None
         self.colocated = False
         self.shape: tuple[int, ...] = np.shape(ci)
 
     @classmethod
-    def _lazy(cls, ti: _Polar, tr: _Polar | None = None, phi: np.ndarray | None = None) -> Geometry:
+    def _lazy(cls, ti: _Polar, tr: _Polar | None = None, phi: np.ndarray | float | None = None) -> Geometry:
         """The geometry of checked angles, each field computed on first use (`geometry`)."""
         g = cls.__new__(cls)
-        g._ci = g._si = g._cr = g._sr = g._cp = g._sp = None
-        g._csum = g._rho = g._num = g._pos = None
-        g._ti, g._tr, g._azimuth = ti, tr, phi
-        g.colocated = tr is None
+        g._ti = ti
         if tr is None:
+            g.colocated = True
             g.shape = ti.t.shape
-        else:
-            shapes = (ti.t.shape, tr.t.shape, np.shape(phi))
-            try:
-                g.shape = np.broadcast_shapes(*shapes)
-            except ValueError:
-                msg = "theta_i, theta_r and phi_r do not broadcast together (shapes {}, {}, {})"
-                raise ValueError(msg.format(*shapes)) from None
+            return g
+        g._tr, g._azimuth, g.colocated = tr, phi, False
+        shapes = (ti.t.shape, tr.t.shape, np.shape(phi))
+        try:
+            g.shape = np.broadcast_shapes(*shapes)
+        except ValueError:
+            msg = "theta_i, theta_r and phi_r do not broadcast together (shapes {}, {}, {})"
+            raise ValueError(msg.format(*shapes)) from None
         return g
 
     def _full(self, x: np.ndarray) -> np.ndarray:
@@ -190,7 +201,7 @@ class Geometry:
         return self._sr
 
     def _phi_cos_sin(self) -> None:
-        if self._azimuth is None:  # co-located: phi_r = 180 deg
+        if self.colocated:  # phi_r = 180 deg
             self._cp, self._sp = np.full(self.shape, -1.0), np.zeros(self.shape)
         else:
             cp, sp = _azimuth_cos_sin(self._azimuth)
@@ -248,31 +259,32 @@ class Geometry:
         safe = np.where(cs > 0, cs, 1.0)
         return np.where(cs > 0, rho / safe, np.where(rho > 0, np.inf, 0.0))
 
-    def _positive(self) -> tuple[bool, bool, bool]:
-        """(cos ti > 0, cos tr > 0, cos ti + cos tr > 0) everywhere (True when empty); computed once."""
-        if self._pos is None:
-            ci = self.ci
-            pi = bool(ci.size == 0 or np.minimum.reduce(ci, axis=None) > 0.0)
-            if self.colocated:
-                self._pos = (pi, pi, pi)  # cos tr = cos ti, and ci + ci > 0 exactly where ci > 0
-            else:
-                cr, cs = self.cr, self.csum
-                self._pos = (pi, bool(cr.size == 0 or np.minimum.reduce(cr, axis=None) > 0.0),
-                             bool(cs.size == 0 or np.minimum.reduce(cs, axis=None) > 0.0))
-        return self._pos
-
     @property
     def no_grazing(self) -> bool:
-        """cos theta_i > 0 and cos theta_r > 0 everywhere (no direction at 90 deg; True when empty)."""
-        p = self._positive()
-        return p[0] and p[1]
+        """cos theta_i > 0 and cos theta_r > 0 everywhere (no direction at 90 deg; True when empty);
+        computed once."""
+        if self._no_grazing is None:
+            ci = self.ci
+            ok = bool(ci.size == 0 or np.minimum.reduce(ci, axis=None) > 0.0)
+            if ok and not self.colocated:
+                cr = self.cr
+                ok = bool(cr.size == 0 or np.minimum.reduce(cr, axis=None) > 0.0)
+            self._no_grazing = ok
+        return self._no_grazing
 
     @property
     def regular(self) -> bool:
         """cos theta_i > 0 and cos theta_i + cos theta_r > 0 everywhere: none of the singular points
-        that the reference implementations treat as limits (True when empty)."""
-        p = self._positive()
-        return p[0] and p[2]
+        that the reference implementations treat as limits (True when empty); computed once.
+        Co-located it is `no_grazing` (ci + ci > 0 exactly where ci > 0)."""
+        if self._regular is None:
+            if self.colocated:
+                self._regular = self.no_grazing
+            else:
+                ci, cs = self.ci, self.csum
+                self._regular = bool(ci.size == 0 or (np.minimum.reduce(ci, axis=None) > 0.0
+                                                      and np.minimum.reduce(cs, axis=None) > 0.0))
+        return self._regular
 
     def __repr__(self) -> str:
         """Shape and whether co-located (the arrays are computed on first use)."""

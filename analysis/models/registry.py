@@ -8,6 +8,7 @@ scale). Angles are in degrees and lengths in micrometres; sigma_alpha is in degr
 from __future__ import annotations
 
 import difflib
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -87,7 +88,14 @@ class ModelSpec:
     equations in tests/models. The B-K forms are exp(-E) with E up to ~700, so their bound carries
     the unavoidable ~E * 2.2e-16 that comes from rounding E itself. Measured maxima: Lambert,
     Oren-Nayar and Wolff below 1e-15; B-K slight/rough 3.3e-13; series 3e-13 (the sum itself
-    is good to 3e-14 at the default tol 1e-15)."""
+    is good to 3e-14 at the default tol 1e-15).
+
+    ``form(geo)`` returns the model bound to `geo` (prepared_forms.py), a callable that returns a new
+    float array on every call, or None where it does not apply. ``form_normal_off_grazing``: its
+    values are finite normal doubles, and computing them raises no floating-point warning, wherever
+    cos theta_i > 0 and cos theta_r > 0, for parameters inside their bounds (the diffuse models: no
+    exponential to underflow), so `evaluate` checks the geometry once (remembered with it) instead
+    of every result; tests/models/test_evaluate_memo.py checks the claim."""
 
     name: str
     description: str
@@ -99,6 +107,7 @@ class ModelSpec:
     error_bound_grazing: float = 1e-12
     form: Callable[[Geometry], Callable[..., np.ndarray] | None] | None = field(default=None, repr=False)
     knowledge: ModelKnowledge = field(default_factory=lambda: ModelKnowledge())
+    form_normal_off_grazing: bool = False
 
     @cached_property
     def param_names(self) -> tuple[str, ...]:
@@ -198,7 +207,8 @@ _FACTOR_TEXT = {
 def _specs() -> dict[str, ModelSpec]:
     specs: list[ModelSpec] = [
         ModelSpec("lambert", "Lambertian diffuse reflector, cos theta_i", "Lambert", (), lambert,
-                  error_bound=2e-15, error_bound_grazing=2e-15, form=pf.lambert_form),
+                  error_bound=2e-15, error_bound_grazing=2e-15, form=pf.lambert_form,
+                  form_normal_off_grazing=True),
         ModelSpec(
             "oren-nayar",
             "Oren-Nayar rough diffuse model without interreflections (units rho E0/pi)",
@@ -208,6 +218,7 @@ def _specs() -> dict[str, ModelSpec]:
             error_bound=2e-15,
             error_bound_grazing=2e-15,
             form=pf.oren_nayar_form,
+            form_normal_off_grazing=True,
         ),
         ModelSpec(
             "wolff",
@@ -218,6 +229,7 @@ def _specs() -> dict[str, ModelSpec]:
             error_bound=2e-15,
             error_bound_grazing=2e-15,
             form=pf.wolff_form,
+            form_normal_off_grazing=True,
         ),
         ModelSpec(
             "wolff-nayar-oren",
@@ -228,6 +240,7 @@ def _specs() -> dict[str, ModelSpec]:
             error_bound=2e-15,
             error_bound_grazing=2e-15,
             form=pf.wolff_nayar_oren_form,
+            form_normal_off_grazing=True,
         ),
     ]
     combined_knowledge = ModelKnowledge(guess=_slope_guess, fit_warnings=combined.identifiability_warnings)
@@ -372,6 +385,8 @@ def check_params(name: str, params: Mapping[str, Any]) -> None:
 
 
 _TINY = float(np.finfo(float).tiny)  # the smallest normal double
+_INF = float(np.inf)
+_F64 = np.dtype(np.float64)
 Bound = tuple[Geometry, Callable[..., np.ndarray] | None]
 _BOUND_CACHE: dict[tuple[Any, ...], Bound] = {}
 _BOUND_CACHE_SIZE = 64
@@ -395,25 +410,29 @@ def _checked_params(spec: ModelSpec, params: Mapping[str, Any]) -> tuple[dict[st
     return arrays, scalars
 
 
-def _angles(theta_i: Any, theta_r: Any, phi_r: Any) -> tuple[tuple[Any, ...], tuple[Any, ...] | None]:
-    """The angles as float arrays (phi_r as given when a Python float) and their memo key: the float64
-    bytes and shapes (a float azimuth by value: equal azimuths, 0 and -0 included, give bitwise equal
-    cosines and sines); None for geometries of more than `_BOUND_CACHE_MAX_POINTS` angles."""
+def _angles(spec: ModelSpec, theta_i: Any, theta_r: Any,
+            phi_r: Any) -> tuple[np.ndarray, np.ndarray | None, Any, tuple[Any, ...] | None]:
+    """The angles as float arrays (phi_r as given when a Python float) and their memo key: the model,
+    the angles' float64 bytes and shapes (a float azimuth by value: equal azimuths, 0 and -0
+    included, give bitwise equal cosines and sines); None for geometries of more than
+    `_BOUND_CACHE_MAX_POINTS` angles."""
     ti = np.asarray(theta_i, dtype=float)
+    big = _BOUND_CACHE_MAX_POINTS
+    if theta_r is None and type(phi_r) is float:  # co-located, the common case
+        key = None if ti.size > big else (spec.name, spec.form, ti.shape, ti.tobytes(), None, phi_r)
+        return ti, None, phi_r, key
     tr = None if theta_r is None else np.asarray(theta_r, dtype=float)
     phi = phi_r if type(phi_r) is float else np.asarray(phi_r, dtype=float)
-    angles = (ti, tr, phi)
-    big = _BOUND_CACHE_MAX_POINTS
     if ti.size > big or (tr is not None and tr.size > big) or (type(phi) is not float and phi.size > big):
-        return angles, None
-    key = (ti.shape, ti.tobytes(), None if tr is None else (tr.shape, tr.tobytes()),
+        return ti, tr, phi, None
+    key = (spec.name, spec.form, ti.shape, ti.tobytes(), None if tr is None else (tr.shape, tr.tobytes()),
            phi if type(phi) is float else (phi.shape, phi.tobytes()))
-    return angles, key
+    return ti, tr, phi, key
 
 
 def _remember(key: tuple[Any, ...] | None, bound: Bound) -> None:
     """Keep `bound` for the last `_BOUND_CACHE_SIZE` keys, if it is small enough."""
-    if key is None or bound[0].ci.size > _BOUND_CACHE_MAX_POINTS:
+    if key is None or math.prod(bound[0].shape) > _BOUND_CACHE_MAX_POINTS:
         return
     while len(_BOUND_CACHE) >= _BOUND_CACHE_SIZE:
         _BOUND_CACHE.pop(next(iter(_BOUND_CACHE), None), None)
@@ -421,10 +440,12 @@ def _remember(key: tuple[Any, ...] | None, bound: Bound) -> None:
 
 
 @np.errstate(all="ignore")  # a geometry term's log(0) or an overflow is caught by the result check
-def _form_at(spec: ModelSpec, geo: Geometry, arrays: Mapping[str, Any]) -> tuple[Bound, np.ndarray | None]:
+def _form_at(
+    spec: ModelSpec, geo: Geometry, arrays: Mapping[str, Any]
+) -> tuple[Callable[..., np.ndarray] | None, np.ndarray | None]:
     """The model's prepared form at `geo` and its result for `arrays` (None without a form)."""
     form = spec.form(geo) if spec.form is not None else None
-    return (geo, form), (None if form is None else form(**arrays))
+    return form, (None if form is None else form(**arrays))
 
 
 @np.errstate(all="ignore")
@@ -456,21 +477,34 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     if spec is None:
         spec = resolve(name)
     arrays, scalars = _checked_params(spec, params)
-    angles, key = _angles(theta_i, theta_r, phi_r)
-    if key is not None:
-        key = (spec.name, spec.form, *key)
+    ti, tr, phi, key = _angles(spec, theta_i, theta_r, phi_r)
     hit = None if key is None else _BOUND_CACHE.get(key)
-    geo = geometry(*angles) if hit is None else hit[0]
+    geo = geometry(ti, tr, phi) if hit is None else hit[0]
     shape = geo.shape if scalars else _broadcast_shape(spec, geo.shape, arrays)
+    # a diffuse model off grazing: finite normal values and no floating-point warnings (ModelSpec)
+    safe = spec.form_normal_off_grazing and geo.no_grazing
     if hit is None:
-        bound, out = _form_at(spec, geo, arrays)
-        _remember(key, bound)
+        if safe:
+            form = spec.form(geo)  # type: ignore[misc]
+            out = None if form is None else form(**arrays)
+        else:
+            form, out = _form_at(spec, geo, arrays)
+        _remember(key, (geo, form))
     else:
-        out = None if hit[1] is None else _call(hit[1], arrays)
-    if out is not None and (out.size == 0 or (np.minimum.reduce(out, axis=None) >= _TINY
-                                               and np.maximum.reduce(out, axis=None) < np.inf)):
-        return _shaped(out, shape)  # NaN fails both
+        form = hit[1]
+        out = None if form is None else (form(**arrays) if safe else _call(form, arrays))
+    if out is not None and (safe or _all_normal(out)):
+        return _shaped(out, shape)
     return _shaped(_by_element(spec, geo, arrays, shape), shape)
+
+
+def _all_normal(out: Any) -> bool:
+    """Every element a finite normal double >= the smallest normal, in two passes: the minimum
+    (NaN fails it) and the sum of squares (inf or NaN make it inf or NaN; a false alarm above 1e154
+    only sends the call to the reference implementation)."""
+    if type(out) is not np.ndarray:
+        out = np.asarray(out)
+    return bool(out.size == 0 or (np.minimum.reduce(out, axis=None) >= _TINY and np.vdot(out, out) < _INF))
 
 
 def _broadcast_shape(spec: ModelSpec, shape: tuple[int, ...], arrays: Mapping[str, Any]) -> tuple[int, ...]:
@@ -485,7 +519,10 @@ def _broadcast_shape(spec: ModelSpec, shape: tuple[int, ...], arrays: Mapping[st
 
 
 def _shaped(out: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """`out` as a new float array of the broadcast `shape`."""
+    """`out` (a form's result, new on every call) as a float array of the broadcast `shape`: itself
+    when it is one, else a new array."""
+    if type(out) is np.ndarray and out.dtype is _F64 and out.shape == shape:
+        return out
     if np.shape(out) == shape:
         return np.array(out, dtype=float)
     return np.array(np.broadcast_to(out, shape), dtype=float)
