@@ -16,7 +16,8 @@ the cost of a prepared model and of `evaluate` against a bare numpy expression.
    has not seen (its memo cleared); best of 7 repeats. Targets: prepared <= 2x, evaluate <= 10x the
    bare expression. The fit baseline calls the same `evaluate`: a faster `evaluate` is a faster
    baseline.
-The demo's analysis is timed by bench/bench_demo.py.
+The demo's analysis is timed by bench/bench_demo.py. `python bench/bench_fit.py --overhead` prints
+table 2 alone (nothing saved).
 """
 
 from __future__ import annotations
@@ -298,6 +299,12 @@ if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import figures
 
+    if "--overhead" in sys.argv[1:]:  # the prepare / evaluate table alone, printed, nothing saved
+        overhead_rows = _overhead()[0]
+        print("| model | bare numpy us | prepared us | prepared / bare | evaluate us | evaluate / bare | "
+              "evaluate, new geometry us | new geometry / bare |\n|---|---|---|---|---|---|---|---|")
+        print("\n".join(overhead_rows))
+        sys.exit(0)
     result = main()
     figures.save("fit", result, Path(__file__).resolve().parent / "results")
     print(result[0])

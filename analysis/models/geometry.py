@@ -264,13 +264,18 @@ class Geometry:
         """cos theta_i > 0 and cos theta_r > 0 everywhere (no direction at 90 deg; True when empty);
         computed once."""
         if self._no_grazing is None:
-            ci = self.ci
-            ok = bool(ci.size == 0 or np.minimum.reduce(ci, axis=None) > 0.0)
+            ok = self._positive(self.ci)
             if ok and not self.colocated:
-                cr = self.cr
-                ok = bool(cr.size == 0 or np.minimum.reduce(cr, axis=None) > 0.0)
+                ok = self._positive(self.cr)
             self._no_grazing = ok
         return self._no_grazing
+
+    def _positive(self, c: np.ndarray) -> bool:
+        """Every element of `c` > 0 (True when empty): of checked angles' cosines (in [0, 1]) counted
+        as nonzero (cheaper than a reduction), else by the minimum."""
+        if self._ti is not None:
+            return bool(np.count_nonzero(c) == c.size)
+        return bool(c.size == 0 or np.minimum.reduce(c, axis=None) > 0.0)
 
     @property
     def regular(self) -> bool:
@@ -281,9 +286,7 @@ class Geometry:
             if self.colocated:
                 self._regular = self.no_grazing
             else:
-                ci, cs = self.ci, self.csum
-                self._regular = bool(ci.size == 0 or (np.minimum.reduce(ci, axis=None) > 0.0
-                                                      and np.minimum.reduce(cs, axis=None) > 0.0))
+                self._regular = self._positive(self.ci) and self._positive(self.csum)
         return self._regular
 
     def __repr__(self) -> str:

@@ -32,7 +32,7 @@ class PreparedModel:
         """Bind `spec` to `geo` (use `prepare`)."""
         self.spec = spec
         self.geometry = geo
-        self.shape = geo.ci.shape
+        self.shape = geo.shape
         self._names = spec.param_names
         self._defaults = spec.defaults()
         fast = spec.form(geo) if spec.form is not None else None
