@@ -110,16 +110,17 @@ class _Polar:
 
 
 def _polar(name: str, theta: ArrayLike) -> _Polar:
-    """theta checked (finite, in [0, 90] deg; ValueError naming `name` and the first bad value) with
-    one reduction: min(t, 90 - t) >= 0 holds exactly for t in [0, 90] (NaN and +-inf fail it), and
+    """theta checked (finite, in [0, 90] deg; ValueError naming `name` and the first bad value) in one
+    comparison: min(t, 90 - t) >= 0 holds exactly for t in [0, 90] (NaN and +-inf fail it), and
     min(t, 90 - t) in radians is the argument of the cosine and sine."""
     t = np.asarray(theta, dtype=float)
     m = np.minimum(t, _NINETY - t)
-    if not (t.size and np.minimum.reduce(m, axis=None) >= 0.0):
+    if not (t.size and np.count_nonzero(m >= _ZERO) == m.size):  # NaN fails the comparison
         _raise_bad_polar(name, t)
     return _Polar(t, np.deg2rad(m))
 
 
+_ZERO = np.array(0.0)
 _NINETY = np.array(90.0)  # 0-d arrays: the same arithmetic as the Python floats, without their conversion
 _FORTY_FIVE = np.array(45.0)
 

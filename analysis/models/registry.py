@@ -386,6 +386,7 @@ def check_params(name: str, params: Mapping[str, Any]) -> None:
 
 _TINY = float(np.finfo(float).tiny)  # the smallest normal double
 _INF = float(np.inf)
+_TINY_0D = np.array(_TINY)  # a 0-d array compares without converting a Python float
 _F64 = np.dtype(np.float64)
 Bound = tuple[Geometry, Callable[..., np.ndarray] | None]
 _BOUND_CACHE: dict[tuple[Any, ...], Bound] = {}
@@ -499,12 +500,13 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
 
 
 def _all_normal(out: Any) -> bool:
-    """Every element a finite normal double >= the smallest normal, in two passes: the minimum
-    (NaN fails it) and the sum of squares (inf or NaN make it inf or NaN; a false alarm above 1e154
-    only sends the call to the reference implementation)."""
+    """Every element a finite normal double >= the smallest normal (True when empty), in two
+    passes: the count of elements >= the smallest normal (NaN fails the comparison) and the sum of
+    squares (inf or NaN make it inf or NaN; a false alarm above 1e154 only sends the call to the
+    reference implementation)."""
     if type(out) is not np.ndarray:
         out = np.asarray(out)
-    return bool(out.size == 0 or (np.minimum.reduce(out, axis=None) >= _TINY and np.vdot(out, out) < _INF))
+    return bool(np.count_nonzero(out >= _TINY_0D) == out.size and np.vdot(out, out) < _INF)
 
 
 def _broadcast_shape(spec: ModelSpec, shape: tuple[int, ...], arrays: Mapping[str, Any]) -> tuple[int, ...]:

@@ -118,3 +118,13 @@ def test_angle_and_parameter_errors_are_unchanged():
         evaluate("vh-rough", [10.0, 20.0], [1.0, 2.0, 3.0], slope=0.3)
     with pytest.raises(ValueError, match="do not broadcast"):
         evaluate("vh-rough", np.zeros((3, 2)), slope=np.full(4, 0.3))
+
+
+def test_the_result_check_refuses_every_value_that_is_not_a_finite_normal_double():
+    tiny = np.finfo(float).tiny
+    assert registry._all_normal(np.array([tiny, 1.0, 1e150]))
+    assert registry._all_normal(np.array([]))
+    assert registry._all_normal(np.float64(0.5))
+    for bad in (tiny / 2.0, 0.0, -0.0, -1.0, np.inf, -np.inf, np.nan):
+        assert not registry._all_normal(np.array([1.0, bad, 2.0])), bad
+        assert not registry._all_normal(np.full((2, 2), bad)), bad
