@@ -132,9 +132,10 @@ class Geometry:
     `shape`. Derived (wave-vector components divided by k = 2 pi / lambda):
       vx/k = si - sr cp, vy/k = -sr sp, -vz/k = ci + cr (= ``csum``), rho = |vxy|/k.
     Built by `geometry` from checked angles, every field is computed on first use and kept (a model
-    that needs cos theta_i only pays no other trigonometry); `colocated` (theta_r = theta_i, phi_r =
-    180 deg by construction) lets the derived fields skip the terms that are exact there
-    (cp = -1, sp = 0). `Geometry(ci, si, cr, sr, cp, sp)` takes the six arrays as they are."""
+    that needs cos theta_i only computes neither sin theta_i nor anything of theta_r or phi_r);
+    `colocated` (theta_r = theta_i, phi_r = 180 deg by construction) lets the derived fields skip
+    the terms that are exact there (cp = -1, sp = 0). `Geometry(ci, si, cr, sr, cp, sp)` takes the
+    six arrays as they are."""
 
     # computed on first use: None until then (class defaults; an instance holds what it has computed)
     _ci = _si = _cr = _sr = _cp = _sp = _csum = _rho = _num = None
