@@ -8,8 +8,10 @@ scale). Angles are in degrees and lengths in micrometres; sigma_alpha is in degr
 from __future__ import annotations
 
 import difflib
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -86,7 +88,14 @@ class ModelSpec:
     equations in tests/models. The B-K forms are exp(-E) with E up to ~700, so their bound carries
     the unavoidable ~E * 2.2e-16 that comes from rounding E itself. Measured maxima: Lambert,
     Oren-Nayar and Wolff below 1e-15; B-K slight/rough 3.3e-13; series 3e-13 (the sum itself
-    is good to 3e-14 at the default tol 1e-15)."""
+    is good to 3e-14 at the default tol 1e-15).
+
+    ``form(geo)`` returns the model bound to `geo` (prepared_forms.py), a callable that returns a new
+    float array on every call, or None where it does not apply. ``form_normal_off_grazing``: its
+    values are finite normal doubles, and computing them raises no floating-point warning, wherever
+    cos theta_i > 0 and cos theta_r > 0, for parameters inside their bounds (the diffuse models: no
+    exponential to underflow), so `evaluate` checks the geometry once (remembered with it) instead
+    of every result; tests/models/test_evaluate_memo.py checks the claim."""
 
     name: str
     description: str
@@ -98,11 +107,17 @@ class ModelSpec:
     error_bound_grazing: float = 1e-12
     form: Callable[[Geometry], Callable[..., np.ndarray] | None] | None = field(default=None, repr=False)
     knowledge: ModelKnowledge = field(default_factory=lambda: ModelKnowledge())
+    form_normal_off_grazing: bool = False
 
-    @property
+    @cached_property
     def param_names(self) -> tuple[str, ...]:
         """Parameter names in their canonical order."""
         return tuple(p.name for p in self.params)
+
+    @cached_property
+    def param_set(self) -> frozenset[str]:
+        """Parameter names as a set (for checking keyword arguments)."""
+        return frozenset(self.param_names)
 
     def defaults(self) -> dict[str, float]:
         """Default value of every parameter."""
@@ -192,7 +207,8 @@ _FACTOR_TEXT = {
 def _specs() -> dict[str, ModelSpec]:
     specs: list[ModelSpec] = [
         ModelSpec("lambert", "Lambertian diffuse reflector, cos theta_i", "Lambert", (), lambert,
-                  error_bound=2e-15, error_bound_grazing=2e-15, form=pf.lambert_form),
+                  error_bound=2e-15, error_bound_grazing=2e-15, form=pf.lambert_form,
+                  form_normal_off_grazing=True),
         ModelSpec(
             "oren-nayar",
             "Oren-Nayar rough diffuse model without interreflections (units rho E0/pi)",
@@ -202,6 +218,7 @@ def _specs() -> dict[str, ModelSpec]:
             error_bound=2e-15,
             error_bound_grazing=2e-15,
             form=pf.oren_nayar_form,
+            form_normal_off_grazing=True,
         ),
         ModelSpec(
             "wolff",
@@ -212,6 +229,7 @@ def _specs() -> dict[str, ModelSpec]:
             error_bound=2e-15,
             error_bound_grazing=2e-15,
             form=pf.wolff_form,
+            form_normal_off_grazing=True,
         ),
         ModelSpec(
             "wolff-nayar-oren",
@@ -222,6 +240,7 @@ def _specs() -> dict[str, ModelSpec]:
             error_bound=2e-15,
             error_bound_grazing=2e-15,
             form=pf.wolff_nayar_oren_form,
+            form_normal_off_grazing=True,
         ),
     ]
     combined_knowledge = ModelKnowledge(guess=_slope_guess, fit_warnings=combined.identifiability_warnings)
@@ -366,42 +385,74 @@ def check_params(name: str, params: Mapping[str, Any]) -> None:
 
 
 _TINY = float(np.finfo(float).tiny)  # the smallest normal double
+_INF = float(np.inf)
+_TINY_0D = np.array(_TINY)  # a 0-d array compares without converting a Python float
+_F64 = np.dtype(np.float64)
 Bound = tuple[Geometry, Callable[..., np.ndarray] | None]
 _BOUND_CACHE: dict[tuple[Any, ...], Bound] = {}
 _BOUND_CACHE_SIZE = 64
 _BOUND_CACHE_MAX_POINTS = 4096  # larger geometries are not remembered (memory: 64 x a frame's angles)
 
 
-def _angle_key(x: Any) -> tuple[Any, ...] | None:
-    """A hashable key of an angle argument (its float64 bytes and shape); None for None."""
-    if x is None:
-        return None
-    a = np.asarray(x, dtype=float)
-    return (a.shape, a.tobytes())
+def _checked_params(spec: ModelSpec, params: Mapping[str, Any]) -> tuple[dict[str, Any], bool]:
+    """Every parameter of `spec` (given or default) checked against its bounds (`_check_value`), and
+    whether all are scalars; unknown keys first (ValueError naming the model and the known ones)."""
+    if params and not params.keys() <= spec.param_set:
+        for key in params:
+            spec.param(key)  # ValueError naming the model, the parameter and the known ones
+    arrays: dict[str, Any] = {}
+    scalars = True
+    for p in spec.params:
+        value = params.get(p.name, p.default)
+        if not (type(value) is float and p.lower <= value <= p.upper):  # the common case: as is
+            value = _check_value(spec, p, value)
+            scalars = scalars and value.ndim == 0  # type: ignore[union-attr]
+        arrays[p.name] = value
+    return arrays, scalars
 
 
-def _bound(spec: ModelSpec, theta_i: Any, theta_r: Any, phi_r: Any) -> Bound:
-    """The geometry (checked) and the model's prepared form at it, remembered for the last
-    `_BOUND_CACHE_SIZE` (model, angles) pairs of at most `_BOUND_CACHE_MAX_POINTS` angles each: a
-    user evaluating one geometry many times pays the angle check, the trigonometry and the form's
-    geometry part once. Keys are the angles' float64 bytes, so equal angles hit and any other value
-    (including a bad one) is checked afresh; larger geometries are computed every time."""
-    small = all(x is None or np.size(x) <= _BOUND_CACHE_MAX_POINTS for x in (theta_i, theta_r, phi_r))
-    key = None
-    if small:
-        key = (spec.name, spec.form, _angle_key(theta_i), _angle_key(theta_r), _angle_key(phi_r))
-    hit = None if key is None else _BOUND_CACHE.get(key)
-    if hit is not None:
-        return hit
-    geo = geometry(theta_i, theta_r, phi_r)
-    with np.errstate(all="ignore"):  # a geometry term's log(0) is caught by the result check
-        bound = (geo, spec.form(geo) if spec.form is not None else None)
-    if key is None or geo.ci.size > _BOUND_CACHE_MAX_POINTS:
-        return bound
+def _angles(spec: ModelSpec, theta_i: Any, theta_r: Any,
+            phi_r: Any) -> tuple[np.ndarray, np.ndarray | None, Any, tuple[Any, ...] | None]:
+    """The angles as float arrays (phi_r as given when a Python float) and their memo key: the model,
+    the angles' float64 bytes and shapes (a float azimuth by value: equal azimuths, 0 and -0
+    included, give bitwise equal cosines and sines); None for geometries of more than
+    `_BOUND_CACHE_MAX_POINTS` angles."""
+    ti = np.asarray(theta_i, dtype=float)
+    big = _BOUND_CACHE_MAX_POINTS
+    if theta_r is None and type(phi_r) is float:  # co-located, the common case
+        key = None if ti.size > big else (spec.name, spec.form, ti.shape, ti.tobytes(), None, phi_r)
+        return ti, None, phi_r, key
+    tr = None if theta_r is None else np.asarray(theta_r, dtype=float)
+    phi = phi_r if type(phi_r) is float else np.asarray(phi_r, dtype=float)
+    if ti.size > big or (tr is not None and tr.size > big) or (type(phi) is not float and phi.size > big):
+        return ti, tr, phi, None
+    key = (spec.name, spec.form, ti.shape, ti.tobytes(), None if tr is None else (tr.shape, tr.tobytes()),
+           phi if type(phi) is float else (phi.shape, phi.tobytes()))
+    return ti, tr, phi, key
+
+
+def _remember(key: tuple[Any, ...] | None, bound: Bound) -> None:
+    """Keep `bound` for the last `_BOUND_CACHE_SIZE` keys, if it is small enough."""
+    if key is None or math.prod(bound[0].shape) > _BOUND_CACHE_MAX_POINTS:
+        return
     while len(_BOUND_CACHE) >= _BOUND_CACHE_SIZE:
         _BOUND_CACHE.pop(next(iter(_BOUND_CACHE), None), None)
     _BOUND_CACHE[key] = bound
-    return bound
+
+
+@np.errstate(all="ignore")  # a geometry term's log(0) or an overflow is caught by the result check
+def _form_at(
+    spec: ModelSpec, geo: Geometry, arrays: Mapping[str, Any]
+) -> tuple[Callable[..., np.ndarray] | None, np.ndarray | None]:
+    """The model's prepared form at `geo` and its result for `arrays` (None without a form)."""
+    form = spec.form(geo) if spec.form is not None else None
+    return form, (None if form is None else form(**arrays))
+
+
+@np.errstate(all="ignore")
+def _call(form: Callable[..., np.ndarray], arrays: Mapping[str, Any]) -> np.ndarray:
+    """`form(**arrays)` with floating-point warnings off (its result is checked)."""
+    return form(**arrays)
 
 
 def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, **params: Any) -> np.ndarray:
@@ -416,28 +467,64 @@ def evaluate(name: str, theta_i: Any, theta_r: Any = None, phi_r: Any = 180.0, *
     result is not a finite normal double (underflow, a limit), those results come from the
     reference implementation, whose error bound is the documented one (so every element equals a
     scalar call at its own angles and parameters).
+
+    The checked geometry and the form bound to it are remembered for the last `_BOUND_CACHE_SIZE`
+    (model, angles) pairs of at most `_BOUND_CACHE_MAX_POINTS` angles each: a user evaluating one
+    geometry many times pays the angle check, the trigonometry and the form's geometry part once.
+    Keys are the angles' float64 bytes, so equal angles hit and any other value (including a bad
+    one) is checked afresh. Parameters are checked on every call.
     """
-    spec = resolve(name)
-    names = spec.param_names
-    for key in params:
-        if key not in names:
-            spec.param(key)  # ValueError naming the model, the parameter and the known ones
-    arrays = {p.name: _check_value(spec, p, params.get(p.name, p.default)) for p in spec.params}
-    geo, form = _bound(spec, theta_i, theta_r, phi_r)
-    shape = geo.ci.shape
-    if any(np.ndim(a) for a in arrays.values()):
-        shape = np.broadcast_shapes(shape, *(np.shape(a) for a in arrays.values()))
-    if form is not None:
-        with np.errstate(all="ignore"):
-            out = form(**arrays)
-        if out.size == 0 or (np.minimum.reduce(out, axis=None) >= _TINY
-                             and np.maximum.reduce(out, axis=None) < np.inf):  # NaN fails both
-            return _shaped(out, shape)
+    spec = REGISTRY.get(name) if type(name) is str else None
+    if spec is None:
+        spec = resolve(name)
+    arrays, scalars = _checked_params(spec, params)
+    ti, tr, phi, key = _angles(spec, theta_i, theta_r, phi_r)
+    hit = None if key is None else _BOUND_CACHE.get(key)
+    geo = geometry(ti, tr, phi) if hit is None else hit[0]
+    shape = geo.shape if scalars else _broadcast_shape(spec, geo.shape, arrays)
+    # a diffuse model off grazing: finite normal values and no floating-point warnings (ModelSpec)
+    safe = spec.form_normal_off_grazing and geo.no_grazing
+    if hit is None:
+        if safe:
+            form = spec.form(geo)  # type: ignore[misc]
+            out = None if form is None else form(**arrays)
+        else:
+            form, out = _form_at(spec, geo, arrays)
+        _remember(key, (geo, form))
+    else:
+        form = hit[1]
+        out = None if form is None else (form(**arrays) if safe else _call(form, arrays))
+    if out is not None and (safe or _all_normal(out)):
+        return _shaped(out, shape)
     return _shaped(_by_element(spec, geo, arrays, shape), shape)
 
 
+def _all_normal(out: Any) -> bool:
+    """Every element a finite normal double >= the smallest normal (True when empty), in two
+    passes: the count of elements >= the smallest normal (NaN fails the comparison) and the sum of
+    squares (inf or NaN make it inf or NaN; a false alarm above 1e154 only sends the call to the
+    reference implementation)."""
+    if type(out) is not np.ndarray:
+        out = np.asarray(out)
+    return bool(np.count_nonzero(out >= _TINY_0D) == out.size and np.vdot(out, out) < _INF)
+
+
+def _broadcast_shape(spec: ModelSpec, shape: tuple[int, ...], arrays: Mapping[str, Any]) -> tuple[int, ...]:
+    """The shape of the angles broadcast with the parameters'; ValueError naming them if they do not."""
+    shapes = {k: np.shape(a) for k, a in arrays.items()}
+    try:
+        return np.broadcast_shapes(shape, *shapes.values())
+    except ValueError:
+        got = ", ".join(f"{k} {v}" for k, v in shapes.items() if v)
+        raise ValueError(f"model {spec.name!r}: parameter shapes ({got}) do not broadcast with the "
+                         f"angles' shape {shape}") from None
+
+
 def _shaped(out: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """`out` as a new float array of the broadcast `shape`."""
+    """`out` (a form's result, new on every call) as a float array of the broadcast `shape`: itself
+    when it is one, else a new array."""
+    if type(out) is np.ndarray and out.dtype is _F64 and out.shape == shape:
+        return out
     if np.shape(out) == shape:
         return np.array(out, dtype=float)
     return np.array(np.broadcast_to(out, shape), dtype=float)
