@@ -967,7 +967,8 @@ def covariance(jac: np.ndarray, s2: float) -> tuple[np.ndarray, float]:
     keep = sv > 1e-12 * sv[0]
     inv = np.where(keep, 1.0 / np.where(keep, sv, 1.0) ** 2, 0.0)
     cov = (vt.T * inv) @ vt * s2
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    with np.errstate(over="ignore"):  # a subnormal smallest singular value: the condition number is inf
+        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     if not keep.all():
         null = vt[~keep]
         cov = cov + (null.T @ null) * 1e300

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
@@ -167,6 +167,7 @@ def test_lambert_scale_only_is_linear():
     se=st.floats(1e-6, 0.5),
     model=st.sampled_from(["vh-rough", "oren-nayar", "wolff"]),
 )
+@example(y=[0.0, 0.0, 2.2250738585e-313, 0.0], se=0.5, model="vh-rough")  # a subnormal singular value
 def test_any_data_gives_a_json_clean_result(y, se, model):
     th = ANGLES[: len(y)]
     fit = fit_model(model, y, np.full(len(y), se), th, multistart=1, max_evaluations=200)
