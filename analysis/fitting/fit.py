@@ -9,8 +9,9 @@ Model:  y_i = s f(theta_i, theta_r, phi_r; p) + e_i,  e_i ~ N(0, sd_i^2),  with 
 - profiles the scale out (variable projection, problem.py);
 - starts from a grid: each parameter's default and the registry's `starts`, plus the model's
   `guess` from the data (the two-image slope estimate, co-located geometry only), costed in one
-  model call; the best `multistart` local minima of chi^2 on the grid (distinct basins) and, with
-  several free parameters, the brackets of the local minima of a coarse chi^2 profile along the
+  model call (a B-K series summed to GRID_SERIES_TOL there: the grid only ranks starts); the
+  best `multistart` local minima of chi^2 on the grid (distinct basins) and, with several free
+  parameters, the brackets of the local minima of a coarse chi^2 profile along the
   parameter with the fewest start values are refined together by Levenberg-Marquardt
   (problem.solve), each first moved to the vertex of the parabola through its grid neighbours;
   with one free parameter, by a Newton iteration kept between the start's grid neighbours
@@ -50,6 +51,7 @@ from analysis.models.registry import SLOPE, roughness_g
 
 INFORMATIVE_FRACTION = 0.05  # measurements whose value is >= 5 % of the peak carry the shape
 POOR_FIT_P = 1e-3
+GRID_SERIES_TOL = 1e-6  # the start grid only ranks starts: a B-K series summed to 1e-6 there (~0.26 ms less)
 GRID_LIMIT = 1200  # start-grid rows costed before the multistart (every combination up to 3 parameters)
 Covariance = Literal["scaled", "unscaled"]
 
@@ -315,7 +317,7 @@ def fit_model(
             guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
             grid, shape = _grid(ps, spec, guessed)
             with np.errstate(all="ignore"):
-                cost = prob.costs(prob.shapes(grid))
+                cost = prob.costs(prob.shapes(grid, prepared.at_series_tolerance(GRID_SERIES_TOL)))
             picked, profiled, weakest = _diverse_starts(grid, shape, cost, multistart)
             if picked.size + profiled.size == 0:
                 return _failed(why="model cannot be evaluated at any start", **base)
@@ -398,8 +400,7 @@ def fit_model(
                     "the data constrain mainly a combination of them"
                 )
     informative = yv >= INFORMATIVE_FRACTION * float(np.max(yv))
-    g_all = _g_range(ti, tr, {**ps.held, **natural})
-    g_inf = _g_range(ti[informative], tr[informative], {**ps.held, **natural})
+    g_all, g_inf = _g_ranges(ti, tr, {**ps.held, **natural}, informative)
     if not converged:
         warnings.append(f"optimiser did not converge: {message}")
     if spec.knowledge.fit_warnings is not None:  # the model's own (registry), e.g. identifiability
@@ -501,13 +502,16 @@ def _failed(
     )
 
 
-def _g_range(ti: np.ndarray, tr: np.ndarray, params: Mapping[str, float]) -> tuple[float, float] | None:
-    """(min g, max g) of g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 for a model with sigma and
-    wavelength, else None."""
+def _g_ranges(
+    ti: np.ndarray, tr: np.ndarray, params: Mapping[str, float], informative: np.ndarray
+) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
+    """(min g, max g) of g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 over every measurement and
+    over the `informative` ones, for a model with sigma and wavelength, else (None, None)."""
     if "sigma" not in params or "wavelength" not in params or ti.size == 0:
-        return None
+        return None, None
     g = roughness_g(params, cosd(ti), cosd(tr))
-    return float(g.min()), float(g.max())
+    gi = g[informative]
+    return (float(g.min()), float(g.max())), ((float(gi.min()), float(gi.max())) if gi.size else None)
 
 
 def fit_models(

@@ -83,12 +83,14 @@ class Problem:
         self._held = {k: v for k, v in held.items()}
 
     # -------------------------------------------------------------- model values
-    def shapes(self, us: np.ndarray) -> np.ndarray:
-        """f(x; p) for the rows of `us` (internal coordinates): (n, m); non-finite values kept."""
+    def shapes(self, us: np.ndarray, model: PreparedModel | None = None) -> np.ndarray:
+        """f(x; p) for the rows of `us` (internal coordinates): (n, m); non-finite values kept.
+        `model`: another preparation of the same model and geometry (e.g. the start grid's, with a
+        looser series tolerance); None: the problem's own."""
         self.evaluations += us.shape[0]
         self.calls += 1
         kwargs = self.params.model_kwargs(us)
-        f = self.model(**self._held, **kwargs)
+        f = (self.model if model is None else model)(**self._held, **kwargs)
         shape = (self.y.size, us.shape[0])
         return f if getattr(f, "shape", None) == shape else np.broadcast_to(f, shape)
 

@@ -20,22 +20,27 @@ from typing import Any
 import numpy as np
 
 from .geometry import ArrayLike, Geometry, geometry
+from .prepared_forms import SeriesBuilder
 from .registry import ModelSpec, resolve
 
 
 class PreparedModel:
     """A model bound to one geometry: call it with the model's parameters (natural units)."""
 
-    __slots__ = ("_call", "_defaults", "_names", "geometry", "shape", "spec")
+    __slots__ = ("_call", "_defaults", "_names", "_series", "geometry", "shape", "spec")
 
-    def __init__(self, spec: ModelSpec, geo: Geometry) -> None:
-        """Bind `spec` to `geo` (use `prepare`)."""
+    def __init__(self, spec: ModelSpec, geo: Geometry, series_tol: float | None = None) -> None:
+        """Bind `spec` to `geo` (use `prepare`); `series_tol`: `at_series_tolerance`."""
         self.spec = spec
         self.geometry = geo
         self.shape = geo.shape
         self._names = spec.param_names
         self._defaults = spec.defaults()
-        fast = spec.form(geo) if spec.form is not None else None
+        if series_tol is not None and isinstance(spec.form, SeriesBuilder):
+            fast = spec.form(geo, series_tol)
+        else:
+            fast = spec.form(geo) if spec.form is not None else None
+        self._series = fast is not None and isinstance(spec.form, SeriesBuilder)
         func = spec.func
         self._call: Callable[..., np.ndarray] = fast if fast is not None else (lambda **p: func(geo, **p))
 
@@ -44,6 +49,16 @@ class PreparedModel:
         if len(params) != len(self._names):
             params = {**self._defaults, **params}
         return self._call(**params)
+
+    def at_series_tolerance(self, tol: float) -> PreparedModel:
+        """The same model and geometry with a B-K series (a `SeriesBuilder` form) summed to relative
+        tolerance `tol` instead of the engine's default 1e-15 (ln I moves by <= ~tol: 1e-6 moved it
+        by <= 6.2e-7 on a vh-series fit's start grid, at ~2/3 of the cost), for ranking a fit's
+        start grid; a closed form, or a geometry where the series form does not apply (the
+        reference implementation at the default), is this model itself."""
+        if not self._series:
+            return self
+        return PreparedModel(self.spec, self.geometry, tol)
 
 
 def prepare(

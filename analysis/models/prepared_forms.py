@@ -181,7 +181,24 @@ def rough_form(factor: str) -> Callable[[Geometry], Form | None]:
     return build
 
 
-def series_form(factor: str, correlation: str) -> Callable[[Geometry], Form | None]:
+class SeriesBuilder:
+    """`series_form`'s builder: `builder(geo)` is the form at the engine's default tolerance (as
+    every registry form), `builder(geo, tol)` the same form with the series summed to relative
+    tolerance `tol` (bk_series: [1e-16, 1e-2]; e.g. for ranking a fit's start grid,
+    `PreparedModel.at_series_tolerance`)."""
+
+    __slots__ = ("_build",)
+
+    def __init__(self, build: Callable[[Geometry, float], Form | None]) -> None:
+        """Wrap `build(geo, tol)`."""
+        self._build = build
+
+    def __call__(self, geo: Geometry, tol: float = DEFAULT_TOL) -> Form | None:
+        """The form at `geo` with the series to relative tolerance `tol` (None: singular geometry)."""
+        return self._build(geo, tol)
+
+
+def series_form(factor: str, correlation: str) -> SeriesBuilder:
     """The full B-K series (Eq. 1, Gaussian correlation; or the exponential-correlation series of
     models.md) with geometrical factor `factor`, in the log form of bk_closed_forms._diffuse with its
     angle-only logarithms computed once:
@@ -189,12 +206,13 @@ def series_form(factor: str, correlation: str) -> Callable[[Geometry], Form | No
         ln I = ln c + 2 ln T + 2 ln(k sigma) + ln G + ln(S / g),   k = 2 pi / lambda,
         G = num^2 / ci^2 (bk), ci s^2 (vh), mu ci^2 s^2 (fresnel),  c = pi (Gaussian), 2 pi (exp.)
 
-    with S / g from the series engine (bk_series, at its default tolerance) at g = (k sigma s)^2,
-    q = k rho T; sigma = 0 or T = 0 give ln 0 = -inf, I = 0 (the reference's limits)."""
+    with S / g from the series engine (bk_series, at its default tolerance unless the builder is
+    given one: `SeriesBuilder`) at g = (k sigma s)^2, q = k rho T; sigma = 0 or T = 0 give
+    ln 0 = -inf, I = 0 (the reference's limits)."""
     engine = gaussian_series if correlation == "gauss" else exponential_series
     ln_c = float(np.log(np.pi if correlation == "gauss" else 2.0 * np.pi))
 
-    def build(geo: Geometry) -> Form | None:
+    def build(geo: Geometry, tol: float = DEFAULT_TOL) -> Form | None:
         if not geo.regular:
             return None
         s2, rho, ci = geo.csum**2, geo.rho, geo.ci
@@ -212,7 +230,7 @@ def series_form(factor: str, correlation: str) -> Callable[[Geometry], Form | No
             k = 2.0 * np.pi / wavelength
             ks = k * sigma
             g = ks * ks * s2
-            ln_s_over_g = engine(g, k * T * rho, DEFAULT_TOL, over_g=True).log_value
+            ln_s_over_g = engine(g, k * T * rho, tol, over_g=True).log_value
             with np.errstate(divide="ignore", over="ignore"):
                 ln_i = ln_geo + 2.0 * (np.log(T) + np.log(ks)) + ln_s_over_g
                 if mu is not None:
@@ -221,4 +239,4 @@ def series_form(factor: str, correlation: str) -> Callable[[Geometry], Form | No
 
         return f
 
-    return build
+    return SeriesBuilder(build)
