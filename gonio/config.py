@@ -2,7 +2,8 @@
 
 Every section's schema is owned by the package that uses it (sim.config, rig.config,
 acquisition.config, analysis.config); this module only assembles them and turns validation
-failures into one-line `ConfigError`s naming the file, the key and the reason.
+failures into one-line `ConfigError`s naming the file, the key and the reason. `ConfigError` and
+the `--set` overrides live in `gonio.overrides` (no schema imported) and are re-exported here.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from acquisition.config import PlanConfig, ReplayCameraConfig, ReplayStageConfig
 from analysis.config import AnalysisConfig, RigGeometryConfig
+from gonio.overrides import ConfigError, apply_overrides, one_line, parse_override, set_key  # noqa: F401 (re-exported)
 from rig.config import DynamixelStageConfig, OpenCVCameraConfig, RawFolderCameraConfig
 from sim.config import SceneConfig, SimCameraConfig, SimConfig, SimStageConfig
 
@@ -34,21 +36,6 @@ CameraConfig = Annotated[
 
 
 MAX_PLANNED_FRAMES = 100_000
-
-
-class ConfigError(ValueError):
-    """A configuration problem, already phrased as one line: `file: key: reason`."""
-
-    def __init__(self, message: str) -> None:
-        """Keep the message on one line: control characters (newlines in keys or values) escaped."""
-        super().__init__(one_line(str(message)))
-
-
-def one_line(text: str) -> str:
-    """`text` with every non-printable character (newline, tab, NUL, ...) shown as its escape."""
-    if text.isprintable():
-        return text
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class RootConfig(BaseModel):
@@ -86,45 +73,6 @@ class RootConfig(BaseModel):
                 f"{plan.stop:g} deg (at most {MAX_PLANNED_FRAMES})"
             )
         return self
-
-
-def parse_override(text: str) -> tuple[list[str], Any]:
-    """Split 'a.b.c=value' into (['a','b','c'], value parsed as TOML, or the raw string)."""
-    if "=" not in text:
-        raise ConfigError(f"--set {text}: expected dotted.key=value")
-    key, raw = text.split("=", 1)
-    parts = [p.strip() for p in key.strip().split(".")]
-    if not all(parts):
-        raise ConfigError(f"--set {text}: empty key segment")
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return parts, value
-
-
-def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
-    """Return a copy of `data` with every `--set` override applied (creating tables as needed)."""
-    out = _deep_copy(data)
-    for text in overrides:
-        set_key(out, *parse_override(text))
-    return out
-
-
-def set_key(data: dict[str, Any], parts: list[str], value: Any) -> None:
-    """Set data[parts[0]][parts[1]]... = value in place, creating (or replacing) tables on the way."""
-    node = data
-    for part in parts[:-1]:
-        child = node.get(part)
-        if not isinstance(child, dict):
-            child = {}
-            node[part] = child
-        node = child
-    node[parts[-1]] = value
-
-
-def _deep_copy(data: dict[str, Any]) -> dict[str, Any]:
-    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in data.items()}
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:

@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def analysis_config(recorded: dict[str, Any], overrides: list[str], models: str | None) -> Any:
     """The session's [analysis] section with --set overrides and --models applied, validated."""
     from analysis.config import AnalysisConfig
-    from gonio.config import ConfigError, apply_overrides
+    from gonio.overrides import ConfigError, apply_overrides
 
     data = {"analysis": dict(recorded.get("analysis") or {})}
     for text in overrides:
@@ -193,7 +193,7 @@ def analyze_session(
         reading = pool.submit(read_session, session)
         from analysis.pipeline import analyze
         from analysis.report import write_report
-        from gonio.config import apply_overrides  # noqa: F401 (analysis_config's: timed as an import)
+        from gonio.overrides import apply_overrides  # noqa: F401 (analysis_config's: timed as an import)
 
         timings = {"imports": time.perf_counter() - t0}
         t0 = time.perf_counter()
