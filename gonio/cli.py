@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -32,8 +33,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def blas_on_calling_thread() -> None:
+    """Run OpenBLAS's products on the calling thread (OPENBLAS_NUM_THREADS=1) unless the environment
+    says otherwise; effective only before numpy is first imported (a fresh `gonio` process).
+
+    The project's products are small (a fit's Jacobian over ~20 angles; the map's 256-column blocks,
+    `analysis.maps.solve_corrected_bk._BLAS_COLS`): OpenBLAS's own thread pool only spins beside the
+    analysis' threads. Starting it costs ~0.07 s CPU at numpy's import and ~0.13 s at scipy's, and
+    `gonio analyze` at 2 MP ~0.25 s CPU in all (2 cores, measured)."""
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `gonio` console script; returns the process exit code."""
+    blas_on_calling_thread()
     from rig.protocols import RigError
 
     args = build_parser().parse_args(argv)
