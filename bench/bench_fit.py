@@ -58,7 +58,8 @@ def _true_slope(truth: dict) -> float:
 
 def _baseline(
     model: str, truth: dict, fixed: dict, y: np.ndarray, se: np.ndarray
-) -> tuple[float | None, float]:
+) -> tuple[float | None, float, float]:
+    """(slope, CPU seconds, chi^2 of its solution; inf where curve_fit failed)."""
     from scipy.optimize import curve_fit
 
     from analysis.models import REGISTRY, evaluate, resolve
@@ -78,11 +79,13 @@ def _baseline(
         popt, _ = curve_fit(
             f, ANGLES, y, p0=p0, sigma=se, absolute_sigma=True, bounds=(lb, ub), max_nfev=4000
         )
+        t = time.process_time() - t0
         vals = dict(zip(names, popt[1:], strict=True))
         slope = vals["slope"] if "slope" in vals else vals["sigma"] / vals["T"]
+        chi2 = float(np.sum(((f(ANGLES, *popt) - y) / se) ** 2))
     except (RuntimeError, ValueError):
-        slope = None
-    return slope, time.process_time() - t0
+        t, slope, chi2 = time.process_time() - t0, None, np.inf
+    return slope, t, chi2
 
 
 _C = 0.55**2 / (4.0 * np.pi)  # the very-rough forms' constant lambda^2 / (4 pi), lambda = 0.55 um
@@ -200,11 +203,12 @@ def main() -> tuple[str, list[dict]]:
 
     rows = []
     speedups: dict[str, list[float]] = {}
+    worse_seeds: dict[str, int] = {}
     t_all = time.perf_counter()
     for model, truth, fixed, seeds in CASES:
         m_true = _true_slope(truth)
         for rel in NOISE:
-            errs, hits, times, b_errs, b_times, b_fail = [], 0, [], [], [], 0
+            errs, hits, times, b_errs, b_times, b_fail, worse = [], 0, [], [], [], 0, 0
             for seed in range(seeds):
                 y, se = _data(model, truth, rel, seed)
                 t0 = time.process_time()
@@ -216,7 +220,8 @@ def main() -> tuple[str, list[dict]]:
                     hits += p.ci95 is not None and p.ci95[0] <= m_true <= p.ci95[1]
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    bs, bt = _baseline(model, truth, fixed, y, se)
+                    bs, bt, bchi2 = _baseline(model, truth, fixed, y, se)
+                worse += fit.chi2 > bchi2 * (1.0 + 1e-6)  # the fit's accuracy: its objective
                 b_times.append(bt)
                 if bs is None or not np.isfinite(bs) or abs(bs - m_true) > 0.5 * m_true:
                     b_fail += 1
@@ -224,11 +229,13 @@ def main() -> tuple[str, list[dict]]:
                     b_errs.append(abs(bs - m_true) / m_true)
             speedup = float(np.median(b_times) / np.median(times))
             speedups.setdefault(model, []).append(speedup)
+            worse_seeds[model] = worse_seeds.get(model, 0) + worse
             rows.append(
                 f"| {model} | {rel:g} | {seeds} | {np.median(errs):.2e} | {hits}/{seeds} | "
                 f"{1e3 * np.median(times):.1f} | "
                 f"{(f'{np.median(b_errs):.2e}' if b_errs else '–')} | {b_fail}/{seeds} | "
-                f"{1e3 * np.median(b_times):.1f} | {speedup:.1f} ({'met' if speedup >= 3 else 'MISSED'}) |"
+                f"{1e3 * np.median(b_times):.1f} | {worse}/{seeds} | "
+                f"{speedup:.1f} ({'met' if speedup >= 3 and worse == 0 else 'MISSED'}) |"
             )
     overhead, prep_ratio, eval_ratio, cold_ratio = _overhead()
     wall = time.perf_counter() - t_all
@@ -251,11 +258,16 @@ def main() -> tuple[str, list[dict]]:
         "brackets of a coarse profile's minima along the weakest parameter). Baseline: "
         "`scipy.optimize.curve_fit` around `evaluate` (TRF, registry bounds) "
         "from the registry defaults, scale free; a failure is an exception or a slope off by more than "
-        "50 %. Target: speed-up >= 3 at equal or better error.",
+        "50 %. Target: speed-up >= 3 at equal or better accuracy, judged on the objective both "
+        "minimise: a seed counts as worse where our chi^2 exceeds curve_fit's by more than 1e-6 "
+        "relative (none may). The slope errors against the truth are shown, not judged: where "
+        "curve_fit stops in a local minimum its slope can lie nearer the truth than the global "
+        "minimum's (corrected-bk, noise 0.1, seed 4: our chi^2 22.97 at n = 10, curve_fit's 23.47).",
         "",
         "| model | noise rel | seeds | median rel. slope error | 95 % CI coverage | ms / fit | "
-        "baseline median error | baseline failures | baseline ms / fit | speed-up (target 3) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "baseline median error | baseline failures | baseline ms / fit | our chi^2 worse | "
+        "speed-up (target 3) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     over = [
         "",
@@ -279,7 +291,8 @@ def main() -> tuple[str, list[dict]]:
         figures.figure(
             f"fit speed-up, {model}", (min(v), max(v)), "x",
             "median curve_fit + evaluate time / median fit_model time on the same 18 points, over "
-            "the noise levels (multistart kept)", ">= 3x", min(v) >= 3.0)
+            "the noise levels (multistart kept); met also needs our chi^2 no worse than "
+            "curve_fit's on every seed", ">= 3x", min(v) >= 3.0 and worse_seeds[model] == 0)
         for model, v in speedups.items()
     ]
     figs += [
