@@ -84,6 +84,15 @@ class WindowConfig(_Strict):
             raise ValueError(f"window.fixed width and height must be positive (got {list(self.fixed)})")
         return self
 
+    def read_box(self) -> tuple[int, int, int, int] | None:
+        """(x0, y0, x1, y1) pixels a fixed window reads, its corner on even pixels so the CFA
+        phase and the subwindow grid's rounding (half to even) stay those of the full frame; None
+        for an automatic window (the whole frame is read)."""
+        if self.mode != "fixed" or self.fixed is None:
+            return None
+        x, y, w, h = self.fixed
+        return x // 2 * 2, y // 2 * 2, x + w, y + h
+
 
 class FitConfig(_Strict):
     """Least-squares settings: tolerance (ftol = xtol = gtol), model-evaluation budget per start

@@ -158,8 +158,9 @@ class _Excluded:
         self._flat: np.ndarray | None = None  # the flat field, read once (analysis.radiometry.flat)
 
     def decode(self, recs: Sequence[FrameRecord], cfg: AnalysisConfig) -> list[tuple[FrameRecord, Decoded]]:
-        """Each record's decoded frame or its FrameError. Changes no state (the shape check, the
-        bookkeeping and the flat field are `accept`'s), so it can run in the decoding thread."""
+        """Each record's decoded frame or its FrameError. Its only state change is taking a frame
+        the map decoded out of `decoded` (each is used once; one decoding thread runs at a time);
+        the shape check, the bookkeeping and the flat field are `accept`'s."""
         out: list[tuple[FrameRecord, Decoded]] = []
         for r in recs:
             # a frame the map decoded already (load_frame, same arguments) is used once and let go
@@ -334,10 +335,7 @@ def measure_visits(
         raise ValueError("analysis: the session holds no light frames")
     dark_rate = None
     wc = cfg.window
-    fx = wc.fixed if wc.mode == "fixed" else None
-    # the fixed window's box, its corner on even pixels: the CFA phase and the subwindow grid's
-    # rounding (half to even) stay those of the full frame, so every number is the same
-    box = None if fx is None else (fx[0] // 2 * 2, fx[1] // 2 * 2, fx[0] + fx[2], fx[1] + fx[3])
+    box = wc.read_box()  # a fixed window reads only its box (every number the same)
     excluded = _Excluded(warnings, box, decoded)
     if darks:
         dark_frames = excluded.load(darks, cfg)
@@ -648,7 +646,8 @@ def analyze(
     from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report.
     decoded: frames the map decoded already (`measure_visits`)."""
     t0 = time.perf_counter()
-    preload_fitting(config.fit.error_model)  # overlaps the frames; joined by the import in _fit
+    if config.models:  # only where something will be fitted
+        preload_fitting(config.fit.error_model)  # overlaps the frames; joined by the import in _fit
     warnings: list[str] = [str(w) for w in session_info.get("warnings", [])]
     records = _as_records(frames)
     visits, outline = measure_visits(records, config, warnings, geometry, decoded)

@@ -832,7 +832,7 @@ def add_texture_sampling(
         trims = _trims(s, stats[ref], prof.size)
         if trims is not None:  # eq. W4: each side's lost texels from the sub-pixel edges
             dl, dr, q = trims
-            ref_lo, ref_hi, _ = own or (dl, dr, 0.0)
+            ref_lo, ref_hi, _ = own  # type: ignore[misc]  # set whenever trims is (both need the reference's edges)
             fac = (1.0 + _kept_mean(prof, ref_lo, ref_hi)) / (1.0 + _kept_mean(prof, dl, dr))
             q *= var_col
             q += (min(dl, 0.0) ** 2 + min(dr, 0.0) ** 2) * var_step  # texels the profile lacks
@@ -948,7 +948,6 @@ def window_stats(
     rows = y1 - y0 if full else 0
     e = window.edges
     if e is not None and e.width > 0.0:
-        x0, y0, x1, y1 = window.bbox
         width = e.width
         span = ((x0 - e.left) / width, (x1 - e.left) / width)
         span_se = (e.se_left / width, e.se_right / width)

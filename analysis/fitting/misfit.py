@@ -78,13 +78,15 @@ from typing import Any
 import numpy as np
 from scipy import special
 
+from analysis.fitting.fit import POOR_FIT_P
+
 MAX_ITER = 25
 REFIT_OPTIONS = {"multistart": 1}  # refits without a warm start: the best grid start under the new weights
 M2LL_TOL = 0.1  # -2 log L changing by less than this between two reweighted fits: converged
 DAMP_AFTER = 1  # from the second reweighting on, the variance function's fitted values move half-way
 FLOOR = 1e-9  # sd never below FLOOR * max |y| (keeps the likelihood finite on exact data)
 FORM = "sd_i^2 = se_i^2 + (rel * yhat_i)^2 + abs^2"
-GOF_LEVEL = 1e-3  # the "auto" rule's goodness-of-fit level (module docstring): the fitter's POOR_FIT_P
+GOF_LEVEL = POOR_FIT_P  # the "auto" rule's goodness-of-fit level (module docstring): the fitter's own
 
 
 @dataclass(frozen=True)

@@ -107,11 +107,6 @@ class ParameterSet:
         b = [p.internal_bounds() for p in self.free]
         return np.array([x[0] for x in b], dtype=float), np.array([x[1] for x in b], dtype=float)
 
-    def coordinates(self, u: np.ndarray) -> dict[str, np.ndarray]:
-        """Fitted coordinates in natural units, one entry per free parameter (rows of u)."""
-        u = np.atleast_2d(u)
-        return {p.name: p.to_natural(u[:, j]) for j, p in enumerate(self.free)}
-
     def model_kwargs(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The model's own parameters for the rows of u (ties applied, tie inputs that are not
         model parameters dropped), natural units, one value per row."""

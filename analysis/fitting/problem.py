@@ -75,7 +75,6 @@ class Problem:
         self.w2y = self.w2 * y
         self.wy, self.wcol, self.ycol = (self.w * y)[:, None], self.w[:, None], y[:, None]
         self.evaluations = 0
-        self.calls = 0
         self.lower, self.upper = params.bounds()
         # internal coordinates of the parameters' defaults (start values): ties are broken towards them
         self.home = np.array([float(p.to_internal(p.value)) for p in params.free], dtype=float)
@@ -88,7 +87,6 @@ class Problem:
         `model`: another preparation of the same model and geometry (e.g. the start grid's, with a
         looser series tolerance); None: the problem's own."""
         self.evaluations += us.shape[0]
-        self.calls += 1
         kwargs = self.params.model_kwargs(us)
         f = (self.model if model is None else model)(**self._held, **kwargs)
         shape = (self.y.size, us.shape[0])
@@ -227,25 +225,6 @@ class Problem:
         r = self.w[:, None] * (self.y[:, None] - self.scales(fz) * fz)
         c = np.sum(r * r, axis=0)
         return np.where(np.all(finite, axis=0) & np.isfinite(c), c, BAD_COST)
-
-    def residual_jacobian(self, f: np.ndarray, df: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(r (m, n), J (m, n, p), cost (m,)) of the projected residuals (module docstring)."""
-        ok = np.all(np.isfinite(f), axis=0) & np.all(np.isfinite(df), axis=(0, 2))
-        f = np.where(ok[None, :], f, 0.0)
-        df = np.where(ok[None, :, None], df, 0.0)
-        den = self.w2 @ (f * f)
-        den_safe = np.where(den > 0, den, 1.0)
-        s = np.where(den > 0, (self.w2y @ f) / den_safe, 0.0)
-        ds = np.einsum("n,nmp->mp", self.w2y, df) - 2.0 * s[:, None] * np.einsum(
-            "n,nm,nmp->mp", self.w2, f, df
-        )
-        ds = ds / den_safe[:, None]
-        r = (self.w[:, None] * (self.y[:, None] - s[None, :] * f)).T
-        jac = -self.w[:, None, None] * (s[None, :, None] * df + f[:, :, None] * ds[None, :, :])
-        jac = np.transpose(jac, (1, 0, 2))
-        cost = np.sum(r * r, axis=1)
-        cost = np.where(ok & np.isfinite(cost), cost, BAD_COST)
-        return r, jac, cost
 
 
 @dataclass

@@ -55,21 +55,12 @@ MAX_TRIPLES = 200_000
 _MEDIAN_ABS_NORMAL = 0.6744897501960817
 
 
-def sigma_scale(
-    value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG, shape: bool = True
-) -> tuple[float, int]:
-    """(k, triples) of Eqs. (C2)-(C3) for one (rows, cols) map: value, its σ and the valid mask;
-    pixels with σ not finite or 0 are left out. k = 1.0 where fewer than MIN_TRIPLES triples
-    exist. shape False: Eq. (C2) alone (errors taken as normal)."""
-    k, r, triples = scale_parts(value, sigma, valid, lag, shape)
-    return k * r, triples
-
-
 def scale_parts(
-    value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG, shape: bool = True
+    value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG
 ) -> tuple[float, float, int]:
-    """(k of Eq. C2, r of Eq. C3, triples) of `sigma_scale` (1.0, 1.0, n where undetermined;
-    r = 1.0 with shape False)."""
+    """(k of Eq. C2, r of Eq. C3, triples) for one (rows, cols) map: value, its σ and the valid
+    mask; pixels with σ not finite or 0 are left out. σ is scaled by k r; (1.0, 1.0, n) where
+    fewer than MIN_TRIPLES triples exist."""
     x = np.asarray(value, dtype=np.float64)
     s2 = np.asarray(sigma, dtype=np.float64) ** 2
     ok = np.asarray(valid, dtype=bool) & np.isfinite(s2) & (s2 > 0)
@@ -93,24 +84,20 @@ def scale_parts(
         pick = use[(-offset) % step :: step]
         offset += use.size
         xs, ss = (np.moveaxis(a, axis, 0) for a in (x, s2))
-        centre = xs[lag:-lag].reshape(-1)[pick]
-        d = centre - 0.5 * (xs[: -2 * lag].reshape(-1)[pick] + xs[2 * lag :].reshape(-1)[pick])
-        var = ss[lag:-lag].reshape(-1)[pick] + 0.25 * (
-            ss[: -2 * lag].reshape(-1)[pick] + ss[2 * lag :].reshape(-1)[pick]
-        )
-        sd = np.sqrt(var)
-        q.append(np.abs(d) / sd)
-        if shape:
-            ends = np.stack([ss[: -2 * lag].reshape(-1)[pick], ss[2 * lag :].reshape(-1)[pick]])
-            a = np.concatenate([np.sqrt(ss[lag:-lag].reshape(-1)[pick])[None], 0.5 * np.sqrt(ends)])
-            weights.append(a / sd)
+        # the picked triples' centre, lower and upper members, each gathered once
+        parts = (slice(lag, -lag), slice(None, -2 * lag), slice(2 * lag, None))
+        xc, xl, xu = (xs[sl].reshape(-1)[pick] for sl in parts)
+        sc, sl_, su = (ss[sl].reshape(-1)[pick] for sl in parts)
+        sd = np.sqrt(sc + 0.25 * (sl_ + su))
+        q.append(np.abs(xc - 0.5 * (xl + xu)) / sd)
+        weights.append(np.stack([np.sqrt(sc), 0.5 * np.sqrt(sl_), 0.5 * np.sqrt(su)]) / sd)
     allq = np.concatenate(q)
     if allq.size < MIN_TRIPLES:
         return 1.0, 1.0, int(allq.size)
     k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL
     if not np.isfinite(k) or k <= 0:
         return 1.0, 1.0, int(allq.size)
-    r = shape_factor(x, s2, ok, np.concatenate(weights, axis=1), lag) if shape else 1.0
+    r = shape_factor(x, s2, ok, np.concatenate(weights, axis=1), lag)
     return k, r, int(allq.size)
 
 

@@ -10,7 +10,7 @@ noise per unit intensity (the gain in unit per electron). A relative term c² I�
 of the resampled footprints) is left out on purpose: that mismatch is correlated across angles, and
 weighting it as independent noise moved the fitted slopes away from the truth in the simulated
 tests (patches: median error 0.21 % instead of 0.13 %). Its effect on the σ of the estimates is
-taken from the map's own pixel-to-pixel scatter instead (`analysis.maps.calibrate`, Eqs. C1-C2).
+taken from the map's own pixel-to-pixel scatter instead (`analysis.maps.calibrate`, Eqs. C1-C3).
 The log-domain fit needs, to first order,
 
     Var(ln I) ≈ V(Î) / Î²,      E[ln I] ≈ ln Î − V(Î) / (2 Î²)                               (N2)

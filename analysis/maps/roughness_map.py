@@ -24,7 +24,7 @@ per-pixel noise are left out of the per-pixel fit and of the region-mean fit (su
 `angles_cut`, with the reason; `angle_snr` per angle; `noise_model`), as are entries whose Î is
 below snr_min √V(Î) (`entries_cut_fraction`); entries that are not finite (masked: saturated) or
 ≤ 0 inside the kept ones get w = 0. The σ of every pixel is then scaled by one factor per parameter
-from the map's own second differences (`analysis.maps.calibrate`, Eqs. C1-C2: the resampled
+from the map's own second differences (`analysis.maps.calibrate`, Eqs. C1-C3: the resampled
 texture's error, which no pixel's residuals show; summary `sigma_calibration`). Solvers:
 `solve_vh` (closed form) and `solve_corrected_bk` (VarPro in n), on blocks of about chunk × chunk
 pixels so that the solvers' work memory stays bounded by the block (the smoothed stack travels with

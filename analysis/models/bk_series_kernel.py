@@ -183,7 +183,8 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
           llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
     """Sum of the terms at m = mc + j h, times h, walking out from mc until the tails are bounded.
 
-    h = 1 is the exact sum. h > 1 is the trapezoidal rule of the smooth summand on integer nodes:
+    Called with h >= 2 (the exact sum, h = 1, is `_walk1`): the trapezoidal rule of the smooth
+    summand on integer nodes:
     h times the sum over one residue class mod h differs from the full sum by the other terms of
     its discrete Fourier series, the characteristic function of the terms at 2 pi k/h, about
     exp(-w^2 (1 - cos 2 pi/h)) for a peak of width w (the caller picks h from w and the tolerance).

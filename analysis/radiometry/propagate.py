@@ -311,8 +311,8 @@ def propagate_response(
     for g in groups.values():
         g.sort(key=lambda r: r.repeat)
     darks = [r for r in records if r.kind == "dark"]
-    fx = cfg.window.fixed if cfg.window.mode == "fixed" else None
-    origin = (0, 0) if fx is None else (fx[0] // 2 * 2, fx[1] // 2 * 2)
+    box = cfg.window.read_box()
+    origin = (0, 0) if box is None else box[:2]
     devs = visit_deviations(groups, darks, visits, cfg, curve, flat, origin)
     e = curve_deviations(rows, visits, devs, cfg.reference_angle_deg)
     if e is None:
