@@ -150,8 +150,8 @@ def main() -> tuple[str, list[dict]]:
                f"(median of {RUNS} `gonio demo` runs)", "<= 0.8 s", without_ok),
         figure("demo: analysis CPU", med["cpu_analysis"], "s",
                "CPU seconds of every thread of the demo's analysis (imports, reading, frames, windows, the "
-               f"ten fits; median of {RUNS} `gonio demo` runs): about the wall time it would take on an idle "
-               "machine"),
+               f"ten fits; median of {RUNS} `gonio demo` runs): the threads overlap, so an upper bound "
+               "on the wall time on an idle machine"),
         figure("demo: report writing", med["report"], "s",
                "write_report of the demo analysis: report.json and report.html with its plots, matplotlib's "
                f"import included (median of {RUNS} `gonio demo` runs)"),
