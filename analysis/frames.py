@@ -436,6 +436,11 @@ def dark_rate_image(darks: Sequence[LinearFrame]) -> np.ndarray:
     webcam: +1 e- per frame at 0.03 s, where the dark signal is 0.15 e-)."""
     if not darks:
         raise ValueError("dark_rate_image: no dark frames")
-    longest = max(float(d.exposure_s) * float(d.gain) for d in darks)
-    rates = [d.radiance for d in darks if float(d.exposure_s) * float(d.gain) >= longest * (1 - 1e-9)]
-    return np.mean(np.stack(rates), axis=0, dtype=np.float32)
+    return np.mean(np.stack([d.radiance for d in longest_darks(darks)]), axis=0, dtype=np.float32)
+
+
+def longest_darks(darks: Sequence[LinearFrame]) -> list[LinearFrame]:
+    """The dark frames at the longest exposure x gain (all of them when they share one): those
+    `dark_rate_image` averages."""
+    longest = max(float(d.exposure_s) * float(d.gain) for d in darks) * (1 - 1e-9)
+    return [d for d in darks if float(d.exposure_s) * float(d.gain) >= longest]

@@ -42,6 +42,7 @@ from analysis.frames import (
     check_shape,
     dark_rate_image,
     load_frame_checked,
+    longest_darks,
 )
 from analysis.models.geometry import COLOCATED, RigGeometry
 from analysis.normalise import (
@@ -342,8 +343,7 @@ def measure_visits(
         dark_rate = dark_rate_image(dark_frames) if dark_frames else None
     if darks and dark_rate is not None:
         warnings.append(f"info: {len(darks)} dark frame(s) averaged and subtracted")
-        longest = max(f.exposure_s * f.gain for f in dark_frames) * (1 - 1e-9)
-        floor = float(np.mean([f.black.mean() for f in dark_frames if f.exposure_s * f.gain >= longest]))
+        floor = float(np.mean([f.black.mean() for f in longest_darks(dark_frames)]))
         if floor > DARK_FLOOR_FRACTION:
             warnings.append(
                 f"dark frames: {100 * floor:.0f} % of their pixels at the floor: a camera that clips at its "
