@@ -82,8 +82,11 @@ def main() -> tuple[str, list[dict]]:
     t0 = time.perf_counter()
     resid, t_edges = _noiseless()
     rows = _seeds()
-    pulls = np.array([(v - 0.63) / se for _, v, se, _ in rows])
-    rel = np.array([v / 0.63 - 1.0 for _, v, _, _ in rows])
+    from gonio.config import load_config
+
+    truth = float(load_config(REPO / "configs" / "sim-sandpaper.toml", []).scene.material.params["slope"])
+    pulls = np.array([(v - truth) / se for _, v, se, _ in rows])
+    rel = np.array([v / truth - 1.0 for _, v, _, _ in rows])
     chi2 = np.array([c for *_, c in rows])
     n = len(rows)
     limit = 3.0 / np.sqrt(n)
@@ -96,7 +99,7 @@ def main() -> tuple[str, list[dict]]:
         "",
         "| seed | slope | stderr | pull | reduced chi2 |",
         "|---|---|---|---|---|",
-        *[f"| {s} | {v:.6f} | {se:.2e} | {(v - 0.63) / se:+.2f} | {c:.3f} |" for s, v, se, c in rows],
+        *[f"| {s} | {v:.6f} | {se:.2e} | {(v - truth) / se:+.2f} | {c:.3f} |" for s, v, se, c in rows],
         "",
         f"Mean pull {pulls.mean():+.2f} (target |mean| <= 3/sqrt({n}) = {limit:.2f}), rms pull "
         f"{np.sqrt(np.mean(pulls**2)):.2f}, mean relative bias {rel.mean():+.1e}, median reduced chi2 "
@@ -108,7 +111,7 @@ def main() -> tuple[str, list[dict]]:
         figure("noiseless window-mean residual", resid, "", "largest |window mean / reference / "
                "(f(theta)/f(0)) - 1| on the noiseless demo render, angles with f > 1e-3", "< 1e-5",
                resid < 1e-5),
-        figure("slope mean pull over seeds", float(pulls.mean()), "", f"mean of (slope - 0.63) / stderr "
+        figure("slope mean pull over seeds", float(pulls.mean()), "", f"mean of (slope - {truth:g}) / stderr "
                f"of corrected-bk over sim-sandpaper seeds {SEEDS[0]}-{SEEDS[-1]}",
                f"|mean| <= {limit:.2f}", bool(abs(pulls.mean()) <= limit)),
         figure("sample_edges time", 1e3 * t_edges, "ms", "sub-pixel edges of the 640 x 480 demo frame"),

@@ -29,7 +29,13 @@ sys.path.insert(0, str(HERE))
 from figures import figure, save  # noqa: E402
 
 SEEDS = list(range(1, 11))
-TRUTH = 0.60
+
+
+def _truth() -> float:
+    """The scene's true slope, from the config the bench captures (not typed here)."""
+    from gonio.config import load_config
+
+    return float(load_config(REPO / "configs" / "sim-wallpaper.toml", []).scene.material.params["slope"])
 
 
 def _run(seed: int, overrides: list[str], plain: bool) -> tuple[float, float]:
@@ -54,6 +60,7 @@ def _run(seed: int, overrides: list[str], plain: bool) -> tuple[float, float]:
 
 
 def main() -> tuple[str, list[dict]]:
+    truth = _truth()
     t0 = time.perf_counter()
     rows = []
     for seed in SEEDS:
@@ -61,7 +68,7 @@ def main() -> tuple[str, list[dict]]:
         centre = _run(seed, [], plain=True)
         ref = _run(seed, ['scene.sensor.output="png16"', 'analysis.response="linear"'], plain=False)
         rows.append((seed, a2, centre, ref))
-    pull = {k: np.array([(r[i][0] - TRUTH) / r[i][1] for r in rows]) for i, k in ((1, "a2"), (2, "centre"),
+    pull = {k: np.array([(r[i][0] - truth) / r[i][1] for r in rows]) for i, k in ((1, "a2"), (2, "centre"),
                                                                                    (3, "png16"))}
     diff = np.array([(r[1][0] - r[3][0]) / r[3][1] for r in rows])
     n = len(rows)
@@ -71,8 +78,8 @@ def main() -> tuple[str, list[dict]]:
         "",
         "| seed | slope png8 A1-A2 | pull | slope png8 centre inverse | pull | slope png16 | pull |",
         "|---|---|---|---|---|---|---|",
-        *[f"| {s} | {a[0]:.6f} | {(a[0] - TRUTH) / a[1]:+.2f} | {c[0]:.6f} | {(c[0] - TRUTH) / c[1]:+.2f} | "
-          f"{r[0]:.6f} | {(r[0] - TRUTH) / r[1]:+.2f} |" for s, a, c, r in rows],
+        *[f"| {s} | {a[0]:.6f} | {(a[0] - truth) / a[1]:+.2f} | {c[0]:.6f} | {(c[0] - truth) / c[1]:+.2f} | "
+          f"{r[0]:.6f} | {(r[0] - truth) / r[1]:+.2f} |" for s, a, c, r in rows],
         "",
         f"Mean pull: png8 with eqs. A1-A2 {pull['a2'].mean():+.2f} (target |mean| <= 3/sqrt({n}) = "
         f"{limit:.2f}), png8 centre inverse {pull['centre'].mean():+.2f}, png16 linear "
@@ -81,7 +88,7 @@ def main() -> tuple[str, list[dict]]:
     ]
     figs = [
         figure("wallpaper png8 slope mean pull", float(pull["a2"].mean()), "",
-               f"mean of (slope - 0.60) / stderr of corrected-bk, sim-wallpaper png8 seeds "
+               f"mean of (slope - {truth:g}) / stderr of corrected-bk, sim-wallpaper png8 seeds "
                f"{SEEDS[0]}-{SEEDS[-1]}, "
                "8-bit inverse on the sensor lattice (eqs. A1-A2)", f"|mean| <= {limit:.2f}",
                bool(abs(pull["a2"].mean()) <= limit)),
