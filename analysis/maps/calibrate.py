@@ -56,11 +56,11 @@ _MEDIAN_ABS_NORMAL = 0.6744897501960817
 
 
 def scale_parts(
-    value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG
+    value: np.ndarray, sigma: np.ndarray, valid: np.ndarray, lag: int = LAG, offset: float = 0.0
 ) -> tuple[float, float, int]:
     """(k of Eq. C2, r of Eq. C3, triples) for one (rows, cols) map: value, its σ and the valid
-    mask; pixels with σ not finite or 0 are left out. σ is scaled by k r; (1.0, 1.0, n) where
-    fewer than MIN_TRIPLES triples exist."""
+    mask; pixels with σ not finite or 0 are left out; offset: the estimator's median bias (Eq. C3).
+    σ is scaled by k r; (1.0, 1.0, n) where fewer than MIN_TRIPLES triples exist."""
     x = np.asarray(value, dtype=np.float64)
     s2 = np.asarray(sigma, dtype=np.float64) ** 2
     ok = np.asarray(valid, dtype=bool) & np.isfinite(s2) & (s2 > 0)
@@ -78,11 +78,10 @@ def scale_parts(
     total = sum(u.size for _, u in uses)
     step = -(-total // MAX_TRIPLES) if total > MAX_TRIPLES else 1
     q: list[np.ndarray] = []
-    weights: list[np.ndarray] = []
-    offset = 0
+    start = 0
     for axis, use in uses:
-        pick = use[(-offset) % step :: step]
-        offset += use.size
+        pick = use[(-start) % step :: step]
+        start += use.size
         xs, ss = (np.moveaxis(a, axis, 0) for a in (x, s2))
         # the picked triples' centre, lower and upper members, each gathered once
         parts = (slice(lag, -lag), slice(None, -2 * lag), slice(2 * lag, None))
@@ -90,82 +89,105 @@ def scale_parts(
         sc, sl_, su = (ss[sl].reshape(-1)[pick] for sl in parts)
         sd = np.sqrt(sc + 0.25 * (sl_ + su))
         q.append(np.abs(xc - 0.5 * (xl + xu)) / sd)
-        weights.append(np.stack([np.sqrt(sc), 0.5 * np.sqrt(sl_), 0.5 * np.sqrt(su)]) / sd)
     allq = np.concatenate(q)
     if allq.size < MIN_TRIPLES:
         return 1.0, 1.0, int(allq.size)
     k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL
     if not np.isfinite(k) or k <= 0:
         return 1.0, 1.0, int(allq.size)
-    r = shape_factor(x, s2, ok, np.concatenate(weights, axis=1), lag)
+    r = shape_factor(x, s2, ok, lag, offset)
     return k, r, int(allq.size)
 
 
-# Pixels and random triples of the shape factor (Eq. C3): its median ratio then has a relative
-# error of ~0.6 % (a 2 MP map pays ~25 ms per parameter for it instead of ~100 ms at MAX_TRIPLES).
+# Triples of the shape factor (Eq. C3), both axes together: its median ratio then has a relative
+# error of ~0.6 % (a 2 MP map pays ~0.1 s per parameter for it, not a median of 24 per pixel).
 SHAPE_PIXELS = 50_000
-# The eight neighbours of Eq. (C3), in lags: (±1, ±1), (0, ±1), (±1, 0).
-_RING = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
+# The 24 neighbours of T_p in Eq. (C3), in lags: (i, j), i, j in -2..2, not (0, 0).
+RING = 2
+_RING = [(dy, dx) for dy in range(-RING, RING + 1) for dx in range(-RING, RING + 1) if (dy, dx) != (0, 0)]
 
 
-def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, weights: np.ndarray, lag: int = LAG) -> float:
-    """r of Eq. (C3): median |z| over the median of |a0 z0 − a1 z1 − a2 z2| for three independent
-    z from the distribution of the map's own scaled errors z = e / σ, a the weights of the map's
-    triples (weights (3, T): σ_p / sd D, σ_{p−L} / (2 sd D), σ_{p+L} / (2 sd D), Eq. C1).
-    r = 1 for normal errors; r < 1 where the errors are peaked with heavy tails (corrected-bk n
-    at 640 x 480: most pixels close, a few far), because the second difference blends three errors
-    towards a normal shape and its median then overstates the median of one error, which is what
-    σ has to describe (median |e| / σ = 0.6745).
+def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, offset: float = 0.0) -> float:
+    """r of Eq. (C3): median |ê_p| / σ_p over the median of |D(ê)_p| / sd D_p, D(ê) the second
+    difference of Eq. (C1) of the residuals ê_p = x_p − (T_p − offset) at the map's own triples,
+    sd D_p as in (C1). With k of (C2), k r = median |ê / σ| / 0.6745 · median |D(x) / sd| /
+    median |D(ê) / sd|: the errors' own median in units of σ (what σ has to describe, median |e| / σ
+    = 0.6745, whatever the errors' shape: corrected-bk n is peaked with heavy tails, n barely
+    determined per pixel and bounded), times the factor that removes what T_p's own error adds to ê
+    (D(x) = D(e) exactly for a linear truth, while T_p's error enters ê and D(ê) alike). Taken at the
+    map's own triples, D(ê) keeps whatever correlation the errors have between pixels L apart
+    (vh-rough at 160 x 120: −0.35), as D(x) does.
 
-    z_p = (x_p − T_p) / σ_p, T_p the median of the eight neighbours at (±L, ±L), (0, ±L), (±L, 0)
-    (a symmetric set: its median is a linear truth at p exactly), on up to SHAPE_PIXELS strided
-    pixels; as many triples drawn at random from those z and the map's triple weights (fixed seed).
-    Approximations, measured on simulated sandpaper (tests/analysis/test_map_calibration.py): the
-    median of eight neighbours keeps some of their error, and z is taken independent of σ.
-    1.0 where fewer than MIN_TRIPLES pixels have all eight neighbours."""
+    T_p: the median of the 24 neighbours at (i L, j L), i, j ∈ −2..2 (a symmetric set: its median
+    is a linear truth at p exactly; 24 rather than 8 halves T_p's own random error). offset: the
+    estimator's own median bias (summary `estimator_bias`: median of per-pixel fits of noise-only
+    pixels minus their truth), so that T_p − offset estimates the truth, not the median of the
+    estimates (corrected-bk n at 640 x 480: +0.05, a fifth of median |e|; D(x) cannot see it). Up
+    to SHAPE_PIXELS evenly strided triples of both axes. 1.0 where fewer than MIN_TRIPLES triples
+    have T at all three pixels."""
     ny, nx = x.shape
-    if ny < 2 * lag + 1 or nx < 2 * lag + 1 or weights.shape[1] < MIN_TRIPLES:
+    reach = RING * lag
+    if ny < 2 * reach + 1 or nx < 2 * reach + 1:
         return 1.0
-    core = (slice(lag, ny - lag), slice(lag, nx - lag))
-
-    def shifted(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
-        return a[lag + dy * lag : ny - lag + dy * lag, lag + dx * lag : nx - lag + dx * lag]
-
-    good = ok[core].copy()
+    # has_t: the pixel and its 24 neighbours valid (False within reach of an edge)
+    has_t = np.zeros_like(ok)
+    core = ok[reach : ny - reach, reach : nx - reach].copy()
     for dy, dx in _RING:
-        good &= shifted(ok, dy, dx)
-    idx = np.flatnonzero(good)
-    if idx.size < MIN_TRIPLES:
-        return 1.0
-    idx = idx[:: -(-idx.size // SHAPE_PIXELS)]
-    # flat indices into the whole map (gathers of the picked pixels only, no copy of shifted views)
-    centre = (idx // (nx - 2 * lag) + lag) * nx + idx % (nx - 2 * lag) + lag
+        core &= ok[reach + dy * lag : ny - reach + dy * lag, reach + dx * lag : nx - reach + dx * lag]
+    has_t[reach : ny - reach, reach : nx - reach] = core
     xf, sf = np.ravel(x), np.ravel(s2)
-    ring = np.stack([xf[centre + (dy * nx + dx) * lag] for dy, dx in _RING])
-    z = (xf[centre] - np.median(ring, axis=0)) / np.sqrt(sf[centre])
-    rng = np.random.default_rng(0)
-    m = min(SHAPE_PIXELS, max(weights.shape[1], z.size))
-    a = weights[:, rng.integers(0, weights.shape[1], m)]
-    zz = z[rng.integers(0, z.size, (3, m))]
-    blended = float(np.median(np.abs(a[0] * zz[0] - a[1] * zz[1] - a[2] * zz[2])))
-    r = float(np.median(np.abs(z))) / blended if blended > 0 else 1.0
+    ring_off = np.array([(dy * nx + dx) * lag for dy, dx in _RING])
+    centres: list[np.ndarray] = []
+    steps: list[int] = []
+    for axis, shift in ((0, lag * nx), (1, lag)):
+        h = np.moveaxis(has_t, axis, 0)
+        trip = h[lag:-lag] & h[: -2 * lag] & h[2 * lag :]
+        idx = np.flatnonzero(np.moveaxis(np.pad(trip, [(lag, lag), (0, 0)]), 0, axis))
+        centres.append(idx)
+        steps.append(shift)
+    total = sum(c.size for c in centres)
+    if total < MIN_TRIPLES:
+        return 1.0
+    stride = -(-total // SHAPE_PIXELS)
+
+    def resid(q: np.ndarray) -> np.ndarray:
+        return xf[q] - (np.median(xf[q[None, :] + ring_off[:, None]], axis=0) - offset)
+
+    num: list[np.ndarray] = []
+    den: list[np.ndarray] = []
+    for idx, shift in zip(centres, steps, strict=True):
+        c = idx[::stride]
+        if not c.size:
+            continue
+        ec, el, eu = resid(c), resid(c - shift), resid(c + shift)
+        sd = np.sqrt(sf[c] + 0.25 * (sf[c - shift] + sf[c + shift]))
+        num.append(np.abs(ec) / np.sqrt(sf[c]))
+        den.append(np.abs(ec - 0.5 * (el + eu)) / sd)
+    blended = float(np.median(np.concatenate(den)))
+    r = float(np.median(np.concatenate(num))) / blended if blended > 0 else 1.0
     return r if np.isfinite(r) and r > 0 else 1.0
 
 
-def calibrate_rows(rows: np.ndarray, fits_n: bool, lag: int = LAG) -> dict[str, Any]:
+def calibrate_rows(
+    rows: np.ndarray, fits_n: bool, lag: int = LAG, bias: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Scale the σ rows of a fitted (_ROWS, rows, cols) block of `roughness_map` in place (row 1:
-    σ_slope, row 3: σ_n when n is fitted) by Eqs. (C2)-(C3); returns the summary
-    `sigma_calibration` (per parameter: scale = k r, shape_factor = r, triples)."""
+    σ_slope, row 3: σ_n when n is fitted) by Eqs. (C2)-(C3); bias: the summary `estimator_bias`
+    (its "slope" and "n", the estimator's median bias, centre Eq. C3; None: 0); returns the
+    summary `sigma_calibration` (per parameter: scale = k r, shape_factor = r, triples, offset)."""
     valid = rows[4] > 0.5
     out: dict[str, Any] = {
         "equation": "sigma *= r * median(|D| / sd(D)) / 0.6745, D = x_p - (x_(p-L) + x_(p+L)) / 2, "
-        "r = median(|z|) / median(|a0 z0 - a1 z1 - a2 z2|) of the errors' own distribution",
+        "r = median(|e| / sigma) / median(|D(e)| / sd(D)), e = x - (median of the 24 neighbours at "
+        "lags L, 2L - the estimator's median bias)",
         "lag_px": int(lag),
     }
     pairs = [("slope", 0, 1)] + ([("n", 2, 3)] if fits_n else [])
     for name, iv, isg in pairs:
-        k, r, triples = scale_parts(rows[iv], rows[isg], valid, lag)
+        offset = float((bias or {}).get(name, 0.0))
+        offset = offset if np.isfinite(offset) else 0.0
+        k, r, triples = scale_parts(rows[iv], rows[isg], valid, lag, offset)
         finite = np.isfinite(rows[isg])
         rows[isg][finite] *= k * r
-        out[name] = {"scale": k * r, "shape_factor": r, "triples": triples}
+        out[name] = {"scale": k * r, "shape_factor": r, "triples": triples, "offset": offset}
     return out

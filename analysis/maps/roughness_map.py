@@ -674,17 +674,19 @@ def roughness_map(
     rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, **kw)
     del smoothed
     fitted = stack if fit_angles is None else [stack[k] for k in fit_angles]  # views, no copy
-    sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None)
-    timings["fit_s"] = time.perf_counter() - t1
-    timings["fit_cpu_s"] = time.process_time() - c1
-    entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
-    valid = rows[4] > 0.5
     fits_n = model in BK_MODELS
     curve, count = _window_curve(fitted)
     with np.errstate(divide="ignore", invalid="ignore"):
         win_var = np.where(curve > 0, noise.var(curve) / np.where(curve > 0, curve, 1.0) ** 2 / count, np.inf)
     win = fit_stack(curve[:, None, None], sub, slope_bounds, n_bounds, fixed_n, win_var[:, None, None])
     win = win[:, 0, 0]
+    # the estimator's own median bias centres the shape factor of the calibration (Eq. C3)
+    bias = _estimator_bias(curve, win, sub, noise, snr_min, slope_bounds, n_bounds, fixed_n, fits_n)
+    sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None, bias=bias)
+    timings["fit_s"] = time.perf_counter() - t1
+    timings["fit_cpu_s"] = time.process_time() - c1
+    entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
+    valid = rows[4] > 0.5
     noise_info = noise.as_dict()
     noise_info["per_angle_var"] = per_angle
     summary: dict[str, Any] = {
@@ -705,9 +707,7 @@ def roughness_map(
         "entries_cut_fraction": entries_cut,
         "noise_model": noise_info,
         "sigma_calibration": sigma_cal,
-        "estimator_bias": _estimator_bias(
-            curve, win, sub, noise, snr_min, slope_bounds, n_bounds, fixed_n, fits_n
-        ),
+        "estimator_bias": bias,
     }
     summary["slope"]["block_medians"] = _block_medians(rows[0], valid)
     if fits_n:

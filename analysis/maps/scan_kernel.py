@@ -330,35 +330,71 @@ def marginal_var(
     s2: np.ndarray,
     var_beta_n: np.ndarray,
     cols: np.ndarray,
+    n_hat: np.ndarray,
+    var_local: np.ndarray,
+    chi2_hat: np.ndarray,
+    beta_hat: np.ndarray,
+    var_local_b: np.ndarray,
     var_n: np.ndarray,
     var_b: np.ndarray,
 ) -> None:
-    """`_marginal_var` of solve_corrected_bk (Eq. V2) for the pixel columns cols of chi2, beta
-    (N, P); s2, var_beta_n, var_n, var_b: (M,) per listed pixel; dn: the trapezoid weights."""
+    """`_marginal_var` of solve_corrected_bk (Eqs. V2-V3) for the pixel columns cols of chi2, beta
+    (N, P); s2, var_beta_n, n_hat, var_local, chi2_hat, beta_hat, var_local_b, var_n, var_b: (M,)
+    per listed pixel (var_local ≤ 0: no local Laplace term, Eq. V2 on the nodes alone); dn: the
+    trapezoid weights. Moments about (n_hat, beta_hat)."""
     n_nodes = nodes.size
+    root2 = math.sqrt(2.0)
+    root2pi = math.sqrt(2.0 * math.pi)
     for m in range(cols.size):
         p = cols[m]
         c0 = chi2[0, p]
         for k in range(1, n_nodes):
             c0 = min(c0, chi2[k, p])
         scale = -0.5 / (s2[m] if s2[m] > 0.0 else 1.0)
+        vl = var_local[m]
+        local = vl > 0.0
         tot = 0.0
         sn = 0.0
         snn = 0.0
         sb = 0.0
         sbb = 0.0
+        g0 = 0.0
+        if local:
+            # the local basin: exp(-(n - n_hat)^2 / (2 vl)) truncated to the range, moments exact
+            c0 = min(c0, chi2_hat[m])
+            g0 = math.exp(max((chi2_hat[m] - c0) * scale, -700.0))
+            sig = math.sqrt(vl)
+            a = (nodes[0] - n_hat[m]) / sig
+            b = (nodes[n_nodes - 1] - n_hat[m]) / sig
+            z = 0.5 * (math.erf(b / root2) - math.erf(a / root2))
+            if z > 0.0:
+                pa = math.exp(-0.5 * a * a) / root2pi
+                pb = math.exp(-0.5 * b * b) / root2pi
+                mass = sig * root2pi * z * g0
+                tot = mass
+                sn = mass * sig * (pa - pb) / z
+                snn = mass * vl * (1.0 + (a * pa - b * pb) / z)
+                sbb = mass * var_local_b[m]
         for k in range(n_nodes):
-            q = math.exp(max((chi2[k, p] - c0) * scale, -700.0)) * dn[k]
-            b = beta[k, p]
+            x = nodes[k] - n_hat[m]
+            q = math.exp(max((chi2[k, p] - c0) * scale, -700.0))
+            if local:
+                q = max(q - g0 * math.exp(-0.5 * x * x / vl), 0.0)
+            q *= dn[k]
+            y = beta[k, p] - beta_hat[m]
             tot += q
-            sn += q * nodes[k]
-            snn += q * nodes[k] * nodes[k]
-            sb += q * b
-            sbb += q * b * b
-        nbar = sn / tot
-        bbar = sb / tot
-        var_n[m] = max(snn / tot - nbar * nbar, 0.0)
-        var_b[m] = max(sbb / tot - bbar * bbar, 0.0) + var_beta_n[m]
+            sn += q * x
+            snn += q * x * x
+            sb += q * y
+            sbb += q * (y * y + var_beta_n[m])
+        if tot <= 0.0:  # no mass anywhere (cannot happen with n_hat inside the range): keep V2's local
+            var_n[m] = max(vl, 0.0)
+            var_b[m] = var_local_b[m]
+            continue
+        xbar = sn / tot
+        ybar = sb / tot
+        var_n[m] = max(snn / tot - xbar * xbar, 0.0)
+        var_b[m] = max(sbb / tot - ybar * ybar, 0.0)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -45,6 +45,7 @@ Reported slope m = 1/(2√β), σ_m = 2 m³ σ_β; n and σ_n directly.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -391,21 +392,50 @@ def _refine_compiled(
 
 
 def _marginal_var(
-    chi2: np.ndarray, beta: np.ndarray, nodes: np.ndarray, s2: np.ndarray, var_beta_n: np.ndarray
+    chi2: np.ndarray,
+    beta: np.ndarray,
+    nodes: np.ndarray,
+    s2: np.ndarray,
+    var_beta_n: np.ndarray,
+    n_hat: np.ndarray,
+    var_local: np.ndarray,
+    chi2_hat: np.ndarray,
+    beta_hat: np.ndarray,
+    var_local_b: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Var(n) and Var(β) of the likelihood exp(−χ²(n) / (2 s²)) over n ∈ [n_lo, n_hi] (flat in n,
-    Eq. V2 of the module docstring) on the scan nodes (trapezoid weights): Var(β) adds the
-    conditional variance s² / s_tt (var_beta_n) to the spread of the profiled β(n). (P,) each."""
-    p = chi2 - chi2.min(axis=0)  # (N, P) in place from here on: each temporary costs a pass
-    p *= -0.5 / np.where(s2 > 0, s2, 1.0)
-    np.maximum(p, -700.0, out=p)
-    np.exp(p, out=p)
-    p *= np.gradient(nodes)[:, None]
-    tot = p.sum(axis=0)
-    nbar = (nodes @ p) / tot
-    var_n = np.maximum((nodes * nodes) @ p / tot - nbar * nbar, 0.0)
-    bbar = _dot(p, beta) / tot
-    var_b = np.maximum(np.einsum("kp,kp,kp->p", p, beta, beta) / tot - bbar * bbar, 0.0) + var_beta_n
+    """Var(n) and Var(β) of the likelihood exp(−χ²(n) / (2 s²)) over n ∈ [n_lo, n_hi] (flat in n)
+    on the scan nodes (trapezoid weights Δn_k): Eq. V2 where var_local ≤ 0, Eq. V3 (the local
+    basin's Laplace term, integrated exactly, plus the nodes' remainder) where var_local > 0 is the
+    linearised Var(n). Var(β) adds the conditional variance s² / s_tt (var_beta_n) at every node and
+    the linearised var_local_b in the local term. (P,) each; moments about (n_hat, beta_hat)."""
+    local = var_local > 0
+    vl = np.where(local, var_local, 1.0)
+    c0 = chi2.min(axis=0)
+    c0 = np.where(local, np.minimum(c0, chi2_hat), c0)
+    scale = -0.5 / np.where(s2 > 0, s2, 1.0)
+    g0 = np.where(local, np.exp(np.maximum((chi2_hat - c0) * scale, -700.0)), 0.0)
+    x = nodes[:, None] - n_hat  # (N, P)
+    q = np.exp(np.maximum((chi2 - c0) * scale, -700.0))
+    q = np.where(local, np.maximum(q - g0 * np.exp(-0.5 * x * x / vl), 0.0), q)
+    q *= np.gradient(nodes)[:, None]
+    y = beta - beta_hat
+    sig = np.sqrt(vl)
+    a, b = (nodes[0] - n_hat) / sig, (nodes[-1] - n_hat) / sig
+    erf = np.frompyfunc(math.erf, 1, 1)  # the specification: no scipy on the map path
+    z = (0.5 * (erf(b / math.sqrt(2.0)) - erf(a / math.sqrt(2.0)))).astype(np.float64)
+    has = local & (z > 0)
+    zs = np.where(has, z, 1.0)
+    pa, pb = np.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi), np.exp(-0.5 * b * b) / math.sqrt(2.0 * math.pi)
+    mass = np.where(has, sig * math.sqrt(2.0 * math.pi) * z * g0, 0.0)
+    tot = mass + q.sum(axis=0)
+    sn = mass * sig * (pa - pb) / zs + np.einsum("kp,kp->p", q, x)
+    snn = mass * vl * (1.0 + (a * pa - b * pb) / zs) + np.einsum("kp,kp,kp->p", q, x, x)
+    sb = np.einsum("kp,kp->p", q, y)
+    sbb = mass * var_local_b + np.einsum("kp,kp,kp->p", q, y, y) + q.sum(axis=0) * var_beta_n
+    none = tot <= 0
+    safe = np.where(none, 1.0, tot)
+    var_n = np.where(none, np.maximum(var_local, 0.0), np.maximum(snn / safe - (sn / safe) ** 2, 0.0))
+    var_b = np.where(none, var_local_b, np.maximum(sbb / safe - (sb / safe) ** 2, 0.0))
     return var_n, var_b
 
 
@@ -647,17 +677,22 @@ def fit_corrected_bk(
     # the marginal variances over the bounded n range (Eq. V2) instead of the linearisation
     nodes = 1.0 + np.exp(zg)
     wide = determined & (np.sqrt(np.maximum(var[2], 0.0)) > 2.0 * np.interp(n, nodes, np.gradient(nodes)))
-    if wide.any():
-        k = np.flatnonzero(wide)
+    # every determined pixel: the variances of the likelihood over the whole bounded n range, with
+    # the local basin's Laplace term where the linearisation is kept (Eq. V3): a narrow minimum
+    # beside a far basin of similar χ² keeps a linearised σ_n far below its error otherwise
+    k = np.flatnonzero(determined)
+    if k.size:
         stt = stt_px[k] if px is None else px.stt[k]
         vbn = s2[k] / np.where(stt > 0, stt, 1.0)
+        local = np.where(wide[k], 0.0, var[2][k])
+        extra = (n[k], local, chi2[k], beta[k], var[1][k])
         if compiled:
             from analysis.maps.scan_kernel import marginal_var
 
             vn, vb = np.empty(k.size), np.empty(k.size)
-            marginal_var(chi2_k, beta_k, nodes, np.gradient(nodes), s2[k], vbn, k, vn, vb)
+            marginal_var(chi2_k, beta_k, nodes, np.gradient(nodes), s2[k], vbn, k, *extra, vn, vb)
         else:
-            vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn)
+            vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn, *extra)
         var[1][k], var[2][k] = vb, vn
     sig = [np.where(determined, np.sqrt(np.maximum(v, 0.0)), np.inf) for v in var]
     valid = (n_used >= 3) & np.isfinite(chi2)

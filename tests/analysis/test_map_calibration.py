@@ -104,12 +104,15 @@ def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
     assert all(0.6 <= m <= 0.75 for m in medians), (medians, hits, total)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sigma_n ~5 % too narrow at 640 x 480 after Eq. C3: held-out seeds 20-22 gave medians "
-    "0.703-0.715 and 2382 of 5040 grid pixels within 0.6745 sigma (two-sided p = 1e-4)",
-)
 def test_corrected_bk_n_sigma_binomial_at_640x480(bk_maps_640):
+    """The two-sided binomial at 640 x 480 (was a strict xfail: 2382 of 5040 grid pixels within
+    0.6745 σ, p = 1e-4, σ_n ~5 % too narrow). The causes (measured on seeds 14-17, not these):
+    ~11 % of the pixels (n-hat in 1.05-1.2) kept a linearised σ_n ~0.12 beside a far basin of
+    χ²(n) holding most of the likelihood (median |error| / σ 3.9 there, no hit), now the whole
+    profile's variance (Eq. V3 of solve_corrected_bk); and Eq. C3 paired errors with other pixels'
+    σ and centred them on the median of the estimates, +0.05 above the truth (the estimator's own
+    bias), now each error keeps its σ and T_p − bias is the centre. Rules fixed on seeds 14-17 (and
+    160 x 120 seeds 3-6) before these held-out seeds ran."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert binomtest(hits, total, 0.5).pvalue > 1e-3, (medians, hits, total)
 
