@@ -17,28 +17,35 @@ when the errors of the three pixels are independent and the true x is linear ove
     k = median_p( |D_p| / √Var D_p ) / 0.6745                                                  (C2)
 
 (0.6745 = the median of |N(0, 1)|) and every σ is multiplied by k r: shrunk as well as widened.
-(C2) is exact for normal errors. Where the errors are peaked with heavy tails it is not: D blends
-three errors towards a normal shape, and its median then overstates the median of one error,
-which is what σ must describe (median |e| / σ = 0.6745). corrected-bk n at 640 x 480 (grain ~4 px)
-is such a case: most pixels near the truth, some far (n barely determined per pixel and bounded;
-median |z| / rms z 0.35 where a normal gives 0.67); σ_n came out ~20 % too wide (median
-|e| / σ 0.56), with k flat in the lag from 6 to 30 px (the lag was not the cause). So
+(C2) is exact for normal errors independent between pixels L apart. Where the errors are peaked
+with heavy tails (corrected-bk n: most pixels near the truth, some far; n barely determined per
+pixel and bounded) D blends three errors towards a normal shape and its median overstates the
+median of one error, which is what σ must describe (median |e| / σ = 0.6745); where the errors are
+correlated between pixels L apart (vh-rough at 160 x 120: −0.35), D's spread is not that of three
+independent errors. So
 
-    r = median_p |z_p| / median |a0 z0 − a1 z1 − a2 z2|                                      (C3)
+    r = median_p |ê_p / σ_p| / median_p |D(ê)_p / sd D_p|,   ê_p = x_p − (T_p − b)            (C3)
 
-the same median for three independent draws from the errors' own distribution, a the weights
-of the map's triples in (C1), z_p = (x_p − T_p) / σ_p with T_p the median of the eight pixels L
-away (`shape_factor`); r = 1 for normal errors. Measured (simulated sandpaper, σ_n, held-out
-seeds; tests/analysis/test_map_calibration.py): 640 x 480 median 0.70-0.72 (seeds 20-22; the
-two-sided binomial there still rejects: σ_n ~5 % too narrow, from T_p's own error and z taken
-independent of σ), 160 x 120 0.70-0.73 (seeds 7-9, was 0.62-0.65); slope at 160 x 120:
-vh-rough 0.65 as before, corrected-bk 0.66-0.685 (was 0.65-0.67).
+D(ê) the second difference (C1) of the residuals at the map's own triples, T_p the median of the
+24 pixels (i L, j L), i, j ∈ −2..2 (`shape_factor`), b the estimator's own median bias (summary
+`estimator_bias`: per-pixel fits of noise-only pixels; corrected-bk n at 640 x 480: +0.05, which
+no difference between pixels shows). Then k r = median |ê / σ| / 0.6745 · median |D(x)| /
+median |D(ê)| (in units of sd D): the errors' own median in units of σ, whatever their shape or
+correlation, times the factor removing what T_p's own error adds (D(x) = D(e) exactly for a
+linear truth; T_p's error enters ê and D(ê) alike). The 24 neighbours, the pairing at the map's
+own triples and b were chosen on simulated sandpaper seeds 14-17 (640 x 480) and 3-6 (160 x 120,
+both models) against the truth. Measured on held-out seeds (tests/analysis/test_map_calibration.py),
+median |error| / σ per seed and grid pixels within 0.6745 σ (two-sided binomial p):
+corrected-bk n 640 x 480 (seeds 20-22) 0.675-0.680, 2473/5040 (p 0.19; was 0.703-0.715,
+2382/5040, p 1e-4); slope there 0.678-0.686, 2447/5040 (p 0.04); 160 x 120 (seeds 7-9): n
+0.693-0.696, 149/330; slope 0.677-0.702, 175/330; vh-rough 0.673-0.676, 172/330 (was 0.650-0.655).
 L = 6 pixels: beyond the resampling kernel (bilinear, the foreshortened footprint) and a few
 texture grains at the simulated frame sizes; the median ignores the pairs that straddle an edge
 between regions of different slope (each such edge spoils about 2L/width of the pairs). Chosen on
 simulated sandpaper seeds 3-4; tested on other seeds (tests/analysis/test_map_calibration.py).
 A map smaller than 2L + 1 pixels along both axes, or with fewer than `MIN_TRIPLES` valid
-triples, keeps k = 1 (reported).
+triples, keeps k = 1, and r = 1 where fewer than `MIN_TRIPLES` triples have T_p at all three
+pixels (a map smaller than 4L + 1 along an axis has none; reported).
 """
 
 from __future__ import annotations

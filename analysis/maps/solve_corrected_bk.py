@@ -39,7 +39,16 @@ Algorithm (weights w_jp ≥ 0, y_jp = ln I_jp, all pixels p in array operations)
    range, flat in n, on the scan nodes k (trapezoid weights Δn_k):
        p_k ∝ Δn_k exp(−(χ²_k − χ²_min) / (2 s²)),   Var n = Σ p_k (n_k − n̄)²,
        Var β = Σ p_k (β_k − β̄)² + s² / Σ w δt²                                              (V2)
-   (β_k the profiled β at node k, the last term β's variance at fixed n).
+   (β_k the profiled β at node k, the last term β's variance at fixed n). Where the
+   linearisation is kept, χ²(n) can still hold a far basin of similar χ² beside a narrow minimum
+   (simulated sandpaper at 640 x 480 and 2 MP: ~11 % of the pixels, n̂ in 1.05-1.2, linearised
+   σ_n ~0.12 against errors ~0.36, no pixel within 0.6745 σ); the nodes cannot resolve the narrow
+   minimum, so its Laplace form G(n) = exp(−(n − n̂)² / (2 σ_L²)) (σ_L the linearised σ_n, χ²(n̂)
+   the refined minimum) is integrated exactly over the range (truncated normal moments, erf) and
+   the nodes carry the remainder:
+       p_k ∝ Δn_k max(0, exp(−(χ²_k − χ²_min) / (2 s²)) − G(n_k)),   plus the mass of G,
+       Var n, Var β as in (V2) over both, G with mean (n̂, β̂) and Var β its linearised one   (V3)
+   (where n is well determined, G is the whole likelihood and Var n = σ_L² truncated to the range).
 Reported slope m = 1/(2√β), σ_m = 2 m³ σ_β; n and σ_n directly.
 """
 

@@ -7,9 +7,11 @@ a slope change moves the estimate without a residual; 0.76 with the texture swit
 corrected-bk 0.43 (m) and 0.24 (n) (σ too large: n is barely determined per pixel and held in its
 bounds, where the linearised σ_n ~ 1 is meaningless; 0.41 / 0.44 without texture). The fix: the
 marginal variances over the bounded n range where the linearisation does not resolve n
-(`solve_corrected_bk`, Eq. V2), then one scale per parameter from the map's own second
-differences (`analysis.maps.calibrate`, Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6),
-times the shape factor of the errors' distribution (Eq. C3, chosen on 640 x 480 seeds 12-13).
+(`solve_corrected_bk`, Eq. V2; Eq. V3 where a far basin of χ²(n) sits beside a narrow minimum),
+then one scale per parameter from the map's own second differences (`analysis.maps.calibrate`,
+Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6), times the shape factor of the errors'
+distribution (Eq. C3: the residuals about T_p minus the estimator's median bias, their own second
+differences; chosen on 640 x 480 seeds 14-17 and 160 x 120 seeds 3-6).
 
 Checks, bounds fixed before these seeds (7-9) were run:
 - per seed, the median of |error| / σ over all valid pixels lies in [0.6, 0.75];
@@ -97,8 +99,8 @@ def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
     """At the config's own 640 x 480 (grain ~4 px) the errors of n are peaked with heavy tails
     (most pixels close, a few far: n is barely determined per pixel and bounded), so the median of
     the second differences overstated the median of one error: σ_n ~20 % too wide with Eq. C2
-    alone (median 0.56 on seeds 12-13). With the shape factor of Eq. C3 (chosen on seeds 12-13):
-    0.69-0.71 there. Bounds as above, fixed before these held-out seeds (20-22) ran."""
+    alone (median 0.56 on seeds 12-13). With Eqs. V3 and C3 (chosen on seeds 14-17): 0.675-0.69
+    there. Bounds as above, fixed before these held-out seeds (20-22) ran."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert total >= 200, total
     assert all(0.6 <= m <= 0.75 for m in medians), (medians, hits, total)
@@ -122,3 +124,46 @@ def test_the_checks_fail_for_a_sigma_too_small_or_too_wide(vh_maps, scale):
     """The same checks reject σ 0.7 or 1.4 times the calibrated one: they can fail both ways."""
     medians_ok, binomial_ok, *numbers = _calibrated(vh_maps, "slope", 0.6, scale)
     assert not medians_ok and not binomial_ok, numbers
+
+
+def _v3(chi2, nodes, n_hat, var_local, s2=1.0, compiled=False):
+    """σ_n of Eq. V3 for one pixel's χ²(n) at the nodes (β flat), numpy or compiled."""
+    from analysis.maps.solve_corrected_bk import _marginal_var
+
+    c, b = chi2[:, None].astype(np.float64), np.zeros((nodes.size, 1))
+    one = (np.array([x], dtype=np.float64) for x in (s2, 0.0, n_hat, var_local, 0.0, 0.0, 0.0))
+    s2a, vbn, nh, vl, ch, bh, vlb = one
+    if not compiled:
+        return float(np.sqrt(_marginal_var(c, b, nodes, s2a, vbn, nh, vl, ch, bh, vlb)[0][0]))
+    from analysis.maps.scan_kernel import marginal_var
+
+    vn, vb = np.empty(1), np.empty(1)
+    cols = np.zeros(1, dtype=np.int64)
+    marginal_var(c, b, nodes, np.gradient(nodes), s2a, vbn, cols, nh, vl, ch, bh, vlb, vn, vb)
+    return float(np.sqrt(vn[0]))
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_v3_variance_limits(compiled):
+    """Eq. V3 on the solver's own scan nodes: a narrow quadratic minimum alone gives the
+    linearised σ (the nodes cannot resolve it: 0.01 wide, nodes 0.085 apart); the same minimum
+    beside a plateau of Δχ² = 1.5 (the far basin) gives the σ of the whole profile likelihood,
+    against a 200 001-point integral of the same profile (trapezoid on 28 nodes: within 10 %)."""
+    from analysis.maps.solve_corrected_bk import scan_nodes
+
+    nodes = scan_nodes((1.0001, 3.0), 24)
+    n_hat, sig = 1.1234, 0.01
+    alone = (nodes - n_hat) ** 2 / sig**2
+    assert _v3(alone, nodes, n_hat, sig**2, compiled=compiled) == pytest.approx(sig, rel=1e-9)
+    sig = 0.1
+
+    def profile(n):
+        return np.minimum((n - n_hat) ** 2 / sig**2, 1.5)
+
+    fine = np.linspace(nodes[0], nodes[-1], 200_001)
+    like = np.exp(-0.5 * profile(fine))
+    mean = np.sum(like * fine) / np.sum(like)
+    want = np.sqrt(np.sum(like * (fine - mean) ** 2) / np.sum(like))
+    got = _v3(profile(nodes), nodes, n_hat, sig**2, compiled=compiled)
+    assert want > 4 * sig
+    assert got == pytest.approx(want, rel=0.1), (got, want)
