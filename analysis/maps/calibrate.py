@@ -39,6 +39,10 @@ median |error| / σ per seed and grid pixels within 0.6745 σ (two-sided binomia
 corrected-bk n 640 x 480 (seeds 20-22) 0.675-0.680, 2473/5040 (p 0.19; was 0.703-0.715,
 2382/5040, p 1e-4); slope there 0.678-0.686, 2447/5040 (p 0.04); 160 x 120 (seeds 7-9): n
 0.693-0.696, 149/330; slope 0.677-0.702, 175/330; vh-rough 0.673-0.676, 172/330 (was 0.650-0.655).
+Seeds 7-9 and 20-22 had been seen by a rejected candidate of this rule; on seeds nobody had run
+before it was final: 640 x 480 n (seeds 40-42) 0.679-0.686, 2439/5040 (p 0.023); 160 x 120
+(seeds 46-48) corrected-bk slope 0.686-0.701, 168/330 (p 0.78), n 0.691-0.710, 159/330 (p 0.54),
+vh-rough 0.670-0.682, 164/330 (p 0.96).
 L = 6 pixels: beyond the resampling kernel (bilinear, the foreshortened footprint) and a few
 texture grains at the simulated frame sizes; the median ignores the pairs that straddle an edge
 between regions of different slope (each such edge spoils about 2L/width of the pairs). Chosen on

@@ -13,7 +13,9 @@ Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6), times the shape factor o
 distribution (Eq. C3: the residuals about T_p minus the estimator's median bias, their own second
 differences; chosen on 640 x 480 seeds 14-17 and 160 x 120 seeds 3-6).
 
-Checks, bounds fixed before these seeds (7-9) were run:
+Checks, bounds fixed before these seeds (46-48; 640 x 480: 40-42) were run. Seeds 7-9 and 20-22, the
+held-out seeds until Eq. V3, were seen by a rejected candidate of V3/C3, so the lead replaced them
+with seeds nobody had run before the rule was final:
 - per seed, the median of |error| / σ over all valid pixels lies in [0.6, 0.75];
 - pooled over the seeds, pixels on a 2L-spaced grid (L the calibration lag: errors of pixels that
   far apart are nearly independent) with |error| ≤ 0.6745 σ: a two-sided exact binomial test of
@@ -29,8 +31,8 @@ from analysis.maps.calibrate import LAG
 
 SMALL = ["scene.sensor.width=160", "scene.sensor.height=120", "scene.geometry.mm_per_px=0.32"]
 VH = ['scene.material.model="vh-rough"', "scene.material.params={slope=0.6}"]
-SEEDS = (7, 8, 9)
-SEEDS_640 = (20, 21, 22)
+SEEDS = (46, 47, 48)
+SEEDS_640 = (40, 41, 42)
 
 
 def _map(capture_scene, root, extra, model, seed, size=SMALL):
@@ -99,8 +101,8 @@ def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
     """At the config's own 640 x 480 (grain ~4 px) the errors of n are peaked with heavy tails
     (most pixels close, a few far: n is barely determined per pixel and bounded), so the median of
     the second differences overstated the median of one error: σ_n ~20 % too wide with Eq. C2
-    alone (median 0.56 on seeds 12-13). With Eqs. V3 and C3 (chosen on seeds 14-17): 0.675-0.69
-    there. Bounds as above, fixed before these held-out seeds (20-22) ran."""
+    alone (median 0.56 on seeds 12-13). With Eqs. V3 and C3 (chosen on seeds 14-17): 0.675-0.68
+    on seeds 20-22. Bounds as above, fixed before these held-out seeds (40-42) ran."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert total >= 200, total
     assert all(0.6 <= m <= 0.75 for m in medians), (medians, hits, total)
@@ -114,7 +116,7 @@ def test_corrected_bk_n_sigma_binomial_at_640x480(bk_maps_640):
     profile's variance (Eq. V3 of solve_corrected_bk); and Eq. C3 paired errors with other pixels'
     σ and centred them on the median of the estimates, +0.05 above the truth (the estimator's own
     bias), now each error keeps its σ and T_p − bias is the centre. Rules fixed on seeds 14-17 (and
-    160 x 120 seeds 3-6) before these held-out seeds ran."""
+    160 x 120 seeds 3-6) before these held-out seeds (40-42) ran: 2439/5040, p = 0.023."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert binomtest(hits, total, 0.5).pvalue > 1e-3, (medians, hits, total)
 
