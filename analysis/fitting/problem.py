@@ -48,6 +48,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -76,6 +77,7 @@ class Problem:
         self.wy, self.wcol, self.ycol = (self.w * y)[:, None], self.w[:, None], y[:, None]
         self.evaluations = 0
         self.lower, self.upper = params.bounds()
+        self.lower_list, self.upper_list = self.lower.tolist(), self.upper.tolist()
         # internal coordinates of the parameters' defaults (start values): ties are broken towards them
         self.home = np.array([float(p.to_internal(p.value)) for p in params.free], dtype=float)
         held = params.held
@@ -591,47 +593,62 @@ def _levenberg_marquardt(
 
 
 def _stencil_2(
-    prob: Problem, us: np.ndarray, fc: list[int], precise: bool
-) -> tuple[np.ndarray, ...]:
+    prob: Problem, us: list[list[float]], fc: list[int], precise: bool
+) -> tuple[Any, ...]:
     """`Problem.local` for two coordinates (the same points, steps and formulas) with the per-start
-    bookkeeping in Python floats: (r (m, n), J (m, n, 2), cost (m,), H (m, 2, 2), f (m, n),
-    df/du (m, n, 2)); `fc` the free coordinates (one or both). The points are laid out per start
-    (centre, [J steps up, down,] H steps up, down, [both H steps up, both down]); the steps and
-    points as arrays, the finiteness masks only where something is not finite."""
-    m = us.shape[0]
+    bookkeeping in Python floats, at the rows `us` (Python floats): (r (m, n), J (m, n, 2),
+    cost [m], H [m][2][2], f (m, n), df/du (m, n, 2), g = J^T r [m][2], J^T J [m][2][2]); `fc` the
+    free coordinates (one or both). The points are laid out per start (centre, [J steps up, down,]
+    H steps up, down, [both H steps up, both down]); the steps and points in Python floats (the
+    same IEEE operations as the array code), the finiteness masks only where something is not
+    finite, J^T r and J^T J in one call each for the batch (the optimiser needs no others)."""
+    m = len(us)
     n = prob.y.size
     q = len(fc)
-    uc = us if q == 2 else us[:, fc]
-    lo, hi = (prob.lower, prob.upper) if q == 2 else (prob.lower[fc], prob.upper[fc])
-    mag = np.maximum(1.0, np.abs(uc))
-    ah = np.minimum(uc + H2_REL * mag, hi) - uc  # (m, q)
-    bh = uc - np.maximum(uc - H2_REL * mag, lo)
-    if precise:
-        aj = np.minimum(uc + H_REL * mag, hi) - uc
-        bj = uc - np.maximum(uc - H_REL * mag, lo)
-        ja, jb = aj, bj
-    else:
-        ja, jb = ah, bh
+    lo, hi = prob.lower_list, prob.upper_list
     ho = 1 + 2 * q if precise else 1
-    npts = ho + 2 * q + (2 if q == 2 else 0)
-    pts = np.repeat(us[:, None, :], npts, axis=1)  # (m, npts, 2)
-    for t, j in enumerate(fc):
-        if precise:
-            pts[:, 1 + t, j] = uc[:, t] + aj[:, t]
-            pts[:, 1 + q + t, j] = uc[:, t] + (-bj[:, t])
-        pts[:, ho + t, j] = uc[:, t] + ah[:, t]
-        pts[:, ho + q + t, j] = uc[:, t] + (-bh[:, t])
-    if q == 2:
-        pts[:, ho + 4, :] = us + ah
-        pts[:, ho + 5, :] = us + (-bh)
-    f = prob.shapes(pts.reshape(m * npts, 2))  # (n, m npts), start-major columns
-    fin = np.isfinite(f)
-    clean = bool(fin.all())
+    pts: list[list[float]] = []
+    a_l: list[list[float]] = []  # the H steps up and down per start and free coordinate
+    b_l: list[list[float]] = []
+    spans: list[list[float]] = []  # the J steps' spans
+    wide = True  # every span > 0
+    for row in us:
+        ah, bh, aj, bj = [], [], [], []
+        for j in fc:
+            x = row[j]
+            mag = max(1.0, abs(x))
+            ah.append(min(x + H2_REL * mag, hi[j]) - x)
+            bh.append(x - max(x - H2_REL * mag, lo[j]))
+            if precise:
+                aj.append(min(x + H_REL * mag, hi[j]) - x)
+                bj.append(x - max(x - H_REL * mag, lo[j]))
+        ja, jb = (aj, bj) if precise else (ah, bh)
+        span = [ja[t] + jb[t] for t in range(q)]
+        wide = wide and all(s > 0 for s in span)
+        a_l.append(ah)
+        b_l.append(bh)
+        spans.append(span)
+        pts.append(row)
+        u0, u1 = row
+        for up, dn in ((ja, jb), (ah, bh)) if precise else ((ah, bh),):
+            for t, j in enumerate(fc):  # x + a, as the array code
+                pts.append([u0 + up[t], u1] if j == 0 else [u0, u1 + up[t]])
+            for t, j in enumerate(fc):  # x + (-b)
+                pts.append([u0 + (-dn[t]), u1] if j == 0 else [u0, u1 + (-dn[t])])
+        if q == 2:
+            pts.append([row[0] + ah[0], row[1] + ah[1]])
+            pts.append([row[0] + (-bh[0]), row[1] + (-bh[1])])
+    npts = len(pts) // m
+    f = prob.shapes(np.array(pts))  # (n, m npts), start-major columns
+    clean = math.isfinite(float(f.sum()))  # a non-finite value makes the sum so (an overflow: a false alarm)
     if not clean:
-        good = fin.all(axis=0)
-        f = np.where(fin, f, 0.0)
+        fin = np.isfinite(f)
+        clean = bool(fin.all())
+        if not clean:
+            good = fin.all(axis=0)
+            f = np.where(fin, f, 0.0)
     den = prob.w2 @ (f * f)
-    positive = bool((den > 0).all())
+    positive = bool(den.min() > 0)
     if positive:  # np.divide's values where den > 0, without its masked form
         sc = (prob.w2y @ f) / den
     else:
@@ -640,15 +657,15 @@ def _stencil_2(
     c = np.einsum("ij,ij->j", res, res)
     if not clean:
         c = np.where(good & np.isfinite(c), c, BAD_COST)
-    elif not np.isfinite(c).all():
+    elif not math.isfinite(float(c.sum())):
         c = np.where(np.isfinite(c), c, BAD_COST)
     f3 = f.reshape(n, m, npts)
     f0 = f3[:, :, 0].T  # (m, n)
     s0 = sc[::npts]
-    span = ja + jb  # (m, q)
-    if not (span > 0).all():
-        span = np.where(span > 0, span, np.inf)
-    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / span[None]
+    span_a = np.array(spans)  # (m, q)
+    if not wide:
+        span_a = np.where(span_a > 0, span_a, np.inf)
+    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / span_a[None]
     dfq = np.transpose(dfq, (1, 0, 2))  # (m, n, q)
     d0 = den[::npts]
     den0 = d0 if positive else np.where(d0 > 0, d0, 1.0)
@@ -656,13 +673,11 @@ def _stencil_2(
     ds = np.einsum("n,mnq->mq", prob.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq)
     ds /= den0[:, None]
     jq = -prob.w[None, :, None] * (s0[:, None, None] * dfq + f0[:, :, None] * ds[:, None, :])
-    cs = c.reshape(m, npts)
-    jfin = np.isfinite(jq)
-    if jfin.all():
-        cost = cs[:, 0].copy()
-    else:
-        ok = jfin.all(axis=(1, 2))
-        cost = np.where(ok, cs[:, 0], BAD_COST)
+    cl = c.reshape(m, npts).tolist()
+    cost = [cc[0] for cc in cl]
+    if not math.isfinite(float(jq.sum())):
+        ok = np.isfinite(jq).all(axis=(1, 2))
+        cost = np.where(ok, np.array(cost), BAD_COST).tolist()
         jq = np.where(ok[:, None, None], jq, 0.0)
     if q == 2:
         jac, dfull = jq, dfq
@@ -670,14 +685,12 @@ def _stencil_2(
         jac, dfull = np.zeros((m, n, 2)), np.zeros((m, n, 2))
         jac[:, :, fc[0]], dfull[:, :, fc[0]] = jq[:, :, 0], dfq[:, :, 0]
     r = res[:, ::npts].T
-    cl = cs.tolist()
-    al, bl = ah.tolist(), bh.tolist()
     nan = math.nan
     hl = []
     for s in range(m):
         cc = cl[s]
         c0 = cc[0]
-        a_s, b_s = al[s], bl[s]
+        a_s, b_s = a_l[s], b_l[s]
         h = [[0.0, 0.0], [0.0, 0.0]]
         for t, j in enumerate(fc):
             a, b = a_s[t], b_s[t]
@@ -690,7 +703,9 @@ def _stencil_2(
                                   + 2.0 * c0) / (2.0 * a0 * a1)
                                  if room and a0 == b0 and a1 == b1 else nan)
         hl.append(h)
-    return r, jac, cost, np.array(hl), np.array(f0), dfull
+    gl = np.einsum("mnp,mn->mp", jac, r).tolist()
+    nl = np.einsum("mnp,mnq->mpq", jac, jac).tolist()
+    return r, jac, cost, hl, f0, dfull, gl, nl
 
 
 def _levenberg_marquardt_2(
@@ -705,21 +720,27 @@ def _levenberg_marquardt_2(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]]:
     """`_levenberg_marquardt` for two coordinates, step by step the same algorithm, with the
     per-start arithmetic (curvature choice, the damped 2 x 2 solve, trial, gain ratio, damping)
-    in Python floats and the stencil from `_stencil_2`: for the few starts of a multistart numpy's
-    per-call overhead cost more than the model (vh-series: ~0.45 ms of ~0.6 ms per iteration, now
-    ~0.22 ms of ~0.35 ms; module docstring)."""
-    lo, hi = prob.lower.tolist(), prob.upper.tolist()
+    and the per-start state (coordinates, cost, gradient, J^T J, Hessian) in Python floats and the
+    stencil from `_stencil_2`: for the few starts of a multistart numpy's per-call overhead cost
+    more than the model (module docstring). The arrays (r, J, f, df/du) are kept per start as rows
+    of the stencil batch they came from and stacked once at the end."""
+    lo, hi = prob.lower_list, prob.upper_list
     m = u.shape[0]
-    u = np.array(u, dtype=float)
+    U = np.asarray(u, dtype=float).tolist()
     fixed = [False, False] if fix is None else [bool(x) for x in fix]
     fc = [j for j in range(2) if not fixed[j]]
     if state is None:
-        r, jac, cost, hess, f0, df = _stencil_2(prob, u, fc, precise)
-        exact = np.full(m, precise and fix is None)
+        rb, jb, C, H, fb, dfb, G, NN = _stencil_2(prob, U, fc, precise)
+        R, J, F0, DF = list(rb), list(jb), list(fb), list(dfb)
+        EX = [precise and fix is None] * m
     else:
-        r, jac, cost, hess, f0, df, exact = (x.copy() for x in state)
+        r0, j0, c0a, h0, f00, df0, ex0 = state
+        R, J, F0, DF = list(r0), list(j0), list(f00), list(df0)
+        C, H, EX = np.asarray(c0a, dtype=float).tolist(), np.asarray(h0).tolist(), np.asarray(ex0).tolist()
+        G = np.einsum("mnp,mn->mp", j0, r0).tolist()
+        NN = np.einsum("mnp,mnq->mpq", j0, j0).tolist()
     lam, shrink, nu = [1e-3] * m, [1.0] * m, [2.0] * m
-    active = (cost < BAD_COST).tolist()
+    active = [c < BAD_COST for c in C]
     converged = [False] * m
     bottom = [-math.inf] * m
     it = 0
@@ -727,21 +748,14 @@ def _levenberg_marquardt_2(
     while any(active) and it < max_iterations:
         it += 1
         idx = [s for s in range(m) if active[s]]
-        if len(idx) == m:  # every start active: no gathered copies
-            jx, rx, hx, ux, cx = jac, r, hess, u, cost
-        else:
-            jx, rx, hx, ux, cx = jac[idx], r[idx], hess[idx], u[idx], cost[idx]
-        gl = np.einsum("mnp,mn->mp", jx, rx).tolist()
-        nl = np.einsum("mnp,mnq->mpq", jx, jx).tolist()
-        hl, ul, cl = hx.tolist(), ux.tolist(), cx.tolist()
         bounded = fix is not None or any(
-            x <= lo[j] or x >= hi[j] for row in ul for j, x in enumerate(row)
+            x <= lo[j] or x >= hi[j] for s in idx for j, x in enumerate(U[s])
         )
         trial_rows: list[int] = []
         trials: list[list[float]] = []
         info: list[tuple[float, float]] = []  # (predicted decrease, g . step) per trial
-        for t, s in enumerate(idx):
-            g, gn, h, ui, c0 = gl[t], nl[t], hl[t], ul[t], cl[t]
+        for s in idx:
+            g, gn, h, ui, c0 = G[s], NN[s], H[s], U[s], C[s]
             hh = [[0.5 * h[0][0], 0.5 * h[0][1]], [0.5 * h[1][0], 0.5 * h[1][1]]]
             if not bounded:
                 keep = [True, True]
@@ -785,19 +799,18 @@ def _levenberg_marquardt_2(
             trials.append(trial)
             info.append((pred, g0 * st0 + g1 * st1))
         if trial_rows:
-            rt, jt, ct, ht, ft, dft = _stencil_2(prob, np.array(trials), fc, precise)
-            ctl = ct.tolist()
-            acc, acc_at = [], []
+            rt, jt, ct, ht, ft, dft, gt, nt = _stencil_2(prob, trials, fc, precise)
+            exact_now = precise and fix is None
             for k, s in enumerate(trial_rows):
                 pred, g_step = info[k]
-                c0, cn = float(cost[s]), ctl[k]
+                c0, cn = C[s], ct[k]
                 actual = c0 - cn
                 better = cn < c0
                 rho = actual / pred if pred > 0 else 0.0
                 done = better and actual <= tol * c0 and pred <= tol * c0
                 if better:
-                    acc.append(s)
-                    acc_at.append(k)
+                    U[s], C[s], H[s], G[s], NN[s] = trials[k], cn, ht[k], gt[k], nt[k]
+                    R[s], J[s], F0[s], DF[s], EX[s] = rt[k], jt[k], ft[k], dft[k], exact_now
                     lam[s] *= max(0.1, 1.0 - (2.0 * rho - 1.0) ** 3)
                     nu[s] = 2.0
                     shrink[s] = min(1.0, 2.0 * shrink[s])
@@ -810,21 +823,15 @@ def _levenberg_marquardt_2(
                     shrink[s] = min(max(tstar, 0.1), 0.5)
                 if done or nu[s] > 2.0**40:
                     converged[s], active[s] = True, False
-            if len(acc) == m:  # every start moved: the trial arrays are the new state
-                u, r, jac, cost, hess, f0, df = np.array(trials), rt, jt, ct, ht, ft, dft
-                exact = np.full(m, precise and fix is None)
-            elif acc:
-                u[acc] = np.array(trials)[acc_at]
-                r[acc], jac[acc], cost[acc] = rt[acc_at], jt[acc_at], ct[acc_at]
-                hess[acc], f0[acc], df[acc] = ht[acc_at], ft[acc_at], dft[acc_at]
-                exact[acc] = precise and fix is None
         if budget and any(converged):  # once one start has converged, the others get a budget
             first_done = it if first_done is None else first_done
             if it - first_done >= EXTRA_ITERATIONS:
-                best = min(float(cost[s]) for s in range(m) if converged[s])
+                best = min(C[s] for s in range(m) if converged[s])
                 for s in range(m):
                     active[s] = active[s] and bottom[s] < best * (1.0 - 1e-6)
-    return u, cost, np.array(converged), it, (r, jac, cost, hess, f0, df, exact)
+    cost = np.array(C)
+    state_out = (np.array(R), np.array(J), cost, np.array(H), np.array(F0), np.array(DF), np.array(EX))
+    return np.array(U), cost, np.array(converged), it, state_out
 
 
 def _pd_closed(h: list[list[float]]) -> bool:
