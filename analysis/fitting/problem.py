@@ -75,6 +75,8 @@ class Problem:
         self.w2 = self.w * self.w
         self.w2y = self.w2 * y
         self.wy, self.wcol, self.ycol = (self.w * y)[:, None], self.w[:, None], y[:, None]
+        self.w2col, self.w2ycol, self.negwcol3 = self.w2[:, None], self.w2y[:, None], -self.w[:, None, None]
+        self.ones = np.ones(y.size)
         self.evaluations = 0
         self.lower, self.upper = params.bounds()
         self.lower_list, self.upper_list = self.lower.tolist(), self.upper.tolist()
@@ -654,37 +656,36 @@ def _stencil_2(
     else:
         sc = np.divide(prob.w2y @ f, den, out=np.zeros_like(den), where=den > 0)
     res = prob.wcol * (prob.ycol - sc * f)
-    c = np.einsum("ij,ij->j", res, res)
+    c = prob.ones @ (res * res)
     if not clean:
         c = np.where(good & np.isfinite(c), c, BAD_COST)
     elif not math.isfinite(float(c.sum())):
         c = np.where(np.isfinite(c), c, BAD_COST)
     f3 = f.reshape(n, m, npts)
-    f0 = f3[:, :, 0].T  # (m, n)
+    f0 = f3[:, :, 0]  # (n, m)
     s0 = sc[::npts]
     span_a = np.array(spans)  # (m, q)
     if not wide:
         span_a = np.where(span_a > 0, span_a, np.inf)
-    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / span_a[None]
-    dfq = np.transpose(dfq, (1, 0, 2))  # (m, n, q)
+    dfq = (f3[:, :, 1 : 1 + q] - f3[:, :, 1 + q : 1 + 2 * q]) / span_a  # (n, m, q)
     d0 = den[::npts]
     den0 = d0 if positive else np.where(d0 > 0, d0, 1.0)
-    wf0 = prob.w2[None, :] * f0
-    ds = np.einsum("n,mnq->mq", prob.w2y, dfq) - 2.0 * s0[:, None] * np.einsum("mn,mnq->mq", wf0, dfq)
-    ds /= den0[:, None]
-    jq = -prob.w[None, :, None] * (s0[:, None, None] * dfq + f0[:, :, None] * ds[:, None, :])
+    # ds*/du = (sum(w^2 y df) - 2 s* sum(w^2 f df)) / sum(w^2 f^2), per start and coordinate
+    coef = (prob.w2ycol - (2.0 * s0) * (prob.w2col * f0)) / den0  # (n, m)
+    ds = prob.ones @ (coef[:, :, None] * dfq).reshape(n, m * q)
+    jq = prob.negwcol3 * (s0[:, None] * dfq + f0[:, :, None] * ds.reshape(m, q))  # (n, m, q)
     cl = c.reshape(m, npts).tolist()
     cost = [cc[0] for cc in cl]
     if not math.isfinite(float(jq.sum())):
-        ok = np.isfinite(jq).all(axis=(1, 2))
+        ok = np.isfinite(jq).all(axis=(0, 2))
         cost = np.where(ok, np.array(cost), BAD_COST).tolist()
-        jq = np.where(ok[:, None, None], jq, 0.0)
+        jq = np.where(ok[None, :, None], jq, 0.0)
     if q == 2:
         jac, dfull = jq, dfq
     else:
-        jac, dfull = np.zeros((m, n, 2)), np.zeros((m, n, 2))
+        jac, dfull = np.zeros((n, m, 2)), np.zeros((n, m, 2))
         jac[:, :, fc[0]], dfull[:, :, fc[0]] = jq[:, :, 0], dfq[:, :, 0]
-    r = res[:, ::npts].T
+    r = res[:, ::npts]  # (n, m)
     nan = math.nan
     hl = []
     for s in range(m):
@@ -703,9 +704,11 @@ def _stencil_2(
                                   + 2.0 * c0) / (2.0 * a0 * a1)
                                  if room and a0 == b0 and a1 == b1 else nan)
         hl.append(h)
-    gl = np.einsum("mnp,mn->mp", jac, r).tolist()
-    nl = np.einsum("mnp,mnq->mpq", jac, jac).tolist()
-    return r, jac, cost, hl, f0, dfull, gl, nl
+    jm = jac.transpose(1, 0, 2)  # (m, n, 2)
+    jmt = jac.transpose(1, 2, 0)  # (m, 2, n)
+    gl = (jmt @ r.T[:, :, None])[:, :, 0].tolist()
+    nl = (jmt @ jm).tolist()
+    return r.T, jm, cost, hl, f0.T, dfull.transpose(1, 0, 2), gl, nl
 
 
 def _levenberg_marquardt_2(
