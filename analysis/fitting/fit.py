@@ -114,9 +114,15 @@ def _grid(
     free parameters' sorted start values, or at most GRID_LIMIT rows evenly thinned (shape None)."""
     axes = [np.unique(np.asarray(p.to_internal(np.array(_candidates(p, spec, guessed))), dtype=float))
             for p in ps.free]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    grid = np.column_stack([m.ravel() for m in mesh]) if axes else np.zeros((1, 0))
     shape: tuple[int, ...] | None = tuple(a.size for a in axes)
+    if axes:  # the rows of the "ij" mesh (row-major over the axes), each axis broadcast into its column
+        d = len(axes)
+        grid = np.empty((math.prod(shape), d))
+        cells = grid.reshape(*shape, d)  # type: ignore[misc]
+        for j, a in enumerate(axes):
+            cells[..., j] = a.reshape([-1 if k == j else 1 for k in range(d)])
+    else:
+        grid = np.zeros((1, 0))
     if len(grid) > GRID_LIMIT:
         idx = np.unique(np.linspace(0, len(grid) - 1, GRID_LIMIT).round().astype(int))
         grid, shape = grid[idx], None
@@ -346,7 +352,7 @@ def fit_model(
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = cov / np.outer(sd_int, sd_int)
     corr = np.clip(np.where(np.isfinite(corr), corr, 0.0), -1.0, 1.0)
-    np.fill_diagonal(corr, 1.0)
+    corr.flat[:: corr.shape[0] + 1] = 1.0  # the diagonal
     tq = (
         (float(special.stdtrit(dof, 0.975)) if inflate else float(special.ndtri(0.975)))
         if dof > 0
@@ -363,7 +369,7 @@ def fit_model(
     params: dict[str, FitParam] = {
         "scale": _param("scale", s, sd_int[0], tq, False, "", -math.inf, math.inf, dof)
     }
-    coords = {p.name: float(p.to_natural(np.array([u[j]]))[0]) for j, p in enumerate(ps.free)}
+    coords, natural = ps.coordinates_and_natural(u)
     for j, p in enumerate(ps.free):
         params[p.name] = _param(p.name, float(u[j]), sd_int[1 + j], tq, p.log, p.unit, p.lower, p.upper, dof)
         if params[p.name].at_bound:
@@ -371,7 +377,6 @@ def fit_model(
                 f"{p.name} = {coords[p.name]:.4g} {p.unit} sits at its bound "
                 f"[{p.lower:g}, {p.upper:g}]: its interval is not meaningful"
             )
-    natural = ps.natural(u)
     non_ident = identifiable_combinations(
         spec,
         ps,
@@ -400,7 +405,7 @@ def fit_model(
                     "the data constrain mainly a combination of them"
                 )
     informative = yv >= INFORMATIVE_FRACTION * float(np.max(yv))
-    g_all, g_inf = _g_ranges(ti, tr, {**ps.held, **natural}, informative)
+    g_all, g_inf = _g_ranges(ti, tr, {**ps.held, **natural}, informative, colocated)
     if not converged:
         warnings.append(f"optimiser did not converge: {message}")
     if spec.knowledge.fit_warnings is not None:  # the model's own (registry), e.g. identifiability
@@ -503,13 +508,16 @@ def _failed(
 
 
 def _g_ranges(
-    ti: np.ndarray, tr: np.ndarray, params: Mapping[str, float], informative: np.ndarray
+    ti: np.ndarray, tr: np.ndarray, params: Mapping[str, float], informative: np.ndarray,
+    colocated: bool = False,
 ) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
     """(min g, max g) of g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 over every measurement and
-    over the `informative` ones, for a model with sigma and wavelength, else (None, None)."""
+    over the `informative` ones, for a model with sigma and wavelength, else (None, None);
+    `colocated` (theta_r = theta_i): the cosines computed once."""
     if "sigma" not in params or "wavelength" not in params or ti.size == 0:
         return None, None
-    g = roughness_g(params, cosd(ti), cosd(tr))
+    ci = cosd(ti)
+    g = roughness_g(params, ci, ci if colocated and np.array_equal(ti, tr) else cosd(tr))
     gi = g[informative]
     return (float(g.min()), float(g.max())), ((float(gi.min()), float(gi.max())) if gi.size else None)
 

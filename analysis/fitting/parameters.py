@@ -136,6 +136,21 @@ class ParameterSet:
             self.__dict__["_map"] = cached
         return cached
 
+    def coordinates_and_natural(self, u: Sequence[float]) -> tuple[dict[str, float], dict[str, float]]:
+        """({free coordinate: its natural value}, `natural(u)`) of one vector, as floats, from one
+        pass (the same values as `Parameter.to_natural` and `model_kwargs`)."""
+        row = np.asarray(u, dtype=float)[None, :]
+        log, lo, hi, all_log = self._natural_map()
+        e = np.exp(np.minimum(np.maximum(row, -700.0), 700.0))
+        v = np.minimum(np.maximum(e if all_log else np.where(log, e, row), lo), hi)
+        coords = dict(zip([p.name for p in self.free], v[0].tolist(), strict=True))
+        values = {p.name: v[:, j] for j, p in enumerate(self.free)}
+        for t in self.ties:
+            values[t.name] = t.value(values)
+        for t in self.ties:
+            values.pop(t.denominator, None)
+        return coords, {k: float(x[0]) for k, x in values.items()}
+
     def natural(self, u: Sequence[float]) -> dict[str, float]:
         """model_kwargs of one vector, as floats."""
         return {k: float(v[0]) for k, v in self.model_kwargs(np.asarray(u, dtype=float)[None, :]).items()}
