@@ -224,9 +224,13 @@ class Problem:
 
     def costs(self, f: np.ndarray) -> np.ndarray:
         """chi^2 with the scale profiled out, per column; BAD_COST for non-finite models."""
+        if math.isfinite(float(f.sum())):  # every value finite (an overflow of the sum: the masked path)
+            r = self.wcol * (self.ycol - self.scales(f) * f)
+            c = np.sum(r * r, axis=0)
+            return c if math.isfinite(float(c.sum())) else np.where(np.isfinite(c), c, BAD_COST)
         finite = np.isfinite(f)
         fz = np.where(finite, f, 0.0)
-        r = self.w[:, None] * (self.y[:, None] - self.scales(fz) * fz)
+        r = self.wcol * (self.ycol - self.scales(fz) * fz)
         c = np.sum(r * r, axis=0)
         return np.where(np.all(finite, axis=0) & np.isfinite(c), c, BAD_COST)
 
@@ -953,15 +957,18 @@ def covariance(jac: np.ndarray, s2: float) -> tuple[np.ndarray, float]:
     """s2 (J^T J)^+ by SVD (module docstring) and the condition number of J."""
     _, sv, vt = np.linalg.svd(jac, full_matrices=False)
     k = jac.shape[1]
-    if sv.size == 0 or not sv[0] > 0:
+    svl = sv.tolist()  # the few singular values as Python floats
+    if not svl or not svl[0] > 0:
         return np.full((k, k), np.inf), math.inf
-    keep = sv > 1e-12 * sv[0]
-    inv = np.where(keep, 1.0 / np.where(keep, sv, 1.0) ** 2, 0.0)
+    keep = [x > 1e-12 * svl[0] for x in svl]
+    # 1 / sv^2 of the kept values (inf where sv^2 underflows), as numpy has it
+    inv = np.array([(1.0 / (x * x) if x * x > 0 else math.inf) if kept else 0.0
+                    for x, kept in zip(svl, keep, strict=True)])
     cov = (vt.T * inv) @ vt * s2
-    with np.errstate(over="ignore"):  # a subnormal smallest singular value: the condition number is inf
-        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-    if not keep.all():
-        null = vt[~keep]
+    # a subnormal smallest singular value: the condition number is inf
+    cond = (svl[0] / svl[-1] if svl[0] / svl[-1] < math.inf else math.inf) if svl[-1] > 0 else math.inf
+    if not all(keep):
+        null = vt[~np.array(keep)]
         cov = cov + (null.T @ null) * 1e300
     return cov, cond
 

@@ -232,10 +232,14 @@ def series_form(factor: str, correlation: str) -> SeriesBuilder:
             g = ks * ks * s2
             ln_s_over_g = engine(g, k * T * rho, tol, over_g=True).log_value
             with np.errstate(divide="ignore", over="ignore"):
-                ln_i = ln_geo + 2.0 * (np.log(T) + np.log(ks)) + ln_s_over_g
+                ln_i = ln_geo + 2.0 * (np.log(T) + np.log(ks))
+                if type(ln_i) is np.ndarray and ln_i.shape == ln_s_over_g.shape:  # in place: the same values
+                    ln_i += ln_s_over_g
+                else:
+                    ln_i = ln_i + ln_s_over_g
                 if mu is not None:
                     ln_i = ln_i + np.log(mu(n))
-                return np.exp(ln_i)
+                return np.exp(ln_i, out=ln_i) if type(ln_i) is np.ndarray else np.exp(ln_i)
 
         return f
 
