@@ -52,6 +52,7 @@ from analysis.models.registry import SLOPE, roughness_g
 INFORMATIVE_FRACTION = 0.05  # measurements whose value is >= 5 % of the peak carry the shape
 POOR_FIT_P = 1e-3
 GRID_SERIES_TOL = 1e-6  # the start grid only ranks starts: a B-K series summed to 1e-6 there (~0.26 ms less)
+Z975 = float(special.ndtri(0.975))  # the normal 97.5 % quantile
 GRID_LIMIT = 1200  # start-grid rows costed before the multistart (every combination up to 3 parameters)
 Covariance = Literal["scaled", "unscaled"]
 
@@ -287,9 +288,11 @@ def fit_model(
     sd = np.asarray(stderr, dtype=np.float64).ravel()
     if yv.shape != sd.shape:
         raise ValueError(f"fit {model}: values and stderr differ in length")
-    if not (np.all(np.isfinite(yv)) and np.all(np.isfinite(sd))):
+    if not math.isfinite(float(yv.sum()) + float(sd.sum())) and not (  # the sums: one pass when all finite
+        np.all(np.isfinite(yv)) and np.all(np.isfinite(sd))
+    ):
         raise ValueError(f"fit {model}: non-finite input")
-    if np.any(sd <= 0):
+    if sd.size and float(sd.min()) <= 0:
         raise ValueError(f"fit {model}: standard errors must be positive")
     ti, tr, phi = _geometry(theta_i, theta_r, phi_r, yv.size, model)
     spec = model_spec(model)
@@ -342,19 +345,19 @@ def fit_model(
         return _failed(why="model is not finite at the fitted angles", **base)
     pred = s * f
     resid = yv - pred
-    chi2 = float(np.sum((resid / sd) ** 2))
+    chi2 = float(np.add.reduce((resid / sd) ** 2))  # np.sum's value
     dof = n - k
     birge2 = chi2 / dof if dof > 0 else 1.0
     inflate = covariance_mode == "scaled" and dof > 0 and birge2 > 1.0
     s2 = birge2 if inflate else 1.0
     cov, cond = covariance(jac, s2)
-    sd_int = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sd_int = np.sqrt(np.maximum(np.diag(cov), 0.0))  # np.clip's values
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = cov / np.outer(sd_int, sd_int)
-    corr = np.clip(np.where(np.isfinite(corr), corr, 0.0), -1.0, 1.0)
+    corr = np.minimum(np.maximum(np.where(np.isfinite(corr), corr, 0.0), -1.0), 1.0)
     corr.flat[:: corr.shape[0] + 1] = 1.0  # the diagonal
     tq = (
-        (float(special.stdtrit(dof, 0.975)) if inflate else float(special.ndtri(0.975)))
+        (float(special.stdtrit(dof, 0.975)) if inflate else Z975)
         if dof > 0
         else math.inf
     )
@@ -418,7 +421,7 @@ def fit_model(
         non_identifiable=non_ident,
         correlation_names=corr_names,
         correlation=corr,
-        rmse=float(np.sqrt(np.mean(resid**2))),
+        rmse=math.sqrt(float(np.add.reduce(resid**2)) / resid.size),  # np.mean's value
         chi2=chi2,
         chi2_reduced=chi2 / dof if dof > 0 else None,
         dof=dof,
