@@ -755,9 +755,14 @@ def _levenberg_marquardt_2(
     while any(active) and it < max_iterations:
         it += 1
         idx = [s for s in range(m) if active[s]]
-        bounded = fix is not None or any(
-            x <= lo[j] or x >= hi[j] for s in idx for j, x in enumerate(U[s])
-        )
+        bounded = fix is not None
+        if not bounded:
+            lo0, lo1, hi0, hi1 = lo[0], lo[1], hi[0], hi[1]
+            for s in idx:
+                x0, x1 = U[s]
+                if x0 <= lo0 or x0 >= hi0 or x1 <= lo1 or x1 >= hi1:
+                    bounded = True
+                    break
         trial_rows: list[int] = []
         trials: list[list[float]] = []
         info: list[tuple[float, float]] = []  # (predicted decrease, g . step) per trial
@@ -765,7 +770,7 @@ def _levenberg_marquardt_2(
             g, gn, h, ui, c0 = G[s], NN[s], H[s], U[s], C[s]
             hh = [[0.5 * h[0][0], 0.5 * h[0][1]], [0.5 * h[1][0], 0.5 * h[1][1]]]
             if not bounded:
-                keep = [True, True]
+                keep = _KEEP_BOTH
                 A = hh if _pd_closed(hh) else gn
             else:
                 frozen = [fixed[j] or (ui[j] <= lo[j] and g[j] > 0) or (ui[j] >= hi[j] and g[j] < 0)
@@ -841,10 +846,13 @@ def _levenberg_marquardt_2(
     return np.array(U), cost, np.array(converged), it, state_out
 
 
+_KEEP_BOTH = (True, True)
+
+
 def _pd_closed(h: list[list[float]]) -> bool:
     """`_curvature`'s 2 x 2 test: finite, positive definite (det > 1e-10 of the top eigenvalue^2)."""
     a, b, c = h[0][0], h[0][1], h[1][1]
-    if not all(math.isfinite(x) for x in (a, b, c, h[1][0])):
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and math.isfinite(h[1][0])):
         return False
     half = 0.5 * (a + c)
     top = half + math.sqrt(max(half * half - (a * c - b * b), 0.0))
