@@ -36,7 +36,13 @@ the per-start arithmetic in Python floats (vh-series, two starts: ~0.68 ms per i
 points and steps as arrays, its masked divides and finiteness masks only where needed, the 2 x 2
 solves unrolled, no gathered copies when every start is active: the explore phase's iteration
 (bench seeds, 8.6 calls per fit) ~0.44-0.49 ms -> ~0.34-0.38 ms, its model call (Problem.shapes)
-~0.16-0.18 -> ~0.13-0.14 ms, the steps bitwise the same.
+~0.16-0.18 -> ~0.13-0.14 ms, the steps bitwise the same. Then the per-start state (u, cost,
+g = J^T r, J^T J, H) in Python floats, the arrays (r, J, f, df/du) kept as rows of the stencil batch
+they came from (no gathers, stacked once at the end), g and J^T J for the batch in one matmul each,
+the stencil's steps and points in Python floats (the same IEEE operations as the array code), its
+sums as matmuls: ~13-15 % less CPU per vh-series fit, ~20 % per corrected-bk fit (interleaved runs on
+the bench seeds, a loaded machine); chi^2 within 3e-13 relative and parameters within 1e-7 standard
+errors of the previous code's, the same evaluations.
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
