@@ -516,11 +516,11 @@ def _g_ranges(
 ) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
     """(min g, max g) of g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 over every measurement and
     over the `informative` ones, for a model with sigma and wavelength, else (None, None);
-    `colocated` (theta_r = theta_i): the cosines computed once."""
+    `colocated` (theta_r = theta_i everywhere, `is_colocated`): the cosines computed once."""
     if "sigma" not in params or "wavelength" not in params or ti.size == 0:
         return None, None
     ci = cosd(ti)
-    g = roughness_g(params, ci, ci if colocated and np.array_equal(ti, tr) else cosd(tr))
+    g = roughness_g(params, ci, ci if colocated else cosd(tr))
     gi = g[informative]
     return (float(g.min()), float(g.max())), ((float(gi.min()), float(gi.max())) if gi.size else None)
 

@@ -112,10 +112,18 @@ class ParameterSet:
         model parameters dropped), natural units, one value per row."""
         if u.ndim != 2:
             u = np.atleast_2d(u)
+        return self._with_ties(self._free_natural(u))
+
+    def _free_natural(self, u: np.ndarray) -> np.ndarray:
+        """The free parameters' natural values (rows of u), each clipped to its bounds."""
         log, lo, hi, all_log = self._natural_map()
         e = np.exp(np.minimum(np.maximum(u, -700.0), 700.0))  # np.clip's values, without its dispatch
         v = e if all_log else np.where(log, e, u)
-        v = np.minimum(np.maximum(v, lo), hi)
+        return np.minimum(np.maximum(v, lo), hi)
+
+    def _with_ties(self, v: np.ndarray) -> dict[str, np.ndarray]:
+        """{model parameter: values} from the free parameters' natural values v (rows): ties applied,
+        tie inputs that are not model parameters dropped."""
         values = {p.name: v[:, j] for j, p in enumerate(self.free)}
         for t in self.ties:
             values[t.name] = t.value(values)
@@ -139,17 +147,9 @@ class ParameterSet:
     def coordinates_and_natural(self, u: Sequence[float]) -> tuple[dict[str, float], dict[str, float]]:
         """({free coordinate: its natural value}, `natural(u)`) of one vector, as floats, from one
         pass (the same values as `Parameter.to_natural` and `model_kwargs`)."""
-        row = np.asarray(u, dtype=float)[None, :]
-        log, lo, hi, all_log = self._natural_map()
-        e = np.exp(np.minimum(np.maximum(row, -700.0), 700.0))
-        v = np.minimum(np.maximum(e if all_log else np.where(log, e, row), lo), hi)
+        v = self._free_natural(np.asarray(u, dtype=float)[None, :])
         coords = dict(zip([p.name for p in self.free], v[0].tolist(), strict=True))
-        values = {p.name: v[:, j] for j, p in enumerate(self.free)}
-        for t in self.ties:
-            values[t.name] = t.value(values)
-        for t in self.ties:
-            values.pop(t.denominator, None)
-        return coords, {k: float(x[0]) for k, x in values.items()}
+        return coords, {k: float(x[0]) for k, x in self._with_ties(v).items()}
 
     def natural(self, u: Sequence[float]) -> dict[str, float]:
         """model_kwargs of one vector, as floats."""
