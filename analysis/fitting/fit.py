@@ -288,9 +288,7 @@ def fit_model(
     sd = np.asarray(stderr, dtype=np.float64).ravel()
     if yv.shape != sd.shape:
         raise ValueError(f"fit {model}: values and stderr differ in length")
-    if not math.isfinite(float(yv.sum()) + float(sd.sum())) and not (  # the sums: one pass when all finite
-        np.all(np.isfinite(yv)) and np.all(np.isfinite(sd))
-    ):
+    if not (np.isfinite(yv).all() and np.isfinite(sd).all()):
         raise ValueError(f"fit {model}: non-finite input")
     if sd.size and float(sd.min()) <= 0:
         raise ValueError(f"fit {model}: standard errors must be positive")
@@ -345,13 +343,13 @@ def fit_model(
         return _failed(why="model is not finite at the fitted angles", **base)
     pred = s * f
     resid = yv - pred
-    chi2 = float(np.add.reduce((resid / sd) ** 2))  # np.sum's value
+    chi2 = float(np.sum((resid / sd) ** 2))
     dof = n - k
     birge2 = chi2 / dof if dof > 0 else 1.0
     inflate = covariance_mode == "scaled" and dof > 0 and birge2 > 1.0
     s2 = birge2 if inflate else 1.0
     cov, cond = covariance(jac, s2)
-    sd_int = np.sqrt(np.maximum(np.diag(cov), 0.0))  # np.clip's values
+    sd_int = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = cov / np.outer(sd_int, sd_int)
     corr = np.minimum(np.maximum(np.where(np.isfinite(corr), corr, 0.0), -1.0), 1.0)
@@ -421,7 +419,7 @@ def fit_model(
         non_identifiable=non_ident,
         correlation_names=corr_names,
         correlation=corr,
-        rmse=math.sqrt(float(np.add.reduce(resid**2)) / resid.size),  # np.mean's value
+        rmse=math.sqrt(float(np.mean(resid**2))),
         chi2=chi2,
         chi2_reduced=chi2 / dof if dof > 0 else None,
         dof=dof,

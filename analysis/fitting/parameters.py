@@ -145,12 +145,9 @@ class ParameterSet:
         return cached
 
     def coordinates_and_natural(self, u: Sequence[float]) -> tuple[dict[str, float], dict[str, float]]:
-        """({free coordinate: its natural value}, `natural(u)`) of one vector, as floats, from one
-        pass (the same values as `Parameter.to_natural` and `model_kwargs`)."""
+        """({free coordinate: its natural value}, {every parameter: its natural value}) of one
+        vector, as floats, from one pass (the same values as `Parameter.to_natural` and
+        `model_kwargs`)."""
         v = self._free_natural(np.asarray(u, dtype=float)[None, :])
         coords = dict(zip([p.name for p in self.free], v[0].tolist(), strict=True))
         return coords, {k: float(x[0]) for k, x in self._with_ties(v).items()}
-
-    def natural(self, u: Sequence[float]) -> dict[str, float]:
-        """model_kwargs of one vector, as floats."""
-        return {k: float(v[0]) for k, v in self.model_kwargs(np.asarray(u, dtype=float)[None, :]).items()}

@@ -980,7 +980,7 @@ def covariance(jac: np.ndarray, s2: float) -> tuple[np.ndarray, float]:
                     for x, kept in zip(svl, keep, strict=True)])
     cov = (vt.T * inv) @ vt * s2
     # a subnormal smallest singular value: the condition number is inf
-    cond = (svl[0] / svl[-1] if svl[0] / svl[-1] < math.inf else math.inf) if svl[-1] > 0 else math.inf
+    cond = svl[0] / svl[-1] if svl[-1] > 0 else math.inf  # overflows to inf
     if not all(keep):
         null = vt[~np.array(keep)]
         cov = cov + (null.T @ null) * 1e300
