@@ -32,6 +32,22 @@ the cheapest exact representation:
    characteristic function of the peak at 2 pi/h, exp(-w^2 (1 - cos 2 pi/h)) for a Poisson peak;
    h is the largest stride keeping 4 of those below tol/4, with w taken 15 % smaller because the
    exp(-a/m) factor and the cut at m = 1 raise it (measured; tests compare with the exact sum).
+   Where that rule allows no stride because m = 1 is near the peak (g ~ 30-100), a proven one
+   does. The identity h sum_j t(r + j h) - S = sum_(k=1)^(h-1) T(2 pi k/h) e^(2 pi i k r/h), with
+   T(theta) = sum_(m>=1) t_m e^(-i m theta), is exact with the cut included (the terms below m = 1
+   are zero), so a strided walk may stop at the last member >= 1 of its class. The weight is a
+   Laplace transform, h(m) = int_0^inf e^(-m s) phi(s) ds with phi(s) = J0(2 sqrt(p s)) (gauss,
+   p = q^2/4; |phi| <= 1) or s J0(q s) (exp; |phi| <= s), so that
+       T(theta) = e^-g int_0^inf phi(s) (exp(g e^(-s - i theta)) - 1) ds,
+       |T(theta)| <= e^-g int_0^g psi(ln(g/u)) |exp(u e^(-i theta)) - 1| du/u   (u = g e^-s),
+   psi = 1 or s. Bounding |e^w - 1| by e^|w| - 1 on u <= 1 and by e^(u cos theta) + 1 above gives
+   e^-g B(cos theta) with B growing in cos theta (bk_series_kernel._alias_b: Ein(1), ln g and
+   e^(g c) 2/(g c) terms); k = 1, h-1 at cos(2 pi/h), the others below cos(4 pi/h). The stride
+   comes from the bound's leading term against an estimate of S (one less if the whole bound then
+   exceeds tol/8 of it), and the walk is kept only if the bound is <= tol/4 of the walk's own sum
+   (else the exact walk). The bound holds for any p, but it ignores
+   the q-factor's smoothing, so it strides only where e^-g is small against tol S; tests check it
+   against 30-digit sums of every residue class.
 4. Gauss-Hermite (windows beyond m ~ 4096): the integral of the smooth summand, which differs from
    the integer sum by about 2 exp(-2 pi^2 w^2), with N = 6..32 nodes from a table of the largest
    skewness |c3| each N handles at the tolerance level (calibrated against a 96-node rule). l(m)

@@ -40,6 +40,10 @@ SQRT2 = math.sqrt(2.0)
 _STRIDE_MAX = 4096.0
 # series_kernel visits the points of calls from this size on grouped by ln g, in this many groups
 _GROUP_MIN = 256
+_EIN1 = 1.317902151454404  # Ein(1) = sum_k 1/(k k!)
+_C2 = 1.1464990725286428  # sum_k 1/(k^2 k!)
+_LN2 = math.log(2.0)
+_LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
 _NGROUP = 256
 
 @njit(cache=True, error_model="numpy")
@@ -180,7 +184,7 @@ def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: float, lhi: np.ndarray,
-          llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
+          llo: np.ndarray, invm: np.ndarray, cut_ok: bool) -> tuple[float, int, float]:
     """Sum of the terms at m = mc + j h, times h, walking out from mc until the tails are bounded.
 
     Called with h >= 2 (the exact sum, h = 1, is `_walk1`): the trapezoidal rule of the smooth
@@ -192,7 +196,9 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     there the ratio R of the last two terms bounds every later one and the tail is below the
     geometric series e R/(1-R). Below m = 4 the exp walk goes on to m = 1 (left) or past it (right).
     Returns ln(S/g), the number of terms (-1 if a strided walk reached m < 1 before its tail was
-    negligible: the caller then sums exactly) and the relative tail bound."""
+    negligible: the caller then sums exactly; with ``cut_ok`` the left side then ends, complete: the
+    terms below m = 1 are zero in the exact aliasing identity _one's proven bound uses) and the
+    relative tail bound."""
     ntab = lhi.size
     mc = min(max(mc, 1), ntab - 2)
     hc = 1.0 if gauss else 1.0 / _hexp(float(mc), p)
@@ -224,6 +230,8 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     m = mc
     while m > 1:
         if m - h < 1:
+            if cut_ok:  # every member >= 1 of the residue class is summed (_one: the proven bound)
+                break
             return 0.0, -1, math.inf
         m -= h
         e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
@@ -339,6 +347,37 @@ def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi
 
 
 @njit(cache=True, error_model="numpy")
+def _alias_b(gauss: bool, g: float, lng: float, eg: float, c: float) -> float:
+    """e^-g B(c) with eg = e^-g: B(c) >= e^g |T(theta)| for every theta with cos(theta) <= c
+    (g >= 2), where T(theta) = sum_(m>=1) t_m e^(-i m theta) is the Fourier sum of the terms
+    (bk_series.py, step 3):
+
+        e^g |T| <= int_0^g psi(ln(g/u)) |exp(u e^(-i theta)) - 1| du/u,  psi = 1 (gauss), s -> s (exp).
+    On u <= 1, |e^w - 1| <= e^|w| - 1: Ein(1) = sum 1/(k k!) (gauss); ln g Ein(1) + sum 1/(k^2 k!)
+    (exp). On 1 <= u <= g, |e^w - 1| <= e^(u c) + 1: ln g (exp: ln(g)^2/2) from the 1, and from
+    e^(u c)/u the integral J(c) <= ln g for c <= 0, else <= e^(g c/2) ln(g/2) on [1, g/2] plus
+    (2/g) e^(g c)/c on [g/2, g] (exp: times ln g >= psi). B grows with c."""
+    if c <= 0.0:
+        return eg * ((_EIN1 + 2.0 * lng) if gauss else (lng * _EIN1 + _C2 + 1.5 * lng * lng))
+    jc = math.exp(-g * (1.0 - 0.5 * c)) * (lng - _LN2) + 2.0 / (g * c) * math.exp(-g * (1.0 - c))
+    if gauss:
+        return eg * (_EIN1 + lng) + jc
+    return eg * (lng * _EIN1 + _C2 + 0.5 * lng * lng) + lng * jc
+
+
+@njit(cache=True, error_model="numpy")
+def _alias(gauss: bool, g: float, lng: float, h: int) -> float:
+    """A bound on sum_(k=1)^(h-1) |T(2 pi k/h)|, the aliasing of the stride-h sum (_walk), in the
+    units of S: T at 2 pi k/h and 2 pi (h-k)/h are conjugate, k = 1 and h-1 have cos(2 pi/h), every
+    other k at most cos(4 pi/h), and B grows with c."""
+    eg = math.exp(-g)
+    a = _alias_b(gauss, g, lng, eg, math.cos(2.0 * math.pi / h)) * (2.0 if h > 2 else 1.0)
+    if h > 3:
+        a += (h - 3) * _alias_b(gauss, g, lng, eg, math.cos(4.0 * math.pi / h))
+    return a
+
+
+@njit(cache=True, error_model="numpy")
 def _c3(gauss: bool, m: float, p: float, w: float) -> float:
     """(sqrt(2) w)^3 l'''(m*)/6 from the Stirling model."""
     rx = 1.0 / (m + 1.0)
@@ -379,9 +418,10 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
     (per call).
 
     Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
-    whose window stays below m = 4096: strided walk on integer nodes, exact walk if the stride
-    would be 1 or the peak lies too close to m = 1. Beyond: Gauss-Hermite on the real summand,
-    with the node count from the calibrated |c3| table (exact or strided walk if none fits)."""
+    whose window stays below m = 4096: strided walk on integer nodes (the measured rule; where the
+    peak lies too close to m = 1 for it, the proven one, _alias), exact walk if the stride would be
+    1. Beyond: Gauss-Hermite on the real summand, with the node count from the calibrated |c3|
+    table (exact or strided walk if none fits)."""
     ntab = lhi.size
     m0 = 1.0
     mc = 1  # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
@@ -418,22 +458,50 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                 # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
                 return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
             mc = int(mstar + 0.5)
-        # stride h of the trapezoidal walk: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is
-        # exact for a Poisson peak of variance w^2 (its characteristic function); exp(-a/m) and the
-        # cut at m = 1 make it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is
-        # taken 15 % smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
+        # stride h of the trapezoidal walk, two rules:
+        # (a) measured: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is exact for a Poisson
+        #     peak of variance w^2 (its characteristic function); exp(-a/m) and the cut at m = 1 make
+        #     it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is taken 15 %
+        #     smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
+        # (b) proven, where (a) allows no stride (the cut at m = 1 is near): the aliasing is at most
+        #     _alias (bk_series.py, step 3), a bound that holds with the cut included. h from its
+        #     leading term 4 e^(-g (1 - c))/(g c) against an estimate of S, walked only if _alias meets
+        #     tol/8 of that estimate, and kept only if it meets tol/4 of the walk's own sum.
         we = 0.85 * w
+        hstride = 1
         if we * we > 0.5 * lalias:  # then 1 - lalias/we^2 > -1: the acos is below pi and h >= 2
             # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
             x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
             x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
             far1 = x1 < -(2.0 * D + 10.0)
             hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we))) if far1 else 1
-            if hstride >= 2:
-                lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm)
-                if n > 0:
-                    # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
-                    # is at most 4 exp(-lalias) = tol/4
+        if hstride >= 2:
+            lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm, False)
+            if n > 0:
+                # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
+                # is at most 4 exp(-lalias) = tol/4
+                return lv, b + 0.25 * tol, n
+        elif g - lng >= lalias - _LN_GATE:
+            # (b) keeps a stride only if _alias >= e^-g Ein(1) is <= tol/4 of the sum, and the sum is
+            # <= 2/g (1 + tol) (h(m) <= 1/m, E[1/M; M >= 1] <= 2/g): so g - ln g >= ln(2 Ein(1)/tol)
+            # - tol >= ln(2.58/tol) wherever it passes, and this test skips no point that could
+            mcc = min(max(mc, 1), ntab - 2)
+            if mcc > 15:
+                lest = _l_real(gauss, float(mcc), g, lng, p, mcc - g)
+            else:
+                lest = (mcc - 1) * lng - g + lhi[mcc] + llo[mcc]
+                lest += -p * invm[mcc] if gauss else math.log(_hexp(float(mcc), p))
+            lest += lng + math.log(2.5 * w)  # ln S ~ ln t_mc + ln(sqrt(2 pi) w)
+            c1 = 1.0 - (D - lest - lng + math.log(8.0) + (0.0 if gauss else math.log(lng))) / g
+            hp = int(2.0 * math.pi / math.acos(c1)) if c1 > -1.0 else 1
+            a = _alias(gauss, g, lng, hp) if hp >= 2 else math.inf
+            sest = 0.125 * tol * math.exp(lest)
+            if a > sest and hp > 2:
+                hp -= 1
+                a = _alias(gauss, g, lng, hp)
+            if a <= sest:
+                lv, n, b = _walk(gauss, g, lng, p, mc, hp, tol, lhi, llo, invm, True)
+                if a <= 0.25 * tol * math.exp(lv + lng):  # the proof's check, on the walk's own sum
                     return lv, b + 0.25 * tol, n
     # the one call site of the exact walk (inlined: no reference counting of the table arguments)
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)

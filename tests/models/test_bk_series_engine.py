@@ -328,3 +328,63 @@ def test_walks_end_where_the_terms_underflow() -> None:
         r = fn(np.array([1e-300, 1e-200]), np.array([0.0, 2.0]), 1e-10)
         assert np.all(r.n_terms <= 6) and np.all(r.bound == 0.0)
         assert np.all(np.isfinite(r.log_value))
+
+
+# --------------------------------------------------------------------------- the proven stride rule
+def _mp_terms(kind: str, g: float, q: float, n: int) -> list:
+    """t_1 .. t_n in mpmath (30 digits), from the equations (series_reference's summand)."""
+    with mp.workdps(30):
+        G, Q = mp.mpf(g), mp.mpf(q)
+        pois = mp.exp(-G) * G  # e^-g g^m / m!, m = 1
+        out = []
+        for m in range(1, n + 1):
+            h = mp.exp(-(Q * Q) / (4 * m)) / m if kind == "gauss" else m / (m * m + Q * Q) ** mp.mpf(1.5)
+            out.append(pois * h)
+            pois = pois * G / (m + 1)
+        return out
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_aliasing_bound_holds_for_every_residue_class(kind: str) -> None:
+    """The stride-h sum h sum_j t(r + j h) differs from S by at most the kernel's _alias bound
+    (bk_series.py, step 3), for every residue class r, the cut at m = 1 included; mpmath sums on
+    random (g, q, h) that nothing was tuned on (above the sums' own rounding, 1e-26 S). The bound is
+    also not vacuous: the worst case is within a factor 1e3 of it."""
+    from analysis.models.bk_series_kernel import _alias
+
+    rng = np.random.default_rng(2027 if kind == "gauss" else 2028)
+    worst = 0.0
+    for _ in range(40):
+        g = float(10 ** rng.uniform(np.log10(4.0), np.log10(150.0)))
+        q = float(10 ** rng.uniform(-2.0, 1.0) * np.sqrt(g))
+        h = int(rng.integers(2, 9))
+        n = int(g + 20.0 * np.sqrt(g) + 60.0)
+        t = _mp_terms(kind, g, q, n)
+        with mp.workdps(30):
+            s = mp.fsum(t)
+            bound = _alias(kind == "gauss", g, float(np.log(g)), h)
+            for r in range(h):
+                err = float(abs(h * mp.fsum(t[m - 1] for m in range(r if r else h, n + 1, h)) - s))
+                floor = 1e-26 * float(s)  # the 30-digit sums' own rounding
+                assert err <= bound + floor, f"{kind} g={g:.4g} q={q:.4g} h={h} r={r}: {err:.3g}"
+                if err > floor:
+                    worst = max(worst, err / bound)
+    assert worst > 1e-3
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_strides_near_the_cut_meet_the_tolerance_against_mpmath(kind: str) -> None:
+    """Wide peaks whose left tail reaches m = 1 (g 30..90, q small), where only the proven rule
+    strides: error <= tol against mpmath at tol 1e-6 and 1e-10, and at most 40 terms from g = 45 on
+    (the exact walk, which the measured rule leaves to some of these points, takes 69-111), so the
+    rule is exercised. Seeds of no other test."""
+    rng = np.random.default_rng(303 if kind == "gauss" else 304)
+    g = 10 ** rng.uniform(np.log10(30.0), np.log10(90.0), 14)
+    q = np.sqrt(g) * 10 ** rng.uniform(-2.0, 0.0, 14)
+    ref = np.array([float(mp.log(series_mp(kind, float(a), float(b)))) for a, b in zip(g, q, strict=True)])
+    for tol in (1e-6, 1e-10):
+        res = FUNCS[kind](g, q, tol=tol)
+        err = np.abs(res.log_value - ref)
+        assert err.max() <= tol, f"{kind} tol={tol}: max error {err.max():.3g}"
+        assert np.all(res.bound <= tol)
+        assert res.n_terms[g >= 45.0].max() < 40  # the exact walk: 69-111 terms at some of them
