@@ -14,7 +14,11 @@ arrays to a compiled function that is not inlined increments and decrements each
 count (atomic operations); perf showed NRT_incref/NRT_decref in ~6 % of the samples. Inlining them
 cut the kernel's CPU time on the mixed sample by ~8 % (320 vs 346 ns per point, tol 1e-10, best of
 8 rounds) for ~1 s more compilation. ``_walk1`` now has one call site too (the end of ``_one``) and
-is inlined.
+is inlined. Inlining still left an increment and a decrement per array argument of each inlined
+call (five per point: the table rows, gh, rules; three per walk): series_kernel now hands them
+on as ``carray`` views of their data pointers, which carry no reference count (SERIES4: results
+bitwise identical on 360000 evaluations; CPU -4 to -5 % on the mixed sample, -9 to -11 % on the
+points whose terms decrease from m = 1, JIT, interleaved).
 
 Per-point cost (issue 10 item 4, gauss, tol 1e-10, 20000 mixed points, JIT, CPU ns per point, best
 of interleaved rounds on a shared machine): 322 before this revision, 290 after, from (a) the walks'
@@ -31,7 +35,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import carray, njit, types
+from numba.extending import intrinsic
 
 LN_2PI = math.log(2.0 * math.pi)
 SQRT2 = math.sqrt(2.0)
@@ -45,6 +50,15 @@ _C2 = 1.1464990725286428  # sum_k 1/(k^2 k!)
 _LN2 = math.log(2.0)
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
 _NGROUP = 256
+
+@intrinsic
+def _data(typingctx, arr):  # noqa: ANN001, ANN202 (a numba intrinsic: typing and code generation)
+    """The data pointer of a C-contiguous array (for carray views that carry no reference count)."""
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        return context.make_array(signature.args[0])(context, builder, args[0]).data
+
+    return types.CPointer(arr.dtype)(arr), codegen
+
 
 @njit(cache=True, error_model="numpy")
 def _lnh(gauss: bool, m: float, lnm: float, p: float) -> float:
@@ -529,9 +543,15 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
 
     tabs: rows -ln m! - ln m (hi, lo), -ln m! (hi, lo), 1/m. gh: Gauss-Hermite rules (see _quadrature).
     rules[j] = (|c3| limit, rule index, nodes, largest node) for the tolerance level, |c3| ascending."""
-    lhi = tabs[0] if gauss else tabs[2]
-    llo = tabs[1] if gauss else tabs[3]
-    invm = tabs[4]
+    # views of the tables without a reference count (carray of the data pointers; the caller's arrays
+    # keep the memory alive): numba increments and decrements the count of every array argument of
+    # each inlined call, an atomic operation, five per point and three per walk otherwise
+    ntab = tabs.shape[1]
+    lhi = carray(_data(tabs[0] if gauss else tabs[2]), ntab)
+    llo = carray(_data(tabs[1] if gauss else tabs[3]), ntab)
+    invm = carray(_data(tabs[4]), ntab)
+    gh = carray(_data(gh), gh.shape)
+    rules = carray(_data(rules), rules.shape)
     D = math.log(1.0 / tol) + math.log(8.0)
     zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
