@@ -28,7 +28,12 @@ possible, (c) large calls evaluated grouped by ln g so that the branches predict
 not kept (no net gain measured): a degree-8 Taylor polynomial instead of libm exp for the small
 ratio arguments (exact walks -4 %, walks from m = 1 +5 %); an exp with its own 64-entry table
 (slower in the walks than glibc's); the tables interleaved per m for the strided walk's lookups
-(the trial, which built them per call, was slower)."""
+(the trial, which built them per call, was slower). SERIES4 tried, and did not keep, walks in blocks
+of 8 terms computed independently from the tables with a branch-free exp (degree-12 polynomial,
+2^k from the bits; 2.2 vs 5.5 ns per element in a loop numba's LLVM vectorises): a fixed 8-term
+loop is unrolled and, numba leaving SLP vectorisation off, stays scalar, and a run-time count ran
+the scalar remainder; +20 % CPU on the mixed sample (359 vs 300 ns per point); that exp in the
+existing walks, scalar, was +4 to +8 % against glibc's."""
 
 from __future__ import annotations
 
