@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "models"))
 
 BASELINE_COMMIT = "80abeead32faa52599e6f458679c0c192ca76202"  # numpy log-space engine (issue 10)
-# the compiled kernel before the SERIES3 revision (its JIT form, timed in the same run on the same points)
-KERNEL_COMMIT = "ad06ee18fac5e7298fa670389101906e257e1d4c"
+# the compiled kernel before the SERIES4 revision (its JIT form, timed in the same run on the same points)
+KERNEL_COMMIT = "84fe3d30069edc77c66bc552717f4e70998ed16d"
 KERNEL = "analysis/models/bk_series_kernel.py"
 ENGINE = "analysis/models/bk_series.py"
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14, 1e-15)
@@ -126,6 +126,47 @@ def _jit_gaussian(commit: str | None):
         return out, nterms
 
     return gaussian, ""
+
+
+def _fourier(g: float, q: float, theta: float) -> float:
+    """|T(theta)|/S = |sum_m t_m e^(-i theta m)| / sum_m t_m (gauss, every term in double precision):
+    at theta = 2 pi/h, the leading aliasing of the stride-h sum relative to S."""
+    from scipy.special import gammaln
+
+    m = np.arange(1.0, g + 40.0 * np.sqrt(g) + 10.0 * q + 200.0)
+    ell = m * np.log(g) - g - gammaln(m + 1.0) - np.log(m) - q * q / (4.0 * m)
+    t = np.exp(ell - ell.max())
+    return float(abs(np.sum(t * np.exp(-1j * theta * m))) / np.sum(t))
+
+
+def _peak_widths(g: np.ndarray, q: np.ndarray, now, prev) -> list[tuple]:
+    """The peak class (neither decreasing from m = 1 nor Gauss-Hermite) by the width at its peak:
+    (w from, to, points, median g, mean terms before (prev, or nan), now, share of all terms now,
+    a typical (g, q) of the row and its |T(pi)|/S for the rows below w = 5)."""
+    from analysis.models.bk_series_kernel import _d2, _peak_m
+
+    p = q * q / 4.0
+    lg = np.log(g)
+    peak = ~(lg - np.log(4.0) + 0.5 * p <= 0.0) & ~now.quadrature
+    idx = np.flatnonzero(peak)
+    w = np.array([1.0 / np.sqrt(max(-_d2(True, _peak_m(True, g[i], lg[i], p[i]), p[i]), 1e-300))
+                  for i in idx])
+    n_before = prev(g, q, TARGET_TOL)[1][idx] if prev else np.full(idx.size, np.nan)
+    n_now = now.n_terms[idx]
+    total = now.n_terms.sum()
+    rows = []
+    for lo, hi in ((0, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 8), (8, 12), (12, 20), (20, 40), (40, 100)):
+        sel = (w >= lo) & (w < hi)
+        if not sel.any():
+            continue
+        typ, tpi = "", ""
+        if hi <= 5:
+            j = idx[sel][np.argsort(g[idx[sel]])[sel.sum() // 2]]
+            typ = f"({g[j]:.3g}, {q[j]:.3g})"
+            tpi = f"{_fourier(g[j], q[j], np.pi):.1e}, {_fourier(g[j], q[j], 2.0 * np.pi / 3.0):.1e}"
+        rows.append((lo, hi, int(sel.sum()), float(np.median(g[idx[sel]])), float(n_before[sel].mean()),
+                     float(n_now[sel].mean()), float(n_now[sel].sum() / total), typ, tpi))
+    return rows
 
 
 def _err(lv: np.ndarray, ref_log: np.ndarray) -> np.ndarray:
@@ -303,6 +344,7 @@ def main() -> tuple[str, list[dict]]:
                       ("Gauss-Hermite", rt.quadrature)):
         _, rate = exp_equivalents(gaussian_series, gd[sel].copy(), qd[sel].copy(), TARGET_TOL, rounds=3)
         classes.append((name, int(sel.sum()), 1e9 / rate, float(rt.n_terms[sel].mean())))
+    widths = _peak_widths(gd, qd, rt, prev)
     gs, qs = sandpaper_sample(np.random.default_rng(3), N_DENSE)
     sand = []
     for tol in (1e-10, 1e-15):
@@ -382,6 +424,22 @@ def main() -> tuple[str, list[dict]]:
         out.append(f"| {name} | {n_} | {ns:.0f} | {mn:.1f} | {n_ * ns / total:.0%} |")
     out += [
         "",
+        f"The peak class by width w = (-l'')^-1/2 at the peak (gauss, tol {TARGET_TOL:.0e}, the same "
+        f"points): terms per point with the kernel of {KERNEL_COMMIT[:7]} and now. The stride-h sum "
+        "differs from S by sum_k T(2 pi k/h), T the Fourier sum of the terms; the last columns measure "
+        "|T|/S at pi and 2 pi/3 (strides 2 and 3) at the median-g point of each row below w = 5, every "
+        "term in double precision: where they exceed the tolerance, no stride can meet it and the peak "
+        "is summed term by term.",
+        "",
+        "| w | points | median g | terms before | terms now | share of all terms now | typical (g, q) "
+        "| abs T/S at pi, 2 pi/3 there |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for lo, hi, n_, gmed, before, now, share, typ, tpi in widths:
+        out.append(f"| {lo:g}-{hi:g} | {n_} | {gmed:.3g} | {before:.1f} | {now:.1f} | {share:.0%} | {typ} "
+                   f"| {tpi} |")
+    out += [
+        "",
         f"The demo's fit regime (sandpaper, very rough: sigma 0.3-30 um, sigma/T 0.1-3, lambda 0.4 um, "
         f"theta 0-90 deg in 5 deg steps; {gs.size} points; fits use tol 1e-15):",
         "",
@@ -438,7 +496,9 @@ def main() -> tuple[str, list[dict]]:
         "log-concave) is below tol/2. A wide peak below m ~ 4096: the same walk with a stride h > 1 "
         "(terms from a double-double ln m! table; trapezoidal rule on integer nodes; aliasing bounded "
         "through the Poisson characteristic "
-        "function exp(-w^2 (1 - cos 2 pi/h)) with margins). Beyond: Gauss-Hermite on the real summand "
+        "function exp(-w^2 (1 - cos 2 pi/h)) with margins; where m = 1 is too near the peak for that, a "
+        "proven bound of the aliasing from the Laplace form of h(m), which holds with the cut at m = 1, "
+        "checked against each walk's own sum). Beyond: Gauss-Hermite on the real summand "
         "in Loader's deviance form, nodes from the calibrated skewness table. Calls of 256 points or more "
         "are evaluated grouped by ln g (counting sort) so that neighbouring points take the same branches. "
         "See `bench/series.png`.",

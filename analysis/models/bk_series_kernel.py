@@ -32,8 +32,8 @@ ratio arguments (exact walks -4 %, walks from m = 1 +5 %); an exp with its own 6
 of 8 terms computed independently from the tables with a branch-free exp (degree-12 polynomial,
 2^k from the bits; 2.2 vs 5.5 ns per element in a loop numba's LLVM vectorises): a fixed 8-term
 loop is unrolled and, numba leaving SLP vectorisation off, stays scalar, and a run-time count ran
-the scalar remainder; +20 % CPU on the mixed sample (359 vs 300 ns per point); that exp in the
-existing walks, scalar, was +4 to +8 % against glibc's."""
+the scalar remainder; +9 to +40 % CPU on the mixed sample over four variants (the best 343 vs
+316 ns per point); that exp in the existing walks, scalar, was +5 to +7 % against glibc's."""
 
 from __future__ import annotations
 
