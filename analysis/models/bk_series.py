@@ -31,9 +31,10 @@ the cheapest exact representation:
    of the smooth summand on integer nodes. By the Poisson summation formula its aliasing is the
    characteristic function of the peak at 2 pi/h, exp(-w^2 (1 - cos 2 pi/h)) for a Poisson peak;
    h is the largest stride keeping 4 of those below tol/4, with w taken 15 % smaller because the
-   exp(-a/m) factor and the cut at m = 1 raise it (measured; tests compare with the exact sum).
-   Where that rule allows no stride because m = 1 is near the peak (g ~ 30-100), a proven one
-   does. The identity h sum_j t(r + j h) - S = sum_(k=1)^(h-1) T(2 pi k/h) e^(2 pi i k r/h), with
+   exp(-a/m) factor and the cut at m = 1 raise it (measured; tests compare with the exact sum);
+   this rule is used from h = 4 on only (at h = 2 and 3 dense samples found errors up to 2 tol).
+   Where that rule allows no stride (m = 1 near the peak, g ~ 30-100, or h < 4), a proven one
+   may. The identity h sum_j t(r + j h) - S = sum_(k=1)^(h-1) T(2 pi k/h) e^(2 pi i k r/h), with
    T(theta) = sum_(m>=1) t_m e^(-i m theta), is exact with the cut included (the terms below m = 1
    are zero), so a strided walk may stop at the last member >= 1 of its class. The weight is a
    Laplace transform, h(m) = int_0^inf e^(-m s) phi(s) ds with phi(s) = J0(2 sqrt(p s)) (gauss,

@@ -482,7 +482,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
         #     peak of variance w^2 (its characteristic function); exp(-a/m) and the cut at m = 1 make
         #     it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is taken 15 %
         #     smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
-        # (b) proven, where (a) allows no stride (the cut at m = 1 is near): the aliasing is at most
+        # (b) proven, where (a) allows no stride (the cut at m = 1 is near, or h < 4): the aliasing is at most
         #     _alias (bk_series.py, step 3), a bound that holds with the cut included. h from its
         #     leading term 4 e^(-g (1 - c))/(g c) against an estimate of S, walked only if _alias meets
         #     tol/8 of that estimate, and kept only if it meets tol/4 of the walk's own sum.
@@ -494,6 +494,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
             x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
             far1 = x1 < -(2.0 * D + 10.0)
             hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we))) if far1 else 1
+        # (a) only from h = 4 on: at h = 2 and 3 its margin fell short (SERIES4, dense random
+        # samples against the tol-1e-16 sums: error 1.09 tol at tol 1e-10, g = 18.5, q = 14.9;
+        # 1.99 tol at 1e-12, g = 21.7, q = 15.4; 1.07 tol at 1e-12 with h = 3, g = 28.3, q = 14.9).
+        # Restricted: no error above 0.66 tol on 2 x 300000 random points per kind at tol 1e-4 .. 1e-12
+        # (g 3-3000 and 12-60); those peaks go to (b) or the exact walk.
+        if hstride <= 3:
+            hstride = 1
         if hstride >= 2:
             lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm, False)
             if n > 0:

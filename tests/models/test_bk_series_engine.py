@@ -388,3 +388,28 @@ def test_strides_near_the_cut_meet_the_tolerance_against_mpmath(kind: str) -> No
         assert err.max() <= tol, f"{kind} tol={tol}: max error {err.max():.3g}"
         assert np.all(res.bound <= tol)
         assert res.n_terms[g >= 45.0].max() < 40  # the exact walk: 69-111 terms at some of them
+
+
+@pytest.mark.parametrize(("g", "q", "tol"), [(18.545105729576953, 14.94788274009907, 1e-10),
+                                             (21.67865068830465, 15.390732641746645, 1e-12)])
+def test_small_strides_that_missed_the_tolerance(g: float, q: float, tol: float) -> None:
+    """Two points where the measured stride rule took h = 2 and missed the tolerance (errors 1.09 tol
+    and 1.99 tol against mpmath before it was restricted to h >= 4, found by a dense scan)."""
+    lr = float(mp.log(series_mp("gauss", g, q)))
+    res = gaussian_series(g, q, tol=tol)
+    assert abs(float(res.log_value) - lr) <= tol
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_dense_small_stride_region_meets_1e12(kind: str) -> None:
+    """2000 random points (a seed no rule was set on) where a peak of width ~4-6 meets a moderate q,
+    the region of those misses: every error at tol 1e-12 within the tolerance of the exact integer
+    sum (double precision, ~3e-14 of rounding at these g)."""
+    rng = np.random.default_rng(2029 if kind == "gauss" else 2030)
+    g = rng.uniform(16.0, 30.0, 2000)
+    q = rng.uniform(12.0, 18.0, 2000)
+    res = FUNCS[kind](g, q, tol=1e-12)
+    ref = np.array([_exact_integer_sum(kind, a, b) for a, b in zip(g, q, strict=True)])
+    err = np.abs(res.log_value - ref)
+    i = int(err.argmax())
+    assert err[i] <= 1e-12 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
