@@ -501,13 +501,9 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
         # (g 3-3000 and 12-60); those peaks go to (b) or the exact walk.
         if hstride <= 3:
             hstride = 1
-        if hstride >= 2:
-            lv, n, b = _walk(gauss, g, lng, p, mc, hstride, tol, lhi, llo, invm, False)
-            if n > 0:
-                # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
-                # is at most 4 exp(-lalias) = tol/4
-                return lv, b + 0.25 * tol, n
-        elif g - lng >= lalias - _LN_GATE:
+        hw = hstride  # the stride walked, by rule (a), or (b) with cut_ok and its bound a
+        a = math.inf
+        if hstride < 2 and g - lng >= lalias - _LN_GATE:
             # (b) keeps a stride only if _alias >= e^-g Ein(1) is <= tol/4 of the sum, and the sum is
             # <= 2/g (1 + tol) (h(m) <= 1/m, E[1/M; M >= 1] <= 2/g): so g - ln g >= ln(2 Ein(1)/tol)
             # - tol >= ln(2.58/tol) wherever it passes, and this test skips no point that could
@@ -526,9 +522,17 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                 hp -= 1
                 a = _alias(gauss, g, lng, hp)
             if a <= sest:
-                lv, n, b = _walk(gauss, g, lng, p, mc, hp, tol, lhi, llo, invm, True)
-                if a <= 0.25 * tol * math.exp(lv + lng):  # the proof's check, on the walk's own sum
+                hw = hp
+        if hw >= 2:
+            # the one call site of the strided walk (each inlined copy costs compile time)
+            lv, n, b = _walk(gauss, g, lng, p, mc, hw, tol, lhi, llo, invm, hw != hstride)
+            if hw == hstride:
+                if n > 0:
+                    # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
+                    # is at most 4 exp(-lalias) = tol/4
                     return lv, b + 0.25 * tol, n
+            elif a <= 0.25 * tol * math.exp(lv + lng):  # (b): the proof's check, on the walk's own sum
+                return lv, b + 0.25 * tol, n
     # the one call site of the exact walk (inlined: no reference counting of the table arguments)
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n
