@@ -341,7 +341,7 @@ def marginal_var(
     """`_marginal_var` of solve_corrected_bk (Eqs. V2-V3) for the pixel columns cols of chi2, beta
     (N, P); s2, var_beta_n, n_hat, var_local, chi2_hat, beta_hat, var_local_b, var_n, var_b: (M,)
     per listed pixel (var_local ≤ 0: no local Laplace term, Eq. V2 on the nodes alone); dn: the
-    trapezoid weights. Moments about (n_hat, beta_hat)."""
+    trapezoid weights. Second moments about (n_hat, beta_hat), not central ones."""
     n_nodes = nodes.size
     root2 = math.sqrt(2.0)
     root2pi = math.sqrt(2.0 * math.pi)
@@ -354,9 +354,7 @@ def marginal_var(
         vl = var_local[m]
         local = vl > 0.0
         tot = 0.0
-        sn = 0.0
         snn = 0.0
-        sb = 0.0
         sbb = 0.0
         g0 = 0.0
         if local:
@@ -372,7 +370,6 @@ def marginal_var(
                 pb = math.exp(-0.5 * b * b) / root2pi
                 mass = sig * root2pi * z * g0
                 tot = mass
-                sn = mass * sig * (pa - pb) / z
                 snn = mass * vl * (1.0 + (a * pa - b * pb) / z)
                 sbb = mass * var_local_b[m]
         for k in range(n_nodes):
@@ -383,18 +380,15 @@ def marginal_var(
             q *= dn[k]
             y = beta[k, p] - beta_hat[m]
             tot += q
-            sn += q * x
             snn += q * x * x
-            sb += q * y
             sbb += q * (y * y + var_beta_n[m])
         if tot <= 0.0:  # no mass anywhere (cannot happen with n_hat inside the range): keep V2's local
             var_n[m] = max(vl, 0.0)
             var_b[m] = var_local_b[m]
             continue
-        xbar = sn / tot
-        ybar = sb / tot
-        var_n[m] = max(snn / tot - xbar * xbar, 0.0)
-        var_b[m] = max(sbb / tot - ybar * ybar, 0.0)
+        # second moments about the reported (n_hat, beta_hat), not central ones (Eq. V3)
+        var_n[m] = snn / tot
+        var_b[m] = sbb / tot
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -35,11 +35,13 @@ Algorithm (weights w_jp ≥ 0, y_jp = ln I_jp, all pixels p in array operations)
 4. covariance s² (JᵀWJ)⁻¹ for (a, β, z) at the solution, s² = χ²/(N_used − 3) for relative
    weights; σ_n = (n − 1) σ_z. Where that σ_n exceeds twice the scan's node spacing at n, the
    linearisation does not describe an n held in its bounds (σ_n ~ 1 on [1, 3]: median |error|/σ
-   0.24 on simulated sandpaper); there the variances are those of the likelihood over the bounded
-   range, flat in n, on the scan nodes k (trapezoid weights Δn_k):
-       p_k ∝ Δn_k exp(−(χ²_k − χ²_min) / (2 s²)),   Var n = Σ p_k (n_k − n̄)²,
-       Var β = Σ p_k (β_k − β̄)² + s² / Σ w δt²                                              (V2)
-   (β_k the profiled β at node k, the last term β's variance at fixed n). Where the
+   0.24 on simulated sandpaper); there σ² is the likelihood's second moment about the reported
+   value over the bounded range, flat in n, on the scan nodes k (trapezoid weights Δn_k):
+       p_k ∝ Δn_k exp(−(χ²_k − χ²_min) / (2 s²)),   σ_n² = Σ p_k (n_k − n̂)²,
+       σ_β² = Σ p_k (β_k − β̂)² + s² / Σ w δt²                                               (V2)
+   (β_k the profiled β at node k, the last term β's variance at fixed n; about n̂, not the
+   likelihood's mean n̄, since the map reports n̂ and E(n − n̂)² = Var n + (n̄ − n̂)²: n̂ on a
+   bound of a quadratic basin keeps σ_L, not √(1 − 2/π) σ_L). Where the
    linearisation is kept, χ²(n) can still hold a far basin of similar χ² beside a narrow minimum
    (simulated sandpaper at 640 x 480 and 2 MP: ~11 % of the pixels, n̂ in 1.05-1.2, linearised
    σ_n ~0.12 against errors ~0.36, no pixel within 0.6745 σ); the nodes cannot resolve the narrow
@@ -47,8 +49,9 @@ Algorithm (weights w_jp ≥ 0, y_jp = ln I_jp, all pixels p in array operations)
    the refined minimum) is integrated exactly over the range (truncated normal moments, erf) and
    the nodes carry the remainder:
        p_k ∝ Δn_k max(0, exp(−(χ²_k − χ²_min) / (2 s²)) − G(n_k)),   plus the mass of G,
-       Var n, Var β as in (V2) over both, G with mean (n̂, β̂) and Var β its linearised one   (V3)
-   (where n is well determined, G is the whole likelihood and Var n = σ_L² truncated to the range).
+       σ_n², σ_β² as in (V2) over both, G centred on (n̂, β̂) with its linearised σ_β²      (V3)
+   (where n is well determined, G is the whole likelihood and σ_n² = G's second moment about n̂
+   over the range: σ_L² inside it, σ_L² too with n̂ on a bound).
 Reported slope m = 1/(2√β), σ_m = 2 m³ σ_β; n and σ_n directly.
 """
 
@@ -400,6 +403,15 @@ def _refine_compiled(
     return out[0], out[1], out[2], out[3], out[4:10], iters, out[10], out[11]
 
 
+def trapezoid_weights(nodes: np.ndarray) -> np.ndarray:
+    """The trapezoid rule's weights Δn_k on the scan nodes (Eqs. V2-V3): (n_{k+1} − n_{k−1}) / 2
+    inside, half the end interval at either end (np.gradient's full end interval weighted a bound
+    twice: σ_n of a resolved quadratic basin with n̂ on the bound 3 % small)."""
+    dn = np.gradient(np.asarray(nodes, dtype=np.float64))
+    dn[[0, -1]] *= 0.5
+    return dn
+
+
 def _marginal_var(
     chi2: np.ndarray,
     beta: np.ndarray,
@@ -412,11 +424,13 @@ def _marginal_var(
     beta_hat: np.ndarray,
     var_local_b: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Var(n) and Var(β) of the likelihood exp(−χ²(n) / (2 s²)) over n ∈ [n_lo, n_hi] (flat in n)
-    on the scan nodes (trapezoid weights Δn_k): Eq. V2 where var_local ≤ 0, Eq. V3 (the local
-    basin's Laplace term, integrated exactly, plus the nodes' remainder) where var_local > 0 is the
-    linearised Var(n). Var(β) adds the conditional variance s² / s_tt (var_beta_n) at every node and
-    the linearised var_local_b in the local term. (P,) each; moments about (n_hat, beta_hat)."""
+    """σ_n² and σ_β²: the second moments about the reported (n_hat, beta_hat) of the likelihood
+    exp(−χ²(n) / (2 s²)) over n ∈ [n_lo, n_hi] (flat in n) on the scan nodes (trapezoid weights
+    Δn_k): Eq. V2 where var_local ≤ 0, Eq. V3 (the local basin's Laplace term, integrated exactly,
+    plus the nodes' remainder) where var_local > 0 is the linearised Var(n). σ_β² adds the
+    conditional variance s² / s_tt (var_beta_n) at every node and the linearised var_local_b in the
+    local term. (P,) each; about (n_hat, beta_hat), not the likelihood's mean, because the map
+    reports n_hat and E(n − n_hat)² = Var n + (n̄ − n_hat)²."""
     local = var_local > 0
     vl = np.where(local, var_local, 1.0)
     c0 = chi2.min(axis=0)
@@ -426,7 +440,7 @@ def _marginal_var(
     x = nodes[:, None] - n_hat  # (N, P)
     q = np.exp(np.maximum((chi2 - c0) * scale, -700.0))
     q = np.where(local, np.maximum(q - g0 * np.exp(-0.5 * x * x / vl), 0.0), q)
-    q *= np.gradient(nodes)[:, None]
+    q *= trapezoid_weights(nodes)[:, None]
     y = beta - beta_hat
     sig = np.sqrt(vl)
     a, b = (nodes[0] - n_hat) / sig, (nodes[-1] - n_hat) / sig
@@ -437,14 +451,15 @@ def _marginal_var(
     pa, pb = np.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi), np.exp(-0.5 * b * b) / math.sqrt(2.0 * math.pi)
     mass = np.where(has, sig * math.sqrt(2.0 * math.pi) * z * g0, 0.0)
     tot = mass + q.sum(axis=0)
-    sn = mass * sig * (pa - pb) / zs + np.einsum("kp,kp->p", q, x)
     snn = mass * vl * (1.0 + (a * pa - b * pb) / zs) + np.einsum("kp,kp,kp->p", q, x, x)
-    sb = np.einsum("kp,kp->p", q, y)
     sbb = mass * var_local_b + np.einsum("kp,kp,kp->p", q, y, y) + q.sum(axis=0) * var_beta_n
     none = tot <= 0
     safe = np.where(none, 1.0, tot)
-    var_n = np.where(none, np.maximum(var_local, 0.0), np.maximum(snn / safe - (sn / safe) ** 2, 0.0))
-    var_b = np.where(none, var_local_b, np.maximum(sbb / safe - (sb / safe) ** 2, 0.0))
+    # second moments about the reported (n_hat, beta_hat), not about the likelihood's mean: the map
+    # reports n_hat, and E(n − n_hat)² = Var n + (n̄ − n_hat)² (n_hat on a bound: σ_L, not
+    # √(1 − 2/π) σ_L)
+    var_n = np.where(none, np.maximum(var_local, 0.0), snn / safe)
+    var_b = np.where(none, var_local_b, sbb / safe)
     return var_n, var_b
 
 
@@ -699,7 +714,7 @@ def fit_corrected_bk(
             from analysis.maps.scan_kernel import marginal_var
 
             vn, vb = np.empty(k.size), np.empty(k.size)
-            marginal_var(chi2_k, beta_k, nodes, np.gradient(nodes), s2[k], vbn, k, *extra, vn, vb)
+            marginal_var(chi2_k, beta_k, nodes, trapezoid_weights(nodes), s2[k], vbn, k, *extra, vn, vb)
         else:
             vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn, *extra)
         var[1][k], var[2][k] = vb, vn

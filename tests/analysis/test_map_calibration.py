@@ -128,44 +128,89 @@ def test_the_checks_fail_for_a_sigma_too_small_or_too_wide(vh_maps, scale):
     assert not medians_ok and not binomial_ok, numbers
 
 
-def _v3(chi2, nodes, n_hat, var_local, s2=1.0, compiled=False):
-    """σ_n of Eq. V3 for one pixel's χ²(n) at the nodes (β flat), numpy or compiled."""
+def _v3(chi2, nodes, n_hat, var_local, s2=1.0, compiled=False, beta=None, var_beta_n=0.0, var_local_b=0.0):
+    """(σ_n, σ_β) of Eq. V3 for one pixel's χ²(n) and profiled β(n) at the nodes (β̂ = β(n̂);
+    default β ≡ 0), numpy or compiled."""
     from analysis.maps.solve_corrected_bk import _marginal_var
 
-    c, b = chi2[:, None].astype(np.float64), np.zeros((nodes.size, 1))
-    one = (np.array([x], dtype=np.float64) for x in (s2, 0.0, n_hat, var_local, 0.0, 0.0, 0.0))
+    b = np.zeros((nodes.size, 1)) if beta is None else np.asarray(beta, dtype=np.float64)[:, None]
+    c = chi2[:, None].astype(np.float64)
+    beta_hat = 0.0 if beta is None else float(np.interp(n_hat, nodes, beta))
+    one = (
+        np.array([x], dtype=np.float64)
+        for x in (s2, var_beta_n, n_hat, var_local, 0.0, beta_hat, var_local_b)
+    )
     s2a, vbn, nh, vl, ch, bh, vlb = one
     if not compiled:
-        return float(np.sqrt(_marginal_var(c, b, nodes, s2a, vbn, nh, vl, ch, bh, vlb)[0][0]))
-    from analysis.maps.scan_kernel import marginal_var
+        vn, vb = _marginal_var(c, b, nodes, s2a, vbn, nh, vl, ch, bh, vlb)
+    else:
+        from analysis.maps.scan_kernel import marginal_var
+        from analysis.maps.solve_corrected_bk import trapezoid_weights
 
-    vn, vb = np.empty(1), np.empty(1)
-    cols = np.zeros(1, dtype=np.int64)
-    marginal_var(c, b, nodes, np.gradient(nodes), s2a, vbn, cols, nh, vl, ch, bh, vlb, vn, vb)
-    return float(np.sqrt(vn[0]))
+        vn, vb = np.empty(1), np.empty(1)
+        cols = np.zeros(1, dtype=np.int64)
+        marginal_var(c, b, nodes, trapezoid_weights(nodes), s2a, vbn, cols, nh, vl, ch, bh, vlb, vn, vb)
+    return float(np.sqrt(vn[0])), float(np.sqrt(vb[0]))
+
+
+def _dense(profile, nodes, n_hat, beta_of_n=None, var_beta_n=0.0):
+    """The second moments about n̂ (and β(n̂)) of exp(−profile(n) / 2) over the nodes' range, flat
+    in n, by a 200 001-point sum; β at n: β(n) with variance var_beta_n."""
+    fine = np.linspace(nodes[0], nodes[-1], 200_001)
+    like = np.exp(-0.5 * profile(fine))
+    sn = np.sqrt(np.sum(like * (fine - n_hat) ** 2) / np.sum(like))
+    if beta_of_n is None:
+        return sn
+    dev = beta_of_n(fine) - beta_of_n(n_hat)
+    return sn, np.sqrt(np.sum(like * (dev**2 + var_beta_n)) / np.sum(like))
 
 
 @pytest.mark.parametrize("compiled", [False, True])
 def test_v3_variance_limits(compiled):
-    """Eq. V3 on the solver's own scan nodes: a narrow quadratic minimum alone gives the
-    linearised σ (the nodes cannot resolve it: 0.01 wide, nodes 0.085 apart); the same minimum
-    beside a plateau of Δχ² = 1.5 (the far basin) gives the σ of the whole profile likelihood,
-    against a 200 001-point integral of the same profile (trapezoid on 28 nodes: within 10 %)."""
+    """Eq. V3 on the solver's own scan nodes gives the second moments about the reported n̂, β̂
+    (what |n̂ − truth| / σ is judged by), not about the likelihood's mean:
+    - a narrow quadratic minimum alone gives the linearised σ (the nodes cannot resolve it: 0.01
+      wide, nodes 0.085 apart), on either bound as well (not √(1 − 2/π) σ, the half-normal's sd);
+    - a quadratic basin the nodes resolve (Eq. V2 alone), n̂ on the upper bound: σ, against a
+      200 001-point integral (trapezoid on 28 nodes: within 2 %);
+    - the same narrow minimum beside a plateau of Δχ² = 1.5 (the far basin) gives the rms about n̂
+      of the whole profile likelihood, against the dense integral (within 10 %), and with a linear
+      β(n) = β̂ + c (n − n̂), its conditional variance var_β|n > 0 at every node and the local
+      term's linearised c² σ_L² + var_β|n, the σ_β of that dense integral (within 10 %)."""
     from analysis.maps.solve_corrected_bk import scan_nodes
 
     nodes = scan_nodes((1.0001, 3.0), 24)
     n_hat, sig = 1.1234, 0.01
-    alone = (nodes - n_hat) ** 2 / sig**2
-    assert _v3(alone, nodes, n_hat, sig**2, compiled=compiled) == pytest.approx(sig, rel=1e-9)
+    for centre in (n_hat, nodes[0], nodes[-1]):
+        alone = (nodes - centre) ** 2 / sig**2
+        assert _v3(alone, nodes, centre, sig**2, compiled=compiled)[0] == pytest.approx(sig, rel=1e-9)
+    wide = 0.5
+    resolved = (nodes - nodes[-1]) ** 2 / wide**2
+    want = _dense(lambda n: (n - nodes[-1]) ** 2 / wide**2, nodes, nodes[-1])
+    assert want == pytest.approx(wide, rel=0.01)
+    assert _v3(resolved, nodes, nodes[-1], 0.0, compiled=compiled)[0] == pytest.approx(want, rel=0.02)
     sig = 0.1
 
     def profile(n):
         return np.minimum((n - n_hat) ** 2 / sig**2, 1.5)
 
-    fine = np.linspace(nodes[0], nodes[-1], 200_001)
-    like = np.exp(-0.5 * profile(fine))
-    mean = np.sum(like * fine) / np.sum(like)
-    want = np.sqrt(np.sum(like * (fine - mean) ** 2) / np.sum(like))
-    got = _v3(profile(nodes), nodes, n_hat, sig**2, compiled=compiled)
-    assert want > 4 * sig
-    assert got == pytest.approx(want, rel=0.1), (got, want)
+    c, vbn = -0.4, 0.003**2
+
+    def beta_of_n(n):
+        return 0.2 + c * (n - n_hat)
+
+    want_n, want_b = _dense(profile, nodes, n_hat, beta_of_n, vbn)
+    got_n, got_b = _v3(
+        profile(nodes),
+        nodes,
+        n_hat,
+        sig**2,
+        compiled=compiled,
+        beta=beta_of_n(nodes),
+        var_beta_n=vbn,
+        var_local_b=c**2 * sig**2 + vbn,
+    )
+    assert want_n > 8 * sig
+    assert got_n == pytest.approx(want_n, rel=0.1), (got_n, want_n)
+    assert want_b > 2 * abs(c) * sig
+    assert got_b == pytest.approx(want_b, rel=0.1), (got_b, want_b)
