@@ -22,15 +22,17 @@ with heavy tails (corrected-bk n: most pixels near the truth, some far; n barely
 pixel and bounded) D blends three errors towards a normal shape and its median overstates the
 median of one error, which is what σ must describe (median |e| / σ = 0.6745); where the errors are
 correlated between pixels L apart (vh-rough at 160 x 120: −0.35), D's spread is not that of three
-independent errors. So
+independent errors. So σ is multiplied by
 
-    r = median_p |ê_p / σ_p| / median_p |D(ê)_p / sd D_p|,   ê_p = x_p − (T_p − b)            (C3)
+    k r = median_S |ê_p / σ_p| · median_S |D_p / sd D_p| / (0.6745 median_S |D(ê)_p / sd D_p|),
+    ê_p = x_p − (T_p − b)                                                                      (C3)
 
-D(ê) the second difference (C1) of the residuals at the map's own triples, T_p the median of the
-24 pixels (i L, j L), i, j ∈ −2..2 (`shape_factor`), b the estimator's own median bias (summary
-`estimator_bias`: per-pixel fits of noise-only pixels; corrected-bk n at 640 x 480: +0.05, which
-no difference between pixels shows). Then k r = median |ê / σ| / 0.6745 · median |D(x)| /
-median |D(ê)| (in units of sd D): the errors' own median in units of σ, whatever their shape or
+all three medians over the same triples S, those with T_p at their three pixels (r reported as
+this scale over k of C2, whose median runs over every valid triple), D(ê) the second difference
+(C1) of the residuals at the map's own triples, T_p the median of the 24 pixels (i L, j L),
+i, j ∈ −2..2 (`shape_factor`), b the estimator's own median bias (summary `estimator_bias`:
+per-pixel fits of noise-only pixels; corrected-bk n at 640 x 480: +0.05, which no difference
+between pixels shows). That is the errors' own median in units of σ, whatever their shape or
 correlation, times the factor removing what T_p's own error adds (D(x) = D(e) exactly for a
 linear truth; T_p's error enters ê and D(ê) alike). The 24 neighbours, the pairing at the map's
 own triples and b were chosen on simulated sandpaper seeds 14-17 (640 x 480) and 3-6 (160 x 120,
@@ -54,6 +56,7 @@ pixels (a map smaller than 4L + 1 along an axis has none; reported).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -106,8 +109,13 @@ def scale_parts(
     k = float(np.median(allq)) / _MEDIAN_ABS_NORMAL
     if not np.isfinite(k) or k <= 0:
         return 1.0, 1.0, int(allq.size)
-    r = shape_factor(x, s2, ok, lag, offset)
-    return k, r, int(allq.size)
+    shape = shape_factor(x, s2, ok, lag, offset)
+    if shape is None:
+        return k, 1.0, int(allq.size)
+    # Eq. C3 over its own triples S: median |ê / σ|_S · median |D(x) / sd|_S / median |D(ê) / sd|_S
+    # / 0.6745; r reported against k of (C2), whose median runs over all valid triples
+    r_s, d_s = shape
+    return k, r_s * d_s / _MEDIAN_ABS_NORMAL / k, int(allq.size)
 
 
 # Triples of the shape factor (Eq. C3), both axes together: its median ratio then has a relative
@@ -118,13 +126,19 @@ RING = 2
 _RING = [(dy, dx) for dy in range(-RING, RING + 1) for dx in range(-RING, RING + 1) if (dy, dx) != (0, 0)]
 
 
-def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, offset: float = 0.0) -> float:
-    """r of Eq. (C3): median |ê_p| / σ_p over the median of |D(ê)_p| / sd D_p, D(ê) the second
-    difference of Eq. (C1) of the residuals ê_p = x_p − (T_p − offset) at the map's own triples,
-    sd D_p as in (C1). With k of (C2), k r = median |ê / σ| / 0.6745 · median |D(x) / sd| /
-    median |D(ê) / sd|: the errors' own median in units of σ (what σ has to describe, median |e| / σ
-    = 0.6745, whatever the errors' shape: corrected-bk n is peaked with heavy tails, n barely
-    determined per pixel and bounded), times the factor that removes what T_p's own error adds to ê
+def shape_factor(
+    x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, offset: float = 0.0
+) -> tuple[float, float] | None:
+    """(r_S, d_S) of Eq. (C3) over its triples S (those with T at all three pixels): r_S = median
+    |ê_p| / σ_p over the median of |D(ê)_p| / sd D_p, D(ê) the second difference of Eq. (C1) of
+    the residuals ê_p = x_p − (T_p − offset) at the map's own triples, sd D_p as in (C1); d_S =
+    median |D(x)_p| / sd D_p over the same triples. The scale is k r = r_S d_S / 0.6745 =
+    median |ê / σ| / 0.6745 · median |D(x) / sd| / median |D(ê) / sd|, all three medians over S (k
+    of (C2) runs over all valid triples, a third more at 160 x 120 with L = 6: the errors near
+    edges and invalid pixels would enter r otherwise): the errors' own median in units of σ (what
+    σ has to describe, median |e| / σ = 0.6745, whatever the errors' shape: corrected-bk n is
+    peaked with heavy tails, n barely determined per pixel and bounded), times the factor that
+    removes what T_p's own error adds to ê
     (D(x) = D(e) exactly for a linear truth, while T_p's error enters ê and D(ê) alike). Taken at the
     map's own triples, D(ê) keeps whatever correlation the errors have between pixels L apart
     (vh-rough at 160 x 120: −0.35), as D(x) does.
@@ -134,12 +148,12 @@ def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, 
     estimator's own median bias (summary `estimator_bias`: median of per-pixel fits of noise-only
     pixels minus their truth), so that T_p − offset estimates the truth, not the median of the
     estimates (corrected-bk n at 640 x 480: +0.05, a fifth of median |e|; D(x) cannot see it). Up
-    to SHAPE_PIXELS evenly strided triples of both axes. 1.0 where fewer than MIN_TRIPLES triples
+    to SHAPE_PIXELS evenly strided triples of both axes. None where fewer than MIN_TRIPLES triples
     have T at all three pixels."""
     ny, nx = x.shape
     reach = RING * lag
     if ny < 2 * reach + 1 or nx < 2 * reach + 1:
-        return 1.0
+        return None
     # has_t: the pixel and its 24 neighbours valid (False within reach of an edge)
     has_t = np.zeros_like(ok)
     core = ok[reach : ny - reach, reach : nx - reach].copy()
@@ -158,7 +172,7 @@ def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, 
         steps.append(shift)
     total = sum(c.size for c in centres)
     if total < MIN_TRIPLES:
-        return 1.0
+        return None
     stride = -(-total // SHAPE_PIXELS)
 
     def resid(q: np.ndarray) -> np.ndarray:
@@ -166,6 +180,7 @@ def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, 
 
     num: list[np.ndarray] = []
     den: list[np.ndarray] = []
+    dx: list[np.ndarray] = []
     for idx, shift in zip(centres, steps, strict=True):
         c = idx[::stride]
         if not c.size:
@@ -174,9 +189,12 @@ def shape_factor(x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, 
         sd = np.sqrt(sf[c] + 0.25 * (sf[c - shift] + sf[c + shift]))
         num.append(np.abs(ec) / np.sqrt(sf[c]))
         den.append(np.abs(ec - 0.5 * (el + eu)) / sd)
+        dx.append(np.abs(xf[c] - 0.5 * (xf[c - shift] + xf[c + shift])) / sd)
     blended = float(np.median(np.concatenate(den)))
-    r = float(np.median(np.concatenate(num))) / blended if blended > 0 else 1.0
-    return r if np.isfinite(r) and r > 0 else 1.0
+    d_s = float(np.median(np.concatenate(dx)))
+    r = float(np.median(np.concatenate(num))) / blended if blended > 0 else math.nan
+    ok_r = math.isfinite(r) and r > 0 and math.isfinite(d_s) and d_s > 0
+    return (r, d_s) if ok_r else None
 
 
 def calibrate_rows(
@@ -188,9 +206,10 @@ def calibrate_rows(
     summary `sigma_calibration` (per parameter: scale = k r, shape_factor = r, triples, offset)."""
     valid = rows[4] > 0.5
     out: dict[str, Any] = {
-        "equation": "sigma *= r * median(|D| / sd(D)) / 0.6745, D = x_p - (x_(p-L) + x_(p+L)) / 2, "
-        "r = median(|e| / sigma) / median(|D(e)| / sd(D)), e = x - (median of the 24 neighbours at "
-        "lags L, 2L - the estimator's median bias)",
+        "equation": "sigma *= scale = median(|e| / sigma) median(|D| / sd(D)) / (0.6745 median(|D(e)| / "
+        "sd(D))) over the triples with the 24 neighbours, D = x_p - (x_(p-L) + x_(p+L)) / 2, e = x - "
+        "(median of the 24 neighbours at lags L, 2L - the estimator's median bias); shape_factor = "
+        "scale / (median(|D| / sd(D)) / 0.6745 over all valid triples)",
         "lag_px": int(lag),
     }
     pairs = [("slope", 0, 1)] + ([("n", 2, 3)] if fits_n else [])

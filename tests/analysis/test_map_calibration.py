@@ -214,3 +214,23 @@ def test_v3_variance_limits(compiled):
     assert got_n == pytest.approx(want_n, rel=0.1), (got_n, want_n)
     assert want_b > 2 * abs(c) * sig
     assert got_b == pytest.approx(want_b, rel=0.1), (got_b, want_b)
+
+
+@pytest.mark.parametrize("seed", [10, 11, 12])
+def test_c3_scale_takes_its_medians_over_the_same_triples(seed):
+    """Eq. C3's three medians run over the same triples S (those with the 24 neighbours): normal
+    errors of sd 1 reported as σ = 0.5 (scale 2) inside, sd 3 in the 2L band along the edges that
+    S leaves out. With k of C2 over all triples (the band's too) the scale read 2.17-2.18 (seeds
+    0-2, looked at before this tolerance was fixed; 1.92-1.95 over S)."""
+    from analysis.maps.calibrate import RING, scale_parts
+
+    rng = np.random.default_rng(seed)
+    ny, nx = 240, 320
+    truth = 1.0 + 0.001 * np.arange(nx)[None, :] + 0.002 * np.arange(ny)[:, None]
+    sd = np.full((ny, nx), 3.0)
+    reach = RING * LAG
+    sd[reach:-reach, reach:-reach] = 1.0
+    x = truth + sd * rng.standard_normal((ny, nx))
+    k, r, _ = scale_parts(x, np.full((ny, nx), 0.5), np.ones((ny, nx), dtype=bool))
+    assert k > 2.15
+    assert k * r == pytest.approx(2.0, rel=0.06), (k, r)
