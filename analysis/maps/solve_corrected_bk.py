@@ -703,8 +703,9 @@ def fit_corrected_bk(
     wide = determined & (np.sqrt(np.maximum(var[2], 0.0)) > 2.0 * np.interp(n, nodes, np.gradient(nodes)))
     # every determined pixel: the variances of the likelihood over the whole bounded n range, with
     # the local basin's Laplace term where the linearisation is kept (Eq. V3): a narrow minimum
-    # beside a far basin of similar χ² keeps a linearised σ_n far below its error otherwise
-    k = np.flatnonzero(determined)
+    # beside a far basin of similar χ² keeps a linearised σ_n far below its error otherwise. An
+    # exact fit (χ² = 0: s² and the linearised variances 0) keeps them: its likelihood is a point
+    k = np.flatnonzero(determined & (var[2] > 0))
     if k.size:
         stt = stt_px[k] if px is None else px.stt[k]
         vbn = s2[k] / np.where(stt > 0, stt, 1.0)

@@ -256,6 +256,8 @@ def test_corrected_bk_noiseless_exact_over_slope_and_index_range(m):
     assert np.allclose(slope, m, rtol=1e-6)
     assert np.allclose(fit.n, n, atol=1e-5)
     assert np.all(fit.chi2 < 1e-12) and fit.valid.all() and not fit.at_bound.any()
+    # σ → 0 with the residuals, χ² = 0 exactly included (it gave the nodes' spread, σ_n 0.58-1.1)
+    assert np.all(fit.sigma_n < 1e-6) and np.all(fit.sigma_beta < 1e-6), (fit.chi2, fit.sigma_n)
 
 
 def test_scan_nodes_cover_the_bounds_and_are_increasing():
