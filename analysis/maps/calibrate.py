@@ -36,15 +36,16 @@ between pixels shows). That is the errors' own median in units of σ, whatever t
 correlation, times the factor removing what T_p's own error adds (D(x) = D(e) exactly for a
 linear truth; T_p's error enters ê and D(ê) alike). The 24 neighbours, the pairing at the map's
 own triples and b were chosen on simulated sandpaper seeds 14-17 (640 x 480) and 3-6 (160 x 120,
-both models) against the truth. Measured on held-out seeds (tests/analysis/test_map_calibration.py),
-median |error| / σ per seed and grid pixels within 0.6745 σ (two-sided binomial p):
-corrected-bk n 640 x 480 (seeds 20-22) 0.675-0.680, 2473/5040 (p 0.19; was 0.703-0.715,
-2382/5040, p 1e-4); slope there 0.678-0.686, 2447/5040 (p 0.04); 160 x 120 (seeds 7-9): n
-0.693-0.696, 149/330; slope 0.677-0.702, 175/330; vh-rough 0.673-0.676, 172/330 (was 0.650-0.655).
-Seeds 7-9 and 20-22 had been seen by a rejected candidate of this rule; on seeds nobody had run
-before it was final: 640 x 480 n (seeds 40-42) 0.679-0.686, 2439/5040 (p 0.023); 160 x 120
-(seeds 46-48) corrected-bk slope 0.686-0.701, 168/330 (p 0.78), n 0.691-0.710, 159/330 (p 0.54),
-vh-rough 0.670-0.682, 164/330 (p 0.96).
+both models) against the truth, and re-checked there when V2/V3 became second moments about n̂
+and the three medians one set of triples (RING 1, 2, 3: the 24 neighbours kept; RING 1 read the
+640 x 480 slope 3147/6720, p 2e-7). On those tuning seeds, median |error| / σ per seed and grid
+pixels within 0.6745 σ (two-sided binomial p): corrected-bk 640 x 480 n 0.658-0.670, 3419/6720
+(p 0.15), slope 0.686-0.688, 3374/6720 (p 0.74); 160 x 120 n 0.657-0.686, 224/440 (p 0.74),
+slope 0.690-0.732, 239/440 (p 0.08), vh-rough 0.669-0.706, 223/440 (p 0.81). Then on seeds nobody
+had run (tests/analysis/test_map_calibration.py): 640 x 480 n (seeds 50-52) 0.658-0.664,
+2563/5040 (p 0.23); 160 x 120 (seeds 56-58) corrected-bk slope 0.707-0.712, 167/330 (p 0.87), n
+0.672-0.700, 162/330 (p 0.78), vh-rough 0.674-0.686, 148/330 (p 0.07). (Before, with central
+moments and C3's k over all triples: seeds 40-42 n 0.679-0.686, 2439/5040, p 0.023.)
 L = 6 pixels: beyond the resampling kernel (bilinear, the foreshortened footprint) and a few
 texture grains at the simulated frame sizes; the median ignores the pairs that straddle an edge
 between regions of different slope (each such edge spoils about 2L/width of the pairs). Chosen on

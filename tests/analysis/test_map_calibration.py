@@ -13,9 +13,11 @@ Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6), times the shape factor o
 distribution (Eq. C3: the residuals about T_p minus the estimator's median bias, their own second
 differences; chosen on 640 x 480 seeds 14-17 and 160 x 120 seeds 3-6).
 
-Checks, bounds fixed before these seeds (46-48; 640 x 480: 40-42) were run. Seeds 7-9 and 20-22, the
-held-out seeds until Eq. V3, were seen by a rejected candidate of V3/C3, so the lead replaced them
-with seeds nobody had run before the rule was final:
+Checks, bounds fixed before these seeds (56-58; 640 x 480: 50-52) were run. Seeds 7-9 and 20-22,
+the held-out seeds until Eq. V3, were seen by a rejected candidate of V3/C3; 46-48 and 40-42 judged
+V3/C3 before V2/V3 took the second moments about n̂ and C3 its three medians over the same triples
+(constants re-checked on seeds 14-17 and 3-6 only: the 24 neighbours kept), so these seeds had
+been run by nobody when that rule was final:
 - per seed, the median of |error| / σ over all valid pixels lies in [0.6, 0.75];
 - pooled over the seeds, pixels on a 2L-spaced grid (L the calibration lag: errors of pixels that
   far apart are nearly independent) with |error| ≤ 0.6745 σ: a two-sided exact binomial test of
@@ -31,8 +33,8 @@ from analysis.maps.calibrate import LAG
 
 SMALL = ["scene.sensor.width=160", "scene.sensor.height=120", "scene.geometry.mm_per_px=0.32"]
 VH = ['scene.material.model="vh-rough"', "scene.material.params={slope=0.6}"]
-SEEDS = (46, 47, 48)
-SEEDS_640 = (40, 41, 42)
+SEEDS = (56, 57, 58)
+SEEDS_640 = (50, 51, 52)
 
 
 def _map(capture_scene, root, extra, model, seed, size=SMALL):
@@ -102,7 +104,8 @@ def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
     (most pixels close, a few far: n is barely determined per pixel and bounded), so the median of
     the second differences overstated the median of one error: σ_n ~20 % too wide with Eq. C2
     alone (median 0.56 on seeds 12-13). With Eqs. V3 and C3 (chosen on seeds 14-17): 0.675-0.68
-    on seeds 20-22. Bounds as above, fixed before these held-out seeds (40-42) ran."""
+    on seeds 20-22; second moments about n̂ (V2/V3) and C3 over one set of triples: 0.658-0.670 on
+    seeds 14-17. Bounds as above, fixed before these held-out seeds (50-52) ran: 0.658-0.664."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert total >= 200, total
     assert all(0.6 <= m <= 0.75 for m in medians), (medians, hits, total)
@@ -116,7 +119,9 @@ def test_corrected_bk_n_sigma_binomial_at_640x480(bk_maps_640):
     profile's variance (Eq. V3 of solve_corrected_bk); and Eq. C3 paired errors with other pixels'
     σ and centred them on the median of the estimates, +0.05 above the truth (the estimator's own
     bias), now each error keeps its σ and T_p − bias is the centre. Rules fixed on seeds 14-17 (and
-    160 x 120 seeds 3-6) before these held-out seeds (40-42) ran: 2439/5040, p = 0.023."""
+    160 x 120 seeds 3-6) before seeds 40-42 ran: 2439/5040, p = 0.023. With the second moments
+    about n̂ and C3 over one set of triples: 3419/6720 (p 0.15) on seeds 14-17, then on these
+    held-out seeds (50-52) 2563/5040 (p 0.23)."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert binomtest(hits, total, 0.5).pvalue > 1e-3, (medians, hits, total)
 
