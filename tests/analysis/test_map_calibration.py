@@ -13,9 +13,11 @@ Eqs. C1-C2; lag chosen on seeds 3-4, looked at on 5-6), times the shape factor o
 distribution (Eq. C3: the residuals about T_p minus the estimator's median bias, their own second
 differences; chosen on 640 x 480 seeds 14-17 and 160 x 120 seeds 3-6).
 
-Checks, bounds fixed before these seeds (46-48; 640 x 480: 40-42) were run. Seeds 7-9 and 20-22, the
-held-out seeds until Eq. V3, were seen by a rejected candidate of V3/C3, so the lead replaced them
-with seeds nobody had run before the rule was final:
+Checks, bounds fixed before these seeds (56-58; 640 x 480: 50-52) were run. Seeds 7-9 and 20-22,
+the held-out seeds until Eq. V3, were seen by a rejected candidate of V3/C3; 46-48 and 40-42 judged
+V3/C3 before V2/V3 took the second moments about n̂ and C3 its three medians over the same triples
+(constants re-checked on seeds 14-17 and 3-6 only: the 24 neighbours kept), so these seeds had
+been run by nobody when that rule was final:
 - per seed, the median of |error| / σ over all valid pixels lies in [0.6, 0.75];
 - pooled over the seeds, pixels on a 2L-spaced grid (L the calibration lag: errors of pixels that
   far apart are nearly independent) with |error| ≤ 0.6745 σ: a two-sided exact binomial test of
@@ -31,8 +33,8 @@ from analysis.maps.calibrate import LAG
 
 SMALL = ["scene.sensor.width=160", "scene.sensor.height=120", "scene.geometry.mm_per_px=0.32"]
 VH = ['scene.material.model="vh-rough"', "scene.material.params={slope=0.6}"]
-SEEDS = (46, 47, 48)
-SEEDS_640 = (40, 41, 42)
+SEEDS = (56, 57, 58)
+SEEDS_640 = (50, 51, 52)
 
 
 def _map(capture_scene, root, extra, model, seed, size=SMALL):
@@ -102,7 +104,8 @@ def test_corrected_bk_n_sigma_medians_at_640x480(bk_maps_640):
     (most pixels close, a few far: n is barely determined per pixel and bounded), so the median of
     the second differences overstated the median of one error: σ_n ~20 % too wide with Eq. C2
     alone (median 0.56 on seeds 12-13). With Eqs. V3 and C3 (chosen on seeds 14-17): 0.675-0.68
-    on seeds 20-22. Bounds as above, fixed before these held-out seeds (40-42) ran."""
+    on seeds 20-22; second moments about n̂ (V2/V3) and C3 over one set of triples: 0.658-0.670 on
+    seeds 14-17. Bounds as above, fixed before these held-out seeds (50-52) ran: 0.658-0.664."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert total >= 200, total
     assert all(0.6 <= m <= 0.75 for m in medians), (medians, hits, total)
@@ -116,7 +119,9 @@ def test_corrected_bk_n_sigma_binomial_at_640x480(bk_maps_640):
     profile's variance (Eq. V3 of solve_corrected_bk); and Eq. C3 paired errors with other pixels'
     σ and centred them on the median of the estimates, +0.05 above the truth (the estimator's own
     bias), now each error keeps its σ and T_p − bias is the centre. Rules fixed on seeds 14-17 (and
-    160 x 120 seeds 3-6) before these held-out seeds (40-42) ran: 2439/5040, p = 0.023."""
+    160 x 120 seeds 3-6) before seeds 40-42 ran: 2439/5040, p = 0.023. With the second moments
+    about n̂ and C3 over one set of triples: 3419/6720 (p 0.15) on seeds 14-17, then on these
+    held-out seeds (50-52) 2563/5040 (p 0.23)."""
     medians, hits, total = _stats(bk_maps_640, "n", 1.5)
     assert binomtest(hits, total, 0.5).pvalue > 1e-3, (medians, hits, total)
 
@@ -128,44 +133,109 @@ def test_the_checks_fail_for_a_sigma_too_small_or_too_wide(vh_maps, scale):
     assert not medians_ok and not binomial_ok, numbers
 
 
-def _v3(chi2, nodes, n_hat, var_local, s2=1.0, compiled=False):
-    """σ_n of Eq. V3 for one pixel's χ²(n) at the nodes (β flat), numpy or compiled."""
+def _v3(chi2, nodes, n_hat, var_local, s2=1.0, compiled=False, beta=None, var_beta_n=0.0, var_local_b=0.0):
+    """(σ_n, σ_β) of Eq. V3 for one pixel's χ²(n) and profiled β(n) at the nodes (β̂ = β(n̂);
+    default β ≡ 0), numpy or compiled."""
     from analysis.maps.solve_corrected_bk import _marginal_var
 
-    c, b = chi2[:, None].astype(np.float64), np.zeros((nodes.size, 1))
-    one = (np.array([x], dtype=np.float64) for x in (s2, 0.0, n_hat, var_local, 0.0, 0.0, 0.0))
+    b = np.zeros((nodes.size, 1)) if beta is None else np.asarray(beta, dtype=np.float64)[:, None]
+    c = chi2[:, None].astype(np.float64)
+    beta_hat = 0.0 if beta is None else float(np.interp(n_hat, nodes, beta))
+    one = (
+        np.array([x], dtype=np.float64)
+        for x in (s2, var_beta_n, n_hat, var_local, 0.0, beta_hat, var_local_b)
+    )
     s2a, vbn, nh, vl, ch, bh, vlb = one
     if not compiled:
-        return float(np.sqrt(_marginal_var(c, b, nodes, s2a, vbn, nh, vl, ch, bh, vlb)[0][0]))
-    from analysis.maps.scan_kernel import marginal_var
+        vn, vb = _marginal_var(c, b, nodes, s2a, vbn, nh, vl, ch, bh, vlb)
+    else:
+        from analysis.maps.scan_kernel import marginal_var
+        from analysis.maps.solve_corrected_bk import trapezoid_weights
 
-    vn, vb = np.empty(1), np.empty(1)
-    cols = np.zeros(1, dtype=np.int64)
-    marginal_var(c, b, nodes, np.gradient(nodes), s2a, vbn, cols, nh, vl, ch, bh, vlb, vn, vb)
-    return float(np.sqrt(vn[0]))
+        vn, vb = np.empty(1), np.empty(1)
+        cols = np.zeros(1, dtype=np.int64)
+        marginal_var(c, b, nodes, trapezoid_weights(nodes), s2a, vbn, cols, nh, vl, ch, bh, vlb, vn, vb)
+    return float(np.sqrt(vn[0])), float(np.sqrt(vb[0]))
+
+
+def _dense(profile, nodes, n_hat, beta_of_n=None, var_beta_n=0.0):
+    """The second moments about n̂ (and β(n̂)) of exp(−profile(n) / 2) over the nodes' range, flat
+    in n, by a 200 001-point sum; β at n: β(n) with variance var_beta_n."""
+    fine = np.linspace(nodes[0], nodes[-1], 200_001)
+    like = np.exp(-0.5 * profile(fine))
+    sn = np.sqrt(np.sum(like * (fine - n_hat) ** 2) / np.sum(like))
+    if beta_of_n is None:
+        return sn
+    dev = beta_of_n(fine) - beta_of_n(n_hat)
+    return sn, np.sqrt(np.sum(like * (dev**2 + var_beta_n)) / np.sum(like))
 
 
 @pytest.mark.parametrize("compiled", [False, True])
 def test_v3_variance_limits(compiled):
-    """Eq. V3 on the solver's own scan nodes: a narrow quadratic minimum alone gives the
-    linearised σ (the nodes cannot resolve it: 0.01 wide, nodes 0.085 apart); the same minimum
-    beside a plateau of Δχ² = 1.5 (the far basin) gives the σ of the whole profile likelihood,
-    against a 200 001-point integral of the same profile (trapezoid on 28 nodes: within 10 %)."""
+    """Eq. V3 on the solver's own scan nodes gives the second moments about the reported n̂, β̂
+    (what |n̂ − truth| / σ is judged by), not about the likelihood's mean:
+    - a narrow quadratic minimum alone gives the linearised σ (the nodes cannot resolve it: 0.01
+      wide, nodes 0.085 apart), on either bound as well (not √(1 − 2/π) σ, the half-normal's sd);
+    - a quadratic basin the nodes resolve (Eq. V2 alone), n̂ on the upper bound: σ, against a
+      200 001-point integral (trapezoid on 28 nodes: within 2 %);
+    - the same narrow minimum beside a plateau of Δχ² = 1.5 (the far basin) gives the rms about n̂
+      of the whole profile likelihood, against the dense integral (within 10 %), and with a linear
+      β(n) = β̂ + c (n − n̂), its conditional variance var_β|n > 0 at every node and the local
+      term's linearised c² σ_L² + var_β|n, the σ_β of that dense integral (within 10 %)."""
     from analysis.maps.solve_corrected_bk import scan_nodes
 
     nodes = scan_nodes((1.0001, 3.0), 24)
     n_hat, sig = 1.1234, 0.01
-    alone = (nodes - n_hat) ** 2 / sig**2
-    assert _v3(alone, nodes, n_hat, sig**2, compiled=compiled) == pytest.approx(sig, rel=1e-9)
+    for centre in (n_hat, nodes[0], nodes[-1]):
+        alone = (nodes - centre) ** 2 / sig**2
+        assert _v3(alone, nodes, centre, sig**2, compiled=compiled)[0] == pytest.approx(sig, rel=1e-9)
+    wide = 0.5
+    resolved = (nodes - nodes[-1]) ** 2 / wide**2
+    want = _dense(lambda n: (n - nodes[-1]) ** 2 / wide**2, nodes, nodes[-1])
+    assert want == pytest.approx(wide, rel=0.01)
+    assert _v3(resolved, nodes, nodes[-1], 0.0, compiled=compiled)[0] == pytest.approx(want, rel=0.02)
     sig = 0.1
 
     def profile(n):
         return np.minimum((n - n_hat) ** 2 / sig**2, 1.5)
 
-    fine = np.linspace(nodes[0], nodes[-1], 200_001)
-    like = np.exp(-0.5 * profile(fine))
-    mean = np.sum(like * fine) / np.sum(like)
-    want = np.sqrt(np.sum(like * (fine - mean) ** 2) / np.sum(like))
-    got = _v3(profile(nodes), nodes, n_hat, sig**2, compiled=compiled)
-    assert want > 4 * sig
-    assert got == pytest.approx(want, rel=0.1), (got, want)
+    c, vbn = -0.4, 0.003**2
+
+    def beta_of_n(n):
+        return 0.2 + c * (n - n_hat)
+
+    want_n, want_b = _dense(profile, nodes, n_hat, beta_of_n, vbn)
+    got_n, got_b = _v3(
+        profile(nodes),
+        nodes,
+        n_hat,
+        sig**2,
+        compiled=compiled,
+        beta=beta_of_n(nodes),
+        var_beta_n=vbn,
+        var_local_b=c**2 * sig**2 + vbn,
+    )
+    assert want_n > 8 * sig
+    assert got_n == pytest.approx(want_n, rel=0.1), (got_n, want_n)
+    assert want_b > 2 * abs(c) * sig
+    assert got_b == pytest.approx(want_b, rel=0.1), (got_b, want_b)
+
+
+@pytest.mark.parametrize("seed", [10, 11, 12])
+def test_c3_scale_takes_its_medians_over_the_same_triples(seed):
+    """Eq. C3's three medians run over the same triples S (those with the 24 neighbours): normal
+    errors of sd 1 reported as σ = 0.5 (scale 2) inside, sd 3 in the 2L band along the edges that
+    S leaves out. With k of C2 over all triples (the band's too) the scale read 2.17-2.18 (seeds
+    0-2, looked at before this tolerance was fixed; 1.92-1.95 over S)."""
+    from analysis.maps.calibrate import RING, scale_parts
+
+    rng = np.random.default_rng(seed)
+    ny, nx = 240, 320
+    truth = 1.0 + 0.001 * np.arange(nx)[None, :] + 0.002 * np.arange(ny)[:, None]
+    sd = np.full((ny, nx), 3.0)
+    reach = RING * LAG
+    sd[reach:-reach, reach:-reach] = 1.0
+    x = truth + sd * rng.standard_normal((ny, nx))
+    k, r, _ = scale_parts(x, np.full((ny, nx), 0.5), np.ones((ny, nx), dtype=bool))
+    assert k > 2.15
+    assert k * r == pytest.approx(2.0, rel=0.06), (k, r)
