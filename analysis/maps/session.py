@@ -8,17 +8,26 @@ frames (the commanded one where none was measured). Reference frames (drift chec
 sweep are not used: the map needs one frame per angle. `[analysis].fixed_params.n`, when set,
 holds n fixed in the map too (the fit of m is then closed form). The session's geometry gives each
 angle its (θi, θr, φr), as for the window fit.
+
+`start_map_records` (`gonio analyze --map`) decodes the frames on a pool of one thread per core
+(OpenCV's decoders release the GIL), with numba's import and first kernel call (~0.6 s of one core)
+on a background thread meanwhile where the solver needs them, and returns while the map is fitted
+in a background thread, so that the window analysis runs beside it on the decoded frames.
 """
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from analysis.frames import FrameRecord, LinearFrame, average_frames, dark_rate_image, load_frame
+from analysis.maps.design import BK_MODELS
 from analysis.maps.roughness_map import MapResult, roughness_map
 from analysis.models.geometry import RigGeometry
 
@@ -32,33 +41,47 @@ def map_frames(
     dict that receives every decoded frame by str(record.path), for the window analysis to use
     instead of decoding the files again (`analysis.pipeline.measure_visits`)."""
 
-    def load(rs: Sequence[FrameRecord]) -> list[Any]:
-        out = []
-        gamma, lut = getattr(cfg, "gamma", 2.2), getattr(cfg, "response_lut", None)
-        for r in rs:
-            frame = load_frame(r, cfg.response, gamma, lut)
-            if decoded is not None:
-                decoded[str(r.path)] = frame
-            out.append(frame)
-        return out
-
     darks = [r for r in records if r.kind == "dark"]
     lights = [r for r in records if r.kind == "light"]
     forward = [r for r in lights if r.sweep == "forward"] or lights
     if not forward:
         raise ValueError("--map: the session holds no light frames")
-    dark = dark_rate_image(load(darks)) if darks else None
     groups: dict[int, list[FrameRecord]] = {}
     for r in forward:
         groups.setdefault(r.step, []).append(r)
-    frames: list[tuple[float, np.ndarray]] = []
-    masks: list[np.ndarray] = []
-    for step in sorted(groups):
-        g = groups[step]
-        avg = average_frames(load(g), dark)
-        frames.append((float(np.mean([r.angle for r in g])), avg.radiance))
-        masks.append(avg.saturated | avg.black)
+    gamma, lut = getattr(cfg, "gamma", 2.2), getattr(cfg, "response_lut", None)
+    workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="map-decode") as pool:
+        # every file submitted at once, in the order used (darks first), consumed in that order
+        pending = {str(r.path): pool.submit(load_frame, r, cfg.response, gamma, lut) for r in darks + forward}
+
+        def load(rs: Sequence[FrameRecord]) -> list[Any]:
+            out = []
+            for r in rs:
+                frame = pending[str(r.path)].result()
+                if decoded is not None:
+                    decoded[str(r.path)] = frame
+                out.append(frame)
+            return out
+
+        dark = dark_rate_image(load(darks)) if darks else None
+        frames: list[tuple[float, np.ndarray]] = []
+        masks: list[np.ndarray] = []
+        for step in sorted(groups):
+            g = groups[step]
+            avg = average_frames(load(g), dark)
+            frames.append((float(np.mean([r.angle for r in g])), avg.radiance))
+            masks.append(avg.saturated | avg.black)
     return frames, masks
+
+
+def _warm_kernels() -> None:
+    """Import the compiled kernels and run one on a single pixel: the first call of a numba kernel
+    in a process initialises its code generator (~0.35 s), the import ~0.3 s."""
+    from analysis.maps.scan_kernel import entry_weights
+
+    one = np.ones((1, 1))
+    entry_weights(one, one, 0.0, 1.0, 0.0, np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)))
 
 
 def map_records(
@@ -74,7 +97,45 @@ def map_records(
     """The roughness map of a session (module docstring); outputs go into out_dir. geometry: the
     session's rig (`gonio.commands.analyze.session_geometry`; None: co-located), the same the
     window fit uses. decoded: receives the decoded frames (`map_frames`)."""
-    frames, masks = map_frames(records, cfg, decoded)
+    return _fit_map(map_frames(records, cfg, decoded), cfg, model, block, scheduler, out_dir, geometry)
+
+
+def start_map_records(
+    records: Sequence[FrameRecord],
+    cfg: Any,
+    model: str,
+    block: int = 1,
+    scheduler: str | None = None,
+    out_dir: Path | None = None,
+    geometry: RigGeometry | None = None,
+    decoded: dict[str, LinearFrame] | None = None,
+) -> Future[MapResult]:
+    """`map_records` in two parts (module docstring): decodes the frames here (into `decoded`:
+    complete when this returns; a ValueError of the frames is raised here), then returns the
+    future of the map, fitted in a background thread (its ValueError comes out of `.result()`)."""
+    fixed = dict(getattr(cfg, "fixed_params", {}) or {})
+    local = scheduler in (None, "threads", "sync", "synchronous", "single-threaded")
+    if local and model in BK_MODELS and "n" not in fixed:  # the n-free solver's numba kernels
+        threading.Thread(target=_warm_kernels, name="map-numba", daemon=True).start()
+    decoded_frames = map_frames(records, cfg, decoded)
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map")
+    try:
+        return pool.submit(_fit_map, decoded_frames, cfg, model, block, scheduler, out_dir, geometry)
+    finally:
+        pool.shutdown(wait=False)
+
+
+def _fit_map(
+    decoded_frames: tuple[list[tuple[float, np.ndarray]], list[np.ndarray]],
+    cfg: Any,
+    model: str,
+    block: int,
+    scheduler: str | None,
+    out_dir: Path | None,
+    geometry: RigGeometry | None,
+) -> MapResult:
+    """roughness_map of map_frames' output with the configuration's margin and fixed n."""
+    frames, masks = decoded_frames
     margin = float(getattr(getattr(cfg, "window", None), "margin_px", 2))
     fixed = dict(getattr(cfg, "fixed_params", {}) or {})
     fixed_n = float(fixed["n"]) if "n" in fixed else None

@@ -16,6 +16,7 @@ map's median with the single-window fit of the same model (added to --models whe
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -177,7 +178,8 @@ def analyze_session(
 
     The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported; the
     session is read in a thread meanwhile), read (what is left of reading the session and its
-    checksums, and the config), map, analysis (`analyze()`: frames, windows, normalisation
+    checksums, and the config), map (decoding the frames, then fitting the map in a background
+    thread, which runs beside the analysis), analysis (`analyze()`: frames, windows, normalisation
     and the fits), fits (their sum, inside analysis) and report (report.json and report.html,
     matplotlib's import included); cpu_analysis and cpu_report: CPU seconds of every thread up to the
     end of `analyze()` and while the report is written (the background matplotlib import is counted
@@ -216,24 +218,37 @@ def analyze_session(
     failure: ValueError | None = None
     decoded: dict[str, Any] = {}  # the map's decoded frames, which the window analysis reuses
     timings["read"] = time.perf_counter() - t0
+    pending: Any = None  # the map, fitted in a background thread beside the window analysis
+    map_done: list[float] = []
     if map_model:
-        from analysis.maps.session import map_records
+        from analysis.maps.session import start_map_records
 
         cfg, note = _with_map_model(cfg, map_model)
         if note:
             info["warnings"] = [*info["warnings"], note]
+        try:  # decodes the frames (into `decoded`) here, then fits in the background
+            pending = start_map_records(
+                records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry, decoded
+            )
+            pending.add_done_callback(lambda _: map_done.append(time.perf_counter()))
+        except ValueError as exc:
+            failure = exc
+            roughness_map = {"model": map_model, "error": str(exc)}
+    t1 = time.perf_counter()
+    result = analyze(
+        records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map, decoded=decoded
+    )
+    timings["analysis"] = time.perf_counter() - t1
+    if pending is not None:
         try:
-            res = map_records(records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry, decoded)
+            res = pending.result()
             roughness_map = {"summary": res.summary, "files": res.files}
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
-        timings["map"] = time.perf_counter() - t0 - timings["read"]
-    t0 = time.perf_counter()
-    result = analyze(
-        records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map, decoded=decoded
-    )
-    timings["analysis"] = time.perf_counter() - t0
+        result = dataclasses.replace(result, roughness_map=roughness_map)
+    if map_model:  # decoding the frames, then the fit beside the window analysis
+        timings["map"] = (map_done[0] if map_done else time.perf_counter()) - t0 - timings["read"]
     timings["fits"] = sum(f.seconds for f in result.fits.values())
     t0, cpu1 = time.perf_counter(), time.process_time()
     report = write_report(result, out_dir, html=html)
