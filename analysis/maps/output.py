@@ -21,8 +21,12 @@ def _reduced(values: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndar
     if k <= 1:
         return values, valid
     hh, ww = (h // k) * k, (w // k) * k
-    v = np.where(valid[:hh, :ww], values[:hh, :ww], 0.0).astype(np.float64)
-    c = valid[:hh, :ww].reshape(hh // k, k, ww // k, k).sum(axis=(1, 3))
+    ok = valid[:hh, :ww]
+    if ok.all():  # the common case: plain block means, no masking pass
+        s = values[:hh, :ww].reshape(hh // k, k, ww // k, k).sum(axis=(1, 3), dtype=np.float64)
+        return s / (k * k), np.ones(s.shape, dtype=bool)
+    v = np.where(ok, values[:hh, :ww], 0.0).astype(np.float64)
+    c = ok.reshape(hh // k, k, ww // k, k).sum(axis=(1, 3))
     s = v.reshape(hh // k, k, ww // k, k).sum(axis=(1, 3))
     return np.where(c > 0, s / np.maximum(c, 1), 0.0), c > 0
 
@@ -61,7 +65,8 @@ def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: s
     # tight_layout, which draws the whole figure once more (~60 ms of CPU per map PNG)
     fw = fig.get_figwidth()
     fig.subplots_adjust(left=0.85 / fw, right=1.0 - 0.35 / fw, bottom=0.6 / 4.5, top=1.0 - 0.4 / 4.5)
-    fig.savefig(path)
+    # zlib level 1: the same pixels, a third of level 6's encoding time (a larger file)
+    fig.savefig(path, pil_kwargs={"compress_level": 1})
 
 
 def write_outputs(result: Any, out_dir: Path, names: dict[str, str]) -> dict[str, Path]:
