@@ -90,7 +90,9 @@ class MapResult:
     summary: statistics over valid pixels and the single-window fit of the same data;
     u, v: sample coordinates in [0, 1] (fraction of width from the left edge at 0 deg, of height
     from the top) of the map's column and row centres;
-    files: what was written; timings: seconds per stage (wall; *_cpu_s: CPU of all threads)."""
+    files: what was written; timings: seconds per stage (wall; *_cpu_s: CPU of the threads doing
+    the stage, the fit's pool included, not of other work in the process such as a window analysis
+    running beside the map; a "processes" or dask.distributed fit counts the calling thread only)."""
 
     model: str
     angles_deg: np.ndarray
@@ -277,16 +279,18 @@ def _compute(
     scheduler: str | None,
     chunk: int,
     angles: np.ndarray | None = None,
+    pool_cpu: list[float] | None = None,
     **kw: Any,
 ) -> np.ndarray:
-    """fit_stack over blocks of pixels of the frames `angles` (indices; None: all). scheduler
+    """fit_stack over blocks of pixels of the frames `angles` (indices; None: all); pool_cpu
+    receives the CPU seconds of each strip run on a worker thread of the local pool. scheduler
     None / "threads": strips of rows on a thread pool with one thread per core (the solvers'
     compiled kernels release the GIL), "sync": the strips in the calling thread; "processes" or a
     dask.distributed address: (J, chunk, chunk) blocks with dask. Every pixel's fit is its own, so
     the partition does not change the answers."""
     local_pool = {None: True, "threads": True, "sync": False, "synchronous": False, "single-threaded": False}
     if scheduler in local_pool:
-        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, angles, **kw)
+        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, angles, pool_cpu, **kw)
     if angles is not None:
         stack, smooth = stack[angles], smooth[angles]
     import dask.array as da
@@ -333,6 +337,7 @@ def _compute_strips(
     threads: bool,
     chunk: int,
     angles: np.ndarray | None = None,
+    pool_cpu: list[float] | None = None,
     **kw: Any,
 ) -> np.ndarray:
     """fit_stack over strips of rows (about chunk² pixels each; a strip of a C-ordered stack is a
@@ -345,12 +350,14 @@ def _compute_strips(
     edges = list(range(0, ny, rows))
     out = np.empty((_ROWS, ny, nx))
 
-    def one(r0: int) -> None:
+    def one(r0: int) -> float:
+        c0 = time.thread_time()
         r1 = min(r0 + rows, ny)
         part, sm = stack[:, r0:r1], smooth[:, r0:r1]
         if angles is not None:
             part, sm = part[angles], sm[angles]
         out[:, r0:r1] = fit_stack(part, design, smooth=sm, **kw)
+        return time.thread_time() - c0
 
     workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if not threads or workers <= 1 or len(edges) <= 1:
@@ -361,7 +368,9 @@ def _compute_strips(
 
     with ThreadPoolExecutor(max_workers=min(workers, len(edges))) as pool:
         for f in [pool.submit(one, r0) for r0 in edges]:
-            f.result()
+            cpu = f.result()
+            if pool_cpu is not None:
+                pool_cpu.append(cpu)
     return out
 
 
@@ -563,7 +572,7 @@ def roughness_map(
     out (summary `angles_cut`, with the reason); smooth: box size [sample pixels, after blocking]
     of the smoothed intensity that the weights are computed from (`analysis.maps.noise`)."""
     timings: dict[str, float] = {}
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), time.thread_time()
     pairs = _pairs(frames_by_angle)
     angles = np.array([a for a, _ in pairs])
     images = [im for _, im in pairs]
@@ -606,7 +615,7 @@ def roughness_map(
         # the kept frames only (what the fit uses): no copy of the whole stack for the others
         stack = register([images[k] for k in sel], used_boxes, shape, inset, [bad[k] for k in sel])
     timings["register_s"] = time.perf_counter() - t0
-    timings["register_cpu_s"] = time.process_time() - c0
+    timings["register_cpu_s"] = time.thread_time() - c0
     iu, iv = (0.0, 0.0) if registered else inset
     nv0, nu0 = stack.shape[1:]
     u = iu + (np.arange(nu0) + 0.5) / nu0 * (1.0 - 2.0 * iu)
@@ -622,7 +631,7 @@ def roughness_map(
         stack = stack[keep]
     stack = block_mean(stack, block)
     sub = _restrict(design, keep)
-    t1, c1 = time.perf_counter(), time.process_time()
+    t1, c1 = time.perf_counter(), time.thread_time()
     smoothed = smooth_stack(stack, smooth)
     pilot_n = np.array([1.5 if fixed_n is None else float(fixed_n)])
     pilot_offset = sub.offset if sub.table is None else sub.table(pilot_n)[0][:, 0]
@@ -662,8 +671,9 @@ def roughness_map(
     fit_angles = None if good.all() else np.flatnonzero(good)
     sub = _restrict(sub, good)
     timings["noise_s"] = time.perf_counter() - t1
-    timings["noise_cpu_s"] = time.process_time() - c1
-    t1, c1 = time.perf_counter(), time.process_time()
+    timings["noise_cpu_s"] = time.thread_time() - c1
+    t1, c1 = time.perf_counter(), time.thread_time()
+    pool_cpu: list[float] = []  # CPU seconds of the fit's worker threads
     kw = {
         "slope_bounds": slope_bounds,
         "n_bounds": n_bounds,
@@ -671,12 +681,12 @@ def roughness_map(
         "noise": noise,
         "snr_min": snr_min,
     }
-    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, **kw)
+    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, pool_cpu, **kw)
     del smoothed
     fitted = stack if fit_angles is None else [stack[k] for k in fit_angles]  # views, no copy
     sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None)
     timings["fit_s"] = time.perf_counter() - t1
-    timings["fit_cpu_s"] = time.process_time() - c1
+    timings["fit_cpu_s"] = time.thread_time() - c1 + sum(pool_cpu)
     entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
     valid = rows[4] > 0.5
     fits_n = model in BK_MODELS
@@ -733,12 +743,12 @@ def roughness_map(
         timings=timings,
     )
     if out_dir is not None:
-        t2, c2 = time.perf_counter(), time.process_time()
+        t2, c2 = time.perf_counter(), time.thread_time()
         from analysis.maps.output import write_outputs
 
         result.files = write_outputs(result, Path(out_dir), MAP_FILES)
         timings["write_s"] = time.perf_counter() - t2
-        timings["write_cpu_s"] = time.process_time() - c2
+        timings["write_cpu_s"] = time.thread_time() - c2
     summary["timings"] = timings
     if result.files:
         text = json.dumps(_finite(summary), indent=2, allow_nan=False)
