@@ -340,13 +340,15 @@ def _compute_strips(
     pool_cpu: list[float] | None = None,
     **kw: Any,
 ) -> np.ndarray:
-    """fit_stack over strips of rows (about chunk² pixels each; a strip of a C-ordered stack is a
+    """fit_stack over strips of rows (about min(chunk², _SUB) pixels each; a strip of a C-ordered stack is a
     view that reshapes to (J, pixels) without a copy; with `angles` each strip's frames are
     gathered in its own task instead of copying the whole stack first), on a thread pool of one
     thread per core (threads) or in this thread. Replaces dask's threaded scheduler, whose import
     (~0.4 s) and graph cost more than they gave here."""
     _, ny, nx = stack.shape
-    rows = max(1, min(ny, (chunk * chunk) // max(nx, 1)))
+    # at most one solver slice (_SUB pixels) per strip: the last strips of the pool then leave a
+    # core idle for ~30 ms of a 2 MP fit instead of ~0.1 s (chunk^2 = 65536 pixels a strip)
+    rows = max(1, min(ny, min(chunk * chunk, _SUB) // max(nx, 1)))
     edges = list(range(0, ny, rows))
     out = np.empty((_ROWS, ny, nx))
 
