@@ -69,47 +69,89 @@ def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: s
     fig.savefig(path, pil_kwargs={"compress_level": 1})
 
 
+def _tif(out_dir: Path, name: str, arr: np.ndarray, meta: dict[str, Any], what: str) -> Path:
+    import tifffile
+
+    p = out_dir / name
+    meta = {**meta, "quantity": what}
+    tifffile.imwrite(p, np.ascontiguousarray(arr), photometric="minisblack", metadata=meta)
+    return p
+
+
+def _meta(model: str, block: int, angles_deg: np.ndarray) -> dict[str, Any]:
+    return {"model": model, "block": block, "angles_deg": [float(a) for a in angles_deg]}
+
+
+def write_value_maps(
+    model: str,
+    block: int,
+    angles_deg: np.ndarray,
+    slope: np.ndarray,
+    n: np.ndarray | None,
+    valid: np.ndarray,
+    slope_stats: dict[str, Any],
+    n_stats: dict[str, Any] | None,
+    out_dir: Path,
+    names: dict[str, str],
+) -> dict[str, Path]:
+    """The slope, n and valid TIFFs and the slope and n PNGs (titles from slope_stats / n_stats:
+    `roughness_map._stats`) into out_dir; returns {key: path}. They depend on nothing that the σ
+    calibration changes, so `roughness_map` writes them on a thread while it calibrates the σ."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = _meta(model, block, angles_deg)
+    files = {
+        "slope": _tif(out_dir, names["slope"], slope.astype(np.float32), meta, "RMS slope m = sigma/T"),
+        "valid": _tif(out_dir, names["valid"], valid.astype(np.uint8), meta, "1 = fitted pixel"),
+    }
+    s = slope_stats
+    med = f"median {s['median']:.3f}, IQR {s['iqr']:.3f}" if s.get("count") else "no valid pixel"
+    files["slope_png"] = out_dir / names["slope_png"]
+    _png(files["slope_png"], slope, valid, "RMS slope m = σ/T", f"{model}: slope map ({med}), block {block}")
+    if n is not None:
+        files["n"] = _tif(out_dir, names["n"], n.astype(np.float32), meta, "refractive index n")
+        sn = n_stats or {}
+        medn = f"median {sn['median']:.3f}" if sn.get("count") else "no valid pixel"
+        files["n_png"] = out_dir / names["n_png"]
+        _png(files["n_png"], n, valid, "refractive index n", f"{model}: n map ({medn})")
+    return files
+
+
+def write_sigma_maps(
+    model: str,
+    block: int,
+    angles_deg: np.ndarray,
+    slope_sigma: np.ndarray,
+    n_sigma: np.ndarray | None,
+    out_dir: Path,
+    names: dict[str, str],
+) -> dict[str, Path]:
+    """The σ TIFFs (inf: undetermined) into out_dir; returns {key: path}."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = _meta(model, block, angles_deg)
+    what = "1-sigma uncertainty of {} (inf: undetermined)"
+    sm = np.asarray(slope_sigma, dtype=np.float32)
+    files = {"slope_sigma": _tif(out_dir, names["slope_sigma"], sm, meta, what.format("m"))}
+    if n_sigma is not None:
+        sn = np.asarray(n_sigma, dtype=np.float32)
+        files["n_sigma"] = _tif(out_dir, names["n_sigma"], sn, meta, what.format("n"))
+    return files
+
+
+# The order of a MapResult's files (report.json `map.files`).
+FILE_ORDER = ("slope", "slope_sigma", "valid", "slope_png", "n", "n_sigma", "n_png", "summary")
+
+
+def in_order(files: dict[str, Path]) -> dict[str, Path]:
+    """files in FILE_ORDER."""
+    return {k: files[k] for k in FILE_ORDER if k in files}
+
+
 def write_outputs(result: Any, out_dir: Path, names: dict[str, str]) -> dict[str, Path]:
     """Write the TIFFs and PNGs of a MapResult into out_dir; returns {key: path} (summary path
     included, written by the caller). Invalid pixels: value 0, σ inf, valid 0."""
-    import tifffile
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    files: dict[str, Path] = {}
-    meta = {"model": result.model, "block": result.block, "angles_deg": [float(a) for a in result.angles_deg]}
-
-    def tif(key: str, arr: np.ndarray, what: str) -> None:
-        p = out_dir / names[key]
-        tifffile.imwrite(
-            p, np.ascontiguousarray(arr), photometric="minisblack", metadata={**meta, "quantity": what}
-        )
-        files[key] = p
-
-    tif("slope", result.slope.astype(np.float32), "RMS slope m = sigma/T")
-    tif("slope_sigma", result.slope_sigma.astype(np.float32), "1-sigma uncertainty of m (inf: undetermined)")
-    tif("valid", result.valid.astype(np.uint8), "1 = fitted pixel")
-    s = result.summary.get("slope", {})
-    med = f"median {s['median']:.3f}, IQR {s['iqr']:.3f}" if s.get("count") else "no valid pixel"
-    _png(
-        out_dir / names["slope_png"],
-        result.slope,
-        result.valid,
-        "RMS slope m = σ/T",
-        f"{result.model}: slope map ({med}), block {result.block}",
-    )
-    files["slope_png"] = out_dir / names["slope_png"]
-    if result.n is not None:
-        tif("n", result.n.astype(np.float32), "refractive index n")
-        tif("n_sigma", result.n_sigma.astype(np.float32), "1-sigma uncertainty of n (inf: undetermined)")
-        sn = result.summary.get("n", {})
-        medn = f"median {sn['median']:.3f}" if sn.get("count") else "no valid pixel"
-        _png(
-            out_dir / names["n_png"],
-            result.n,
-            result.valid,
-            "refractive index n",
-            f"{result.model}: n map ({medn})",
-        )
-        files["n_png"] = out_dir / names["n_png"]
+    r, s = result, result.summary
+    head = (r.model, r.block, r.angles_deg)
+    files = write_value_maps(*head, r.slope, r.n, r.valid, s.get("slope", {}), s.get("n"), out_dir, names)
+    files.update(write_sigma_maps(*head, r.slope_sigma, r.n_sigma, out_dir, names))
     files["summary"] = out_dir / names["summary"]
-    return files
+    return in_order(files)

@@ -376,6 +376,13 @@ def _compute_strips(
     return out
 
 
+def _timed(fn: Any, *args: Any) -> tuple[Any, float, float]:
+    """(fn(*args), its wall seconds, its thread's CPU seconds)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
+    out = fn(*args)
+    return out, time.perf_counter() - t0, time.thread_time() - c0
+
+
 def _finite(obj: Any) -> Any:
     """JSON-ready copy: non-finite floats (an undetermined σ is inf) become null."""
     if isinstance(obj, dict):
@@ -686,12 +693,28 @@ def roughness_map(
     rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, pool_cpu, **kw)
     del smoothed
     fitted = stack if fit_angles is None else [stack[k] for k in fit_angles]  # views, no copy
+    valid = rows[4] > 0.5
+    fits_n = model in BK_MODELS
+    slope32 = rows[0].astype(np.float32)
+    n32 = rows[2].astype(np.float32) if fits_n else None
+    slope_stats = _stats(rows[0][valid])
+    n_stats = _stats(rows[2][valid]) if fits_n else None
+    drawing = None
+    if out_dir is not None:  # the value maps do not depend on the σ calibration: drawn meanwhile
+        from concurrent.futures import ThreadPoolExecutor
+
+        from analysis.maps.output import write_value_maps
+
+        head = (model, block, sub.angles_deg)
+        stats = (dict(slope_stats), dict(n_stats or {}))  # copies: the summary adds to its own
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-write")
+        values = (slope32, n32, valid, *stats, Path(out_dir), MAP_FILES)
+        drawing = pool.submit(_timed, write_value_maps, *head, *values)
+        pool.shutdown(wait=False)
     sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None)
     timings["fit_s"] = time.perf_counter() - t1
     timings["fit_cpu_s"] = time.thread_time() - c1 + sum(pool_cpu)
     entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
-    valid = rows[4] > 0.5
-    fits_n = model in BK_MODELS
     curve, count = _window_curve(fitted)
     with np.errstate(divide="ignore", invalid="ignore"):
         win_var = np.where(curve > 0, noise.var(curve) / np.where(curve > 0, curve, 1.0) ** 2 / count, np.inf)
@@ -707,7 +730,7 @@ def roughness_map(
         "geometry": geo.to_dict(),
         "valid_fraction": float(valid.mean()),
         "at_bound_fraction": float((rows[5] > 0.5)[valid].mean()) if valid.any() else 0.0,
-        "slope": _stats(rows[0][valid]),
+        "slope": slope_stats,
         "window_fit": {"slope": float(win[0]), "slope_sigma": float(win[1]), "valid": bool(win[4] > 0.5)},
         "structure_error": design.structure_error,
         "fixed_n": fixed_n if fits_n else None,
@@ -723,16 +746,16 @@ def roughness_map(
     }
     summary["slope"]["block_medians"] = _block_medians(rows[0], valid)
     if fits_n:
-        summary["n"] = _stats(rows[2][valid])
+        summary["n"] = n_stats
         summary["n"]["block_medians"] = _block_medians(rows[2], valid)
         summary["window_fit"].update({"n": float(win[2]), "n_sigma": float(win[3])})
     result = MapResult(
         model=model,
         angles_deg=sub.angles_deg,
         block=block,
-        slope=rows[0].astype(np.float32),
+        slope=slope32,
         slope_sigma=rows[1].astype(np.float32),
-        n=rows[2].astype(np.float32) if fits_n else None,
+        n=n32,
         n_sigma=rows[3].astype(np.float32) if fits_n else None,
         valid=valid,
         at_bound=rows[5] > 0.5,
@@ -744,13 +767,17 @@ def roughness_map(
         boxes=used_boxes,
         timings=timings,
     )
-    if out_dir is not None:
+    if drawing is not None:
         t2, c2 = time.perf_counter(), time.thread_time()
-        from analysis.maps.output import write_outputs
+        from analysis.maps.output import in_order, write_sigma_maps
 
-        result.files = write_outputs(result, Path(out_dir), MAP_FILES)
-        timings["write_s"] = time.perf_counter() - t2
-        timings["write_cpu_s"] = time.thread_time() - c2
+        files = write_sigma_maps(*head, result.slope_sigma, result.n_sigma, Path(out_dir), MAP_FILES)
+        (values, wall, cpu) = drawing.result()
+        files.update(values, summary=Path(out_dir) / MAP_FILES["summary"])
+        result.files = in_order(files)
+        # the value maps' thread (beside the σ calibration and the summary), then the σ maps
+        timings["write_s"] = wall + time.perf_counter() - t2
+        timings["write_cpu_s"] = cpu + time.thread_time() - c2
     summary["timings"] = timings
     if result.files:
         text = json.dumps(_finite(summary), indent=2, allow_nan=False)
