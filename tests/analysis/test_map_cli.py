@@ -90,3 +90,29 @@ def test_analyze_map_rejects_a_model_without_a_per_pixel_solver(gradient_session
     assert rc == 2
     assert "no per-pixel solver" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()  # refused before anything was read or written
+
+
+def test_start_map_records_decodes_first_then_fits_the_same_map_in_the_background(gradient_session, tmp_path):
+    """`gonio analyze --map`'s start: when start_map_records returns, every frame the map uses is
+    decoded into `decoded` (the window analysis takes them from there at once); the map its future
+    gives (n free: the compiled kernels, warmed on their own thread) is the one map_records makes."""
+    from acquisition.reader import read_session
+    from analysis.maps.session import map_records, start_map_records
+    from gonio.commands.analyze import analysis_config, frame_records
+
+    data = read_session(gradient_session)
+    records = frame_records(data)
+    cfg = analysis_config(data.config, [], None)
+    decoded: dict = {}
+    pending = start_map_records(records, cfg, "corrected-bk", 2, None, tmp_path / "bg", None, decoded)
+    used = [r for r in records if r.kind == "dark" or (r.kind == "light" and r.sweep == "forward")]
+    assert used and set(decoded) == {str(r.path) for r in used}
+    background = pending.result(timeout=300)
+    direct = map_records(records, cfg, "corrected-bk", 2, None, tmp_path / "fg")
+    for name in ("slope", "slope_sigma", "n", "n_sigma", "valid"):
+        assert np.array_equal(getattr(background, name), getattr(direct, name)), name
+    assert background.summary["slope"] == direct.summary["slope"]
+    assert sorted(background.files) == sorted(direct.files)
+    for key, path in background.files.items():
+        if key != "summary" and path.suffix == ".tif":
+            assert np.array_equal(tifffile.imread(path), tifffile.imread(direct.files[key])), key
