@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 from pathlib import Path
@@ -149,33 +148,6 @@ def check_map_args(model: str | None, block: int = 1) -> None:
         raise ValueError(f"--map-block {block}: must be >= 1")
 
 
-# glibc mallopt(3) parameters: M_TRIM_THRESHOLD, M_MMAP_THRESHOLD (32 MiB: its largest value on
-# 64-bit) and the environment variables that set them instead (the user's choice wins).
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-_MALLOC_ENV = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "GLIBC_TUNABLES")
-
-
-def reuse_freed_memory() -> bool:
-    """Keep freed blocks below 32 MiB in the process heap for reuse (glibc only; False elsewhere
-    or when the environment tunes malloc itself). The map's solvers allocate and free (angles x
-    16384)-pixel work arrays thousands of times; by default glibc hands many back to the system and
-    the next costs fresh, zeroed pages. Measured at 2 MP x 15 fitted angles (loaded machine): the fit
-    of a registered stack alone 0.14-0.27 M page faults and 0.5-1.0 s of system CPU, 18 k and
-    0.07-0.15 s with this; the whole `gonio analyze --map corrected-bk` 118 k instead of 148-169 k
-    faults, system CPU 0.82-0.93 s instead of 0.95-1.19 s, peak RSS +0-60 MiB. Nothing else changes."""
-    if sys.platform != "linux" or any(k in os.environ for k in _MALLOC_ENV):
-        return False
-    import ctypes
-
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):  # not glibc (e.g. musl)
-        return False
-    ok = mallopt(_M_MMAP_THRESHOLD, 32 * 1024 * 1024) == 1
-    return bool(ok and mallopt(_M_TRIM_THRESHOLD, 1024 * 1024 * 1024) == 1)
-
-
 def _with_map_model(cfg: Any, model: str) -> tuple[Any, str | None]:
     """cfg with the map's model among the fitted ones (the map is compared with its single-window
     fit); the info line saying so, or None when it was already requested."""
@@ -254,7 +226,6 @@ def analyze_session(
         cfg, note = _with_map_model(cfg, map_model)
         if note:
             info["warnings"] = [*info["warnings"], note]
-        reuse_freed_memory()
         try:  # decodes the frames (into `decoded`) here, then fits in the background
             pending = start_map_records(
                 records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry, decoded
