@@ -90,7 +90,9 @@ class MapResult:
     summary: statistics over valid pixels and the single-window fit of the same data;
     u, v: sample coordinates in [0, 1] (fraction of width from the left edge at 0 deg, of height
     from the top) of the map's column and row centres;
-    files: what was written; timings: seconds per stage (wall; *_cpu_s: CPU of all threads)."""
+    files: what was written; timings: seconds per stage (wall; *_cpu_s: CPU of the threads doing
+    the stage, the fit's pool included, not of other work in the process such as a window analysis
+    running beside the map; a "processes" or dask.distributed fit counts the calling thread only)."""
 
     model: str
     angles_deg: np.ndarray
@@ -277,16 +279,18 @@ def _compute(
     scheduler: str | None,
     chunk: int,
     angles: np.ndarray | None = None,
+    pool_cpu: list[float] | None = None,
     **kw: Any,
 ) -> np.ndarray:
-    """fit_stack over blocks of pixels of the frames `angles` (indices; None: all). scheduler
+    """fit_stack over blocks of pixels of the frames `angles` (indices; None: all); pool_cpu
+    receives the CPU seconds of each strip run on a worker thread of the local pool. scheduler
     None / "threads": strips of rows on a thread pool with one thread per core (the solvers'
     compiled kernels release the GIL), "sync": the strips in the calling thread; "processes" or a
     dask.distributed address: (J, chunk, chunk) blocks with dask. Every pixel's fit is its own, so
     the partition does not change the answers."""
     local_pool = {None: True, "threads": True, "sync": False, "synchronous": False, "single-threaded": False}
     if scheduler in local_pool:
-        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, angles, **kw)
+        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, angles, pool_cpu, **kw)
     if angles is not None:
         stack, smooth = stack[angles], smooth[angles]
     import dask.array as da
@@ -333,24 +337,29 @@ def _compute_strips(
     threads: bool,
     chunk: int,
     angles: np.ndarray | None = None,
+    pool_cpu: list[float] | None = None,
     **kw: Any,
 ) -> np.ndarray:
-    """fit_stack over strips of rows (about chunk² pixels each; a strip of a C-ordered stack is a
+    """fit_stack over strips of rows (about min(chunk², _SUB) pixels each; a strip of a C-ordered stack is a
     view that reshapes to (J, pixels) without a copy; with `angles` each strip's frames are
     gathered in its own task instead of copying the whole stack first), on a thread pool of one
     thread per core (threads) or in this thread. Replaces dask's threaded scheduler, whose import
     (~0.4 s) and graph cost more than they gave here."""
     _, ny, nx = stack.shape
-    rows = max(1, min(ny, (chunk * chunk) // max(nx, 1)))
+    # at most one solver slice (_SUB pixels) per strip: the last strips of the pool then leave a
+    # core idle for ~30 ms of a 2 MP fit instead of ~0.1 s (chunk^2 = 65536 pixels a strip)
+    rows = max(1, min(ny, min(chunk * chunk, _SUB) // max(nx, 1)))
     edges = list(range(0, ny, rows))
     out = np.empty((_ROWS, ny, nx))
 
-    def one(r0: int) -> None:
+    def one(r0: int) -> float:
+        c0 = time.thread_time()
         r1 = min(r0 + rows, ny)
         part, sm = stack[:, r0:r1], smooth[:, r0:r1]
         if angles is not None:
             part, sm = part[angles], sm[angles]
         out[:, r0:r1] = fit_stack(part, design, smooth=sm, **kw)
+        return time.thread_time() - c0
 
     workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if not threads or workers <= 1 or len(edges) <= 1:
@@ -361,8 +370,17 @@ def _compute_strips(
 
     with ThreadPoolExecutor(max_workers=min(workers, len(edges))) as pool:
         for f in [pool.submit(one, r0) for r0 in edges]:
-            f.result()
+            cpu = f.result()
+            if pool_cpu is not None:
+                pool_cpu.append(cpu)
     return out
+
+
+def _timed(fn: Any, *args: Any) -> tuple[Any, float, float]:
+    """(fn(*args), its wall seconds, its thread's CPU seconds)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
+    out = fn(*args)
+    return out, time.perf_counter() - t0, time.thread_time() - c0
 
 
 def _finite(obj: Any) -> Any:
@@ -563,7 +581,7 @@ def roughness_map(
     out (summary `angles_cut`, with the reason); smooth: box size [sample pixels, after blocking]
     of the smoothed intensity that the weights are computed from (`analysis.maps.noise`)."""
     timings: dict[str, float] = {}
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), time.thread_time()
     pairs = _pairs(frames_by_angle)
     angles = np.array([a for a, _ in pairs])
     images = [im for _, im in pairs]
@@ -606,7 +624,7 @@ def roughness_map(
         # the kept frames only (what the fit uses): no copy of the whole stack for the others
         stack = register([images[k] for k in sel], used_boxes, shape, inset, [bad[k] for k in sel])
     timings["register_s"] = time.perf_counter() - t0
-    timings["register_cpu_s"] = time.process_time() - c0
+    timings["register_cpu_s"] = time.thread_time() - c0
     iu, iv = (0.0, 0.0) if registered else inset
     nv0, nu0 = stack.shape[1:]
     u = iu + (np.arange(nu0) + 0.5) / nu0 * (1.0 - 2.0 * iu)
@@ -622,7 +640,7 @@ def roughness_map(
         stack = stack[keep]
     stack = block_mean(stack, block)
     sub = _restrict(design, keep)
-    t1, c1 = time.perf_counter(), time.process_time()
+    t1, c1 = time.perf_counter(), time.thread_time()
     smoothed = smooth_stack(stack, smooth)
     pilot_n = np.array([1.5 if fixed_n is None else float(fixed_n)])
     pilot_offset = sub.offset if sub.table is None else sub.table(pilot_n)[0][:, 0]
@@ -662,8 +680,9 @@ def roughness_map(
     fit_angles = None if good.all() else np.flatnonzero(good)
     sub = _restrict(sub, good)
     timings["noise_s"] = time.perf_counter() - t1
-    timings["noise_cpu_s"] = time.process_time() - c1
-    t1, c1 = time.perf_counter(), time.process_time()
+    timings["noise_cpu_s"] = time.thread_time() - c1
+    t1, c1 = time.perf_counter(), time.thread_time()
+    pool_cpu: list[float] = []  # CPU seconds of the fit's worker threads
     kw = {
         "slope_bounds": slope_bounds,
         "n_bounds": n_bounds,
@@ -671,10 +690,31 @@ def roughness_map(
         "noise": noise,
         "snr_min": snr_min,
     }
-    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, **kw)
+    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, pool_cpu, **kw)
+    timings["fit_s"] = time.perf_counter() - t1
+    timings["fit_cpu_s"] = time.thread_time() - c1 + sum(pool_cpu)
     del smoothed
     fitted = stack if fit_angles is None else [stack[k] for k in fit_angles]  # views, no copy
+    valid = rows[4] > 0.5
     fits_n = model in BK_MODELS
+    slope32 = rows[0].astype(np.float32)
+    n32 = rows[2].astype(np.float32) if fits_n else None
+    slope_stats = _stats(rows[0][valid])
+    n_stats = _stats(rows[2][valid]) if fits_n else None
+    drawing = None
+    if out_dir is not None:  # the value maps do not depend on the σ calibration: drawn meanwhile
+        from concurrent.futures import ThreadPoolExecutor
+
+        from analysis.maps.output import write_value_maps
+
+        head = (model, block, sub.angles_deg)
+        stats = (dict(slope_stats), dict(n_stats or {}))  # copies: the summary adds to its own
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-write")
+        values = (slope32, n32, valid, *stats, Path(out_dir), MAP_FILES)
+        drawing = pool.submit(_timed, write_value_maps, *head, *values)
+        pool.shutdown(wait=False)
+    t2, c2 = time.perf_counter(), time.thread_time()
+    entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
     curve, count = _window_curve(fitted)
     with np.errstate(divide="ignore", invalid="ignore"):
         win_var = np.where(curve > 0, noise.var(curve) / np.where(curve > 0, curve, 1.0) ** 2 / count, np.inf)
@@ -683,10 +723,8 @@ def roughness_map(
     # the estimator's own median bias centres the shape factor of the calibration (Eq. C3)
     bias = _estimator_bias(curve, win, sub, noise, snr_min, slope_bounds, n_bounds, fixed_n, fits_n)
     sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None, bias=bias)
-    timings["fit_s"] = time.perf_counter() - t1
-    timings["fit_cpu_s"] = time.process_time() - c1
-    entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
-    valid = rows[4] > 0.5
+    timings["calibrate_s"] = time.perf_counter() - t2  # window fit, estimator bias, Eqs. C1-C3
+    timings["calibrate_cpu_s"] = time.thread_time() - c2
     noise_info = noise.as_dict()
     noise_info["per_angle_var"] = per_angle
     summary: dict[str, Any] = {
@@ -697,7 +735,7 @@ def roughness_map(
         "geometry": geo.to_dict(),
         "valid_fraction": float(valid.mean()),
         "at_bound_fraction": float((rows[5] > 0.5)[valid].mean()) if valid.any() else 0.0,
-        "slope": _stats(rows[0][valid]),
+        "slope": slope_stats,
         "window_fit": {"slope": float(win[0]), "slope_sigma": float(win[1]), "valid": bool(win[4] > 0.5)},
         "structure_error": design.structure_error,
         "fixed_n": fixed_n if fits_n else None,
@@ -711,16 +749,16 @@ def roughness_map(
     }
     summary["slope"]["block_medians"] = _block_medians(rows[0], valid)
     if fits_n:
-        summary["n"] = _stats(rows[2][valid])
+        summary["n"] = n_stats
         summary["n"]["block_medians"] = _block_medians(rows[2], valid)
         summary["window_fit"].update({"n": float(win[2]), "n_sigma": float(win[3])})
     result = MapResult(
         model=model,
         angles_deg=sub.angles_deg,
         block=block,
-        slope=rows[0].astype(np.float32),
+        slope=slope32,
         slope_sigma=rows[1].astype(np.float32),
-        n=rows[2].astype(np.float32) if fits_n else None,
+        n=n32,
         n_sigma=rows[3].astype(np.float32) if fits_n else None,
         valid=valid,
         at_bound=rows[5] > 0.5,
@@ -732,13 +770,17 @@ def roughness_map(
         boxes=used_boxes,
         timings=timings,
     )
-    if out_dir is not None:
-        t2, c2 = time.perf_counter(), time.process_time()
-        from analysis.maps.output import write_outputs
+    if drawing is not None:
+        t3, c3 = time.perf_counter(), time.thread_time()
+        from analysis.maps.output import in_order, write_sigma_maps
 
-        result.files = write_outputs(result, Path(out_dir), MAP_FILES)
-        timings["write_s"] = time.perf_counter() - t2
-        timings["write_cpu_s"] = time.process_time() - c2
+        files = write_sigma_maps(*head, result.slope_sigma, result.n_sigma, Path(out_dir), MAP_FILES)
+        (values, wall, cpu) = drawing.result()
+        files.update(values, summary=Path(out_dir) / MAP_FILES["summary"])
+        result.files = in_order(files)
+        # the value maps' thread (beside the σ calibration and the summary), then the σ maps
+        timings["write_s"] = wall + time.perf_counter() - t3
+        timings["write_cpu_s"] = cpu + time.thread_time() - c3
     summary["timings"] = timings
     if result.files:
         text = json.dumps(_finite(summary), indent=2, allow_nan=False)
