@@ -353,78 +353,91 @@ def measure_visits(
     outline: SampleOutline | None = None
     cache: dict[int, Any] = {}
     detected: dict[int, tuple[np.ndarray, str]] = {}
-    if wc.mode == "auto":
-        views = [float(geometry.view_deg(g[0].angle)) for g in groups]
-        lit = [math.cos(math.radians(g[0].angle)) for g in groups]
-        order = sorted(range(len(groups)), key=lambda i: (abs(views[i]), abs(groups[i][0].angle)))
-        first_why = ""
-        for i in order:
-            if math.cos(math.radians(views[i])) < 0.2:
-                break
-            if lit[i] < 0.2:  # seen but barely lit (camera on the normal at grazing light)
-                continue
-            loaded = excluded.load(groups[i], cfg)
-            if not loaded:
-                continue
-            avg = _average(loaded, dark_rate, groups[i][0], cfg)
-            cache[i] = avg
-            region, why = detect_sample(avg.radiance, wc.min_pixels)
-            detected[i] = (region, why)  # choose_window reuses it for this visit
-            first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
-            if region.any():
-                outline = outline_of(region, views[i], avg.radiance)
-                break
-        if outline is None:
-            warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
-    visits: list[Visit] = []
-    # the frames stream, three stages on three threads: a worker decodes visit i + 1's files, a
-    # second one detects the sample in visit i's averaged frame, while this thread measures visit
-    # i - 1's window (OpenCV, LibRaw and numpy's kernels release the GIL); at most three visits'
-    # frames are held at once. Each visit's window and statistics are the same as in one thread.
-    pending: tuple[Sequence[FrameRecord], Any, int, Future[tuple[np.ndarray, str]] | None] | None = None
+    # one decoding worker for every visit, the outline's too (`decode` runs in it only): it decodes
+    # the streaming loop's first visit while this thread detects the outline, then visit i + 1's
+    # while visit i is measured
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="decode")
+    ahead: dict[int, Future[list[tuple[FrameRecord, Decoded]]]] = {}
 
-    def finish() -> None:
-        """Measure the pending visit (its detection done by now or waited for)."""
-        g, avg, i, job = pending
-        found = detected.pop(i, None) if job is None else job.result()
-        visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, found))
+    def fetch(k: int) -> None:
+        """Queue visit k's decoding (once; not when it is held already or excluded)."""
+        held = k in ahead or k in cache
+        if k < len(groups) and not held and groups[k][0].step not in excluded.reasons:
+            ahead[k] = pool.submit(excluded.decode, groups[k], cfg)
 
-    with (
-        ThreadPoolExecutor(max_workers=1, thread_name_prefix="decode") as pool,
-        ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect") as finder,
-    ):
-        ahead: dict[int, Future[list[tuple[FrameRecord, Decoded]]]] = {}
-        for i, g in enumerate(groups):
-            nxt = i + 1
-            if nxt < len(groups) and nxt not in cache and groups[nxt][0].step not in excluded.reasons:
-                ahead[nxt] = pool.submit(excluded.decode, groups[nxt], cfg)
-            avg = cache.pop(i, None)
-            if avg is None:
-                job = ahead.pop(i, None)
-                decoded = job.result() if job is not None else excluded.decode(g, cfg)
-                loaded = excluded.accept(decoded, cfg) if g[0].step not in excluded.reasons else []
-                del decoded
-                if not loaded:
-                    if pending is not None:
-                        finish()
-                        pending = None
-                    visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
+    try:
+        if wc.mode == "auto":
+            views = [float(geometry.view_deg(g[0].angle)) for g in groups]
+            lit = [math.cos(math.radians(g[0].angle)) for g in groups]
+            order = sorted(range(len(groups)), key=lambda i: (abs(views[i]), abs(groups[i][0].angle)))
+            first_why = ""
+            for i in order:
+                if math.cos(math.radians(views[i])) < 0.2:
+                    break
+                if lit[i] < 0.2:  # seen but barely lit (camera on the normal at grazing light)
                     continue
-                avg = _average(loaded, dark_rate, g[0], cfg)
-                del loaded
-            found = None
-            if i not in detected and _detects(g, cfg, geometry, outline):
-                assert outline is not None  # _detects
-                view = float(geometry.view_deg(float(np.mean([r.angle for r in g]))))
-                box = expected_box(outline, view, avg.radiance.shape)  # the same region, found faster
-                found = finder.submit(detect_sample, avg.radiance, wc.min_pixels, box)
+                fetch(i)
+                fetch(1 if i == 0 else 0)  # the streaming loop's first visit, meanwhile
+                job = ahead.pop(i, None)
+                loaded = excluded.load(groups[i], cfg) if job is None else excluded.accept(job.result(), cfg)
+                if not loaded:
+                    continue
+                avg = _average(loaded, dark_rate, groups[i][0], cfg)
+                cache[i] = avg
+                region, why = detect_sample(avg.radiance, wc.min_pixels)
+                detected[i] = (region, why)  # choose_window reuses it for this visit
+                first_why = first_why or f" (at {groups[i][0].angle:g} deg: {why})"
+                if region.any():
+                    outline = outline_of(region, views[i], avg.radiance)
+                    break
+            if outline is None:
+                warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
+        visits: list[Visit] = []
+        # the frames stream, three stages on three threads: a worker decodes visit i + 1's files, a
+        # second one detects the sample in visit i's averaged frame, while this thread measures visit
+        # i - 1's window (OpenCV, LibRaw and numpy's kernels release the GIL); at most three visits'
+        # frames are held at once. Each visit's window and statistics are the same as in one thread.
+        pending: tuple[Sequence[FrameRecord], Any, int, Future[tuple[np.ndarray, str]] | None] | None = None
+
+        def finish() -> None:
+            """Measure the pending visit (its detection done by now or waited for)."""
+            g, avg, i, job = pending
+            found = detected.pop(i, None) if job is None else job.result()
+            visits.append(_measure_visit(g, avg, cfg, geometry, outline, excluded, found))
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect") as finder:
+            for i, g in enumerate(groups):
+                nxt = i + 1
+                fetch(nxt)
+                avg = cache.pop(i, None)
+                if avg is None:
+                    job = ahead.pop(i, None)
+                    decoded = job.result() if job is not None else excluded.decode(g, cfg)
+                    loaded = excluded.accept(decoded, cfg) if g[0].step not in excluded.reasons else []
+                    del decoded
+                    if not loaded:
+                        if pending is not None:
+                            finish()
+                            pending = None
+                        visits.append(_excluded_visit(g, excluded.reasons.get(g[0].step, [])))
+                        continue
+                    avg = _average(loaded, dark_rate, g[0], cfg)
+                    del loaded
+                found = None
+                if i not in detected and _detects(g, cfg, geometry, outline):
+                    assert outline is not None  # _detects
+                    view = float(geometry.view_deg(float(np.mean([r.angle for r in g]))))
+                    box = expected_box(outline, view, avg.radiance.shape)  # the same region, found faster
+                    found = finder.submit(detect_sample, avg.radiance, wc.min_pixels, box)
+                if pending is not None:
+                    finish()
+                pending = (g, avg, i, found)
+                del avg
             if pending is not None:
                 finish()
-            pending = (g, avg, i, found)
-            del avg
-        if pending is not None:
-            finish()
-            pending = None
+                pending = None
+    finally:
+        pool.shutdown(cancel_futures=True)
     # eqs. W2-W3 of analysis.window: each window's texture-sampling correction against the
     # reference's; the window's width follows the camera's view of the sample (theta - alpha)
     views = [float(geometry.view_deg(v.measured_deg)) for v in visits]

@@ -226,8 +226,7 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     frames = session_info.get("frames") or [
         {"angle_deg": m.angle_deg, "measured_deg": m.measured_deg} for m in measurements
     ]
-    commanded = [float(f["angle_deg"]) for f in frames if f.get("measured_deg") is not None]
-    measured = [float(f["measured_deg"]) for f in frames if f.get("measured_deg") is not None]
+    commanded, measured = plots.stage_angles(frames)
     title = f"Roughness report — {sess.get('id') or 'session'}"
     warnings = data.get("warnings", [])
     warn_html = (
@@ -238,6 +237,9 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     meta = {k: data.get(k) for k in ("schema", "generated", "software")}
     meta["session"] = sess
     meta["analysis"] = data.get("analysis")
+    # first (matplotlib is used by one thread at a time): the angle plot, drawn ahead where
+    # `plots.angle_plot_ahead` was started (gonio analyze), its wait
+    angles = plots.angle_plot(commanded, measured) if commanded else None
     # the contact sheet (numpy and OpenCV, which release the GIL) is composed in a worker thread
     # while the line plots before it are drawn (matplotlib, which holds it)
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="contact-sheet") as pool:
@@ -268,11 +270,7 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
             "<h2>Frames and detected windows</h2>",
             f"<img alt='contact sheet' src='{sheet.result()}'>",
             "<h2>Commanded against measured angle</h2>",
-            (
-                f"<img alt='angles' src='{plots.angle_plot(commanded, measured)}'>"
-                if commanded
-                else "<p>no measured angles recorded</p>"
-            ),
+            f"<img alt='angles' src='{angles}'>" if angles else "<p>no measured angles recorded</p>",
             f"<h2>Warnings ({len(warnings)})</h2>",
             warn_html,
             "<h2>Metadata</h2>",

@@ -10,6 +10,7 @@ import io
 import math
 import threading
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future
 from typing import Any
 
 import numpy as np
@@ -247,9 +248,52 @@ def contact_sheet(visits: Sequence[Any]) -> str:
     return image_uri(sheet)
 
 
+def stage_angles(frames: Sequence[Mapping[str, Any]]) -> tuple[list[float], list[float]]:
+    """(commanded, measured) stage angles (deg) of the frames whose measured angle was recorded
+    (the reader's frame summaries: `angle_deg`, `measured_deg`): `angle_plot`'s data."""
+    kept = [f for f in frames if f.get("measured_deg") is not None]
+    return [float(f["angle_deg"]) for f in kept], [float(f["measured_deg"]) for f in kept]
+
+
+# angle plots being drawn ahead (`angle_plot_ahead`), keyed by their data
+_AHEAD: dict[tuple[tuple[float, ...], tuple[float, ...]], Future[str]] = {}
+
+
+def _angle_key(commanded: Sequence[float], measured: Sequence[float]) -> tuple[tuple[float, ...], ...]:
+    return tuple(float(c) for c in commanded), tuple(float(m) for m in measured)
+
+
+def angle_plot_ahead(commanded: Sequence[float], measured: Sequence[float]) -> None:
+    """Start drawing `angle_plot(commanded, measured)` in a background thread: its data is the
+    session's, known before any frame is decoded, so the drawing (~0.08 s of CPU, after
+    matplotlib's import, which the thread waits for) overlaps the frames instead of following the
+    fits. `angle_plot` with the same data then returns that image (the same PNG). Not a daemon."""
+    key = _angle_key(commanded, measured)
+    if key in _AHEAD or not key[0]:
+        return
+    done: Future[str] = Future()
+
+    def run() -> None:
+        try:
+            done.set_result(_draw_angle_plot(*key))
+        except BaseException as exc:  # noqa: BLE001 (`angle_plot` draws again and raises there)
+            done.set_exception(exc)
+
+    _AHEAD[key] = done
+    threading.Thread(target=run, name="angle-plot").start()
+
+
 def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
     """Measured minus commanded angle against the commanded one (one axes: the measured angles
-    themselves are in the measurements table), the largest deviation in the title."""
+    themselves are in the measurements table), the largest deviation in the title; the image
+    `angle_plot_ahead` drew for the same data when it did (waited for while being drawn)."""
+    ahead = _AHEAD.pop(_angle_key(commanded, measured), None)
+    if ahead is not None and ahead.exception() is None:
+        return ahead.result()
+    return _draw_angle_plot(commanded, measured)
+
+
+def _draw_angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
     fig = figure(8.0, 3.2, MARGINS_IN)
     c = np.asarray(commanded, dtype=np.float64)
     d = np.asarray(measured, dtype=np.float64) - c

@@ -208,6 +208,10 @@ def analyze_session(
         raise ValueError(f"{session}: the session holds no readable frames")
     out_dir = out if out is not None else Path(session) / "analysis"
     info = session_info(data)
+    if html:  # the angle plot's data is the session's: drawn while the frames are analysed
+        from analysis.report.plots import angle_plot_ahead, stage_angles
+
+        angle_plot_ahead(*stage_angles(info["frames"]))
     geometry, note = session_geometry(data.config)
     if note:
         info["warnings"] = [*info["warnings"], note]
