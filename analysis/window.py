@@ -186,6 +186,18 @@ def _bin_counts(pos: np.ndarray, bins: int) -> np.ndarray:
     return np.bincount(pos.astype(np.int64), minlength=bins).astype(np.float64)
 
 
+def _label_sizes(labels: np.ndarray, n: int, mask: np.ndarray) -> np.ndarray:
+    """Pixels per label of `cv2.connectedComponents(mask)` (n labels, 0 the background; int64):
+    with one component its size is the mask's nonzero count (labelling keeps every nonzero pixel,
+    one counting pass of the uint8 mask), else np.bincount of the labels (~10x slower)."""
+    if n == 2:
+        import cv2  # the count only
+
+        fg = int(cv2.countNonZero(mask))
+        return np.array([mask.size - fg, fg], dtype=np.int64)
+    return np.bincount(labels.ravel(), minlength=n)
+
+
 def _empty(shape: tuple[int, ...], source: str, note: str) -> Window:
     return Window(np.zeros(shape[:2], dtype=bool), (0, 0, 0, 0), source, note)
 
@@ -271,7 +283,7 @@ def detect_sample(
     n, labels = cv2.connectedComponents(u8, connectivity=4)
     if n <= 1:
         return empty, "no region left after opening"
-    sizes = np.bincount(labels.ravel(), minlength=n)[1:]
+    sizes = _label_sizes(labels, n, u8)[1:]
     best = int(np.argmax(sizes)) + 1
     if sizes[best - 1] < min_pixels:
         return empty, f"largest bright region has {int(sizes[best - 1])} px (< {min_pixels})"
@@ -319,7 +331,7 @@ def _region_in_box(
     n, labels = cv2.connectedComponents(u8, connectivity=4)
     if n <= 1:
         return None
-    sizes = np.bincount(labels.ravel(), minlength=n)
+    sizes = _label_sizes(labels, n, u8)
     sizes[0] = 0
     best = int(np.argmax(sizes))
     size = int(sizes[best])

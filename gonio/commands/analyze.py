@@ -23,6 +23,8 @@ from typing import Any
 
 from gonio.commands import add_set_option
 
+SWITCH_INTERVAL_S = 0.0005  # `gonio analyze`'s sys.setswitchinterval (Python's default: 0.005 s)
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `analyze` sub-command."""
@@ -320,15 +322,23 @@ def run(args: argparse.Namespace) -> int:
 
         return analyze_sessions_command(args, session_task)
     args.session = args.session[0]
-    report = analyze_session(
-        args.session,
-        args.out,
-        args.models,
-        args.overrides,
-        map_model=getattr(args, "map", None),
-        map_block=getattr(args, "map_block", 1),
-        scheduler=getattr(args, "scheduler", None),
-    )
+    # hand the GIL on every 0.5 ms instead of 5 ms while the command runs: the frames' kernels run in
+    # worker threads that release it and need it back between calls, while the background imports
+    # (matplotlib, the fitter) hold it for whole switch intervals
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        report = analyze_session(
+            args.session,
+            args.out,
+            args.models,
+            args.overrides,
+            map_model=getattr(args, "map", None),
+            map_block=getattr(args, "map_block", 1),
+            scheduler=getattr(args, "scheduler", None),
+        )
+    finally:
+        sys.setswitchinterval(previous)
     for warning in report.warnings:  # a damaged frame is left out, never silently
         if warning.startswith("frame excluded: "):
             print(f"warning: {warning}", file=sys.stderr)

@@ -118,3 +118,23 @@ def test_terminal_intervals_carry_the_digits_that_resolve_them():
     assert lo > 0.63 and narrow == "0.630218 [0.630041, 0.630395]"
     assert interval_text(0.6305, (0.6292, 0.6317)) == "0.6305 [0.6292, 0.6317]"
     assert interval_text(0.5, None) == "0.5 [–]"
+
+
+def test_analyze_hands_the_gil_on_faster_while_it_runs_and_restores_the_interval(tmp_path, monkeypatch):
+    """`gonio analyze` runs with gonio.commands.analyze.SWITCH_INTERVAL_S and puts the process's
+    switch interval back afterwards, also when the analysis fails."""
+    import sys
+
+    from gonio.commands import analyze as cmd
+
+    seen = []
+
+    def fake(*args: object, **kwargs: object) -> None:
+        seen.append(sys.getswitchinterval())
+        raise ValueError("no session here")
+
+    monkeypatch.setattr(cmd, "analyze_session", fake)
+    before = sys.getswitchinterval()
+    assert main(["analyze", str(tmp_path)]) == 2
+    assert seen == [pytest.approx(cmd.SWITCH_INTERVAL_S)] and cmd.SWITCH_INTERVAL_S < before
+    assert sys.getswitchinterval() == before

@@ -410,3 +410,21 @@ def test_thumbnail_mask_from_the_bounding_box_is_the_whole_masks_block_any():
                 m &= rng.random((h, w)) < 0.3
         ref = m.reshape(h // k, k, w).any(axis=1).reshape(h // k, w // k, k).any(axis=2)
         assert np.array_equal(_block_any(m, k), ref)
+
+
+def test_label_sizes_are_the_bincount_of_the_labels():
+    """_label_sizes (a count of the mask with one component) against np.bincount of the labels, on
+    empty, full and random masks (0/1 and 0/255) with one or several components."""
+    rng = np.random.default_rng(13)
+    single = 0
+    for t in range(600):
+        h, w = (int(x) for x in rng.integers(1, 60, 2))
+        m = ((rng.random((h, w)) < rng.random() ** 3) * int(rng.choice([1, 255]))).astype(np.uint8)
+        if t % 3 == 0:
+            m[:] = 0
+        if t % 7 == 0:
+            m[:] = 1
+        n, labels = cv2.connectedComponents(m, connectivity=4)
+        single += n == 2
+        assert np.array_equal(W._label_sizes(labels, n, m), np.bincount(labels.ravel(), minlength=n))
+    assert single >= 50
