@@ -5,8 +5,9 @@
 acquisition package. Steps:
 
 1. dark frames (kind "dark") -> mean dark rate image, subtracted from every light frame;
-2. each visit (step) of the stage: its frames decoded (one visit ahead, in a worker thread: the
-   frames stream, at most three visits in memory), exposure and gain divided out, averaged;
+2. each visit (step) of the stage: its frames decoded (DECODE_AHEAD visits ahead, in a worker
+   thread: the frames stream, at most four visits in memory), exposure and gain divided out,
+   averaged;
 3. the sample outline detected on the most frontal visit; every visit's window detected (in a
    second worker thread, one visit ahead of its statistics; inside the box the geometry predicts,
    `analysis.window.expected_box`) or predicted from the geometry (`analysis.window`), its
@@ -73,6 +74,9 @@ if TYPE_CHECKING:
 THUMB_WIDTH = 160
 DARK_FLOOR_FRACTION = 0.25  # dark frames more clipped at black than this read high (warned)
 SAME_ANGLE_DEG = 1e-6
+# visits decoded ahead of the one being averaged: 2 keeps the decoding worker busy while this
+# thread waits on a detection (1 locks the three stages into step)
+DECODE_AHEAD = 2
 
 
 def preload_fitting(error_model: str = "auto") -> threading.Thread:
@@ -393,10 +397,11 @@ def measure_visits(
             if outline is None:
                 warnings.append(f"sample not found in any frame{first_why}: every angle is invalid")
         visits: list[Visit] = []
-        # the frames stream, three stages on three threads: a worker decodes visit i + 1's files, a
-        # second one detects the sample in visit i's averaged frame, while this thread measures visit
-        # i - 1's window (OpenCV, LibRaw and numpy's kernels release the GIL); at most three visits'
-        # frames are held at once. Each visit's window and statistics are the same as in one thread.
+        # the frames stream, three stages on three threads: a worker decodes visits i + 1 and i + 2's
+        # files, a second one detects the sample in visit i's averaged frame, while this thread
+        # measures visit i - 1's window (OpenCV, LibRaw and numpy's kernels release the GIL); at most
+        # four visits' frames are held at once. Each visit's window and statistics are the same as
+        # in one thread.
         pending: tuple[Sequence[FrameRecord], Any, int, Future[tuple[np.ndarray, str]] | None] | None = None
 
         def finish() -> None:
@@ -407,8 +412,8 @@ def measure_visits(
 
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="detect") as finder:
             for i, g in enumerate(groups):
-                nxt = i + 1
-                fetch(nxt)
+                for nxt in range(i + 1, i + 1 + DECODE_AHEAD):
+                    fetch(nxt)
                 avg = cache.pop(i, None)
                 if avg is None:
                     job = ahead.pop(i, None)
