@@ -138,3 +138,17 @@ def test_analyze_hands_the_gil_on_faster_while_it_runs_and_restores_the_interval
     assert main(["analyze", str(tmp_path)]) == 2
     assert seen == [pytest.approx(cmd.SWITCH_INTERVAL_S)] and cmd.SWITCH_INTERVAL_S < before
     assert sys.getswitchinterval() == before
+
+
+def test_the_parser_for_one_command_parses_as_the_whole_one():
+    """build_parser(COMMAND) registers that sub-command only and parses its arguments as the whole
+    parser does; a name that is not a sub-command's (a typo, an option, '_' for '-') gets the whole
+    parser, so help and errors list every command."""
+    from gonio.cli import COMMANDS, build_parser
+
+    argv = ["analyze", "S", "--models", "lambert", "--set", "analysis.window.margin_px=4", "--map", "x"]
+    assert vars(build_parser("analyze").parse_args(argv)) == vars(build_parser().parse_args(argv))
+    choices = build_parser("sim-dxl")._subparsers._group_actions[0].choices
+    assert list(choices) == ["sim-dxl"]
+    for other in ("analyse", "--help", "sim_dxl", None):
+        assert len(build_parser(other)._subparsers._group_actions[0].choices) == len(COMMANDS)
