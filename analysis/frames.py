@@ -422,7 +422,9 @@ def average_frames(frames: Sequence[LinearFrame], dark_rate: np.ndarray | None =
                 raise ValueError(f"dark frame shape {dark_rate.shape} differs from frame shape {shape}")
             r = r - dark_rate
         rads.append(r.astype(np.float32, copy=False))
-    mean = rads[0] if len(rads) == 1 else np.mean(np.stack(rads), axis=0, dtype=np.float32)
+    if len(frames) == 1:  # the frame's own masks (the union of one; no stacked copy)
+        return AveragedFrame(rads[0], rads, frames[0].saturated, frames[0].black)
+    mean = np.mean(np.stack(rads), axis=0, dtype=np.float32)
     sat = np.logical_or.reduce([f.saturated for f in frames])
     blk = np.logical_or.reduce([f.black for f in frames])
     return AveragedFrame(mean, rads, sat, blk)
