@@ -52,6 +52,7 @@ from analysis.models.registry import SLOPE, roughness_g
 INFORMATIVE_FRACTION = 0.05  # measurements whose value is >= 5 % of the peak carry the shape
 POOR_FIT_P = 1e-3
 GRID_SERIES_TOL = 1e-6  # the start grid only ranks starts: a B-K series summed to 1e-6 there (~0.26 ms less)
+Z975 = float(special.ndtri(0.975))  # the normal 97.5 % quantile
 GRID_LIMIT = 1200  # start-grid rows costed before the multistart (every combination up to 3 parameters)
 Covariance = Literal["scaled", "unscaled"]
 
@@ -114,9 +115,15 @@ def _grid(
     free parameters' sorted start values, or at most GRID_LIMIT rows evenly thinned (shape None)."""
     axes = [np.unique(np.asarray(p.to_internal(np.array(_candidates(p, spec, guessed))), dtype=float))
             for p in ps.free]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    grid = np.column_stack([m.ravel() for m in mesh]) if axes else np.zeros((1, 0))
     shape: tuple[int, ...] | None = tuple(a.size for a in axes)
+    if axes:  # the rows of the "ij" mesh (row-major over the axes), each axis broadcast into its column
+        d = len(axes)
+        grid = np.empty((math.prod(shape), d))
+        cells = grid.reshape(*shape, d)  # type: ignore[misc]
+        for j, a in enumerate(axes):
+            cells[..., j] = a.reshape([-1 if k == j else 1 for k in range(d)])
+    else:
+        grid = np.zeros((1, 0))
     if len(grid) > GRID_LIMIT:
         idx = np.unique(np.linspace(0, len(grid) - 1, GRID_LIMIT).round().astype(int))
         grid, shape = grid[idx], None
@@ -281,9 +288,9 @@ def fit_model(
     sd = np.asarray(stderr, dtype=np.float64).ravel()
     if yv.shape != sd.shape:
         raise ValueError(f"fit {model}: values and stderr differ in length")
-    if not (np.all(np.isfinite(yv)) and np.all(np.isfinite(sd))):
+    if not (np.isfinite(yv).all() and np.isfinite(sd).all()):
         raise ValueError(f"fit {model}: non-finite input")
-    if np.any(sd <= 0):
+    if sd.size and float(sd.min()) <= 0:
         raise ValueError(f"fit {model}: standard errors must be positive")
     ti, tr, phi = _geometry(theta_i, theta_r, phi_r, yv.size, model)
     spec = model_spec(model)
@@ -342,13 +349,13 @@ def fit_model(
     inflate = covariance_mode == "scaled" and dof > 0 and birge2 > 1.0
     s2 = birge2 if inflate else 1.0
     cov, cond = covariance(jac, s2)
-    sd_int = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sd_int = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = cov / np.outer(sd_int, sd_int)
-    corr = np.clip(np.where(np.isfinite(corr), corr, 0.0), -1.0, 1.0)
-    np.fill_diagonal(corr, 1.0)
+    corr = np.minimum(np.maximum(np.where(np.isfinite(corr), corr, 0.0), -1.0), 1.0)
+    corr.flat[:: corr.shape[0] + 1] = 1.0  # the diagonal
     tq = (
-        (float(special.stdtrit(dof, 0.975)) if inflate else float(special.ndtri(0.975)))
+        (float(special.stdtrit(dof, 0.975)) if inflate else Z975)
         if dof > 0
         else math.inf
     )
@@ -363,7 +370,7 @@ def fit_model(
     params: dict[str, FitParam] = {
         "scale": _param("scale", s, sd_int[0], tq, False, "", -math.inf, math.inf, dof)
     }
-    coords = {p.name: float(p.to_natural(np.array([u[j]]))[0]) for j, p in enumerate(ps.free)}
+    coords, natural = ps.coordinates_and_natural(u)
     for j, p in enumerate(ps.free):
         params[p.name] = _param(p.name, float(u[j]), sd_int[1 + j], tq, p.log, p.unit, p.lower, p.upper, dof)
         if params[p.name].at_bound:
@@ -371,7 +378,6 @@ def fit_model(
                 f"{p.name} = {coords[p.name]:.4g} {p.unit} sits at its bound "
                 f"[{p.lower:g}, {p.upper:g}]: its interval is not meaningful"
             )
-    natural = ps.natural(u)
     non_ident = identifiable_combinations(
         spec,
         ps,
@@ -400,7 +406,7 @@ def fit_model(
                     "the data constrain mainly a combination of them"
                 )
     informative = yv >= INFORMATIVE_FRACTION * float(np.max(yv))
-    g_all, g_inf = _g_ranges(ti, tr, {**ps.held, **natural}, informative)
+    g_all, g_inf = _g_ranges(ti, tr, {**ps.held, **natural}, informative, colocated)
     if not converged:
         warnings.append(f"optimiser did not converge: {message}")
     if spec.knowledge.fit_warnings is not None:  # the model's own (registry), e.g. identifiability
@@ -413,7 +419,7 @@ def fit_model(
         non_identifiable=non_ident,
         correlation_names=corr_names,
         correlation=corr,
-        rmse=float(np.sqrt(np.mean(resid**2))),
+        rmse=math.sqrt(float(np.mean(resid**2))),
         chi2=chi2,
         chi2_reduced=chi2 / dof if dof > 0 else None,
         dof=dof,
@@ -503,13 +509,16 @@ def _failed(
 
 
 def _g_ranges(
-    ti: np.ndarray, tr: np.ndarray, params: Mapping[str, float], informative: np.ndarray
+    ti: np.ndarray, tr: np.ndarray, params: Mapping[str, float], informative: np.ndarray,
+    colocated: bool = False,
 ) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
     """(min g, max g) of g = (2 pi sigma / lambda)^2 (cos ti + cos tr)^2 over every measurement and
-    over the `informative` ones, for a model with sigma and wavelength, else (None, None)."""
+    over the `informative` ones, for a model with sigma and wavelength, else (None, None);
+    `colocated` (theta_r = theta_i everywhere, `is_colocated`): the cosines computed once."""
     if "sigma" not in params or "wavelength" not in params or ti.size == 0:
         return None, None
-    g = roughness_g(params, cosd(ti), cosd(tr))
+    ci = cosd(ti)
+    g = roughness_g(params, ci, ci if colocated else cosd(tr))
     gi = g[informative]
     return (float(g.min()), float(g.max())), ((float(gi.min()), float(gi.max())) if gi.size else None)
 
