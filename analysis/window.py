@@ -81,6 +81,7 @@ std(sub-window means) / sqrt(n_sub) (`stderr_subwindows`), std(frame means) / sq
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -876,10 +877,16 @@ def _mean_std(image: np.ndarray, mask: np.ndarray, n: int, full: bool = False) -
     """Mean and sample standard deviation (ddof 1; 0 for one pixel) of the n pixels of `image`
     under `mask`: the pixels gathered as they are (no float64 copy), both sums accumulated in
     float64, the variance from the deviations (two passes: exact enough with a hot pixel, where
-    E[x^2] - E[x]^2 loses digits). full: the mask is all True (`_pixels`)."""
+    E[x^2] - E[x]^2 loses digits): the deviations from the one mean in float64, their squares
+    summed by one dot product (numpy's std makes three more passes and a second mean; the same
+    values to rounding). full: the mask is all True (`_pixels`)."""
     vals = _pixels(image, mask, full)
     mean = float(vals.mean(dtype=np.float64))
-    return mean, (float(vals.std(ddof=1, dtype=np.float64)) if n > 1 else 0.0)
+    if n <= 1:
+        return mean, 0.0
+    dev = vals.astype(np.float64)
+    dev -= mean
+    return mean, math.sqrt(float(np.dot(dev, dev)) / (n - 1))
 
 
 def window_stats(

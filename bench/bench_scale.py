@@ -127,10 +127,12 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
         "machine is shared: every time is an upper bound). Simulated sandpaper sessions, corrected-bk "
         "(n free); each step in its own process. x decode = the step's wall time over decoding the "
         "frames. CPU = user + system seconds of every thread of the step (2 cores: a step whose "
-        "threads overlap can take less wall time than CPU time).",
+        "threads overlap can take less wall time than CPU time). With --map the map runs on "
+        "background threads beside the window analysis: its stage times overlap the rest of the "
+        "command and do not add up to its wall time.",
         "",
         "| frames | format | angles | decode [s] | analyze [s] (x decode) | map [s] (x decode) | "
-        "map: register / noise / fit / write [s] | CPU decode / analyze / map [s] | "
+        "map: register / noise / fit / calibrate / write [s] | CPU decode / analyze / map [s] | "
         "peak RSS decode / analyze / map [MiB] |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -140,6 +142,7 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
             f"| {label} ({w}x{h}) | {output} | {nf} | {ds:.2f} | {one['seconds']:.2f} "
             f"({one['seconds'] / ds:.1f}x) | {mp['seconds']:.2f} ({mp['seconds'] / ds:.1f}x) | "
             f"{mp.get('register_s', 0):.2f} / {mp.get('noise_s', 0):.2f} / {mp.get('fit_s', 0):.2f} / "
+            f"{mp.get('calibrate_s', 0):.2f} / "
             f"{mp.get('write_s', 0):.2f} | {dec['cpu_s']:.2f} / {one['cpu_s']:.2f} / {mp['cpu_s']:.2f} | "
             f"{dec['rss_mib']:.0f} / {one['rss_mib']:.0f} / "
             f"{mp['rss_mib']:.0f} |"
