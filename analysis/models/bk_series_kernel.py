@@ -373,12 +373,18 @@ def _alias_b(gauss: bool, g: float, lng: float, eg: float, c: float) -> float:
 
         e^g |T| <= int_0^g psi(ln(g/u)) |exp(u e^(-i theta)) - 1| du/u,  psi = 1 (gauss), s -> s (exp).
     On u <= 1, |e^w - 1| <= e^|w| - 1: Ein(1) = sum 1/(k k!) (gauss); ln g Ein(1) + sum 1/(k^2 k!)
-    (exp). On 1 <= u <= g, |e^w - 1| <= e^(u c) + 1: ln g (exp: ln(g)^2/2) from the 1, and from
-    e^(u c)/u the integral J(c) <= ln g for c <= 0, else <= e^(g c/2) ln(g/2) on [1, g/2] plus
-    (2/g) e^(g c)/c on [g/2, g] (exp: times ln g >= psi). B grows with c."""
+    (exp). On 1 <= u <= g, |e^w - 1| <= e^(u cos theta) + 1 <= e^(u c) + 1: ln g (exp: ln(g)^2/2)
+    from the 1, and from e^(u c)/u the integral J(c) = int_1^g e^(u c) du/u (exp: times ln g >= psi).
+    J(c) <= ln g for c <= 0 (e^(u c) <= 1). For c > 0 two bounds, the smaller is taken:
+    e^(g c/2) ln(g/2) on [1, g/2] plus (2/g) e^(g c)/c on [g/2, g] (tight for g c >> 1), and
+    e^(g c) ln g (e^(u c) <= e^(g c) on [1, g]; SERIES5, review finding 1: the first one's 2/(g c)
+    is ~3e16/g at c = cos(pi/2) = 6e-17, which barred stride 4). With the second, B is continuous at
+    c = 0. The proof needs no monotonicity of the expression B: J is increasing in c, and every
+    theta with cos theta <= c is bounded through e^(u cos theta) <= e^(u c) directly."""
     if c <= 0.0:
         return eg * ((_EIN1 + 2.0 * lng) if gauss else (lng * _EIN1 + _C2 + 1.5 * lng * lng))
-    jc = math.exp(-g * (1.0 - 0.5 * c)) * (lng - _LN2) + 2.0 / (g * c) * math.exp(-g * (1.0 - c))
+    egc = math.exp(-g * (1.0 - c))  # e^-g e^(g c)
+    jc = min(math.exp(-g * (1.0 - 0.5 * c)) * (lng - _LN2) + 2.0 / (g * c) * egc, egc * lng)
     if gauss:
         return eg * (_EIN1 + lng) + jc
     return eg * (lng * _EIN1 + _C2 + 0.5 * lng * lng) + lng * jc
@@ -388,7 +394,7 @@ def _alias_b(gauss: bool, g: float, lng: float, eg: float, c: float) -> float:
 def _alias(gauss: bool, g: float, lng: float, h: int) -> float:
     """A bound on sum_(k=1)^(h-1) |T(2 pi k/h)|, the aliasing of the stride-h sum (_walk), in the
     units of S: T at 2 pi k/h and 2 pi (h-k)/h are conjugate, k = 1 and h-1 have cos(2 pi/h), every
-    other k at most cos(4 pi/h), and B grows with c."""
+    other k at most cos(4 pi/h), and _alias_b(c) bounds |T(theta)| wherever cos theta <= c."""
     eg = math.exp(-g)
     a = _alias_b(gauss, g, lng, eg, math.cos(2.0 * math.pi / h)) * (2.0 if h > 2 else 1.0)
     if h > 3:

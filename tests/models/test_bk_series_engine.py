@@ -413,3 +413,33 @@ def test_dense_small_stride_region_meets_1e12(kind: str) -> None:
     err = np.abs(res.log_value - ref)
     i = int(err.argmax())
     assert err[i] <= 1e-12 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
+
+
+def test_the_aliasing_bound_allows_stride_four() -> None:
+    """cos(2 pi/4) = 6e-17 > 0 (review finding 1): before the cap e^(g c) ln g on J(c) the c > 0
+    branch's 2/(g c) term made the h = 4 bound ~7e-3 at g = 40, so rule (b) never took stride 4.
+    Now it is of the size of h = 3's (the k = 2 term at cos(pi) adds one more), and the bound is
+    continuous at c = 0."""
+    from analysis.models.bk_series_kernel import _alias, _alias_b
+
+    for gauss in (True, False):
+        lng = float(np.log(40.0))
+        assert _alias(gauss, 40.0, lng, 4) <= 2.0 * _alias(gauss, 40.0, lng, 3)
+        assert _alias(gauss, 40.0, lng, 4) < 1e-14
+        eg = float(np.exp(-40.0))
+        at0, above = _alias_b(gauss, 40.0, lng, eg, 0.0), _alias_b(gauss, 40.0, lng, eg, 1e-15)
+        assert abs(above - at0) <= 1e-12 * at0
+
+
+@pytest.mark.parametrize(("kind", "g", "q"), [
+    ("gauss", 35.148182281233694, 0.23530394412896707), ("gauss", 34.759650213778855, 2.5584650179848167),
+    ("gauss", 37.5140604960537, 0.4566626307096163), ("exp", 45.87304074514523, 0.4166880800911693),
+    ("exp", 37.397138268949476, 1.6141971163011597), ("exp", 45.2062643544271, 6.437066042168257)])
+def test_points_where_the_proven_rule_takes_stride_four(kind: str, g: float, q: float) -> None:
+    """Points of a random sample (g 30..90, q = sqrt(g) 10^[-2, 0]) where rule (b) now strides by 4:
+    20-23 terms (stride 3, all the old code could take there, needed 27-30), error <= tol against
+    mpmath at tol 1e-10."""
+    res = FUNCS[kind](g, q, tol=1e-10)
+    assert int(res.n_terms) <= 23
+    assert abs(float(res.log_value) - float(mp.log(series_mp(kind, g, q)))) <= 1e-10
+    assert float(res.bound) <= 1e-10
