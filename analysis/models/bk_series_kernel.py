@@ -214,17 +214,20 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     Both kinds are log-concave in m (gauss for m >= 2; exp for m >= 4: l'' <= -1/(m+1) + 2/m^2), so
     there the ratio R of the last two terms bounds every later one and the tail is below the
     geometric series e R/(1-R). Below m = 4 the exp walk goes on to m = 1 (left) or past it (right).
-    Returns ln(S/g), the number of terms (-1 if a strided walk reached m < 1 before its tail was
-    negligible: the caller then sums exactly; with ``cut_ok`` the left side then ends, complete: the
-    terms below m = 1 are zero in the exact aliasing identity _one's proven bound uses) and the
-    relative tail bound."""
+    Each side stops once its tail bound is <= 3/8 tol of the partial sum, so the returned relative
+    tail bound is <= 3/4 tol. Returns ln(S/g), the number of terms (-1 if a strided walk reached
+    m < 1 before its tail was negligible: the caller then sums exactly; with ``cut_ok`` the left side
+    then ends, complete: the terms below m = 1 are zero in the exact aliasing identity _one's proven
+    bound uses) and the relative tail bound."""
     ntab = lhi.size
     mc = min(max(mc, 1), ntab - 2)
     hc = 1.0 if gauss else 1.0 / _hexp(float(mc), p)
     mlc = 2 if gauss else 4  # log-concave from here on
     s = 1.0
     n = 1
-    half = 0.5 * tol
+    # each tail <= 3/8 tol of the sum, so that they and the aliasing (<= tol/4, _one) add to <= tol
+    # (SERIES5, review finding 2: with tol/2 each, as the exact walk, the bound reached 1.25 tol)
+    half = 0.375 * tol
     shift = 0.0
     tail_r = math.inf
     eprev = 1.0
@@ -537,8 +540,10 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                     # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
                     # is at most 4 exp(-lalias) = tol/4
                     return lv, b + 0.25 * tol, n
-            elif a <= 0.25 * tol * math.exp(lv + lng):  # (b): the proof's check, on the walk's own sum
-                return lv, b + 0.25 * tol, n
+            else:  # (b): the proof's check, on the walk's own sum; the bound reported is a's own
+                sw = math.exp(lv + lng)
+                if sw > 0.0 and a <= 0.25 * tol * sw:
+                    return lv, b + a / sw, n
     # the one call site of the exact walk (inlined: no reference counting of the table arguments)
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n

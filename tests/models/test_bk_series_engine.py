@@ -443,3 +443,25 @@ def test_points_where_the_proven_rule_takes_stride_four(kind: str, g: float, q: 
     assert int(res.n_terms) <= 23
     assert abs(float(res.log_value) - float(mp.log(series_mp(kind, g, q)))) <= 1e-10
     assert float(res.bound) <= 1e-10
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_strided_bounds_stay_within_the_tolerance(kind: str) -> None:
+    """The reported bound is <= tol by construction (review finding 2): each strided tail stops at
+    3/8 tol, the aliasing is <= tol/4. With tails at tol/2 it reached 1.25 tol in principle; on this
+    sample (a seed of no other test) 37 of 20000 gauss points at tol 1e-6 reported up to 1.06 tol.
+    Four of them, and the reviewer's g = 52.94, q = 1.163, are also checked against mpmath."""
+    rng = np.random.default_rng(77)
+    for tol in (1e-6, 1e-10):
+        g = 10 ** rng.uniform(np.log10(30.0), np.log10(90.0), 20000)
+        q = np.sqrt(g) * 10 ** rng.uniform(-2.0, 0.3, 20000)
+        res = FUNCS[kind](g, q, tol=tol)
+        assert res.bound.max() <= tol, f"{kind} tol={tol}: bound {res.bound.max() / tol:.4f} tol"
+    if kind == "gauss":
+        g = np.array([73.2115548648258, 36.93714085240918, 52.9145759231325, 52.94])
+        q = np.array([17.019548792595646, 4.341216719862633, 0.1878770158623043, 1.163])
+        res = gaussian_series(g, q, tol=1e-6)  # the old bounds: 1.037, 1.015, 1.017, 1.010 tol
+        ref = np.array([float(mp.log(series_mp("gauss", float(a), float(b))))
+                        for a, b in zip(g, q, strict=True)])
+        assert np.all(res.bound <= 1e-6)
+        assert np.abs(res.log_value - ref).max() <= 1e-6
