@@ -404,7 +404,8 @@ def test_small_strides_that_missed_the_tolerance(g: float, q: float, tol: float)
 def test_dense_small_stride_region_meets_1e12(kind: str) -> None:
     """2000 random points (a seed no rule was set on) where a peak of width ~4-6 meets a moderate q,
     the region of those misses: every error at tol 1e-12 within the tolerance of the exact integer
-    sum (double precision, ~3e-14 of rounding at these g)."""
+    sum (double precision, ~3e-14 of rounding at these g). At 1e-12 and g <= 30 these points all take
+    the exact walk (the guard of rule (a)'s h >= 4 restriction); the next test covers rule (b)."""
     rng = np.random.default_rng(2029 if kind == "gauss" else 2030)
     g = rng.uniform(16.0, 30.0, 2000)
     q = rng.uniform(12.0, 18.0, 2000)
@@ -465,3 +466,22 @@ def test_strided_bounds_stay_within_the_tolerance(kind: str) -> None:
                         for a, b in zip(g, q, strict=True)])
         assert np.all(res.bound <= 1e-6)
         assert np.abs(res.log_value - ref).max() <= 1e-6
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_dense_proven_stride_region_meets_1e10(kind: str) -> None:
+    """Review finding 3: 2000 random points (seeds of no other test) at g 28-45, q 0-18, tol 1e-10,
+    where the proven rule (b) takes h = 3-5 (a replay of _one's branches on this sample: 1061 gauss
+    and 1003 exp points, beside 428 gauss points of rule (a) at h = 4 and the exact walk): every
+    error within the tolerance of the exact integer sum (double precision, ~3e-14 of rounding), every
+    bound <= tol, and the strided walks (< 40 terms; the exact walk takes 65-80 here) are exercised."""
+    rng = np.random.default_rng(4101 if kind == "gauss" else 4102)
+    g = rng.uniform(28.0, 45.0, 2000)
+    q = rng.uniform(0.0, 18.0, 2000)
+    res = FUNCS[kind](g, q, tol=1e-10)
+    ref = np.array([_exact_integer_sum(kind, a, b) for a, b in zip(g, q, strict=True)])
+    err = np.abs(res.log_value - ref)
+    i = int(err.argmax())
+    assert err[i] <= 1e-10 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
+    assert res.bound.max() <= 1e-10
+    assert np.mean(res.n_terms < 40) >= 0.4
