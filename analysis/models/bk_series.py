@@ -18,7 +18,8 @@ the cheapest exact representation:
    t_2 <= t_1 (Gaussian terms are log-concave) the walk starts at m = 1 and no peak is needed.
    The width w = (-l'')^(-1/2) comes from a Stirling model of l at m0.
 2. Exact walk (terms decreasing from m = 1, peaks below m = 9, peaks whose left tail reaches
-   m = 1): the integer terms are summed outward from the peak until a geometric bound of each tail
+   m = 1 and that the proven stride rule of step 3 does not take, peaks that no rule strides by
+   2 or more): the integer terms are summed outward from the peak until a geometric bound of each tail
    is below tol/2 of the partial sum. Both kinds are log-concave in m (gauss for m >= 2, exp for
    m >= 4: l'' <= -1/(m+1) + 2/m^2), so the ratio of the last two terms bounds all later ones.
    The terms relative to the start term are a running product (g/m outwards to the right, m/g to
@@ -33,6 +34,8 @@ the cheapest exact representation:
    h is the largest stride keeping 4 of those below tol/4, with w taken 15 % smaller because the
    exp(-a/m) factor and the cut at m = 1 raise it (measured; tests compare with the exact sum);
    this rule is used from h = 4 on only (at h = 2 and 3 dense samples found errors up to 2 tol).
+   Each tail of a strided walk stops at 3/8 tol of the partial sum, so that the tails and the
+   aliasing (tol/4) make a reported bound <= tol by construction.
    Where that rule allows no stride (m = 1 near the peak, g ~ 30-100, or h < 4), a proven one
    may. The identity h sum_j t(r + j h) - S = sum_(k=1)^(h-1) T(2 pi k/h) e^(2 pi i k r/h), with
    T(theta) = sum_(m>=1) t_m e^(-i m theta), is exact with the cut included (the terms below m = 1
@@ -42,11 +45,13 @@ the cheapest exact representation:
        T(theta) = e^-g int_0^inf phi(s) (exp(g e^(-s - i theta)) - 1) ds,
        |T(theta)| <= e^-g int_0^g psi(ln(g/u)) |exp(u e^(-i theta)) - 1| du/u   (u = g e^-s),
    psi = 1 or s. Bounding |e^w - 1| by e^|w| - 1 on u <= 1 and by e^(u cos theta) + 1 above gives
-   e^-g B(cos theta) with B growing in cos theta (bk_series_kernel._alias_b: Ein(1), ln g and
-   e^(g c) 2/(g c) terms); k = 1, h-1 at cos(2 pi/h), the others below cos(4 pi/h). The stride
+   e^-g B(c) for every theta with cos theta <= c (e^(u cos theta) <= e^(u c); bk_series_kernel.
+   _alias_b: Ein(1) and ln g terms, and for c > 0 the smaller of e^(g c/2) ln(g/2) + e^(g c) 2/(g c)
+   and e^(g c) ln g, the second so that c = cos(pi/2) = 6e-17 does not bar stride 4); k = 1, h-1 at
+   cos(2 pi/h), the others at most cos(4 pi/h). The stride
    comes from the bound's leading term against an estimate of S (one less if the whole bound then
    exceeds tol/8 of it), and the walk is kept only if the bound is <= tol/4 of the walk's own sum
-   (else the exact walk). The bound holds for any p, but it ignores
+   (else the exact walk); it needs g >= 2, which the rule checks. The bound holds for any p, but it ignores
    the q-factor's smoothing, so it strides only where e^-g is small against tol S; tests check it
    against 30-digit sums of every residue class.
 4. Gauss-Hermite (windows beyond m ~ 4096): the integral of the smooth summand, which differs from

@@ -58,7 +58,12 @@ _NGROUP = 256
 
 @intrinsic
 def _data(typingctx, arr):  # noqa: ANN001, ANN202 (a numba intrinsic: typing and code generation)
-    """The data pointer of a C-contiguous array (for carray views that carry no reference count)."""
+    """The data pointer of a C-contiguous array (for carray views that carry no reference count).
+    Any other layout is a typing error (review finding 6: a carray over the pointer of a strided
+    array would read the wrong memory)."""
+    if not isinstance(arr, types.Array) or arr.layout != "C":
+        return None
+
     def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
         return context.make_array(signature.args[0])(context, builder, args[0]).data
 
@@ -512,10 +517,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
             hstride = 1
         hw = hstride  # the stride walked, by rule (a), or (b) with cut_ok and its bound a
         a = math.inf
-        if hstride < 2 and g - lng >= lalias - _LN_GATE:
+        if hstride < 2 and g >= 2.0 and g - lng >= lalias - _LN_GATE:
             # (b) keeps a stride only if _alias >= e^-g Ein(1) is <= tol/4 of the sum, and the sum is
             # <= 2/g (1 + tol) (h(m) <= 1/m, E[1/M; M >= 1] <= 2/g): so g - ln g >= ln(2 Ein(1)/tol)
-            # - tol >= ln(2.58/tol) wherever it passes, and this test skips no point that could
+            # - tol >= ln(2.58/tol) wherever it passes (the last step needs tol <= 0.021; _series
+            # admits tol <= 1e-2), and this test skips no point that could pass. g >= 2 is _alias_b's
+            # precondition (review finding 5: below g = 0.52 its gauss bound Ein(1) + 2 ln g is
+            # negative; not reached before either, c1 > -1 below needing g >~ 2)
             mcc = min(max(mc, 1), ntab - 2)
             if mcc > 15:
                 lest = _l_real(gauss, float(mcc), g, lng, p, mcc - g)

@@ -485,3 +485,20 @@ def test_dense_proven_stride_region_meets_1e10(kind: str) -> None:
     assert err[i] <= 1e-10 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
     assert res.bound.max() <= 1e-10
     assert np.mean(res.n_terms < 40) >= 0.4
+
+
+def test_table_views_refuse_strided_arrays() -> None:
+    """The kernel's carray views read an array's data pointer: an array that is not C-contiguous
+    is a typing error, not a silent read of the wrong memory (review finding 6)."""
+    from numba import carray, errors, njit
+
+    from analysis.models.bk_series_kernel import _data
+
+    @njit
+    def second(a: np.ndarray) -> float:
+        return carray(_data(a), a.size)[1]
+
+    x = np.arange(10.0)
+    assert second(x) == 1.0
+    with pytest.raises(errors.TypingError):
+        second(x[::2])
