@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "models"))
 
 BASELINE_COMMIT = "80abeead32faa52599e6f458679c0c192ca76202"  # numpy log-space engine (issue 10)
-# the compiled kernel before the SERIES4 revision (its JIT form, timed in the same run on the same points)
-KERNEL_COMMIT = "84fe3d30069edc77c66bc552717f4e70998ed16d"
+# the compiled kernel before the SERIES5 revision (its JIT form, timed in the same run on the same points)
+KERNEL_COMMIT = "fc5e55f431886238227a98b9a054f62dda6efe72"
 KERNEL = "analysis/models/bk_series_kernel.py"
 ENGINE = "analysis/models/bk_series.py"
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14, 1e-15)
@@ -126,6 +126,45 @@ def _jit_gaussian(commit: str | None):
         return out, nterms
 
     return gaussian, ""
+
+
+def _integer_sum_gauss(g: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """ln S (gauss) from every integer term in double precision (log-sum-exp), for g <= ~100."""
+    from scipy.special import gammaln
+
+    m = np.arange(1.0, 400.0)[None, :]
+    out = np.empty(g.size)
+    for i in range(0, g.size, 1000):
+        gg, qq = g[i:i + 1000, None], q[i:i + 1000, None]
+        ell = m * np.log(gg) - gg - gammaln(m + 1.0) - np.log(m) - qq * qq / (4.0 * m)
+        top = ell.max(axis=1)
+        out[i:i + 1000] = top + np.log(np.exp(ell - top[:, None]).sum(axis=1))
+    return out
+
+
+def _near_cut(prev, now_jit) -> list[tuple]:  # noqa: ANN001 (the _jit_gaussian callables)
+    """The proven stride rule's region (gauss, g 30..90, q = sqrt(g) 10^[-2, 0], 20000 points): per
+    tol, (tol, before, now) with each (mean terms, max bound / tol, max error / tol vs the integer
+    sum, best CPU ns per point of 3 alternating rounds)."""
+    rng = np.random.default_rng(91)
+    g = 10 ** rng.uniform(np.log10(30.0), np.log10(90.0), N_DENSE)
+    q = np.sqrt(g) * 10 ** rng.uniform(-2.0, 0.0, N_DENSE)
+    ref = _integer_sum_gauss(g, q)
+    rows = []
+    for tol in (1e-6, 1e-10):
+        stats = {}
+        ns: dict[str, list[float]] = {"prev": [], "now": []}
+        for _ in range(3):
+            for name, fn in (("prev", prev), ("now", now_jit)):
+                t0 = time.process_time()
+                fn(g, q, tol)
+                ns[name].append((time.process_time() - t0) / g.size * 1e9)
+        for name, fn in (("prev", prev), ("now", now_jit)):
+            out, nterms = fn(g, q, tol)
+            stats[name] = (float(nterms.mean()), float(out[2].max() / tol),
+                           float(np.abs(out[0] - ref).max() / tol), min(ns[name]))
+        rows.append((tol, stats["prev"], stats["now"]))
+    return rows
 
 
 def _fourier(g: float, q: float, theta: float) -> float:
@@ -345,6 +384,7 @@ def main() -> tuple[str, list[dict]]:
         _, rate = exp_equivalents(gaussian_series, gd[sel].copy(), qd[sel].copy(), TARGET_TOL, rounds=3)
         classes.append((name, int(sel.sum()), 1e9 / rate, float(rt.n_terms[sel].mean())))
     widths = _peak_widths(gd, qd, rt, prev)
+    near = _near_cut(prev, now_jit) if prev and now_jit else []
     gs, qs = sandpaper_sample(np.random.default_rng(3), N_DENSE)
     sand = []
     for tol in (1e-10, 1e-15):
@@ -440,6 +480,20 @@ def main() -> tuple[str, list[dict]]:
                    f"| {tpi} |")
     out += [
         "",
+        f"The proven stride rule's region (gauss, g 30-90, q = sqrt(g) 10^[-2, 0], {N_DENSE} random "
+        f"points; kernel of {KERNEL_COMMIT[:7]} and now, JIT): mean terms, the largest reported bound "
+        "and the largest error against the sum of every integer term in double precision (~1e-14 of "
+        "rounding), both in units of tol, and CPU ns per point (best of 3 alternating rounds).",
+        "",
+        "| tol | terms before | now | max bound / tol, before | now | max error / tol, before | now "
+        "| CPU ns / point, before | now |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for tol, pb, pn in near:
+        out.append(f"| {tol:.0e} | {pb[0]:.1f} | {pn[0]:.1f} | {pb[1]:.3f} | {pn[1]:.3f} | {pb[2]:.3f} "
+                   f"| {pn[2]:.3f} | {pb[3]:.0f} | {pn[3]:.0f} |")
+    out += [
+        "",
         f"The demo's fit regime (sandpaper, very rough: sigma 0.3-30 um, sigma/T 0.1-3, lambda 0.4 um, "
         f"theta 0-90 deg in 5 deg steps; {gs.size} points; fits use tol 1e-15):",
         "",
@@ -494,7 +548,8 @@ def main() -> tuple[str, list[dict]]:
         "narrow peak: the integer terms summed outward from the peak (each the previous one times "
         "its ratio) until a geometric bound of each tail (the terms are "
         "log-concave) is below tol/2. A wide peak below m ~ 4096: the same walk with a stride h > 1 "
-        "(terms from a double-double ln m! table; trapezoidal rule on integer nodes; aliasing bounded "
+        "(each tail to 3/8 tol and the aliasing to tol/4, so the bound is <= tol; terms from a "
+        "double-double ln m! table; trapezoidal rule on integer nodes; aliasing bounded "
         "through the Poisson characteristic "
         "function exp(-w^2 (1 - cos 2 pi/h)) with margins; where m = 1 is too near the peak for that, a "
         "proven bound of the aliasing from the Laplace form of h(m), which holds with the cut at m = 1, "
