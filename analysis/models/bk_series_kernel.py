@@ -58,7 +58,12 @@ _NGROUP = 256
 
 @intrinsic
 def _data(typingctx, arr):  # noqa: ANN001, ANN202 (a numba intrinsic: typing and code generation)
-    """The data pointer of a C-contiguous array (for carray views that carry no reference count)."""
+    """The data pointer of a C-contiguous array (for carray views that carry no reference count).
+    Any other layout is a typing error (review finding 6: a carray over the pointer of a strided
+    array would read the wrong memory)."""
+    if not isinstance(arr, types.Array) or arr.layout != "C":
+        return None
+
     def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
         return context.make_array(signature.args[0])(context, builder, args[0]).data
 
@@ -214,17 +219,20 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     Both kinds are log-concave in m (gauss for m >= 2; exp for m >= 4: l'' <= -1/(m+1) + 2/m^2), so
     there the ratio R of the last two terms bounds every later one and the tail is below the
     geometric series e R/(1-R). Below m = 4 the exp walk goes on to m = 1 (left) or past it (right).
-    Returns ln(S/g), the number of terms (-1 if a strided walk reached m < 1 before its tail was
-    negligible: the caller then sums exactly; with ``cut_ok`` the left side then ends, complete: the
-    terms below m = 1 are zero in the exact aliasing identity _one's proven bound uses) and the
-    relative tail bound."""
+    Each side stops once its tail bound is <= 3/8 tol of the partial sum, so the returned relative
+    tail bound is <= 3/4 tol. Returns ln(S/g), the number of terms (-1 if a strided walk reached
+    m < 1 before its tail was negligible: the caller then sums exactly; with ``cut_ok`` the left side
+    then ends, complete: the terms below m = 1 are zero in the exact aliasing identity _one's proven
+    bound uses) and the relative tail bound."""
     ntab = lhi.size
     mc = min(max(mc, 1), ntab - 2)
     hc = 1.0 if gauss else 1.0 / _hexp(float(mc), p)
     mlc = 2 if gauss else 4  # log-concave from here on
     s = 1.0
     n = 1
-    half = 0.5 * tol
+    # each tail <= 3/8 tol of the sum, so that they and the aliasing (<= tol/4, _one) add to <= tol
+    # (SERIES5, review finding 2: with tol/2 each, as the exact walk, the bound reached 1.25 tol)
+    half = 0.375 * tol
     shift = 0.0
     tail_r = math.inf
     eprev = 1.0
@@ -373,12 +381,18 @@ def _alias_b(gauss: bool, g: float, lng: float, eg: float, c: float) -> float:
 
         e^g |T| <= int_0^g psi(ln(g/u)) |exp(u e^(-i theta)) - 1| du/u,  psi = 1 (gauss), s -> s (exp).
     On u <= 1, |e^w - 1| <= e^|w| - 1: Ein(1) = sum 1/(k k!) (gauss); ln g Ein(1) + sum 1/(k^2 k!)
-    (exp). On 1 <= u <= g, |e^w - 1| <= e^(u c) + 1: ln g (exp: ln(g)^2/2) from the 1, and from
-    e^(u c)/u the integral J(c) <= ln g for c <= 0, else <= e^(g c/2) ln(g/2) on [1, g/2] plus
-    (2/g) e^(g c)/c on [g/2, g] (exp: times ln g >= psi). B grows with c."""
+    (exp). On 1 <= u <= g, |e^w - 1| <= e^(u cos theta) + 1 <= e^(u c) + 1: ln g (exp: ln(g)^2/2)
+    from the 1, and from e^(u c)/u the integral J(c) = int_1^g e^(u c) du/u (exp: times ln g >= psi).
+    J(c) <= ln g for c <= 0 (e^(u c) <= 1). For c > 0 two bounds, the smaller is taken:
+    e^(g c/2) ln(g/2) on [1, g/2] plus (2/g) e^(g c)/c on [g/2, g] (tight for g c >> 1), and
+    e^(g c) ln g (e^(u c) <= e^(g c) on [1, g]; SERIES5, review finding 1: the first one's 2/(g c)
+    is ~3e16/g at c = cos(pi/2) = 6e-17, which barred stride 4). With the second, B is continuous at
+    c = 0. The proof needs no monotonicity of the expression B: J is increasing in c, and every
+    theta with cos theta <= c is bounded through e^(u cos theta) <= e^(u c) directly."""
     if c <= 0.0:
         return eg * ((_EIN1 + 2.0 * lng) if gauss else (lng * _EIN1 + _C2 + 1.5 * lng * lng))
-    jc = math.exp(-g * (1.0 - 0.5 * c)) * (lng - _LN2) + 2.0 / (g * c) * math.exp(-g * (1.0 - c))
+    egc = math.exp(-g * (1.0 - c))  # e^-g e^(g c)
+    jc = min(math.exp(-g * (1.0 - 0.5 * c)) * (lng - _LN2) + 2.0 / (g * c) * egc, egc * lng)
     if gauss:
         return eg * (_EIN1 + lng) + jc
     return eg * (lng * _EIN1 + _C2 + 0.5 * lng * lng) + lng * jc
@@ -388,7 +402,7 @@ def _alias_b(gauss: bool, g: float, lng: float, eg: float, c: float) -> float:
 def _alias(gauss: bool, g: float, lng: float, h: int) -> float:
     """A bound on sum_(k=1)^(h-1) |T(2 pi k/h)|, the aliasing of the stride-h sum (_walk), in the
     units of S: T at 2 pi k/h and 2 pi (h-k)/h are conjugate, k = 1 and h-1 have cos(2 pi/h), every
-    other k at most cos(4 pi/h), and B grows with c."""
+    other k at most cos(4 pi/h), and _alias_b(c) bounds |T(theta)| wherever cos theta <= c."""
     eg = math.exp(-g)
     a = _alias_b(gauss, g, lng, eg, math.cos(2.0 * math.pi / h)) * (2.0 if h > 2 else 1.0)
     if h > 3:
@@ -503,10 +517,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
             hstride = 1
         hw = hstride  # the stride walked, by rule (a), or (b) with cut_ok and its bound a
         a = math.inf
-        if hstride < 2 and g - lng >= lalias - _LN_GATE:
+        if hstride < 2 and g >= 2.0 and g - lng >= lalias - _LN_GATE:
             # (b) keeps a stride only if _alias >= e^-g Ein(1) is <= tol/4 of the sum, and the sum is
             # <= 2/g (1 + tol) (h(m) <= 1/m, E[1/M; M >= 1] <= 2/g): so g - ln g >= ln(2 Ein(1)/tol)
-            # - tol >= ln(2.58/tol) wherever it passes, and this test skips no point that could
+            # - tol >= ln(2.58/tol) wherever it passes (the last step needs tol <= 0.021; _series
+            # admits tol <= 1e-2), and this test skips no point that could pass. g >= 2 is _alias_b's
+            # precondition (review finding 5: below g = 0.52 its gauss bound Ein(1) + 2 ln g is
+            # negative; not reached before either, c1 > -1 below needing g >~ 2)
             mcc = min(max(mc, 1), ntab - 2)
             if mcc > 15:
                 lest = _l_real(gauss, float(mcc), g, lng, p, mcc - g)
@@ -531,8 +548,10 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                     # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
                     # is at most 4 exp(-lalias) = tol/4
                     return lv, b + 0.25 * tol, n
-            elif a <= 0.25 * tol * math.exp(lv + lng):  # (b): the proof's check, on the walk's own sum
-                return lv, b + 0.25 * tol, n
+            else:  # (b): the proof's check, on the walk's own sum; the bound reported is a's own
+                sw = math.exp(lv + lng)
+                if sw > 0.0 and a <= 0.25 * tol * sw:
+                    return lv, b + a / sw, n
     # the one call site of the exact walk (inlined: no reference counting of the table arguments)
     lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
     return lv, b, n

@@ -404,7 +404,8 @@ def test_small_strides_that_missed_the_tolerance(g: float, q: float, tol: float)
 def test_dense_small_stride_region_meets_1e12(kind: str) -> None:
     """2000 random points (a seed no rule was set on) where a peak of width ~4-6 meets a moderate q,
     the region of those misses: every error at tol 1e-12 within the tolerance of the exact integer
-    sum (double precision, ~3e-14 of rounding at these g)."""
+    sum (double precision, ~3e-14 of rounding at these g). At 1e-12 and g <= 30 these points all take
+    the exact walk (the guard of rule (a)'s h >= 4 restriction); the next test covers rule (b)."""
     rng = np.random.default_rng(2029 if kind == "gauss" else 2030)
     g = rng.uniform(16.0, 30.0, 2000)
     q = rng.uniform(12.0, 18.0, 2000)
@@ -413,3 +414,91 @@ def test_dense_small_stride_region_meets_1e12(kind: str) -> None:
     err = np.abs(res.log_value - ref)
     i = int(err.argmax())
     assert err[i] <= 1e-12 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
+
+
+def test_the_aliasing_bound_allows_stride_four() -> None:
+    """cos(2 pi/4) = 6e-17 > 0 (review finding 1): before the cap e^(g c) ln g on J(c) the c > 0
+    branch's 2/(g c) term made the h = 4 bound ~7e-3 at g = 40, so rule (b) never took stride 4.
+    Now it is of the size of h = 3's (the k = 2 term at cos(pi) adds one more), and the bound is
+    continuous at c = 0."""
+    from analysis.models.bk_series_kernel import _alias, _alias_b
+
+    for gauss in (True, False):
+        lng = float(np.log(40.0))
+        assert _alias(gauss, 40.0, lng, 4) <= 2.0 * _alias(gauss, 40.0, lng, 3)
+        assert _alias(gauss, 40.0, lng, 4) < 1e-14
+        eg = float(np.exp(-40.0))
+        at0, above = _alias_b(gauss, 40.0, lng, eg, 0.0), _alias_b(gauss, 40.0, lng, eg, 1e-15)
+        assert abs(above - at0) <= 1e-12 * at0
+
+
+@pytest.mark.parametrize(("kind", "g", "q"), [
+    ("gauss", 35.148182281233694, 0.23530394412896707), ("gauss", 34.759650213778855, 2.5584650179848167),
+    ("gauss", 37.5140604960537, 0.4566626307096163), ("exp", 45.87304074514523, 0.4166880800911693),
+    ("exp", 37.397138268949476, 1.6141971163011597), ("exp", 45.2062643544271, 6.437066042168257)])
+def test_points_where_the_proven_rule_takes_stride_four(kind: str, g: float, q: float) -> None:
+    """Points of a random sample (g 30..90, q = sqrt(g) 10^[-2, 0]) where rule (b) now strides by 4:
+    20-23 terms (stride 3, all the old code could take there, needed 27-30), error <= tol against
+    mpmath at tol 1e-10."""
+    res = FUNCS[kind](g, q, tol=1e-10)
+    assert int(res.n_terms) <= 23
+    assert abs(float(res.log_value) - float(mp.log(series_mp(kind, g, q)))) <= 1e-10
+    assert float(res.bound) <= 1e-10
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_strided_bounds_stay_within_the_tolerance(kind: str) -> None:
+    """The reported bound is <= tol by construction (review finding 2): each strided tail stops at
+    3/8 tol, the aliasing is <= tol/4. With tails at tol/2 it reached 1.25 tol in principle; on this
+    sample (a seed of no other test) 37 of 20000 gauss points at tol 1e-6 reported up to 1.06 tol.
+    Four of them, and the reviewer's g = 52.94, q = 1.163, are also checked against mpmath."""
+    rng = np.random.default_rng(77)
+    for tol in (1e-6, 1e-10):
+        g = 10 ** rng.uniform(np.log10(30.0), np.log10(90.0), 20000)
+        q = np.sqrt(g) * 10 ** rng.uniform(-2.0, 0.3, 20000)
+        res = FUNCS[kind](g, q, tol=tol)
+        assert res.bound.max() <= tol, f"{kind} tol={tol}: bound {res.bound.max() / tol:.4f} tol"
+    if kind == "gauss":
+        g = np.array([73.2115548648258, 36.93714085240918, 52.9145759231325, 52.94])
+        q = np.array([17.019548792595646, 4.341216719862633, 0.1878770158623043, 1.163])
+        res = gaussian_series(g, q, tol=1e-6)  # the old bounds: 1.037, 1.015, 1.017, 1.010 tol
+        ref = np.array([float(mp.log(series_mp("gauss", float(a), float(b))))
+                        for a, b in zip(g, q, strict=True)])
+        assert np.all(res.bound <= 1e-6)
+        assert np.abs(res.log_value - ref).max() <= 1e-6
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_dense_proven_stride_region_meets_1e10(kind: str) -> None:
+    """Review finding 3: 2000 random points (seeds of no other test) at g 28-45, q 0-18, tol 1e-10,
+    where the proven rule (b) takes h = 3-5 (a replay of _one's branches on this sample: 1061 gauss
+    and 1003 exp points, beside 428 gauss points of rule (a) at h = 4 and the exact walk): every
+    error within the tolerance of the exact integer sum (double precision, ~3e-14 of rounding), every
+    bound <= tol, and the strided walks (< 40 terms; the exact walk takes 65-80 here) are exercised."""
+    rng = np.random.default_rng(4101 if kind == "gauss" else 4102)
+    g = rng.uniform(28.0, 45.0, 2000)
+    q = rng.uniform(0.0, 18.0, 2000)
+    res = FUNCS[kind](g, q, tol=1e-10)
+    ref = np.array([_exact_integer_sum(kind, a, b) for a, b in zip(g, q, strict=True)])
+    err = np.abs(res.log_value - ref)
+    i = int(err.argmax())
+    assert err[i] <= 1e-10 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
+    assert res.bound.max() <= 1e-10
+    assert np.mean(res.n_terms < 40) >= 0.4
+
+
+def test_table_views_refuse_strided_arrays() -> None:
+    """The kernel's carray views read an array's data pointer: an array that is not C-contiguous
+    is a typing error, not a silent read of the wrong memory (review finding 6)."""
+    from numba import carray, errors, njit
+
+    from analysis.models.bk_series_kernel import _data
+
+    @njit
+    def second(a: np.ndarray) -> float:
+        return carray(_data(a), a.size)[1]
+
+    x = np.arange(10.0)
+    assert second(x) == 1.0
+    with pytest.raises(errors.TypingError):
+        second(x[::2])
