@@ -3,10 +3,13 @@ Agg canvas, no global backend switch), and the JSON summary (written by the call
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from analysis.maps.stop import check_stop
 
 # Longest side of the image drawn into a PNG (it is shown ~450 px high): larger maps are reduced
 # by an integer block mean first, so that drawing costs the same at every map size.
@@ -93,25 +96,30 @@ def write_value_maps(
     n_stats: dict[str, Any] | None,
     out_dir: Path,
     names: dict[str, str],
+    stop: threading.Event | None = None,
 ) -> dict[str, Path]:
     """The slope, n and valid TIFFs and the slope and n PNGs (titles from slope_stats / n_stats:
     `roughness_map._stats`) into out_dir; returns {key: path}. They depend on nothing that the σ
-    calibration changes, so `roughness_map` writes them on a thread while it calibrates the σ."""
+    calibration changes, so `roughness_map` writes them on a thread while it calibrates the σ.
+    stop: once set, raises `analysis.maps.stop.MapStopped` before the next file."""
+    check_stop(stop)
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = _meta(model, block, angles_deg)
-    files = {
-        "slope": _tif(out_dir, names["slope"], slope.astype(np.float32), meta, "RMS slope m = sigma/T"),
-        "valid": _tif(out_dir, names["valid"], valid.astype(np.uint8), meta, "1 = fitted pixel"),
-    }
+    files = {"slope": _tif(out_dir, names["slope"], slope.astype(np.float32), meta, "RMS slope m = sigma/T")}
+    check_stop(stop)
+    files["valid"] = _tif(out_dir, names["valid"], valid.astype(np.uint8), meta, "1 = fitted pixel")
     s = slope_stats
     med = f"median {s['median']:.3f}, IQR {s['iqr']:.3f}" if s.get("count") else "no valid pixel"
     files["slope_png"] = out_dir / names["slope_png"]
+    check_stop(stop)
     _png(files["slope_png"], slope, valid, "RMS slope m = σ/T", f"{model}: slope map ({med}), block {block}")
     if n is not None:
+        check_stop(stop)
         files["n"] = _tif(out_dir, names["n"], n.astype(np.float32), meta, "refractive index n")
         sn = n_stats or {}
         medn = f"median {sn['median']:.3f}" if sn.get("count") else "no valid pixel"
         files["n_png"] = out_dir / names["n_png"]
+        check_stop(stop)
         _png(files["n_png"], n, valid, "refractive index n", f"{model}: n map ({medn})")
     return files
 

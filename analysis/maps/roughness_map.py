@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -62,6 +63,7 @@ from analysis.maps.noise import NoiseModel, estimate_noise, smooth_stack
 from analysis.maps.register import SampleBox, block_mean, detect_boxes, inset_fraction, register
 from analysis.maps.solve_corrected_bk import fit_corrected_bk
 from analysis.maps.solve_vh import fit_vh, slope_from_beta
+from analysis.maps.stop import check_stop
 from analysis.models.geometry import COLOCATED, RigGeometry
 
 # File names written into out_dir (n maps only for models that fit n).
@@ -280,17 +282,21 @@ def _compute(
     chunk: int,
     angles: np.ndarray | None = None,
     pool_cpu: list[float] | None = None,
+    stop: threading.Event | None = None,
     **kw: Any,
 ) -> np.ndarray:
     """fit_stack over blocks of pixels of the frames `angles` (indices; None: all); pool_cpu
-    receives the CPU seconds of each strip run on a worker thread of the local pool. scheduler
+    receives the CPU seconds of each strip run on a worker thread of the local pool; stop: when
+    set, the local strips raise `analysis.maps.stop.MapStopped` (checked before each strip). scheduler
     None / "threads": strips of rows on a thread pool with one thread per core (the solvers'
     compiled kernels release the GIL), "sync": the strips in the calling thread; "processes" or a
     dask.distributed address: (J, chunk, chunk) blocks with dask. Every pixel's fit is its own, so
     the partition does not change the answers."""
     local_pool = {None: True, "threads": True, "sync": False, "synchronous": False, "single-threaded": False}
     if scheduler in local_pool:
-        return _compute_strips(stack, smooth, design, local_pool[scheduler], chunk, angles, pool_cpu, **kw)
+        return _compute_strips(
+            stack, smooth, design, local_pool[scheduler], chunk, angles, pool_cpu, stop, **kw
+        )
     if angles is not None:
         stack, smooth = stack[angles], smooth[angles]
     import dask.array as da
@@ -338,12 +344,14 @@ def _compute_strips(
     chunk: int,
     angles: np.ndarray | None = None,
     pool_cpu: list[float] | None = None,
+    stop: threading.Event | None = None,
     **kw: Any,
 ) -> np.ndarray:
     """fit_stack over strips of rows (about min(chunk², _SUB) pixels each; a strip of a C-ordered stack is a
     view that reshapes to (J, pixels) without a copy; with `angles` each strip's frames are
     gathered in its own task instead of copying the whole stack first), on a thread pool of one
-    thread per core (threads) or in this thread. Replaces dask's threaded scheduler, whose import
+    thread per core (threads) or in this thread; each strip first raises MapStopped when `stop` is
+    set, and the queued strips are cancelled on any error. Replaces dask's threaded scheduler, whose import
     (~0.4 s) and graph cost more than they gave here."""
     _, ny, nx = stack.shape
     # at most one solver slice (_SUB pixels) per strip: the last strips of the pool then leave a
@@ -353,6 +361,7 @@ def _compute_strips(
     out = np.empty((_ROWS, ny, nx))
 
     def one(r0: int) -> float:
+        check_stop(stop)
         c0 = time.thread_time()
         r1 = min(r0 + rows, ny)
         part, sm = stack[:, r0:r1], smooth[:, r0:r1]
@@ -368,11 +377,16 @@ def _compute_strips(
         return out
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=min(workers, len(edges))) as pool:
+    pool = ThreadPoolExecutor(max_workers=min(workers, len(edges)), thread_name_prefix="map-strip")
+    try:
         for f in [pool.submit(one, r0) for r0 in edges]:
             cpu = f.result()
             if pool_cpu is not None:
                 pool_cpu.append(cpu)
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)  # waits for the strips already running only
+        raise
+    pool.shutdown(wait=True)
     return out
 
 
@@ -568,6 +582,7 @@ def roughness_map(
     chunk: int = 256,
     snr_min: float = 5.0,
     smooth: int = 5,
+    stop: threading.Event | None = None,
 ) -> MapResult:
     """Fit MODEL at every pixel (or block × block tile) of the sample (module docstring).
 
@@ -579,7 +594,10 @@ def roughness_map(
     fixed_n: hold the refractive index at this value (models with n; its σ_n is 0 then);
     snr_min: angles whose registered mean signal is below snr_min × its per-pixel noise are left
     out (summary `angles_cut`, with the reason); smooth: box size [sample pixels, after blocking]
-    of the smoothed intensity that the weights are computed from (`analysis.maps.noise`)."""
+    of the smoothed intensity that the weights are computed from (`analysis.maps.noise`);
+    stop: an event that, once set, makes the map raise MapStopped at its next check (after each
+    stage, before each strip of a local fit and before each file), so that a failed caller can
+    end it within about one strip and no file is written after the stop."""
     timings: dict[str, float] = {}
     t0, c0 = time.perf_counter(), time.thread_time()
     pairs = _pairs(frames_by_angle)
@@ -623,6 +641,7 @@ def roughness_map(
         sel = np.flatnonzero(keep)
         # the kept frames only (what the fit uses): no copy of the whole stack for the others
         stack = register([images[k] for k in sel], used_boxes, shape, inset, [bad[k] for k in sel])
+    check_stop(stop)
     timings["register_s"] = time.perf_counter() - t0
     timings["register_cpu_s"] = time.thread_time() - c0
     iu, iv = (0.0, 0.0) if registered else inset
@@ -679,6 +698,7 @@ def roughness_map(
     ]
     fit_angles = None if good.all() else np.flatnonzero(good)
     sub = _restrict(sub, good)
+    check_stop(stop)
     timings["noise_s"] = time.perf_counter() - t1
     timings["noise_cpu_s"] = time.thread_time() - c1
     t1, c1 = time.perf_counter(), time.thread_time()
@@ -690,7 +710,7 @@ def roughness_map(
         "noise": noise,
         "snr_min": snr_min,
     }
-    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, pool_cpu, **kw)
+    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, pool_cpu, stop, **kw)
     timings["fit_s"] = time.perf_counter() - t1
     timings["fit_cpu_s"] = time.thread_time() - c1 + sum(pool_cpu)
     del smoothed
@@ -702,6 +722,7 @@ def roughness_map(
     slope_stats = _stats(rows[0][valid])
     n_stats = _stats(rows[2][valid]) if fits_n else None
     drawing = None
+    check_stop(stop)
     if out_dir is not None:  # the value maps do not depend on the σ calibration: drawn meanwhile
         from concurrent.futures import ThreadPoolExecutor
 
@@ -710,7 +731,7 @@ def roughness_map(
         head = (model, block, sub.angles_deg)
         stats = (dict(slope_stats), dict(n_stats or {}))  # copies: the summary adds to its own
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-write")
-        values = (slope32, n32, valid, *stats, Path(out_dir), MAP_FILES)
+        values = (slope32, n32, valid, *stats, Path(out_dir), MAP_FILES, stop)
         drawing = pool.submit(_timed, write_value_maps, *head, *values)
         pool.shutdown(wait=False)
     t2, c2 = time.perf_counter(), time.thread_time()
@@ -772,8 +793,13 @@ def roughness_map(
     )
     if drawing is not None:
         t3, c3 = time.perf_counter(), time.thread_time()
+        from concurrent.futures import wait
+
         from analysis.maps.output import in_order, write_sigma_maps
 
+        if stop is not None and stop.is_set():
+            wait([drawing])  # it stops before its next file
+            check_stop(stop)
         files = write_sigma_maps(*head, result.slope_sigma, result.n_sigma, Path(out_dir), MAP_FILES)
         (values, wall, cpu) = drawing.result()
         files.update(values, summary=Path(out_dir) / MAP_FILES["summary"])
@@ -782,6 +808,7 @@ def roughness_map(
         timings["write_s"] = wall + time.perf_counter() - t3
         timings["write_cpu_s"] = cpu + time.thread_time() - c3
     summary["timings"] = timings
+    check_stop(stop)
     if result.files:
         text = json.dumps(_finite(summary), indent=2, allow_nan=False)
         Path(result.files["summary"]).write_text(text + "\n")

@@ -109,18 +109,32 @@ def start_map_records(
     out_dir: Path | None = None,
     geometry: RigGeometry | None = None,
     decoded: dict[str, LinearFrame] | None = None,
+    stop: threading.Event | None = None,
 ) -> Future[MapResult]:
     """`map_records` in two parts (module docstring): decodes the frames here (into `decoded`:
     complete when this returns; a ValueError of the frames is raised here), then returns the
-    future of the map, fitted in a background thread (its ValueError comes out of `.result()`)."""
+    future of the map, fitted in a background thread (its ValueError comes out of `.result()`).
+    stop: a caller that fails sets it and waits for the future, which then ends within about one
+    strip of the fit (or a stage of `roughness_map`, or the rest of numba's warm-up, whichever is
+    longer) with `analysis.maps.stop.MapStopped`, having written no file after the stop."""
     fixed = dict(getattr(cfg, "fixed_params", {}) or {})
     local = scheduler in (None, "threads", "sync", "synchronous", "single-threaded")
+    warm = None
     if local and model in BK_MODELS and "n" not in fixed:  # the n-free solver's numba kernels
-        threading.Thread(target=_warm_kernels, name="map-numba", daemon=True).start()
+        warm = threading.Thread(target=_warm_kernels, name="map-numba", daemon=True)
+        warm.start()
     decoded_frames = map_frames(records, cfg, decoded)
+
+    def fit() -> MapResult:
+        try:
+            return _fit_map(decoded_frames, cfg, model, block, scheduler, out_dir, geometry, stop)
+        finally:  # a stopped map ends after the warm-up too (long done when a fit ends normally)
+            if warm is not None:
+                warm.join()
+
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map")
     try:
-        return pool.submit(_fit_map, decoded_frames, cfg, model, block, scheduler, out_dir, geometry)
+        return pool.submit(fit)
     finally:
         pool.shutdown(wait=False)
 
@@ -133,6 +147,7 @@ def _fit_map(
     scheduler: str | None,
     out_dir: Path | None,
     geometry: RigGeometry | None,
+    stop: threading.Event | None = None,
 ) -> MapResult:
     """roughness_map of map_frames' output with the configuration's margin and fixed n."""
     frames, masks = decoded_frames
@@ -149,4 +164,5 @@ def _fit_map(
         margin_px=min(margin, 4.0),
         geometry=geometry,
         fixed_n=fixed_n,
+        stop=stop,
     )

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -187,7 +188,7 @@ def analyze_session(
     end of `analyze()` and while the report is written (the background matplotlib import is counted
     where it runs)."""
     t0, cpu0 = time.perf_counter(), time.process_time()
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import ThreadPoolExecutor, wait
 
     from acquisition.reader import read_session
 
@@ -226,6 +227,7 @@ def analyze_session(
     timings["read"] = time.perf_counter() - t0
     pending: Any = None  # the map, fitted in a background thread beside the window analysis
     map_done: list[float] = []
+    stop = threading.Event()  # set when this command fails: the background map then ends
     if map_model:
         from analysis.maps.session import start_map_records
 
@@ -234,16 +236,28 @@ def analyze_session(
             info["warnings"] = [*info["warnings"], note]
         try:  # decodes the frames (into `decoded`) here, then fits in the background
             pending = start_map_records(
-                records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry, decoded
+                records, cfg, map_model, map_block, scheduler, Path(out_dir), geometry, decoded, stop
             )
             pending.add_done_callback(lambda _: map_done.append(time.perf_counter()))
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
     t1 = time.perf_counter()
-    result = analyze(
-        records, cfg, info, data.ground_truth, geometry=geometry, roughness_map=roughness_map, decoded=decoded
-    )
+    try:
+        result = analyze(
+            records,
+            cfg,
+            info,
+            data.ground_truth,
+            geometry=geometry,
+            roughness_map=roughness_map,
+            decoded=decoded,
+        )
+    except BaseException:  # an error or Ctrl-C: the map stops within a strip, writes nothing more
+        if pending is not None:
+            stop.set()
+            wait([pending])
+        raise
     timings["analysis"] = time.perf_counter() - t1
     if pending is not None:
         try:

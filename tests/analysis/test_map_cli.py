@@ -116,3 +116,75 @@ def test_start_map_records_decodes_first_then_fits_the_same_map_in_the_backgroun
     for key, path in background.files.items():
         if key != "summary" and path.suffix == ".tif":
             assert np.array_equal(tifffile.imread(path), tifffile.imread(direct.files[key])), key
+
+
+@pytest.mark.parametrize(
+    ("error", "code", "line"),
+    [
+        (ValueError("a bad window"), 2, "gonio analyze: a bad window"),
+        (KeyboardInterrupt(), 130, "gonio analyze: interrupted"),
+    ],
+)
+def test_a_failed_analyze_stops_the_background_map_and_writes_no_map_file(
+    gradient_session, tmp_path, capsys, monkeypatch, error, code, line
+):
+    """An error in the window analysis (or Ctrl-C) while the map is fitted beside it: the command
+    exits with its usual code and one-line message, the map's threads have ended when it returns,
+    and no map file was written (the map is stopped, not left to finish after the failure)."""
+    import threading
+
+    import analysis.pipeline
+
+    def fail(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr(analysis.pipeline, "analyze", fail)
+    out = tmp_path / "analysis"
+    rc = main(
+        ["analyze", str(gradient_session), "--models", "vh-rough", "--out", str(out), "--map", "corrected-bk"]
+    )
+    assert rc == code
+    assert capsys.readouterr().err.strip().splitlines() == [line]
+    assert [t.name for t in threading.enumerate() if t.name.startswith("map") and t.is_alive()] == []
+    assert not list(out.glob("map_*")) and not list(out.glob("*.tif"))
+
+
+def test_a_stopped_map_raises_map_stopped_within_a_strip_and_writes_nothing(gradient_session, tmp_path):
+    """roughness_map's stop event, set while the strips are being fitted (from another thread, as
+    `gonio analyze` does), ends the map with MapStopped before it writes any file; set before the
+    call, it ends it before the fit."""
+    import importlib
+    import threading
+
+    from acquisition.reader import read_session
+
+    rm = importlib.import_module("analysis.maps.roughness_map")
+    from analysis.maps.session import _fit_map, map_frames
+    from analysis.maps.stop import MapStopped
+    from gonio.commands.analyze import analysis_config, frame_records
+
+    data = read_session(gradient_session)
+    cfg = analysis_config(data.config, [], None)
+    frames = map_frames(frame_records(data), cfg)
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(MapStopped):
+        _fit_map(frames, cfg, "corrected-bk", 1, None, tmp_path / "before", None, stop)
+    assert not (tmp_path / "before").exists()
+    stop = threading.Event()
+    fitted: list[int] = []
+    real = rm.fit_stack
+
+    def counting(*args, **kwargs):
+        fitted.append(1)
+        stop.set()  # the first strip asks to stop: the later ones must not be fitted
+        return real(*args, **kwargs)
+
+    rm.fit_stack = counting
+    try:
+        with pytest.raises(MapStopped):
+            _fit_map(frames, cfg, "corrected-bk", 1, "sync", tmp_path / "during", None, stop)
+    finally:
+        rm.fit_stack = real
+    assert len(fitted) == 1
+    assert not (tmp_path / "during").exists()
