@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import threading
+from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -51,14 +52,19 @@ def map_frames(
         groups.setdefault(r.step, []).append(r)
     gamma, lut = getattr(cfg, "gamma", 2.2), getattr(cfg, "response_lut", None)
     workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="map-decode") as pool:
-        # every file submitted at once, in the order used (darks first), consumed in that order
+    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="map-decode")
+    try:
+        # every file submitted at once, in the order used (darks first), consumed in that order;
+        # each future is dropped at its file's last use (only `decoded` keeps the frames then)
         pending = {str(r.path): pool.submit(load_frame, r, cfg.response, gamma, lut) for r in darks + forward}
+        uses = Counter(str(r.path) for r in darks + forward)
 
         def load(rs: Sequence[FrameRecord]) -> list[Any]:
             out = []
             for r in rs:
-                frame = pending[str(r.path)].result()
+                key = str(r.path)
+                uses[key] -= 1
+                frame = (pending.pop(key) if uses[key] == 0 else pending[key]).result()
                 if decoded is not None:
                     decoded[str(r.path)] = frame
                 out.append(frame)
@@ -72,6 +78,10 @@ def map_frames(
             avg = average_frames(load(g), dark)
             frames.append((float(np.mean([r.angle for r in g])), avg.radiance))
             masks.append(avg.saturated | avg.black)
+    except BaseException:  # a bad frame or Ctrl-C: reported now, the queued decodes cancelled
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return frames, masks
 
 

@@ -188,3 +188,37 @@ def test_a_stopped_map_raises_map_stopped_within_a_strip_and_writes_nothing(grad
         rm.fit_stack = real
     assert len(fitted) == 1
     assert not (tmp_path / "during").exists()
+
+
+def test_a_bad_frame_ends_map_frames_at_once_and_cancels_the_queued_decodes(gradient_session, monkeypatch):
+    """The first file map_frames uses fails to decode: its error comes out while the frames queued
+    behind it are cancelled, not decoded (each decode here takes 50 ms; the session has 19 angles)."""
+    import os
+    import time
+
+    import analysis.maps.session as session
+    from acquisition.reader import read_session
+    from gonio.commands.analyze import analysis_config, frame_records
+
+    data = read_session(gradient_session)
+    records = frame_records(data)
+    cfg = analysis_config(data.config, [], None)
+    used = [r for r in records if r.kind == "dark"]
+    used += [r for r in records if r.kind == "light" and r.sweep == "forward"]
+    first = str(used[0].path)
+    calls: list[str] = []
+
+    def load(record, *args):
+        calls.append(str(record.path))
+        if str(record.path) == first:
+            raise ValueError(f"{record.path}: damaged frame")
+        time.sleep(0.05)
+        raise AssertionError("not reached for the frames the test counts")
+
+    monkeypatch.setattr(session, "load_frame", load)
+    with pytest.raises(ValueError, match="damaged frame"):
+        session.map_frames(records, cfg)
+    assert len(used) >= 15
+    workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    # the bad one and those already running on the pool's workers, never the whole queue
+    assert len(calls) <= min(len(used) - 1, workers + 2)
