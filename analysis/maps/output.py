@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis.draw_lock import DRAW_LOCK
 from analysis.maps.stop import check_stop
 
 # Longest side of the image drawn into a PNG (it is shown ~450 px high): larger maps are reduced
@@ -35,6 +36,13 @@ def _reduced(values: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
+    """values drawn into the PNG at path (holding `analysis.draw_lock.DRAW_LOCK`: drawn on the
+    map's thread, beside the report's angle plot)."""
+    with DRAW_LOCK:
+        _draw_png(path, values, valid, label, title)
+
+
+def _draw_png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -237,8 +237,10 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     meta = {k: data.get(k) for k in ("schema", "generated", "software")}
     meta["session"] = sess
     meta["analysis"] = data.get("analysis")
-    # first (matplotlib is used by one thread at a time): the angle plot, drawn ahead where
-    # `plots.angle_plot_ahead` was started (gonio analyze), its wait
+    # first the angle plot, drawn ahead where `plots.angle_plot_ahead` was started (gonio analyze;
+    # waited for here): the threads that draw beside other work (it and the map's PNGs) hold
+    # `analysis.draw_lock.DRAW_LOCK`, and `gonio analyze` has the map's PNGs written before the
+    # report, so from here on matplotlib is used by this thread alone
     angles = plots.angle_plot(commanded, measured) if commanded else None
     # the contact sheet (numpy and OpenCV, which release the GIL) is composed in a worker thread
     # while the line plots before it are drawn (matplotlib, which holds it)

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from analysis.draw_lock import DRAW_LOCK
+
 _PRELOAD: list[threading.Thread] = []  # the one matplotlib import started by `preload_matplotlib`
 
 
@@ -294,6 +296,11 @@ def angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
 
 
 def _draw_angle_plot(commanded: Sequence[float], measured: Sequence[float]) -> str:
+    with DRAW_LOCK:  # drawn ahead beside the map's PNGs (`analysis.draw_lock`)
+        return _angle_figure(commanded, measured)
+
+
+def _angle_figure(commanded: Sequence[float], measured: Sequence[float]) -> str:
     fig = figure(8.0, 3.2, MARGINS_IN)
     c = np.asarray(commanded, dtype=np.float64)
     d = np.asarray(measured, dtype=np.float64) - c

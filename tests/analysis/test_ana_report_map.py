@@ -202,3 +202,33 @@ def test_a_map_that_cannot_be_made_still_leaves_the_report(uniform_session, tmp_
     html = (out / "report.html").read_text()
     assert "the map could not be made" in html and "not made" in html
     assert not list(out.glob("map_*"))
+
+
+def test_the_angle_plot_ahead_and_the_map_pngs_wait_for_the_one_draw_lock(tmp_path):
+    """The two threads that draw with matplotlib beside other work in `gonio analyze --map` (the
+    angle plot drawn ahead and the map's PNGs) draw only while they hold DRAW_LOCK: with the lock
+    held elsewhere neither finishes; released, both do (the angle plot the same image as drawn
+    directly)."""
+    import threading
+    import time
+
+    import numpy as np
+
+    from analysis.draw_lock import DRAW_LOCK
+    from analysis.maps import output
+    from analysis.report import plots
+
+    commanded, measured = [0.0, 5.0, 10.0], [0.01, 5.02, 9.97]
+    plots.angle_plot(commanded, measured)  # matplotlib imported and warm: the waits below are the lock's
+    png = tmp_path / "m.png"
+    values, valid = np.full((8, 8), 0.6), np.ones((8, 8), dtype=bool)
+    with DRAW_LOCK:
+        plots.angle_plot_ahead(commanded, measured)
+        drawer = threading.Thread(target=output._png, args=(png, values, valid, "m", "map"), name="map-test")
+        drawer.start()
+        time.sleep(0.5)
+        ahead = plots._AHEAD[plots._angle_key(commanded, measured)]
+        assert not ahead.done() and not png.exists() and drawer.is_alive()
+    drawer.join(timeout=30)
+    assert png.is_file() and not drawer.is_alive()
+    assert plots.angle_plot(commanded, measured) == plots._draw_angle_plot(commanded, measured)
