@@ -87,11 +87,16 @@ def map_frames(
 
 def _warm_kernels() -> None:
     """Import the compiled kernels and run one on a single pixel: the first call of a numba kernel
-    in a process initialises its code generator (~0.35 s), the import ~0.3 s."""
-    from analysis.maps.scan_kernel import entry_weights
+    in a process initialises its code generator (~0.35 s), the import ~0.3 s. Any failure is left
+    to the solver, whose own import and call raise it where it is reported (one line, not a
+    thread's traceback)."""
+    try:
+        from analysis.maps.scan_kernel import entry_weights
 
-    one = np.ones((1, 1))
-    entry_weights(one, one, 0.0, 1.0, 0.0, np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)))
+        one = np.ones((1, 1))
+        entry_weights(one, one, 0.0, 1.0, 0.0, np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)))
+    except Exception:  # noqa: BLE001 (the solver reports it)
+        pass
 
 
 def map_records(
@@ -131,7 +136,9 @@ def start_map_records(
     local = scheduler in (None, "threads", "sync", "synchronous", "single-threaded")
     warm = None
     if local and model in BK_MODELS and "n" not in fixed:  # the n-free solver's numba kernels
-        warm = threading.Thread(target=_warm_kernels, name="map-numba", daemon=True)
+        # not a daemon: the interpreter never finalises mid-compile (a fast failure of the frames
+        # exits after the rest of the warm-up, at most ~0.6 s)
+        warm = threading.Thread(target=_warm_kernels, name="map-numba")
         warm.start()
     decoded_frames = map_frames(records, cfg, decoded)
 
