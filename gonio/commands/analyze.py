@@ -174,10 +174,15 @@ def analyze_session(
 ) -> Any:
     """Read, analyse and write the report of one session; returns the analysis.report.Report.
 
-    map_model: also fit this model at every pixel (K x K block: map_block) first, on `scheduler`
-    (None: local threads); the map files go into the report folder and the map into the report
-    (report.json `map`, the "Roughness map" section of report.html). A map that cannot be made
-    (e.g. no sample found) leaves a report whose `map` holds the reason, then raises ValueError.
+    map_model: also fit this model at every pixel (K x K block: map_block) on `scheduler` (None:
+    local threads): the frames are decoded first, then the map is fitted in a background thread
+    beside the window analysis; the map files go into the report folder and the map into the
+    report (report.json `map`, the "Roughness map" section of report.html). A map that cannot be
+    made (e.g. no sample found) leaves a report whose `map` holds the reason, then raises
+    ValueError; any other error of the map (an OSError: an unreachable dask scheduler, a failed
+    write) is raised once the window analysis has ended, with no report written. When the window
+    analysis fails (an error, Ctrl-C), the map is stopped and waited for (about one strip of its
+    fit) and writes no file after the failure.
 
     The report's `timings` (wall seconds): imports (the analysis' modules, 0 once imported; the
     session is read in a thread meanwhile), read (what is left of reading the session and its
