@@ -6,8 +6,8 @@ acquisition package. Steps:
 
 1. dark frames (kind "dark") -> mean dark rate image, subtracted from every light frame;
 2. each visit (step) of the stage: its frames decoded (DECODE_AHEAD visits ahead, in a worker
-   thread: the frames stream, at most four visits in memory), exposure and gain divided out,
-   averaged;
+   thread: the frames stream, four visits in memory plus those the outline search decoded),
+   exposure and gain divided out, averaged;
 3. the sample outline detected on the most frontal visit; every visit's window detected (in a
    second worker thread, one visit ahead of its statistics; inside the box the geometry predicts,
    `analysis.window.expected_box`) or predicted from the geometry (`analysis.window`), its
@@ -660,8 +660,10 @@ def analyze(
     `analysis.report.write_report`). session_info: id, created, status, config summary, rig, and
     optional `warnings` (strings) and `frames` (commanded/measured angles) from the reader.
     geometry: where light and camera were (the session's [geometry]). roughness_map: optional
-    per-pixel map made beforehand (`{"summary": map_summary.json dict, "files": {key: path}}`, e.g.
-    from `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report.
+    per-pixel map (`{"summary": map_summary.json dict, "files": {key: path}}`, e.g. from
+    `analysis.maps.session.map_records`; or `{"model", "error"}`), carried to the report;
+    `gonio analyze --map` passes only a map that failed at its start here, fits the map beside
+    this call and sets it in the result afterwards (`dataclasses.replace`).
     decoded: frames the map decoded already (`measure_visits`)."""
     t0 = time.perf_counter()
     if config.models:  # only where something will be fitted

@@ -160,14 +160,3 @@ FILE_ORDER = ("slope", "slope_sigma", "valid", "slope_png", "n", "n_sigma", "n_p
 def in_order(files: dict[str, Path]) -> dict[str, Path]:
     """files in FILE_ORDER."""
     return {k: files[k] for k in FILE_ORDER if k in files}
-
-
-def write_outputs(result: Any, out_dir: Path, names: dict[str, str]) -> dict[str, Path]:
-    """Write the TIFFs and PNGs of a MapResult into out_dir; returns {key: path} (summary path
-    included, written by the caller). Invalid pixels: value 0, σ inf, valid 0."""
-    r, s = result, result.summary
-    head = (r.model, r.block, r.angles_deg)
-    files = write_value_maps(*head, r.slope, r.n, r.valid, s.get("slope", {}), s.get("n"), out_dir, names)
-    files.update(write_sigma_maps(*head, r.slope_sigma, r.n_sigma, out_dir, names))
-    files["summary"] = out_dir / names["summary"]
-    return in_order(files)
