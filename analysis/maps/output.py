@@ -3,10 +3,14 @@ Agg canvas, no global backend switch), and the JSON summary (written by the call
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from analysis.draw_lock import DRAW_LOCK
+from analysis.maps.stop import check_stop
 
 # Longest side of the image drawn into a PNG (it is shown ~450 px high): larger maps are reduced
 # by an integer block mean first, so that drawing costs the same at every map size.
@@ -32,6 +36,13 @@ def _reduced(values: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
+    """values drawn into the PNG at path (holding `analysis.draw_lock.DRAW_LOCK`: drawn on the
+    map's thread, beside the report's angle plot)."""
+    with DRAW_LOCK:
+        _draw_png(path, values, valid, label, title)
+
+
+def _draw_png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -93,25 +104,30 @@ def write_value_maps(
     n_stats: dict[str, Any] | None,
     out_dir: Path,
     names: dict[str, str],
+    stop: threading.Event | None = None,
 ) -> dict[str, Path]:
     """The slope, n and valid TIFFs and the slope and n PNGs (titles from slope_stats / n_stats:
     `roughness_map._stats`) into out_dir; returns {key: path}. They depend on nothing that the σ
-    calibration changes, so `roughness_map` writes them on a thread while it calibrates the σ."""
+    calibration changes, so `roughness_map` writes them on a thread while it calibrates the σ.
+    stop: once set, raises `analysis.maps.stop.MapStopped` before the next file."""
+    check_stop(stop)
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = _meta(model, block, angles_deg)
-    files = {
-        "slope": _tif(out_dir, names["slope"], slope.astype(np.float32), meta, "RMS slope m = sigma/T"),
-        "valid": _tif(out_dir, names["valid"], valid.astype(np.uint8), meta, "1 = fitted pixel"),
-    }
+    files = {"slope": _tif(out_dir, names["slope"], slope.astype(np.float32), meta, "RMS slope m = sigma/T")}
+    check_stop(stop)
+    files["valid"] = _tif(out_dir, names["valid"], valid.astype(np.uint8), meta, "1 = fitted pixel")
     s = slope_stats
     med = f"median {s['median']:.3f}, IQR {s['iqr']:.3f}" if s.get("count") else "no valid pixel"
     files["slope_png"] = out_dir / names["slope_png"]
+    check_stop(stop)
     _png(files["slope_png"], slope, valid, "RMS slope m = σ/T", f"{model}: slope map ({med}), block {block}")
     if n is not None:
+        check_stop(stop)
         files["n"] = _tif(out_dir, names["n"], n.astype(np.float32), meta, "refractive index n")
         sn = n_stats or {}
         medn = f"median {sn['median']:.3f}" if sn.get("count") else "no valid pixel"
         files["n_png"] = out_dir / names["n_png"]
+        check_stop(stop)
         _png(files["n_png"], n, valid, "refractive index n", f"{model}: n map ({medn})")
     return files
 
@@ -144,14 +160,3 @@ FILE_ORDER = ("slope", "slope_sigma", "valid", "slope_png", "n", "n_sigma", "n_p
 def in_order(files: dict[str, Path]) -> dict[str, Path]:
     """files in FILE_ORDER."""
     return {k: files[k] for k in FILE_ORDER if k in files}
-
-
-def write_outputs(result: Any, out_dir: Path, names: dict[str, str]) -> dict[str, Path]:
-    """Write the TIFFs and PNGs of a MapResult into out_dir; returns {key: path} (summary path
-    included, written by the caller). Invalid pixels: value 0, σ inf, valid 0."""
-    r, s = result, result.summary
-    head = (r.model, r.block, r.angles_deg)
-    files = write_value_maps(*head, r.slope, r.n, r.valid, s.get("slope", {}), s.get("n"), out_dir, names)
-    files.update(write_sigma_maps(*head, r.slope_sigma, r.n_sigma, out_dir, names))
-    files["summary"] = out_dir / names["summary"]
-    return in_order(files)

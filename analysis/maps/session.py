@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import threading
+from collections import Counter
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -51,14 +52,19 @@ def map_frames(
         groups.setdefault(r.step, []).append(r)
     gamma, lut = getattr(cfg, "gamma", 2.2), getattr(cfg, "response_lut", None)
     workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="map-decode") as pool:
-        # every file submitted at once, in the order used (darks first), consumed in that order
+    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="map-decode")
+    try:
+        # every file submitted at once, in the order used (darks first), consumed in that order;
+        # each future is dropped at its file's last use (only `decoded` keeps the frames then)
         pending = {str(r.path): pool.submit(load_frame, r, cfg.response, gamma, lut) for r in darks + forward}
+        uses = Counter(str(r.path) for r in darks + forward)
 
         def load(rs: Sequence[FrameRecord]) -> list[Any]:
             out = []
             for r in rs:
-                frame = pending[str(r.path)].result()
+                key = str(r.path)
+                uses[key] -= 1
+                frame = (pending.pop(key) if uses[key] == 0 else pending[key]).result()
                 if decoded is not None:
                     decoded[str(r.path)] = frame
                 out.append(frame)
@@ -72,16 +78,25 @@ def map_frames(
             avg = average_frames(load(g), dark)
             frames.append((float(np.mean([r.angle for r in g])), avg.radiance))
             masks.append(avg.saturated | avg.black)
+    except BaseException:  # a bad frame or Ctrl-C: reported now, the queued decodes cancelled
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return frames, masks
 
 
 def _warm_kernels() -> None:
     """Import the compiled kernels and run one on a single pixel: the first call of a numba kernel
-    in a process initialises its code generator (~0.35 s), the import ~0.3 s."""
-    from analysis.maps.scan_kernel import entry_weights
+    in a process initialises its code generator (~0.35 s), the import ~0.3 s. Any failure is left
+    to the solver, whose own import and call raise it where it is reported (one line, not a
+    thread's traceback)."""
+    try:
+        from analysis.maps.scan_kernel import entry_weights
 
-    one = np.ones((1, 1))
-    entry_weights(one, one, 0.0, 1.0, 0.0, np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)))
+        one = np.ones((1, 1))
+        entry_weights(one, one, 0.0, 1.0, 0.0, np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)))
+    except Exception:  # noqa: BLE001 (the solver reports it)
+        pass
 
 
 def map_records(
@@ -109,18 +124,34 @@ def start_map_records(
     out_dir: Path | None = None,
     geometry: RigGeometry | None = None,
     decoded: dict[str, LinearFrame] | None = None,
+    stop: threading.Event | None = None,
 ) -> Future[MapResult]:
     """`map_records` in two parts (module docstring): decodes the frames here (into `decoded`:
     complete when this returns; a ValueError of the frames is raised here), then returns the
-    future of the map, fitted in a background thread (its ValueError comes out of `.result()`)."""
+    future of the map, fitted in a background thread (its ValueError comes out of `.result()`).
+    stop: a caller that fails sets it and waits for the future, which then ends within about one
+    strip of the fit (or a stage of `roughness_map`, or the rest of numba's warm-up, whichever is
+    longer) with `analysis.maps.stop.MapStopped`, having written no file after the stop."""
     fixed = dict(getattr(cfg, "fixed_params", {}) or {})
     local = scheduler in (None, "threads", "sync", "synchronous", "single-threaded")
+    warm = None
     if local and model in BK_MODELS and "n" not in fixed:  # the n-free solver's numba kernels
-        threading.Thread(target=_warm_kernels, name="map-numba", daemon=True).start()
+        # not a daemon: the interpreter never finalises mid-compile (a fast failure of the frames
+        # exits after the rest of the warm-up, at most ~0.6 s)
+        warm = threading.Thread(target=_warm_kernels, name="map-numba")
+        warm.start()
     decoded_frames = map_frames(records, cfg, decoded)
+
+    def fit() -> MapResult:
+        try:
+            return _fit_map(decoded_frames, cfg, model, block, scheduler, out_dir, geometry, stop)
+        finally:  # a stopped map ends after the warm-up too (long done when a fit ends normally)
+            if warm is not None:
+                warm.join()
+
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map")
     try:
-        return pool.submit(_fit_map, decoded_frames, cfg, model, block, scheduler, out_dir, geometry)
+        return pool.submit(fit)
     finally:
         pool.shutdown(wait=False)
 
@@ -133,6 +164,7 @@ def _fit_map(
     scheduler: str | None,
     out_dir: Path | None,
     geometry: RigGeometry | None,
+    stop: threading.Event | None = None,
 ) -> MapResult:
     """roughness_map of map_frames' output with the configuration's margin and fixed n."""
     frames, masks = decoded_frames
@@ -149,4 +181,5 @@ def _fit_map(
         margin_px=min(margin, 4.0),
         geometry=geometry,
         fixed_n=fixed_n,
+        stop=stop,
     )
