@@ -406,14 +406,21 @@ def test_dense_small_stride_region_meets_1e12(kind: str) -> None:
     the region of those misses: every error at tol 1e-12 within the tolerance of the exact integer
     sum (double precision, ~3e-14 of rounding at these g). At 1e-12 and g <= 30 these points all take
     the exact walk (the guard of rule (a)'s h >= 4 restriction); the next test covers rule (b)."""
-    rng = np.random.default_rng(2029 if kind == "gauss" else 2030)
-    g = rng.uniform(16.0, 30.0, 2000)
-    q = rng.uniform(12.0, 18.0, 2000)
-    res = FUNCS[kind](g, q, tol=1e-12)
+    _dense_against_integer_sum(kind, 2029 if kind == "gauss" else 2030, (16.0, 30.0), (12.0, 18.0), 1e-12)
+
+
+def _dense_against_integer_sum(kind: str, seed: int, g_range: tuple, q_range: tuple, tol: float):
+    """2000 uniform (g, q) points of `seed`: every error within tol of the exact integer sum (double
+    precision, ~3e-14 of rounding at these g); returns the result."""
+    rng = np.random.default_rng(seed)
+    g = rng.uniform(*g_range, 2000)
+    q = rng.uniform(*q_range, 2000)
+    res = FUNCS[kind](g, q, tol=tol)
     ref = np.array([_exact_integer_sum(kind, a, b) for a, b in zip(g, q, strict=True)])
     err = np.abs(res.log_value - ref)
     i = int(err.argmax())
-    assert err[i] <= 1e-12 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
+    assert err[i] <= tol + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
+    return res
 
 
 def test_the_aliasing_bound_allows_stride_four() -> None:
@@ -475,14 +482,8 @@ def test_dense_proven_stride_region_meets_1e10(kind: str) -> None:
     and 1003 exp points, beside 428 gauss points of rule (a) at h = 4 and the exact walk): every
     error within the tolerance of the exact integer sum (double precision, ~3e-14 of rounding), every
     bound <= tol, and the strided walks (< 40 terms; the exact walk takes 65-80 here) are exercised."""
-    rng = np.random.default_rng(4101 if kind == "gauss" else 4102)
-    g = rng.uniform(28.0, 45.0, 2000)
-    q = rng.uniform(0.0, 18.0, 2000)
-    res = FUNCS[kind](g, q, tol=1e-10)
-    ref = np.array([_exact_integer_sum(kind, a, b) for a, b in zip(g, q, strict=True)])
-    err = np.abs(res.log_value - ref)
-    i = int(err.argmax())
-    assert err[i] <= 1e-10 + 5e-14, f"max error {err[i]:.3g} at g={g[i]:.6g} q={q[i]:.6g}"
+    seed = 4101 if kind == "gauss" else 4102
+    res = _dense_against_integer_sum(kind, seed, (28.0, 45.0), (0.0, 18.0), 1e-10)
     assert res.bound.max() <= 1e-10
     assert np.mean(res.n_terms < 40) >= 0.4
 
