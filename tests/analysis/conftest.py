@@ -157,6 +157,20 @@ def make_session(
     return recs
 
 
+def noisy_curve(
+    model: str, angles: np.ndarray, truth: dict[str, float], rel: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(y, sd): the model's co-located curve at `angles` (deg) normalised at the first angle, with
+    Gaussian noise sd = rel (0.15 + f) of `seed`, divided by the noisy first value (bench_fit's data)."""
+    from analysis.models import evaluate
+
+    f = evaluate(model, angles, **truth)
+    f = f / f[0]
+    sd = rel * (0.15 + f)
+    y = f + np.random.default_rng(seed).normal(0.0, sd)
+    return y / y[0], sd / y[0]
+
+
 @pytest.fixture(scope="session")
 def synth() -> SimpleNamespace:
     """The helpers of this module (test modules cannot import conftest under importlib mode)."""
@@ -166,6 +180,7 @@ def synth() -> SimpleNamespace:
         write_srgb8=write_srgb8,
         write_dng=write_dng,
         make_session=make_session,
+        noisy_curve=noisy_curve,
     )
 
 

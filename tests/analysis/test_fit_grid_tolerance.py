@@ -20,14 +20,6 @@ CASES = [  # (model, truth, fixed)
 ]
 
 
-def _data(model, truth, rel, seed):
-    f = evaluate(model, ANGLES, **truth)
-    f = f / f[0]
-    sd = rel * (0.15 + f)
-    y = f + np.random.default_rng(seed).normal(0.0, sd)
-    return y / y[0], sd / y[0]
-
-
 def _same_answer(fast, ref):
     """chi^2 equal within 1e-9 relative (never worse by more), the parameters within 1e-4 of a
     standard error and, where every parameter is identifiable, their errors within 1e-4 relative.
@@ -65,8 +57,8 @@ PAIRS = [
 
 
 @pytest.mark.parametrize("model,truth,fixed,rel,seed", PAIRS)
-def test_grid_series_tolerance_keeps_the_answer(monkeypatch, model, truth, fixed, rel, seed):
-    y, se = _data(model, truth, rel, seed)
+def test_grid_series_tolerance_keeps_the_answer(monkeypatch, synth, model, truth, fixed, rel, seed):
+    y, se = synth.noisy_curve(model, ANGLES, truth, rel, seed)
     fast = fit_model(model, y, se, ANGLES, fixed=fixed)
     monkeypatch.setattr(fit_module, "GRID_SERIES_TOL", 1e-15)
     ref = fit_model(model, y, se, ANGLES, fixed=fixed)

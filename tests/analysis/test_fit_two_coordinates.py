@@ -9,7 +9,6 @@ import pytest
 
 from analysis.fitting import fit_model
 from analysis.fitting import problem as problem_module
-from analysis.models import evaluate
 
 ANGLES = np.arange(0.0, 86.0, 5.0)
 CASES = [  # (model, truth, fixed): determined problems (a flat direction has no unique path)
@@ -21,18 +20,10 @@ CASES = [  # (model, truth, fixed): determined problems (a flat direction has no
 ]
 
 
-def _data(model, truth, rel, seed):
-    f = evaluate(model, ANGLES, **truth)
-    f = f / f[0]
-    sd = rel * (0.15 + f)
-    y = f + np.random.default_rng(seed).normal(0.0, sd)
-    return y / y[0], sd / y[0]
-
-
 @pytest.mark.parametrize("model,truth,fixed", CASES)
 @pytest.mark.parametrize("rel,seed", [(0.001, 11), (0.02, 12)])
-def test_float_port_matches_the_array_levenberg_marquardt(monkeypatch, model, truth, fixed, rel, seed):
-    y, se = _data(model, truth, rel, seed)
+def test_float_port_matches_the_array_levenberg_marquardt(monkeypatch, synth, model, truth, fixed, rel, seed):
+    y, se = synth.noisy_curve(model, ANGLES, truth, rel, seed)
     fast = fit_model(model, y, se, ANGLES, fixed=fixed)
     monkeypatch.setattr(problem_module, "TWO_IN_FLOATS", False)
     ref = fit_model(model, y, se, ANGLES, fixed=fixed)
