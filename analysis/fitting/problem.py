@@ -68,6 +68,8 @@ EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one
 EXTRA_ITERATIONS = 1  # once one start has converged, the others get this many more iterations
 TIE = 1e-9  # chi^2 values equal within this relative (+ absolute) difference are a tie
 TWO_IN_FLOATS = True  # two coordinates: _levenberg_marquardt_2 (tests compare it with the array code)
+COMPILED = True  # two coordinates, a compiled form: compiled.py's solver (tests compare it with Python's)
+_UNSET = object()
 PROFILE_TOL = 1e-4  # the coarse chi^2 profile: it only ranks its points, but a loose stop can stall far off
 
 
@@ -86,10 +88,24 @@ class Problem:
         self.evaluations = 0
         self.lower, self.upper = params.bounds()
         self.lower_list, self.upper_list = self.lower.tolist(), self.upper.tolist()
+        self.y_c, self.w_c = np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(self.w, dtype=float)
+        self.lower_c, self.upper_c = np.ascontiguousarray(self.lower), np.ascontiguousarray(self.upper)
         # internal coordinates of the parameters' defaults (start values): ties are broken towards them
         self.home = np.array([float(p.to_internal(p.value)) for p in params.free], dtype=float)
         held = params.held
         self._held = {k: v for k, v in held.items()}
+        self._compiled: Any = _UNSET
+
+    def compiled(self) -> tuple[Any, tuple[Any, ...]] | None:
+        """The compiled two-coordinate solver and its trailing arguments for this problem's model
+        (compiled.context), or None (the Python path); looked up once."""
+        if self._compiled is _UNSET:
+            self._compiled = None
+            if len(self.params.free) == 2 and hasattr(self.model, "compiled"):
+                from analysis.fitting.compiled import context
+
+                self._compiled = context(self.model, self.params, (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL))
+        return self._compiled
 
     # -------------------------------------------------------------- model values
     def shapes(self, us: np.ndarray, model: PreparedModel | None = None) -> np.ndarray:
@@ -511,6 +527,12 @@ def _levenberg_marquardt(
     also shortened for the next try by the minimum of the parabola through the cost and slope at u
     and the cost at the trial (factor 0.1 .. 0.5). precise: J at the precise step (`Problem.local`)."""
     if u.shape[1] == 2 and TWO_IN_FLOATS:
+        ctx = prob.compiled() if COMPILED else None
+        if ctx is not None:
+            out = _levenberg_marquardt_compiled(prob, ctx, u, tol, max_iterations, state, fix, budget,
+                                                precise)
+            if out is not None:
+                return out
         return _levenberg_marquardt_2(prob, u, tol, max_iterations, state, fix, budget, precise)
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
@@ -602,6 +624,41 @@ def _levenberg_marquardt(
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
     return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
+
+
+def _levenberg_marquardt_compiled(
+    prob: Problem,
+    ctx: tuple[Any, tuple[Any, ...]],
+    u: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    state: tuple[np.ndarray, ...] | None,
+    fix: np.ndarray | None,
+    budget: bool,
+    precise: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]] | None:
+    """`_levenberg_marquardt_2` as one call of the compiled solver (compiled.py, compiled_lm.py: the
+    same steps with the model's compiled form); the same return value, or None where the model
+    reported an error (the Python path then raises it)."""
+    lm2, tail = ctx
+    m, n = u.shape[0], prob.y.size
+    U = np.array(u, dtype=float, order="C")
+    if state is None:
+        C, H = np.empty(m), np.empty((m, 2, 2))
+        R, J, F0, DF = np.empty((m, n)), np.empty((m, n, 2)), np.empty((m, n)), np.empty((m, n, 2))
+        EX = np.empty(m, dtype=bool)
+    else:
+        R, J, C, H, F0, DF = (np.array(x, dtype=float, order="C") for x in state[:6])
+        EX = np.array(state[6], dtype=bool)
+    conv = np.zeros(m, dtype=bool)
+    info = np.zeros(3, dtype=np.int64)
+    fixed = np.zeros(2, dtype=bool) if fix is None else np.array(fix, dtype=bool)
+    it = lm2(U, C, H, R, J, F0, DF, EX, conv, info, state is not None, fixed, fix is not None, budget,
+             precise, float(tol), int(max_iterations), prob.y_c, prob.w_c, prob.lower_c, prob.upper_c, *tail)
+    if info[2]:
+        return None
+    prob.evaluations += int(info[1])
+    return U, C, conv, int(it), (R, J, C, H, F0, DF, EX)
 
 
 def _stencil_2(

@@ -19,15 +19,16 @@ from typing import Any
 
 import numpy as np
 
+from .bk_series import DEFAULT_TOL
 from .geometry import ArrayLike, Geometry, geometry
-from .prepared_forms import SeriesBuilder
+from .prepared_forms import CompiledForm, SeriesBuilder
 from .registry import ModelSpec, resolve
 
 
 class PreparedModel:
     """A model bound to one geometry: call it with the model's parameters (natural units)."""
 
-    __slots__ = ("_call", "_defaults", "_names", "_series", "geometry", "shape", "spec")
+    __slots__ = ("_call", "_defaults", "_names", "_series", "_fast", "_tol", "geometry", "shape", "spec")
 
     def __init__(self, spec: ModelSpec, geo: Geometry, series_tol: float | None = None) -> None:
         """Bind `spec` to `geo` (use `prepare`); `series_tol`: `at_series_tolerance`."""
@@ -41,6 +42,8 @@ class PreparedModel:
         else:
             fast = spec.form(geo) if spec.form is not None else None
         self._series = fast is not None and isinstance(spec.form, SeriesBuilder)
+        self._tol = DEFAULT_TOL if series_tol is None else series_tol
+        self._fast = fast is not None
         func = spec.func
         self._call: Callable[..., np.ndarray] = fast if fast is not None else (lambda **p: func(geo, **p))
 
@@ -49,6 +52,16 @@ class PreparedModel:
         if len(params) != len(self._names):
             params = {**self._defaults, **params}
         return self._call(**params)
+
+    def compiled(self) -> tuple[CompiledForm, np.ndarray, float] | None:
+        """(the registry entry's compiled form, its geometry rows here, the series tolerance) where
+        this model evaluates the registry's form and that form has a compiled twin
+        (prepared_forms.CompiledForm), else None."""
+        form = self.spec.compiled
+        if form is None or not self._fast:
+            return None
+        rows = form.geometry(self.geometry)
+        return None if rows is None else (form, rows, self._tol)
 
     def at_series_tolerance(self, tol: float) -> PreparedModel:
         """The same model and geometry with a B-K series (a `SeriesBuilder` form) summed to relative

@@ -23,12 +23,13 @@ Lengths in micrometres, angles in degrees (sigma_alpha), lambda in micrometres.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from .bk_closed_forms import ROUGH_WAVELENGTH_UM
-from .bk_series import DEFAULT_TOL, exponential_series, gaussian_series
+from .bk_series import DEFAULT_TOL, _tables, exponential_series, gaussian_series
 from .geometry import Geometry
 
 Form = Callable[..., np.ndarray]
@@ -198,6 +199,20 @@ class SeriesBuilder:
         return self._build(geo, tol)
 
 
+def _series_ln_geo(factor: str, ln_c: float, geo: Geometry, s2: np.ndarray) -> np.ndarray:
+    """ln c + ln G of `series_form` (its angle-only logarithms)."""
+    ci = geo.ci
+    if factor == "bk":
+        return ln_c + 2.0 * (np.log(geo.beckmann_numerator) - np.log(ci))
+    if factor == "vh":
+        return ln_c + np.log(ci) + np.log(s2)
+    return ln_c + 2.0 * np.log(ci) + np.log(s2)
+
+
+def _series_ln_c(correlation: str) -> float:
+    return float(np.log(np.pi if correlation == "gauss" else 2.0 * np.pi))
+
+
 def series_form(factor: str, correlation: str) -> SeriesBuilder:
     """The full B-K series (Eq. 1, Gaussian correlation; or the exponential-correlation series of
     models.md) with geometrical factor `factor`, in the log form of bk_closed_forms._diffuse with its
@@ -210,21 +225,16 @@ def series_form(factor: str, correlation: str) -> SeriesBuilder:
     given one: `SeriesBuilder`) at g = (k sigma s)^2, q = k rho T; sigma = 0 or T = 0 give
     ln 0 = -inf, I = 0 (the reference's limits)."""
     engine = gaussian_series if correlation == "gauss" else exponential_series
-    ln_c = float(np.log(np.pi if correlation == "gauss" else 2.0 * np.pi))
+    ln_c = _series_ln_c(correlation)
 
     def build(geo: Geometry, tol: float = DEFAULT_TOL) -> Form | None:
         if not geo.regular:
             return None
-        s2, rho, ci = geo.csum**2, geo.rho, geo.ci
+        s2, rho = geo.csum**2, geo.rho
         mu = _mu(geo) if factor == "fresnel" else None
         if factor == "fresnel" and mu is None:
             return None
-        if factor == "bk":
-            ln_geo = ln_c + 2.0 * (np.log(geo.beckmann_numerator) - np.log(ci))
-        elif factor == "vh":
-            ln_geo = ln_c + np.log(ci) + np.log(s2)
-        else:
-            ln_geo = ln_c + 2.0 * np.log(ci) + np.log(s2)
+        ln_geo = _series_ln_geo(factor, ln_c, geo, s2)
 
         def f(sigma: Any, T: Any, wavelength: Any, n: Any = None) -> np.ndarray:
             k = 2.0 * np.pi / wavelength
@@ -244,3 +254,57 @@ def series_form(factor: str, correlation: str) -> SeriesBuilder:
         return f
 
     return SeriesBuilder(build)
+
+
+@dataclass(frozen=True)
+class CompiledForm:
+    """A model's form as a function the fitter compiles with its solver (analysis/fitting/compiled.py;
+    a registry entry's `compiled`, None for the models without one).
+
+    `function` in module `module` (imported only when the solver is built: it may import numba)
+    computes the values of every parameter vector of P (m, k) in the registry's parameter order,
+    natural units, into out (n, m), with the signature of analysis/models/compiled_series.py;
+    `geometry(geo)` gives its geometry rows (rows, n) at a prepared geometry (None: the form does
+    not apply there, the fitter's Python path is used); `tables(tol)` the arrays it reads besides
+    (three 2-d float arrays); `sources`: the modules compiled into the solver with it (their source
+    is part of the compiled module's name, so a change rebuilds it)."""
+
+    module: str
+    function: str
+    geometry: Callable[[Geometry], np.ndarray | None] = field(repr=False)
+    tables: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]] = field(repr=False)
+    sources: tuple[str, ...] = ()
+
+
+def _series_tables(tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The series kernel's tables at tolerance `tol` (bk_series._series's choice of level)."""
+    tabs, gh, rules = _tables()
+    level = "loose" if tol >= 1e-7 else ("mid" if tol >= 1e-11 else "tight")
+    return tabs, gh, rules[level]
+
+
+def series_compiled(factor: str, correlation: str) -> CompiledForm | None:
+    """`series_form(factor, correlation)` as a compiled form (analysis/models/compiled_series.py):
+    geometry rows (ln c + ln G, s^2, rho), the same logarithms as series_form; None for the Fresnel
+    factor (its mu(n) has no compiled form: the fitter's Python path)."""
+    if factor not in ("bk", "vh"):
+        return None
+    ln_c = _series_ln_c(correlation)
+
+    def rows(geo: Geometry) -> np.ndarray | None:
+        if not geo.regular:
+            return None
+        s2 = geo.csum**2
+        ln_geo = _series_ln_geo(factor, ln_c, geo, s2)
+        shape = np.broadcast_shapes(np.shape(ln_geo), np.shape(s2), np.shape(geo.rho))
+        return np.ascontiguousarray(
+            np.stack([np.broadcast_to(x, shape).ravel() for x in (ln_geo, s2, geo.rho)]), dtype=float
+        )
+
+    return CompiledForm(
+        "analysis.models.compiled_series",
+        "gauss_values" if correlation == "gauss" else "exp_values",
+        rows,
+        _series_tables,
+        ("analysis.models.compiled_series", "analysis.models.bk_series_kernel"),
+    )

@@ -95,7 +95,9 @@ class ModelSpec:
     values are finite normal doubles, and computing them raises no floating-point warning, wherever
     cos theta_i > 0 and cos theta_r > 0, for parameters inside their bounds (the diffuse models: no
     exponential to underflow), so `evaluate` checks the geometry once (remembered with it) instead
-    of every result; tests/models/test_evaluate_memo.py checks the claim."""
+    of every result; tests/models/test_evaluate_memo.py checks the claim. ``compiled``: the same
+    form as a function the fitter compiles with its solver (prepared_forms.CompiledForm), or None:
+    the fitter's Python path."""
 
     name: str
     description: str
@@ -108,6 +110,7 @@ class ModelSpec:
     form: Callable[[Geometry], Callable[..., np.ndarray] | None] | None = field(default=None, repr=False)
     knowledge: ModelKnowledge = field(default_factory=lambda: ModelKnowledge())
     form_normal_off_grazing: bool = False
+    compiled: pf.CompiledForm | None = field(default=None, repr=False)
 
     @cached_property
     def param_names(self) -> tuple[str, ...]:
@@ -293,6 +296,7 @@ def _specs() -> dict[str, ModelSpec]:
                 error_bound_grazing=SERIES_ERROR_BOUND * 10,
                 form=pf.series_form(factor, "gauss"),
                 knowledge=series_knowledge,
+                compiled=pf.series_compiled(factor, "gauss"),
             ),
             ModelSpec(
                 f"{factor}-series-exp",
@@ -304,6 +308,7 @@ def _specs() -> dict[str, ModelSpec]:
                 error_bound_grazing=SERIES_ERROR_BOUND * 10,
                 form=pf.series_form(factor, "exp"),
                 knowledge=series_knowledge,
+                compiled=pf.series_compiled(factor, "exp"),
             ),
             ModelSpec(
                 f"{factor}-slight",

@@ -41,19 +41,14 @@ def _same_answer(fast, ref):
             assert q.stderr == pytest.approx(p.stderr, rel=1e-4), name
 
 
-# A flat valley whose chi^2 still creeps down as sigma -> its bound (very rough, g >> 1): the
-# optimiser stops where a step gains < 1e-10 relative, so where along the valley it stops depends
-# on its path. Passed with the series kernel before SERIES4/SERIES5's stride changes (series values
-# within their tolerance, not bitwise the same); with them chi^2 stops 1.06e-9 relative above the
-# 1e-15 grid's (2.4e-8 absolute; slope 9e-5 of its standard error apart); at tolerance 1e-12 the
-# two agree to 1.2e-11.
-_CREEP = pytest.mark.xfail(strict=True, reason="flat valley creeping to sigma's bound: chi^2 1.06e-9 "
-                           "relative above the 1e-15 grid's (limit 1e-9); slope 9e-5 se apart")
-PAIRS = [
-    pytest.param(*case, rel, seed, marks=_CREEP if (case is CASES[1] and seed == 103) else ())
-    for rel, seed in [(0.001, 101), (0.01, 102), (0.1, 103)]
-    for case in CASES
-]
+# CASES[1] at seed 103 is a flat valley whose chi^2 still creeps down as sigma -> its bound (very
+# rough, g >> 1): the optimiser stops where a step gains < 1e-10 relative, so where along the valley
+# it stops depends on its path, down to rounding. It passed before SERIES4/SERIES5's stride changes,
+# then was a strict xfail (the Python solver: chi^2 1.06e-9 relative above the 1e-15 grid's, 490
+# against 413 evaluations); with the compiled solver (analysis/fitting/compiled.py, sums rounded in
+# another order) both grids take the same 413 evaluations and agree to 5.6e-11 relative. It is kept
+# with the others under the same limits; a change of the series' rounding can move it again.
+PAIRS = [(*case, rel, seed) for rel, seed in [(0.001, 101), (0.01, 102), (0.1, 103)] for case in CASES]
 
 
 @pytest.mark.parametrize("model,truth,fixed,rel,seed", PAIRS)

@@ -37,3 +37,110 @@ def test_float_port_matches_the_array_levenberg_marquardt(monkeypatch, synth, mo
         assert abs(q.value - p.value) <= 1e-6 * scale, name
         if p.stderr:
             assert q.stderr == pytest.approx(p.stderr, rel=1e-6), name
+
+
+COMPILED_CASES = [  # models with a compiled form (registry `compiled`), co-located and bistatic
+    ("vh-series", {"sigma": 0.08, "T": 0.4, "wavelength": 0.4}, {"wavelength": 0.4}, None),
+    ("vh-series", {"sigma": 0.02, "T": 0.3, "wavelength": 0.5}, {"wavelength": 0.5}, None),
+    ("vh-series", {"sigma": 0.3, "T": 0.5, "wavelength": 0.55}, {"wavelength": 0.55}, 22.5),
+    ("bk-series", {"sigma": 0.05, "T": 0.3, "wavelength": 0.45}, {"wavelength": 0.45}, None),
+    ("vh-series-exp", {"sigma": 0.06, "T": 0.5, "wavelength": 0.4}, {"wavelength": 0.4}, 10.0),
+]
+
+
+def _bistatic(camera: float | None) -> tuple[np.ndarray, np.ndarray | None, float | None]:
+    """(theta_i, theta_r, phi_r) of a rig whose camera sits `camera` deg from the light in the
+    plane of incidence (None: co-located)."""
+    if camera is None:
+        return ANGLES, None, None
+    ti = ANGLES[ANGLES + camera <= 85.0]
+    return ti, ti + camera, 180.0
+
+
+@pytest.mark.parametrize("model,truth,fixed,camera", COMPILED_CASES)
+@pytest.mark.parametrize("rel,seed", [(0.001, 21), (0.03, 22)])
+def test_compiled_solver_matches_the_float_port(monkeypatch, model, truth, fixed, camera, rel, seed):
+    """The compiled solver (analysis/fitting/compiled.py) takes the float port's steps: the same
+    evaluations, chi^2 within 1e-10 relative, values within 1e-6 standard errors."""
+    from analysis.models import evaluate
+
+    ti, tr, phi = _bistatic(camera)
+    f = evaluate(model, ti, tr, 180.0 if phi is None else phi, **truth)
+    f = f / f.max()
+    sd = rel * (0.15 + f)
+    y = f + np.random.default_rng(seed).normal(0.0, sd)
+    fast = fit_model(model, y, sd, ti, tr, phi, fixed=fixed)
+    monkeypatch.setattr(problem_module, "COMPILED", False)
+    ref = fit_model(model, y, sd, ti, tr, phi, fixed=fixed)
+    assert fast.evaluations == ref.evaluations
+    assert fast.converged == ref.converged
+    assert fast.chi2 == pytest.approx(ref.chi2, rel=1e-10, abs=1e-12)
+    for name, p in ref.params.items():
+        q = fast.params[name]
+        scale = p.stderr if p.stderr else abs(p.value)
+        assert abs(q.value - p.value) <= 1e-6 * scale, name
+        if p.stderr:
+            assert q.stderr == pytest.approx(p.stderr, rel=1e-6), name
+
+
+def _problem(model: str, fixed: dict) -> problem_module.Problem:
+    from analysis.fitting.fit import _parameters, model_spec
+    from analysis.models import prepare
+
+    ps = _parameters(model_spec(model), fixed)
+    ones = np.ones(ANGLES.size)
+    return problem_module.Problem(prepare(model, ANGLES[:, None]), ones, ones, ps)
+
+
+def test_compiled_solver_only_where_the_registry_gives_a_compiled_form():
+    """vh-series (a `compiled` registry entry, two free coordinates) gets the compiled solver;
+    corrected-bk and fresnel-series (none) and vh-series with three free coordinates keep the
+    Python path."""
+    assert _problem("vh-series", {"wavelength": 0.4}).compiled() is not None
+    assert _problem("corrected-bk", {}).compiled() is None
+    assert _problem("fresnel-series", {"wavelength": 0.4, "n": 1.5}).compiled() is None
+    assert _problem("vh-series", {}).compiled() is None
+
+
+def test_no_compiled_solver_means_the_python_path(monkeypatch, synth):
+    """Where the solver cannot be built (here: a build that fails) the fit warns once and takes the
+    Python path, with the same answer."""
+    from analysis.fitting import compiled
+
+    model, truth, fixed = CASES[1]
+    y, se = synth.noisy_curve(model, ANGLES, truth, 0.01, 5)
+    ref = fit_model(model, y, se, ANGLES, fixed=fixed)
+
+    def broken(*args: object) -> None:
+        raise OSError("no C compiler")
+
+    monkeypatch.setattr(compiled, "_SOLVERS", {})
+    monkeypatch.setattr(compiled, "module_path", lambda *a: compiled.cache_dir() / "absent-fit7-test.so")
+    monkeypatch.setattr(compiled, "build", broken)
+    with pytest.warns(UserWarning, match="compiled solver unavailable"):
+        got = fit_model(model, y, se, ANGLES, fixed=fixed)
+    assert got.evaluations == ref.evaluations
+    assert got.chi2 == pytest.approx(ref.chi2, rel=1e-10)
+
+
+def test_a_cached_compiled_solver_does_not_import_numba(synth):
+    """A process fitting vh-series with the solver already built loads its extension module and
+    imports neither numba nor its cache (a cold `gonio analyze` pays no JIT)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    model, truth, fixed = CASES[1]
+    y, se = synth.noisy_curve(model, ANGLES, truth, 0.01, 7)
+    fit_model(model, y, se, ANGLES, fixed=fixed)  # builds the module if this installation has none
+    code = ("import sys, numpy as np; from analysis.fitting import fit_model; "
+            f"r = fit_model({model!r}, np.array({y.tolist()!r}), np.array({se.tolist()!r}), "
+            f"np.arange(0.0, 86.0, 5.0), fixed={fixed!r}); "
+            "print('numba' in sys.modules, any(k.startswith('fit_lm2_aot_') for k in sys.modules), "
+            "repr(r.chi2))")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root,
+                         env={**os.environ, "PYTHONPATH": str(root)}).stdout.split()
+    assert out[:2] == ["False", "True"]  # no numba; the compiled solver loaded
+    assert float(out[2]) == pytest.approx(fit_model(model, y, se, ANGLES, fixed=fixed).chi2, rel=1e-12)

@@ -1,0 +1,185 @@
+"""The compiled two-coordinate solver: problem._levenberg_marquardt_2 with the model's compiled form
+(a registry entry's `compiled`, prepared_forms.CompiledForm) in one function, so that each of a
+fit's three Levenberg-Marquardt runs (profile, explore, refine) is one call into compiled code
+instead of one Python model call and stencil per iteration.
+
+The function (compiled_lm.py) is built once per installation and compiled form with numba's
+ahead-of-time compiler into an extension module in numba's cache folder, as bk_series_compiled.py
+builds the series kernel: named by a hash of compiled_lm.py, this module, problem.py's constants, the form's
+modules, the signature, numba's installation and the interpreter, written to a temporary file and
+renamed into place. A process loads it without importing numba. Where it cannot be built (no C
+compiler, read-only folder) the fitter keeps its Python path (a warning says so, once per form).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import os
+import platform
+import sys
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from analysis.fitting.parameters import ParameterSet
+from analysis.models.bk_series_compiled import cache_dir
+from analysis.models.prepared_forms import CompiledForm
+
+PREFIX = "fit_lm2_aot_"
+# compiled_lm.lm2's arguments, in the order `lm2_compiled` (problem.py) passes them
+SIGNATURE = (
+    "i8(f8[:, ::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], b1[::1], "
+    "b1[::1], i8[::1], b1, b1[::1], b1, b1, b1, f8, i8, "
+    "f8[::1], f8[::1], f8[::1], f8[::1], i8[::1], i8[::1], i8[::1], f8[::1], f8[::1], b1[::1], f8[::1], "
+    "f8[::1], "
+    "f8[:, ::1], f8, f8[:, ::1], f8[:, ::1], f8[:, ::1])"
+)
+_HERE = Path(__file__).resolve().parent
+Constants = tuple[float, int, float, float]
+_SOLVERS: dict[tuple[str, str, Constants], Callable[..., int] | None] = {}
+
+
+def _source(module: str) -> bytes:
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise ImportError(f"{module}: not found")
+    return Path(spec.origin).read_bytes()
+
+
+def _numba_stamp() -> str:
+    """numba's installation without importing it (bk_series_compiled's stamp)."""
+    spec = importlib.util.find_spec("numba")
+    if spec is None or spec.origin is None:
+        raise ImportError("numba is not installed")
+    st = os.stat(spec.origin)
+    return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
+
+
+def module_path(form: CompiledForm, constants: Constants) -> Path:
+    """The compiled solver's file for `form` and problem.py's `constants` (module docstring)."""
+    h = hashlib.sha256()
+    for name in ("compiled_lm.py", "compiled.py"):
+        h.update((_HERE / name).read_bytes())
+    h.update(repr(constants).encode())
+    for mod in (form.module, *form.sources):
+        h.update(_source(mod))
+    for part in (form.module, form.function, SIGNATURE, _numba_stamp(), sys.version, platform.machine()):
+        h.update(part.encode())
+    return cache_dir() / f"{PREFIX}{h.hexdigest()[:16]}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+
+
+def build(form: CompiledForm, constants: Constants, path: Path) -> None:
+    """Compile the solver with `form` into the extension module `path` (imports numba)."""
+    import importlib
+    import tempfile
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # numba.pycc announces its future deprecation
+        from numba.pycc import CC
+
+        from analysis.fitting import compiled_lm
+
+        values = getattr(importlib.import_module(form.module), form.function)
+        name = path.name.split(".", 1)[0]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
+            cc = CC(name)
+            cc.output_dir = tmp
+            cc.verbose = False
+            cc.export("lm2", SIGNATURE)(compiled_lm.make_lm2(values, constants))
+            cc.compile()
+            built = next(Path(tmp).glob(name + ".*"))
+            os.replace(built, path)
+
+
+def _load(path: Path) -> Callable[..., int]:
+    spec = importlib.util.spec_from_file_location(path.name.split(".", 1)[0], path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"{path}: not an extension module")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.lm2
+
+
+def solver(form: CompiledForm, constants: Constants) -> Callable[..., int] | None:
+    """The compiled solver for `form` and problem.py's (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL),
+    built first if there is none; None where it cannot be built (the fitter's Python path),
+    remembered per process."""
+    key = (form.module, form.function, constants)
+    if key not in _SOLVERS:
+        try:
+            path = module_path(form, constants)
+            if not path.exists():
+                build(form, constants, path)
+            _SOLVERS[key] = _load(path)
+        except Exception as exc:  # no C compiler, no numba, read-only folder: the Python path works
+            warnings.warn(f"fit: compiled solver unavailable ({type(exc).__name__}: {exc}); "
+                          "using the Python path", stacklevel=2)
+            _SOLVERS[key] = None
+    return _SOLVERS[key]
+
+
+def parameter_map(
+    ps: ParameterSet, names: tuple[str, ...], defaults: dict[str, float]
+) -> tuple[np.ndarray, ...] | None:
+    """ParameterSet.model_kwargs as arrays for compiled_lm (its module docstring): (kind, ia, ib, c0,
+    c1) per model parameter in the registry's order, (log?, lower, upper) per free coordinate; None
+    where a tie reads a parameter that is not free (not expressible: the Python path)."""
+    free = [p.name for p in ps.free]
+    ties = {t.name: t for t in ps.ties}
+    kind, ia, ib, c0, c1 = [], [], [], [], []
+    for name in names:
+        if name in ties:
+            t = ties[name]
+            if t.numerator not in free or t.denominator not in free:
+                return None
+            kind.append(2)
+            ia.append(free.index(t.numerator))
+            ib.append(free.index(t.denominator))
+            c0.append(t.lower)
+            c1.append(t.upper)
+        elif name in free and not any(t.denominator == name for t in ps.ties):
+            kind.append(0)
+            ia.append(free.index(name))
+            ib.append(0)
+            c0.append(0.0)
+            c1.append(0.0)
+        else:
+            kind.append(1)
+            ia.append(0)
+            ib.append(0)
+            c0.append(float(ps.held.get(name, defaults[name])))
+            c1.append(0.0)
+    return (
+        np.array(kind, dtype=np.int64), np.array(ia, dtype=np.int64), np.array(ib, dtype=np.int64),
+        np.array(c0, dtype=float), np.array(c1, dtype=float),
+        np.array([p.log for p in ps.free], dtype=bool), np.array([p.lower for p in ps.free], dtype=float),
+        np.array([p.upper for p in ps.free], dtype=float),
+    )
+
+
+def context(
+    model: Any, ps: ParameterSet, constants: Constants
+) -> tuple[Callable[..., int], tuple[Any, ...]] | None:
+    """(the compiled solver, its trailing arguments: parameter map, geometry rows, series
+    tolerance, tables) for a prepared model with two free coordinates and problem.py's `constants`,
+    or None (no compiled form, a geometry it does not apply to, a map it cannot express, no
+    solver)."""
+    if len(ps.free) != 2:
+        return None
+    got = model.compiled()
+    if got is None:
+        return None
+    form, rows, tol = got
+    pmap = parameter_map(ps, model.spec.param_names, model.spec.defaults())
+    if pmap is None:
+        return None
+    lm2 = solver(form, constants)
+    if lm2 is None:
+        return None
+    return lm2, (*pmap, rows, float(tol), *form.tables(tol))
