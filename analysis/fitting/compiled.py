@@ -5,9 +5,11 @@ instead of one Python model call and stencil per iteration.
 
 The function (compiled_lm.py) is built once per installation and compiled form with numba's
 ahead-of-time compiler into an extension module in numba's cache folder, as bk_series_compiled.py
-builds the series kernel: named by a hash of compiled_lm.py, this module, problem.py's constants, the form's
+builds the series kernel: named by a hash of compiled_lm.py, problem.py's constants, the form's
 modules, the signature, numba's installation and the interpreter, written to a temporary file and
-renamed into place. A process loads it without importing numba. Where it cannot be built (no C
+renamed into place. The build takes ~30 s of CPU (the series kernel is compiled into it again; 27.7 s
+CPU, 39.5 s wall on a loaded 2-core machine), once per installation and compiled form; a process
+loads it in ~2 ms (hash ~0.7 ms, load ~1 ms) without importing numba. Where it cannot be built (no C
 compiler, read-only folder) the fitter keeps its Python path (a warning says so, once per form).
 """
 
@@ -62,9 +64,7 @@ def _numba_stamp() -> str:
 
 def module_path(form: CompiledForm, constants: Constants) -> Path:
     """The compiled solver's file for `form` and problem.py's `constants` (module docstring)."""
-    h = hashlib.sha256()
-    for name in ("compiled_lm.py", "compiled.py"):
-        h.update((_HERE / name).read_bytes())
+    h = hashlib.sha256((_HERE / "compiled_lm.py").read_bytes())
     h.update(repr(constants).encode())
     for mod in (form.module, *form.sources):
         h.update(_source(mod))

@@ -13,7 +13,8 @@ Model:  y_i = s f(theta_i, theta_r, phi_r; p) + e_i,  e_i ~ N(0, sd_i^2),  with 
   best `multistart` local minima of chi^2 on the grid (distinct basins) and, with several free
   parameters, the brackets of the local minima of a coarse chi^2 profile along the
   parameter with the fewest start values are refined together by Levenberg-Marquardt
-  (problem.solve), each first moved to the vertex of the parabola through its grid neighbours;
+  (problem.solve; compiled, with the model, where the registry entry has a compiled form), each
+  first moved to the vertex of the parabola through its grid neighbours;
   with one free parameter, by a Newton iteration kept between the start's grid neighbours
   (problem.newton_1d);
 - covariance from the Jacobian of the weighted residuals in (s, p) at the optimum,

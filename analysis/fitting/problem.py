@@ -44,6 +44,16 @@ sums as matmuls: ~13-15 % less CPU per vh-series fit, ~20 % per corrected-bk fit
 the bench seeds, a loaded machine); chi^2 within 3e-13 relative and parameters within 1e-7 standard
 errors of the previous code's, the same evaluations.
 
+Compiled (`_levenberg_marquardt_compiled`, compiled.py, compiled_lm.py): for a model whose registry
+entry has a compiled form (prepared_forms.CompiledForm: the bk and vh B-K series) and two free
+coordinates, `_levenberg_marquardt_2` with `_stencil_2` and the model in one compiled function, so
+each of a fit's three runs (profile, explore, refine) is one call instead of one Python model call and
+stencil per iteration (vh-series, bench seeds: ~13 model calls of ~0.2 ms Python each; the fit's CPU
+time 5.2-5.9 -> 3.1-3.5 ms, interleaved runs on a loaded machine). The same steps: the same
+evaluations on the bench seeds and tests, chi^2 within 1e-12 relative; its sums over the measurements
+round in another order, so a flat valley may stop elsewhere along it, as under a 1-ulp change of the
+data. Other models, or no C compiler to build it: the Python code.
+
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
 variance along them), with b = 1 (stderr taken as true) or b = max(1, chi^2 / dof) (Birge ratio).
