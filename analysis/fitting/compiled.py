@@ -22,7 +22,6 @@ import os
 import platform
 import sys
 import warnings
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -41,9 +40,14 @@ SIGNATURE = (
     "f8[::1], "
     "f8[:, ::1], f8, f8[:, ::1], f8[:, ::1], f8[:, ::1])"
 )
+# compiled_lm's start-grid costs: (U, out, y, w, the parameter map, geometry rows, tolerance, tables)
+COSTS_SIGNATURE = (
+    "i8(f8[:, ::1], f8[::1], f8[::1], f8[::1], i8[::1], i8[::1], i8[::1], f8[::1], f8[::1], b1[::1], "
+    "f8[::1], f8[::1], f8[:, ::1], f8, f8[:, ::1], f8[:, ::1], f8[:, ::1])"
+)
 _HERE = Path(__file__).resolve().parent
 Constants = tuple[float, int, float, float]
-_SOLVERS: dict[tuple[str, str, Constants], Callable[..., int] | None] = {}
+_SOLVERS: dict[tuple[str, str, Constants], Any] = {}
 
 
 def _source(module: str) -> bytes:
@@ -68,7 +72,8 @@ def module_path(form: CompiledForm, constants: Constants) -> Path:
     h.update(repr(constants).encode())
     for mod in (form.module, *form.sources):
         h.update(_source(mod))
-    for part in (form.module, form.function, SIGNATURE, _numba_stamp(), sys.version, platform.machine()):
+    for part in (form.module, form.function, SIGNATURE, COSTS_SIGNATURE, _numba_stamp(), sys.version,
+                 platform.machine()):
         h.update(part.encode())
     return cache_dir() / f"{PREFIX}{h.hexdigest()[:16]}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
 
@@ -92,24 +97,25 @@ def build(form: CompiledForm, constants: Constants, path: Path) -> None:
             cc.output_dir = tmp
             cc.verbose = False
             cc.export("lm2", SIGNATURE)(compiled_lm.make_lm2(values, constants))
+            cc.export("costs", COSTS_SIGNATURE)(compiled_lm.make_costs(values, constants[0]))
             cc.compile()
             built = next(Path(tmp).glob(name + ".*"))
             os.replace(built, path)
 
 
-def _load(path: Path) -> Callable[..., int]:
+def _load(path: Path) -> Any:
     spec = importlib.util.spec_from_file_location(path.name.split(".", 1)[0], path)
     if spec is None or spec.loader is None:
         raise ImportError(f"{path}: not an extension module")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    return mod.lm2
+    return mod
 
 
-def solver(form: CompiledForm, constants: Constants) -> Callable[..., int] | None:
-    """The compiled solver for `form` and problem.py's (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL),
-    built first if there is none; None where it cannot be built (the fitter's Python path),
-    remembered per process."""
+def solver(form: CompiledForm, constants: Constants) -> Any:
+    """The compiled module for `form` and problem.py's (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL),
+    with `lm2` and `costs` (compiled_lm), built first if there is none; None where it cannot be
+    built (the fitter's Python path), remembered per process."""
     key = (form.module, form.function, constants)
     if key not in _SOLVERS:
         try:
@@ -163,14 +169,29 @@ def parameter_map(
     )
 
 
-def context(
-    model: Any, ps: ParameterSet, constants: Constants
-) -> tuple[Callable[..., int], tuple[Any, ...]] | None:
-    """(the compiled solver, its trailing arguments: parameter map, geometry rows, series
-    tolerance, tables) for a prepared model with two free coordinates and problem.py's `constants`,
-    or None (no compiled form, a geometry it does not apply to, a map it cannot express, no
-    solver)."""
-    if len(ps.free) != 2:
+class CompiledProblem:
+    """A fit's compiled entry points: `lm2` (compiled_lm.make_lm2) and `costs` (make_costs) of the
+    model's compiled module, with their trailing arguments: `lm_tail` (parameter map, geometry rows,
+    the model's series tolerance, tables) and `tail(tol)` the same at another series tolerance
+    (the start grid's)."""
+
+    __slots__ = ("_form", "_head", "costs", "lm2", "lm_tail")
+
+    def __init__(self, module: Any, form: CompiledForm, head: tuple[Any, ...], tol: float) -> None:
+        """`head`: the parameter map and the geometry rows."""
+        self.lm2, self.costs, self._form, self._head = module.lm2, module.costs, form, head
+        self.lm_tail = self.tail(tol)
+
+    def tail(self, tol: float) -> tuple[Any, ...]:
+        """The trailing arguments at series tolerance `tol`."""
+        return (*self._head, float(tol), *self._form.tables(tol))
+
+
+def context(model: Any, ps: ParameterSet, constants: Constants) -> CompiledProblem | None:
+    """The compiled entry points for a prepared model with free coordinates `ps` and problem.py's
+    `constants`, or None (no compiled form, a geometry it does not apply to, a parameter map it
+    cannot express, no module)."""
+    if not ps.free:
         return None
     got = model.compiled()
     if got is None:
@@ -179,7 +200,7 @@ def context(
     pmap = parameter_map(ps, model.spec.param_names, model.spec.defaults())
     if pmap is None:
         return None
-    lm2 = solver(form, constants)
-    if lm2 is None:
+    module = solver(form, constants)
+    if module is None:
         return None
-    return lm2, (*pmap, rows, float(tol), *form.tables(tol))
+    return CompiledProblem(module, form, (*pmap, rows), tol)

@@ -71,11 +71,8 @@ def _pd_kept(h00: float, h01: float, h10: float, h11: float, k0: bool, k1: bool)
     return ev0 > 1e-10 * _pmax(abs(ev1), 1e-300)
 
 
-def make_lm2(values: Callable[..., int], constants: tuple[float, int, float, float]) -> Callable[..., int]:
-    """The exported solver (compiled.SIGNATURE) with the compiled form `values`
-    (analysis/models/compiled_series.py's signature) and problem.py's (BAD_COST, EXTRA_ITERATIONS,
-    H_REL, H2_REL) bound in (numba freezes them)."""
-    BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL = constants  # noqa: N806 (the names of problem.py)
+def _make_model(values: Callable[..., int]) -> Callable[..., int]:
+    """The model at rows of internal coordinates with the compiled form `values` bound in."""
 
     @njit(error_model="numpy")
     def model(pts: np.ndarray, kind: np.ndarray, ia: np.ndarray, ib: np.ndarray, c0: np.ndarray,
@@ -99,6 +96,56 @@ def make_lm2(values: Callable[..., int], constants: tuple[float, int, float, flo
                 else:
                     P[r, i] = _npclip(v[ia[i]] / v[ib[i]], c0[i], c1[i])
         return values(P, geo, mtol, f, tabs, gh, rules)
+
+    return model
+
+
+def make_costs(values: Callable[..., int], bad_cost: float) -> Callable[..., int]:
+    """The exported start-grid costs (compiled.COSTS_SIGNATURE): problem.Problem.costs of the model
+    at the rows of U (M, p) (internal coordinates, any number p of free coordinates), chi^2 with the
+    scale profiled out per row, `bad_cost` where the model or chi^2 is not finite, into out (M,);
+    returns the model's error code (0: none)."""
+    model = _make_model(values)
+
+    def costs(U: np.ndarray, out: np.ndarray, y: np.ndarray, w: np.ndarray, kind: np.ndarray,
+              ia: np.ndarray, ib: np.ndarray, c0: np.ndarray, c1: np.ndarray, flog: np.ndarray,
+              flo: np.ndarray, fhi: np.ndarray, geo: np.ndarray, mtol: float, tabs: np.ndarray,
+              gh: np.ndarray, rules: np.ndarray) -> int:
+        M, n = U.shape[0], y.size
+        f = np.empty((n, M))
+        err = model(U, kind, ia, ib, c0, c1, flog, flo, fhi, geo, mtol, tabs, gh, rules, f)
+        if err:
+            return err
+        for col in range(M):
+            good = True
+            den = 0.0
+            num = 0.0
+            for i in range(n):
+                v = f[i, col]
+                if not math.isfinite(v):
+                    good = False
+                    v = 0.0
+                    f[i, col] = 0.0
+                den += (w[i] * w[i]) * (v * v)
+                num += (w[i] * w[i] * y[i]) * v
+            sc = num / den if den > 0 else 0.0
+            c = 0.0
+            for i in range(n):
+                r = w[i] * (y[i] - sc * f[i, col])
+                c += r * r
+            out[col] = c if (good and math.isfinite(c)) else bad_cost
+        return 0
+
+    return costs
+
+
+def make_lm2(values: Callable[..., int], constants: tuple[float, int, float, float]) -> Callable[..., int]:
+    """The exported solver (compiled.SIGNATURE) with the compiled form `values`
+    (analysis/models/compiled_series.py's signature) and problem.py's (BAD_COST, EXTRA_ITERATIONS,
+    H_REL, H2_REL) bound in (numba freezes them)."""
+    BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL = constants  # noqa: N806 (the names of problem.py)
+
+    model = _make_model(values)
 
     @njit(error_model="numpy")
     def stencil(us: np.ndarray, fc: np.ndarray, precise: bool, lo: np.ndarray, hi: np.ndarray,

@@ -325,7 +325,7 @@ def fit_model(
             guessed = spec.knowledge.guess(ti, tr, phi, yv) if spec.knowledge.guess is not None else {}
             grid, shape = _grid(ps, spec, guessed)
             with np.errstate(all="ignore"):
-                cost = prob.costs(prob.shapes(grid, prepared.at_series_tolerance(GRID_SERIES_TOL)))
+                cost = prob.grid_costs(grid, GRID_SERIES_TOL)
             picked, profiled, weakest = _diverse_starts(grid, shape, cost, multistart)
             if picked.size + profiled.size == 0:
                 return _failed(why="model cannot be evaluated at any start", **base)

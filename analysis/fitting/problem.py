@@ -106,16 +106,34 @@ class Problem:
         self._held = {k: v for k, v in held.items()}
         self._compiled: Any = _UNSET
 
-    def compiled(self) -> tuple[Any, tuple[Any, ...]] | None:
-        """The compiled two-coordinate solver and its trailing arguments for this problem's model
-        (compiled.context), or None (the Python path); looked up once."""
+    def _context(self) -> Any:
+        """compiled.context for this problem's model (None: the Python path); looked up once."""
         if self._compiled is _UNSET:
             self._compiled = None
-            if len(self.params.free) == 2 and hasattr(self.model, "compiled"):
+            if self.params.free and hasattr(self.model, "compiled"):
                 from analysis.fitting.compiled import context
 
                 self._compiled = context(self.model, self.params, (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL))
         return self._compiled
+
+    def compiled(self) -> tuple[Any, tuple[Any, ...]] | None:
+        """The compiled two-coordinate solver and its trailing arguments for this problem's model
+        (compiled.context), or None (another number of free coordinates, or the Python path)."""
+        ctx = self._context() if len(self.params.free) == 2 else None
+        return None if ctx is None else (ctx.lm2, ctx.lm_tail)
+
+    def grid_costs(self, us: np.ndarray, tol: float) -> np.ndarray:
+        """`costs` of the model at the rows of `us` with a B-K series summed to `tol`
+        (PreparedModel.at_series_tolerance; the start grid's ranking): in compiled code where the
+        model has a compiled form (compiled_lm.make_costs, the same formulas), else in Python."""
+        ctx = self._context() if COMPILED else None
+        if ctx is not None:
+            rows = np.ascontiguousarray(us, dtype=float)
+            out = np.empty(rows.shape[0])
+            if not ctx.costs(rows, out, self.y_c, self.w_c, *ctx.tail(tol)):
+                self.evaluations += rows.shape[0]
+                return out
+        return self.costs(self.shapes(us, self.model.at_series_tolerance(tol)))
 
     # -------------------------------------------------------------- model values
     def shapes(self, us: np.ndarray, model: PreparedModel | None = None) -> np.ndarray:

@@ -33,15 +33,19 @@ def _values(gauss: bool, P: np.ndarray, geo: np.ndarray, tol: float, out: np.nda
     g = np.empty(n * m)
     q = np.empty(n * m)
     pre = np.empty(n * m)
+    kk, kt, lt = np.empty(m), np.empty(m), np.empty(m)  # per parameter vector: k sigma, k T, 2 ln(T k sigma)
+    for j in range(m):
+        k = 2.0 * np.pi / P[j, 2]
+        kk[j] = k * P[j, 0]
+        kt[j] = k * P[j, 1]
+        lt[j] = 2.0 * (math.log(P[j, 1]) + math.log(kk[j]))
     for i in range(n):  # row-major (n, m), as series_form's broadcast
         ln_geo, s2, rho = geo[0, i], geo[1, i], geo[2, i]
         for j in range(m):
-            k = 2.0 * np.pi / P[j, 2]
-            ks = k * P[j, 0]
             t = i * m + j
-            g[t] = ks * ks * s2
-            q[t] = k * P[j, 1] * rho
-            pre[t] = ln_geo + 2.0 * (math.log(P[j, 1]) + math.log(ks))
+            g[t] = kk[j] * kk[j] * s2
+            q[t] = kt[j] * rho
+            pre[t] = ln_geo + lt[j]
     res = np.empty((3, n * m))
     nterms = np.empty(n * m, np.int64)
     quad = np.empty(n * m, np.bool_)

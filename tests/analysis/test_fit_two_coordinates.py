@@ -144,3 +144,26 @@ def test_a_cached_compiled_solver_does_not_import_numba(synth):
                          env={**os.environ, "PYTHONPATH": str(root)}).stdout.split()
     assert out[:2] == ["False", "True"]  # no numba; the compiled solver loaded
     assert float(out[2]) == pytest.approx(fit_model(model, y, se, ANGLES, fixed=fixed).chi2, rel=1e-12)
+
+
+@pytest.mark.parametrize("fixed", [{"wavelength": 0.4}, {}, {"wavelength": 0.5, "sigma": 0.1}])
+@pytest.mark.parametrize("tol", [1e-6, 1e-15])
+def test_compiled_grid_costs_match_the_python_costs(monkeypatch, synth, fixed, tol):
+    """The start grid's chi^2 from compiled code (Problem.grid_costs with a compiled form) equals
+    the Python model's and costs' within rounding, for one, two and three free coordinates."""
+    from analysis.fitting.fit import _parameters, model_spec
+    from analysis.models import prepare
+
+    y, se = synth.noisy_curve("vh-series", ANGLES, {"sigma": 0.08, "T": 0.4, "wavelength": 0.4}, 0.01, 3)
+    ps = _parameters(model_spec("vh-series"), fixed)
+    prob = problem_module.Problem(prepare("vh-series", ANGLES[:, None]), y, se, ps)
+    lo, hi = prob.lower, np.minimum(prob.upper, prob.lower + 20.0)
+    grid = lo + (hi - lo) * np.random.default_rng(4).random((60, lo.size))
+    fast = prob.grid_costs(grid, tol)
+    assert prob.evaluations == 60
+    monkeypatch.setattr(problem_module, "COMPILED", False)
+    ref = prob.grid_costs(grid, tol)
+    assert np.all(fast[ref >= problem_module.BAD_COST] == problem_module.BAD_COST)
+    ok = ref < problem_module.BAD_COST
+    assert ok.sum() > 30
+    np.testing.assert_allclose(fast[ok], ref[ok], rtol=1e-12)
