@@ -1,12 +1,14 @@
 """The compiled two-coordinate solver: problem._levenberg_marquardt_2 with the model's compiled form
 (a registry entry's `compiled`, prepared_forms.CompiledForm) in one function, so that each of a
 fit's three Levenberg-Marquardt runs (profile, explore, refine) is one call into compiled code
-instead of one Python model call and stencil per iteration.
+instead of one Python model call and stencil per iteration; and the start grid's chi^2 (`costs`,
+Problem.grid_costs) in the same module.
 
 The function (compiled_lm.py) is built once per installation and compiled form with numba's
 ahead-of-time compiler into an extension module in numba's cache folder, as bk_series_compiled.py
-builds the series kernel: named by a hash of compiled_lm.py, problem.py's constants, the form's
-modules, the signature, numba's installation and the interpreter, written to a temporary file and
+builds the series kernel, for the host's CPU: named by a hash of compiled_lm.py, problem.py's
+constants, the form's modules and stamp (the series kernel's own module name), the signatures,
+numba's installation, the interpreter and the CPU, written to a temporary file and
 renamed into place. The build takes ~30 s of CPU (the series kernel is compiled into it again; 27.7 s
 CPU, 39.5 s wall on a loaded 2-core machine), once per installation and compiled form; a process
 loads it in ~2 ms (hash ~0.7 ms, load ~1 ms) without importing numba. Where it cannot be built (no C
@@ -66,14 +68,26 @@ def _numba_stamp() -> str:
     return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
 
 
+def _cpu_stamp() -> str:
+    """The processor the module is compiled for (the host's instruction set): /proc/cpuinfo's model
+    name and flags, else platform.processor(); a module built on one machine is never loaded on
+    another with a different CPU (a shared installation folder)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor()
+    return "\n".join([ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2])
+
+
 def module_path(form: CompiledForm, constants: Constants) -> Path:
     """The compiled solver's file for `form` and problem.py's `constants` (module docstring)."""
     h = hashlib.sha256((_HERE / "compiled_lm.py").read_bytes())
     h.update(repr(constants).encode())
     for mod in (form.module, *form.sources):
         h.update(_source(mod))
-    for part in (form.module, form.function, SIGNATURE, COSTS_SIGNATURE, _numba_stamp(), sys.version,
-                 platform.machine()):
+    stamp = form.stamp() if form.stamp is not None else ""
+    for part in (form.module, form.function, stamp, SIGNATURE, COSTS_SIGNATURE, _numba_stamp(), sys.version,
+                 platform.machine(), _cpu_stamp()):
         h.update(part.encode())
     return cache_dir() / f"{PREFIX}{h.hexdigest()[:16]}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
 
@@ -96,6 +110,7 @@ def build(form: CompiledForm, constants: Constants, path: Path) -> None:
             cc = CC(name)
             cc.output_dir = tmp
             cc.verbose = False
+            cc.target_cpu = "host"  # numba.pycc's default is the generic x86-64 (SSE2, no FMA)
             cc.export("lm2", SIGNATURE)(compiled_lm.make_lm2(values, constants))
             cc.export("costs", COSTS_SIGNATURE)(compiled_lm.make_costs(values, constants[0]))
             cc.compile()

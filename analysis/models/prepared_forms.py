@@ -266,14 +266,16 @@ class CompiledForm:
     natural units, into out (n, m), with the signature of analysis/models/compiled_series.py;
     `geometry(geo)` gives its geometry rows (rows, n) at a prepared geometry (None: the form does
     not apply there, the fitter's Python path is used); `tables(tol)` the arrays it reads besides
-    (three 2-d float arrays); `sources`: the modules compiled into the solver with it (their source
-    is part of the compiled module's name, so a change rebuilds it)."""
+    (three 2-d float arrays); `sources`: the modules compiled into the solver with it, and `stamp()`
+    a string naming whatever else it compiles in (both are part of the compiled module's name, so a
+    change rebuilds it)."""
 
     module: str
     function: str
     geometry: Callable[[Geometry], np.ndarray | None] = field(repr=False)
     tables: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]] = field(repr=False)
     sources: tuple[str, ...] = ()
+    stamp: Callable[[], str] | None = field(default=None, repr=False)
 
 
 def _series_tables(tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -306,5 +308,14 @@ def series_compiled(factor: str, correlation: str) -> CompiledForm | None:
         "gauss_values" if correlation == "gauss" else "exp_values",
         rows,
         _series_tables,
-        ("analysis.models.compiled_series", "analysis.models.bk_series_kernel"),
+        ("analysis.models.compiled_series",),
+        _series_kernel_stamp,
     )
+
+
+def _series_kernel_stamp() -> str:
+    """The series kernel's identity: the name of its ahead-of-time module (bk_series_compiled, a
+    hash of the kernel's sources and of what it is compiled for)."""
+    from .bk_series_compiled import module_path
+
+    return module_path().name
