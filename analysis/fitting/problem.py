@@ -654,6 +654,18 @@ def _levenberg_marquardt(
     return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
 
 
+def prebuild_compiled() -> int:
+    """Build (or load) the compiled solver of every registry model with a compiled form, so that no
+    later command pays the build (compiled.py: ~30 s of CPU once per installation and form; for an
+    install step, e.g. after the virtual environment is made); the number of modules available."""
+    from analysis.fitting.compiled import solver
+    from analysis.models import REGISTRY
+
+    forms = {(s.compiled.module, s.compiled.function): s.compiled for s in REGISTRY.values() if s.compiled}
+    constants = (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL)
+    return sum(solver(form, constants) is not None for form in forms.values())
+
+
 def _levenberg_marquardt_compiled(
     prob: Problem,
     ctx: tuple[Any, tuple[Any, ...]],

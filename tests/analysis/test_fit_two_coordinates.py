@@ -167,3 +167,13 @@ def test_compiled_grid_costs_match_the_python_costs(monkeypatch, synth, fixed, t
     ok = ref < problem_module.BAD_COST
     assert ok.sum() > 30
     np.testing.assert_allclose(fast[ok], ref[ok], rtol=1e-12)
+
+
+def test_prebuild_makes_every_compiled_form_available():
+    """problem.prebuild_compiled (for an install step) builds or loads one module per distinct
+    compiled form of the registry (the B-K series: Gaussian and exponential correlation)."""
+    from analysis.models import REGISTRY
+
+    forms = {(s.compiled.module, s.compiled.function) for s in REGISTRY.values() if s.compiled is not None}
+    assert len(forms) == 2
+    assert problem_module.prebuild_compiled() == len(forms)
