@@ -48,8 +48,9 @@ Compiled (`_levenberg_marquardt_compiled`, compiled.py, compiled_lm.py): for a m
 entry has a compiled form (prepared_forms.CompiledForm: the bk and vh B-K series) and two free
 coordinates, `_levenberg_marquardt_2` with `_stencil_2` and the model in one compiled function, so
 each of a fit's three runs (profile, explore, refine) is one call instead of one Python model call and
-stencil per iteration (vh-series, bench seeds: ~13 model calls of ~0.2 ms Python each; the fit's CPU
-time 5.2-5.9 -> 3.1-3.5 ms, interleaved runs on a loaded machine). The same steps: the same
+stencil per iteration, and the start grid's chi^2 (`Problem.grid_costs`) one more (vh-series, bench
+seeds: ~13 model calls of ~0.2 ms Python each; the fit's CPU time 5.2-5.9 -> 3.1-3.5 ms with the
+solver, ~3.0 with the grid too, interleaved runs on a loaded machine). The same steps: the same
 evaluations on the bench seeds and tests, chi^2 within 1e-12 relative; its sums over the measurements
 round in another order, so a flat valley may stop elsewhere along it, as under a 1-ulp change of the
 data. Other models, or no C compiler to build it: the Python code.
