@@ -9,8 +9,9 @@ ahead-of-time compiler into an extension module in numba's cache folder, as bk_s
 builds the series kernel, for the host's CPU: named by a hash of compiled_lm.py, problem.py's
 constants, the form's modules and stamp (the series kernel's own module name), the signatures,
 numba's installation, the interpreter and the CPU, written to a temporary file and
-renamed into place. The build takes ~30 s of CPU (the series kernel is compiled into it again; 27.7 s
-CPU, 39.5 s wall on a loaded 2-core machine), once per installation and compiled form; a process
+renamed into place. The build takes 25-35 s of CPU (the series kernel is compiled into it again;
+24-33 s CPU, 40-80 s wall measured on a loaded 2-core machine), once per installation and compiled
+form (problem.prebuild_compiled builds them all, for an install step); a process
 loads it in ~2 ms (hash ~0.7 ms, load ~1 ms) without importing numba. Where it cannot be built (no C
 compiler, read-only folder) the fitter keeps its Python path (a warning says so, once per form).
 """

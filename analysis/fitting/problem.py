@@ -657,7 +657,7 @@ def _levenberg_marquardt(
 
 def prebuild_compiled() -> int:
     """Build (or load) the compiled solver of every registry model with a compiled form, so that no
-    later command pays the build (compiled.py: ~30 s of CPU once per installation and form; for an
+    later command pays the build (compiled.py: 25-35 s of CPU once per installation and form; for an
     install step, e.g. after the virtual environment is made); the number of modules available."""
     from analysis.fitting.compiled import solver
     from analysis.models import REGISTRY
