@@ -51,9 +51,10 @@ each of a fit's three runs (profile, explore, refine) is one call instead of one
 stencil per iteration, and the start grid's chi^2 (`Problem.grid_costs`) one more (vh-series, bench
 seeds: ~13 model calls of ~0.2 ms Python each; the fit's CPU time 5.2-5.9 -> 3.1-3.5 ms with the
 solver, ~3.0 with the grid too, interleaved runs on a loaded machine). The same steps: the same
-evaluations on the bench seeds and tests, chi^2 within 1e-12 relative; its sums over the measurements
-round in another order, so a flat valley may stop elsewhere along it, as under a 1-ulp change of the
-data. Other models, or no C compiler to build it: the Python code.
+evaluations on the bench seeds and tests, chi^2 within 1e-12 relative on the bench seeds (8e-13
+measured) and within 1e-10 in tests/analysis/test_fit_two_coordinates.py's wider cases; its sums
+over the measurements round in another order, so a flat valley may stop elsewhere along it, as
+under a 1-ulp change of the data. Other models, or no C compiler to build it: the Python code.
 
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
@@ -90,7 +91,7 @@ class Problem:
     def __init__(self, model: PreparedModel, y: np.ndarray, sd: np.ndarray, params: ParameterSet) -> None:
         """model: prepared at the measurement geometry with shape (n, 1); y, sd: (n,)."""
         self.model, self.params = model, params
-        self.y, self.w = y, 1.0 / sd
+        self.y, self.w = np.ascontiguousarray(y, dtype=float), 1.0 / sd
         self.w2 = self.w * self.w
         self.w2y = self.w2 * y
         self.wy, self.wcol, self.ycol = (self.w * y)[:, None], self.w[:, None], y[:, None]
@@ -99,8 +100,6 @@ class Problem:
         self.evaluations = 0
         self.lower, self.upper = params.bounds()
         self.lower_list, self.upper_list = self.lower.tolist(), self.upper.tolist()
-        self.y_c, self.w_c = np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(self.w, dtype=float)
-        self.lower_c, self.upper_c = np.ascontiguousarray(self.lower), np.ascontiguousarray(self.upper)
         # internal coordinates of the parameters' defaults (start values): ties are broken towards them
         self.home = np.array([float(p.to_internal(p.value)) for p in params.free], dtype=float)
         held = params.held
@@ -111,7 +110,8 @@ class Problem:
         """compiled.context for this problem's model (None: the Python path); looked up once."""
         if self._compiled is _UNSET:
             self._compiled = None
-            if self.params.free and hasattr(self.model, "compiled"):
+            spec = getattr(self.model, "spec", None)
+            if self.params.free and getattr(spec, "compiled", None) is not None:
                 from analysis.fitting.compiled import context
 
                 self._compiled = context(self.model, self.params, (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL))
@@ -131,7 +131,7 @@ class Problem:
         if ctx is not None:
             rows = np.ascontiguousarray(us, dtype=float)
             out = np.empty(rows.shape[0])
-            if not ctx.costs(rows, out, self.y_c, self.w_c, *ctx.tail(tol)):
+            if not ctx.costs(rows, out, self.y, self.w, *ctx.tail(tol)):
                 self.evaluations += rows.shape[0]
                 return out
         return self.costs(self.shapes(us, self.model.at_series_tolerance(tol)))
@@ -695,7 +695,7 @@ def _levenberg_marquardt_compiled(
     info = np.zeros(3, dtype=np.int64)
     fixed = np.zeros(2, dtype=bool) if fix is None else np.array(fix, dtype=bool)
     it = lm2(U, C, H, R, J, F0, DF, EX, conv, info, state is not None, fixed, fix is not None, budget,
-             precise, float(tol), int(max_iterations), prob.y_c, prob.w_c, prob.lower_c, prob.upper_c, *tail)
+             precise, float(tol), int(max_iterations), prob.y, prob.w, prob.lower, prob.upper, *tail)
     if info[2]:
         return None
     prob.evaluations += int(info[1])

@@ -64,6 +64,7 @@ def test_compiled_solver_matches_the_float_port(monkeypatch, model, truth, fixed
     evaluations, chi^2 within 1e-10 relative, values within 1e-6 standard errors."""
     from analysis.models import evaluate
 
+    assert _problem(model, fixed).compiled() is not None  # else both sides below are the Python path
     ti, tr, phi = _bistatic(camera)
     f = evaluate(model, ti, tr, 180.0 if phi is None else phi, **truth)
     f = f / f.max()
@@ -157,6 +158,7 @@ def test_compiled_grid_costs_match_the_python_costs(monkeypatch, synth, fixed, t
     y, se = synth.noisy_curve("vh-series", ANGLES, {"sigma": 0.08, "T": 0.4, "wavelength": 0.4}, 0.01, 3)
     ps = _parameters(model_spec("vh-series"), fixed)
     prob = problem_module.Problem(prepare("vh-series", ANGLES[:, None]), y, se, ps)
+    assert prob._context() is not None  # the compiled costs exist (else both sides are Python's)
     lo, hi = prob.lower, np.minimum(prob.upper, prob.lower + 20.0)
     grid = lo + (hi - lo) * np.random.default_rng(4).random((60, lo.size))
     fast = prob.grid_costs(grid, tol)
