@@ -177,7 +177,13 @@ def shape_factor(
     stride = -(-total // SHAPE_PIXELS)
 
     def resid(q: np.ndarray) -> np.ndarray:
-        return xf[q] - (np.median(xf[q[None, :] + ring_off[:, None]], axis=0) - offset)
+        # the median of each pixel's 24 neighbours: the rows (pixels x 24) sorted in place and the
+        # mean of the middle two, the same values as np.median(axis=0) of the (24, pixels) gather
+        # (whose partition runs column by column: ~2x the time)
+        ring = xf[q[:, None] + ring_off[None, :]]
+        ring.sort(axis=1)
+        mid = ring.shape[1] // 2  # 24 neighbours: an even count
+        return xf[q] - ((ring[:, mid - 1] + ring[:, mid]) * 0.5 - offset)
 
     num: list[np.ndarray] = []
     den: list[np.ndarray] = []

@@ -197,15 +197,15 @@ def _fit_pixels(
     p = flat.shape[1]
     modelled = var_log is not None or (smooth is not None and noise is not None)
     # n free with the noise model: the weights below in one compiled pass (the n-free solver loads
-    # numba anyway; vh-rough and fixed n keep their numpy path and import no numba)
+    # the compiled kernels anyway; vh-rough and fixed n keep their numpy path)
     fused = smooth is not None and noise is not None and design.table is not None and fixed_n is None
     vals = None if fused else flat.astype(np.float64)
     if fused:
-        from analysis.maps.scan_kernel import entry_weights
+        from analysis.maps.kernels_compiled import kernels
 
         w, log_i, corr = (np.empty(flat.shape) for _ in range(3))
         gain, floor = float(noise.gain), float(noise.floor_var)
-        entry_weights(flat, smooth, gain, floor, snr_min * snr_min, w, log_i, corr)
+        kernels().entry_weights(flat, smooth, gain, floor, snr_min * snr_min, w, log_i, corr)
         np.log(log_i, out=log_i)  # ln I (ln 1 = 0 where left out) + Var(ln I) / 2, Eq. N2
         log_i += corr
     elif smooth is not None and noise is not None:

@@ -10,9 +10,10 @@ holds n fixed in the map too (the fit of m is then closed form). The session's g
 angle its (θi, θr, φr), as for the window fit.
 
 `start_map_records` (`gonio analyze --map`) decodes the frames on a pool of one thread per core
-(OpenCV's decoders release the GIL), with numba's import and first kernel call (~0.6 s of one core)
-on a background thread meanwhile where the solver needs them, and returns while the map is fitted
-in a background thread, so that the window analysis runs beside it on the decoded frames.
+(OpenCV's decoders release the GIL), with the compiled kernels loaded on a background thread
+meanwhile where the solver needs them (built there by an installation's first command), and
+returns while the map is fitted in a background thread, so that the window analysis runs beside
+it on the decoded frames.
 """
 
 from __future__ import annotations
@@ -86,15 +87,20 @@ def map_frames(
 
 
 def _warm_kernels() -> None:
-    """Import the compiled kernels and run one on a single pixel: the first call of a numba kernel
-    in a process initialises its code generator (~0.35 s), the import ~0.3 s. Any failure is left
-    to the solver, whose own import and call raise it where it is reported (one line, not a
-    thread's traceback)."""
+    """Load the compiled kernels (`analysis.maps.kernels_compiled`: ~50 ms once they are built; the
+    first command of an installation builds them here, beside the decoding). Where they fall back
+    to numba's JIT, run one on a single pixel: the first call of a numba kernel in a process
+    initialises its code generator (~0.35 s), the import ~0.3 s. Any failure is left to the solver,
+    whose own call raises it where it is reported (one line, not a thread's traceback)."""
     try:
-        from analysis.maps.scan_kernel import entry_weights
+        from analysis.maps.kernels_compiled import kernels
 
-        one = np.ones((1, 1))
-        entry_weights(one, one, 0.0, 1.0, 0.0, np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)))
+        compiled = kernels()
+        if not compiled.compiled:
+            one = np.ones((1, 1))
+            compiled.entry_weights(
+                one, one, 0.0, 1.0, 0.0, np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1))
+            )
     except Exception:  # noqa: BLE001 (the solver reports it)
         pass
 
@@ -130,14 +136,15 @@ def start_map_records(
     complete when this returns; a ValueError of the frames is raised here), then returns the
     future of the map, fitted in a background thread (its ValueError comes out of `.result()`).
     stop: a caller that fails sets it and waits for the future, which then ends within about one
-    strip of the fit (or a stage of `roughness_map`, or the rest of numba's warm-up, whichever is
-    longer) with `analysis.maps.stop.MapStopped`, having written no file after the stop."""
+    strip of the fit (or a stage of `roughness_map`, or the rest of the kernels' loading, whichever
+    is longer; an installation's first command: their build) with `analysis.maps.stop.MapStopped`,
+    having written no file after the stop."""
     fixed = dict(getattr(cfg, "fixed_params", {}) or {})
     local = scheduler in (None, "threads", "sync", "synchronous", "single-threaded")
     warm = None
-    if local and model in BK_MODELS and "n" not in fixed:  # the n-free solver's numba kernels
+    if local and model in BK_MODELS and "n" not in fixed:  # the n-free solver's compiled kernels
         # not a daemon: the interpreter never finalises mid-compile (a fast failure of the frames
-        # exits after the rest of the warm-up, at most ~0.6 s)
+        # exits after the rest of the loading: ~50 ms, or the first build of an installation)
         warm = threading.Thread(target=_warm_kernels, name="map-numba")
         warm.start()
     decoded_frames = map_frames(records, cfg, decoded)

@@ -329,7 +329,9 @@ def _scan_starts_compiled(
 ) -> tuple[np.ndarray, ...]:
     """`_scan` and `_starts` by the compiled per-pixel kernel: (χ², β at the nodes (N, P), then the
     seven (P,) arrays of `_starts`)."""
-    from analysis.maps.scan_kernel import scan_starts
+    from analysis.maps.kernels_compiled import kernels
+
+    scan_starts = kernels().scan_starts
 
     nodes = 1.0 + np.exp(z)
     lv, dv = table(nodes)
@@ -375,7 +377,9 @@ def _refine_compiled(
     """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns, then
     Σ w (t − t̄)² and the number of angles with w > 0 of each column, which the kernel has at
     hand: the caller needs no more passes over w for them)."""
-    from analysis.maps.scan_kernel import refine
+    from analysis.maps.kernels_compiled import kernels
+
+    refine = kernels().refine
 
     m = cols.size
     out = np.empty((12, m))
@@ -642,8 +646,9 @@ def fit_corrected_bk(
     k_coarse: nodes of the χ²(n) scan; xtol: stop when the step in z = ln(n − 1) is
     ≤ xtol (1 + |z|); max_iter: profile evaluations at most; second_basin: a second local minimum
     of the scan within this relative χ² of the best is refined too and the lower one kept;
-    compiled: steps 1-2 by the numba kernel (`analysis.maps.scan_kernel`), else by the numpy
-    specification (`_scan`, `_starts`; same results to rounding)."""
+    compiled: steps 1-4 by the compiled kernels (`analysis.maps.scan_kernel`, loaded ahead of time
+    compiled by `analysis.maps.kernels_compiled`), else by the numpy specification (`_scan`,
+    `_starts`, `_refine`, `_marginal_var`; same results to rounding)."""
     w = np.asarray(w, dtype=np.float64)
     y = np.where(w > 0, np.asarray(log_i, dtype=np.float64), 0.0)
     tt = np.asarray(t, dtype=np.float64)[:, None]
@@ -712,10 +717,11 @@ def fit_corrected_bk(
         local = np.where(wide[k], 0.0, var[2][k])
         extra = (n[k], local, chi2[k], beta[k], var[1][k])
         if compiled:
-            from analysis.maps.scan_kernel import marginal_var
+            from analysis.maps.kernels_compiled import kernels
 
             vn, vb = np.empty(k.size), np.empty(k.size)
-            marginal_var(chi2_k, beta_k, nodes, trapezoid_weights(nodes), s2[k], vbn, k, *extra, vn, vb)
+            dn = trapezoid_weights(nodes)
+            kernels().marginal_var(chi2_k, beta_k, nodes, dn, s2[k], vbn, k, *extra, vn, vb)
         else:
             vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn, *extra)
         var[1][k], var[2][k] = vb, vn

@@ -225,18 +225,19 @@ def test_a_bad_frame_ends_map_frames_at_once_and_cancels_the_queued_decodes(grad
 
 
 def test_a_failing_numba_warm_up_prints_nothing_and_leaves_the_error_to_the_solver(monkeypatch, capsys):
-    """The kernels' warm-up thread (`gonio analyze --map` with n free) swallows a failure of the
-    kernel: no 'Exception in thread map-numba' traceback (the solver's own call reports it)."""
+    """The kernels' warm-up thread (`gonio analyze --map` with n free) swallows a failure of their
+    loading or build: no 'Exception in thread map-numba' traceback (the solver's own call reports
+    it)."""
     import threading
 
-    import analysis.maps.scan_kernel as scan_kernel
+    import analysis.maps.kernels_compiled as kernels_compiled
     from analysis.maps.session import _warm_kernels
 
     def broken(*args):
         raise RuntimeError("LLVM failed")
 
     hooked: list = []
-    monkeypatch.setattr(scan_kernel, "entry_weights", broken)
+    monkeypatch.setattr(kernels_compiled, "kernels", broken)
     monkeypatch.setattr(threading, "excepthook", hooked.append)
     t = threading.Thread(target=_warm_kernels, name="map-numba")
     t.start()
