@@ -94,14 +94,20 @@ def scale_parts(
     step = -(-total // MAX_TRIPLES) if total > MAX_TRIPLES else 1
     q: list[np.ndarray] = []
     start = 0
+    ny, nx = x.shape
+    xf, sf = np.ravel(x), np.ravel(s2)
     for axis, use in uses:
         pick = use[(-start) % step :: step]
         start += use.size
-        xs, ss = (np.moveaxis(a, axis, 0) for a in (x, s2))
-        # the picked triples' centre, lower and upper members, each gathered once
-        parts = (slice(lag, -lag), slice(None, -2 * lag), slice(2 * lag, None))
-        xc, xl, xu = (xs[sl].reshape(-1)[pick] for sl in parts)
-        sc, sl_, su = (ss[sl].reshape(-1)[pick] for sl in parts)
+        # the picked triples' lower, centre and upper members as flat indices of the map (use
+        # counts the triples in the order of the axis moved first), each value gathered once
+        if axis == 0:
+            lower, shift = pick, lag * nx
+        else:
+            col, row = np.divmod(pick, ny)
+            lower, shift = row * nx + col, lag
+        xl, xc, xu = (xf[lower + i * shift] for i in range(3))
+        sl_, sc, su = (sf[lower + i * shift] for i in range(3))
         sd = np.sqrt(sc + 0.25 * (sl_ + su))
         q.append(np.abs(xc - 0.5 * (xl + xu)) / sd)
     allq = np.concatenate(q)
