@@ -646,9 +646,9 @@ def fit_corrected_bk(
     k_coarse: nodes of the χ²(n) scan; xtol: stop when the step in z = ln(n − 1) is
     ≤ xtol (1 + |z|); max_iter: profile evaluations at most; second_basin: a second local minimum
     of the scan within this relative χ² of the best is refined too and the lower one kept;
-    compiled: steps 1-4 by the compiled kernels (`analysis.maps.scan_kernel`, loaded ahead of time
-    compiled by `analysis.maps.kernels_compiled`), else by the numpy specification (`_scan`,
-    `_starts`, `_refine`, `_marginal_var`; same results to rounding)."""
+    compiled: steps 1-4 by the compiled kernels (`analysis.maps.scan_kernel`, compiled ahead of time
+    by `analysis.maps.kernels_compiled`), else by the numpy specification (`_scan`, `_starts`,
+    `_refine`, `_marginal_var`; same results to rounding)."""
     w = np.asarray(w, dtype=np.float64)
     y = np.where(w > 0, np.asarray(log_i, dtype=np.float64), 0.0)
     tt = np.asarray(t, dtype=np.float64)[:, None]
