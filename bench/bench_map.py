@@ -438,8 +438,9 @@ print(time.perf_counter() - t1)
 
 
 def _compile_latency() -> list[str]:
-    """First call of the compiled corrected-bk kernels in a fresh process: with an empty numba
-    cache (compilation) and with the cache that call wrote (load only)."""
+    """First call of the compiled corrected-bk kernels in a fresh process: with an empty cache
+    folder (`NUMBA_CACHE_DIR`: the ahead-of-time build) and with the modules that call wrote
+    (loading them only)."""
     import subprocess
     import tempfile
 
@@ -451,10 +452,11 @@ def _compile_latency() -> list[str]:
                                   text=True, check=True, env=env)
             times.append(float(proc.stdout.strip().splitlines()[-1]))
     return [
-        "Compiled kernels (`analysis/maps/scan_kernel.py`, numba, `cache=True`): first fit in a fresh "
-        f"process {times[0]:.2f} s wall with an empty cache (compilation, once per installation), "
-        f"{times[1]:.2f} s with the cache it wrote (numba import and load: what each `gonio analyze "
-        "--map corrected-bk` pays), 64 pixels.",
+        "Compiled kernels (`analysis/maps/scan_kernel.py`, compiled ahead of time by "
+        "`analysis/maps/kernels_compiled.py` with numba.pycc): first fit in a fresh process "
+        f"{times[0]:.2f} s wall with an empty cache folder (the build, once per installation), "
+        f"{times[1]:.2f} s with the modules it wrote (loading them, no numba import: what each "
+        "`gonio analyze --map corrected-bk` pays), 64 pixels.",
     ]
 
 
