@@ -26,6 +26,8 @@ from pathlib import Path
 from typing import Any
 
 KERNEL_SOURCE = Path(__file__).with_name("bk_series_kernel.py")
+# the kernel's own modules: their source is hashed into the module's name with the kernel's
+SOURCES = (KERNEL_SOURCE, Path(__file__).with_name("vexp.py"))
 PREFIX = "bk_series_aot_"
 # the one signature bk_series._series calls (C-contiguous, writable arrays: bk_series._flat)
 SIGNATURE = ("i8(b1, f8[::1], f8[::1], f8, b1, f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], "
@@ -48,11 +50,25 @@ def _numba_stamp() -> str:
     return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
 
 
+def _cpu_stamp() -> str:
+    """The processor the module is compiled for (it is built for the host's instruction set: AVX2
+    where there is one, for the kernel's vectorised exp): /proc/cpuinfo's model name and flags
+    (cheap to read), else platform.processor(). A module built on one machine is never loaded on
+    another with a different CPU (a shared installation folder)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor()
+    return "\n".join([ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2])
+
+
 def module_path() -> Path:
     """The compiled module's file, named by a hash of everything that makes it valid: the kernel's
-    source, this signature, numba's installation and the interpreter."""
-    h = hashlib.sha256(KERNEL_SOURCE.read_bytes())
-    for part in (SIGNATURE, _numba_stamp(), sys.version, platform.machine()):
+    source and its vector exp's, this signature, numba's installation, the interpreter and the CPU."""
+    h = hashlib.sha256()
+    for src in SOURCES:
+        h.update(src.read_bytes())
+    for part in (SIGNATURE, _numba_stamp(), sys.version, platform.machine(), _cpu_stamp()):
         h.update(part.encode())
     return cache_dir() / f"{PREFIX}{h.hexdigest()[:16]}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
 
@@ -85,6 +101,7 @@ def build(path: Path) -> None:
             cc = CC(_module_name(path))
             cc.output_dir = tmp
             cc.verbose = False
+            cc.target_cpu = "host"  # numba.pycc's default is the generic x86-64 (SSE2, no FMA)
             cc.export("series_kernel", SIGNATURE)(bk_series_kernel.series_kernel.py_func)
             cc.compile()
             built = next(Path(tmp).glob(_module_name(path) + ".*"))

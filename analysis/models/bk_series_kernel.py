@@ -43,6 +43,8 @@ import numpy as np
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
+from analysis.models.vexp import vexp  # absolute: bench_series.py loads this file as a stand-alone module
+
 LN_2PI = math.log(2.0 * math.pi)
 SQRT2 = math.sqrt(2.0)
 # strided walks on the ln m! tables while the window stays below this m; Gauss-Hermite beyond, where
@@ -55,6 +57,7 @@ _C2 = 1.1464990725286428  # sum_k 1/(k^2 k!)
 _LN2 = math.log(2.0)
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
 _NGROUP = 256
+_BLOCK = 16  # terms per block of the walks (_walk)
 
 @intrinsic
 def _data(typingctx, arr):  # noqa: ANN001, ANN202 (a numba intrinsic: typing and code generation)
@@ -195,182 +198,166 @@ def _hexp(m: float, b: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _term(gauss: bool, m: int, mc: int, lng: float, p: float, shift: float, hc: float, lhi: np.ndarray,
-          llo: np.ndarray, invm: np.ndarray) -> float:
-    """t_m / t_mc * e^-shift from the tables, with exponents relative to mc so that they keep
-    their absolute accuracy: lhi + llo = -ln m! - ln m (gauss) or -ln m! (exp, h(m) h(mc)^-1 = hc)
-    as a double-double."""
-    x = (m - mc) * lng + (lhi[m] - lhi[mc]) + (llo[m] - llo[mc]) - shift
+def _split(x: float) -> float:
+    """The high part of x with 26 significant bits (Veltkamp), so that d x_hi is exact for |d| < 2^27."""
+    c = 134217729.0 * x
+    return c - (c - x)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _fill(gauss: bool, m1: int, h: int, cnt: int, mc: int, lnghi: float, lnglo: float, pm: float,
+          shift: float, fmc: float, p: float, hc: float, lhi: np.ndarray, llo: np.ndarray, invm: np.ndarray,
+          jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> None:
+    """eb[j] = t_m / t_mc * e^-shift at m = m1 + h j, j < cnt, from the tables with exponents relative
+    to mc so that they keep their absolute accuracy: lhi + llo = -ln m! - ln m (gauss) or -ln m!
+    (exp) as a double-double, d ln g with ln g split in two (d ln g_hi exact), the gauss factor
+    exp(p (1/mc - 1/m)) = exp(d pm / m), pm = p/mc, without the cancellation of 1/mc - 1/m; exp:
+    times h(m)/h(mc) (hc = 1/h(mc)). d = m - mc comes as a float from jt[j] = j (no int to float
+    conversion, which AVX2 cannot vectorise). Loops that LLVM vectorises (the kind is tested
+    outside them: a branch inside keeps a loop scalar; the indices are affine in j, contiguous for
+    h = 1) around one vexp call."""
+    lc = lhi[mc]
+    lcl = llo[mc]
+    fd0 = float(m1 - mc)
+    fh = float(h)
     if gauss:
-        return math.exp(x - p * (invm[m] - invm[mc]))
-    return math.exp(x) * (_hexp(float(m), p) * hc)
+        for j in range(cnt):
+            # an unsigned index: no negative-index wraparound (a select that kept the loop scalar)
+            m = np.uint64(m1 + h * j)
+            d = fd0 + fh * jt[j]
+            xb[j] = d * lnghi + (d * lnglo + ((lhi[m] - lc) + (llo[m] - lcl) - shift)) + d * pm * invm[m]
+    else:
+        for j in range(cnt):
+            m = np.uint64(m1 + h * j)
+            d = fd0 + fh * jt[j]
+            xb[j] = d * lnghi + (d * lnglo + ((lhi[m] - lc) + (llo[m] - lcl) - shift))
+    vexp(xb, eb, cnt)
+    if not gauss:
+        for j in range(cnt):
+            fm = fmc + (fd0 + fh * jt[j])
+            sq = fm * fm + p
+            eb[j] *= fm / (sq * math.sqrt(sq)) * hc
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _bsum(eb: np.ndarray, cnt: int) -> float:
+    """eb[0] + ... + eb[cnt - 1] in four running sums (one chain of dependent additions, the
+    latency of the sum of a block, was the walks' hottest instruction after the exps)."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    j = 0
+    while j + 4 <= cnt:
+        s0 += eb[j]
+        s1 += eb[j + 1]
+        s2 += eb[j + 2]
+        s3 += eb[j + 3]
+        j += 4
+    while j < cnt:
+        s0 += eb[j]
+        j += 1
+    return (s0 + s1) + (s2 + s3)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: float, lhi: np.ndarray,
-          llo: np.ndarray, invm: np.ndarray, cut_ok: bool) -> tuple[float, int, float]:
-    """Sum of the terms at m = mc + j h, times h, walking out from mc until the tails are bounded.
+          llo: np.ndarray, invm: np.ndarray, cut_ok: bool, jt: np.ndarray, xb: np.ndarray,
+          eb: np.ndarray) -> tuple[float, int, float]:
+    """Sum of the terms at m = mc + j h, times h, walking out from mc in blocks until the tails are
+    bounded. h = 1 is the exact sum; h >= 2 the trapezoidal rule of the smooth summand on integer
+    nodes: h times the sum over one residue class mod h differs from the full sum by the other
+    terms of its discrete Fourier series, the characteristic function of the terms at 2 pi k/h,
+    about exp(-w^2 (1 - cos 2 pi/h)) for a peak of width w (the caller picks h from w and the
+    tolerance).
 
-    Called with h >= 2 (the exact sum, h = 1, is `_walk1`): the trapezoidal rule of the smooth
-    summand on integer nodes:
-    h times the sum over one residue class mod h differs from the full sum by the other terms of
-    its discrete Fourier series, the characteristic function of the terms at 2 pi k/h, about
-    exp(-w^2 (1 - cos 2 pi/h)) for a peak of width w (the caller picks h from w and the tolerance).
-    Both kinds are log-concave in m (gauss for m >= 2; exp for m >= 4: l'' <= -1/(m+1) + 2/m^2), so
-    there the ratio R of the last two terms bounds every later one and the tail is below the
-    geometric series e R/(1-R). Below m = 4 the exp walk goes on to m = 1 (left) or past it (right).
-    Each side stops once its tail bound is <= 3/8 tol of the partial sum, so the returned relative
-    tail bound is <= 3/4 tol. Returns ln(S/g), the number of terms (-1 if a strided walk reached
-    m < 1 before its tail was negligible: the caller then sums exactly; with ``cut_ok`` the left side
-    then ends, complete: the terms below m = 1 are zero in the exact aliasing identity _one's proven
-    bound uses) and the relative tail bound."""
+    Blocks (SERIES6): each side computes its next nb = xb.size terms at once (_fill: their exponents
+    from the tables, one vectorised exp, vexp.py; a libm exp per term was a scalar call that kept
+    every term loop scalar), sums them and tests once per block, on the block's two outermost
+    terms. Both kinds are log-concave in m (gauss for m >= 2; exp for m >= 4: l'' <= -1/(m+1) + 2/m^2),
+    so there the ratio R of the last two terms bounds every later one and the tail is below the
+    geometric series e R/(1-R); a term above its predecessor is still left of the peak. A side stops
+    once its tail bound is <= tol/2 (h = 1) or 3/8 tol (h >= 2, so that the tails and the aliasing,
+    tol/4, _one, make <= tol; SERIES5, review finding 2) of the partial sum. The block may overshoot
+    the term where a per-term test would have stopped by up to nb - 1 terms: they are summed (the
+    bound only gets smaller) and counted. A block whose sum would pass 1e200 (the walk started far
+    left of the peak) is recomputed relative to its largest term (rescale). Below m = 4 the exp walk
+    goes on to m = 1 (left) or past it (right).
+
+    Returns ln(S/g), the number of terms (-1 if a strided walk reached m < 1 before its tail was
+    negligible: the caller then sums exactly; with ``cut_ok`` the left side then ends, complete: the
+    terms below m = 1 are zero in the exact aliasing identity _one's proven bound uses) and the
+    relative tail bound."""
     ntab = lhi.size
-    mc = min(max(mc, 1), ntab - 2)
-    hc = 1.0 if gauss else 1.0 / _hexp(float(mc), p)
-    mlc = 2 if gauss else 4  # log-concave from here on
-    s = 1.0
-    n = 1
-    # each tail <= 3/8 tol of the sum, so that they and the aliasing (<= tol/4, _one) add to <= tol
-    # (SERIES5, review finding 2: with tol/2 each, as the exact walk, the bound reached 1.25 tol)
-    half = 0.375 * tol
-    shift = 0.0
-    tail_r = math.inf
-    eprev = 1.0
-    m = mc
-    while m + h < ntab:
-        m += h
-        e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
-        s += e
-        n += 1
-        if e > eprev:  # still rising: the walk started left of the peak
-            if e > 1e200:  # far left: rescale
-                s /= e
-                eprev /= e
-                shift += math.log(e)
-                e = 1.0
-        elif m - h >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev (or e = 0)
-            tail_r = e * e / (eprev - e) if e > 0.0 else 0.0
-            break
-        eprev = e
-    tail_l = 0.0
-    eprev = math.exp(-shift)
-    m = mc
-    while m > 1:
-        if m - h < 1:
-            if cut_ok:  # every member >= 1 of the residue class is summed (_one: the proven bound)
-                break
-            return 0.0, -1, math.inf
-        m -= h
-        e = _term(gauss, m, mc, lng, p, shift, hc, lhi, llo, invm)
-        s += e
-        n += 1
-        if e > eprev:
-            if e > 1e200:
-                s /= e
-                eprev /= e
-                shift += math.log(e)
-                e = 1.0
-        elif m > 1 and m >= mlc and e * e <= half * s * (eprev - e):
-            tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
-            break
-        eprev = e
-    # ln(t_mc / g): Loader's form (absolute accuracy) where m ln g and ln m! are large
-    if mc > 15:
-        lref = _l_real(gauss, float(mc), g, lng, p, mc - g)
-    else:
-        lref = (mc - 1) * lng - g + lhi[mc] + llo[mc]
-        lref += -p * invm[mc] if gauss else math.log(_hexp(float(mc), p))
-    return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _walk1(gauss: bool, g: float, lng: float, p: float, mc: int, tol: float, lhi: np.ndarray,
-           llo: np.ndarray, invm: np.ndarray) -> tuple[float, int, float]:
-    """The exact walk (stride 1) of _walk by recurrence, with its stopping rules. Gauss: each term is
-    the previous one times its ratio, t_(m+1)/t_m = g/(m+1) m/(m+1) exp(p/(m(m+1))) (one exp of a
-    moderate argument per term: the Poisson and the exp(-p/m) factors, which can under- and
-    overflow on their own where g -> 0 and p is large, are never formed apart). Exp: the Poisson
-    ratio g/m as a product times h(m)/h(mc) (no exp). Relative rounding ~3 ulp per term, ~1e-14
-    over the longest walks.
-
-    Stop test (each side, as _walk): a term above its predecessor is still left of the peak (rescaled
-    if > 1e200); a term below it (or 0) ends the side once m is in the log-concave range and
-    e R/(1-R) <= tol/2 of the partial sum, R = e/eprev, the geometric bound of everything beyond."""
-    ntab = lhi.size
+    nb = xb.size
     mc = min(max(mc, 1), ntab - 2)
     fmc = float(mc)
     hc = 1.0 if gauss else 1.0 / _hexp(fmc, p)
-    mlc = 2 if gauss else 4
-    half = 0.5 * tol
+    pm = p * invm[mc]
+    lnghi = _split(lng)
+    lnglo = lng - lnghi
+    mlc = 2 if gauss else 4  # log-concave from here on
+    half = (0.5 if h == 1 else 0.375) * tol
     s = 1.0
     n = 1
     shift = 0.0
     tail_r = math.inf
-    eprev = 1.0
-    cur = 1.0  # gauss: the term t_m / t_mc; exp: the Poisson ratio
-    m = mc
-    a = invm[mc]
-    while m + 1 < ntab:
-        m += 1
-        if gauss:
-            b = invm[m]
-            x = p * (a * b)
-            a = b
-            cur *= (g * b) * (1.0 - b) * math.exp(x)
-            e = cur
-        else:
-            cur *= g * invm[m]
-            e = cur * (_hexp(float(m), p) * hc)
-        s += e
-        n += 1
-        if e > eprev:  # still rising: the walk started left of the peak
-            if e > 1e200:  # far left: rescale
-                s /= e
-                eprev /= e
-                cur /= e
-                shift += math.log(e)
-                e = 1.0
-        elif m - 1 >= mlc and e * e <= half * s * (eprev - e):  # e R/(1-R), R = e/eprev (or e = 0)
-            tail_r = e * e / (eprev - e) if e > 0.0 else 0.0
-            break
-        eprev = e
     tail_l = 0.0
-    eprev = math.exp(-shift) if shift != 0.0 else 1.0
-    cur = eprev
-    ginv = 1.0 / g
-    m = mc
-    b = invm[mc]
-    while m > 1:
-        if gauss:  # t_(m-1)/t_m = m/g m/(m-1) exp(-p/(m(m-1)))
-            a = b
-            b = invm[m - 1]
-            x = p * (a * b)
-            cur *= (m * ginv) * (m * b) * math.exp(-x)
-            m -= 1
-            e = cur
-        else:
-            cur *= m * ginv
-            m -= 1
-            e = cur * (_hexp(float(m), p) * hc)
-        s += e
-        n += 1
-        if e > eprev:
-            if e > 1e200:
-                s /= e
-                eprev /= e
-                cur /= e
-                shift += math.log(e)
-                e = 1.0
-        elif m > 1 and m >= mlc and e * e <= half * s * (eprev - e):
-            tail_l = e * e / (eprev - e) if e > 0.0 else 0.0
-            break
-        eprev = e
+    for side in range(2):  # right, then left: one inlined copy of the block code
+        eprev = 1.0 if side == 0 or shift == 0.0 else math.exp(-shift)
+        m = mc  # the outermost m summed on this side
+        while True:
+            if side == 0:
+                cnt = min(nb, (ntab - 1 - m) // h)
+                m1 = m + h  # the block is m1, m1 + h, ..., outermost last
+            else:
+                # blocks end at m >= mlc while there are members there, so that the stop test may
+                # run; below mlc (exp: m = 1..3) the rest of the class is summed without a test
+                lo = (m - mlc) // h
+                cnt = min(nb, lo) if lo > 0 else (m - 1) // h
+                m1 = m - h * cnt  # the block is m1, ..., m - h: outermost first
+            if cnt <= 0:
+                if side == 1 and m > 1 and not cut_ok:  # a strided walk reached m < 1
+                    return 0.0, -1, math.inf
+                break
+            _fill(gauss, m1, h, cnt, mc, lnghi, lnglo, pm, shift, fmc, p, hc, lhi, llo, invm, jt, xb, eb)
+            bs = _bsum(eb, cnt)
+            if not (s + bs <= 1e200):  # far left of the peak: rescale to the block's largest term
+                mx = xb[0]
+                for j in range(1, cnt):
+                    mx = max(mx, xb[j])
+                shift += mx
+                sc = math.exp(-mx)
+                s *= sc
+                eprev *= sc
+                _fill(gauss, m1, h, cnt, mc, lnghi, lnglo, pm, shift, fmc, p, hc, lhi, llo, invm, jt, xb,
+                      eb)
+                bs = _bsum(eb, cnt)
+            s += bs
+            n += cnt
+            if side == 0:
+                m += h * cnt
+                e = eb[cnt - 1]
+                ep = eb[cnt - 2] if cnt >= 2 else eprev
+            else:
+                m = m1
+                e = eb[0]
+                ep = eb[1] if cnt >= 2 else eprev
+            eprev = e
+            if side == 0:
+                if e <= ep and m - h >= mlc and e * e <= half * s * (ep - e):  # e R/(1-R), R = e/ep
+                    tail_r = e * e / (ep - e) if e > 0.0 else 0.0
+                    break
+            elif e <= ep and m > 1 and m >= mlc and e * e <= half * s * (ep - e):
+                tail_l = e * e / (ep - e) if e > 0.0 else 0.0
+                break
+    # ln(t_mc / g): Loader's form (absolute accuracy) where m ln g and ln m! are large
     if mc > 15:
         lref = _l_real(gauss, fmc, g, lng, p, mc - g)
     else:
         lref = (mc - 1) * lng - g + lhi[mc] + llo[mc]
         lref += -p * invm[mc] if gauss else math.log(_hexp(fmc, p))
-    return lref + shift + math.log(s), n, (tail_r + tail_l) / s
+    return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
 
 
 @njit(cache=True, error_model="numpy")
@@ -443,9 +430,68 @@ def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: fl
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol: float, lhi: np.ndarray,
+            llo: np.ndarray, invm: np.ndarray, D: float, lalias: float) -> tuple[int, int, float]:
+    """The stride of the walk of a peak at mc of width w (_one): (hw, hstride, a), hw the stride to
+    walk, hstride rule (a)'s (hw == hstride: rule (a) or no stride; hw != hstride: rule (b), whose
+    aliasing bound is a)."""
+    ntab = lhi.size
+    # stride h of the trapezoidal walk, two rules:
+    # (a) measured: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is exact for a Poisson
+    #     peak of variance w^2 (its characteristic function); exp(-a/m) and the cut at m = 1 make
+    #     it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is taken 15 %
+    #     smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
+    # (b) proven, where (a) allows no stride (the cut at m = 1 is near, or h < 4): the aliasing is at most
+    #     _alias (bk_series.py, step 3), a bound that holds with the cut included. h from its
+    #     leading term 4 e^(-g (1 - c))/(g c) against an estimate of S, walked only if _alias meets
+    #     tol/8 of that estimate, and kept only if it meets tol/4 of the walk's own sum.
+    we = 0.85 * w
+    hstride = 1
+    if we * we > 0.5 * lalias:  # then 1 - lalias/we^2 > -1: the acos is below pi and h >= 2
+        # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
+        x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
+        x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
+        far1 = x1 < -(2.0 * D + 10.0)
+        hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we))) if far1 else 1
+    # (a) only from h = 4 on: at h = 2 and 3 its margin fell short (SERIES4, dense random
+    # samples against the tol-1e-16 sums: error 1.09 tol at tol 1e-10, g = 18.5, q = 14.9;
+    # 1.99 tol at 1e-12, g = 21.7, q = 15.4; 1.07 tol at 1e-12 with h = 3, g = 28.3, q = 14.9).
+    # Restricted: no error above 0.66 tol on 2 x 300000 random points per kind at tol 1e-4 .. 1e-12
+    # (g 3-3000 and 12-60); those peaks go to (b) or the exact walk.
+    if hstride <= 3:
+        hstride = 1
+    hw = hstride  # the stride walked, by rule (a), or (b) with cut_ok and its bound a
+    a = math.inf
+    if hstride < 2 and g >= 2.0 and g - lng >= lalias - _LN_GATE:
+        # (b) keeps a stride only if _alias >= e^-g Ein(1) is <= tol/4 of the sum, and the sum is
+        # <= 2/g (1 + tol) (h(m) <= 1/m, E[1/M; M >= 1] <= 2/g): so g - ln g >= ln(2 Ein(1)/tol)
+        # - tol >= ln(2.58/tol) wherever it passes (the last step needs tol <= 0.021; _series
+        # admits tol <= 1e-2), and this test skips no point that could pass. g >= 2 is _alias_b's
+        # precondition (review finding 5: below g = 0.52 its gauss bound Ein(1) + 2 ln g is
+        # negative; not reached before either, c1 > -1 below needing g >~ 2)
+        mcc = min(max(mc, 1), ntab - 2)
+        if mcc > 15:
+            lest = _l_real(gauss, float(mcc), g, lng, p, mcc - g)
+        else:
+            lest = (mcc - 1) * lng - g + lhi[mcc] + llo[mcc]
+            lest += -p * invm[mcc] if gauss else math.log(_hexp(float(mcc), p))
+        lest += lng + math.log(2.5 * w)  # ln S ~ ln t_mc + ln(sqrt(2 pi) w)
+        c1 = 1.0 - (D - lest - lng + math.log(8.0) + (0.0 if gauss else math.log(lng))) / g
+        hp = int(2.0 * math.pi / math.acos(c1)) if c1 > -1.0 else 1
+        a = _alias(gauss, g, lng, hp) if hp >= 2 else math.inf
+        sest = 0.125 * tol * math.exp(lest)
+        if a > sest and hp > 2:
+            hp -= 1
+            a = _alias(gauss, g, lng, hp)
+        if a <= sest:
+            hw = hp
+    return hw, hstride, a
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarray, llo: np.ndarray,
          invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
-         lalias: float) -> tuple[float, float, int]:
+         lalias: float, jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float, int]:
     """ln(S/g), relative bound and terms (nodes, negative, for Gauss-Hermite) at one point g > 0.
     lhi, llo, invm: the table rows of the kind; D = ln(8/tol), zl = sqrt(2 D), lalias = ln(16/tol)
     (per call).
@@ -491,58 +537,9 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                 # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
                 return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
             mc = int(mstar + 0.5)
-        # stride h of the trapezoidal walk, two rules:
-        # (a) measured: aliasing 4 exp(-w^2 (1 - cos(2 pi/h))) <= tol/4. That is exact for a Poisson
-        #     peak of variance w^2 (its characteristic function); exp(-a/m) and the cut at m = 1 make
-        #     it up to exp(-0.8 w^2 (...)) (measured, bench/bench_series.py), so w is taken 15 %
-        #     smaller and m = 1 must lie 2 D + 10 below the peak in ln t.
-        # (b) proven, where (a) allows no stride (the cut at m = 1 is near, or h < 4): the aliasing is at most
-        #     _alias (bk_series.py, step 3), a bound that holds with the cut included. h from its
-        #     leading term 4 e^(-g (1 - c))/(g c) against an estimate of S, walked only if _alias meets
-        #     tol/8 of that estimate, and kept only if it meets tol/4 of the walk's own sum.
-        we = 0.85 * w
-        hstride = 1
-        if we * we > 0.5 * lalias:  # then 1 - lalias/we^2 > -1: the acos is below pi and h >= 2
-            # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
-            x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
-            x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
-            far1 = x1 < -(2.0 * D + 10.0)
-            hstride = int(2.0 * math.pi / math.acos(1.0 - lalias / (we * we))) if far1 else 1
-        # (a) only from h = 4 on: at h = 2 and 3 its margin fell short (SERIES4, dense random
-        # samples against the tol-1e-16 sums: error 1.09 tol at tol 1e-10, g = 18.5, q = 14.9;
-        # 1.99 tol at 1e-12, g = 21.7, q = 15.4; 1.07 tol at 1e-12 with h = 3, g = 28.3, q = 14.9).
-        # Restricted: no error above 0.66 tol on 2 x 300000 random points per kind at tol 1e-4 .. 1e-12
-        # (g 3-3000 and 12-60); those peaks go to (b) or the exact walk.
-        if hstride <= 3:
-            hstride = 1
-        hw = hstride  # the stride walked, by rule (a), or (b) with cut_ok and its bound a
-        a = math.inf
-        if hstride < 2 and g >= 2.0 and g - lng >= lalias - _LN_GATE:
-            # (b) keeps a stride only if _alias >= e^-g Ein(1) is <= tol/4 of the sum, and the sum is
-            # <= 2/g (1 + tol) (h(m) <= 1/m, E[1/M; M >= 1] <= 2/g): so g - ln g >= ln(2 Ein(1)/tol)
-            # - tol >= ln(2.58/tol) wherever it passes (the last step needs tol <= 0.021; _series
-            # admits tol <= 1e-2), and this test skips no point that could pass. g >= 2 is _alias_b's
-            # precondition (review finding 5: below g = 0.52 its gauss bound Ein(1) + 2 ln g is
-            # negative; not reached before either, c1 > -1 below needing g >~ 2)
-            mcc = min(max(mc, 1), ntab - 2)
-            if mcc > 15:
-                lest = _l_real(gauss, float(mcc), g, lng, p, mcc - g)
-            else:
-                lest = (mcc - 1) * lng - g + lhi[mcc] + llo[mcc]
-                lest += -p * invm[mcc] if gauss else math.log(_hexp(float(mcc), p))
-            lest += lng + math.log(2.5 * w)  # ln S ~ ln t_mc + ln(sqrt(2 pi) w)
-            c1 = 1.0 - (D - lest - lng + math.log(8.0) + (0.0 if gauss else math.log(lng))) / g
-            hp = int(2.0 * math.pi / math.acos(c1)) if c1 > -1.0 else 1
-            a = _alias(gauss, g, lng, hp) if hp >= 2 else math.inf
-            sest = 0.125 * tol * math.exp(lest)
-            if a > sest and hp > 2:
-                hp -= 1
-                a = _alias(gauss, g, lng, hp)
-            if a <= sest:
-                hw = hp
+        hw, hstride, a = _stride(gauss, g, lng, p, mc, w, tol, lhi, llo, invm, D, lalias)
         if hw >= 2:
-            # the one call site of the strided walk (each inlined copy costs compile time)
-            lv, n, b = _walk(gauss, g, lng, p, mc, hw, tol, lhi, llo, invm, hw != hstride)
+            lv, n, b = _walk(gauss, g, lng, p, mc, hw, tol, lhi, llo, invm, hw != hstride, jt, xb, eb)
             if hw == hstride:
                 if n > 0:
                     # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
@@ -552,8 +549,8 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                 sw = math.exp(lv + lng)
                 if sw > 0.0 and a <= 0.25 * tol * sw:
                     return lv, b + a / sw, n
-    # the one call site of the exact walk (inlined: no reference counting of the table arguments)
-    lv, n, b = _walk1(gauss, g, lng, p, mc, tol, lhi, llo, invm)
+    # the exact walk (h = 1): a second inlined copy of _walk, with the stride a constant
+    lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb)
     return lv, b, n
 
 
@@ -587,6 +584,15 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     invm = carray(_data(tabs[4]), ntab)
     gh = carray(_data(gh), gh.shape)
     rules = carray(_data(rules), rules.shape)
+    # the walks' block buffers (_walk): nb terms at a time. nb reaches the loops as a run-time value (a
+    # constant trip count of 8 is unrolled by LLVM and then stays scalar: numba leaves SLP off)
+    nb = _BLOCK if ntab > _BLOCK else 1
+    jbuf = np.arange(0.0, nb)
+    xbuf = np.empty(nb)
+    ebuf = np.empty(nb)
+    jt = carray(_data(jbuf), nb)
+    xb = carray(_data(xbuf), nb)
+    eb = carray(_data(ebuf), nb)
     D = math.log(1.0 / tol) + math.log(8.0)
     zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
@@ -639,7 +645,7 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
             n = 1
         else:
             lng = ls[j] if grouped else math.log(gi)
-            lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, zl, lalias)
+            lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt, xb, eb)
             if not over_g:
                 lv += lng
         o3[0, j] = lv

@@ -85,12 +85,15 @@ def test_small_g_is_the_first_term() -> None:
 
 @pytest.mark.parametrize("kind", ["gauss", "exp"])
 def test_work_is_bounded_as_g_grows(kind: str) -> None:
-    """Terms or nodes used stay bounded for g from 1e3 to 1e14 (no O(sqrt g) sum)."""
+    """Terms or nodes used stay bounded for g from 1e3 to 1e14 (no O(sqrt g) sum): at most 32, plus
+    what the walks' blocks overshoot (each side sums whole blocks: up to _BLOCK - 1 terms more)."""
+    from analysis.models.bk_series_kernel import _BLOCK
+
     g = 10 ** np.linspace(3, 14, 200)
     q = np.sqrt(g) * np.linspace(0.01, 5, 200)
     res = FUNCS[kind](g, q)
     assert res.quadrature[g > 1e4].all()
-    assert res.max_terms <= 32
+    assert res.max_terms <= 32 + 2 * (_BLOCK - 1)
     assert np.all(np.isfinite(res.log_value))
 
 
@@ -322,11 +325,13 @@ def test_a_bad_value_anywhere_in_a_large_call_is_reported() -> None:
 
 
 def test_walks_end_where_the_terms_underflow() -> None:
-    """g = 1e-300: the terms after m = 2 are 0; the walk ends there with a zero tail (it once ran on
-    where two successive terms were both 0)."""
+    """g = 1e-300: the terms after m = 2 are 0; the walk ends with its first block (m = 2 .. _BLOCK + 1)
+    with a zero tail (it once ran on where two successive terms were both 0)."""
+    from analysis.models.bk_series_kernel import _BLOCK
+
     for fn in FUNCS.values():
         r = fn(np.array([1e-300, 1e-200]), np.array([0.0, 2.0]), 1e-10)
-        assert np.all(r.n_terms <= 6) and np.all(r.bound == 0.0)
+        assert np.all(r.n_terms <= 1 + _BLOCK) and np.all(r.bound == 0.0)
         assert np.all(np.isfinite(r.log_value))
 
 
@@ -444,11 +449,25 @@ def test_the_aliasing_bound_allows_stride_four() -> None:
     ("gauss", 37.5140604960537, 0.4566626307096163), ("exp", 45.87304074514523, 0.4166880800911693),
     ("exp", 37.397138268949476, 1.6141971163011597), ("exp", 45.2062643544271, 6.437066042168257)])
 def test_points_where_the_proven_rule_takes_stride_four(kind: str, g: float, q: float) -> None:
-    """Points of a random sample (g 30..90, q = sqrt(g) 10^[-2, 0]) where rule (b) now strides by 4:
-    20-23 terms (stride 3, all the old code could take there, needed 27-30), error <= tol against
-    mpmath at tol 1e-10."""
-    res = FUNCS[kind](g, q, tol=1e-10)
-    assert int(res.n_terms) <= 23
+    """Points of a random sample (g 30..90, q = sqrt(g) 10^[-2, 0]) where rule (b) now strides by 4
+    (the stride 3 all the old code could take there needed 27-30 terms, stride 4 20-23 before the
+    walks summed whole blocks), error <= tol against mpmath at tol 1e-10."""
+    from analysis.models.bk_series import _tables
+    from analysis.models.bk_series_kernel import _BLOCK, _d2, _peak_m, _stride
+
+    tol = 1e-10
+    gauss = kind == "gauss"
+    tabs = _tables()[0]
+    p = q * q / 4.0 if gauss else q * q
+    lng = float(np.log(g))
+    m0 = _peak_m(gauss, g, lng, p)  # _one's peak and width
+    w = min(1.0 / np.sqrt(-_d2(gauss, m0, p)), 4.0 * np.sqrt(m0 + 1.0))
+    rows = (tabs[0], tabs[1]) if gauss else (tabs[2], tabs[3])
+    hw, hstride, _ = _stride(gauss, g, lng, p, int(m0 + 0.5), w, tol, *rows, tabs[4],
+                             float(np.log(8.0 / tol)), float(np.log(16.0 / tol)))
+    assert (hw, hstride) == (4, 1)
+    res = FUNCS[kind](g, q, tol=tol)
+    assert int(res.n_terms) <= 23 + 2 * (_BLOCK - 1)
     assert abs(float(res.log_value) - float(mp.log(series_mp(kind, g, q)))) <= 1e-10
     assert float(res.bound) <= 1e-10
 

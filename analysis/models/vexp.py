@@ -1,0 +1,95 @@
+"""A vectorisable exp for the compiled B-K series kernel (bk_series_kernel.py): ``vexp(x, out, n)``
+sets out[i] = exp(x[i]) for i < n in a loop that LLVM turns into AVX2 code.
+
+Why it exists: numba's ``math.exp`` is a call into libm (glibc), one scalar call per element that
+blocks vectorisation of any loop around it, and the llvmlite wheels from pip are built without
+Intel's SVML (``numba -s``: "SVML Operational: False"), so numba has no vector exp to call instead.
+On this project's machine (AMD EPYC, znver3, AVX2) np.exp costs ~5-10 ns per float64, libm's exp
+in a numba loop ~8.4 ns, and this loop ~2.7 ns (scratch measurement of the lead, SERIES6 brief;
+bench/results/series.md measures the kernel built on it).
+
+Method (Cody-Waite): x = k ln 2 + r with k = round(x / ln 2) from the 1.5 * 2^52 shifter (adding it
+rounds to an integer held in the low bits of the sum, read back as an int64 through a bit cast),
+r = (x - k ln2_hi) - k ln2_lo with fdlibm's split of ln 2 (ln2_hi has 32 significant bits, so k ln2_hi
+is exact for |k| < 2^20 and the first subtraction is exact), |r| <= ln(2)/2 + 1e-13; exp(r) from its
+degree-13 Taylor polynomial in Horner form (truncation r^14/14! < 4.2e-18 relative); and 2^k as
+2^k1 2^k2 with k1 = k >> 1, k2 = k - k1, both built from their exponent bits, so that results in the
+subnormal range (x < -708.4) are rounded once from p 2^k1 (exact) and stay within one unit in the
+last place. ``fastmath={"contract"}`` lets LLVM fuse the polynomial's multiply-adds (one rounding
+each instead of two).
+
+Ends: x is clamped to [-746, 710] before the reduction: exp(x <= -745.14) = 0 exactly (the product
+rounds to 0; -inf included), exp(x >= 709.79) = inf (2^512 2^512 overflows), exp(0) = 1 exactly
+(k = 0, r = 0, p = 1). NaN stays NaN. tests/models/test_vexp.py measures the error against np.exp
+over the whole argument range and against mpmath (max relative error 2-4e-16 where the result is
+a normal double; at most one subnormal unit below)."""
+
+from __future__ import annotations
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+_LOG2E = 1.4426950408889634
+_SHIFTER = 6755399441055744.0  # 1.5 * 2^52: x + shifter rounds x to an integer in the low bits
+_SHIFTER_BITS = 0x4338000000000000  # its bit pattern
+_LN2_HI = 6.93147180369123816490e-01  # fdlibm: 0x3fe62e42fee00000 (32 significant bits)
+_LN2_LO = 1.90821492927058770002e-10
+_X_MIN = -746.0  # exp(-746) < 2^-1075: rounds to 0
+_X_MAX = 710.0  # exp(710) > DBL_MAX: overflows to inf
+
+
+@intrinsic
+def _bits(typingctx, x):  # noqa: ANN001, ANN202 (a numba intrinsic: typing and code generation)
+    """The bit pattern of a float64 as an int64 (a bit cast, free in vector code)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _from_bits(typingctx, i):  # noqa: ANN001, ANN202
+    """The float64 whose bit pattern is the int64 i."""
+    if i != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def vexp(x: np.ndarray, out: np.ndarray, n: int) -> None:
+    """out[i] = exp(x[i]) for i < n (relative error <= 4e-16 where the result is normal; exactly
+    0 for x <= -745.14, inf for x >= 709.79, 1 at 0). Keep n a run-time value (not a constant the
+    loop could be unrolled for): the loop is vectorised, not the unrolled copies."""
+    for i in range(n):
+        xi = x[i]
+        xi = _X_MIN if xi < _X_MIN else xi  # NaN passes both tests unchanged
+        xi = _X_MAX if xi > _X_MAX else xi
+        kk = xi * _LOG2E + _SHIFTER
+        k = kk - _SHIFTER
+        r = (xi - k * _LN2_HI) - k * _LN2_LO
+        # Estrin's scheme (depth 4 instead of Horner's 13: a block of 8-16 is latency-bound)
+        r2 = r * r
+        r4 = r2 * r2
+        a1 = 0.5 + r * (1.0 / 6.0)
+        a2 = 1.0 / 24.0 + r * (1.0 / 120.0)
+        a3 = 1.0 / 720.0 + r * (1.0 / 5040.0)
+        a4 = 1.0 / 40320.0 + r * (1.0 / 362880.0)
+        a5 = 1.0 / 3628800.0 + r * (1.0 / 39916800.0)
+        a6 = 1.0 / 479001600.0 + r * (1.0 / 6227020800.0)
+        b1 = a2 + a3 * r2
+        b2 = a4 + a5 * r2
+        # 1 + (r + the rest): the one rounding at the scale of 1 comes last
+        p = 1.0 + (r + (a1 * r2 + r4 * (b1 + r4 * (b2 + a6 * r4))))
+        ki = _bits(kk) - _SHIFTER_BITS
+        k1 = ki >> 1
+        k2 = ki - k1
+        out[i] = (p * _from_bits((k1 + 1023) << 52)) * _from_bits((k2 + 1023) << 52)
