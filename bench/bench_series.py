@@ -2,8 +2,8 @@
 
 Metric. "np.exp-equivalents per point": the CPU time of one call on an array of N points divided
 by the CPU time of one `np.exp` on a float array of the same N, measured in alternating rounds in
-the same process (the median of the round ratios; the machine is shared, so the ratio is steadier
-than either time). A value of 30 means one evaluation costs as much as 30 exponentials.
+the same process (the best time of each over the rounds: see exp_equivalents for why not the median
+of the rounds' ratios). A value of 30 means one evaluation costs as much as 30 exponentials.
 
 Samples. "mixed": the issue's mixed-regime sample, co-located geometry: sigma log-uniform in
 [1e-3, 20] um, sigma/T log-uniform in [0.03, 5], lambda uniform in [0.4, 0.8] um, theta uniform in
@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "models"))
 
 BASELINE_COMMIT = "80abeead32faa52599e6f458679c0c192ca76202"  # numpy log-space engine (issue 10)
-# the compiled kernel before the SERIES5 revision (its JIT form, timed in the same run on the same points)
-KERNEL_COMMIT = "fc5e55f431886238227a98b9a054f62dda6efe72"
+# the compiled kernel before the SERIES6 revision (its JIT form, timed in the same run on the same points)
+KERNEL_COMMIT = "138d2abf1cd472f6cbd1519e6c8ad69807307d81"
 KERNEL = "analysis/models/bk_series_kernel.py"
 ENGINE = "analysis/models/bk_series.py"
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14, 1e-15)
@@ -215,27 +215,42 @@ def _err(lv: np.ndarray, ref_log: np.ndarray) -> np.ndarray:
     return np.where(normal, d, d / np.maximum(np.abs(ref_log), 1.0))
 
 
-def exp_equivalents(fn, g: np.ndarray, q: np.ndarray, tol: float, rounds: int = 7) -> tuple[float, float]:
-    """(np.exp-equivalents per point, evaluations per CPU second) of fn(g, q, tol), see the docstring.
-    The CPU seconds of one np.exp per element (best round) are left in EXP_TIME[g.size]."""
+def _best_times(fn, g: np.ndarray, q: np.ndarray, tol: float, rounds: int) -> tuple[float, float]:
+    """(best CPU seconds of one fn(g, q, tol) call, best CPU seconds of one np.exp on g.size floats)
+    over ``rounds`` alternating rounds (calls of fewer than 20000 points repeated to ~20000 per round,
+    np.exp ten times as often, the times per call)."""
     x = np.linspace(-30.0, 0.0, g.size)
     rep = max(1, 20_000 // g.size)
-    ratios, best, best_e = [], np.inf, np.inf
+    best_s, best_e = np.inf, np.inf
     fn(g, q, tol)
     for _ in range(rounds):
         t0 = time.process_time()
         for _ in range(rep * 10):
             np.exp(x)
-        te = (time.process_time() - t0) / (rep * 10)
-        best_e = min(best_e, te)
+        best_e = min(best_e, (time.process_time() - t0) / (rep * 10))
         t0 = time.process_time()
         for _ in range(rep):
             fn(g, q, tol)
-        ts = (time.process_time() - t0) / rep
-        ratios.append(ts / te)
-        best = min(best, ts)
+        best_s = min(best_s, (time.process_time() - t0) / rep)
+    return best_s, best_e
+
+
+def exp_equivalents(fn, g: np.ndarray, q: np.ndarray, tol: float, rounds: int = 21) -> tuple[float, float]:
+    """(np.exp-equivalents per point, evaluations per CPU second) of fn(g, q, tol), see the docstring:
+    the best CPU time of the call over the best CPU time of one np.exp on as many floats, both from
+    the same alternating rounds. The CPU seconds of one np.exp per element are left in EXP_TIME[g.size].
+
+    Why the best of each and not the median of the rounds' ratios (SERIES6): on this shared machine
+    np.exp's time per element moves between ~5.3 ns (quiet) and ~8.5-10.5 ns (the other engineers'
+    jobs running), the series kernel's by a smaller factor (~1.3; np.exp is vector throughput, the
+    kernel is branches and latency), so a round's ratio depends on the load of that moment: the
+    revision before reported 39 in its headline and 54 in the same run's before/after table, the
+    same kernel measured in a busy and in a quiet stretch (np.exp 10.5 and 5.8 ns per element). The
+    best times are the least disturbed of each, so the ratio is the quiet machine's, and it is the
+    larger (the stricter) of the two."""
+    best_s, best_e = _best_times(fn, g, q, tol, rounds)
     EXP_TIME[g.size] = best_e / g.size
-    return float(np.median(ratios)), g.size / best
+    return best_s / best_e, g.size / best_s
 
 
 EXP_TIME: dict[int, float] = {}
@@ -362,10 +377,11 @@ def main() -> tuple[str, list[dict]]:
         for tol in (1e-10, 1e-15):
             e_prev = float(_err(prev(g_ref, q_ref, tol)[0][0], ref_log["gauss"]).max())
             res: dict[str, list[tuple[float, float]]] = {"now": [], "prev": []}
-            for _ in range(5):
-                res["now"].append(exp_equivalents(now_jit, gd, qd, tol, rounds=3))
-                res["prev"].append(exp_equivalents(prev, gd, qd, tol, rounds=3))
-            agg = {k: (float(np.median([r[0] for r in v])), 1e9 / max(r[1] for r in v))
+            for _ in range(7):
+                res["now"].append(_best_times(now_jit, gd, qd, tol, rounds=3))
+                res["prev"].append(_best_times(prev, gd, qd, tol, rounds=3))
+            best_e = min(t[1] for v in res.values() for t in v)  # np.exp's best over all the rounds
+            agg = {k: (min(t[0] for t in v) / best_e, min(t[0] for t in v) / gd.size * 1e9)
                    for k, v in res.items()}
             prev_rows.append((tol, e_prev, *agg["now"], *agg["prev"]))
     by_size = []
@@ -402,9 +418,12 @@ def main() -> tuple[str, list[dict]]:
         "The full series e^-g sum g^m/(m! m) exp(-vxy^2 T^2/4m) (Eq. 1) and its exponential-correlation "
         "variant, evaluated by `analysis.models.gaussian_series` / `exponential_series` (compiled numba "
         "kernel, `analysis/models/bk_series_kernel.py`). **Metric**: np.exp-equivalents per point = CPU "
-        "time of one call on N points / CPU time of one `np.exp` on N floats, alternating rounds in the "
-        "same run (median ratio). The machine is shared by several jobs, so absolute rates are upper "
-        "bounds on the time; the ratio is steadier.",
+        "time of one call on N points / CPU time of one `np.exp` on N floats, the best of each over 21 "
+        "alternating rounds in the same run. The machine is shared by several jobs, so absolute rates are "
+        "upper bounds on the time. np.exp (vector throughput) slows down more than the kernel when the "
+        "machine is busy (~5.3 ns per element quiet, 8.5-10.5 busy), so the median of the rounds' ratios "
+        "moved with the load (the previous revision's run: 39 in this headline, 54 in its before/after "
+        "table); the best times are the quiet machine's, the stricter ratio.",
         "",
         "**Samples**: *mixed* (the issue's: sigma 1e-3-20 um and sigma/T 0.03-5 log-uniform, lambda "
         "0.4-0.8 um, theta 0-85 deg, co-located) and *engine* (g log-uniform 1e-8..1e8, vxy T from "
@@ -439,8 +458,8 @@ def main() -> tuple[str, list[dict]]:
         "",
         f"Before and after this revision's kernel changes: the kernel of commit {KERNEL_COMMIT[:7]} and the "
         "working tree's, both in their JIT form (compiled alike), on the same tables and the same "
-        f"{gd.size} mixed points, gauss; five alternating measurements of each (exp-equivalents: median; "
-        "CPU ns: best).",
+        f"{gd.size} mixed points, gauss; 7 x 3 alternating rounds of each, best times (np.exp's best "
+        "over all of them).",
         "",
         "| requested tol | max error vs mpmath, before | np.exp-equivalents / point, before | now | "
         "CPU ns / point, before | now | change of CPU time |",
@@ -565,7 +584,8 @@ def main() -> tuple[str, list[dict]]:
         figures.figure(
             f"B-K series cost, mixed sample, tol {TARGET_TOL:.0e}", at_target[4], "np.exp-equivalents/point",
             f"CPU time of one gaussian_series call on {gd.size} mixed-regime points / CPU time of one "
-            "np.exp on as many floats (median of alternating rounds)", f"<= {TARGET_EXP_EQ:.0f}", met),
+            "np.exp on as many floats (best of each over 21 alternating rounds)", f"<= {TARGET_EXP_EQ:.0f}",
+            met),
         figures.figure(
             f"B-K series max error vs mpmath, tol {TARGET_TOL:.0e}", at_target[2], "",
             f"max |ln S - ln S_ref| over {g_ref.size} points (mixed, engine and extreme samples; "
