@@ -416,16 +416,24 @@ def _c3(gauss: bool, m: float, p: float, w: float) -> float:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: float, gh: np.ndarray,
-                k: int, n: int) -> float:
+                k: int, n: int, xb: np.ndarray, eb: np.ndarray) -> float:
     """ln(integral of t(m)/g dm): n-node Gauss-Hermite rule k centred at m*, scale sqrt(2) w.
-    gh[2k] holds the nodes, gh[2k+1] ln(weight) + x^2."""
+    gh[2k] holds the nodes, gh[2k+1] ln(weight) + x^2. The nodes' exponents go into xb in blocks,
+    exponentiated by one vexp call each (SERIES6)."""
     sw = SQRT2 * w
     d0 = mstar - g
     lref = _l_real(gauss, mstar, g, lng, p, d0)
     s = 0.0
-    for i in range(n):
-        dm = d0 + sw * gh[2 * k, i]
-        s += math.exp(_l_real(gauss, g + dm, g, lng, p, dm) + gh[2 * k + 1, i] - lref)
+    nb = xb.size
+    i0 = 0
+    while i0 < n:
+        c = min(nb, n - i0)
+        for i in range(c):
+            dm = d0 + sw * gh[2 * k, i0 + i]
+            xb[i] = _l_real(gauss, g + dm, g, lng, p, dm) + gh[2 * k + 1, i0 + i] - lref
+        vexp(xb, eb, c)
+        s += _bsum(eb, c)
+        i0 += c
     return lref + math.log(sw * s)
 
 
@@ -533,7 +541,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
             if (ok and lo_edge >= 16.0) or far:
                 k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
                 nn = int(rules[j, 2]) if ok else gh.shape[1]
-                lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn)
+                lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn, xb, eb)
                 # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
                 return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
             mc = int(mstar + 0.5)
