@@ -564,11 +564,13 @@ def main() -> tuple[str, list[dict]]:
         f"| {cold['gonio_closed'][1]:.2f} |",
         "",
         "Method: per point, the cheapest exact representation. Terms that decrease from m = 1, or a "
-        "narrow peak: the integer terms summed outward from the peak (each the previous one times "
-        "its ratio) until a geometric bound of each tail (the terms are "
-        "log-concave) is below tol/2. A wide peak below m ~ 4096: the same walk with a stride h > 1 "
-        "(each tail to 3/8 tol and the aliasing to tol/4, so the bound is <= tol; terms from a "
-        "double-double ln m! table; trapezoidal rule on integer nodes; aliasing bounded "
+        "narrow peak: the integer terms summed outward from the peak in blocks of 16 (their exponents "
+        "relative to the start from a double-double ln m! table, one vectorised exp per block: "
+        "`analysis/models/vexp.py`, as pip's llvmlite has no SVML and libm's exp is a scalar call) until "
+        "a geometric bound of each tail (the terms are log-concave), tested once per block, is below "
+        "tol/2; the terms a block sums past the stopping point are counted. A wide peak below m ~ 4096: "
+        "the same walk with a stride h > 1 (each tail to 3/8 tol and the aliasing to tol/4, so the bound "
+        "is <= tol; trapezoidal rule on integer nodes; aliasing bounded "
         "through the Poisson characteristic "
         "function exp(-w^2 (1 - cos 2 pi/h)) with margins; where m = 1 is too near the peak for that, a "
         "proven bound of the aliasing from the Laplace form of h(m), which holds with the cut at m = 1, "

@@ -22,10 +22,13 @@ the cheapest exact representation:
    2 or more): the integer terms are summed outward from the peak until a geometric bound of each tail
    is below tol/2 of the partial sum. Both kinds are log-concave in m (gauss for m >= 2, exp for
    m >= 4: l'' <= -1/(m+1) + 2/m^2), so the ratio of the last two terms bounds all later ones.
-   The terms relative to the start term are a running product (g/m outwards to the right, m/g to
-   the left; ~2 ulp of relative rounding per term) times h(m)/h(m_c) (one exp per term for gauss,
-   none for exp), so they keep their relative accuracy where m ln g ~ 1e5; the start term itself
-   is evaluated in Loader's form (below), or from the double-double ln m! table for m <= 15.
+   The terms relative to the start term m_c are computed in blocks of 16 per side, each as the exp
+   of its exponent relative to m_c (d ln g with ln g split so that d ln g_hi is exact, ln m! -
+   ln m_c! from the double-double table, p d/(m m_c) for exp(p/m_c - p/m); exp: times
+   h(m)/h(m_c)), all 16 exps in one vectorised loop (vexp.py), and the tail test runs once per
+   block (a block may sum up to 15 terms past the point where a per-term test would have stopped;
+   they are counted); the start term itself is evaluated in Loader's form (below), or from the
+   double-double ln m! table for m <= 15.
 3. Strided walk (wide peaks, window below m ~ 4096, m = 1 at least 2D + 10 below the peak in
    ln t, D = ln(8/tol)): the walk on every h-th integer (terms as exp of exponents relative to the
    start, ln m! from a double-double table, long double Stirling series), times h, i.e. the trapezoidal rule

@@ -7,7 +7,10 @@ change) with numba's ahead-of-time compiler (``numba.pycc``) from the same Pytho
 path compiles, into the folder numba caches in (``NUMBA_CACHE_DIR``, else
 ``analysis/models/__pycache__``). The build takes a few seconds and needs a C compiler; it is
 written to a temporary file and renamed into place, so concurrent processes never load a partial
-file. Where the build is impossible (no compiler, read-only folder) the kernel is numba's JIT
+file. It is compiled for the host CPU (``target_cpu = "host"``: AVX2 and FMA for the kernel's
+vectorised exp, vexp.py; numba.pycc's default is the generic x86-64), so the CPU's model and flags
+are part of the name's hash, as is vexp.py's source.
+Where the build is impossible (no compiler, read-only folder) the kernel is numba's JIT
 dispatcher with its own disk cache, as before. The compiled function holds the GIL while it runs
 (the JIT dispatcher releases it); nothing in goniorig evaluates series from several threads.
 """

@@ -8,32 +8,33 @@ dispatcher, whose code is cached on disk (``cache=True``), where that module can
 All functions work on one point (g, p) at a time, with p = q^2/4 (gauss) or q^2 (exp), and
 return ln(S/g). ``gauss`` selects the correlation: True for Eq. 1, False for the exponential one.
 Tables (ln m!, ln m, 1/m) and the Gauss-Hermite rules are passed in as arrays so that the cached
-machine code does not embed them. ``_one``, ``_walk`` and ``_quadrature``, which take those arrays,
-are inlined into ``series_kernel`` (``inline="always"``, each has one call site): a call that passes
-arrays to a compiled function that is not inlined increments and decrements each array's reference
-count (atomic operations); perf showed NRT_incref/NRT_decref in ~6 % of the samples. Inlining them
-cut the kernel's CPU time on the mixed sample by ~8 % (320 vs 346 ns per point, tol 1e-10, best of
-8 rounds) for ~1 s more compilation. ``_walk1`` now has one call site too (the end of ``_one``) and
-is inlined. Inlining still left an increment and a decrement per array argument of each inlined
-call (five per point: the table rows, gh, rules; three per walk): series_kernel now hands them
-on as ``carray`` views of their data pointers, which carry no reference count (SERIES4: results
-bitwise identical on 360000 evaluations; CPU -4 to -5 % on the mixed sample, -9 to -11 % on the
-points whose terms decrease from m = 1, JIT, interleaved).
+machine code does not embed them. ``_one``, ``_stride``, ``_walk`` (two call sites: strided, and
+exact with h = 1 a constant) and ``_quadrature``, which take those arrays, are inlined into
+``series_kernel`` (``inline="always"``): a call that passes arrays to a compiled function that is
+not inlined increments and decrements each array's reference count (atomic operations; perf showed
+NRT_incref/NRT_decref in ~6 % of the samples), and series_kernel hands the arrays on as ``carray``
+views of their data pointers, which carry no reference count (SERIES4).
 
 Per-point cost (issue 10 item 4, gauss, tol 1e-10, 20000 mixed points, JIT, CPU ns per point, best
-of interleaved rounds on a shared machine): 322 before this revision, 290 after, from (a) the walks'
-stop tests as one rising/falling branch per term (the exact-walk class 528 -> 481 ns), (b) l'' alone
-(``_d2``, no digamma log) where only the peak's width is needed, acos only where a strided walk is
-possible, (c) large calls evaluated grouped by ln g so that the branches predict (a few %). Tried and
-not kept (no net gain measured): a degree-8 Taylor polynomial instead of libm exp for the small
-ratio arguments (exact walks -4 %, walks from m = 1 +5 %); an exp with its own 64-entry table
-(slower in the walks than glibc's); the tables interleaved per m for the strided walk's lookups
-(the trial, which built them per call, was slower). SERIES4 tried, and did not keep, walks in blocks
-of 8 terms computed independently from the tables with a branch-free exp (degree-12 polynomial,
-2^k from the bits; 2.2 vs 5.5 ns per element in a loop numba's LLVM vectorises): a fixed 8-term
-loop is unrolled and, numba leaving SLP vectorisation off, stays scalar, and a run-time count ran
-the scalar remainder; +9 to +40 % CPU on the mixed sample over four variants (the best 343 vs
-316 ns per point); that exp in the existing walks, scalar, was +5 to +7 % against glibc's."""
+of interleaved rounds on a shared machine). SERIES5: 322 -> 290 from the walks' stop tests as one
+rising/falling branch per term, l'' alone (``_d2``) where only the peak's width is needed, and large
+calls evaluated grouped by ln g so that the branches predict. SERIES6: the walks in blocks with a
+vectorised exp (vexp.py; pip's llvmlite has no SVML, so every math.exp is a scalar libm call that
+keeps its loop scalar): each side of a walk computes the next 16 terms' exponents from the tables
+(``_fill``: affine, unsigned indices and the kind tested outside the loops, so that LLVM vectorises
+them; the AOT module is built for the host CPU, AVX2 + FMA), exponentiates them in one vexp call,
+sums them in four running sums (``_bsum``) and tests the tail once per block; Gauss-Hermite's nodes
+likewise. Measured against the kernel of 138d2ab, JIT, interleaved (bench/results/series.md has the
+run's own figures): the mixed sample 294-303 -> 252-257 ns (-14 %), the peak class 461-481 -> 341-357
+(-25 %), Gauss-Hermite -6 %, the points whose terms decrease from m = 1 100-104 -> 117-124 (+17 %:
+~6 terms needed, 16 summed; first blocks of 4 or 8 were no faster). Blocks of 8 were -5 %, 32
+slower than 16; strided walks in blocks of 4 or 8 slower than 16. The first trials (blocks of 8,
+Horner's degree-13 polynomial, the fill loop scalar because of numba's negative-index wraparound
+select and a branch on the kind inside it) were no faster than the scalar walks: the vector loops,
+Estrin's scheme (a block is latency-bound) and the four sums made the difference. Tried earlier
+and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
+64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
+LLVM unrolled and left scalar (SERIES4)."""
 
 from __future__ import annotations
 
@@ -137,8 +138,10 @@ def _peak_m(gauss: bool, g: float, lng: float, p: float) -> float:
         lx = math.log(2.0 * p) - 2.0 * lng
         wv = lx - math.log(lx)
     else:
-        l1 = math.log1p(x)
-        wv = l1 * (1.0 - math.log1p(l1) / (2.0 + l1))
+        # log, not log1p (here x >= 1e-4, l1 >~ 1e-4: the rounding of 1 + x costs ~1e-12 of relative
+        # accuracy in a start value; libm's log1p was ~14 ns a call, 8 % of the peak class's time)
+        l1 = math.log(1.0 + x)
+        wv = l1 * (1.0 - math.log(1.0 + l1) / (2.0 + l1))
     return max(math.sqrt(2.0 * p / wv), 1.0)
 
 

@@ -4,15 +4,18 @@ sets out[i] = exp(x[i]) for i < n in a loop that LLVM turns into AVX2 code.
 Why it exists: numba's ``math.exp`` is a call into libm (glibc), one scalar call per element that
 blocks vectorisation of any loop around it, and the llvmlite wheels from pip are built without
 Intel's SVML (``numba -s``: "SVML Operational: False"), so numba has no vector exp to call instead.
-On this project's machine (AMD EPYC, znver3, AVX2) np.exp costs ~5-10 ns per float64, libm's exp
-in a numba loop ~8.4 ns, and this loop ~2.7 ns (scratch measurement of the lead, SERIES6 brief;
-bench/results/series.md measures the kernel built on it).
+On this project's machine (AMD EPYC, znver3, AVX2) np.exp costs 5.2-9.2 ns per float64 (quiet to
+busy), libm's exp in a numba loop ~8.4 ns (the lead's measurement), and this loop 1.5-1.9 ns on 20000
+floats (best of 200 calls; ~2 ns per element in the kernel's blocks of 16, perf);
+bench/results/series.md measures the kernel built on it.
 
 Method (Cody-Waite): x = k ln 2 + r with k = round(x / ln 2) from the 1.5 * 2^52 shifter (adding it
 rounds to an integer held in the low bits of the sum, read back as an int64 through a bit cast),
 r = (x - k ln2_hi) - k ln2_lo with fdlibm's split of ln 2 (ln2_hi has 32 significant bits, so k ln2_hi
 is exact for |k| < 2^20 and the first subtraction is exact), |r| <= ln(2)/2 + 1e-13; exp(r) from its
-degree-13 Taylor polynomial in Horner form (truncation r^14/14! < 4.2e-18 relative); and 2^k as
+degree-13 Taylor polynomial (truncation r^14/14! < 4.2e-18 relative) by Estrin's scheme (depth 4
+instead of Horner's 13: a block of 16 is latency-bound), summed as 1 + (r + the rest) so that the one
+rounding at the scale of 1 comes last (2.2e-16 measured; 4.4e-16 when 1 + r came first); and 2^k as
 2^k1 2^k2 with k1 = k >> 1, k2 = k - k1, both built from their exponent bits, so that results in the
 subnormal range (x < -708.4) are rounded once from p 2^k1 (exact) and stay within one unit in the
 last place. ``fastmath={"contract"}`` lets LLVM fuse the polynomial's multiply-adds (one rounding
@@ -21,8 +24,8 @@ each instead of two).
 Ends: x is clamped to [-746, 710] before the reduction: exp(x <= -745.14) = 0 exactly (the product
 rounds to 0; -inf included), exp(x >= 709.79) = inf (2^512 2^512 overflows), exp(0) = 1 exactly
 (k = 0, r = 0, p = 1). NaN stays NaN. tests/models/test_vexp.py measures the error against np.exp
-over the whole argument range and against mpmath (max relative error 2-4e-16 where the result is
-a normal double; at most one subnormal unit below)."""
+over the whole argument range and against mpmath (max relative error 2.2e-16 measured, 4e-16 asserted,
+where the result is a normal double; at most one subnormal unit below)."""
 
 from __future__ import annotations
 
