@@ -560,7 +560,8 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                 sw = math.exp(lv + lng)
                 if sw > 0.0 and a <= 0.25 * tol * sw:
                     return lv, b + a / sw, n
-    # the exact walk (h = 1): a second inlined copy of _walk, with the stride a constant
+    # the exact walk (h = 1): a second inlined copy of _walk, with the stride a constant (one call
+    # site for both, in a loop, compiled in 13.5 instead of 21 s CPU but ran 4 % slower, SERIES6)
     lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb)
     return lv, b, n
 
@@ -660,10 +661,10 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
             if not over_g:
                 lv += lng
         o3[0, j] = lv
-        o3[1, j] = math.exp(lv) if lv < 709.0 else math.inf
         o3[2, j] = b
         nt[j] = n if n > 0 else -n
         qd[j] = n < 0
+    vexp(o3[0], o3[1], npt)  # the values, all at once (-inf -> 0; lv <= 0 here: S <= 1, S/g <= 1)
     if grouped:
         for j in range(npt):
             i = order[j]
