@@ -256,6 +256,31 @@ def exp_equivalents(fn, g: np.ndarray, q: np.ndarray, tol: float, rounds: int = 
 EXP_TIME: dict[int, float] = {}
 
 
+def _round_robin(calls: list[tuple], rounds: int = 15) -> tuple[list[float], float]:
+    """Best CPU seconds of each call (fn, g, q, tol), all of the same size N, and of one np.exp on N
+    floats, from ``rounds`` rounds that visit every call in turn, each after ten np.exp (SERIES6: one
+    call's rounds measured back to back span ~0.2 s and may all fall into a busy stretch, np.exp at
+    8.7 ns per element in one row against 5.4 in another of the same run; visiting them in turn
+    spreads every call's rounds, and np.exp's, over the whole measurement, a few seconds)."""
+    n = calls[0][1].size
+    x = np.linspace(-30.0, 0.0, n)
+    best = [np.inf] * len(calls)
+    best_e = np.inf
+    for fn, g, q, tol in calls:
+        fn(g, q, tol)
+    for _ in range(rounds):
+        for i, (fn, g, q, tol) in enumerate(calls):
+            t0 = time.process_time()
+            for _ in range(10):
+                np.exp(x)
+            best_e = min(best_e, (time.process_time() - t0) / 10)
+            t0 = time.process_time()
+            fn(g, q, tol)
+            best[i] = min(best[i], time.process_time() - t0)
+    EXP_TIME[n] = best_e / n
+    return best, best_e
+
+
 def _cold_start() -> dict[str, tuple[float, float]]:
     """(wall, CPU) seconds in fresh interpreters: import; first call with an empty cache folder (the
     ahead-of-time module is built: numba import + compile + C compile, once per install) and with
@@ -360,32 +385,57 @@ def main() -> tuple[str, list[dict]]:
             rd = fn(dense_g, dense_q, tol)
             e_d = float(_err(rd.log_value, dense_ref[kind]).max()) if base else float("nan")
             assert np.all(np.isfinite(rd.log_value) | (rd.value == 0))
-            eq, rate = exp_equivalents(fn, gd, qd, tol)
             rs = fn(gd, qd, tol)
-            rows.append((kind, tol, e_mp, e_d, eq, rate, float(rs.n_terms.mean()),
-                         float(rs.quadrature.mean())))
+            rows.append([kind, tol, e_mp, e_d, np.nan, np.nan, float(rs.n_terms.mean()),
+                         float(rs.quadrature.mean()), (fn, gd, qd, tol)])
     base_rows = []
     if base:
         for tol in (1e-6, 1e-10, 1e-15):
             r = base.gaussian_series(g_ref, q_ref, tol)
-            eq, rate = exp_equivalents(base.gaussian_series, gd, qd, tol)
-            base_rows.append((tol, float(_err(r.log_value, ref_log["gauss"]).max()), eq, rate))
+            base_rows.append([tol, float(_err(r.log_value, ref_log["gauss"]).max()), np.nan, np.nan,
+                              (base.gaussian_series, gd, qd, tol)])
     prev, why_prev = _jit_gaussian(KERNEL_COMMIT)
     now_jit, _ = _jit_gaussian(None)
-    prev_rows = []  # (tol, err vs mpmath before, now: exp-eq, ns; before: exp-eq, ns), alternating
+    prev_rows = []  # (tol, err vs mpmath before, now: exp-eq, ns; before: exp-eq, ns)
     if prev and now_jit:
         for tol in (1e-10, 1e-15):
             e_prev = float(_err(prev(g_ref, q_ref, tol)[0][0], ref_log["gauss"]).max())
-            res: dict[str, list[tuple[float, float]]] = {"now": [], "prev": []}
-            for _ in range(7):
-                res["now"].append(_best_times(now_jit, gd, qd, tol, rounds=3))
-                res["prev"].append(_best_times(prev, gd, qd, tol, rounds=3))
-            best_e = min(t[1] for v in res.values() for t in v)  # np.exp's best over all the rounds
-            agg = {k: (min(t[0] for t in v) / best_e, min(t[0] for t in v) / gd.size * 1e9)
-                   for k, v in res.items()}
-            prev_rows.append((tol, e_prev, *agg["now"], *agg["prev"]))
+            prev_rows.append([tol, e_prev, np.nan, np.nan, np.nan, np.nan, (now_jit, gd, qd, tol),
+                              (prev, gd, qd, tol)])
+    gs, qs = sandpaper_sample(np.random.default_rng(3), N_DENSE)
+    sand = []
+    for tol in (1e-10, 1e-15):
+        r = gaussian_series(gs, qs, tol)
+        sand.append([tol, np.nan, np.nan, float(r.n_terms.mean()), float(r.quadrature.mean()),
+                     (gaussian_series, gs, qs, tol)])
+    # every timing on 20000 points in one round robin, np.exp's best over all of it the denominator
+    calls = [r[-1] for r in rows] + [r[-1] for r in base_rows] + [c for r in prev_rows for c in r[-2:]] \
+        + [r[-1] for r in sand]
+    best, best_e = _round_robin(calls)
+    it = iter(best)
+    for r in rows:
+        t = next(it)
+        r[4:6] = [t / best_e, gd.size / t]
+    for r in base_rows:
+        t = next(it)
+        r[2:4] = [t / best_e, gd.size / t]
+    for r in prev_rows:
+        t_now, t_prev = next(it), next(it)
+        r[2:6] = [t_now / best_e, t_now / gd.size * 1e9, t_prev / best_e, t_prev / gd.size * 1e9]
+    for r in sand:
+        t = next(it)
+        r[1:3] = [t / best_e, gs.size / t]
+    rows = [tuple(r[:8]) for r in rows]
+    base_rows = [tuple(r[:4]) for r in base_rows]
+    prev_rows = [tuple(r[:6]) for r in prev_rows]
+    sand = [tuple(r[:5]) for r in sand]
     by_size = []
     for n in SIZES:
+        if n == gd.size:  # the round robin's (the headline's) figures: the same calls
+            new = next(r[4:6] for r in rows if r[0] == "gauss" and r[1] == TARGET_TOL)
+            old = next(r[2:4] for r in base_rows if r[0] == TARGET_TOL) if base else (float("nan"),) * 2
+            by_size.append((n, new, old))
+            continue
         g_n, q_n = gd[:n].copy(), qd[:n].copy()
         new = exp_equivalents(gaussian_series, g_n, q_n, TARGET_TOL)
         old = exp_equivalents(base.gaussian_series, g_n, q_n, TARGET_TOL) if base else (float("nan"),) * 2
@@ -394,19 +444,18 @@ def main() -> tuple[str, list[dict]]:
     lg_ = np.log(gd)
     first = lg_ - np.log(4.0) + 0.125 * qd * qd <= 0.0  # t_2 <= t_1: terms decrease from m = 1
     classes = []
-    for name, sel in (("terms decreasing from m = 1 (exact walk from 1)", first),
-                      ("peak inside, exact or strided walk", ~first & ~rt.quadrature),
-                      ("Gauss-Hermite", rt.quadrature)):
-        _, rate = exp_equivalents(gaussian_series, gd[sel].copy(), qd[sel].copy(), TARGET_TOL, rounds=3)
-        classes.append((name, int(sel.sum()), 1e9 / rate, float(rt.n_terms[sel].mean())))
+    sels = (("terms decreasing from m = 1 (exact walk from 1)", first),
+            ("peak inside, exact or strided walk", ~first & ~rt.quadrature), ("Gauss-Hermite", rt.quadrature))
+    for name, sel in sels:  # each class in turn, 11 rounds (the np.exp of _round_robin unused here)
+        best_c, _ = _round_robin([(gaussian_series, gd[sel].copy(), qd[sel].copy(), TARGET_TOL)], rounds=1)
+        classes.append([name, int(sel.sum()), best_c[0] / sel.sum() * 1e9, float(rt.n_terms[sel].mean())])
+    for _ in range(10):
+        for c, (_, sel) in zip(classes, sels, strict=True):
+            t0 = time.process_time()
+            gaussian_series(gd[sel], qd[sel], TARGET_TOL)
+            c[2] = min(c[2], (time.process_time() - t0) / sel.sum() * 1e9)
     widths = _peak_widths(gd, qd, rt, prev)
     near = _near_cut(prev, now_jit) if prev and now_jit else []
-    gs, qs = sandpaper_sample(np.random.default_rng(3), N_DENSE)
-    sand = []
-    for tol in (1e-10, 1e-15):
-        r = gaussian_series(gs, qs, tol)
-        eq, rate = exp_equivalents(gaussian_series, gs, qs, tol)
-        sand.append((tol, eq, rate, float(r.n_terms.mean()), float(r.quadrature.mean())))
     cold = _cold_start()
     at_target = next(r for r in rows if r[0] == "gauss" and r[1] == TARGET_TOL)
     met = at_target[4] <= TARGET_EXP_EQ and at_target[2] <= TARGET_TOL
@@ -418,8 +467,9 @@ def main() -> tuple[str, list[dict]]:
         "The full series e^-g sum g^m/(m! m) exp(-vxy^2 T^2/4m) (Eq. 1) and its exponential-correlation "
         "variant, evaluated by `analysis.models.gaussian_series` / `exponential_series` (compiled numba "
         "kernel, `analysis/models/bk_series_kernel.py`). **Metric**: np.exp-equivalents per point = CPU "
-        "time of one call on N points / CPU time of one `np.exp` on N floats, the best of each over 21 "
-        "alternating rounds in the same run. The machine is shared by several jobs, so absolute rates are "
+        "time of one call on N points / CPU time of one `np.exp` on N floats, the best of each over 15 "
+        "rounds that visit every 20000-point measurement of this page in turn (np.exp's best over all "
+        "of them). The machine is shared by several jobs, so absolute rates are "
         "upper bounds on the time. np.exp (vector throughput) slows down more than the kernel when the "
         "machine is busy (~5.3 ns per element quiet, 8.5-10.5 busy), so the median of the rounds' ratios "
         "moved with the load (the previous revision's run: 39 in this headline, 54 in its before/after "
@@ -458,8 +508,8 @@ def main() -> tuple[str, list[dict]]:
         "",
         f"Before and after this revision's kernel changes: the kernel of commit {KERNEL_COMMIT[:7]} and the "
         "working tree's, both in their JIT form (compiled alike), on the same tables and the same "
-        f"{gd.size} mixed points, gauss; 7 x 3 alternating rounds of each, best times (np.exp's best "
-        "over all of them).",
+        f"{gd.size} mixed points, gauss; best times of 15 rounds that visit every 20000-point "
+        "measurement of this page in turn (np.exp's best over all of them the denominator).",
         "",
         "| requested tol | max error vs mpmath, before | np.exp-equivalents / point, before | now | "
         "CPU ns / point, before | now | change of CPU time |",
@@ -474,7 +524,7 @@ def main() -> tuple[str, list[dict]]:
     out += [
         "",
         f"Where the time goes (gauss, tol {TARGET_TOL:.0e}, the {gd.size} mixed points by method; each "
-        "class timed alone, best CPU time of 3 rounds):",
+        "class timed alone, best CPU time of 11 rounds visiting the classes in turn):",
         "",
         "| method | points | CPU ns / point | mean terms or nodes | share of the time |",
         "|---|---|---|---|---|",
@@ -586,7 +636,7 @@ def main() -> tuple[str, list[dict]]:
         figures.figure(
             f"B-K series cost, mixed sample, tol {TARGET_TOL:.0e}", at_target[4], "np.exp-equivalents/point",
             f"CPU time of one gaussian_series call on {gd.size} mixed-regime points / CPU time of one "
-            "np.exp on as many floats (best of each over 21 alternating rounds)", f"<= {TARGET_EXP_EQ:.0f}",
+            "np.exp on as many floats (best of each over 15 rounds in turn)", f"<= {TARGET_EXP_EQ:.0f}",
             met),
         figures.figure(
             f"B-K series max error vs mpmath, tol {TARGET_TOL:.0e}", at_target[2], "",
