@@ -24,15 +24,19 @@ keeps its loop scalar): each side of a walk computes the next 16 terms' exponent
 (``_fill``: affine, unsigned indices and the kind tested outside the loops, so that LLVM vectorises
 them; the AOT module is built for the host CPU, AVX2 + FMA), exponentiates them in one vexp call,
 sums them in four running sums (``_bsum``) and tests the tail once per block; Gauss-Hermite's nodes
-likewise. Measured against the kernel of 138d2ab, JIT, interleaved (bench/results/series.md has the
-run's own figures): the mixed sample 294-303 -> 252-257 ns (-14 %), the peak class 461-481 -> 341-357
-(-25 %), Gauss-Hermite -6 %, the points whose terms decrease from m = 1 100-104 -> 117-124 (+17 %:
-~6 terms needed, 16 summed; first blocks of 4 or 8 were no faster). Blocks of 8 were -5 %, 32
-slower than 16; strided walks in blocks of 4 or 8 slower than 16. The first trials (blocks of 8,
-Horner's degree-13 polynomial, the fill loop scalar because of numba's negative-index wraparound
-select and a branch on the kind inside it) were no faster than the scalar walks: the vector loops,
-Estrin's scheme (a block is latency-bound) and the four sums made the difference. Tried earlier
-and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
+likewise, and the call's values exp(ln S) in one vexp at the end. bench/results/series.md (final run,
+JIT against the kernel of 138d2ab): 309 -> 247 ns per point at tol 1e-10 (-20 %), 370 -> 262 at 1e-15
+(-29 %). Steps, interleaved against the step before: the blocks -14 % on the mixed sample (peak class
+-25 %, the points whose terms decrease from m = 1 +17 %: ~6 terms needed, 16 summed; first blocks of
+4 or 8 were no faster), Gauss-Hermite's nodes in blocks -6 % of that class, log for log1p in
+_peak_m -4 % of the peak class, the values by vexp -4 % (-15 % for the m = 1 class). Blocks of 8
+were 5 % slower than 16, blocks of 32 slower too; strided walks in blocks of 4 or 8 slower than 16.
+The first trials (blocks of 8, Horner's degree-13 polynomial, the fill loop scalar because of
+numba's negative-index wraparound select and a branch on the kind inside it) were no faster than
+the scalar walks: the vector loops, Estrin's scheme (a block is latency-bound) and the four sums
+made the difference. Also measured: one call site of _walk for both strides (in a loop) compiled in
+13.5 instead of 21 s CPU (JIT) but ran 4 % slower; two are kept.
+Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
 
@@ -561,7 +565,7 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
                 if sw > 0.0 and a <= 0.25 * tol * sw:
                     return lv, b + a / sw, n
     # the exact walk (h = 1): a second inlined copy of _walk, with the stride a constant (one call
-    # site for both, in a loop, compiled in 13.5 instead of 21 s CPU but ran 4 % slower, SERIES6)
+    # site for both: 4 % slower, module docstring)
     lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb)
     return lv, b, n
 
