@@ -153,17 +153,27 @@ def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
     if v.dtype != np.float32:
         v = v.astype(np.float64)
     v = v.ravel()
-    if not np.all(np.isfinite(v)):
-        v = v[np.isfinite(v)]
     if v.size == 0:
         raise ValueError("otsu_threshold: no finite values")
+    # min and max propagate NaN (and are +-inf with an infinite value): both finite, every value is
     lo, hi = float(v.min()), float(v.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            raise ValueError("otsu_threshold: no finite values")
+        lo, hi = float(v.min()), float(v.max())
+    return _otsu_level(v, lo, hi, bins)
+
+
+def _otsu_level(v: np.ndarray, lo: float, hi: float, bins: int) -> float:
+    """`otsu_threshold` of the finite 1-D values `v` (float32 or float64) whose min and max are lo
+    and hi."""
     if hi <= lo:
         return lo
     scale = bins / (hi - lo)
     pos = np.subtract(v, v.dtype.type(lo))  # >= 0, so truncation below is the floor
     pos *= v.dtype.type(scale)
-    np.minimum(pos, bins - 1, out=pos)
+    _clip_top(pos, bins - 1)
     hist = _bin_counts(pos, bins)
     edges = lo + np.arange(bins + 1) * (hi - lo) / bins
     centres = 0.5 * (edges[:-1] + edges[1:])
@@ -174,6 +184,18 @@ def otsu_threshold(values: np.ndarray, bins: int = 256) -> float:
     m1 = (s0[-1] - s0) / np.maximum(w1, 1.0)
     between = w0 * w1 * (m0 - m1) ** 2
     return float(edges[int(np.argmax(between)) + 1])
+
+
+def _clip_top(pos: np.ndarray, top: int) -> None:
+    """pos = min(pos, top) in place for finite values: OpenCV's min for a float32 array (SIMD; the
+    same values, as a minimum rounds nothing; several times faster than np.minimum), numpy's for
+    float64."""
+    if pos.dtype == np.float32:
+        import cv2  # the elementwise minimum only
+
+        cv2.min(pos, float(top), dst=pos)
+    else:
+        np.minimum(pos, top, out=pos)
 
 
 def _bin_counts(pos: np.ndarray, bins: int) -> np.ndarray:
@@ -257,11 +279,16 @@ def detect_sample(
 
     img = np.ascontiguousarray(image, dtype=np.float32)
     empty = np.zeros(img.shape[:2], dtype=bool)
-    if not np.all(np.isfinite(img)):
-        return empty, "non-finite pixels"
     # sigma 1.5 px truncated at 4 sigma (13 taps), mirrored borders: scipy.ndimage.gaussian_filter's
     smooth = cv2.GaussianBlur(img, (13, 13), 1.5, borderType=cv2.BORDER_REFLECT)
-    thr = otsu_threshold(smooth)
+    flat = smooth.ravel()
+    lo, hi = float(flat.min()), float(flat.max())  # NaN and inf propagate into both
+    if math.isfinite(lo) and math.isfinite(hi):
+        thr = _otsu_level(flat, lo, hi, 256)  # otsu_threshold(smooth) without its finiteness pass
+    else:  # a non-finite pixel smooths to a non-finite value (its own tap weighs > 0); so can overflow
+        if not np.all(np.isfinite(img)):
+            return empty, "non-finite pixels"
+        thr = otsu_threshold(smooth)
     fg = smooth > thr
     n_fg = int(cv2.countNonZero(fg.view(np.uint8)))
     if n_fg == 0 or n_fg == fg.size:
@@ -395,13 +422,23 @@ def sample_edges(image: np.ndarray, region: np.ndarray) -> SampleEdges | None:
     w = image.shape[1]
     if y1 - y0 < 8 or x1 - x0 < 2 * (z + k + 2) or x0 < 2 * z or x1 > w - 2 * z:
         return None
-    prof = np.asarray(image[y0 + 2 : y1 - 2]).mean(axis=0, dtype=np.float64)
-    outside = np.concatenate([prof[: x0 - z], prof[x1 + z :]])
+    n_in = 2 * z + k + 2
+    rows = np.asarray(image[y0 + 2 : y1 - 2])
+    # the column means that are used: outside the sample and its two edge zones (each column's mean
+    # is the same whichever columns are averaged with it: numpy sums down each column in row order)
+    a, b = x0 - z + n_in, x1 + z - n_in
+    if a < b:
+        head = rows[:, :a].mean(axis=0, dtype=np.float64)
+        tail = rows[:, b:].mean(axis=0, dtype=np.float64)
+    else:
+        prof = rows.mean(axis=0, dtype=np.float64)
+        head, tail = prof[:a], prof[b:]
+    # head: columns [0, a), tail: columns [b, w)
+    outside = np.concatenate([head[: x0 - z], tail[x1 + z - b :]])
     bg = float(np.median(outside))
     spread = float(np.std(outside))
-    n_in = 2 * z + k + 2
-    left = _edge_from_profile(prof[x0 - z : x0 - z + n_in], bg, spread)
-    right = _edge_from_profile(prof[x1 + z - n_in : x1 + z][::-1], bg, spread)
+    left = _edge_from_profile(head[x0 - z : a], bg, spread)
+    right = _edge_from_profile(tail[: x1 + z - b][::-1], bg, spread)
     if left is None or right is None:
         return None
     return SampleEdges(x0 - z + left[0], x1 + z - right[0], left[1], right[1])
@@ -420,13 +457,19 @@ def outline_of(region: np.ndarray, theta_deg: float, image: np.ndarray | None = 
     )
 
 
-def _rect_mask(shape: tuple[int, ...], left: float, right: float, y0: float, y1: float) -> np.ndarray:
-    """Pixels whose centres lie in [left, right) x [y0, y1)."""
+def _rect_axes(
+    shape: tuple[int, ...], left: float, right: float, y0: float, y1: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns) whose pixel centres lie in [y0, y1) and [left, right): `_rect_mask`'s factors."""
     h, w = shape[:2]
     cx = np.arange(w) + 0.5
     cy = np.arange(h) + 0.5
-    cols = (cx >= left) & (cx < right)
-    rows = (cy >= y0) & (cy < y1)
+    return (cy >= y0) & (cy < y1), (cx >= left) & (cx < right)
+
+
+def _rect_mask(shape: tuple[int, ...], left: float, right: float, y0: float, y1: float) -> np.ndarray:
+    """Pixels whose centres lie in [left, right) x [y0, y1)."""
+    rows, cols = _rect_axes(shape, left, right, y0, y1)
     return rows[:, None] & cols[None, :]
 
 
@@ -475,10 +518,11 @@ def edge_window(
     the sample's texels; None when that rectangle leaves the detected region (a sample that is no
     rectangle, e.g. the slanted top and bottom of a pinhole view)."""
     m = float(margin_px)
-    rect = _rect_mask(shape, edges.left + m, edges.right - m, rows[0] + m, rows[1] - m)
-    if not rect.any() or np.any(rect & ~region):
-        return None
-    return rect
+    in_rows, in_cols = _rect_axes(shape, edges.left + m, edges.right - m, rows[0] + m, rows[1] - m)
+    r, c = np.flatnonzero(in_rows), np.flatnonzero(in_cols)  # each a run of consecutive indices
+    if r.size == 0 or c.size == 0 or not region[r[0] : r[-1] + 1, c[0] : c[-1] + 1].all():
+        return None  # empty, or it leaves the region (checked on the rectangle's box only)
+    return in_rows[:, None] & in_cols[None, :]
 
 
 def fixed_window(shape: tuple[int, ...], fixed: Sequence[int], theta_deg: float) -> Window:

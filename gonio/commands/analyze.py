@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import sys
 import threading
 import time
@@ -26,6 +27,23 @@ from typing import Any
 from gonio.commands import add_set_option
 
 SWITCH_INTERVAL_S = 0.0005  # `gonio analyze`'s sys.setswitchinterval (Python's default: 0.005 s)
+# OpenCV's own thread pool while `gonio analyze` runs: the frames already stream on one thread per
+# stage (analysis.pipeline), so OpenCV's pool only adds its hand-offs and spinning (its kernels on a
+# 2 MP frame took ~10 % more CPU on 2 threads than on 1, in no less time, measured)
+OPENCV_THREADS = 1
+# the cyclic garbage collector's thresholds while `gonio analyze` runs (Python's: 700, 10, 10): the
+# command's imports (matplotlib, scipy, pydantic) create ~10^5 objects, which at 700 cost ~250
+# collections and ~85 ms of CPU on a 2 MP session, at 20000 ~8 collections and ~40 ms (measured)
+GC_THRESHOLD = (20_000, 20, 10)
+
+
+def opencv_threads(n: int) -> int:
+    """Set OpenCV's thread count (cv2.setNumThreads) to n; returns the count it had."""
+    import cv2  # frames, windows and thumbnails use it in any case
+
+    previous = int(cv2.getNumThreads())
+    cv2.setNumThreads(int(n))
+    return previous
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -361,6 +379,9 @@ def run(args: argparse.Namespace) -> int:
     # (matplotlib, the fitter) hold it for whole switch intervals
     previous = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    cv_threads = opencv_threads(OPENCV_THREADS)
+    thresholds = gc.get_threshold()
+    gc.set_threshold(*GC_THRESHOLD)
     try:
         report = analyze_session(
             args.session,
@@ -373,6 +394,8 @@ def run(args: argparse.Namespace) -> int:
         )
     finally:
         sys.setswitchinterval(previous)
+        opencv_threads(cv_threads)
+        gc.set_threshold(*thresholds)
     for warning in report.warnings:  # a damaged frame is left out, never silently
         if warning.startswith("frame excluded: "):
             print(f"warning: {warning}", file=sys.stderr)
