@@ -428,3 +428,122 @@ def test_label_sizes_are_the_bincount_of_the_labels():
         single += n == 2
         assert np.array_equal(W._label_sizes(labels, n, m), np.bincount(labels.ravel(), minlength=n))
     assert single >= 50
+
+
+def _otsu_spec(values: np.ndarray, bins: int = 256) -> float:
+    """The previous otsu_threshold: finite values filtered first, np.minimum for the top bin."""
+    v = np.asarray(values)
+    v = (v if v.dtype == np.float32 else v.astype(np.float64)).ravel()
+    v = v[np.isfinite(v)]
+    lo, hi = float(v.min()), float(v.max())
+    if hi <= lo:
+        return lo
+    pos = np.subtract(v, v.dtype.type(lo))
+    pos *= v.dtype.type(bins / (hi - lo))
+    np.minimum(pos, bins - 1, out=pos)
+    hist = np.bincount(pos.astype(np.int64), minlength=bins).astype(np.float64)
+    edges = lo + np.arange(bins + 1) * (hi - lo) / bins
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    w0 = np.cumsum(hist)
+    w1 = w0[-1] - w0
+    s0 = np.cumsum(hist * centres)
+    m0, m1 = s0 / np.maximum(w0, 1.0), (s0[-1] - s0) / np.maximum(w1, 1.0)
+    return float(edges[int(np.argmax(w0 * w1 * (m0 - m1) ** 2)) + 1])
+
+
+def test_otsu_without_its_finiteness_pass_is_the_filtered_threshold():
+    """otsu_threshold (min and max propagate NaN and inf, so the finite filter runs only when one of
+    them is not finite; OpenCV's minimum) against the previous filter-first definition, float32 and
+    float64, with and without NaN and +-inf values; all-NaN raises."""
+    rng = np.random.default_rng(17)
+    for t in range(300):
+        n = int(rng.integers(1, 5000))
+        v = rng.normal(rng.uniform(-1, 1), rng.uniform(0.01, 2), n) * 10.0 ** rng.uniform(-8, 8)
+        if t % 5 == 0:
+            v[: n // 3] += 5.0 * abs(v).max()  # two modes
+        if t % 3 == 1:
+            v[rng.integers(0, n, int(rng.integers(1, 4)))] = rng.choice([np.nan, np.inf, -np.inf])
+        if t % 11 == 0:
+            v[:] = v[0]  # constant
+        for dtype in (np.float32, np.float64):
+            x = v.astype(dtype)
+            if not np.isfinite(x).any():
+                continue
+            assert W.otsu_threshold(x) == _otsu_spec(x), (t, dtype)
+    with pytest.raises(ValueError, match="no finite values"):
+        W.otsu_threshold(np.full(10, np.nan, np.float32))
+
+
+def test_detection_reports_a_non_finite_pixel_anywhere():
+    """detect_sample checks finiteness on the smoothed frame's min and max: a NaN or an infinite
+    pixel anywhere (corners and borders too) still gives 'non-finite pixels' and an empty mask; a
+    finite frame is unchanged."""
+    rng = np.random.default_rng(19)
+    img = np.full((60, 80), 0.05, np.float32)
+    img[15:45, 20:60] = 0.8
+    img += rng.normal(0, 0.01, img.shape).astype(np.float32)
+    ref, why = W.detect_sample(img, 50)
+    assert ref.any() and why == ""
+    h, w = img.shape
+    spots = [(0, 0), (0, w - 1), (h - 1, 0), (h - 1, w - 1), (30, 40), (0, 40), (30, w - 1)]
+    spots += [(int(rng.integers(0, h)), int(rng.integers(0, w))) for _ in range(20)]
+    for k, (y, x) in enumerate(spots):
+        bad = img.copy()
+        bad[y, x] = (np.nan, np.inf, -np.inf)[k % 3]
+        region, why = W.detect_sample(bad, 50)
+        assert why == "non-finite pixels" and not region.any(), (y, x, bad[y, x])
+
+
+def _sample_edges_spec(image: np.ndarray, region: np.ndarray) -> W.SampleEdges | None:
+    """The previous sample_edges: the profile over every column."""
+    x0, y0, x1, y1 = W._bbox(region)
+    z, k = W.EDGE_ZONE, W.EDGE_LEVEL_PX
+    w = image.shape[1]
+    if y1 - y0 < 8 or x1 - x0 < 2 * (z + k + 2) or x0 < 2 * z or x1 > w - 2 * z:
+        return None
+    prof = np.asarray(image[y0 + 2 : y1 - 2]).mean(axis=0, dtype=np.float64)
+    outside = np.concatenate([prof[: x0 - z], prof[x1 + z :]])
+    bg, spread = float(np.median(outside)), float(np.std(outside))
+    n_in = 2 * z + k + 2
+    left = W._edge_from_profile(prof[x0 - z : x0 - z + n_in], bg, spread)
+    right = W._edge_from_profile(prof[x1 + z - n_in : x1 + z][::-1], bg, spread)
+    if left is None or right is None:
+        return None
+    return W.SampleEdges(x0 - z + left[0], x1 + z - right[0], left[1], right[1])
+
+
+def test_edges_and_edge_window_from_the_columns_they_use_are_the_whole_frames():
+    """sample_edges averages only the columns it uses and edge_window checks the region on its
+    rectangle's box: the same edges (bit for bit) and the same window as the whole-frame
+    definitions, on textured samples of every width down to the narrowest that has edges, cut
+    regions included."""
+    rng = np.random.default_rng(23)
+    found = 0
+    for t in range(150):
+        h, w = int(rng.integers(20, 90)), int(rng.integers(40, 160))
+        left = float(rng.uniform(2, w / 2))
+        right = min(left + float(rng.uniform(20, w)), w - 1.0)
+        x = np.arange(w, dtype=float)
+        cover = np.clip(np.minimum(x + 1.0, right) - np.maximum(x, left), 0.0, 1.0)
+        tex = 1.0 + 0.05 * rng.standard_normal((h, w))
+        img = (1000.0 * tex * cover + 5.0 * (1.0 - cover)).astype(np.float32)
+        region, _ = W.detect_sample(img, 20)
+        if not region.any():
+            continue
+        if t % 4 == 0:  # a notch: some windows leave the region
+            region[int(rng.integers(0, h)), int(rng.integers(0, w))] = False
+        got, ref = W.sample_edges(img, region), _sample_edges_spec(img, region)
+        assert got == ref, t
+        if got is None:
+            continue
+        found += 1
+        rows = (int(rng.integers(0, h // 3)), int(rng.integers(2 * h // 3, h + 1)))
+        for margin in (0, 1, 3, 8):
+            rect = W._rect_mask(img.shape, got.left + margin, got.right - margin, rows[0] + margin,
+                                rows[1] - margin)
+            spec = None if not rect.any() or np.any(rect & ~region) else rect
+            mask = W.edge_window(img.shape, region, got, rows, margin)
+            assert (mask is None) == (spec is None), (t, margin)
+            if mask is not None:
+                assert np.array_equal(mask, spec)
+    assert found >= 50, found
