@@ -547,3 +547,26 @@ def test_edges_and_edge_window_from_the_columns_they_use_are_the_whole_frames():
             if mask is not None:
                 assert np.array_equal(mask, spec)
     assert found >= 50, found
+
+
+def test_highpass_of_a_box_in_the_frame_is_the_copied_boxs():
+    """highpass_noise_variance filters the window's box in place in the frame (OpenCV's constant
+    border is the box's own, nothing outside it is read): the same variance and count, bit for bit,
+    as on the box copied out, for boxes anywhere (touching the frame's sides too) and masks with
+    holes."""
+    rng = np.random.default_rng(29)
+    for t in range(120):
+        h, w = int(rng.integers(12, 200)), int(rng.integers(4, 200))
+        img = (rng.random((h, w)) * 10.0 ** rng.uniform(-3, 3)).astype(np.float32)
+        y0, x0 = int(rng.integers(0, h - 9)), int(rng.integers(0, w - 1))
+        y1, x1 = int(rng.integers(y0 + 9, h + 1)), int(rng.integers(x0 + 1, w + 1))
+        mask = np.zeros((h, w), bool)
+        mask[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0)) < (1.0 if t % 2 else 0.9)
+        if not mask.any():
+            continue
+        bbox = W._bbox(mask)
+        got = W.highpass_noise_variance(img, mask, bbox)
+        bx0, by0, bx1, by1 = bbox
+        box = np.ascontiguousarray(img[by0:by1, bx0:bx1])
+        ref = W.highpass_noise_variance(box, mask[by0:by1, bx0:bx1], (0, 0, bx1 - bx0, by1 - by0))
+        assert got == ref, t
