@@ -140,6 +140,34 @@ def test_analyze_hands_the_gil_on_faster_while_it_runs_and_restores_the_interval
     assert sys.getswitchinterval() == before
 
 
+def test_analyze_runs_opencv_on_one_thread_and_the_collector_less_often_and_restores_both(
+    tmp_path, monkeypatch
+):
+    """`gonio analyze` runs with OPENCV_THREADS OpenCV threads and GC_THRESHOLD, and puts OpenCV's
+    thread count and the collector's thresholds back afterwards, also when the analysis fails."""
+    import gc
+
+    import cv2
+
+    from gonio.commands import analyze as cmd
+
+    seen = []
+
+    def fake(*args: object, **kwargs: object) -> None:
+        seen.append((cv2.getNumThreads(), gc.get_threshold()))
+        raise ValueError("no session here")
+
+    monkeypatch.setattr(cmd, "analyze_session", fake)
+    threads, thresholds = cv2.getNumThreads(), gc.get_threshold()
+    cv2.setNumThreads(2)
+    try:
+        assert main(["analyze", str(tmp_path)]) == 2
+        assert seen == [(cmd.OPENCV_THREADS, cmd.GC_THRESHOLD)]
+        assert cv2.getNumThreads() == 2 and gc.get_threshold() == thresholds
+    finally:
+        cv2.setNumThreads(threads)
+
+
 def test_the_parser_for_one_command_parses_as_the_whole_one():
     """build_parser(COMMAND) registers that sub-command only and parses its arguments as the whole
     parser does; a name that is not a sub-command's (a typo, an option, '_' for '-') gets the whole
