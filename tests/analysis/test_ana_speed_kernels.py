@@ -570,3 +570,31 @@ def test_highpass_of_a_box_in_the_frame_is_the_copied_boxs():
         box = np.ascontiguousarray(img[by0:by1, bx0:bx1])
         ref = W.highpass_noise_variance(box, mask[by0:by1, bx0:bx1], (0, 0, bx1 - bx0, by1 - by0))
         assert got == ref, t
+
+
+def test_a_line_plots_png_has_savefigs_pixels():
+    """png_uri draws a fixed-margin figure once on its canvas and encodes it with OpenCV (no row
+    filters): the same pixels as matplotlib's savefig PNG; a tight-layout figure is savefig's."""
+    import io
+
+    def pixels(uri: str) -> np.ndarray:
+        data = np.frombuffer(base64.b64decode(uri.split(",", 1)[1]), np.uint8)
+        return cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+
+    x = np.linspace(0.0, 90.0, 50)
+    for margins in (plots.MARGINS_IN, None):
+        figs = []
+        for _ in range(2):
+            fig = plots.figure(6.0, 3.0, margins)
+            ax = fig.add_subplot(1, 1, 1)
+            ax.plot(x, np.cos(np.radians(x)) ** 2, "o-", label="cos²")
+            ax.errorbar(x[::7], np.cos(np.radians(x[::7])) ** 2, yerr=0.02, fmt="s", capsize=2)
+            ax.set_title("θ")
+            ax.grid(alpha=0.3)
+            ax.legend()
+            figs.append(fig)
+        buf = io.BytesIO()
+        figs[0].savefig(buf, format="png", dpi=100)
+        ref = cv2.imdecode(np.frombuffer(buf.getvalue(), np.uint8), cv2.IMREAD_UNCHANGED)
+        got = pixels(plots.png_uri(figs[1]))
+        assert got.shape == ref.shape == (300, 600, 4) and np.array_equal(got, ref), margins
