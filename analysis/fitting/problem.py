@@ -44,6 +44,18 @@ sums as matmuls: ~13-15 % less CPU per vh-series fit, ~20 % per corrected-bk fit
 the bench seeds, a loaded machine); chi^2 within 3e-13 relative and parameters within 1e-7 standard
 errors of the previous code's, the same evaluations.
 
+Compiled (`_levenberg_marquardt_compiled`, compiled.py, compiled_lm.py): for a model whose registry
+entry has a compiled form (prepared_forms.CompiledForm: the bk and vh B-K series) and two free
+coordinates, `_levenberg_marquardt_2` with `_stencil_2` and the model in one compiled function, so
+each of a fit's three runs (profile, explore, refine) is one call instead of one Python model call and
+stencil per iteration, and the start grid's chi^2 (`Problem.grid_costs`) one more (vh-series, bench
+seeds: ~13 model calls of ~0.2 ms Python each; the fit's CPU time 5.2-5.9 -> 3.1-3.5 ms with the
+solver, ~3.0 with the grid too, interleaved runs on a loaded machine). The same steps: the same
+evaluations on the bench seeds and tests, chi^2 within 1e-12 relative on the bench seeds (8e-13
+measured) and within 1e-10 in tests/analysis/test_fit_two_coordinates.py's wider cases; its sums
+over the measurements round in another order, so a flat valley may stop elsewhere along it, as
+under a 1-ulp change of the data. Other models, or no C compiler to build it: the Python code.
+
 Covariance (`covariance`): C = b (J^T J)^+ in (s, u) from the Jacobian of the unprojected weighted
 residuals at the optimum, by SVD (singular values below 1e-12 of the largest dropped: infinite
 variance along them), with b = 1 (stderr taken as true) or b = max(1, chi^2 / dof) (Birge ratio).
@@ -68,6 +80,8 @@ EXPLORE_TOL = 1e-4  # multistart: every start refined to this, then the best one
 EXTRA_ITERATIONS = 1  # once one start has converged, the others get this many more iterations
 TIE = 1e-9  # chi^2 values equal within this relative (+ absolute) difference are a tie
 TWO_IN_FLOATS = True  # two coordinates: _levenberg_marquardt_2 (tests compare it with the array code)
+COMPILED = True  # two coordinates, a compiled form: compiled.py's solver (tests compare it with Python's)
+_UNSET = object()
 PROFILE_TOL = 1e-4  # the coarse chi^2 profile: it only ranks its points, but a loose stop can stall far off
 
 
@@ -77,7 +91,7 @@ class Problem:
     def __init__(self, model: PreparedModel, y: np.ndarray, sd: np.ndarray, params: ParameterSet) -> None:
         """model: prepared at the measurement geometry with shape (n, 1); y, sd: (n,)."""
         self.model, self.params = model, params
-        self.y, self.w = y, 1.0 / sd
+        self.y, self.w = np.ascontiguousarray(y, dtype=float), 1.0 / sd
         self.w2 = self.w * self.w
         self.w2y = self.w2 * y
         self.wy, self.wcol, self.ycol = (self.w * y)[:, None], self.w[:, None], y[:, None]
@@ -90,6 +104,37 @@ class Problem:
         self.home = np.array([float(p.to_internal(p.value)) for p in params.free], dtype=float)
         held = params.held
         self._held = {k: v for k, v in held.items()}
+        self._compiled: Any = _UNSET
+
+    def _context(self) -> Any:
+        """compiled.context for this problem's model (None: the Python path); looked up once."""
+        if self._compiled is _UNSET:
+            self._compiled = None
+            spec = getattr(self.model, "spec", None)
+            if self.params.free and getattr(spec, "compiled", None) is not None:
+                from analysis.fitting.compiled import context
+
+                self._compiled = context(self.model, self.params, (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL))
+        return self._compiled
+
+    def compiled(self) -> tuple[Any, tuple[Any, ...]] | None:
+        """The compiled two-coordinate solver and its trailing arguments for this problem's model
+        (compiled.context), or None (another number of free coordinates, or the Python path)."""
+        ctx = self._context() if len(self.params.free) == 2 else None
+        return None if ctx is None else (ctx.lm2, ctx.lm_tail)
+
+    def grid_costs(self, us: np.ndarray, tol: float) -> np.ndarray:
+        """`costs` of the model at the rows of `us` with a B-K series summed to `tol`
+        (PreparedModel.at_series_tolerance; the start grid's ranking): in compiled code where the
+        model has a compiled form (compiled_lm.make_costs, the same formulas), else in Python."""
+        ctx = self._context() if COMPILED else None
+        if ctx is not None:
+            rows = np.ascontiguousarray(us, dtype=float)
+            out = np.empty(rows.shape[0])
+            if not ctx.costs(rows, out, self.y, self.w, *ctx.tail(tol)):
+                self.evaluations += rows.shape[0]
+                return out
+        return self.costs(self.shapes(us, self.model.at_series_tolerance(tol)))
 
     # -------------------------------------------------------------- model values
     def shapes(self, us: np.ndarray, model: PreparedModel | None = None) -> np.ndarray:
@@ -511,6 +556,12 @@ def _levenberg_marquardt(
     also shortened for the next try by the minimum of the parabola through the cost and slope at u
     and the cost at the trial (factor 0.1 .. 0.5). precise: J at the precise step (`Problem.local`)."""
     if u.shape[1] == 2 and TWO_IN_FLOATS:
+        ctx = prob.compiled() if COMPILED else None
+        if ctx is not None:
+            out = _levenberg_marquardt_compiled(prob, ctx, u, tol, max_iterations, state, fix, budget,
+                                                precise)
+            if out is not None:
+                return out
         return _levenberg_marquardt_2(prob, u, tol, max_iterations, state, fix, budget, precise)
     lo, hi = prob.lower, prob.upper
     m, p = u.shape
@@ -602,6 +653,53 @@ def _levenberg_marquardt(
                 best = np.min(np.where(converged, cost, np.inf))
                 active &= bottom < best * (1.0 - 1e-6)
     return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
+
+
+def prebuild_compiled() -> int:
+    """Build (or load) the compiled solver of every registry model with a compiled form, so that no
+    later command pays the build (compiled.py: 25-35 s of CPU once per installation and form; for an
+    install step, e.g. after the virtual environment is made); the number of modules available."""
+    from analysis.fitting.compiled import solver
+    from analysis.models import REGISTRY
+
+    forms = {(s.compiled.module, s.compiled.function): s.compiled for s in REGISTRY.values() if s.compiled}
+    constants = (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL)
+    return sum(solver(form, constants) is not None for form in forms.values())
+
+
+def _levenberg_marquardt_compiled(
+    prob: Problem,
+    ctx: tuple[Any, tuple[Any, ...]],
+    u: np.ndarray,
+    tol: float,
+    max_iterations: int,
+    state: tuple[np.ndarray, ...] | None,
+    fix: np.ndarray | None,
+    budget: bool,
+    precise: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[np.ndarray, ...]] | None:
+    """`_levenberg_marquardt_2` as one call of the compiled solver (compiled.py, compiled_lm.py: the
+    same steps with the model's compiled form); the same return value, or None where the model
+    reported an error (the Python path then raises it)."""
+    lm2, tail = ctx
+    m, n = u.shape[0], prob.y.size
+    U = np.array(u, dtype=float, order="C")
+    if state is None:
+        C, H = np.empty(m), np.empty((m, 2, 2))
+        R, J, F0, DF = np.empty((m, n)), np.empty((m, n, 2)), np.empty((m, n)), np.empty((m, n, 2))
+        EX = np.empty(m, dtype=bool)
+    else:
+        R, J, C, H, F0, DF = (np.array(x, dtype=float, order="C") for x in state[:6])
+        EX = np.array(state[6], dtype=bool)
+    conv = np.zeros(m, dtype=bool)
+    info = np.zeros(3, dtype=np.int64)
+    fixed = np.zeros(2, dtype=bool) if fix is None else np.array(fix, dtype=bool)
+    it = lm2(U, C, H, R, J, F0, DF, EX, conv, info, state is not None, fixed, fix is not None, budget,
+             precise, float(tol), int(max_iterations), prob.y, prob.w, prob.lower, prob.upper, *tail)
+    if info[2]:
+        return None
+    prob.evaluations += int(info[1])
+    return U, C, conv, int(it), (R, J, C, H, F0, DF, EX)
 
 
 def _stencil_2(
