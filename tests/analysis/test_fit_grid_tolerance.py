@@ -46,8 +46,10 @@ def _same_answer(fast, ref):
 # it stops depends on its path, down to rounding. It passed before SERIES4/SERIES5's stride changes,
 # then was a strict xfail (the Python solver: chi^2 1.06e-9 relative above the 1e-15 grid's, 490
 # against 413 evaluations); with the compiled solver (analysis/fitting/compiled.py, sums rounded in
-# another order) both grids take the same 413 evaluations and agree to 5.6e-11 relative. It is kept
-# with the others under the same limits; a change of the series' rounding can move it again.
+# another order) both grids take the same 413 evaluations and agree to 5.6e-11 relative. With
+# SERIES6's blocked kernel both solvers pass it (measured: compiled 2.9e-11, Python 4.4e-12
+# relative). It is kept with the others under the same limits; a change of the series' rounding
+# can move it again.
 PAIRS = [(*case, rel, seed) for rel, seed in [(0.001, 101), (0.01, 102), (0.1, 103)] for case in CASES]
 
 
