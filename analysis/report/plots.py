@@ -21,19 +21,44 @@ from analysis.draw_lock import DRAW_LOCK
 _PRELOAD: list[threading.Thread] = []  # the one matplotlib import started by `preload_matplotlib`
 
 
+def _import_without_set_docstrings() -> None:
+    """Import matplotlib's Figure and Agg canvas without writing the property tables of the
+    `set()` docstrings of the artist classes they define (matplotlib.artist.kwdoc, called by
+    `Artist.__init_subclass__` for every artist class: ~45 % of the import's CPU, 0.13-0.26 s
+    measured in 3 interleaved pairs). Only where this import is the process's first of
+    matplotlib.artist (a gonio command: nobody reads `help(Line2D.set)` there); `kwdoc` is restored
+    afterwards, so classes defined later get their full docstrings. The plots are the same."""
+    import sys
+
+    if "matplotlib.artist" in sys.modules:
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+
+        return
+    import matplotlib.artist as artist
+
+    kwdoc = artist.kwdoc
+    artist.kwdoc = lambda _artist: ""
+    try:
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+    finally:
+        artist.kwdoc = kwdoc
+
+
 def preload_matplotlib() -> None:
     """Start importing matplotlib's Figure and Agg canvas in a background thread (once), so that the
-    import (~0.4 s of CPU, most of it matplotlib writing its artists' docstrings) overlaps the work
-    done before the report is drawn: frame decoding and image kernels release the GIL. `figure`
-    imports them as usual: an import still running is waited for (Python's module lock), one that
-    failed is retried there and raises there. Not a daemon: the interpreter never exits mid-import."""
+    import (~0.4-0.7 s of CPU) overlaps the work done before the report is drawn: frame decoding
+    and image kernels release the GIL; the artists' `set()` docstrings are not written
+    (`_import_without_set_docstrings`). Called by the gonio commands only. `figure` imports them as
+    usual: an import still running is waited for (Python's module lock), one that failed is
+    retried there and raises there. Not a daemon: the interpreter never exits mid-import."""
     if _PRELOAD:
         return
 
     def run() -> None:
         try:
-            import matplotlib.backends.backend_agg  # noqa: F401
-            import matplotlib.figure  # noqa: F401
+            _import_without_set_docstrings()
         except Exception:  # noqa: BLE001 (the main thread's own import reports it)
             pass
 

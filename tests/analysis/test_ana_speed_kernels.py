@@ -190,6 +190,22 @@ def test_matplotlib_preload_is_started_once_and_finishes():
     assert plots.png_uri(plots.figure(2.0, 1.0)).startswith("data:image/png;base64,")
 
 
+def test_matplotlib_imported_without_set_docstrings_then_restored():
+    """The gonio commands' matplotlib import skips the artists' `set()` property tables and restores
+    matplotlib.artist.kwdoc after: a class defined later gets its full docstring (fresh process)."""
+    import subprocess
+
+    code = ("from analysis.report import plots\nplots._import_without_set_docstrings()\n"
+            "import matplotlib.artist as a, matplotlib.lines as l\n"
+            "class A(a.Artist): pass\n"
+            "print(a.kwdoc.__name__, 'Properties:' in (l.Line2D.set.__doc__ or ''), "
+            "'Properties:' in A.set.__doc__, plots.png_uri(plots.figure(2.0, 1.0))[:22])")
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=root).stdout.split()
+    assert out == ["kwdoc", "False", "True", "data:image/png;base64,"]
+
+
 @pytest.mark.parametrize("f", [2, 3, 5, 7, 8, 10])
 def test_detection_block_means_are_numpys_mean_bit_for_bit(f):
     """register._reduce (slice adds for f < 8) against the reshape mean it replaces, on a
