@@ -5,33 +5,26 @@ instead of one Python model call and stencil per iteration; and the start grid's
 Problem.grid_costs) in the same module.
 
 The function (compiled_lm.py) is built once per installation and compiled form with numba's
-ahead-of-time compiler into an extension module in numba's cache folder, as bk_series_compiled.py
-builds the series kernel, for the host's CPU: named by a hash of compiled_lm.py, problem.py's
-constants, the form's modules and stamp (the series kernel's own module name), the signatures,
-numba's installation, the interpreter and the CPU, written to a temporary file and
-renamed into place. The build takes 25-35 s of CPU (the series kernel is compiled into it again;
-24-33 s CPU, 40-80 s wall measured on a loaded 2-core machine), once per installation and compiled
-form (problem.prebuild_compiled builds them all, for an install step); a process
-loads it in ~2 ms (hash ~0.7 ms, load ~1 ms) without importing numba. Where it cannot be built (no C
-compiler, read-only folder) the fitter keeps its Python path (a warning says so, once per form).
+ahead-of-time compiler into an extension module in numba's cache folder by analysis/aot.py (as the
+series kernel is; the shared naming, lock and failure marker), for the host's CPU: named by a hash
+of compiled_lm.py, problem.py's constants, the form's module and sources (the series kernel's), the
+signatures, numba's installation, the interpreter and the CPU. The build takes 25-35 s of CPU (the
+series kernel is compiled into it again; 24-33 s CPU, 40-80 s wall measured on a loaded 2-core
+machine), once per installation and compiled form, up front in the install step (``python -m
+analysis.aot``, problem.compiled_targets); a process loads it in ~2 ms (hash ~0.7 ms, load ~1 ms)
+without importing numba. Where it cannot be built (no C compiler, read-only folder, an earlier
+failure's marker) the fitter keeps its Python path (a warning says so, once per form).
 """
 
 from __future__ import annotations
 
-import hashlib
-import importlib.machinery
-import importlib.util
-import os
-import platform
-import sys
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from analysis import aot
 from analysis.fitting.parameters import ParameterSet
-from analysis.models.bk_series_compiled import cache_dir
 from analysis.models.prepared_forms import CompiledForm
 
 PREFIX = "fit_lm2_aot_"
@@ -53,79 +46,27 @@ Constants = tuple[float, int, float, float]
 _SOLVERS: dict[tuple[str, str, Constants], Any] = {}
 
 
-def _source(module: str) -> bytes:
-    spec = importlib.util.find_spec(module)
-    if spec is None or spec.origin is None:
-        raise ImportError(f"{module}: not found")
-    return Path(spec.origin).read_bytes()
-
-
-def _numba_stamp() -> str:
-    """numba's installation without importing it (bk_series_compiled's stamp)."""
-    spec = importlib.util.find_spec("numba")
-    if spec is None or spec.origin is None:
-        raise ImportError("numba is not installed")
-    st = os.stat(spec.origin)
-    return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
-
-
-def _cpu_stamp() -> str:
-    """The processor the module is compiled for (the host's instruction set): /proc/cpuinfo's model
-    name and flags, else platform.processor(); a module built on one machine is never loaded on
-    another with a different CPU (a shared installation folder)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor()
-    return "\n".join([ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2])
-
-
 def module_path(form: CompiledForm, constants: Constants) -> Path:
     """The compiled solver's file for `form` and problem.py's `constants` (module docstring)."""
-    h = hashlib.sha256((_HERE / "compiled_lm.py").read_bytes())
-    h.update(repr(constants).encode())
-    for mod in (form.module, *form.sources):
-        h.update(_source(mod))
-    stamp = form.stamp() if form.stamp is not None else ""
-    for part in (form.module, form.function, stamp, SIGNATURE, COSTS_SIGNATURE, _numba_stamp(), sys.version,
-                 platform.machine(), _cpu_stamp()):
-        h.update(part.encode())
-    return cache_dir() / f"{PREFIX}{h.hexdigest()[:16]}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+    sources = (_HERE / "compiled_lm.py", *(aot.source_file(m) for m in (form.module, *form.sources)))
+    parts = (repr(constants), form.module, form.function, SIGNATURE, COSTS_SIGNATURE)
+    return aot.module_path(PREFIX, sources, parts)
 
 
-def build(form: CompiledForm, constants: Constants, path: Path) -> None:
-    """Compile the solver with `form` into the extension module `path` (imports numba)."""
-    import importlib
-    import tempfile
+def target(form: CompiledForm, constants: Constants) -> aot.Target:
+    """The solver's module with `form` for analysis/aot.py (its build and the install step)."""
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # numba.pycc announces its future deprecation
-        from numba.pycc import CC
+    def configure(cc: Any) -> None:
+        import importlib
 
         from analysis.fitting import compiled_lm
 
         values = getattr(importlib.import_module(form.module), form.function)
-        name = path.name.split(".", 1)[0]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
-            cc = CC(name)
-            cc.output_dir = tmp
-            cc.verbose = False
-            cc.target_cpu = "host"  # numba.pycc's default is the generic x86-64 (SSE2, no FMA)
-            cc.export("lm2", SIGNATURE)(compiled_lm.make_lm2(values, constants))
-            cc.export("costs", COSTS_SIGNATURE)(compiled_lm.make_costs(values, constants[0]))
-            cc.compile()
-            built = next(Path(tmp).glob(name + ".*"))
-            os.replace(built, path)
+        cc.export("lm2", SIGNATURE)(compiled_lm.make_lm2(values, constants))
+        cc.export("costs", COSTS_SIGNATURE)(compiled_lm.make_costs(values, constants[0]))
 
-
-def _load(path: Path) -> Any:
-    spec = importlib.util.spec_from_file_location(path.name.split(".", 1)[0], path)
-    if spec is None or spec.loader is None:
-        raise ImportError(f"{path}: not an extension module")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return aot.Target(f"fit solver {form.module.rsplit('.', 1)[-1]}.{form.function}",
+                      module_path(form, constants), configure)
 
 
 def solver(form: CompiledForm, constants: Constants) -> Any:
@@ -134,15 +75,7 @@ def solver(form: CompiledForm, constants: Constants) -> Any:
     built (the fitter's Python path), remembered per process."""
     key = (form.module, form.function, constants)
     if key not in _SOLVERS:
-        try:
-            path = module_path(form, constants)
-            if not path.exists():
-                build(form, constants, path)
-            _SOLVERS[key] = _load(path)
-        except Exception as exc:  # no C compiler, no numba, read-only folder: the Python path works
-            warnings.warn(f"fit: compiled solver unavailable ({type(exc).__name__}: {exc}); "
-                          "using the Python path", stacklevel=2)
-            _SOLVERS[key] = None
+        _SOLVERS[key] = aot.obtain(lambda: target(form, constants), "fit: compiled solver", "the Python path")
     return _SOLVERS[key]
 
 

@@ -655,16 +655,16 @@ def _levenberg_marquardt(
     return u, cost, converged, it, (r, jac, cost, hess, f0, df, exact)
 
 
-def prebuild_compiled() -> int:
-    """Build (or load) the compiled solver of every registry model with a compiled form, so that no
-    later command pays the build (compiled.py: 25-35 s of CPU once per installation and form; for an
-    install step, e.g. after the virtual environment is made); the number of modules available."""
-    from analysis.fitting.compiled import solver
+def compiled_targets() -> list[Any]:
+    """The compiled solver (analysis/aot.Target) of every distinct compiled form of the registry,
+    with this module's constants: what the install step (``python -m analysis.aot``) builds, so that
+    no fit pays the build (compiled.py: 25-35 s of CPU once per installation and form)."""
+    from analysis.fitting.compiled import target
     from analysis.models import REGISTRY
 
     forms = {(s.compiled.module, s.compiled.function): s.compiled for s in REGISTRY.values() if s.compiled}
     constants = (BAD_COST, EXTRA_ITERATIONS, H_REL, H2_REL)
-    return sum(solver(form, constants) is not None for form in forms.values())
+    return [target(form, constants) for form in forms.values()]
 
 
 def _levenberg_marquardt_compiled(

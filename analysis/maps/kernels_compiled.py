@@ -7,15 +7,15 @@ beside the frames' decoding and the window analysis.
 As for the B-K series kernel (`analysis.models.bk_series_compiled`): built once per installation
 (and again whenever scan_kernel.py, numba, Python or the processor change) with numba's
 ahead-of-time compiler (``numba.pycc``) from the same Python functions the JIT path compiles,
-into the folder numba caches in (``NUMBA_CACHE_DIR``, else ``analysis/maps/__pycache__``),
-written to a temporary folder and renamed into place (concurrent processes never load a partial
-file). Each module is compiled with the options of its functions' ``@njit`` (nogil: the wrapper
-releases the GIL around the call, so the fit's strips run on every core; error_model "numpy";
+by analysis/aot.py (the shared naming, lock, failure marker and the install step ``python -m
+analysis.aot``), into numba's cache folder (``NUMBA_CACHE_DIR``, else ``analysis/__pycache__``).
+Each module is compiled with the options of its functions' ``@njit`` (nogil: the wrapper releases
+the GIL around the call, so the fit's strips run on every core; error_model "numpy";
 the scan's fastmath flags) for the host processor, as the JIT compiles them: the same machine
 code paths, the same results (tests/analysis/test_map_kernels_compiled.py). numba.pycc takes
 one option set per module, so the scan (fastmath) and the other kernels are two modules.
-Where the build is impossible (no C compiler, read-only folder) the kernels are numba's JIT
-dispatchers with their disk cache, as before.
+Where the build is impossible (no C compiler, read-only folder, an earlier failure's marker) the
+kernels are numba's JIT dispatchers with their disk cache, as before.
 
 `kernels()` returns a namespace with scan_starts, refine, marginal_var and entry_weights (the
 last dispatching on float32 / float64 input); arguments as in scan_kernel.py, checked here for
@@ -24,21 +24,17 @@ the dtype and layout each compiled signature needs (a compiled function does not
 
 from __future__ import annotations
 
-import hashlib
-import importlib.machinery
-import importlib.util
-import os
-import platform
+import contextlib
 import re
-import sys
 import threading
-import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+
+from analysis import aot
 
 KERNEL_SOURCE = Path(__file__).with_name("scan_kernel.py")
 PREFIX = "map_kernels_aot_"
@@ -81,94 +77,56 @@ MODULES = (
 )
 
 
-def cache_dir() -> Path:
-    """Where the compiled modules live: numba's cache folder."""
-    env = os.environ.get("NUMBA_CACHE_DIR")
-    return Path(env) if env else Path(__file__).with_name("__pycache__")
-
-
-def _stamp() -> str:
-    """numba's installation (path, size and time of its __init__.py, without importing it) and the
-    processor's model and feature flags (the modules are compiled for the host processor)."""
-    spec = importlib.util.find_spec("numba")
-    if spec is None or spec.origin is None:
-        raise ImportError("numba is not installed")
-    st = os.stat(spec.origin)
-    cpu = ""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = "".join(line for line in fh if line.startswith(("model name", "flags"))).split("\n\n")[0]
-    except OSError:
-        cpu = platform.processor()
-    return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}:{hashlib.sha256(cpu.encode()).hexdigest()}"
-
-
 def module_path(part: str) -> Path:
     """The compiled module of one part, named by a hash of everything that makes it valid."""
-    h = hashlib.sha256(KERNEL_SOURCE.read_bytes())
-    for name, fastmath, exports in MODULES:
-        if name == part:
-            h.update(repr((fastmath, sorted(exports.items()))).encode())
-    for extra in (_stamp(), sys.version, platform.machine()):
-        h.update(extra.encode())
-    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    return cache_dir() / f"{PREFIX}{part}_{h.hexdigest()[:16]}{suffix}"
+    _, fastmath, exports = next(m for m in MODULES if m[0] == part)
+    return aot.module_path(f"{PREFIX}{part}_", (KERNEL_SOURCE,), (repr((fastmath, sorted(exports.items()))),))
 
 
-def _load(path: Path) -> Any:
-    name = path.name.split(".", 1)[0]
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ImportError(f"{path}: not an extension module")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+@contextlib.contextmanager
+def _njit_options(fastmath: tuple[str, ...]) -> Iterator[None]:
+    """numba.pycc compiles every export with one `Flags()` of its own, without the @njit options;
+    they are set for this build only (under numba's compiler lock, which pycc's compile holds too,
+    so no other build in the process sees them)."""
+    from numba.core import cpu
+    from numba.core.compiler import Flags
+    from numba.core.compiler_lock import global_compiler_lock
+    from numba.pycc import compiler as pycc_compiler
+
+    def flags() -> Flags:
+        f = Flags()
+        f.release_gil = True  # @njit(nogil=True)
+        f.error_model = "numpy"
+        if fastmath:
+            f.fastmath = cpu.FastMathOptions(set(fastmath))
+        return f
+
+    with global_compiler_lock:
+        saved = pycc_compiler.Flags
+        pycc_compiler.Flags = flags
+        try:
+            yield
+        finally:
+            pycc_compiler.Flags = saved
 
 
-def build(part: str, path: Path) -> None:
-    """Compile one part into the extension module ``path`` (numba.pycc; imports numba). numba.pycc
-    compiles every export with one `Flags()` of its own, without the @njit options; they are set
-    for this build only (under numba's compiler lock, which pycc's compile holds too, so no other
-    build in the process sees them)."""
-    import tempfile
+def target(part: str) -> aot.Target:
+    """One part of MODULES as an analysis/aot.py target (its build and the install step)."""
+    _, fastmath, exports = next(m for m in MODULES if m[0] == part)
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # numba.pycc announces its future deprecation
-        from numba.core import cpu
-        from numba.core.compiler import Flags
-        from numba.core.compiler_lock import global_compiler_lock
-        from numba.pycc import CC
-        from numba.pycc import compiler as pycc_compiler
-
+    def configure(cc: Any) -> None:
         from analysis.maps import scan_kernel
 
-        _, fastmath, exports = next(m for m in MODULES if m[0] == part)
+        for exported, (kernel, signature) in exports.items():
+            cc.export(exported, signature)(getattr(scan_kernel, kernel).py_func)
 
-        def flags() -> Flags:
-            f = Flags()
-            f.release_gil = True  # @njit(nogil=True)
-            f.error_model = "numpy"
-            if fastmath:
-                f.fastmath = cpu.FastMathOptions(set(fastmath))
-            return f
+    return aot.Target(f"map kernels {part}", module_path(part), configure,
+                      lambda: _njit_options(fastmath))
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        name = path.name.split(".", 1)[0]
-        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp, global_compiler_lock:
-            cc = CC(name)
-            cc.output_dir = tmp
-            cc.verbose = False
-            cc.target_cpu = "host"
-            for exported, (kernel, signature) in exports.items():
-                cc.export(exported, signature)(getattr(scan_kernel, kernel).py_func)
-            saved = pycc_compiler.Flags
-            pycc_compiler.Flags = flags
-            try:
-                cc.compile()
-            finally:
-                pycc_compiler.Flags = saved
-            built = next(Path(tmp).glob(name + ".*"))
-            os.replace(built, path)
+
+def targets() -> list[aot.Target]:
+    """Every part's target."""
+    return [target(part) for part, _, _ in MODULES]
 
 
 _DTYPES = {"f8": np.dtype(np.float64), "f4": np.dtype(np.float32), "i8": np.dtype(np.int64)}
@@ -232,13 +190,13 @@ def kernels() -> SimpleNamespace:
 
 
 def _compiled_or_jit() -> SimpleNamespace:
-    try:
-        mods = {}
-        for part, _, _ in MODULES:
-            path = module_path(part)
-            if not path.exists():
-                build(part, path)
-            mods[part] = _load(path)
+    mods = {}
+    for part, _, _ in MODULES:
+        mod = aot.obtain(lambda part=part: target(part), "map kernels: ahead-of-time modules", "numba's JIT")
+        if mod is None:
+            break
+        mods[part] = mod
+    else:
         scan, fit = mods["scan"], mods["fit"]
         sig = {name: signature for _, _, exports in MODULES for name, (_, signature) in exports.items()}
         return SimpleNamespace(
@@ -251,18 +209,12 @@ def _compiled_or_jit() -> SimpleNamespace:
             ),
             compiled=True,
         )
-    except Exception as exc:  # no C compiler, read-only folder, a failed link: the JIT path works
-        warnings.warn(
-            f"map kernels: ahead-of-time modules unavailable ({type(exc).__name__}: {exc}); "
-            "using numba's JIT",
-            stacklevel=3,
-        )
-        from analysis.maps import scan_kernel
+    from analysis.maps import scan_kernel
 
-        return SimpleNamespace(
-            scan_starts=scan_kernel.scan_starts,
-            refine=scan_kernel.refine,
-            marginal_var=scan_kernel.marginal_var,
-            entry_weights=scan_kernel.entry_weights,
-            compiled=False,
-        )
+    return SimpleNamespace(
+        scan_starts=scan_kernel.scan_starts,
+        refine=scan_kernel.refine,
+        marginal_var=scan_kernel.marginal_var,
+        entry_weights=scan_kernel.entry_weights,
+        compiled=False,
+    )

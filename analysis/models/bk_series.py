@@ -189,6 +189,14 @@ def _kernel() -> Any:
     return _KERNEL[0]
 
 
+def kernel_tables(tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The series kernel's tables at tolerance `tol`: (tabs, gh, the rules of the level `tol` picks:
+    "loose" for tol >= 1e-7, "mid" for tol >= 1e-11, else "tight"); the one place that choice is
+    made (the compiled fitter's form reads it too, prepared_forms.series_compiled)."""
+    tabs, gh, rules = _tables()
+    return tabs, gh, rules["loose" if tol >= 1e-7 else ("mid" if tol >= 1e-11 else "tight")]
+
+
 def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bool) -> SeriesResult:
     series_kernel = _kernel()
     if not (1e-16 <= tol <= 1e-2):
@@ -198,12 +206,11 @@ def _series(kind: Kind, g: np.ndarray, vxy_t: np.ndarray, tol: float, over_g: bo
     if g.shape != q.shape:
         g, q = np.broadcast_arrays(g, q)
     shape = g.shape
-    tabs, gh, rules = _tables()
-    level = "loose" if tol >= 1e-7 else ("mid" if tol >= 1e-11 else "tight")
+    tabs, gh, rules = kernel_tables(tol)
     out = np.empty((3,) + shape)
     nterms = np.empty(shape, dtype=np.int64)
     quad = np.empty(shape, dtype=np.bool_)
-    bad = series_kernel(kind == "gauss", _flat(g), _flat(q), float(tol), over_g, tabs, gh, rules[level],
+    bad = series_kernel(kind == "gauss", _flat(g), _flat(q), float(tol), over_g, tabs, gh, rules,
                         out.reshape(3, -1), nterms.reshape(-1), quad.reshape(-1))
     if bad:
         raise ValueError("g must be finite and >= 0" if bad == 1 else "vxy_t must be finite and >= 0")

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .bk_closed_forms import ROUGH_WAVELENGTH_UM
-from .bk_series import DEFAULT_TOL, _tables, exponential_series, gaussian_series
+from .bk_series import DEFAULT_TOL, exponential_series, gaussian_series, kernel_tables
 from .geometry import Geometry
 
 Form = Callable[..., np.ndarray]
@@ -266,23 +266,14 @@ class CompiledForm:
     natural units, into out (n, m), with the signature of analysis/models/compiled_series.py;
     `geometry(geo)` gives its geometry rows (rows, n) at a prepared geometry (None: the form does
     not apply there, the fitter's Python path is used); `tables(tol)` the arrays it reads besides
-    (three 2-d float arrays); `sources`: the modules compiled into the solver with it, and `stamp()`
-    a string naming whatever else it compiles in (both are part of the compiled module's name, so a
-    change rebuilds it)."""
+    (three 2-d float arrays); `sources`: the other modules compiled into the solver with it (their
+    source is part of the compiled module's name with `module`'s, so a change rebuilds it)."""
 
     module: str
     function: str
     geometry: Callable[[Geometry], np.ndarray | None] = field(repr=False)
     tables: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]] = field(repr=False)
     sources: tuple[str, ...] = ()
-    stamp: Callable[[], str] | None = field(default=None, repr=False)
-
-
-def _series_tables(tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The series kernel's tables at tolerance `tol` (bk_series._series's choice of level)."""
-    tabs, gh, rules = _tables()
-    level = "loose" if tol >= 1e-7 else ("mid" if tol >= 1e-11 else "tight")
-    return tabs, gh, rules[level]
 
 
 def series_compiled(factor: str, correlation: str) -> CompiledForm | None:
@@ -307,15 +298,6 @@ def series_compiled(factor: str, correlation: str) -> CompiledForm | None:
         "analysis.models.compiled_series",
         "gauss_values" if correlation == "gauss" else "exp_values",
         rows,
-        _series_tables,
-        ("analysis.models.compiled_series",),
-        _series_kernel_stamp,
+        kernel_tables,
+        ("analysis.models.bk_series_kernel", "analysis.models.vexp"),
     )
-
-
-def _series_kernel_stamp() -> str:
-    """The series kernel's identity: the name of its ahead-of-time module (bk_series_compiled, a
-    hash of the kernel's sources and of what it is compiled for)."""
-    from .bk_series_compiled import module_path
-
-    return module_path().name

@@ -103,10 +103,10 @@ def test_compiled_solver_only_where_the_registry_gives_a_compiled_form():
     assert _problem("vh-series", {}).compiled() is None
 
 
-def test_no_compiled_solver_means_the_python_path(monkeypatch, synth):
+def test_no_compiled_solver_means_the_python_path(monkeypatch, synth, tmp_path):
     """Where the solver cannot be built (here: a build that fails) the fit warns once and takes the
     Python path, with the same answer."""
-    from analysis.fitting import compiled
+    from analysis.fitting import compiled, compiled_lm
 
     model, truth, fixed = CASES[1]
     y, se = synth.noisy_curve(model, ANGLES, truth, 0.01, 5)
@@ -116,8 +116,8 @@ def test_no_compiled_solver_means_the_python_path(monkeypatch, synth):
         raise OSError("no C compiler")
 
     monkeypatch.setattr(compiled, "_SOLVERS", {})
-    monkeypatch.setattr(compiled, "module_path", lambda *a: compiled.cache_dir() / "absent-fit7-test.so")
-    monkeypatch.setattr(compiled, "build", broken)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(compiled_lm, "make_lm2", broken)
     with pytest.warns(UserWarning, match="compiled solver unavailable"):
         got = fit_model(model, y, se, ANGLES, fixed=fixed)
     assert got.evaluations == ref.evaluations
@@ -171,11 +171,16 @@ def test_compiled_grid_costs_match_the_python_costs(monkeypatch, synth, fixed, t
     np.testing.assert_allclose(fast[ok], ref[ok], rtol=1e-12)
 
 
-def test_prebuild_makes_every_compiled_form_available():
-    """problem.prebuild_compiled (for an install step) builds or loads one module per distinct
-    compiled form of the registry (the B-K series: Gaussian and exponential correlation)."""
+def test_the_install_step_builds_every_compiled_form():
+    """problem.compiled_targets (what `python -m analysis.aot` builds) names one module per distinct
+    compiled form of the registry (the B-K series: Gaussian and exponential correlation), and each
+    is available."""
+    from analysis import aot
     from analysis.models import REGISTRY
 
     forms = {(s.compiled.module, s.compiled.function) for s in REGISTRY.values() if s.compiled is not None}
     assert len(forms) == 2
-    assert problem_module.prebuild_compiled() == len(forms)
+    targets = problem_module.compiled_targets()
+    assert len({t.path for t in targets}) == len(forms)
+    for t in targets:
+        assert aot.obtain(lambda t=t: t, "fit: compiled solver", "the Python path") is not None

@@ -127,15 +127,17 @@ def test_arguments_the_compiled_signature_cannot_read_are_refused() -> None:
 def test_jit_fallback_where_the_modules_cannot_be_built(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
-    """No C compiler or a read-only cache folder: a one-line warning and numba's JIT kernels."""
+    """No C compiler (a build that fails): a one-line warning and numba's JIT kernels; no module is
+    left in the cache folder, only the failure's marker."""
 
-    def no_compiler(part: str, path: Path) -> None:
+    def no_compiler(fastmath: tuple[str, ...]) -> None:
         raise OSError("no C compiler")
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(kernels_compiled, "build", no_compiler)
+    monkeypatch.setattr(kernels_compiled, "_njit_options", no_compiler)
     monkeypatch.setattr(kernels_compiled, "_KERNELS", None)
     with pytest.warns(UserWarning, match="ahead-of-time modules unavailable.*no C compiler"):
         k = kernels_compiled.kernels()
     assert not k.compiled and k.scan_starts is scan_kernel.scan_starts
-    assert not list(tmp_path.glob(kernels_compiled.PREFIX + "*"))
+    left = sorted(p.name.rsplit(".", 1)[-1] for p in tmp_path.glob(kernels_compiled.PREFIX + "*"))
+    assert left == ["failed", "lock"]  # the failure's marker and the build's lock file, no module

@@ -249,14 +249,14 @@ def test_compiled_module_and_jit_dispatcher_agree() -> None:
     aot = load_kernel()
     assert aot is not jit
     g, q = _sample(np.random.default_rng(12), 400)
-    tabs, gh, rules = bk_series._tables()
+    tabs, gh, mid = bk_series.kernel_tables(1e-10)
     for kernel_kind in (True, False):
         outs = []
         for kernel in (aot, jit):
             out = np.empty((3, g.size))
             nterms = np.empty(g.size, dtype=np.int64)
             quad = np.empty(g.size, dtype=np.bool_)
-            assert kernel(kernel_kind, g, q, 1e-10, False, tabs, gh, rules["mid"], out, nterms, quad) == 0
+            assert kernel(kernel_kind, g, q, 1e-10, False, tabs, gh, mid, out, nterms, quad) == 0
             outs.append((out, nterms, quad))
         (o1, n1, q1), (o2, n2, q2) = outs
         assert np.array_equal(n1, n2) and np.array_equal(q1, q2)
@@ -267,19 +267,21 @@ def test_compiled_module_and_jit_dispatcher_agree() -> None:
 
 def test_jit_fallback_where_the_module_cannot_be_built(monkeypatch: pytest.MonkeyPatch,
                                                        tmp_path: Path) -> None:
-    """No C compiler or a read-only cache folder: a one-line warning and numba's JIT kernel."""
+    """No C compiler (a build that fails): a one-line warning naming the marker and numba's JIT
+    kernel; no module is left in the cache folder."""
     from analysis.models import bk_series_compiled
     from analysis.models.bk_series_kernel import series_kernel as jit
 
-    def no_compiler(path: Path) -> None:
+    def no_compiler(cc: object) -> None:
         raise OSError("no C compiler")
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(bk_series_compiled, "build", no_compiler)
-    with pytest.warns(UserWarning, match="ahead-of-time kernel unavailable.*no C compiler"):
+    monkeypatch.setattr(bk_series_compiled, "_configure", no_compiler)
+    with pytest.warns(UserWarning, match="ahead-of-time kernel unavailable.*no C compiler.*failed to retry"):
         kernel = bk_series_compiled.load_kernel()
     assert kernel is jit
-    assert not list(tmp_path.glob(bk_series_compiled.PREFIX + "*"))
+    left = sorted(p.name.rsplit(".", 1)[-1] for p in tmp_path.glob(bk_series_compiled.PREFIX + "*"))
+    assert left == ["failed", "lock"]  # the failure's marker and the build's lock file, no module
 
 
 def test_any_input_layout_reaches_the_one_compiled_signature() -> None:

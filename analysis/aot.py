@@ -1,0 +1,268 @@
+"""Ahead-of-time builds of goniorig's compiled modules (numba.pycc extension modules), in one place:
+the B-K series kernel (analysis/models/bk_series_compiled.py), the fitter's compiled solvers
+(analysis/fitting/compiled.py, one per registry CompiledForm) and the map's scan kernels
+(analysis/maps/kernels_compiled.py). Each of those keeps only its exports, signatures, options and
+hash parts; this module names, builds and loads the files.
+
+- **Name** (`module_path`): a hash of the module's sources, its own parts (signatures, options) and
+  what makes a compiled file valid on this installation (`host_stamps`: numba's installation,
+  without importing numba; the interpreter; the machine; the CPU's model and flags, since every
+  module is compiled for the host's instruction set). Any change gives a new name: a rebuild.
+- **Build** (`build`): the cache folder's writability is checked first (a temporary build folder
+  is made in it) before numba is imported; an ``fcntl.flock`` on ``<path>.lock`` is held around
+  re-checking that the file is still absent and building it, so a second process waits and then
+  loads the first one's module; the module is compiled into the temporary folder and renamed into
+  place (``os.replace``: no process ever loads a partial file). A failed build writes
+  ``<path>.failed`` (its one-line reason); while that marker exists no process builds again, nor
+  imports numba for it: `obtain` warns once per process that the JIT/Python fallback is used and
+  that deleting the marker retries.
+- **Install** (``python -m analysis.aot``, `main`; the Makefile runs it after ``pip install``):
+  builds every module, two at a time in separate processes, one line per module (built / cached /
+  failed, wall and CPU seconds); it always exits 0, since every module has a working fallback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import importlib.machinery
+import importlib.util
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import AbstractContextManager
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+_WARNED: set[tuple[str, Path | None]] = set()
+
+
+class BuildFailed(RuntimeError):
+    """A module whose earlier build failed (its ``.failed`` marker exists): not built again."""
+
+
+@dataclass(frozen=True)
+class Target:
+    """One compiled module: its file, `configure(cc)` adding its exports to a numba.pycc CC, and
+    optionally `around()`, a context entered around ``cc.compile()`` (compiler options)."""
+
+    name: str
+    path: Path
+    configure: Callable[[Any], None] = field(repr=False)
+    around: Callable[[], AbstractContextManager[Any]] | None = field(default=None, repr=False)
+
+
+def cache_dir() -> Path:
+    """Where the compiled modules live: numba's cache folder (``NUMBA_CACHE_DIR``), else
+    ``analysis/__pycache__``."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    return Path(env) if env else Path(__file__).with_name("__pycache__")
+
+
+def numba_stamp() -> str:
+    """numba's installation, without importing it (nor importlib.metadata: ~50 ms): the path, size
+    and modification time of its __init__.py, which an upgrade or a reinstall changes."""
+    spec = importlib.util.find_spec("numba")
+    if spec is None or spec.origin is None:
+        raise ImportError("numba is not installed")
+    st = os.stat(spec.origin)
+    return f"{spec.origin}:{st.st_size}:{st.st_mtime_ns}"
+
+
+def cpu_stamp() -> str:
+    """The processor the modules are compiled for (``target_cpu = "host"``): /proc/cpuinfo's first
+    model name and flags lines, else platform.processor(). A module built on one machine is never
+    loaded on another with a different CPU (a shared installation folder)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor()
+    return "\n".join([ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2])
+
+
+def host_stamps() -> tuple[str, ...]:
+    """What makes a compiled file valid here besides its sources: numba, the interpreter, the machine
+    and the CPU."""
+    return (numba_stamp(), sys.version, platform.machine(), cpu_stamp())
+
+
+def module_path(prefix: str, sources: Iterable[Path], parts: Iterable[str]) -> Path:
+    """The compiled module's file in `cache_dir()`: `prefix` and a hash of the `sources` files'
+    bytes, the module's own `parts` (signatures, options) and `host_stamps()`."""
+    h = hashlib.sha256()
+    for src in sources:
+        h.update(Path(src).read_bytes())
+    for part in (*parts, *host_stamps()):
+        h.update(part.encode())
+    return cache_dir() / f"{prefix}{h.hexdigest()[:16]}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+
+
+def source_file(module: str) -> Path:
+    """The source file of an importable module (found without importing it)."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise ImportError(f"{module}: not found")
+    return Path(spec.origin)
+
+
+def _module_name(path: Path) -> str:
+    return path.name.split(".", 1)[0]
+
+
+def _marker(path: Path) -> Path:
+    return path.with_name(path.name + ".failed")
+
+
+def load(path: Path) -> ModuleType:
+    """The extension module at `path`, imported under its file's stem."""
+    spec = importlib.util.spec_from_file_location(_module_name(path), path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"{path}: not an extension module")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _check_marker(path: Path) -> None:
+    marker = _marker(path)
+    if marker.exists():
+        try:
+            reason = marker.read_text().strip() or "unknown reason"
+        except OSError as exc:
+            reason = f"unreadable marker ({exc})"
+        raise BuildFailed(f"an earlier build failed: {reason}; delete {marker} to retry")
+
+
+@contextlib.contextmanager
+def _locked(lock: Path) -> Iterator[None]:
+    with open(lock, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def build(path: Path, configure: Callable[[Any], None],
+          around: Callable[[], AbstractContextManager[Any]] | None = None) -> bool:
+    """Build the extension module `path` (module docstring): `configure(cc)` exports its functions
+    on a numba.pycc CC compiling for the host CPU; `around()` is entered around ``cc.compile()``.
+    True if this call built it, False if it existed (or another process built it meanwhile).
+    Raises BuildFailed while ``<path>.failed`` exists, OSError where the folder is not writable
+    (both before numba is imported), and the build's own error after writing the marker."""
+    if path.exists():
+        return False
+    _check_marker(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp, \
+            _locked(path.with_name(path.name + ".lock")):
+        if path.exists():  # built by another process while this one waited for the lock
+            return False
+        _check_marker(path)
+        name = _module_name(path)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # numba.pycc announces its future deprecation
+                from numba.pycc import CC
+
+                cc = CC(name)
+                cc.output_dir = tmp
+                cc.verbose = False
+                cc.target_cpu = "host"  # numba.pycc's default is the generic x86-64 (SSE2, no FMA)
+                configure(cc)
+                with around() if around is not None else contextlib.nullcontext():
+                    cc.compile()
+            built = next(Path(tmp).glob(name + ".*"))
+            os.replace(built, path)
+        except Exception as exc:
+            reason = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
+            _marker(path).write_text(reason + "\n")
+            for left in Path(tempfile.gettempdir()).glob(f"pycc-build-{name}-*"):
+                shutil.rmtree(left, ignore_errors=True)  # pycc leaves its folder when it fails
+            raise
+    return True
+
+
+def obtain(make: Callable[[], Target], what: str, fallback: str) -> ModuleType | None:
+    """The module of the target `make()` names, built first if there is none; None where it cannot
+    be named (no numba), built or loaded, with one warning per process and file naming the
+    `fallback` (and the marker to delete to retry)."""
+    path = None
+    try:
+        target = make()
+        path = target.path
+        build(target.path, target.configure, target.around)
+        return load(target.path)
+    except Exception as exc:  # no C compiler, read-only folder, a failed link: the fallback works
+        if (what, path) not in _WARNED:
+            _WARNED.add((what, path))
+            retry = ""
+            if path is not None and not isinstance(exc, BuildFailed) and _marker(path).exists():
+                retry = f"; delete {_marker(path)} to retry"
+            warnings.warn(f"{what} unavailable ({type(exc).__name__}: {exc}); using {fallback}{retry}",
+                          stacklevel=3)
+        return None
+
+
+def targets() -> list[Target]:
+    """Every compiled module of goniorig: the series kernel, each registry compiled form's solver,
+    the map's kernels."""
+    from analysis.fitting.problem import compiled_targets
+    from analysis.maps import kernels_compiled
+    from analysis.models import bk_series_compiled
+
+    return [bk_series_compiled.target(), *compiled_targets(), *kernels_compiled.targets()]
+
+
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def _install(index: int) -> tuple[str, str, float, float, str]:
+    """Build targets()[index] in this (worker) process: (name, status, wall s, CPU s, reason)."""
+    t0, c0 = time.perf_counter(), _cpu()
+    target = targets()[index]
+    try:
+        status = "built" if build(target.path, target.configure, target.around) else "cached"
+        load(target.path)
+        reason = ""
+    except Exception as exc:
+        status, reason = "failed", f"{type(exc).__name__}: {exc}"
+    return target.name, status, time.perf_counter() - t0, _cpu() - c0, reason
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m analysis.aot``: build every compiled module, two at a time in separate processes;
+    one line each; exit status 0 even where builds fail (the fallbacks work)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    t0, c0 = time.perf_counter(), _cpu()
+    n = len(targets())
+    print(f"goniorig: building {n} compiled modules ahead of time into {cache_dir()} "
+          "(once per installation; 15-40 s CPU each when absent)", flush=True)
+    failed = 0
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=2, mp_context=ctx, max_tasks_per_child=1) as pool:
+        for fut in as_completed([pool.submit(_install, i) for i in range(n)]):
+            name, status, wall, cpu, reason = fut.result()
+            failed += status == "failed"
+            tail = f": {reason}" if reason else ""
+            print(f"  {name:<28} {status:<7} {wall:6.1f} s wall {cpu:6.1f} s CPU{tail}", flush=True)
+    print(f"goniorig: compiled modules ready in {time.perf_counter() - t0:.1f} s wall, "
+          f"{_cpu() - c0:.1f} s CPU ({failed} failed: those use numba's JIT or the Python path)",
+          flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""analysis/aot.py, the ahead-of-time build of the compiled modules, on a toy module (one 3-line
+function: a build costs seconds): the lock (two processes, one builds, the other loads its module),
+the failure marker (written by a failed build; the next process neither builds nor imports numba,
+and warns once), an unwritable folder (no numba import, the fallback) and a stale source (a new
+name, a rebuild)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from analysis import aot
+
+ROOT = Path(__file__).resolve().parents[2]
+SIGNATURE = "f8(f8, f8)"
+TOY = "K = {k}\n\n\ndef add(a, b):\n    return a + b + K\n"
+
+# the toy target, as a subprocess builds it: argv = source file, then what to do
+HELPER = """
+import sys, time, warnings
+from pathlib import Path
+from analysis import aot
+
+src = Path(sys.argv[1])
+
+def configure(cc):
+    ns = {"__name__": "toy"}
+    exec(src.read_text(), ns)
+    if "fail" in ns:
+        raise RuntimeError("link failed: no Python headers")
+    cc.export("add", "f8(f8, f8)")(ns["add"])
+
+def make():
+    return aot.Target("toy", aot.module_path("toy_aot_", [src], ["f8(f8, f8)"]), configure)
+
+if sys.argv[2] == "race":
+    Path(sys.argv[3]).touch()
+    while not Path(sys.argv[4]).exists():
+        time.sleep(0.01)
+    t = make()
+    built = aot.build(t.path, t.configure)
+    print(built, aot.load(t.path).add(1.0, 2.0))
+else:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = [aot.obtain(make, "toy: ahead-of-time module", "the Python path") for _ in range(2)]
+    print(got == [None, None], "numba" in sys.modules, len(caught))
+    for w in caught:
+        print(w.message)
+"""
+
+
+def _env(cache: Path) -> dict[str, str]:
+    return {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(ROOT)}
+
+
+def _helper(tmp_path: Path, cache: Path, *args: str) -> subprocess.Popen[str]:
+    script = tmp_path / "helper.py"
+    script.write_text(HELPER)
+    return subprocess.Popen([sys.executable, str(script), *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT, env=_env(cache))
+
+
+def _out(proc: subprocess.Popen[str]) -> list[str]:
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    return out.splitlines()
+
+
+def _toy(tmp_path: Path, k: int = 1, fail: bool = False) -> Path:
+    src = tmp_path / "toy_src.py"
+    src.write_text(TOY.format(k=k) + ("fail = True\n" if fail else ""))
+    return src
+
+
+def _target(src: Path) -> aot.Target:
+    def configure(cc: object) -> None:
+        ns: dict[str, object] = {"__name__": "toy"}
+        exec(src.read_text(), ns)
+        cc.export("add", SIGNATURE)(ns["add"])  # type: ignore[attr-defined]
+
+    return aot.Target("toy", aot.module_path("toy_aot_", [src], [SIGNATURE]), configure)
+
+
+def test_two_processes_building_one_module_build_it_once(tmp_path: Path) -> None:
+    """Both processes find no module and call build at the same moment: the lock makes one build
+    and the other wait, then load the first one's module (without it both would build)."""
+    src, cache = _toy(tmp_path), tmp_path / "cache"
+    go = tmp_path / "go"
+    procs = [_helper(tmp_path, cache, str(src), "race", str(tmp_path / f"ready{i}"), str(go))
+             for i in range(2)]
+    deadline = time.monotonic() + 120
+    while not all((tmp_path / f"ready{i}").exists() for i in range(2)):
+        assert time.monotonic() < deadline, "helpers did not start"
+        time.sleep(0.02)
+    go.touch()
+    outs = sorted(_out(p)[0] for p in procs)
+    assert outs == ["False 4.0", "True 4.0"]
+    assert len(list(cache.glob("toy_aot_*.so"))) == 1
+    assert not list(cache.glob(".build-*"))  # the temporary folders are gone
+
+
+def test_a_failed_build_leaves_a_marker_and_is_not_retried(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """A build that fails (here at its configure step, after numba is imported) writes
+    <module>.failed with its reason; a later process neither builds nor imports numba, warns once
+    for two calls naming the marker, and deleting the marker retries."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    src = _toy(tmp_path, fail=True)
+    failing = aot.Target("toy", aot.module_path("toy_aot_", [src], [SIGNATURE]),
+                         lambda cc: (_ for _ in ()).throw(RuntimeError("link failed: no Python headers")))
+    with pytest.raises(RuntimeError, match="link failed"):
+        aot.build(failing.path, failing.configure)
+    marker = failing.path.with_name(failing.path.name + ".failed")
+    assert marker.read_text().strip() == "RuntimeError: link failed: no Python headers"
+    assert not failing.path.exists()
+
+    lines = _out(_helper(tmp_path, cache, str(src), "obtain"))
+    assert lines[0] == "True False 1"  # None twice, numba not imported, one warning
+    assert "an earlier build failed: RuntimeError: link failed" in lines[1]
+    assert f"delete {marker} to retry" in lines[1] and "using the Python path" in lines[1]
+
+    marker.unlink()
+    good = _target(src)
+    assert good.path == failing.path
+    assert aot.build(good.path, good.configure) is True
+    assert aot.load(good.path).add(1.0, 2.0) == 4.0
+
+
+def test_an_unwritable_cache_folder_falls_back_without_importing_numba(tmp_path: Path) -> None:
+    """The cache folder cannot be made (its parent is a file; a read-only folder fails the same
+    check): the fallback, one warning, numba never imported, no marker anywhere."""
+    (tmp_path / "afile").write_text("")
+    cache = tmp_path / "afile" / "cache"
+    lines = _out(_helper(tmp_path, cache, str(_toy(tmp_path)), "obtain"))
+    assert lines[0] == "True False 1"
+    assert "toy: ahead-of-time module unavailable" in lines[1] and "using the Python path" in lines[1]
+    assert not list(tmp_path.rglob("*.failed"))
+
+
+def test_a_changed_source_gets_a_new_module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The module's name hashes its sources: an edit names a new file, which is built (the stale
+    one is never loaded for the new source)."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    src = _toy(tmp_path, k=1)
+    old = _target(src)
+    assert aot.build(old.path, old.configure) is True
+    assert aot.build(old.path, old.configure) is False  # cached
+    assert aot.load(old.path).add(1.0, 2.0) == 4.0
+    _toy(tmp_path, k=2)
+    new = _target(src)
+    assert new.path != old.path and not new.path.exists()
+    assert aot.build(new.path, new.configure) is True
+    assert aot.load(new.path).add(1.0, 2.0) == 5.0
