@@ -247,17 +247,23 @@ def main(argv: list[str] | None = None) -> int:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     t0, c0 = time.perf_counter(), _cpu()
-    n = len(targets())
-    print(f"goniorig: building {n} compiled modules ahead of time into {cache_dir()} "
-          "(once per installation; 15-40 s CPU each when absent)", flush=True)
+    everything = targets()
+    print(f"goniorig: building {len(everything)} compiled modules ahead of time into {cache_dir()} "
+          "(once per installation: minutes of CPU where none is built yet)", flush=True)
     failed = 0
+    todo = []
+    for i, target in enumerate(everything):
+        if target.path.exists():
+            print(f"  {target.name:<36} cached", flush=True)
+        else:
+            todo.append(i)
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=2, mp_context=ctx, max_tasks_per_child=1) as pool:
-        for fut in as_completed([pool.submit(_install, i) for i in range(n)]):
+        for fut in as_completed([pool.submit(_install, i) for i in todo]):
             name, status, wall, cpu, reason = fut.result()
             failed += status == "failed"
             tail = f": {reason}" if reason else ""
-            print(f"  {name:<28} {status:<7} {wall:6.1f} s wall {cpu:6.1f} s CPU{tail}", flush=True)
+            print(f"  {name:<36} {status:<7} {wall:6.1f} s wall {cpu:6.1f} s CPU{tail}", flush=True)
     print(f"goniorig: compiled modules ready in {time.perf_counter() - t0:.1f} s wall, "
           f"{_cpu() - c0:.1f} s CPU ({failed} failed: those use numba's JIT or the Python path)",
           flush=True)
