@@ -158,3 +158,18 @@ def test_a_changed_source_gets_a_new_module(tmp_path: Path, monkeypatch: pytest.
     assert new.path != old.path and not new.path.exists()
     assert aot.build(new.path, new.configure) is True
     assert aot.load(new.path).add(1.0, 2.0) == 5.0
+
+
+def test_the_install_step_never_fails_the_install(tmp_path: Path) -> None:
+    """`python -m analysis.aot` where nothing can be built (the cache folder's parent is a file):
+    one "failed" line per module with its reason, and exit status 0 (the fallbacks work)."""
+    from analysis.aot import targets
+
+    (tmp_path / "afile").write_text("")
+    out = subprocess.run([sys.executable, "-m", "analysis.aot"], capture_output=True, text=True, cwd=ROOT,
+                         env=_env(tmp_path / "afile" / "cache"), timeout=300)
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("  ")]
+    assert len(lines) == len(targets()) == 5
+    assert all(" failed " in ln and "NotADirectoryError" in ln for ln in lines)
+    assert "(5 failed: those use numba's JIT or the Python path)" in out.stdout
