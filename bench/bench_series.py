@@ -335,8 +335,8 @@ def _cold_start() -> dict[str, tuple[float, float]]:
     from analysis.models.bk_series_compiled import module_path
 
     env_path = Path(env["NUMBA_CACHE_DIR"])
-    aot = next(env_path.glob(module_path().name.split(".")[0] + "*"), None)
-    out["module_mb"] = ((aot.stat().st_size / 1e6) if aot else float("nan"),) * 2
+    aot = env_path / module_path().name
+    out["module_mb"] = ((aot.stat().st_size / 1e6) if aot.exists() else float("nan"),) * 2
     gonio = Path(py).with_name("gonio")
     for key, args in (("gonio_series", ["vh-series", "--param", "sigma=0.5", "T=2"]),
                       ("gonio_closed", ["vh-rough", "--param", "slope=0.3"])):
