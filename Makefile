@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@$(PY) -m pip install --quiet --upgrade pip
 	@$(PY) -m pip install --quiet -e '.[test]'
-	@$(PY) -m analysis.aot
+	@$(PY) -m analysis.prebuild
 	@rm -f $(VENV)/.installed-*
 	@touch $(STAMP)
 

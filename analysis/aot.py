@@ -16,7 +16,7 @@ hash parts; this module names, builds and loads the files.
   ``<path>.failed`` (its one-line reason); while that marker exists no process builds again, nor
   imports numba for it: `obtain` warns once per process that the JIT/Python fallback is used and
   that deleting the marker retries.
-- **Install** (``python -m analysis.aot``, `main`; the Makefile runs it after ``pip install``):
+- **Install** (``python -m analysis.prebuild``; the Makefile runs it after ``pip install``):
   builds every module, two at a time in separate processes, one line per module (built / cached /
   failed, wall and CPU seconds); it always exits 0, since every module has a working fallback.
 """
@@ -25,15 +25,13 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import hashlib
 import importlib.machinery
 import importlib.util
 import os
 import platform
-import shutil
 import sys
-import tempfile
-import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import AbstractContextManager
@@ -88,6 +86,7 @@ def cpu_stamp() -> str:
     return "\n".join([ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2])
 
 
+@functools.cache
 def host_stamps() -> tuple[str, ...]:
     """What makes a compiled file valid here besides its sources: numba, the interpreter, the machine
     and the CPU."""
@@ -162,6 +161,9 @@ def build(path: Path, configure: Callable[[Any], None],
         return False
     _check_marker(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    import shutil  # build-only imports (~10 ms a process where the module is built already)
+    import tempfile
+
     with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp, \
             _locked(path.with_name(path.name + ".lock")):
         if path.exists():  # built by another process while this one waited for the lock
@@ -210,65 +212,3 @@ def obtain(make: Callable[[], Target], what: str, fallback: str) -> ModuleType |
             warnings.warn(f"{what} unavailable ({type(exc).__name__}: {exc}); using {fallback}{retry}",
                           stacklevel=3)
         return None
-
-
-def targets() -> list[Target]:
-    """Every compiled module of goniorig: the series kernel, each registry compiled form's solver,
-    the map's kernels."""
-    from analysis.fitting.problem import compiled_targets
-    from analysis.maps import kernels_compiled
-    from analysis.models import bk_series_compiled
-
-    return [bk_series_compiled.target(), *compiled_targets(), *kernels_compiled.targets()]
-
-
-def _cpu() -> float:
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
-
-
-def _install(index: int) -> tuple[str, str, float, float, str]:
-    """Build targets()[index] in this (worker) process: (name, status, wall s, CPU s, reason)."""
-    t0, c0 = time.perf_counter(), _cpu()
-    target = targets()[index]
-    try:
-        status = "built" if build(target.path, target.configure, target.around) else "cached"
-        load(target.path)
-        reason = ""
-    except Exception as exc:
-        status, reason = "failed", f"{type(exc).__name__}: {exc}"
-    return target.name, status, time.perf_counter() - t0, _cpu() - c0, reason
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m analysis.aot``: build every compiled module, two at a time in separate processes;
-    one line each; exit status 0 even where builds fail (the fallbacks work)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    t0, c0 = time.perf_counter(), _cpu()
-    everything = targets()
-    print(f"goniorig: building {len(everything)} compiled modules ahead of time into {cache_dir()} "
-          "(once per installation: minutes of CPU where none is built yet)", flush=True)
-    failed = 0
-    todo = []
-    for i, target in enumerate(everything):
-        if target.path.exists():
-            print(f"  {target.name:<36} cached", flush=True)
-        else:
-            todo.append(i)
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=2, mp_context=ctx, max_tasks_per_child=1) as pool:
-        for fut in as_completed([pool.submit(_install, i) for i in todo]):
-            name, status, wall, cpu, reason = fut.result()
-            failed += status == "failed"
-            tail = f": {reason}" if reason else ""
-            print(f"  {name:<36} {status:<7} {wall:6.1f} s wall {cpu:6.1f} s CPU{tail}", flush=True)
-    print(f"goniorig: compiled modules ready in {time.perf_counter() - t0:.1f} s wall, "
-          f"{_cpu() - c0:.1f} s CPU ({failed} failed: those use numba's JIT or the Python path)",
-          flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -11,7 +11,7 @@ of compiled_lm.py, problem.py's constants, the form's module and sources (the se
 signatures, numba's installation, the interpreter and the CPU. The build takes 25-35 s of CPU (the
 series kernel is compiled into it again; 24-33 s CPU, 40-80 s wall measured on a loaded 2-core
 machine), once per installation and compiled form, up front in the install step (``python -m
-analysis.aot``, problem.compiled_targets); a process loads it in ~2 ms (hash ~0.7 ms, load ~1 ms)
+analysis.prebuild``, problem.compiled_targets); a process loads it in ~2 ms (hash ~0.7 ms, load ~1 ms)
 without importing numba. Where it cannot be built (no C compiler, read-only folder, an earlier
 failure's marker) the fitter keeps its Python path (a warning says so, once per form).
 """

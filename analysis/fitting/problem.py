@@ -657,7 +657,7 @@ def _levenberg_marquardt(
 
 def compiled_targets() -> list[Any]:
     """The compiled solver (analysis/aot.Target) of every distinct compiled form of the registry,
-    with this module's constants: what the install step (``python -m analysis.aot``) builds, so that
+    with this module's constants: what the install step (``python -m analysis.prebuild``) builds, so that
     no fit pays the build (compiled.py: 25-35 s of CPU once per installation and form)."""
     from analysis.fitting.compiled import target
     from analysis.models import REGISTRY

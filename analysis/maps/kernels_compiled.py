@@ -8,7 +8,7 @@ As for the B-K series kernel (`analysis.models.bk_series_compiled`): built once 
 (and again whenever scan_kernel.py, numba, Python or the processor change) with numba's
 ahead-of-time compiler (``numba.pycc``) from the same Python functions the JIT path compiles,
 by analysis/aot.py (the shared naming, lock, failure marker and the install step ``python -m
-analysis.aot``), into numba's cache folder (``NUMBA_CACHE_DIR``, else ``analysis/__pycache__``).
+analysis.prebuild``), into numba's cache folder (``NUMBA_CACHE_DIR``, else ``analysis/__pycache__``).
 Each module is compiled with the options of its functions' ``@njit`` (nogil: the wrapper releases
 the GIL around the call, so the fit's strips run on every core; error_model "numpy";
 the scan's fastmath flags) for the host processor, as the JIT compiles them: the same machine

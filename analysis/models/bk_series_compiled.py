@@ -5,7 +5,7 @@ loading numba's cache (~0.5-0.8 s CPU in every process, bench/results/series.md)
 The module is built once per installation (and again whenever the kernel's source, numba or Python
 change) with numba's ahead-of-time compiler (``numba.pycc``) from the same Python functions the JIT
 path compiles, by analysis/aot.py (the shared naming, lock, failure marker and the install step
-``python -m analysis.aot``), into numba's cache folder (``NUMBA_CACHE_DIR``, else
+``python -m analysis.prebuild``), into numba's cache folder (``NUMBA_CACHE_DIR``, else
 ``analysis/__pycache__``). The build takes 31-42 s of CPU (measured), needs a C compiler and is for
 the host CPU (``target_cpu = "host"``: AVX2 and FMA for the kernel's vectorised exp, vexp.py;
 numba.pycc's default is the generic x86-64), so the CPU's model and flags are part of the name's

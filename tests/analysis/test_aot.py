@@ -161,13 +161,13 @@ def test_a_changed_source_gets_a_new_module(tmp_path: Path, monkeypatch: pytest.
 
 
 def test_the_install_step_never_fails_the_install(tmp_path: Path) -> None:
-    """`python -m analysis.aot` where nothing can be built (the cache folder's parent is a file):
+    """`python -m analysis.prebuild` where nothing can be built (the cache folder's parent is a file):
     one "failed" line per module with its reason, and exit status 0 (the fallbacks work)."""
-    from analysis.aot import targets
+    from analysis.prebuild import targets
 
     (tmp_path / "afile").write_text("")
-    out = subprocess.run([sys.executable, "-m", "analysis.aot"], capture_output=True, text=True, cwd=ROOT,
-                         env=_env(tmp_path / "afile" / "cache"), timeout=300)
+    out = subprocess.run([sys.executable, "-m", "analysis.prebuild"], capture_output=True, text=True,
+                         cwd=ROOT, env=_env(tmp_path / "afile" / "cache"), timeout=300)
     assert out.returncode == 0, out.stderr
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("  ")]
     assert len(lines) == len(targets()) == 5

@@ -172,7 +172,7 @@ def test_compiled_grid_costs_match_the_python_costs(monkeypatch, synth, fixed, t
 
 
 def test_the_install_step_builds_every_compiled_form():
-    """problem.compiled_targets (what `python -m analysis.aot` builds) names one module per distinct
+    """problem.compiled_targets (what `python -m analysis.prebuild` builds) names one module per distinct
     compiled form of the registry (the B-K series: Gaussian and exponential correlation), and each
     is available."""
     from analysis import aot
@@ -184,3 +184,16 @@ def test_the_install_step_builds_every_compiled_form():
     assert len({t.path for t in targets}) == len(forms)
     for t in targets:
         assert aot.obtain(lambda t=t: t, "fit: compiled solver", "the Python path") is not None
+
+
+def test_the_compiled_forms_name_the_series_kernels_own_sources():
+    """The series forms' `sources` (hashed into the solver's module name) are the series kernel's
+    own (bk_series_compiled.SOURCES: the kernel and its vector exp): a module added to one list
+    and not the other would leave a solver built with an old kernel in use."""
+    from analysis import aot
+    from analysis.models import REGISTRY, bk_series_compiled
+
+    forms = [spec.compiled for spec in REGISTRY.values() if spec.compiled is not None]
+    assert forms
+    for form in forms:
+        assert [aot.source_file(m) for m in form.sources] == [p.resolve() for p in bk_series_compiled.SOURCES]
