@@ -712,7 +712,7 @@ def highpass_noise_variance(
     k = HIGHPASS.size
     if y1 - y0 < k:
         return 0.0, 0
-    img = image[y0:y1, x0:x1]  # OpenCV filters the box in place (its outside is not read: constant border)
+    img = image[y0:y1, x0:x1]  # OpenCV reads the box as a view, no copy (nothing outside it: constant border)
     img = img if img.dtype == np.float32 else img.astype(np.float32)
     kern = HIGHPASS.astype(np.float32).reshape(k, 1)
     acc = cv2.filter2D(img, cv2.CV_32F, kern, anchor=(0, k // 2), borderType=cv2.BORDER_CONSTANT)

@@ -23,7 +23,7 @@ each instead of two).
 
 Ends: x is clamped to [-746, 710] before the reduction: exp(x <= -745.14) = 0 exactly (the product
 rounds to 0; -inf included), exp(x >= 709.79) = inf (2^512 2^512 overflows), exp(0) = 1 exactly
-(k = 0, r = 0, p = 1). NaN stays NaN. tests/models/test_vexp.py measures the error against np.exp
+(k = 0, r = 0, p = 1). NaN stays NaN. tests/models/test_bk_series_vexp.py measures the error against np.exp
 over the whole argument range and against mpmath (max relative error 2.2e-16 measured, 4e-16 asserted,
 where the result is a normal double; at most one subnormal unit below)."""
 

@@ -27,7 +27,9 @@ def _import_without_set_docstrings() -> None:
     `Artist.__init_subclass__` for every artist class: ~45 % of the import's CPU, 0.13-0.26 s
     measured in 3 interleaved pairs). Only where this import is the process's first of
     matplotlib.artist (a gonio command: nobody reads `help(Line2D.set)` there); `kwdoc` is restored
-    afterwards, so classes defined later get their full docstrings. The plots are the same."""
+    afterwards, so artist classes defined later get full `set()` docstrings, but the property
+    tables matplotlib caches for other docstrings (its "%(Line2D:kwdoc)s" entries) stay empty in
+    this process. Docstrings only: the plots are the same."""
     import sys
 
     if "matplotlib.artist" in sys.modules:

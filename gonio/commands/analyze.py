@@ -16,11 +16,13 @@ map's median with the single-window fit of the same model (added to --models whe
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import gc
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,31 @@ def opencv_threads(n: int) -> int:
     previous = int(cv2.getNumThreads())
     cv2.setNumThreads(int(n))
     return previous
+
+
+@contextlib.contextmanager
+def command_tuning() -> Iterator[None]:
+    """The process settings an analysis runs under (`gonio analyze`, `gonio demo`, a batch's
+    session): a 0.5 ms GIL switch interval, OpenCV on OPENCV_THREADS threads, the collector at
+    GC_THRESHOLD; each restored on every exit (an exception, an interrupt included)."""
+    # hand the GIL on every 0.5 ms instead of 5 ms: the frames' kernels run in worker threads that
+    # release it and need it back between calls, while the background imports (matplotlib, the
+    # fitter) hold it for whole switch intervals
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        cv_threads = opencv_threads(OPENCV_THREADS)
+        try:
+            thresholds = gc.get_threshold()
+            gc.set_threshold(*GC_THRESHOLD)
+            try:
+                yield
+            finally:
+                gc.set_threshold(*thresholds)
+        finally:
+            opencv_threads(cv_threads)
+    finally:
+        sys.setswitchinterval(previous)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -363,7 +390,8 @@ def slope_line(report: Any) -> str:
 def session_task(session: str, out: str, models: str | None, overrides: list[str]) -> dict[str, Any]:
     """One session of a batch (gonio.batch): analyse it, write its report into `out`, return
     {"data": the report document, "html": None}."""
-    report = analyze_session(Path(session), Path(out), models, list(overrides))
+    with command_tuning():
+        report = analyze_session(Path(session), Path(out), models, list(overrides))
     return {"data": report.data, "html": None}
 
 
@@ -374,15 +402,7 @@ def run(args: argparse.Namespace) -> int:
 
         return analyze_sessions_command(args, session_task)
     args.session = args.session[0]
-    # hand the GIL on every 0.5 ms instead of 5 ms while the command runs: the frames' kernels run in
-    # worker threads that release it and need it back between calls, while the background imports
-    # (matplotlib, the fitter) hold it for whole switch intervals
-    previous = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-    cv_threads = opencv_threads(OPENCV_THREADS)
-    thresholds = gc.get_threshold()
-    gc.set_threshold(*GC_THRESHOLD)
-    try:
+    with command_tuning():
         report = analyze_session(
             args.session,
             args.out,
@@ -392,10 +412,6 @@ def run(args: argparse.Namespace) -> int:
             map_block=getattr(args, "map_block", 1),
             scheduler=getattr(args, "scheduler", None),
         )
-    finally:
-        sys.setswitchinterval(previous)
-        opencv_threads(cv_threads)
-        gc.set_threshold(*thresholds)
     for warning in report.warnings:  # a damaged frame is left out, never silently
         if warning.startswith("frame excluded: "):
             print(f"warning: {warning}", file=sys.stderr)

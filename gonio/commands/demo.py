@@ -58,7 +58,7 @@ def run_demo(
     """Capture `config` on the simulated rig into OUT/<UTC stamp>-<config>/ and analyse it (the
     report in its analysis/ folder); what `gonio demo` runs (bench/bench_demo.py times it)."""
     from gonio import backends
-    from gonio.commands.analyze import analyze_session, check_map_args
+    from gonio.commands.analyze import analyze_session, check_map_args, command_tuning
     from gonio.config import load_config
 
     check_map_args(map_model, map_block)  # before anything is captured
@@ -81,7 +81,8 @@ def run_demo(
     if result.status != "complete":
         return DemoRun(result, session, None, t_capture, 0.0, time.perf_counter() - t0)
     t_a0 = time.perf_counter()
-    report = analyze_session(session, map_model=map_model, map_block=map_block)
+    with command_tuning():
+        report = analyze_session(session, map_model=map_model, map_block=map_block)
     t_end = time.perf_counter()
     return DemoRun(result, session, report, t_capture, t_end - t_a0, t_end - t0)
 
