@@ -55,7 +55,7 @@ MODULES = (
             "scan_starts": (
                 "scan_starts",
                 f"void({_C2}, {_C2}, {_C1}, {_C2}, {_C2}, {_C1}, {_C1}, f8, f8, f8, {_C2}, {_C2}, {_C2}, "
-                f"{_C2}, {_I1})",
+                f"{_I1})",
             )
         },
     ),

@@ -61,6 +61,7 @@ from analysis.maps.calibrate import calibrate_rows
 from analysis.maps.design import BK_MODELS, Design, build_design
 from analysis.maps.noise import NoiseModel, estimate_noise, smooth_stack
 from analysis.maps.register import SampleBox, block_mean, detect_boxes, inset_fraction, register
+from analysis.maps.scratch import buffer
 from analysis.maps.solve_corrected_bk import fit_corrected_bk
 from analysis.maps.solve_vh import fit_vh, slope_from_beta
 from analysis.maps.stop import check_stop
@@ -203,7 +204,7 @@ def _fit_pixels(
     if fused:
         from analysis.maps.kernels_compiled import kernels
 
-        w, log_i, corr = (np.empty(flat.shape) for _ in range(3))
+        w, log_i, corr = (buffer(name, flat.shape) for name in ("w", "log_i", "corr"))
         gain, floor = float(noise.gain), float(noise.floor_var)
         kernels().entry_weights(flat, smooth, gain, floor, snr_min * snr_min, w, log_i, corr)
         np.log(log_i, out=log_i)  # ln I (ln 1 = 0 where left out) + Var(ln I) / 2, Eq. N2
@@ -253,7 +254,7 @@ def _fit_pixels(
         fit = fit_vh(log_i, w, design.t, offset, slope_bounds, reweight=not modelled)
         n, sn = np.full(p, float(fixed_n)), np.zeros(p)
     else:
-        fit = fit_corrected_bk(log_i, w, design.t, design.table, slope_bounds, n_bounds)
+        fit = fit_corrected_bk(log_i, w, design.t, design.table, slope_bounds, n_bounds, masked=fused)
         n, sn = fit.n, fit.sigma_n
     m, sm = slope_from_beta(fit.beta, fit.sigma_beta)
     v = fit.valid

@@ -19,18 +19,18 @@ from numba import njit
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _bracket(
-    chi2: np.ndarray, g: np.ndarray, z: np.ndarray, k: int, p: int
+    chi2: np.ndarray, g: np.ndarray, z: np.ndarray, k: int, p: int, q: int
 ) -> tuple[float, float, float]:
-    """`_starts.bracket` for node k of pixel p: (start, lo, hi)."""
+    """`_starts.bracket` for node k of pixel p (column q of g): (start, lo, hi)."""
     n_nodes = z.size
-    up = g[k, p] < 0.0
+    up = g[k, q] < 0.0
     k0 = k if up else k - 1
     edge = k0 < 0 or k0 > n_nodes - 2
     k0 = min(max(k0, 0), n_nodes - 2)
     za, zb = z[k0], z[k0 + 1]
     h = zb - za
     fa, fb = chi2[k0, p], chi2[k0 + 1, p]
-    ga, gb = g[k0, p] * h, g[k0 + 1, p] * h
+    ga, gb = g[k0, q] * h, g[k0 + 1, q] * h
     ok = ga < 0.0 and gb > 0.0 and not edge
     qa = 6.0 * (fa - fb) + 3.0 * (ga + gb)
     qb = 6.0 * (fb - fa) - 4.0 * ga - 2.0 * gb
@@ -58,15 +58,14 @@ def scan_starts(
     b_hi: float,
     rel: float,
     chi2: np.ndarray,
-    g: np.ndarray,
     beta: np.ndarray,
     starts: np.ndarray,
     second: np.ndarray,
 ) -> None:
     """Steps 1-2 for every pixel. y, w: (J, P) (y = 0 where w = 0); t: (J,); lk, dk: L_j(n_k) and
-    dL_j/dn(n_k), (N, J); nodes, z: n_k and ln(n_k − 1). Fills chi2, g, beta (N, P): the profile
-    χ², dχ²/dz and β at the nodes; starts (6, P): z0, lo, hi, z2, lo2, hi2; second (P,): the second
-    basin's node or −1."""
+    dL_j/dn(n_k), (N, J); nodes, z: n_k and ln(n_k − 1). Fills chi2, beta (N, P): the profile
+    χ² and β at the nodes; starts (6, P): z0, lo, hi, z2, lo2, hi2; second (P,): the second
+    basin's node or −1. dχ²/dz at the nodes lives in a block-sized scratch (only the starts read it)."""
     n_ang, n_pix = y.shape
     n_nodes = z.size
     blk = 64  # pixels per block: the inner loops run over contiguous pixels (SIMD), in L1
@@ -79,6 +78,7 @@ def scan_starts(
     yc = np.empty((n_ang, blk))
     wdt = np.empty((n_ang, blk))
     acc = np.empty((6, blk))
+    g = np.empty((n_nodes, blk))
     for p0 in range(0, n_pix, blk):
         nb = min(blk, n_pix - p0)
         for q in range(nb):
@@ -141,16 +141,23 @@ def scan_starts(
                 b = min(max(-sty / safe_tt, b_lo), b_hi)
                 beta[k, p0 + q] = b
                 chi2[k, p0 + q] = (b * stt[q] + 2.0 * sty) * b + syy
-                g[k, p0 + q] = two_nm1 * (acc[3, q] + acc[2, q] * lbar + b * acc[5, q])
-        for p in range(p0, p0 + nb):
-            _starts_of(chi2, g, z, rel, p, starts, second)
+                g[k, q] = two_nm1 * (acc[3, q] + acc[2, q] * lbar + b * acc[5, q])
+        for q in range(nb):
+            _starts_of(chi2, g, z, rel, p0 + q, q, starts, second)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _starts_of(
-    chi2: np.ndarray, g: np.ndarray, z: np.ndarray, rel: float, p: int, starts: np.ndarray, second: np.ndarray
+    chi2: np.ndarray,
+    g: np.ndarray,
+    z: np.ndarray,
+    rel: float,
+    p: int,
+    q: int,
+    starts: np.ndarray,
+    second: np.ndarray,
 ) -> None:
-    """`_starts` for pixel p (module docstring of solve_corrected_bk, step 2)."""
+    """`_starts` for pixel p, column q of g (module docstring of solve_corrected_bk, step 2)."""
     n_nodes = z.size
     best = 0
     c_best = chi2[0, p]
@@ -162,7 +169,7 @@ def _starts_of(
             c_best = c
         if c > c_max:
             c_max = c
-    starts[0, p], starts[1, p], starts[2, p] = _bracket(chi2, g, z, best, p)
+    starts[0, p], starts[1, p], starts[2, p] = _bracket(chi2, g, z, best, p, q)
     # the lowest local minimum of the node sequence at least two nodes away from the best one
     alt = -1
     c_alt = np.inf
@@ -180,7 +187,7 @@ def _starts_of(
     near = alt >= 0 and c_alt <= c_best + rel * (abs(c_best) + 0.2 * (c_max - c_best))
     second[p] = alt if near else -1
     kb = alt if alt >= 0 else 0
-    starts[3, p], starts[4, p], starts[5, p] = _bracket(chi2, g, z, kb, p)
+    starts[3, p], starts[4, p], starts[5, p] = _bracket(chi2, g, z, kb, p, q)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -62,6 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.maps.scratch import buffer
 from analysis.maps.solve_vh import slope_bounds_to_beta
 
 
@@ -337,9 +338,10 @@ def _scan_starts_compiled(
     lv, dv = table(nodes)
     lk, dk = np.ascontiguousarray(lv.T), np.ascontiguousarray(dv.T)
     n_nodes, p = z.size, y.shape[1]
-    chi2, g, beta = (np.empty((n_nodes, p)) for _ in range(3))
-    starts = np.empty((6, p))
-    second = np.empty(p, dtype=np.int64)
+    # per-thread buffers (`analysis.maps.scratch`): the caller uses them before its next fit only
+    chi2, beta = buffer("scan_chi2", (n_nodes, p)), buffer("scan_beta", (n_nodes, p))
+    starts = buffer("scan_starts", (6, p))
+    second = buffer("scan_second", (p,), np.int64)
     scan_starts(
         np.ascontiguousarray(y),
         np.ascontiguousarray(w),
@@ -352,7 +354,6 @@ def _scan_starts_compiled(
         float(bb[1]),
         float(rel),
         chi2,
-        g,
         beta,
         starts,
         second,
@@ -382,8 +383,9 @@ def _refine_compiled(
     refine = kernels().refine
 
     m = cols.size
-    out = np.empty((12, m))
-    iters = np.zeros(m, dtype=np.int64)
+    out = buffer("refine_out", (12, m))
+    iters = buffer("refine_iters", (m,), np.int64)
+    iters.fill(0)
     refine(
         np.ascontiguousarray(y),
         np.ascontiguousarray(w),
@@ -640,6 +642,7 @@ def fit_corrected_bk(
     k_coarse: int = 24,
     second_basin: float = 0.05,
     compiled: bool = True,
+    masked: bool = False,
 ) -> BKFit:
     """Fit ln I (J, P) = a − β t_j + L_j(n) with weights w (J, P) per pixel (module docstring).
 
@@ -648,9 +651,12 @@ def fit_corrected_bk(
     of the scan within this relative χ² of the best is refined too and the lower one kept;
     compiled: steps 1-4 by the compiled kernels (`analysis.maps.scan_kernel`, compiled ahead of time
     by `analysis.maps.kernels_compiled`), else by the numpy specification (`_scan`, `_starts`,
-    `_refine`, `_marginal_var`; same results to rounding)."""
+    `_refine`, `_marginal_var`; same results to rounding); masked: log_i is float64 and already 0
+    where w = 0 (`roughness_map`'s compiled weights), so it is used as it is, without a masked copy."""
     w = np.asarray(w, dtype=np.float64)
-    y = np.where(w > 0, np.asarray(log_i, dtype=np.float64), 0.0)
+    y = np.asarray(log_i, dtype=np.float64)
+    if not masked:
+        y = np.where(w > 0, y, 0.0)
     tt = np.asarray(t, dtype=np.float64)[:, None]
     p = y.shape[1]
     bb = slope_bounds_to_beta(slope_bounds)

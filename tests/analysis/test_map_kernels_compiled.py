@@ -50,9 +50,9 @@ def _run_all(k: object, vals: np.ndarray, smooth: np.ndarray, t: np.ndarray) -> 
     lv, dv = d.table(nodes)
     lk, dk = np.ascontiguousarray(lv.T), np.ascontiguousarray(dv.T)
     p = y.shape[1]
-    chi2, g, beta = (np.empty((z.size, p)) for _ in range(3))
+    chi2, beta = (np.empty((z.size, p)) for _ in range(2))
     starts, second = np.empty((6, p)), np.empty(p, dtype=np.int64)
-    k.scan_starts(y, w, t, lk, dk, nodes, z, bb[0], bb[1], 0.05, chi2, g, beta, starts, second)
+    k.scan_starts(y, w, t, lk, dk, nodes, z, bb[0], bb[1], 0.05, chi2, beta, starts, second)
     cols = np.arange(p)
     out, iters = np.empty((12, p)), np.zeros(p, dtype=np.int64)
     tab = d.table
@@ -63,7 +63,7 @@ def _run_all(k: object, vals: np.ndarray, smooth: np.ndarray, t: np.ndarray) -> 
     vn, vb = np.empty(p), np.empty(p)
     k.marginal_var(chi2, beta, nodes, trapezoid_weights(nodes), s2, s2 * 1e-3, cols, 1.0 + np.exp(out[0]),
                    local, out[3].copy(), out[2].copy(), s2 * 1e-4, vn, vb)
-    return [w, log_i, corr, chi2, g, beta, starts, second, out, iters, vn, vb]
+    return [w, log_i, corr, chi2, beta, starts, second, out, iters, vn, vb]
 
 
 def test_the_compiled_modules_give_the_jit_kernels_results_bit_for_bit() -> None:
