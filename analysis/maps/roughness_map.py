@@ -459,6 +459,28 @@ def _window_curve(stack: np.ndarray | Sequence[np.ndarray]) -> tuple[np.ndarray,
     return np.array([float(np.mean(frame[ok], dtype=np.float64)) for frame in stack]), int(ok.sum())
 
 
+def _window_part(
+    fitted: np.ndarray | Sequence[np.ndarray],
+    design: Design,
+    noise: NoiseModel,
+    snr_min: float,
+    slope_bounds: tuple[float, float],
+    n_bounds: tuple[float, float],
+    fixed_n: float | None,
+    fits_n: bool,
+) -> tuple[np.ndarray, dict[str, Any] | None]:
+    """The single-window fit of the region-mean curve of the fitted frames (its variance from the
+    noise model over the pixels averaged) and the estimator's own median bias at that fit, which
+    centres the shape factor of the calibration (Eq. C3): (window row (_ROWS,), bias)."""
+    curve, count = _window_curve(fitted)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        win_var = np.where(curve > 0, noise.var(curve) / np.where(curve > 0, curve, 1.0) ** 2 / count, np.inf)
+    win = fit_stack(curve[:, None, None], design, slope_bounds, n_bounds, fixed_n, win_var[:, None, None])
+    win = win[:, 0, 0]
+    bias = _estimator_bias(curve, win, design, noise, snr_min, slope_bounds, n_bounds, fixed_n, fits_n)
+    return win, bias
+
+
 def _reasons(usable: np.ndarray, keep: np.ndarray) -> list[str]:
     """Why an angle is not among the fitted ones before the SNR cut ('' = kept)."""
     edge = "the model is zero or not finite at this angle (edge-on)"
@@ -711,11 +733,24 @@ def roughness_map(
         "noise": noise,
         "snr_min": snr_min,
     }
-    rows = _compute(stack, smoothed, sub, scheduler, max(16, int(chunk)), fit_angles, pool_cpu, stop, **kw)
+    fitted = stack if fit_angles is None else [stack[k] for k in fit_angles]  # views, no copy
+    # the window fit and the estimator's bias need the stack and the noise model, not the map: they
+    # run on their own thread beside the fit's strips instead of after them, on one core
+    from concurrent.futures import ThreadPoolExecutor, wait
+
+    window_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-window")
+    window_args = (fitted, sub, noise, snr_min, slope_bounds, n_bounds, fixed_n, model in BK_MODELS)
+    window = window_pool.submit(_timed, _window_part, *window_args)
+    window_pool.shutdown(wait=False)
+    try:
+        edge = max(16, int(chunk))
+        rows = _compute(stack, smoothed, sub, scheduler, edge, fit_angles, pool_cpu, stop, **kw)
+    except BaseException:
+        wait([window])  # a stopped or failed fit ends after it (~0.1 s; it writes no file)
+        raise
     timings["fit_s"] = time.perf_counter() - t1
     timings["fit_cpu_s"] = time.thread_time() - c1 + sum(pool_cpu)
     del smoothed
-    fitted = stack if fit_angles is None else [stack[k] for k in fit_angles]  # views, no copy
     valid = rows[4] > 0.5
     fits_n = model in BK_MODELS
     slope32 = rows[0].astype(np.float32)
@@ -725,8 +760,6 @@ def roughness_map(
     drawing = None
     check_stop(stop)
     if out_dir is not None:  # the value maps do not depend on the σ calibration: drawn meanwhile
-        from concurrent.futures import ThreadPoolExecutor
-
         from analysis.maps.output import write_value_maps
 
         head = (model, block, sub.angles_deg)
@@ -737,16 +770,14 @@ def roughness_map(
         pool.shutdown(wait=False)
     t2, c2 = time.perf_counter(), time.thread_time()
     entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
-    curve, count = _window_curve(fitted)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        win_var = np.where(curve > 0, noise.var(curve) / np.where(curve > 0, curve, 1.0) ** 2 / count, np.inf)
-    win = fit_stack(curve[:, None, None], sub, slope_bounds, n_bounds, fixed_n, win_var[:, None, None])
-    win = win[:, 0, 0]
-    # the estimator's own median bias centres the shape factor of the calibration (Eq. C3)
-    bias = _estimator_bias(curve, win, sub, noise, snr_min, slope_bounds, n_bounds, fixed_n, fits_n)
+    (win, bias), window_wall, window_cpu = window.result()
     sigma_cal = calibrate_rows(rows, design.table is not None and fixed_n is None, bias=bias)
-    timings["calibrate_s"] = time.perf_counter() - t2  # window fit, estimator bias, Eqs. C1-C3
+    # Eqs. C1-C3 after the fit, plus any wait for the window fit and estimator bias (run beside the
+    # fit: their own wall and CPU in window_s, window_cpu_s)
+    timings["calibrate_s"] = time.perf_counter() - t2
     timings["calibrate_cpu_s"] = time.thread_time() - c2
+    timings["window_s"] = window_wall
+    timings["window_cpu_s"] = window_cpu
     noise_info = noise.as_dict()
     noise_info["per_angle_var"] = per_angle
     summary: dict[str, Any] = {
@@ -794,8 +825,6 @@ def roughness_map(
     )
     if drawing is not None:
         t3, c3 = time.perf_counter(), time.thread_time()
-        from concurrent.futures import wait
-
         from analysis.maps.output import in_order, write_sigma_maps
 
         if stop is not None and stop.is_set():

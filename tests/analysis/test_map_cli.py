@@ -176,8 +176,9 @@ def test_a_stopped_map_raises_map_stopped_within_a_strip_and_writes_nothing(grad
     real = rm.fit_stack
 
     def counting(*args, **kwargs):
-        fitted.append(1)
-        stop.set()  # the first strip asks to stop: the later ones must not be fitted
+        if not threading.current_thread().name.startswith("map-window"):  # not the window fit beside
+            fitted.append(1)
+            stop.set()  # the first strip asks to stop: the later ones must not be fitted
         return real(*args, **kwargs)
 
     rm.fit_stack = counting
