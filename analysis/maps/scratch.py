@@ -1,9 +1,11 @@
 """Work buffers that a thread reuses from one strip of a map fit to the next.
 
-A fresh (angles × pixels) float64 array costs its page faults when first written (measured at
-2 MP: ~4900 minor faults, ~19 MB of new pages, per 16384-pixel strip with every work array fresh);
-a strip's work arrays are the same size every time, so each thread keeps one buffer per use and
-hands out a view of it. Buffers larger than `_MAX_CACHED` elements are not kept (a caller fitting
+A fresh (angles × pixels) float64 array can cost its page faults when first written (strips fitted
+on the main thread at 2 MP: ~4900 minor faults, ~19 MB of new pages, per 16384-pixel strip; on the
+fit's pool threads glibc mostly reuses freed memory, and the buffers saved ~6 ms of ~45 ms CPU
+per strip there, with the scan's dχ²/dz no longer stored); a strip's work arrays are the same size
+every time, so each thread keeps one buffer per use and hands out a view of it.
+Buffers larger than `_MAX_CACHED` elements are not kept (a caller fitting
 a whole large image at once gets plain arrays), and a thread's buffers go with the thread (the fit's
 pool threads end with the fit).
 """
