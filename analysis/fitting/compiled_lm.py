@@ -45,6 +45,23 @@ def _npclip(v: float, lo: float, hi: float) -> float:
 
 
 @njit(error_model="numpy")
+def _normal(j: np.ndarray, r: np.ndarray, s: int, g: np.ndarray, nn: np.ndarray) -> None:
+    """Start s's gradient and normal matrix of the residuals: g[s] = J^T r, nn[s] = J^T J (J: j[s],
+    (n, 2); r: r[s], (n,)), summed in the order of the measurements."""
+    n = r.shape[1]
+    for jj in range(2):
+        gv = 0.0
+        for i in range(n):
+            gv += j[s, i, jj] * r[s, i]
+        g[s, jj] = gv
+        for kk in range(2):
+            nv = 0.0
+            for i in range(n):
+                nv += j[s, i, jj] * j[s, i, kk]
+            nn[s, jj, kk] = nv
+
+
+@njit(error_model="numpy")
 def _pd_closed(a: float, b: float, b10: float, c: float) -> bool:
     """problem._pd_closed."""
     if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and math.isfinite(b10)):
@@ -293,16 +310,7 @@ def make_lm2(values: Callable[..., int], constants: tuple[float, int, float, flo
                     h_o[s, 0, 1] = h_o[s, 1, 0] = x / (2.0 * a0 * a1)
                 else:
                     h_o[s, 0, 1] = h_o[s, 1, 0] = nan
-            for jj in range(2):
-                gv = 0.0
-                for i in range(n):
-                    gv += j_o[s, i, jj] * r_o[s, i]
-                g_o[s, jj] = gv
-                for kk in range(2):
-                    nv = 0.0
-                    for i in range(n):
-                        nv += j_o[s, i, jj] * j_o[s, i, kk]
-                    nn_o[s, jj, kk] = nv
+            _normal(j_o, r_o, s, g_o, nn_o)
         return M, 0
 
     def lm2(U: np.ndarray, C: np.ndarray, H: np.ndarray, R: np.ndarray, J: np.ndarray, F0: np.ndarray,
@@ -343,16 +351,7 @@ def make_lm2(values: Callable[..., int], constants: tuple[float, int, float, flo
                 EX[s] = precise and not has_fix
         else:
             for s in range(m):
-                for jj in range(2):
-                    gv = 0.0
-                    for i in range(n):
-                        gv += J[s, i, jj] * R[s, i]
-                    G[s, jj] = gv
-                    for kk in range(2):
-                        nv = 0.0
-                        for i in range(n):
-                            nv += J[s, i, jj] * J[s, i, kk]
-                        NN[s, jj, kk] = nv
+                _normal(J, R, s, G, NN)
         lam = np.full(m, 1e-3)
         shrink = np.ones(m)
         nu = np.full(m, 2.0)

@@ -20,13 +20,9 @@ CASES = [  # (model, truth, fixed): determined problems (a flat direction has no
 ]
 
 
-@pytest.mark.parametrize("model,truth,fixed", CASES)
-@pytest.mark.parametrize("rel,seed", [(0.001, 11), (0.02, 12)])
-def test_float_port_matches_the_array_levenberg_marquardt(monkeypatch, synth, model, truth, fixed, rel, seed):
-    y, se = synth.noisy_curve(model, ANGLES, truth, rel, seed)
-    fast = fit_model(model, y, se, ANGLES, fixed=fixed)
-    monkeypatch.setattr(problem_module, "TWO_IN_FLOATS", False)
-    ref = fit_model(model, y, se, ANGLES, fixed=fixed)
+def _same_steps(fast, ref) -> None:
+    """Two solvers took the same steps: the same evaluations and convergence, chi^2 within 1e-10
+    relative, the same parameters, values within 1e-6 standard errors, errors within 1e-6."""
     assert fast.evaluations == ref.evaluations
     assert fast.converged == ref.converged
     assert fast.chi2 == pytest.approx(ref.chi2, rel=1e-10, abs=1e-12)
@@ -37,6 +33,16 @@ def test_float_port_matches_the_array_levenberg_marquardt(monkeypatch, synth, mo
         assert abs(q.value - p.value) <= 1e-6 * scale, name
         if p.stderr:
             assert q.stderr == pytest.approx(p.stderr, rel=1e-6), name
+
+
+@pytest.mark.parametrize("model,truth,fixed", CASES)
+@pytest.mark.parametrize("rel,seed", [(0.001, 11), (0.02, 12)])
+def test_float_port_matches_the_array_levenberg_marquardt(monkeypatch, synth, model, truth, fixed, rel, seed):
+    y, se = synth.noisy_curve(model, ANGLES, truth, rel, seed)
+    fast = fit_model(model, y, se, ANGLES, fixed=fixed)
+    monkeypatch.setattr(problem_module, "TWO_IN_FLOATS", False)
+    ref = fit_model(model, y, se, ANGLES, fixed=fixed)
+    _same_steps(fast, ref)
 
 
 COMPILED_CASES = [  # models with a compiled form (registry `compiled`), co-located and bistatic
@@ -73,15 +79,7 @@ def test_compiled_solver_matches_the_float_port(monkeypatch, model, truth, fixed
     fast = fit_model(model, y, sd, ti, tr, phi, fixed=fixed)
     monkeypatch.setattr(problem_module, "COMPILED", False)
     ref = fit_model(model, y, sd, ti, tr, phi, fixed=fixed)
-    assert fast.evaluations == ref.evaluations
-    assert fast.converged == ref.converged
-    assert fast.chi2 == pytest.approx(ref.chi2, rel=1e-10, abs=1e-12)
-    for name, p in ref.params.items():
-        q = fast.params[name]
-        scale = p.stderr if p.stderr else abs(p.value)
-        assert abs(q.value - p.value) <= 1e-6 * scale, name
-        if p.stderr:
-            assert q.stderr == pytest.approx(p.stderr, rel=1e-6), name
+    _same_steps(fast, ref)
 
 
 def _problem(model: str, fixed: dict) -> problem_module.Problem:
