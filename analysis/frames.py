@@ -216,9 +216,7 @@ def linearise_pixels(
             lin = table[pixels, np.arange(table.shape[1])]  # one curve per channel
         else:
             lin = (table if table.ndim == 1 else table.mean(axis=1))[pixels]
-        # a sensor can clip below code 255 (full well): the camera's saturation_level when given
-        sat = pixels >= min(255.0, float(meta.get("saturation_level") or 255))
-        blk = pixels <= 0
+        sat, blk = clip_masks(pixels, saturation_code(meta, 255.0))
     elif fmt == "encoded16":  # 16-bit tone-mapped: the 256-entry response, interpolated
         if pixels.dtype != np.uint16:
             raise ValueError(f"{name}: pixel_format encoded16 needs 16-bit pixels, got {pixels.dtype}")
@@ -226,24 +224,35 @@ def linearise_pixels(
         table = table if table.ndim == 1 else table.mean(axis=1)
         fine = np.interp(np.arange(65536) * (255.0 / 65535.0), np.arange(256), table).astype(np.float32)
         lin = fine[pixels]
-        sat = pixels >= 65535
-        blk = pixels <= 0
+        sat, blk = clip_masks(pixels, 65535.0)
     elif fmt in ("linear8", "linear16"):
         black, white = _levels(meta, pixels.dtype)
         if white <= black:
             raise ValueError(f"{name}: white_level {white} must exceed black_level {black}")
         lin = (pixels.astype(np.float32) - np.float32(black)) / np.float32(white - black)
-        # a sensor can clip below the file's white level (full well): the camera's saturation_level
-        clip = min(white, float(meta.get("saturation_level") or white))
-        sat = pixels >= clip
-        blk = pixels <= 0
+        sat, blk = clip_masks(pixels, saturation_code(meta, white))
     else:
         raise ValueError(f"{name}: unsupported pixel_format {fmt!r} for a PNG/TIFF frame")
     if lin.ndim == 3:
         lin = lin.mean(axis=2, dtype=np.float32)
-        sat = sat.any(axis=2)
-        blk = blk.all(axis=2)
     return np.ascontiguousarray(lin, dtype=np.float32), sat, blk
+
+
+def saturation_code(meta: Mapping[str, Any], white: float) -> float:
+    """The code at and above which a pixel is saturated: the file's white level `white` (codes), or
+    the camera's `saturation_level` (meta) when that is lower: a sensor can clip below the ADC's
+    range (full well)."""
+    return min(white, float(meta.get("saturation_level") or white))
+
+
+def clip_masks(pixels: np.ndarray, clip: float) -> tuple[np.ndarray, np.ndarray]:
+    """(saturated, black) masks of decoded pixels (H x W or H x W x C codes): saturated where any
+    channel is at or above the code `clip`, black where every channel sits at code 0."""
+    sat = pixels >= clip
+    blk = pixels <= 0
+    if pixels.ndim == 3:
+        return sat.any(axis=2), blk.all(axis=2)
+    return sat, blk
 
 
 def _validated(raw: Any, visible: np.ndarray, name: str) -> tuple[float, np.ndarray]:

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis.frames import AveragedFrame, response_lut
+from analysis.frames import AveragedFrame, response_lut, saturation_code
 
 MERGE_FLOOR = 0.01  # of the clip level: about 12 sigma of read noise above the floor (eq. H2)
 MERGE_CEILING = 0.9  # of the clip level: the flat field and noise keep it clear of saturation
@@ -70,13 +70,13 @@ def clip_signal(
     if fmt in ("srgb8", "encoded16"):
         table = response_lut(response, gamma, lut)
         table = table if table.ndim == 1 else table.mean(axis=1)
-        code = 255 if fmt == "encoded16" else int(min(255.0, float(meta.get("saturation_level") or 255)))
+        code = 255 if fmt == "encoded16" else int(saturation_code(meta, 255.0))
         return float(table[code])
     if fmt in ("linear8", "linear16"):
         full = 255.0 if fmt == "linear8" else 65535.0
         black = float(meta.get("black_level", 0.0) or 0.0)
         white = float(meta.get("white_level", full) or full)
-        clip = min(white, float(meta.get("saturation_level") or white))
+        clip = saturation_code(meta, white)
         return (clip - black) / (white - black) if white > black else None
     return None
 

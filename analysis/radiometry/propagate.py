@@ -47,7 +47,14 @@ from typing import Any
 
 import numpy as np
 
-from analysis.frames import LinearFrame, average_frames, dark_rate_image, read_pixels
+from analysis.frames import (
+    LinearFrame,
+    average_frames,
+    clip_masks,
+    dark_rate_image,
+    read_pixels,
+    saturation_code,
+)
 from analysis.radiometry.hdr import clip_signal, is_bracketed, merge_visit
 from analysis.radiometry.response import ResponseCurve
 
@@ -63,15 +70,6 @@ def _linear(px: np.ndarray, tables: np.ndarray) -> np.ndarray:
     if px.ndim == 3:
         return np.mean(grey[:, px], axis=3, dtype=np.float32)
     return grey[:, px].astype(np.float32)
-
-
-def _masks(px: np.ndarray, meta: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(saturated, black) as analysis.frames.linearise_pixels marks them for srgb8 pixels."""
-    sat = px >= min(255.0, float(meta.get("saturation_level") or 255))
-    blk = px <= 0
-    if px.ndim == 3:
-        return sat.any(axis=2), blk.all(axis=2)
-    return sat, blk
 
 
 def _frames(
@@ -103,7 +101,7 @@ def _frames(
         sig = _linear(crop, tables)
         if flat is not None:
             sig = sig / flat[y0:y1, x0:x1]
-        sat, blk = _masks(crop, r.meta)
+        sat, blk = clip_masks(crop, saturation_code(r.meta, 255.0))  # as linearise_pixels (srgb8)
         for m in range(tables.shape[0]):
             out[m].append(LinearFrame(sig[m], sat, blk, float(r.exposure_s), float(r.gain)))
     return out

@@ -272,3 +272,18 @@ def test_full_well_below_the_white_level_is_flagged_saturated():
     codes = np.array([[250, 251], [252, 255]], dtype=np.uint8)
     _, sat, _ = linearise_pixels(codes, {"pixel_format": "srgb8", "saturation_level": 252})
     assert sat.tolist() == [[False, False], [True, True]]
+
+
+def test_clip_masks_per_channel_rules_and_the_cameras_saturation_level() -> None:
+    """Saturated where any channel reaches the clip code, black only where every channel is 0; the
+    camera's saturation_level lowers the clip code, never raises it above the file's white level."""
+    from analysis.frames import clip_masks, saturation_code
+
+    px = np.array([[[250, 10, 10], [0, 0, 0], [0, 5, 0], [249, 249, 249]]], dtype=np.uint8)
+    sat, blk = clip_masks(px, saturation_code({"saturation_level": 250}, 255.0))
+    assert sat.tolist() == [[True, False, False, False]]
+    assert blk.tolist() == [[False, True, False, False]]
+    assert saturation_code({}, 255.0) == 255.0
+    assert saturation_code({"saturation_level": 4000}, 1023.0) == 1023.0
+    grey_sat, grey_blk = clip_masks(px[:, :, 0], 255.0)
+    assert not grey_sat.any() and grey_blk.tolist() == [[False, True, True, False]]
