@@ -350,53 +350,187 @@ def marginal_var(
     (N, P); s2, var_beta_n, n_hat, var_local, chi2_hat, beta_hat, var_local_b, var_n, var_b: (M,)
     per listed pixel (var_local ≤ 0: no local Laplace term, Eq. V2 on the nodes alone); dn: the
     trapezoid weights. Second moments about (n_hat, beta_hat), not central ones."""
+    for m in range(cols.size):
+        var_n[m], var_b[m] = _marginal_one(
+            chi2, beta, nodes, dn, cols[m], s2[m], var_beta_n[m], n_hat[m], var_local[m], chi2_hat[m],
+            beta_hat[m], var_local_b[m]
+        )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _marginal_one(
+    chi2: np.ndarray,
+    beta: np.ndarray,
+    nodes: np.ndarray,
+    dn: np.ndarray,
+    p: int,
+    s2: float,
+    var_beta_n: float,
+    n_hat: float,
+    vl: float,
+    chi2_hat: float,
+    beta_hat: float,
+    var_local_b: float,
+) -> tuple[float, float]:
+    """(σ_n², σ_β²) of `marginal_var` for pixel column p (Eqs. V2-V3)."""
     n_nodes = nodes.size
     root2 = math.sqrt(2.0)
     root2pi = math.sqrt(2.0 * math.pi)
-    for m in range(cols.size):
-        p = cols[m]
-        c0 = chi2[0, p]
-        for k in range(1, n_nodes):
-            c0 = min(c0, chi2[k, p])
-        scale = -0.5 / (s2[m] if s2[m] > 0.0 else 1.0)
-        vl = var_local[m]
-        local = vl > 0.0
-        tot = 0.0
-        snn = 0.0
-        sbb = 0.0
-        g0 = 0.0
+    c0 = chi2[0, p]
+    for k in range(1, n_nodes):
+        c0 = min(c0, chi2[k, p])
+    scale = -0.5 / (s2 if s2 > 0.0 else 1.0)
+    local = vl > 0.0
+    tot = 0.0
+    snn = 0.0
+    sbb = 0.0
+    g0 = 0.0
+    if local:
+        # the local basin: exp(-(n - n_hat)^2 / (2 vl)) truncated to the range, moments exact
+        c0 = min(c0, chi2_hat)
+        g0 = math.exp(max((chi2_hat - c0) * scale, -700.0))
+        sig = math.sqrt(vl)
+        a = (nodes[0] - n_hat) / sig
+        b = (nodes[n_nodes - 1] - n_hat) / sig
+        z = 0.5 * (math.erf(b / root2) - math.erf(a / root2))
+        if z > 0.0:
+            pa = math.exp(-0.5 * a * a) / root2pi
+            pb = math.exp(-0.5 * b * b) / root2pi
+            mass = sig * root2pi * z * g0
+            tot = mass
+            snn = mass * vl * (1.0 + (a * pa - b * pb) / z)
+            sbb = mass * var_local_b
+    for k in range(n_nodes):
+        x = nodes[k] - n_hat
+        q = math.exp(max((chi2[k, p] - c0) * scale, -700.0))
         if local:
-            # the local basin: exp(-(n - n_hat)^2 / (2 vl)) truncated to the range, moments exact
-            c0 = min(c0, chi2_hat[m])
-            g0 = math.exp(max((chi2_hat[m] - c0) * scale, -700.0))
-            sig = math.sqrt(vl)
-            a = (nodes[0] - n_hat[m]) / sig
-            b = (nodes[n_nodes - 1] - n_hat[m]) / sig
-            z = 0.5 * (math.erf(b / root2) - math.erf(a / root2))
-            if z > 0.0:
-                pa = math.exp(-0.5 * a * a) / root2pi
-                pb = math.exp(-0.5 * b * b) / root2pi
-                mass = sig * root2pi * z * g0
-                tot = mass
-                snn = mass * vl * (1.0 + (a * pa - b * pb) / z)
-                sbb = mass * var_local_b[m]
-        for k in range(n_nodes):
-            x = nodes[k] - n_hat[m]
-            q = math.exp(max((chi2[k, p] - c0) * scale, -700.0))
-            if local:
-                q = max(q - g0 * math.exp(-0.5 * x * x / vl), 0.0)
-            q *= dn[k]
-            y = beta[k, p] - beta_hat[m]
-            tot += q
-            snn += q * x * x
-            sbb += q * (y * y + var_beta_n[m])
-        if tot <= 0.0:  # no mass anywhere (cannot happen with n_hat inside the range): keep V2's local
-            var_n[m] = max(vl, 0.0)
-            var_b[m] = var_local_b[m]
-            continue
-        # second moments about the reported (n_hat, beta_hat), not central ones (Eq. V3)
-        var_n[m] = snn / tot
-        var_b[m] = sbb / tot
+            q = max(q - g0 * math.exp(-0.5 * x * x / vl), 0.0)
+        q *= dn[k]
+        y = beta[k, p] - beta_hat
+        tot += q
+        snn += q * x * x
+        sbb += q * (y * y + var_beta_n)
+    if tot <= 0.0:  # no mass anywhere (cannot happen with n_hat inside the range): keep V2's local
+        return max(vl, 0.0), var_local_b
+    # second moments about the reported (n_hat, beta_hat), not central ones (Eq. V3)
+    return snn / tot, sbb / tot
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
+    """np.interp(x, xp, fp) for one x (xp increasing), the same operations as numpy's."""
+    n = xp.size
+    if x < xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if xp[lo] == x:
+        return fp[lo]
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    r = slope * (x - xp[lo]) + fp[lo]
+    if math.isnan(r):
+        r = slope * (x - xp[lo + 1]) + fp[lo + 1]
+        if math.isnan(r) and fp[lo] == fp[lo + 1]:
+            r = fp[lo]
+    return r
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def finish(
+    ref: np.ndarray,
+    iters: np.ndarray,
+    alt: np.ndarray,
+    chi2: np.ndarray,
+    beta: np.ndarray,
+    nodes: np.ndarray,
+    dn: np.ndarray,
+    spacing: np.ndarray,
+    b_lo: float,
+    b_hi: float,
+    n_lo: float,
+    n_hi: float,
+    eps_b: float,
+    eps_n: float,
+    absolute: int,
+    res: np.ndarray,
+) -> None:
+    """Step 4 of solve_corrected_bk per pixel, after `refine`: the lower of the two refined starts,
+    the covariance (JᵀWJ)⁻¹ by the adjugate of its Jacobi-scaled form (`_inverse_diag`), s², the
+    marginal variances of Eqs. V2-V3 (`_marginal_one`) where they apply, σ, valid and at_bound, the
+    same operations in the same order as the numpy code of `fit_corrected_bk` it replaces (one pass
+    per pixel instead of ~60 numpy passes). ref (12, P + A), iters (P + A,): refine's output for
+    the P pixels, then for the second starts of the pixels alt (A,); chi2, beta (N, P): the scan's;
+    nodes, dn, spacing (N,): n_k, the trapezoid weights, np.gradient(nodes); absolute: 1 for
+    absolute weights (s² = 1). Fills res (11, P): a, β, n, σ_a, σ_β, σ_n, χ², angles used,
+    iterations, valid, at_bound (the last four as 0/1 or counts in float64)."""
+    p_all = res.shape[1]
+    n_alt = alt.size
+    for p in range(p_all):
+        res[8, p] = iters[p]
+        res[9, p] = p  # the picked column (replaced below)
+    for i in range(n_alt):
+        q = alt[i]
+        res[8, q] = iters[q] + iters[p_all + i]
+        if ref[3, p_all + i] < ref[3, q]:
+            res[9, q] = p_all + i
+            res[8, q] = iters[p_all + i]
+    for p in range(p_all):
+        m = int(res[9, p])
+        n = min(max(1.0 + math.exp(ref[0, m]), n_lo), n_hi)
+        a = ref[1, m]
+        b = ref[2, m]
+        c = ref[3, m]
+        h0, h1, h2, h3, h4, h5 = ref[4, m], ref[5, m], ref[6, m], ref[7, m], ref[8, m], ref[9, m]
+        d0 = math.sqrt(max(h0, 1e-300))
+        d1 = math.sqrt(max(h3, 1e-300))
+        d2 = math.sqrt(max(h5, 1e-300))
+        a01, a02, a12 = h1 / (d0 * d1), h2 / (d0 * d2), h4 / (d1 * d2)
+        c00 = 1.0 - a12 * a12
+        c11 = 1.0 - a02 * a02
+        c22 = 1.0 - a01 * a01
+        det = 1.0 + 2.0 * a01 * a02 * a12 - a01 * a01 - a02 * a02 - a12 * a12
+        determined = det > 1e-12 and h0 > 0 and h3 > 0 and h5 > 0
+        safe = det if determined else 1.0
+        ia = c00 / safe / (d0 * d0)
+        ib = c11 / safe / (d1 * d1)
+        iz = c22 / safe / (d2 * d2)
+        inn = iz * ((n - 1.0) * (n - 1.0))  # σ_n = (n − 1) σ_z
+        used = ref[11, p]
+        dof = int(used) - 3
+        if absolute:
+            s2 = 1.0
+        else:
+            determined = determined and dof > 0
+            s2 = c / (dof if dof > 0 else 1)
+        var_a = s2 * ia
+        var_b = s2 * ib
+        var_n = s2 * inn
+        wide = determined and math.sqrt(max(var_n, 0.0)) > 2.0 * _interp(n, nodes, spacing)
+        if determined and var_n > 0:
+            stt = ref[10, p]
+            vbn = s2 / (stt if stt > 0 else 1.0)
+            local = 0.0 if wide else var_n
+            var_n, var_b = _marginal_one(chi2, beta, nodes, dn, p, s2, vbn, n, local, c, b, var_b)
+        res[0, p] = a
+        res[1, p] = b
+        res[2, p] = n
+        res[3, p] = math.sqrt(max(var_a, 0.0)) if determined else np.inf
+        res[4, p] = math.sqrt(max(var_b, 0.0)) if determined else np.inf
+        res[5, p] = math.sqrt(max(var_n, 0.0)) if determined else np.inf
+        res[6, p] = c
+        res[7, p] = used
+        valid = used >= 3 and math.isfinite(c)
+        res[9, p] = 1.0 if valid else 0.0
+        on_b = b <= b_lo + eps_b or b >= b_hi - eps_b
+        at_bound = valid and (on_b or n <= n_lo + eps_n or n >= n_hi - eps_n)
+        res[10, p] = 1.0 if at_bound else 0.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -375,9 +375,11 @@ def _refine_compiled(
     xtol: float,
     max_iter: int,
 ) -> tuple[np.ndarray, ...]:
-    """`_refine` by the compiled per-pixel kernel for the pixel columns cols (same returns, then
-    Σ w (t − t̄)² and the number of angles with w > 0 of each column, which the kernel has at
-    hand: the caller needs no more passes over w for them)."""
+    """`_refine` by the compiled per-pixel kernel for the pixel columns cols: its (12, M) output
+    (z, a, β, χ², the 6 entries of JᵀWJ, Σ w (t − t̄)² and the number of angles with w > 0, which
+    the kernel has at hand: no more passes over w for them) and the iterations (M,), in this
+    thread's scratch buffers (`analysis.maps.scratch`: used by `_finish_compiled` before the
+    next fit)."""
     from analysis.maps.kernels_compiled import kernels
 
     refine = kernels().refine
@@ -406,7 +408,50 @@ def _refine_compiled(
         out,
         iters,
     )
-    return out[0], out[1], out[2], out[3], out[4:10], iters, out[10], out[11]
+    return out, iters
+
+
+def _finish_compiled(
+    ref: np.ndarray,
+    iters: np.ndarray,
+    alt: np.ndarray,
+    chi2_k: np.ndarray,
+    beta_k: np.ndarray,
+    zg: np.ndarray,
+    bb: tuple[float, float],
+    nb: tuple[float, float],
+    eps_b: float,
+    eps_n: float,
+    absolute_weights: bool,
+) -> BKFit:
+    """Step 4 (the lower start, covariance, Eqs. V2-V3, σ, flags) by the compiled `finish` kernel:
+    the numpy code after `_refine` in `fit_corrected_bk`, in one pass per pixel."""
+    from analysis.maps.kernels_compiled import kernels
+
+    p = chi2_k.shape[1]
+    nodes = 1.0 + np.exp(zg)
+    res = np.empty((11, p))
+    kernels().finish(
+        ref,
+        iters,
+        np.ascontiguousarray(alt, dtype=np.int64),
+        chi2_k,
+        beta_k,
+        nodes,
+        trapezoid_weights(nodes),
+        np.gradient(nodes),
+        float(bb[0]),
+        float(bb[1]),
+        float(nb[0]),
+        float(nb[1]),
+        float(eps_b),
+        float(eps_n),
+        int(bool(absolute_weights)),
+        res,
+    )
+    a, beta, n, sa, sb, sn, chi2 = res[:7]
+    return BKFit(a, beta, n, sa, sb, sn, chi2, res[7].astype(np.int64), res[8].astype(np.int64),
+                 res[9] > 0.5, res[10] > 0.5)
 
 
 def trapezoid_weights(nodes: np.ndarray) -> np.ndarray:
@@ -668,7 +713,6 @@ def fit_corrected_bk(
     if not nb[0] < nb[1]:
         raise ValueError(f"n bounds {n_bounds} do not overlap the tabulated range {table.bounds}")
     eps_b, eps_n = 1e-9 * (bb[1] - bb[0]), 1e-9 * (nb[1] - nb[0])
-    n_used = None if compiled else np.count_nonzero(w > 0, axis=0)  # compiled: from the kernel
     px = None if compiled else _Pixels(y, w, tt)
     zg = np.log(scan_nodes(nb, k_coarse) - 1.0)
     zb = (float(zg[0]), float(zg[-1]))
@@ -684,13 +728,11 @@ def fit_corrected_bk(
     starts = (np.concatenate([z0, z2[alt]]), np.concatenate([lo, lo2[alt]]), np.concatenate([hi, hi2[alt]]))
     if compiled:
         cols = np.concatenate([np.arange(p), alt])
-        z_all, a_all, b_all, c_all, h_all, it_all, stt_all, used_all = _refine_compiled(
-            y, w, tt[:, 0], table, bb, cols, *starts, zb, xtol, max_iter
-        )
-        stt_px, n_used = stt_all[:p], used_all[:p].astype(np.int64)
-    else:
-        both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
-        z_all, a_all, b_all, c_all, h_all, it_all = _refine(both, table, bb, *starts, zb, xtol, max_iter)
+        ref, it_all = _refine_compiled(y, w, tt[:, 0], table, bb, cols, *starts, zb, xtol, max_iter)
+        return _finish_compiled(ref, it_all, alt, chi2_k, beta_k, zg, bb, nb, eps_b, eps_n, absolute_weights)
+    both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
+    z_all, a_all, b_all, c_all, h_all, it_all = _refine(both, table, bb, *starts, zb, xtol, max_iter)
+    n_used = np.count_nonzero(w > 0, axis=0)
     if alt.size:
         it_all[alt] += it_all[p:]
     pick = np.arange(p)
@@ -718,18 +760,11 @@ def fit_corrected_bk(
     # exact fit (χ² = 0: s² and the linearised variances 0) keeps them: its likelihood is a point
     k = np.flatnonzero(determined & (var[2] > 0))
     if k.size:
-        stt = stt_px[k] if px is None else px.stt[k]
+        stt = px.stt[k]
         vbn = s2[k] / np.where(stt > 0, stt, 1.0)
         local = np.where(wide[k], 0.0, var[2][k])
         extra = (n[k], local, chi2[k], beta[k], var[1][k])
-        if compiled:
-            from analysis.maps.kernels_compiled import kernels
-
-            vn, vb = np.empty(k.size), np.empty(k.size)
-            dn = trapezoid_weights(nodes)
-            kernels().marginal_var(chi2_k, beta_k, nodes, dn, s2[k], vbn, k, *extra, vn, vb)
-        else:
-            vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn, *extra)
+        vn, vb = _marginal_var(chi2_k[:, k], beta_k[:, k], nodes, s2[k], vbn, *extra)
         var[1][k], var[2][k] = vb, vn
     sig = [np.where(determined, np.sqrt(np.maximum(v, 0.0)), np.inf) for v in var]
     valid = (n_used >= 3) & np.isfinite(chi2)

@@ -63,7 +63,18 @@ def _run_all(k: object, vals: np.ndarray, smooth: np.ndarray, t: np.ndarray) -> 
     vn, vb = np.empty(p), np.empty(p)
     k.marginal_var(chi2, beta, nodes, trapezoid_weights(nodes), s2, s2 * 1e-3, cols, 1.0 + np.exp(out[0]),
                    local, out[3].copy(), out[2].copy(), s2 * 1e-4, vn, vb)
-    return [w, log_i, corr, chi2, beta, starts, second, out, iters, vn, vb]
+    # finish: the first 40 pixels' second starts appended as extra columns (their lower χ² picked)
+    alt = np.arange(40, dtype=np.int64)
+    both = np.concatenate([cols, alt])
+    ref, it2 = np.empty((12, both.size)), np.zeros(both.size, dtype=np.int64)
+    z2 = np.concatenate([starts[0], starts[3][:40]])
+    lo2, hi2 = np.concatenate([starts[1], starts[4][:40]]), np.concatenate([starts[2], starts[5][:40]])
+    k.refine(y, w, t, tab.by_interval, tab._z0, tab._h, bb[0], bb[1], float(z[0]), float(z[-1]), 1e-4, 30,
+             both, z2, lo2, hi2, ref, it2)
+    res = np.empty((11, p))
+    k.finish(ref, it2, alt, chi2, beta, nodes, trapezoid_weights(nodes), np.gradient(nodes), bb[0], bb[1],
+             1.0001, 3.0, 1e-9, 1e-9, 0, res)
+    return [w, log_i, corr, chi2, beta, starts, second, out, iters, vn, vb, ref, it2, res]
 
 
 def test_the_compiled_modules_give_the_jit_kernels_results_bit_for_bit() -> None:

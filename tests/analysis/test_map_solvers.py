@@ -374,7 +374,7 @@ def test_corrected_bk_chi2_never_worse_than_multistart_curve_fit():
 def test_corrected_bk_compiled_kernel_matches_the_numpy_specification():
     """The numba scan/starts/Newton kernels give the numpy path's answers to rounding on noisy
     pixels over the slope and n range (small slopes: two chi^2(n) basins), with masked entries,
-    all-masked and degenerate pixels, and tight n bounds (n on a bound)."""
+    all-masked and degenerate pixels, tight n bounds (n on a bound) and absolute weights."""
     rng = np.random.default_rng(11)
     p = 3000
     m = np.exp(rng.uniform(np.log(0.05), np.log(3.0), p))
@@ -385,9 +385,9 @@ def test_corrected_bk_compiled_kernel_matches_the_numpy_specification():
     noisy[:, :3] = np.nan
     noisy[3:, 3] = np.nan
     y, w = _bk_inputs(noisy)
-    for bounds in (None, (1.3, 2.0)):
-        a = fit_corrected_bk(y, w, d.t, d.table, n_bounds=bounds, compiled=False)
-        b = fit_corrected_bk(y, w, d.t, d.table, n_bounds=bounds, compiled=True)
+    for bounds, absolute in ((None, False), ((1.3, 2.0), False), (None, True)):
+        a = fit_corrected_bk(y, w, d.t, d.table, n_bounds=bounds, absolute_weights=absolute, compiled=False)
+        b = fit_corrected_bk(y, w, d.t, d.table, n_bounds=bounds, absolute_weights=absolute, compiled=True)
         assert np.array_equal(a.valid, b.valid) and np.array_equal(a.at_bound, b.at_bound)
         assert np.array_equal(a.n_used, b.n_used)
         v = a.valid & np.isfinite(a.sigma_beta)
