@@ -35,36 +35,61 @@ def _reduced(values: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndar
     return np.where(c > 0, s / np.maximum(c, 1), 0.0), c > 0
 
 
-def _png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
-    """values drawn into the PNG at path (holding `analysis.draw_lock.DRAW_LOCK`: drawn on the
-    map's thread, beside the report's angle plot)."""
-    with DRAW_LOCK:
-        _draw_png(path, values, valid, label, title)
+class _MapFigure:
+    """One Agg figure for the map PNGs of a map (the same shape, so the same figure size, axes and
+    extent): the first PNG builds it (figure, axes, image, colour bar, labels); each later one
+    replaces the image's data, colour limits, title and colour-bar label and draws again. The
+    same pixels as a new figure per PNG (measured on the 2 MP session's slope and n maps), without
+    building the figure, its axes and its colour bar twice (~0.03 s of CPU per map)."""
+
+    def __init__(self) -> None:
+        self._parts: tuple[Any, ...] | None = None
+
+    def png(self, path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
+        """values drawn into the PNG at path (holding `analysis.draw_lock.DRAW_LOCK`: drawn on the
+        map's thread, beside the report's angle plot)."""
+        with DRAW_LOCK:
+            self._draw(path, values, valid, label, title)
+
+    def _draw(self, path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
+        h, w = values.shape
+        shown, shown_valid = _reduced(values, valid)
+        data = np.ma.masked_array(shown, mask=~shown_valid)
+        # colour limits from at most ~250k pixels (a strided grid): the 1st and 99th percentiles of
+        # 2 MP pixels cost a gather and a partition of millions of values for a display range
+        step = max(1, int(np.ceil(np.sqrt(values.size / 250_000))))
+        sv, sok = values[::step, ::step], valid[::step, ::step]
+        if valid.any():
+            lo, hi = np.percentile(sv[sok] if sok.any() else values[valid], [1, 99])
+            if hi <= lo:
+                lo, hi = lo - 1e-3, hi + 1e-3
+        else:
+            lo, hi = 0.0, 1.0
+        if self._parts is not None and self._parts[0] == (h, w):
+            _, fig, ax, im, bar = self._parts
+            im.set_data(data)
+            im.set_clim(lo, hi)  # the colour bar follows its mappable
+            ax.set_title(title, fontsize=10)
+            bar.set_label(label)
+        else:
+            fig, ax, im, bar = _new_figure(data, lo, hi, h, w, label, title)
+            self._parts = ((h, w), fig, ax, im, bar)
+        # zlib level 1: the same pixels, a third of level 6's encoding time (a larger file)
+        fig.savefig(path, pil_kwargs={"compress_level": 1})
 
 
-def _draw_png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, title: str) -> None:
+def _new_figure(
+    data: np.ndarray, lo: float, hi: float, h: int, w: int, label: str, title: str
+) -> tuple[Any, Any, Any, Any]:
+    """(figure, axes, image, colour bar) of one map PNG: the map with its colour bar and labels."""
+    import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    h, w = values.shape
-    shown, shown_valid = _reduced(values, valid)
-    data = np.ma.masked_array(shown, mask=~shown_valid)
     aspect = w / max(h, 1)
     fig = Figure(figsize=(min(10.0, 3.0 + 4.5 * aspect), 4.5), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    # colour limits from at most ~250k pixels (a strided grid): the 1st and 99th percentiles of
-    # 2 MP pixels cost a gather and a partition of millions of values for a display range
-    step = max(1, int(np.ceil(np.sqrt(values.size / 250_000))))
-    sv, sok = values[::step, ::step], valid[::step, ::step]
-    if valid.any():
-        lo, hi = np.percentile(sv[sok] if sok.any() else values[valid], [1, 99])
-        if hi <= lo:
-            lo, hi = lo - 1e-3, hi + 1e-3
-    else:
-        lo, hi = 0.0, 1.0
-    import matplotlib
-
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.6")
     im = ax.imshow(data, cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest", extent=(0, w, h, 0))
     ax.set_xlabel("u (sample columns)")
@@ -76,8 +101,7 @@ def _draw_png(path: Path, values: np.ndarray, valid: np.ndarray, label: str, tit
     # tight_layout, which draws the whole figure once more (~60 ms of CPU per map PNG)
     fw = fig.get_figwidth()
     fig.subplots_adjust(left=0.85 / fw, right=1.0 - 0.35 / fw, bottom=0.6 / 4.5, top=1.0 - 0.4 / 4.5)
-    # zlib level 1: the same pixels, a third of level 6's encoding time (a larger file)
-    fig.savefig(path, pil_kwargs={"compress_level": 1})
+    return fig, ax, im, bar
 
 
 def _tif(out_dir: Path, name: str, arr: np.ndarray, meta: dict[str, Any], what: str) -> Path:
@@ -120,7 +144,9 @@ def write_value_maps(
     med = f"median {s['median']:.3f}, IQR {s['iqr']:.3f}" if s.get("count") else "no valid pixel"
     files["slope_png"] = out_dir / names["slope_png"]
     check_stop(stop)
-    _png(files["slope_png"], slope, valid, "RMS slope m = σ/T", f"{model}: slope map ({med}), block {block}")
+    figure = _MapFigure()  # both PNGs on one figure
+    title = f"{model}: slope map ({med}), block {block}"
+    figure.png(files["slope_png"], slope, valid, "RMS slope m = σ/T", title)
     if n is not None:
         check_stop(stop)
         files["n"] = _tif(out_dir, names["n"], n.astype(np.float32), meta, "refractive index n")
@@ -128,7 +154,7 @@ def write_value_maps(
         medn = f"median {sn['median']:.3f}" if sn.get("count") else "no valid pixel"
         files["n_png"] = out_dir / names["n_png"]
         check_stop(stop)
-        _png(files["n_png"], n, valid, "refractive index n", f"{model}: n map ({medn})")
+        figure.png(files["n_png"], n, valid, "refractive index n", f"{model}: n map ({medn})")
     return files
 
 
