@@ -79,26 +79,32 @@ def scale_parts(
     x = np.asarray(value, dtype=np.float64)
     s2 = np.asarray(sigma, dtype=np.float64) ** 2
     ok = np.asarray(valid, dtype=bool) & np.isfinite(s2) & (s2 > 0)
-    uses: list[tuple[int, np.ndarray]] = []
+    full = bool(ok.all())  # every pixel usable (the common case): the triples without a search
+    uses: list[tuple[int, int, np.ndarray | None]] = []  # (axis, triples, their indices; None: all)
     for axis in (0, 1):
         if x.shape[axis] < 2 * lag + 1:
+            continue
+        if full:
+            uses.append((axis, (x.shape[axis] - 2 * lag) * x.shape[1 - axis], None))
             continue
         oks = np.moveaxis(ok, axis, 0)
         use = np.flatnonzero(oks[lag:-lag] & oks[: -2 * lag] & oks[2 * lag :])
         if use.size:
-            uses.append((axis, use))
+            uses.append((axis, use.size, use))
     if not uses:
         return 1.0, 1.0, 0
     # every step-th triple of both axes in turn (evenly strided), computed for those only
-    total = sum(u.size for _, u in uses)
+    total = sum(count for _, count, _ in uses)
     step = -(-total // MAX_TRIPLES) if total > MAX_TRIPLES else 1
     q: list[np.ndarray] = []
     start = 0
     ny, nx = x.shape
     xf, sf = np.ravel(x), np.ravel(s2)
-    for axis, use in uses:
-        pick = use[(-start) % step :: step]
-        start += use.size
+    for axis, count, use in uses:
+        first = (-start) % step
+        # use counts the triples in order, so with every triple usable use[k] = k
+        pick = np.arange(first, count, step) if use is None else use[first::step]
+        start += count
         # the picked triples' lower, centre and upper members as flat indices of the map (use
         # counts the triples in the order of the axis moved first), each value gathered once
         if axis == 0:
@@ -133,6 +139,36 @@ RING = 2
 _RING = [(dy, dx) for dy in range(-RING, RING + 1) for dx in range(-RING, RING + 1) if (dy, dx) != (0, 0)]
 
 
+def shape_centres(ok: np.ndarray, lag: int = LAG) -> list[np.ndarray]:
+    """Flat indices (ascending, of the (rows, cols) map) of the centres of the triples of Eq. (C3)
+    along axis 0, then axis 1: the centre and its two members L apart have T, i.e. they and their
+    24 neighbours (i L, j L) are valid (none within 2 L of an edge). With every pixel valid these
+    are two rectangles of the map, built without the search (the same indices)."""
+    ny, nx = ok.shape
+    reach = RING * lag
+    if ok.all():
+        def rect(r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+            rows, cols = np.arange(r0, max(r0, r1)), np.arange(c0, max(c0, c1))
+            return (rows[:, None] * nx + cols[None, :]).ravel()
+
+        return [
+            rect(reach + lag, ny - reach - lag, reach, nx - reach),
+            rect(reach, ny - reach, reach + lag, nx - reach - lag),
+        ]
+    # has_t: the pixel and its 24 neighbours valid (False within reach of an edge)
+    has_t = np.zeros_like(ok)
+    core = ok[reach : ny - reach, reach : nx - reach].copy()
+    for dy, dx in _RING:
+        core &= ok[reach + dy * lag : ny - reach + dy * lag, reach + dx * lag : nx - reach + dx * lag]
+    has_t[reach : ny - reach, reach : nx - reach] = core
+    centres: list[np.ndarray] = []
+    for axis in (0, 1):
+        h = np.moveaxis(has_t, axis, 0)
+        trip = h[lag:-lag] & h[: -2 * lag] & h[2 * lag :]
+        centres.append(np.flatnonzero(np.moveaxis(np.pad(trip, [(lag, lag), (0, 0)]), 0, axis)))
+    return centres
+
+
 def shape_factor(
     x: np.ndarray, s2: np.ndarray, ok: np.ndarray, lag: int = LAG, offset: float = 0.0
 ) -> tuple[float, float] | None:
@@ -161,22 +197,10 @@ def shape_factor(
     reach = RING * lag
     if ny < 2 * reach + 1 or nx < 2 * reach + 1:
         return None
-    # has_t: the pixel and its 24 neighbours valid (False within reach of an edge)
-    has_t = np.zeros_like(ok)
-    core = ok[reach : ny - reach, reach : nx - reach].copy()
-    for dy, dx in _RING:
-        core &= ok[reach + dy * lag : ny - reach + dy * lag, reach + dx * lag : nx - reach + dx * lag]
-    has_t[reach : ny - reach, reach : nx - reach] = core
     xf, sf = np.ravel(x), np.ravel(s2)
     ring_off = np.array([(dy * nx + dx) * lag for dy, dx in _RING])
-    centres: list[np.ndarray] = []
-    steps: list[int] = []
-    for axis, shift in ((0, lag * nx), (1, lag)):
-        h = np.moveaxis(has_t, axis, 0)
-        trip = h[lag:-lag] & h[: -2 * lag] & h[2 * lag :]
-        idx = np.flatnonzero(np.moveaxis(np.pad(trip, [(lag, lag), (0, 0)]), 0, axis))
-        centres.append(idx)
-        steps.append(shift)
+    centres = shape_centres(ok, lag)
+    steps = [lag * nx, lag]
     total = sum(c.size for c in centres)
     if total < MIN_TRIPLES:
         return None
@@ -230,7 +254,6 @@ def calibrate_rows(
         offset = float((bias or {}).get(name, 0.0))
         offset = offset if np.isfinite(offset) else 0.0
         k, r, triples = scale_parts(rows[iv], rows[isg], valid, lag, offset)
-        finite = np.isfinite(rows[isg])
-        rows[isg][finite] *= k * r
+        rows[isg] *= k * r  # k r > 0 and finite: an undetermined σ (inf) stays inf
         out[name] = {"scale": k * r, "shape_factor": r, "triples": triples, "offset": offset}
     return out

@@ -90,3 +90,61 @@ def test_register_masks_only_bad_pixels_within_reach() -> None:
     assert np.all(np.isfinite(out[0]))
     assert 0 < np.count_nonzero(np.isnan(out[1])) <= 4
     assert np.count_nonzero(np.isnan(out[2])) >= 1
+
+
+def _centres_by_definition(ok: np.ndarray, lag: int) -> list[np.ndarray]:
+    """Eq. (C3)'s triple centres pixel by pixel: the centre and its members L apart along the axis
+    each have all 24 neighbours (i L, j L), i, j in -2..2, inside the map and valid."""
+    from analysis.maps.calibrate import RING
+
+    ny, nx = ok.shape
+
+    def has_t(r: int, c: int) -> bool:
+        for dy in range(-RING, RING + 1):
+            for dx in range(-RING, RING + 1):
+                rr, cc = r + dy * lag, c + dx * lag
+                if not (0 <= rr < ny and 0 <= cc < nx and ok[rr, cc]):
+                    return False
+        return True
+
+    t = np.array([[has_t(r, c) for c in range(nx)] for r in range(ny)])
+    out = []
+    for dr, dc in ((lag, 0), (0, lag)):
+        cen = [
+            r * nx + c
+            for r in range(ny)
+            for c in range(nx)
+            if 0 <= r - dr and r + dr < ny and 0 <= c - dc and c + dc < nx
+            and t[r, c] and t[r - dr, c - dc] and t[r + dr, c + dc]
+        ]
+        out.append(np.array(cen, dtype=np.int64))
+    return out
+
+
+def test_shape_centres_match_their_definition_with_and_without_invalid_pixels() -> None:
+    """calibrate.shape_centres (the rectangles of an all-valid map, the search otherwise) gives
+    the triple centres of Eq. (C3) by their definition, in ascending order."""
+    from analysis.maps.calibrate import shape_centres
+
+    rng = np.random.default_rng(5)
+    for ny, nx, lag in ((37, 45, 3), (30, 26, 2), (25, 60, 3)):
+        for ok in (np.ones((ny, nx), dtype=bool), rng.random((ny, nx)) > 0.01):
+            got, want = shape_centres(ok, lag), _centres_by_definition(ok, lag)
+            for g, w in zip(got, want, strict=True):
+                assert np.array_equal(g, w)
+    assert all(c.size == 0 for c in shape_centres(np.ones((12, 40), dtype=bool), 3))  # < 4L + 1 rows
+
+
+def test_scale_parts_of_an_all_valid_map_use_every_triple() -> None:
+    """calibrate.scale_parts without the search (every pixel valid): k of Eq. (C2) is the median
+    over every triple of both axes, computed here from its definition."""
+    from analysis.maps.calibrate import scale_parts
+
+    rng = np.random.default_rng(8)
+    x = rng.standard_normal((60, 70))
+    k, _, triples = scale_parts(x, np.ones(x.shape), np.ones(x.shape, dtype=bool), lag=3)
+    rows = x[3:-3] - 0.5 * (x[:-6] + x[6:])
+    cols = x[:, 3:-3] - 0.5 * (x[:, :-6] + x[:, 6:])
+    d = np.concatenate([rows.ravel(), cols.ravel()])
+    assert triples == 54 * 70 + 60 * 64 == d.size
+    assert k == pytest.approx(np.median(np.abs(d) / np.sqrt(1.5)) / 0.6744897501960817, rel=1e-12)
