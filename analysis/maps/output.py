@@ -117,10 +117,9 @@ def _meta(model: str, block: int, angles_deg: np.ndarray) -> dict[str, Any]:
     return {"model": model, "block": block, "angles_deg": [float(a) for a in angles_deg]}
 
 
-def write_value_maps(
+def write_value_pngs(
     model: str,
     block: int,
-    angles_deg: np.ndarray,
     slope: np.ndarray,
     n: np.ndarray | None,
     valid: np.ndarray,
@@ -130,31 +129,44 @@ def write_value_maps(
     names: dict[str, str],
     stop: threading.Event | None = None,
 ) -> dict[str, Path]:
-    """The slope, n and valid TIFFs and the slope and n PNGs (titles from slope_stats / n_stats:
-    `roughness_map._stats`) into out_dir; returns {key: path}. They depend on nothing that the σ
-    calibration changes, so `roughness_map` writes them on a thread while it calibrates the σ.
+    """The slope and n PNGs (titles from slope_stats / n_stats: `roughness_map._stats`) into
+    out_dir; returns {key: path}. They depend on nothing that the σ calibration changes, so
+    `roughness_map` draws them on a thread while it calibrates the σ and writes the TIFFs.
     stop: once set, raises `analysis.maps.stop.MapStopped` before the next file."""
     check_stop(stop)
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta = _meta(model, block, angles_deg)
-    files = {"slope": _tif(out_dir, names["slope"], slope.astype(np.float32), meta, "RMS slope m = sigma/T")}
-    check_stop(stop)
-    files["valid"] = _tif(out_dir, names["valid"], valid.astype(np.uint8), meta, "1 = fitted pixel")
     s = slope_stats
     med = f"median {s['median']:.3f}, IQR {s['iqr']:.3f}" if s.get("count") else "no valid pixel"
-    files["slope_png"] = out_dir / names["slope_png"]
-    check_stop(stop)
+    files = {"slope_png": out_dir / names["slope_png"]}
     figure = _MapFigure()  # both PNGs on one figure
     title = f"{model}: slope map ({med}), block {block}"
     figure.png(files["slope_png"], slope, valid, "RMS slope m = σ/T", title)
     if n is not None:
         check_stop(stop)
-        files["n"] = _tif(out_dir, names["n"], n.astype(np.float32), meta, "refractive index n")
         sn = n_stats or {}
         medn = f"median {sn['median']:.3f}" if sn.get("count") else "no valid pixel"
         files["n_png"] = out_dir / names["n_png"]
-        check_stop(stop)
         figure.png(files["n_png"], n, valid, "refractive index n", f"{model}: n map ({medn})")
+    return files
+
+
+def write_value_tiffs(
+    model: str,
+    block: int,
+    angles_deg: np.ndarray,
+    slope: np.ndarray,
+    n: np.ndarray | None,
+    valid: np.ndarray,
+    out_dir: Path,
+    names: dict[str, str],
+) -> dict[str, Path]:
+    """The slope, valid and n TIFFs into out_dir; returns {key: path}."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = _meta(model, block, angles_deg)
+    files = {"slope": _tif(out_dir, names["slope"], slope.astype(np.float32), meta, "RMS slope m = sigma/T")}
+    files["valid"] = _tif(out_dir, names["valid"], valid.astype(np.uint8), meta, "1 = fitted pixel")
+    if n is not None:
+        files["n"] = _tif(out_dir, names["n"], n.astype(np.float32), meta, "refractive index n")
     return files
 
 

@@ -760,13 +760,13 @@ def roughness_map(
     drawing = None
     check_stop(stop)
     if out_dir is not None:  # the value maps do not depend on the σ calibration: drawn meanwhile
-        from analysis.maps.output import write_value_maps
+        from analysis.maps.output import write_value_pngs
 
         head = (model, block, sub.angles_deg)
         stats = (dict(slope_stats), dict(n_stats or {}))  # copies: the summary adds to its own
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-write")
         values = (slope32, n32, valid, *stats, Path(out_dir), MAP_FILES, stop)
-        drawing = pool.submit(_timed, write_value_maps, *head, *values)
+        drawing = pool.submit(_timed, write_value_pngs, model, block, *values)
         pool.shutdown(wait=False)
     t2, c2 = time.perf_counter(), time.thread_time()
     entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
@@ -825,16 +825,18 @@ def roughness_map(
     )
     if drawing is not None:
         t3, c3 = time.perf_counter(), time.thread_time()
-        from analysis.maps.output import in_order, write_sigma_maps
+        from analysis.maps.output import in_order, write_sigma_maps, write_value_tiffs
 
         if stop is not None and stop.is_set():
             wait([drawing])  # it stops before its next file
             check_stop(stop)
-        files = write_sigma_maps(*head, result.slope_sigma, result.n_sigma, Path(out_dir), MAP_FILES)
+        # the TIFFs here, while the PNGs are drawn (the longer part of the files)
+        files = write_value_tiffs(*head, slope32, n32, valid, Path(out_dir), MAP_FILES)
+        files.update(write_sigma_maps(*head, result.slope_sigma, result.n_sigma, Path(out_dir), MAP_FILES))
         (values, wall, cpu) = drawing.result()
         files.update(values, summary=Path(out_dir) / MAP_FILES["summary"])
         result.files = in_order(files)
-        # the value maps' thread (beside the σ calibration and the summary), then the σ maps
+        # the PNGs' thread (beside the σ calibration and the summary), then the TIFFs
         timings["write_s"] = wall + time.perf_counter() - t3
         timings["write_cpu_s"] = cpu + time.thread_time() - c3
     summary["timings"] = timings

@@ -224,7 +224,8 @@ def test_the_angle_plot_ahead_and_the_map_pngs_wait_for_the_one_draw_lock(tmp_pa
     values, valid = np.full((8, 8), 0.6), np.ones((8, 8), dtype=bool)
     with DRAW_LOCK:
         plots.angle_plot_ahead(commanded, measured)
-        drawer = threading.Thread(target=output._png, args=(png, values, valid, "m", "map"), name="map-test")
+        figure = output._MapFigure()
+        drawer = threading.Thread(target=figure.png, args=(png, values, valid, "m", "map"), name="map-test")
         drawer.start()
         time.sleep(0.5)
         ahead = plots._AHEAD[plots._angle_key(commanded, measured)]
