@@ -360,14 +360,17 @@ def _compute_strips(
     rows = max(1, min(ny, min(chunk * chunk, _SUB) // max(nx, 1)))
     edges = list(range(0, ny, rows))
     out = np.empty((_ROWS, ny, nx))
+    pick: np.ndarray | slice | None = angles
+    if angles is not None and len(angles) and np.all(np.diff(angles) == 1):
+        pick = slice(int(angles[0]), int(angles[-1]) + 1)  # a run of frames: views, not copies
 
     def one(r0: int) -> float:
         check_stop(stop)
         c0 = time.thread_time()
         r1 = min(r0 + rows, ny)
         part, sm = stack[:, r0:r1], smooth[:, r0:r1]
-        if angles is not None:
-            part, sm = part[angles], sm[angles]
+        if pick is not None:
+            part, sm = part[pick], sm[pick]
         out[:, r0:r1] = fit_stack(part, design, smooth=sm, **kw)
         return time.thread_time() - c0
 
