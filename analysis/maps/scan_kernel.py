@@ -3,7 +3,10 @@ module docstring), one pass over each pixel's angles per scan node instead of ~2
 (nodes × pixels) array algebra. The numpy path (`_scan`, `_starts`) is the specification: the
 kernel computes the same quantities per pixel, only the sums run in a different order than BLAS
 and the scan pairs two of the specification's sums where only their difference is used
-(agreement to rounding, tests/analysis/test_map_solvers.py). The solver calls these functions
+(agreement to rounding, tests/analysis/test_map_solvers.py). The Newton refinement (`refine`,
+step 3), the weights (`entry_weights`) and step 4 (`finish`: the lower of two starts, the
+covariance, Eqs. V2-V3 through `_marginal_one`, σ and flags) are per-pixel kernels of the numpy
+code they replace, the same operations in the same order. The solver calls these functions
 compiled ahead of time (`analysis.maps.kernels_compiled`: no numba import in a command); this
 module, numba's JIT of the same functions with its disk cache (``cache=True``), is what they are
 compiled from and the fallback where they cannot be built.
