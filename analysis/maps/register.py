@@ -219,14 +219,20 @@ def register(
     u = iu + (np.arange(nu) + 0.5) / nu * (1.0 - 2.0 * iu)
     v = iv + (np.arange(nv) + 0.5) / nv * (1.0 - 2.0 * iv)
     out = np.empty((len(images), nv, nu), dtype=np.float32)
+    # the coordinate maps in two buffers reused for every frame, and each frame resampled straight
+    # into its plane of the stack: fresh (nv, nu) arrays cost their page faults every frame
+    map_x, map_y = np.empty((nv, nu), dtype=np.float32), np.empty((nv, nu), dtype=np.float32)
     for j, (img, box) in enumerate(zip(images, boxes, strict=True)):
         # cv2.remap addresses pixel centres at integer coordinates: continuous x maps to x − 0.5
         mx = (box.x0 + u * box.width - 0.5).astype(np.float32)
         my = (box.y0 + v * box.height - 0.5).astype(np.float32)
-        map_x = np.broadcast_to(mx[None, :], (nv, nu)).copy()
-        map_y = np.broadcast_to(my[:, None], (nv, nu)).copy()
+        np.copyto(map_x, mx[None, :])
+        np.copyto(map_y, my[:, None])
         src = np.ascontiguousarray(img, dtype=np.float32)
-        out[j] = cv2.remap(src, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        plane = out[j]
+        got = cv2.remap(src, map_x, map_y, cv2.INTER_LINEAR, plane, cv2.BORDER_REPLICATE)
+        if not np.shares_memory(got, plane):  # OpenCV gave a new array after all
+            plane[...] = got
         bad = None if masks is None else masks[j]
         if bad is not None and _any_under(bad, mx, my):
             spread = cv2.remap(
