@@ -98,8 +98,11 @@ def smooth_stack(stack: np.ndarray, size: int) -> np.ndarray:
     for j, frame in enumerate(stack):
         f = np.ascontiguousarray(frame, dtype=np.float32)
         ok = np.isfinite(f)
-        if ok.all():  # the common case: one pass of the box filter
-            out[j] = cv2.blur(f, k, borderType=cv2.BORDER_REPLICATE)
+        if ok.all():  # the common case: one pass of the box filter, into the frame's plane
+            plane = out[j]
+            got = cv2.blur(f, k, plane, (-1, -1), cv2.BORDER_REPLICATE)
+            if not np.shares_memory(got, plane):  # OpenCV gave a new array after all
+                plane[...] = got
             continue
         num = cv2.blur(np.where(ok, f, np.float32(0.0)), k, borderType=cv2.BORDER_REPLICATE)
         den = cv2.blur(ok.astype(np.float32), k, borderType=cv2.BORDER_REPLICATE)
