@@ -360,14 +360,17 @@ def _compute_strips(
     rows = max(1, min(ny, min(chunk * chunk, _SUB) // max(nx, 1)))
     edges = list(range(0, ny, rows))
     out = np.empty((_ROWS, ny, nx))
+    pick: np.ndarray | slice | None = angles
+    if angles is not None and len(angles) and np.all(np.diff(angles) == 1):
+        pick = slice(int(angles[0]), int(angles[-1]) + 1)  # a run of frames: views, not copies
 
     def one(r0: int) -> float:
         check_stop(stop)
         c0 = time.thread_time()
         r1 = min(r0 + rows, ny)
         part, sm = stack[:, r0:r1], smooth[:, r0:r1]
-        if angles is not None:
-            part, sm = part[angles], sm[angles]
+        if pick is not None:
+            part, sm = part[pick], sm[pick]
         out[:, r0:r1] = fit_stack(part, design, smooth=sm, **kw)
         return time.thread_time() - c0
 
@@ -760,13 +763,13 @@ def roughness_map(
     drawing = None
     check_stop(stop)
     if out_dir is not None:  # the value maps do not depend on the σ calibration: drawn meanwhile
-        from analysis.maps.output import write_value_maps
+        from analysis.maps.output import write_value_pngs
 
         head = (model, block, sub.angles_deg)
         stats = (dict(slope_stats), dict(n_stats or {}))  # copies: the summary adds to its own
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-write")
         values = (slope32, n32, valid, *stats, Path(out_dir), MAP_FILES, stop)
-        drawing = pool.submit(_timed, write_value_maps, *head, *values)
+        drawing = pool.submit(_timed, write_value_pngs, model, block, *values)
         pool.shutdown(wait=False)
     t2, c2 = time.perf_counter(), time.thread_time()
     entries_cut = float(1.0 - rows[7].sum() / (len(fitted) * rows[7].size)) if rows[7].size else 0.0
@@ -825,16 +828,18 @@ def roughness_map(
     )
     if drawing is not None:
         t3, c3 = time.perf_counter(), time.thread_time()
-        from analysis.maps.output import in_order, write_sigma_maps
+        from analysis.maps.output import in_order, write_sigma_maps, write_value_tiffs
 
         if stop is not None and stop.is_set():
             wait([drawing])  # it stops before its next file
             check_stop(stop)
-        files = write_sigma_maps(*head, result.slope_sigma, result.n_sigma, Path(out_dir), MAP_FILES)
+        # the TIFFs here, while the PNGs are drawn (the longer part of the files)
+        files = write_value_tiffs(*head, slope32, n32, valid, Path(out_dir), MAP_FILES)
+        files.update(write_sigma_maps(*head, result.slope_sigma, result.n_sigma, Path(out_dir), MAP_FILES))
         (values, wall, cpu) = drawing.result()
         files.update(values, summary=Path(out_dir) / MAP_FILES["summary"])
         result.files = in_order(files)
-        # the value maps' thread (beside the σ calibration and the summary), then the σ maps
+        # the PNGs' thread (beside the σ calibration and the summary), then the TIFFs
         timings["write_s"] = wall + time.perf_counter() - t3
         timings["write_cpu_s"] = cpu + time.thread_time() - c3
     summary["timings"] = timings
