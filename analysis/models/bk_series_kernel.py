@@ -36,6 +36,26 @@ numba's negative-index wraparound select and a branch on the kind inside it) wer
 the scalar walks: the vector loops, Estrin's scheme (a block is latency-bound) and the four sums
 made the difference. Also measured: one call site of _walk for both strides (in a loop) compiled in
 13.5 instead of 21 s CPU (JIT) but ran 4 % slower; two are kept.
+SERIES7 (AOT modules of each step, built for the host like bk_series_compiled's; 150 interleaved
+rounds, both orders, with glibc's malloc thresholds fixed: calls of different sizes in turn otherwise
+made glibc hand the kernel's temporaries back to the OS between calls, and the page faults moved
+the per-class times by up to 50 %): libm's log was the one transcendental left per point on every
+path (ln g, the walks' and the quadrature's final ln(s h)) and two more in _peak_m. Now ln g and the
+final logs are taken for the whole call at once (vexp.vlog, fdlibm's log branch-free, 2.5 ns per
+element against ~20 ns for a libm call), the gauss peak's start for every point in one vectorised
+pre-pass (_peaks), _stride's acos only where the stride can reach 4, and a peak walk's first block
+on each side sized from its width (_first_block: about sqrt(2 D) w / h members, in vectors of 4;
+the stop test is the walk's own, so the bound is unchanged): mixed sample 236-241 -> 207-209 ns per
+point (-12 to -14 %), peak class 329-335 -> 271-275 (-18 %, 36.6 -> 33.0 terms), Gauss-Hermite
+293-295 -> 280-284 (-4 %), the m = 1 class unchanged (104-105: the pre-pass costs it ~7 ns, the
+batched logs save as much). Tried and not kept (SERIES7): Gauss-Hermite's node exponents in a
+branch-free loop with slog (the JIT vectorised it, -11 % of that class; the AOT module left the
+6-8-node loop scalar, where slog is slower than libm: a chained slog 32 ns, libm 20; +29 %); the
+walks' reference term's log batched as c ln(m/g) and Gauss-Hermite's reference from node 0 (no
+gain); the first block of the m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no gain,
+the class's block costs little per term left out); rule (a)'s acos by a table of cos(2 pi/h) (no
+gain measurable); _l_real inlined (none); every later block sized by the expected count too (none
+beyond the first block's).
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
@@ -48,7 +68,8 @@ import numpy as np
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
-from analysis.models.vexp import vexp  # absolute: bench_series.py loads this file as a stand-alone module
+# absolute: bench_series.py loads this file as a stand-alone module
+from analysis.models.vexp import slog, vexp, vlog
 
 LN_2PI = math.log(2.0 * math.pi)
 SQRT2 = math.sqrt(2.0)
@@ -125,14 +146,30 @@ def _d2(gauss: bool, m: float, p: float) -> float:
     return -tri - 1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
 
 
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _peaks(g: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
+    """out[j] = _peak_m's Winitzki start (gauss) at every point j < n in one vectorised loop (SERIES7:
+    its two logs by slog, vexp.py, instead of two libm calls per point in _one). x is clamped to
+    [1e-4, 1e250], the range where _peak_m uses it (elsewhere _peak_m takes its own branches), so
+    that the logs stay finite; at g = 0 the value is unused."""
+    for j in range(n):
+        p = 0.25 * q[j] * q[j]
+        x = 2.0 * p / (g[j] * g[j])
+        x = min(max(x, 1e-4), 1e250)
+        l1 = slog(1.0 + x)
+        wv = l1 * (1.0 - slog(1.0 + l1) / (2.0 + l1))
+        out[j] = max(math.sqrt(2.0 * p / wv), 1.0)
+
+
 @njit(cache=True, error_model="numpy")
-def _peak_m(gauss: bool, g: float, lng: float, p: float) -> float:
+def _peak_m(gauss: bool, g: float, lng: float, p: float, m0w: float = 0.0) -> float:
     """The peak m0 >= 1 of the terms without their O(1/m) corrections. Gauss solves
     ln(m/g) = a/m^2 (a = p), m = g exp(W(x)/2) with x = 2a/g^2, uniformly good from the Poisson
     regime (m ~ g) to the a-dominated one (m ~ sqrt(a / ln(m/g))); W e^W = x gives
     e^(W/2) = sqrt(x/W), so m = sqrt(2a/W) without an exp. W from Winitzki's start (relative error
     < 2e-2, enough for a walk's start and for one Newton step before Gauss-Hermite); x < 1e-4:
-    W = x - x^2; x > 1e250: W = ln x - ln ln x. exp: m = g."""
+    W = x - x^2; x > 1e250: W = ln x - ln ln x. exp: m = g. m0w >= 1: the Winitzki value of this
+    point from _peaks (series_kernel's vectorised pre-pass), else (0) computed here."""
     if not gauss or p <= 0.0:
         return max(g, 1.0)
     x = 2.0 * p / (g * g)
@@ -141,6 +178,8 @@ def _peak_m(gauss: bool, g: float, lng: float, p: float) -> float:
     if x > 1e250:
         lx = math.log(2.0 * p) - 2.0 * lng
         wv = lx - math.log(lx)
+    elif m0w >= 1.0:
+        return m0w
     else:
         # log, not log1p (here x >= 1e-4, l1 >~ 1e-4: the rounding of 1 + x costs ~1e-12 of relative
         # accuracy in a start value; libm's log1p was ~14 ns a call, 8 % of the peak class's time)
@@ -270,7 +309,7 @@ def _bsum(eb: np.ndarray, cnt: int) -> float:
 @njit(cache=True, error_model="numpy", inline="always")
 def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: float, lhi: np.ndarray,
           llo: np.ndarray, invm: np.ndarray, cut_ok: bool, jt: np.ndarray, xb: np.ndarray,
-          eb: np.ndarray) -> tuple[float, int, float]:
+          eb: np.ndarray, n0: int) -> tuple[float, float, int, float]:
     """Sum of the terms at m = mc + j h, times h, walking out from mc in blocks until the tails are
     bounded. h = 1 is the exact sum; h >= 2 the trapezoidal rule of the smooth summand on integer
     nodes: h times the sum over one residue class mod h differs from the full sum by the other
@@ -291,7 +330,10 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     left of the peak) is recomputed relative to its largest term (rescale). Below m = 4 the exp walk
     goes on to m = 1 (left) or past it (right).
 
-    Returns ln(S/g), the number of terms (-1 if a strided walk reached m < 1 before its tail was
+    n0: the members each side's first block takes (_first_block; at most nb).
+
+    Returns ln(S/g) as (a, r) with ln(S/g) = a + ln r (the caller takes the log), the number of
+    terms (-1 if a strided walk reached m < 1 before its tail was
     negligible: the caller then sums exactly; with ``cut_ok`` the left side then ends, complete: the
     terms below m = 1 are zero in the exact aliasing identity _one's proven bound uses) and the
     relative tail bound."""
@@ -315,17 +357,17 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
         m = mc  # the outermost m summed on this side
         while True:
             if side == 0:
-                cnt = min(nb, (ntab - 1 - m) // h)
+                cnt = min(n0 if m == mc else nb, (ntab - 1 - m) // h)
                 m1 = m + h  # the block is m1, m1 + h, ..., outermost last
             else:
                 # blocks end at m >= mlc while there are members there, so that the stop test may
                 # run; below mlc (exp: m = 1..3) the rest of the class is summed without a test
                 lo = (m - mlc) // h
-                cnt = min(nb, lo) if lo > 0 else (m - 1) // h
+                cnt = min(n0 if m == mc else nb, lo) if lo > 0 else (m - 1) // h
                 m1 = m - h * cnt  # the block is m1, ..., m - h: outermost first
             if cnt <= 0:
                 if side == 1 and m > 1 and not cut_ok:  # a strided walk reached m < 1
-                    return 0.0, -1, math.inf
+                    return 0.0, 1.0, -1, math.inf
                 break
             _fill(gauss, m1, h, cnt, mc, lnghi, lnglo, pm, shift, fmc, p, hc, lhi, llo, invm, jt, xb, eb)
             bs = _bsum(eb, cnt)
@@ -364,7 +406,8 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     else:
         lref = (mc - 1) * lng - g + lhi[mc] + llo[mc]
         lref += -p * invm[mc] if gauss else math.log(_hexp(fmc, p))
-    return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
+    # ln(S/g) = lbase + ln(sarg): the log is taken for the whole call at once (vlog, series_kernel)
+    return lref + shift, s * h, n, (tail_r + tail_l) / s
 
 
 @njit(cache=True, error_model="numpy")
@@ -423,10 +466,10 @@ def _c3(gauss: bool, m: float, p: float, w: float) -> float:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: float, gh: np.ndarray,
-                k: int, n: int, xb: np.ndarray, eb: np.ndarray) -> float:
+                k: int, n: int, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float]:
     """ln(integral of t(m)/g dm): n-node Gauss-Hermite rule k centred at m*, scale sqrt(2) w.
     gh[2k] holds the nodes, gh[2k+1] ln(weight) + x^2. The nodes' exponents go into xb in blocks,
-    exponentiated by one vexp call each (SERIES6)."""
+    exponentiated by one vexp call each (SERIES6). Returns (a, r) with the logarithm a + ln r."""
     sw = SQRT2 * w
     d0 = mstar - g
     lref = _l_real(gauss, mstar, g, lng, p, d0)
@@ -441,7 +484,7 @@ def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: fl
         vexp(xb, eb, c)
         s += _bsum(eb, c)
         i0 += c
-    return lref + math.log(sw * s)
+    return lref, sw * s  # ln = lref + ln(sw s), by the call's vlog
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -462,7 +505,7 @@ def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol:
     #     tol/8 of that estimate, and kept only if it meets tol/4 of the walk's own sum.
     we = 0.85 * w
     hstride = 1
-    if we * we > 0.5 * lalias:  # then 1 - lalias/we^2 > -1: the acos is below pi and h >= 2
+    if we * we >= lalias:  # else 1 - lalias/we^2 < 0: the acos exceeds pi/2 and h <= 3, not taken (below)
         # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
         x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
         x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
@@ -503,13 +546,21 @@ def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol:
     return hw, hstride, a
 
 
+@njit(cache=True, error_model="numpy")
+def _first_block(k: float, nb: int) -> int:
+    """The size of a walk's first block on each side: the ~k = sqrt(2 D) w / h members a side needs
+    for its tail to fall below the tolerance, plus one, in whole vectors of 4, at most nb."""
+    return min(nb, (int(k) + 5) & ~3) if k < nb else nb
+
+
 @njit(cache=True, error_model="numpy", inline="always")
-def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarray, llo: np.ndarray,
-         invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
-         lalias: float, jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float, int]:
-    """ln(S/g), relative bound and terms (nodes, negative, for Gauss-Hermite) at one point g > 0.
-    lhi, llo, invm: the table rows of the kind; D = ln(8/tol), zl = sqrt(2 D), lalias = ln(16/tol)
-    (per call).
+def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lhi: np.ndarray,
+         llo: np.ndarray, invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
+         lalias: float, jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float, float, int]:
+    """(a, r, relative bound, terms (nodes, negative, for Gauss-Hermite)) at one point g > 0, with
+    ln(S/g) = a + ln r (series_kernel takes the logs r of the whole call in one vlog). m0w: the
+    point's peak start from _peaks. lhi, llo, invm: the table rows of the kind; D = ln(8/tol),
+    zl = sqrt(2 D), lalias = ln(16/tol) (per call).
 
     Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
     whose window stays below m = 4096: strided walk on integer nodes (the measured rule; where the
@@ -518,9 +569,10 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
     table (exact or strided walk if none fits)."""
     ntab = lhi.size
     m0 = 1.0
+    w = 0.0
     mc = 1  # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
     if not (gauss and lng - math.log(4.0) + 0.5 * p <= 0.0):
-        m0 = _peak_m(gauss, g, lng, p)
+        m0 = _peak_m(gauss, g, lng, p, m0w)
         mc = int(m0 + 0.5)
     if mc > 8:
         d2 = _d2(gauss, m0, p)  # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
@@ -548,26 +600,28 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
             if (ok and lo_edge >= 16.0) or far:
                 k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
                 nn = int(rules[j, 2]) if ok else gh.shape[1]
-                lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn, xb, eb)
+                lv, sa = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn, xb, eb)
                 # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
-                return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
+                return lv, sa, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
             mc = int(mstar + 0.5)
         hw, hstride, a = _stride(gauss, g, lng, p, mc, w, tol, lhi, llo, invm, D, lalias)
         if hw >= 2:
-            lv, n, b = _walk(gauss, g, lng, p, mc, hw, tol, lhi, llo, invm, hw != hstride, jt, xb, eb)
+            lv, sa, n, b = _walk(gauss, g, lng, p, mc, hw, tol, lhi, llo, invm, hw != hstride, jt, xb, eb,
+                                 _first_block(zl * w / hw, xb.size))
             if hw == hstride:
                 if n > 0:
                     # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
                     # is at most 4 exp(-lalias) = tol/4
-                    return lv, b + 0.25 * tol, n
+                    return lv, sa, b + 0.25 * tol, n
             else:  # (b): the proof's check, on the walk's own sum; the bound reported is a's own
-                sw = math.exp(lv + lng)
+                sw = math.exp(lv + lng) * sa
                 if sw > 0.0 and a <= 0.25 * tol * sw:
-                    return lv, b + a / sw, n
+                    return lv, sa, b + a / sw, n
     # the exact walk (h = 1): a second inlined copy of _walk, with the stride a constant (one call
     # site for both: 4 % slower, module docstring)
-    lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb)
-    return lv, b, n
+    lv, sa, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb,
+                         _first_block(zl * w, xb.size) if mc > 8 else xb.size)
+    return lv, sa, b, n
 
 
 @njit(cache=True, error_model="numpy")
@@ -618,21 +672,23 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # and walks of similar length: the branches predict (on the mixed sample in random order a few
     # % of the time, bench/results/series.md). Small calls (a fit's 18 angles, already ordered) skip it.
     grouped = npt >= _GROUP_MIN
-    gs, qs, ls = g, q, g  # ls (ln g) is read only when grouped
+    gs, qs = g, q
     o3, nt, qd = out, nterms, quad
     order = nterms  # read only when grouped
     if grouped:
-        ls = np.empty(npt)
         counts = np.zeros(_NGROUP + 1, np.int64)
     for i in range(npt):  # every value is checked before any is evaluated
         if not (g[i] >= 0.0 and g[i] < math.inf):
             return 1
         if not (q[i] >= 0.0 and q[i] < math.inf):
             return 2
-        if grouped:
-            ls[i] = math.log(g[i]) if g[i] > 0.0 else -math.inf
-            counts[_group(ls[i]) + 1] += 1
+    # ln g of every point in one vectorised loop (vlog; -inf at g = 0), not a libm call per point
+    lg = np.empty(npt)
+    vlog(g, lg, npt)
+    ls = lg
     if grouped:
+        for i in range(npt):
+            counts[_group(ls[i]) + 1] += 1
         for j in range(_NGROUP):
             counts[j + 1] += counts[j]
         order = np.empty(npt, np.int64)
@@ -651,23 +707,36 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
         o3 = np.empty((3, npt))
         nt = np.empty(npt, np.int64)
         qd = np.empty(npt, np.bool_)
+    # ln(S/g) of each point = o3[0] + ln(sarg[j]): the walks' and the quadrature's final logs, for the
+    # whole call in one vlog after the loop (o3[1] holds the arguments until then)
+    sarg = o3[1]
+    m0s = np.empty(npt)  # the gauss peaks' start values, vectorised (_peaks)
+    if gauss:
+        _peaks(gs, qs, m0s, npt)
     for j in range(npt):
         gi = gs[j]
         qi = qs[j]
         p = 0.25 * qi * qi if gauss else qi * qi
         if gi == 0.0:  # only m = 1 survives: S/g = h(1), S = 0
             lv = _lnh(gauss, 1.0, 0.0, p) if over_g else -math.inf
+            sa = 1.0
             b = 0.0
             n = 1
         else:
-            lng = ls[j] if grouped else math.log(gi)
-            lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt, xb, eb)
+            lng = ls[j]
+            lv, sa, b, n = _one(gauss, gi, lng, p, m0s[j], tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt,
+                                xb, eb)
             if not over_g:
                 lv += lng
         o3[0, j] = lv
+        sarg[j] = sa
         o3[2, j] = b
         nt[j] = n if n > 0 else -n
         qd[j] = n < 0
+    lsa = lg  # ln g is no longer needed: its buffer takes ln(sarg)
+    vlog(sarg, lsa, npt)
+    for j in range(npt):
+        o3[0, j] += lsa[j]
     vexp(o3[0], o3[1], npt)  # the values, all at once (-inf -> 0; lv <= 0 here: S <= 1, S/g <= 1)
     if grouped:
         for j in range(npt):

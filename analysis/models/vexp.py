@@ -1,5 +1,7 @@
-"""A vectorisable exp for the compiled B-K series kernel (bk_series_kernel.py): ``vexp(x, out, n)``
-sets out[i] = exp(x[i]) for i < n in a loop that LLVM turns into AVX2 code.
+"""A vectorisable exp and log for the compiled B-K series kernel (bk_series_kernel.py):
+``vexp(x, out, n)`` sets out[i] = exp(x[i]) for i < n in a loop that LLVM turns into AVX2 code;
+``vlog(x, out, n)`` likewise ln x[i] (fdlibm's log, below; ``slog`` its inlined scalar form for the
+kernel's own vector loops: in scalar code libm's log is faster, 20 against 32 ns chained).
 
 Why it exists: numba's ``math.exp`` is a call into libm (glibc), one scalar call per element that
 blocks vectorisation of any loop around it, and the llvmlite wheels from pip are built without
@@ -25,7 +27,8 @@ Ends: x is clamped to [-746, 710] before the reduction: exp(x <= -745.14) = 0 ex
 rounds to 0; -inf included), exp(x >= 709.79) = inf (2^512 2^512 overflows), exp(0) = 1 exactly
 (k = 0, r = 0, p = 1). NaN stays NaN. tests/models/test_bk_series_vexp.py measures the error against np.exp
 over the whole argument range and against mpmath (max relative error 2.2e-16 measured, 4e-16 asserted,
-where the result is a normal double; at most one subnormal unit below)."""
+where the result is a normal double; at most one subnormal unit below), and vlog's against np.log
+(at most one unit in the last place on 3 million arguments) and mpmath (2.3e-16 asserted)."""
 
 from __future__ import annotations
 
@@ -96,3 +99,53 @@ def vexp(x: np.ndarray, out: np.ndarray, n: int) -> None:
         k1 = ki >> 1
         k2 = ki - k1
         out[i] = (p * _from_bits((k1 + 1023) << 52)) * _from_bits((k2 + 1023) << 52)
+
+
+# ln for the same kernel (SERIES7): fdlibm's __ieee754_log (as musl's log.c before 2018), branch-free
+# so that LLVM vectorises a loop around it. x = 2^k (1 + f) with 1 + f in [sqrt(2)/2, sqrt(2)),
+# s = f / (2 + f), ln(1 + f) = 2 atanh(s) = f - f^2/2 + s (f^2/2 + R(s^2)), R fdlibm's degree-14
+# minimax polynomial (|error| < 2^-58.45); k ln 2 from fdlibm's split (k ln2_hi exact). fdlibm states
+# an error below one unit in the last place. k becomes a double through the shifter's bits (no int64
+# to double conversion, which AVX2 lacks). Subnormal x are scaled by 2^54 first (a select).
+_LG1 = 6.666666666666735130e-01
+_LG2 = 3.999999999940941908e-01
+_LG3 = 2.857142874366239149e-01
+_LG4 = 2.222219843214978396e-01
+_LG5 = 1.818357216161805012e-01
+_LG6 = 1.531383769920937332e-01
+_LG7 = 1.479819860511658591e-01
+_TWO54 = 18014398509481984.0
+_TINY = 2.2250738585072014e-308  # the smallest normal double
+_SQRT_HALF_HI = 0x3FE6A09E  # the high word of sqrt(2)/2
+_ONE_HI = 0x3FF00000
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def slog(x: float) -> float:
+    """ln x (relative error within about one unit in the last place, fdlibm's; -inf at 0, inf at
+    inf, NaN below 0 and at NaN), without a libm call: inlined, it vectorises inside a loop (vlog)
+    and in scalar code it saves the call and the spills of every register around it."""
+    sub = x < _TINY
+    xs = x * _TWO54 if sub else x
+    ix = _bits(xs) + ((_ONE_HI - _SQRT_HALF_HI) << 32)
+    k = (ix >> 52) - (1023 + 54 if sub else 1023)
+    xm = _from_bits((ix & 0x000FFFFFFFFFFFFF) + (_SQRT_HALF_HI << 32))
+    dk = _from_bits(_SHIFTER_BITS + k) - _SHIFTER
+    f = xm - 1.0
+    hfsq = 0.5 * f * f
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
+    t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+    r = s * (hfsq + (t2 + t1)) + dk * _LN2_LO - hfsq + f + dk * _LN2_HI
+    if not (x > 0.0 and x < np.inf):  # the ends, as selects: -inf at 0, x at inf, NaN below 0
+        r = -np.inf if x == 0.0 else (x if x > 0.0 else np.nan)
+    return r
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def vlog(x: np.ndarray, out: np.ndarray, n: int) -> None:
+    """out[i] = ln x[i] for i < n (slog's accuracy and ends), in a loop that LLVM vectorises."""
+    for i in range(n):
+        out[i] = slog(x[i])

@@ -524,3 +524,24 @@ def test_table_views_refuse_strided_arrays() -> None:
     assert second(x) == 1.0
     with pytest.raises(errors.TypingError):
         second(x[::2])
+
+
+def test_vectorised_peak_starts_equal_the_scalar_ones() -> None:
+    """series_kernel's pre-pass (_peaks: the gauss peak's Winitzki start for every point in one
+    vectorised loop, logs by vexp.slog) gives _peak_m's scalar value (libm logs) to rounding, where
+    _peak_m uses it (1e-4 <= x = 2 p/g^2 <= 1e250), on a sample that spans that range."""
+    from analysis.models.bk_series_kernel import _peak_m, _peaks
+
+    rng = np.random.default_rng(31)
+    g = 10 ** rng.uniform(-8.0, 8.0, 20000)
+    q = np.sqrt(g * g * 10 ** rng.uniform(-5.0, 12.0, 20000))
+    out = np.empty(g.size)
+    _peaks(g, q, out, g.size)
+    p = q * q / 4.0
+    x = 2.0 * p / (g * g)
+    used = (x >= 1e-4) & (x <= 1e250)
+    assert used.sum() > 15000
+    ref = np.array([_peak_m(True, a, float(np.log(a)), b) for a, b in zip(g[used], p[used], strict=True)])
+    assert np.all(np.abs(out[used] / ref - 1.0) <= 1e-14)
+    # and the kernel's entry point takes them: m0w >= 1 is returned as it is
+    assert _peak_m(True, 5.0, float(np.log(5.0)), 40.0, 7.25) == 7.25

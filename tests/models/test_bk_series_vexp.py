@@ -1,5 +1,5 @@
-"""The series kernel's vectorised exp (analysis/models/vexp.py): its error over the whole argument
-range against np.exp and mpmath, and its exact values at the ends. Tolerance fixed in advance: a
+"""The series kernel's vectorised exp and log (analysis/models/vexp.py): their error over the whole
+argument range against numpy and mpmath, and their exact values at the ends. Tolerance fixed in advance: a
 relative error of at most 4e-16 (two units in the last place at 1) wherever exp(x) is a normal
 double, at most one subnormal unit (2^-1074) below."""
 
@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import mpmath as mp
 import numpy as np
+from numba import njit
 
-from analysis.models.vexp import vexp
+from analysis.models.vexp import slog, vexp, vlog
 
 TINY = 2.2250738585072014e-308  # the smallest normal double
 SUB_ULP = 4.9406564584124654e-324  # 2^-1074
@@ -83,3 +84,59 @@ def test_only_the_first_n_are_written() -> None:
     vexp(x, out, 20)
     assert np.all(out[20:] == -1.0)
     assert np.all(np.abs(out[:20] / np.exp(x[:20]) - 1.0) <= 4e-16)
+
+
+# vlog / slog (SERIES7): fdlibm's log. Tolerance fixed in advance: one unit in the last place of the
+# result against np.log (itself within one unit), relative error <= 2.3e-16 against 40-digit mpmath.
+
+
+def _vlog(x: np.ndarray) -> np.ndarray:
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty_like(x)
+    vlog(x, out, x.size)
+    return out
+
+
+def test_vlog_within_one_unit_of_np_log_over_the_whole_range() -> None:
+    """3 million arguments: log-uniform over the normal range, [0.5, 2] (where the reduction's
+    seam at sqrt(2)/2 and the result's zero at 1 lie), around 1, subnormals and the seams."""
+    rng = np.random.default_rng(21)
+    seams = np.array([0.7071067811865475, 0.7071067811865476, 1.4142135623730951, 1.414213562373095])
+    x = np.concatenate([10 ** rng.uniform(-307.5, 308.2, 1_500_000), rng.uniform(0.5, 2.0, 1_000_000),
+                        1.0 + rng.uniform(-1e-6, 1e-6, 200_000), rng.uniform(0.0, TINY, 100_000)[1:],
+                        seams, np.ldexp(seams, 300), [SUB_ULP, TINY, 1.0, 2.0, 0.5, 1.7976931348623157e308]])
+    x = x[x > 0.0]
+    ref = np.log(x)
+    got = _vlog(x)
+    units = np.abs(got - ref) / np.spacing(np.maximum(np.abs(ref), TINY))
+    assert units.max() <= 1.0, f"{units.max():.3g} units at x = {x[units.argmax()]!r}"
+    assert got[x == 1.0][0] == 0.0
+
+
+def test_vlog_against_mpmath() -> None:
+    rng = np.random.default_rng(22)
+    x = np.concatenate([10 ** rng.uniform(-307.0, 308.0, 1500), rng.uniform(0.5, 2.0, 500)])
+    x = x[x != 1.0]
+    got = _vlog(x)
+    with mp.workdps(40):
+        rel = [abs((mp.mpf(float(v)) - mp.log(mp.mpf(float(a)))) / mp.log(mp.mpf(float(a))))
+               for a, v in zip(x, got, strict=True)]
+    assert float(max(rel)) <= 2.3e-16
+
+
+def test_vlog_ends_and_the_scalar_form() -> None:
+    """-inf at 0 (either sign), inf at inf, NaN below 0 and at NaN; slog (the inlined scalar form the
+    kernel's vectorised loops use) gives vlog's values."""
+    got = _vlog(np.array([0.0, -0.0, np.inf, -1.0, -np.inf, np.nan]))
+    assert got[0] == -np.inf and got[1] == -np.inf and got[2] == np.inf
+    assert np.all(np.isnan(got[3:]))
+    x = np.array([1e-310, 0.3, 1.0, 7.5, 1e300])
+    assert np.array_equal(_slog_loop(x), _vlog(x))
+
+
+@njit(cache=True)
+def _slog_loop(x: np.ndarray) -> np.ndarray:
+    out = np.empty_like(x)
+    for i in range(x.size):
+        out[i] = slog(x[i])
+    return out
