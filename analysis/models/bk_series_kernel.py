@@ -733,6 +733,10 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
         o3[2, j] = b
         nt[j] = n if n > 0 else -n
         qd[j] = n < 0
+    # the block buffers are referenced until here: jt, xb and eb are views of their memory without a
+    # reference count, and numba frees an array after its last use. Without this, a call of 16 points
+    # (SERIES7) had its ln g buffer, allocated after them, in xbuf's freed memory (fixed-size pool)
+    ebuf[0] = xbuf[0] + jbuf[0]
     lsa = lg  # ln g is no longer needed: its buffer takes ln(sarg)
     vlog(sarg, lsa, npt)
     for j in range(npt):

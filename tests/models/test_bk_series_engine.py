@@ -545,3 +545,21 @@ def test_vectorised_peak_starts_equal_the_scalar_ones() -> None:
     assert np.all(np.abs(out[used] / ref - 1.0) <= 1e-14)
     # and the kernel's entry point takes them: m0w >= 1 is returned as it is
     assert _peak_m(True, 5.0, float(np.log(5.0)), 40.0, 7.25) == 7.25
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_every_call_size_gives_the_pointwise_values(kind: str) -> None:
+    """Calls of 1..40 points (16 = the walks' block) equal the same points evaluated one at a time:
+    the kernel's block buffers are raw views (no reference count) and must outlive every array the
+    call allocates later (a call of 16 points once read its ln g buffer through them: NaN and wrong
+    values at sigma = 5 um, T = 10 um, lambda = 0.55 um, theta 0-75 deg)."""
+    k = 2.0 * np.pi / 0.55
+    th = np.radians(np.arange(0.0, 76.0, 5.0))
+    rng = np.random.default_rng(41)
+    g, q = _sample(rng, 24)
+    g = np.concatenate([(2 * k * 5.0 * np.cos(th)) ** 2, g])
+    q = np.concatenate([2 * k * 10.0 * np.sin(th), q])
+    one = np.array([FUNCS[kind](g[i:i + 1], q[i:i + 1], tol=1e-15).log_value[0] for i in range(g.size)])
+    for n in range(1, g.size + 1):
+        got = FUNCS[kind](g[:n], q[:n], tol=1e-15).log_value
+        assert np.array_equal(got, one[:n]), f"{kind}: a call of {n} points"
