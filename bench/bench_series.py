@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "models"))
 
 BASELINE_COMMIT = "80abeead32faa52599e6f458679c0c192ca76202"  # numpy log-space engine (issue 10)
-# the compiled kernel before the SERIES6 revision (its JIT form, timed in the same run on the same points)
-KERNEL_COMMIT = "138d2abf1cd472f6cbd1519e6c8ad69807307d81"
+# the compiled kernel before the SERIES7 revision (its JIT form, timed in the same run on the same points)
+KERNEL_COMMIT = "0a522443393ad73aa906ec4f74113aa34787cc0c"
 KERNEL = "analysis/models/bk_series_kernel.py"
 ENGINE = "analysis/models/bk_series.py"
 TOLS = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14, 1e-15)
