@@ -37,25 +37,31 @@ the scalar walks: the vector loops, Estrin's scheme (a block is latency-bound) a
 made the difference. Also measured: one call site of _walk for both strides (in a loop) compiled in
 13.5 instead of 21 s CPU (JIT) but ran 4 % slower; two are kept.
 SERIES7 (AOT modules of each step, built for the host like bk_series_compiled's; 150 interleaved
-rounds, both orders, with glibc's malloc thresholds fixed: calls of different sizes in turn otherwise
-made glibc hand the kernel's temporaries back to the OS between calls, and the page faults moved
-the per-class times by up to 50 %): libm's log was the one transcendental left per point on every
-path (ln g, the walks' and the quadrature's final ln(s h)) and two more in _peak_m. Now ln g and the
-final logs are taken for the whole call at once (vexp.vlog, fdlibm's log branch-free, 2.5 ns per
-element against ~20 ns for a libm call), the gauss peak's start for every point in one vectorised
-pre-pass (_peaks), _stride's acos only where the stride can reach 4, and a peak walk's first block
-on each side sized from its width (_first_block: about sqrt(2 D) w / h members, in vectors of 4;
-the stop test is the walk's own, so the bound is unchanged): mixed sample 236-241 -> 207-209 ns per
-point (-12 to -14 %), peak class 329-335 -> 271-275 (-18 %, 36.6 -> 33.0 terms), Gauss-Hermite
-293-295 -> 280-284 (-4 %), the m = 1 class unchanged (104-105: the pre-pass costs it ~7 ns, the
-batched logs save as much). Tried and not kept (SERIES7): Gauss-Hermite's node exponents in a
-branch-free loop with slog (the JIT vectorised it, -11 % of that class; the AOT module left the
-6-8-node loop scalar, where slog is slower than libm: a chained slog 32 ns, libm 20; +29 %); the
-walks' reference term's log batched as c ln(m/g) and Gauss-Hermite's reference from node 0 (no
-gain); the first block of the m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no gain,
-the class's block costs little per term left out); rule (a)'s acos by a table of cos(2 pi/h) (no
-gain measurable); _l_real inlined (none); every later block sized by the expected count too (none
-beyond the first block's).
+rounds, both orders, with glibc's malloc thresholds fixed: calls of different sizes in turn
+otherwise made glibc hand the kernel's temporaries back to the OS between calls, and the page faults
+moved the per-class times by up to 50 %): libm's log was the one transcendental left per point on
+every path (ln g, the walks' and the quadrature's final ln(s h)) and two more in _peak_m. Now ln g
+and the final logs are taken for the whole call at once (vexp.vlog, fdlibm's log branch-free, 2.5 ns
+per element against ~20 ns for a libm call), the gauss peak's start for every point in one
+vectorised pre-pass (_peaks), _stride's acos only where the stride can reach 4, and a peak walk's
+first block on each side sized from its width (_first_block: about sqrt(2 D) w / h members, in
+vectors of 4; the stop test is the walk's own, so the bound is unchanged): mixed sample 236-241 ->
+207-209 ns per point (-12 to -14 %), peak class 329-335 -> 271-275 (-18 %, 36.6 -> 33.0 terms),
+Gauss-Hermite 293-295 -> 280-284 (-4 %), the m = 1 class unchanged (104-105: the pre-pass costs it
+~7 ns, the batched logs save as much). Then the m = 1 class across the points (_first_class: its
+walk's first block for up to 512 points at a time, one vexp per m, the walk's tail test per point)
+and the grouped order as indices only, results written in place (no copies of the inputs, no output
+buffers): that class 100-102 -> 75 ns, the peak and Gauss-Hermite classes 2-4 % slower (their inputs
+read through the order), the mixed sample 202-206 -> 207-209 with malloc's thresholds fixed and 282
+-> 228 ns (-19 %) without (1.1 MB fewer temporaries per 20000-point call to fault in; gathering the
+inputs into copies again was slower in both). Tried and not kept (SERIES7): Gauss-Hermite's node
+exponents in a branch-free loop with slog (the JIT vectorised it, -11 % of that class; the AOT
+module left the 6-8-node loop scalar, where slog is slower than libm: a chained slog 32 ns, libm 20;
++29 %); the walks' reference term's log batched as c ln(m/g) and Gauss-Hermite's reference from node
+0 (no gain); the first block of the m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no
+gain, the class's block costs little per term left out); rule (a)'s acos by a table of cos(2 pi/h)
+(no gain measurable); _l_real inlined (none); every later block sized by the expected count too
+(none beyond the first block's).
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
@@ -81,6 +87,8 @@ _GROUP_MIN = 256
 _EIN1 = 1.317902151454404  # Ein(1) = sum_k 1/(k k!)
 _C2 = 1.1464990725286428  # sum_k 1/(k^2 k!)
 _LN2 = math.log(2.0)
+_LN4 = math.log(4.0)
+_CHUNK = 512  # points per pass of _first_class
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
 _NGROUP = 256
 _BLOCK = 16  # terms per block of the walks (_walk)
@@ -624,6 +632,84 @@ def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lh
     return lv, sa, b, n
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _first_chunk(g: np.ndarray, lg: np.ndarray, tol: float, over_g: bool, lhi: np.ndarray, llo: np.ndarray,
+                 invm: np.ndarray, out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray,
+                 idx: np.ndarray, nf: int, hi: np.ndarray, lo: np.ndarray, pp: np.ndarray, s: np.ndarray,
+                 e: np.ndarray, ep: np.ndarray, x: np.ndarray) -> None:
+    """_first_class on the points idx[:nf] (pp[:nf] their p): the block across the points, the test."""
+    for i in range(nf):
+        lng = lg[idx[i]]
+        h = _split(lng)
+        hi[i] = h
+        lo[i] = lng - h
+        s[i] = 1.0
+        e[i] = 1.0
+    for m in range(2, _BLOCK + 2):
+        d = float(m - 1)
+        c = lhi[m] + llo[m]
+        im = invm[m]
+        for i in range(nf):  # _fill's exponent at mc = 1: pm = p invm[1] = p, shift = 0
+            x[i] = d * hi[i] + (d * lo[i] + c) + d * pp[i] * im
+        for i in range(nf):
+            ep[i] = e[i]
+        vexp(x, e, nf)
+        for i in range(nf):
+            s[i] += e[i]
+    half = 0.5 * tol
+    for i in range(nf):
+        ei = e[i]
+        epi = ep[i]
+        si = s[i]
+        if ei <= epi and ei * ei <= half * si * (epi - ei):  # _walk's test, e R/(1-R) <= tol/2 of the sum
+            j = idx[i]
+            lv = -g[j] - pp[i]  # ln(t_1/g)
+            out[0, j] = lv if over_g else lv + lg[j]
+            out[1, j] = si
+            out[2, j] = (ei * ei / (epi - ei) if ei > 0.0 else 0.0) / si
+            nterms[j] = _BLOCK + 1
+            quad[j] = False
+            done[j] = True
+
+
+@njit(cache=True, error_model="numpy")
+def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_g: bool, lhi: np.ndarray,
+                 llo: np.ndarray, invm: np.ndarray, out: np.ndarray, nterms: np.ndarray, quad: np.ndarray,
+                 done: np.ndarray) -> None:
+    """The gauss points whose terms decrease from m = 1 (t_2 <= t_1, g > 0), across the points
+    (SERIES7): the first block of their exact walk (_walk from mc = 1: t_m/t_1 for m = 2..17, the
+    same exponents from the same tables, lhi[1] = llo[1] = 0) in one vectorised loop and one vexp
+    per m over up to _CHUNK points at a time, instead of one walk per point, then the walk's own
+    tail test on each point's last two terms. A point that passes gets _walk's result (ln t_1/g =
+    -g - p, the sum as out[1], 17 terms, the tail bound) and done[j] = True; the others are left to
+    _one (where the block's sum is added in another order: the same value to rounding)."""
+    npt = g.size
+    if lhi.size < _BLOCK + 2:
+        return
+    idx = np.empty(_CHUNK, np.int64)
+    pp = np.empty(_CHUNK)
+    hi = np.empty(_CHUNK)
+    lo = np.empty(_CHUNK)
+    s = np.empty(_CHUNK)
+    e = np.empty(_CHUNK)
+    ep = np.empty(_CHUNK)
+    x = np.empty(_CHUNK)
+    nf = 0
+    for j in range(npt):
+        p = 0.25 * q[j] * q[j]
+        if g[j] > 0.0 and lg[j] - _LN4 + 0.5 * p <= 0.0:
+            idx[nf] = j
+            pp[nf] = p
+            nf += 1
+            if nf == _CHUNK:
+                _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, hi, lo, pp,
+                             s, e, ep, x)
+                nf = 0
+    if nf > 0:
+        _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, hi, lo, pp, s, e,
+                     ep, x)
+
+
 @njit(cache=True, error_model="numpy")
 def _group(lng: float) -> int:
     """The group of a point in series_kernel's visiting order: floor(4 (ln g + 32)), clipped to 0..255
@@ -667,16 +753,11 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
     npt = g.size
-    # Large calls evaluate the points grouped by floor(4 ln g) (a stable counting sort; inputs gathered
-    # into and results scattered back from contiguous copies), so that neighbours take the same method
+    # Large calls evaluate the points grouped by floor(4 ln g) (a stable counting sort of their
+    # indices), so that neighbours take the same method
     # and walks of similar length: the branches predict (on the mixed sample in random order a few
     # % of the time, bench/results/series.md). Small calls (a fit's 18 angles, already ordered) skip it.
     grouped = npt >= _GROUP_MIN
-    gs, qs = g, q
-    o3, nt, qd = out, nterms, quad
-    order = nterms  # read only when grouped
-    if grouped:
-        counts = np.zeros(_NGROUP + 1, np.int64)
     for i in range(npt):  # every value is checked before any is evaluated
         if not (g[i] >= 0.0 and g[i] < math.inf):
             return 1
@@ -685,37 +766,33 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # ln g of every point in one vectorised loop (vlog; -inf at g = 0), not a libm call per point
     lg = np.empty(npt)
     vlog(g, lg, npt)
-    ls = lg
+    # the visiting order (grouped calls): indices only; the points are read through it and the results
+    # written in place (SERIES7: no copies of the inputs and outputs)
+    order = np.empty(npt if grouped else 0, np.int64)
     if grouped:
+        counts = np.zeros(_NGROUP + 1, np.int64)
         for i in range(npt):
-            counts[_group(ls[i]) + 1] += 1
+            counts[_group(lg[i]) + 1] += 1
         for j in range(_NGROUP):
             counts[j + 1] += counts[j]
-        order = np.empty(npt, np.int64)
-        gs = np.empty(npt)
-        qs = np.empty(npt)
-        lsorted = np.empty(npt)
         for i in range(npt):
-            k = _group(ls[i])
-            j = counts[k]
-            counts[k] = j + 1
-            order[j] = i
-            gs[j] = g[i]
-            qs[j] = q[i]
-            lsorted[j] = ls[i]
-        ls = lsorted
-        o3 = np.empty((3, npt))
-        nt = np.empty(npt, np.int64)
-        qd = np.empty(npt, np.bool_)
-    # ln(S/g) of each point = o3[0] + ln(sarg[j]): the walks' and the quadrature's final logs, for the
-    # whole call in one vlog after the loop (o3[1] holds the arguments until then)
-    sarg = o3[1]
+            k = _group(lg[i])
+            order[counts[k]] = i
+            counts[k] += 1
+    # ln(S/g) of each point = out[0] + ln(out[1]): the walks' and the quadrature's final logs, for the
+    # whole call in one vlog after the loop (out[1] holds the arguments until then)
+    sarg = out[1]
     m0s = np.empty(npt)  # the gauss peaks' start values, vectorised (_peaks)
+    done = np.zeros(npt, np.bool_)
     if gauss:
-        _peaks(gs, qs, m0s, npt)
-    for j in range(npt):
-        gi = gs[j]
-        qi = qs[j]
+        _peaks(g, q, m0s, npt)
+        _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
+    for jj in range(npt):
+        j = order[jj] if grouped else jj
+        if done[j]:
+            continue
+        gi = g[j]
+        qi = q[j]
         p = 0.25 * qi * qi if gauss else qi * qi
         if gi == 0.0:  # only m = 1 survives: S/g = h(1), S = 0
             lv = _lnh(gauss, 1.0, 0.0, p) if over_g else -math.inf
@@ -723,31 +800,23 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
             b = 0.0
             n = 1
         else:
-            lng = ls[j]
+            lng = lg[j]
             lv, sa, b, n = _one(gauss, gi, lng, p, m0s[j], tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt,
                                 xb, eb)
             if not over_g:
                 lv += lng
-        o3[0, j] = lv
+        out[0, j] = lv
         sarg[j] = sa
-        o3[2, j] = b
-        nt[j] = n if n > 0 else -n
-        qd[j] = n < 0
+        out[2, j] = b
+        nterms[j] = n if n > 0 else -n
+        quad[j] = n < 0
     # the block buffers are referenced until here: jt, xb and eb are views of their memory without a
     # reference count, and numba frees an array after its last use. Without this, a call of 16 points
     # (SERIES7) had its ln g buffer, allocated after them, in xbuf's freed memory (fixed-size pool)
     ebuf[0] = xbuf[0] + jbuf[0]
-    lsa = lg  # ln g is no longer needed: its buffer takes ln(sarg)
+    lsa = m0s  # no longer needed: its buffer takes ln(sarg)
     vlog(sarg, lsa, npt)
     for j in range(npt):
-        o3[0, j] += lsa[j]
-    vexp(o3[0], o3[1], npt)  # the values, all at once (-inf -> 0; lv <= 0 here: S <= 1, S/g <= 1)
-    if grouped:
-        for j in range(npt):
-            i = order[j]
-            out[0, i] = o3[0, j]
-            out[1, i] = o3[1, j]
-            out[2, i] = o3[2, j]
-            nterms[i] = nt[j]
-            quad[i] = qd[j]
+        out[0, j] += lsa[j]
+    vexp(out[0], out[1], npt)  # the values, all at once (-inf -> 0; lv <= 0 here: S <= 1, S/g <= 1)
     return 0
