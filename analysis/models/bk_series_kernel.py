@@ -48,20 +48,21 @@ first block on each side sized from its width (_first_block: about sqrt(2 D) w /
 vectors of 4; the stop test is the walk's own, so the bound is unchanged): mixed sample 236-241 ->
 207-209 ns per point (-12 to -14 %), peak class 329-335 -> 271-275 (-18 %, 36.6 -> 33.0 terms),
 Gauss-Hermite 293-295 -> 280-284 (-4 %), the m = 1 class unchanged (104-105: the pre-pass costs it
-~7 ns, the batched logs save as much). Then the m = 1 class across the points (_first_class: its
-walk's first block for up to 512 points at a time, one vexp per m, the walk's tail test per point)
-and the grouped order as indices only, results written in place (no copies of the inputs, no output
-buffers): that class 100-102 -> 75 ns, the peak and Gauss-Hermite classes 2-4 % slower (their inputs
-read through the order), the mixed sample 202-206 -> 207-209 with malloc's thresholds fixed and 282
--> 228 ns (-19 %) without (1.1 MB fewer temporaries per 20000-point call to fault in; gathering the
-inputs into copies again was slower in both). Tried and not kept (SERIES7): Gauss-Hermite's node
-exponents in a branch-free loop with slog (the JIT vectorised it, -11 % of that class; the AOT
-module left the 6-8-node loop scalar, where slog is slower than libm: a chained slog 32 ns, libm 20;
-+29 %); the walks' reference term's log batched as c ln(m/g) and Gauss-Hermite's reference from node
-0 (no gain); the first block of the m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no
-gain, the class's block costs little per term left out); rule (a)'s acos by a table of cos(2 pi/h)
-(no gain measurable); _l_real inlined (none); every later block sized by the expected count too
-(none beyond the first block's).
+~7 ns, the batched logs save as much). Then, in grouped calls, the m = 1 class across the points
+(_first_class: its walk's first block for up to 512 points at a time, one vexp per m, the walk's
+tail test per point, every operation the walk's so that the bits are the same; small calls walk:
+with eight buffers a call of 18 points was 30 % slower) and the grouped order as indices only,
+results written in place (no copies of the inputs, no output buffers): that class 110-116 -> 80 ns
+(-27 %), the others within +-3 %, the mixed sample 223 -> 219 ns with malloc's thresholds fixed and
+289 -> 226 ns (-22 %) without (1.1 MB fewer temporaries per 20000-point call to fault in; gathering
+the inputs into copies again was slower in both); 18-point calls 233 -> 236 ns per point (the kernel
+of 0a52244: 243). Tried and not kept (SERIES7): Gauss-Hermite's node exponents in a branch-free loop
+with slog (the JIT vectorised it, -11 % of that class; the AOT module left the 6-8-node loop scalar,
+where slog is slower than libm: a chained slog 32 ns, libm 20; +29 %); the walks' reference term's
+log batched as c ln(m/g) and Gauss-Hermite's reference from node 0 (no gain); the first block of the
+m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no gain, the class's block costs little
+per term left out); rule (a)'s acos by a table of cos(2 pi/h) (no gain measurable); _l_real inlined
+(none); every later block sized by the expected count too (none beyond the first block's).
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
@@ -635,17 +636,28 @@ def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lh
 @njit(cache=True, error_model="numpy", inline="always")
 def _first_chunk(g: np.ndarray, lg: np.ndarray, tol: float, over_g: bool, lhi: np.ndarray, llo: np.ndarray,
                  invm: np.ndarray, out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray,
-                 idx: np.ndarray, nf: int, hi: np.ndarray, lo: np.ndarray, pp: np.ndarray, s: np.ndarray,
-                 e: np.ndarray, ep: np.ndarray, x: np.ndarray) -> None:
-    """_first_class on the points idx[:nf] (pp[:nf] their p): the block across the points, the test."""
+                 idx: np.ndarray, nf: int, work: np.ndarray) -> None:
+    """_first_class on the points idx[:nf] (work[0, :nf] their p): the block across the points, the
+    test. The block is summed as _bsum sums it (four running sums over m - 2 mod 4, then
+    (s0 + s1) + (s2 + s3), then 1 + that), so that every result is _walk's to the last bit."""
+    pp = work[0]
+    hi = work[1]
+    lo = work[2]
+    e = work[3]
+    ep = work[4]
+    x = work[5]
     for i in range(nf):
         lng = lg[idx[i]]
         h = _split(lng)
         hi[i] = h
         lo[i] = lng - h
-        s[i] = 1.0
         e[i] = 1.0
+        work[6, i] = 0.0
+        work[7, i] = 0.0
+        work[8, i] = 0.0
+        work[9, i] = 0.0
     for m in range(2, _BLOCK + 2):
+        ps = work[6 + ((m - 2) & 3)]
         d = float(m - 1)
         c = lhi[m] + llo[m]
         im = invm[m]
@@ -655,12 +667,12 @@ def _first_chunk(g: np.ndarray, lg: np.ndarray, tol: float, over_g: bool, lhi: n
             ep[i] = e[i]
         vexp(x, e, nf)
         for i in range(nf):
-            s[i] += e[i]
+            ps[i] += e[i]
     half = 0.5 * tol
     for i in range(nf):
         ei = e[i]
         epi = ep[i]
-        si = s[i]
+        si = 1.0 + ((work[6, i] + work[7, i]) + (work[8, i] + work[9, i]))
         if ei <= epi and ei * ei <= half * si * (epi - ei):  # _walk's test, e R/(1-R) <= tol/2 of the sum
             j = idx[i]
             lv = -g[j] - pp[i]  # ln(t_1/g)
@@ -682,32 +694,36 @@ def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_
     per m over up to _CHUNK points at a time, instead of one walk per point, then the walk's own
     tail test on each point's last two terms. A point that passes gets _walk's result (ln t_1/g =
     -g - p, the sum as out[1], 17 terms, the tail bound) and done[j] = True; the others are left to
-    _one (where the block's sum is added in another order: the same value to rounding)."""
+    _one. The exponents, the exps, the sums and the test are _walk's, operation for operation, so the
+    results are _walk's bit for bit (tests/models: grouped calls, which take this path, equal small
+    ones, which walk). Called for grouped calls only."""
     npt = g.size
     if lhi.size < _BLOCK + 2:
         return
-    idx = np.empty(_CHUNK, np.int64)
-    pp = np.empty(_CHUNK)
-    hi = np.empty(_CHUNK)
-    lo = np.empty(_CHUNK)
-    s = np.empty(_CHUNK)
-    e = np.empty(_CHUNK)
-    ep = np.empty(_CHUNK)
-    x = np.empty(_CHUNK)
+    nall = 0
+    for j in range(npt):  # the same test as below (and as _one's), so that idx holds every member
+        p = 0.25 * q[j] * q[j]
+        if g[j] > 0.0 and lg[j] - _LN4 + 0.5 * p <= 0.0:
+            nall += 1
+    if nall == 0:
+        return
+    # two allocations, sized to the class (a fit's calls of 18 points: eight buffers of _CHUNK each
+    # made such a call 30 % slower)
+    ch = min(_CHUNK, nall)
+    idx = np.empty(ch, np.int64)
+    work = np.empty((10, ch))
     nf = 0
     for j in range(npt):
         p = 0.25 * q[j] * q[j]
         if g[j] > 0.0 and lg[j] - _LN4 + 0.5 * p <= 0.0:
             idx[nf] = j
-            pp[nf] = p
+            work[0, nf] = p
             nf += 1
-            if nf == _CHUNK:
-                _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, hi, lo, pp,
-                             s, e, ep, x)
+            if nf == ch:
+                _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
                 nf = 0
     if nf > 0:
-        _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, hi, lo, pp, s, e,
-                     ep, x)
+        _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
 
 
 @njit(cache=True, error_model="numpy")
@@ -783,13 +799,14 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # whole call in one vlog after the loop (out[1] holds the arguments until then)
     sarg = out[1]
     m0s = np.empty(npt)  # the gauss peaks' start values, vectorised (_peaks)
-    done = np.zeros(npt, np.bool_)
+    done = np.zeros(npt if grouped else 0, np.bool_)
     if gauss:
         _peaks(g, q, m0s, npt)
-        _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
+        if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
+            _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
     for jj in range(npt):
         j = order[jj] if grouped else jj
-        if done[j]:
+        if grouped and done[j]:
             continue
         gi = g[j]
         qi = q[j]
