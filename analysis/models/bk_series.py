@@ -69,6 +69,10 @@ hundred where a wide peak touches m = 1 (g ~ 30-60), and 6-32 nodes beyond. The 
 number of terms or nodes, whether quadrature was used, and the bound reached. Calls of 256 points or
 more are evaluated grouped by quarters of ln g (a stable counting sort in the kernel: neighbouring points
 then take the same method and branches predict); each point's result does not depend on the order.
+The logarithms every point needs (ln g, each walk's and each quadrature's final ln of its sum) are
+taken for the whole call in one vectorised log (vexp.vlog), the gauss peaks' starts in one
+vectorised pre-pass, and in grouped calls the points whose terms decrease from m = 1 have their
+walk's first block summed across the points (the walk's own operations, so the same bits).
 bench/bench_series.py measures error against mpmath and cost in np.exp-equivalents per point.
 """
 
