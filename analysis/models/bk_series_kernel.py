@@ -36,6 +36,33 @@ numba's negative-index wraparound select and a branch on the kind inside it) wer
 the scalar walks: the vector loops, Estrin's scheme (a block is latency-bound) and the four sums
 made the difference. Also measured: one call site of _walk for both strides (in a loop) compiled in
 13.5 instead of 21 s CPU (JIT) but ran 4 % slower; two are kept.
+SERIES7 (AOT modules of each step, built for the host like bk_series_compiled's; 150 interleaved
+rounds, both orders, with glibc's malloc thresholds fixed: calls of different sizes in turn
+otherwise made glibc hand the kernel's temporaries back to the OS between calls, and the page faults
+moved the per-class times by up to 50 %): libm's log was the one transcendental left per point on
+every path (ln g, the walks' and the quadrature's final ln(s h)) and two more in _peak_m. Now ln g
+and the final logs are taken for the whole call at once (vexp.vlog, fdlibm's log branch-free, 2.5 ns
+per element against ~20 ns for a libm call), the gauss peak's start for every point in one
+vectorised pre-pass (_peaks), _stride's acos only where the stride can reach 4, and a peak walk's
+first block on each side sized from its width (_first_block: about sqrt(2 D) w / h members, in
+vectors of 4; the stop test is the walk's own, so the bound is unchanged): mixed sample 236-241 ->
+207-209 ns per point (-12 to -14 %), peak class 329-335 -> 271-275 (-18 %, 36.6 -> 33.0 terms),
+Gauss-Hermite 293-295 -> 280-284 (-4 %), the m = 1 class unchanged (104-105: the pre-pass costs it
+~7 ns, the batched logs save as much). Then, in grouped calls, the m = 1 class across the points
+(_first_class: its walk's first block for up to 512 points at a time, one vexp per m, the walk's
+tail test per point, every operation the walk's so that the bits are the same; small calls walk:
+with eight buffers a call of 18 points was 30 % slower) and the grouped order as indices only,
+results written in place (no copies of the inputs, no output buffers): that class 110-116 -> 80 ns
+(-27 %), the others within +-3 %, the mixed sample 223 -> 219 ns with malloc's thresholds fixed and
+289 -> 226 ns (-22 %) without (1.1 MB fewer temporaries per 20000-point call to fault in; gathering
+the inputs into copies again was slower in both); 18-point calls 233 -> 236 ns per point (the kernel
+of 0a52244: 243). Tried and not kept (SERIES7): Gauss-Hermite's node exponents in a branch-free loop
+with slog (the JIT vectorised it, -11 % of that class; the AOT module left the 6-8-node loop scalar,
+where slog is slower than libm: a chained slog 32 ns, libm 20; +29 %); the walks' reference term's
+log batched as c ln(m/g) and Gauss-Hermite's reference from node 0 (no gain); the first block of the
+m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no gain, the class's block costs little
+per term left out); rule (a)'s acos by a table of cos(2 pi/h) (no gain measurable); _l_real inlined
+(none); every later block sized by the expected count too (none beyond the first block's).
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
@@ -48,7 +75,8 @@ import numpy as np
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
-from analysis.models.vexp import vexp  # absolute: bench_series.py loads this file as a stand-alone module
+# absolute: bench_series.py loads this file as a stand-alone module
+from analysis.models.vexp import slog, vexp, vlog
 
 LN_2PI = math.log(2.0 * math.pi)
 SQRT2 = math.sqrt(2.0)
@@ -60,6 +88,8 @@ _GROUP_MIN = 256
 _EIN1 = 1.317902151454404  # Ein(1) = sum_k 1/(k k!)
 _C2 = 1.1464990725286428  # sum_k 1/(k^2 k!)
 _LN2 = math.log(2.0)
+_LN4 = math.log(4.0)
+_CHUNK = 512  # points per pass of _first_class
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
 _NGROUP = 256
 _BLOCK = 16  # terms per block of the walks (_walk)
@@ -125,14 +155,30 @@ def _d2(gauss: bool, m: float, p: float) -> float:
     return -tri - 1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
 
 
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _peaks(g: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
+    """out[j] = _peak_m's Winitzki start (gauss) at every point j < n in one vectorised loop (SERIES7:
+    its two logs by slog, vexp.py, instead of two libm calls per point in _one). x is clamped to
+    [1e-4, 1e250], the range where _peak_m uses it (elsewhere _peak_m takes its own branches), so
+    that the logs stay finite; at g = 0 the value is unused."""
+    for j in range(n):
+        p = 0.25 * q[j] * q[j]
+        x = 2.0 * p / (g[j] * g[j])
+        x = min(max(x, 1e-4), 1e250)
+        l1 = slog(1.0 + x)
+        wv = l1 * (1.0 - slog(1.0 + l1) / (2.0 + l1))
+        out[j] = max(math.sqrt(2.0 * p / wv), 1.0)
+
+
 @njit(cache=True, error_model="numpy")
-def _peak_m(gauss: bool, g: float, lng: float, p: float) -> float:
+def _peak_m(gauss: bool, g: float, lng: float, p: float, m0w: float = 0.0) -> float:
     """The peak m0 >= 1 of the terms without their O(1/m) corrections. Gauss solves
     ln(m/g) = a/m^2 (a = p), m = g exp(W(x)/2) with x = 2a/g^2, uniformly good from the Poisson
     regime (m ~ g) to the a-dominated one (m ~ sqrt(a / ln(m/g))); W e^W = x gives
     e^(W/2) = sqrt(x/W), so m = sqrt(2a/W) without an exp. W from Winitzki's start (relative error
     < 2e-2, enough for a walk's start and for one Newton step before Gauss-Hermite); x < 1e-4:
-    W = x - x^2; x > 1e250: W = ln x - ln ln x. exp: m = g."""
+    W = x - x^2; x > 1e250: W = ln x - ln ln x. exp: m = g. m0w >= 1: the Winitzki value of this
+    point from _peaks (series_kernel's vectorised pre-pass), else (0) computed here."""
     if not gauss or p <= 0.0:
         return max(g, 1.0)
     x = 2.0 * p / (g * g)
@@ -141,6 +187,8 @@ def _peak_m(gauss: bool, g: float, lng: float, p: float) -> float:
     if x > 1e250:
         lx = math.log(2.0 * p) - 2.0 * lng
         wv = lx - math.log(lx)
+    elif m0w >= 1.0:
+        return m0w
     else:
         # log, not log1p (here x >= 1e-4, l1 >~ 1e-4: the rounding of 1 + x costs ~1e-12 of relative
         # accuracy in a start value; libm's log1p was ~14 ns a call, 8 % of the peak class's time)
@@ -270,7 +318,7 @@ def _bsum(eb: np.ndarray, cnt: int) -> float:
 @njit(cache=True, error_model="numpy", inline="always")
 def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: float, lhi: np.ndarray,
           llo: np.ndarray, invm: np.ndarray, cut_ok: bool, jt: np.ndarray, xb: np.ndarray,
-          eb: np.ndarray) -> tuple[float, int, float]:
+          eb: np.ndarray, n0: int) -> tuple[float, float, int, float]:
     """Sum of the terms at m = mc + j h, times h, walking out from mc in blocks until the tails are
     bounded. h = 1 is the exact sum; h >= 2 the trapezoidal rule of the smooth summand on integer
     nodes: h times the sum over one residue class mod h differs from the full sum by the other
@@ -291,7 +339,10 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     left of the peak) is recomputed relative to its largest term (rescale). Below m = 4 the exp walk
     goes on to m = 1 (left) or past it (right).
 
-    Returns ln(S/g), the number of terms (-1 if a strided walk reached m < 1 before its tail was
+    n0: the members each side's first block takes (_first_block; at most nb).
+
+    Returns ln(S/g) as (a, r) with ln(S/g) = a + ln r (the caller takes the log), the number of
+    terms (-1 if a strided walk reached m < 1 before its tail was
     negligible: the caller then sums exactly; with ``cut_ok`` the left side then ends, complete: the
     terms below m = 1 are zero in the exact aliasing identity _one's proven bound uses) and the
     relative tail bound."""
@@ -315,17 +366,17 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
         m = mc  # the outermost m summed on this side
         while True:
             if side == 0:
-                cnt = min(nb, (ntab - 1 - m) // h)
+                cnt = min(n0 if m == mc else nb, (ntab - 1 - m) // h)
                 m1 = m + h  # the block is m1, m1 + h, ..., outermost last
             else:
                 # blocks end at m >= mlc while there are members there, so that the stop test may
                 # run; below mlc (exp: m = 1..3) the rest of the class is summed without a test
                 lo = (m - mlc) // h
-                cnt = min(nb, lo) if lo > 0 else (m - 1) // h
+                cnt = min(n0 if m == mc else nb, lo) if lo > 0 else (m - 1) // h
                 m1 = m - h * cnt  # the block is m1, ..., m - h: outermost first
             if cnt <= 0:
                 if side == 1 and m > 1 and not cut_ok:  # a strided walk reached m < 1
-                    return 0.0, -1, math.inf
+                    return 0.0, 1.0, -1, math.inf
                 break
             _fill(gauss, m1, h, cnt, mc, lnghi, lnglo, pm, shift, fmc, p, hc, lhi, llo, invm, jt, xb, eb)
             bs = _bsum(eb, cnt)
@@ -364,7 +415,8 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     else:
         lref = (mc - 1) * lng - g + lhi[mc] + llo[mc]
         lref += -p * invm[mc] if gauss else math.log(_hexp(fmc, p))
-    return lref + shift + math.log(s * h), n, (tail_r + tail_l) / s
+    # ln(S/g) = lbase + ln(sarg): the log is taken for the whole call at once (vlog, series_kernel)
+    return lref + shift, s * h, n, (tail_r + tail_l) / s
 
 
 @njit(cache=True, error_model="numpy")
@@ -423,10 +475,10 @@ def _c3(gauss: bool, m: float, p: float, w: float) -> float:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: float, gh: np.ndarray,
-                k: int, n: int, xb: np.ndarray, eb: np.ndarray) -> float:
+                k: int, n: int, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float]:
     """ln(integral of t(m)/g dm): n-node Gauss-Hermite rule k centred at m*, scale sqrt(2) w.
     gh[2k] holds the nodes, gh[2k+1] ln(weight) + x^2. The nodes' exponents go into xb in blocks,
-    exponentiated by one vexp call each (SERIES6)."""
+    exponentiated by one vexp call each (SERIES6). Returns (a, r) with the logarithm a + ln r."""
     sw = SQRT2 * w
     d0 = mstar - g
     lref = _l_real(gauss, mstar, g, lng, p, d0)
@@ -441,7 +493,7 @@ def _quadrature(gauss: bool, g: float, lng: float, p: float, mstar: float, w: fl
         vexp(xb, eb, c)
         s += _bsum(eb, c)
         i0 += c
-    return lref + math.log(sw * s)
+    return lref, sw * s  # ln = lref + ln(sw s), by the call's vlog
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -462,7 +514,7 @@ def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol:
     #     tol/8 of that estimate, and kept only if it meets tol/4 of the walk's own sum.
     we = 0.85 * w
     hstride = 1
-    if we * we > 0.5 * lalias:  # then 1 - lalias/we^2 > -1: the acos is below pi and h >= 2
+    if we * we >= lalias:  # else 1 - lalias/we^2 < 0: the acos exceeds pi/2 and h <= 3, not taken (below)
         # ln(t_1 / t_mc): the strided sum needs the left tail to be negligible before m = 1
         x1 = (1 - mc) * lng + (lhi[1] - lhi[mc]) + (llo[1] - llo[mc])
         x1 += -p * (invm[1] - invm[mc]) if gauss else math.log(_hexp(1.0, p) / _hexp(float(mc), p))
@@ -503,13 +555,21 @@ def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol:
     return hw, hstride, a
 
 
+@njit(cache=True, error_model="numpy")
+def _first_block(k: float, nb: int) -> int:
+    """The size of a walk's first block on each side: the ~k = sqrt(2 D) w / h members a side needs
+    for its tail to fall below the tolerance, plus one, in whole vectors of 4, at most nb."""
+    return min(nb, (int(k) + 5) & ~3) if k < nb else nb
+
+
 @njit(cache=True, error_model="numpy", inline="always")
-def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarray, llo: np.ndarray,
-         invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
-         lalias: float, jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float, int]:
-    """ln(S/g), relative bound and terms (nodes, negative, for Gauss-Hermite) at one point g > 0.
-    lhi, llo, invm: the table rows of the kind; D = ln(8/tol), zl = sqrt(2 D), lalias = ln(16/tol)
-    (per call).
+def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lhi: np.ndarray,
+         llo: np.ndarray, invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
+         lalias: float, jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float, float, int]:
+    """(a, r, relative bound, terms (nodes, negative, for Gauss-Hermite)) at one point g > 0, with
+    ln(S/g) = a + ln r (series_kernel takes the logs r of the whole call in one vlog). m0w: the
+    point's peak start from _peaks. lhi, llo, invm: the table rows of the kind; D = ln(8/tol),
+    zl = sqrt(2 D), lalias = ln(16/tol) (per call).
 
     Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
     whose window stays below m = 4096: strided walk on integer nodes (the measured rule; where the
@@ -518,9 +578,10 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
     table (exact or strided walk if none fits)."""
     ntab = lhi.size
     m0 = 1.0
+    w = 0.0
     mc = 1  # ln(t_2/t_1) <= 0 (gauss: log-concave, the terms decrease from m = 1 on): walk up from 1
     if not (gauss and lng - math.log(4.0) + 0.5 * p <= 0.0):
-        m0 = _peak_m(gauss, g, lng, p)
+        m0 = _peak_m(gauss, g, lng, p, m0w)
         mc = int(m0 + 0.5)
     if mc > 8:
         d2 = _d2(gauss, m0, p)  # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
@@ -548,26 +609,121 @@ def _one(gauss: bool, g: float, lng: float, p: float, tol: float, lhi: np.ndarra
             if (ok and lo_edge >= 16.0) or far:
                 k = int(rules[j, 1]) if ok else gh.shape[0] // 2 - 1
                 nn = int(rules[j, 2]) if ok else gh.shape[1]
-                lv = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn, xb, eb)
+                lv, sa = _quadrature(gauss, g, lng, p, mstar, w, gh, k, nn, xb, eb)
                 # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2): 0 in doubles for w >= 7
-                return lv, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
+                return lv, sa, tol + (2.0 * math.exp(-2.0 * math.pi**2 * w * w) if w < 7.0 else 0.0), -nn
             mc = int(mstar + 0.5)
         hw, hstride, a = _stride(gauss, g, lng, p, mc, w, tol, lhi, llo, invm, D, lalias)
         if hw >= 2:
-            lv, n, b = _walk(gauss, g, lng, p, mc, hw, tol, lhi, llo, invm, hw != hstride, jt, xb, eb)
+            lv, sa, n, b = _walk(gauss, g, lng, p, mc, hw, tol, lhi, llo, invm, hw != hstride, jt, xb, eb,
+                                 _first_block(zl * w / hw, xb.size))
             if hw == hstride:
                 if n > 0:
                     # h <= 2 pi / acos(1 - lalias/we^2), so the aliasing 4 exp(-we^2 (1 - cos(2 pi/h)))
                     # is at most 4 exp(-lalias) = tol/4
-                    return lv, b + 0.25 * tol, n
+                    return lv, sa, b + 0.25 * tol, n
             else:  # (b): the proof's check, on the walk's own sum; the bound reported is a's own
-                sw = math.exp(lv + lng)
+                sw = math.exp(lv + lng) * sa
                 if sw > 0.0 and a <= 0.25 * tol * sw:
-                    return lv, b + a / sw, n
+                    return lv, sa, b + a / sw, n
     # the exact walk (h = 1): a second inlined copy of _walk, with the stride a constant (one call
     # site for both: 4 % slower, module docstring)
-    lv, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb)
-    return lv, b, n
+    lv, sa, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb,
+                         _first_block(zl * w, xb.size) if mc > 8 else xb.size)
+    return lv, sa, b, n
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _first_chunk(g: np.ndarray, lg: np.ndarray, tol: float, over_g: bool, lhi: np.ndarray, llo: np.ndarray,
+                 invm: np.ndarray, out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray,
+                 idx: np.ndarray, nf: int, work: np.ndarray) -> None:
+    """_first_class on the points idx[:nf] (work[0, :nf] their p): the block across the points, the
+    test. The block is summed as _bsum sums it (four running sums over m - 2 mod 4, then
+    (s0 + s1) + (s2 + s3), then 1 + that), so that every result is _walk's to the last bit."""
+    pp = work[0]
+    hi = work[1]
+    lo = work[2]
+    e = work[3]
+    ep = work[4]
+    x = work[5]
+    for i in range(nf):
+        lng = lg[idx[i]]
+        h = _split(lng)
+        hi[i] = h
+        lo[i] = lng - h
+        e[i] = 1.0
+        work[6, i] = 0.0
+        work[7, i] = 0.0
+        work[8, i] = 0.0
+        work[9, i] = 0.0
+    for m in range(2, _BLOCK + 2):
+        ps = work[6 + ((m - 2) & 3)]
+        d = float(m - 1)
+        c = lhi[m] + llo[m]
+        im = invm[m]
+        for i in range(nf):  # _fill's exponent at mc = 1: pm = p invm[1] = p, shift = 0
+            x[i] = d * hi[i] + (d * lo[i] + c) + d * pp[i] * im
+        for i in range(nf):
+            ep[i] = e[i]
+        vexp(x, e, nf)
+        for i in range(nf):
+            ps[i] += e[i]
+    half = 0.5 * tol
+    for i in range(nf):
+        ei = e[i]
+        epi = ep[i]
+        si = 1.0 + ((work[6, i] + work[7, i]) + (work[8, i] + work[9, i]))
+        if ei <= epi and ei * ei <= half * si * (epi - ei):  # _walk's test, e R/(1-R) <= tol/2 of the sum
+            j = idx[i]
+            lv = -g[j] - pp[i]  # ln(t_1/g)
+            out[0, j] = lv if over_g else lv + lg[j]
+            out[1, j] = si
+            out[2, j] = (ei * ei / (epi - ei) if ei > 0.0 else 0.0) / si
+            nterms[j] = _BLOCK + 1
+            quad[j] = False
+            done[j] = True
+
+
+@njit(cache=True, error_model="numpy")
+def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_g: bool, lhi: np.ndarray,
+                 llo: np.ndarray, invm: np.ndarray, out: np.ndarray, nterms: np.ndarray, quad: np.ndarray,
+                 done: np.ndarray) -> None:
+    """The gauss points whose terms decrease from m = 1 (t_2 <= t_1, g > 0), across the points
+    (SERIES7): the first block of their exact walk (_walk from mc = 1: t_m/t_1 for m = 2..17, the
+    same exponents from the same tables, lhi[1] = llo[1] = 0) in one vectorised loop and one vexp
+    per m over up to _CHUNK points at a time, instead of one walk per point, then the walk's own
+    tail test on each point's last two terms. A point that passes gets _walk's result (ln t_1/g =
+    -g - p, the sum as out[1], 17 terms, the tail bound) and done[j] = True; the others are left to
+    _one. The exponents, the exps, the sums and the test are _walk's, operation for operation, so the
+    results are _walk's bit for bit (tests/models: grouped calls, which take this path, equal small
+    ones, which walk). Called for grouped calls only."""
+    npt = g.size
+    if lhi.size < _BLOCK + 2:
+        return
+    nall = 0
+    for j in range(npt):  # the same test as below (and as _one's), so that idx holds every member
+        p = 0.25 * q[j] * q[j]
+        if g[j] > 0.0 and lg[j] - _LN4 + 0.5 * p <= 0.0:
+            nall += 1
+    if nall == 0:
+        return
+    # two allocations, sized to the class (a fit's calls of 18 points: eight buffers of _CHUNK each
+    # made such a call 30 % slower)
+    ch = min(_CHUNK, nall)
+    idx = np.empty(ch, np.int64)
+    work = np.empty((10, ch))
+    nf = 0
+    for j in range(npt):
+        p = 0.25 * q[j] * q[j]
+        if g[j] > 0.0 and lg[j] - _LN4 + 0.5 * p <= 0.0:
+            idx[nf] = j
+            work[0, nf] = p
+            nf += 1
+            if nf == ch:
+                _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
+                nf = 0
+    if nf > 0:
+        _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
 
 
 @njit(cache=True, error_model="numpy")
@@ -613,68 +769,71 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     zl = math.sqrt(2.0 * D)
     lalias = math.log(16.0 / tol)
     npt = g.size
-    # Large calls evaluate the points grouped by floor(4 ln g) (a stable counting sort; inputs gathered
-    # into and results scattered back from contiguous copies), so that neighbours take the same method
+    # Large calls evaluate the points grouped by floor(4 ln g) (a stable counting sort of their
+    # indices), so that neighbours take the same method
     # and walks of similar length: the branches predict (on the mixed sample in random order a few
     # % of the time, bench/results/series.md). Small calls (a fit's 18 angles, already ordered) skip it.
     grouped = npt >= _GROUP_MIN
-    gs, qs, ls = g, q, g  # ls (ln g) is read only when grouped
-    o3, nt, qd = out, nterms, quad
-    order = nterms  # read only when grouped
-    if grouped:
-        ls = np.empty(npt)
-        counts = np.zeros(_NGROUP + 1, np.int64)
     for i in range(npt):  # every value is checked before any is evaluated
         if not (g[i] >= 0.0 and g[i] < math.inf):
             return 1
         if not (q[i] >= 0.0 and q[i] < math.inf):
             return 2
-        if grouped:
-            ls[i] = math.log(g[i]) if g[i] > 0.0 else -math.inf
-            counts[_group(ls[i]) + 1] += 1
+    # ln g of every point in one vectorised loop (vlog; -inf at g = 0), not a libm call per point
+    lg = np.empty(npt)
+    vlog(g, lg, npt)
+    # the visiting order (grouped calls): indices only; the points are read through it and the results
+    # written in place (SERIES7: no copies of the inputs and outputs)
+    order = np.empty(npt if grouped else 0, np.int64)
     if grouped:
+        counts = np.zeros(_NGROUP + 1, np.int64)
+        for i in range(npt):
+            counts[_group(lg[i]) + 1] += 1
         for j in range(_NGROUP):
             counts[j + 1] += counts[j]
-        order = np.empty(npt, np.int64)
-        gs = np.empty(npt)
-        qs = np.empty(npt)
-        lsorted = np.empty(npt)
         for i in range(npt):
-            k = _group(ls[i])
-            j = counts[k]
-            counts[k] = j + 1
-            order[j] = i
-            gs[j] = g[i]
-            qs[j] = q[i]
-            lsorted[j] = ls[i]
-        ls = lsorted
-        o3 = np.empty((3, npt))
-        nt = np.empty(npt, np.int64)
-        qd = np.empty(npt, np.bool_)
-    for j in range(npt):
-        gi = gs[j]
-        qi = qs[j]
+            k = _group(lg[i])
+            order[counts[k]] = i
+            counts[k] += 1
+    # ln(S/g) of each point = out[0] + ln(out[1]): the walks' and the quadrature's final logs, for the
+    # whole call in one vlog after the loop (out[1] holds the arguments until then)
+    sarg = out[1]
+    m0s = np.empty(npt)  # the gauss peaks' start values, vectorised (_peaks)
+    done = np.zeros(npt if grouped else 0, np.bool_)
+    if gauss:
+        _peaks(g, q, m0s, npt)
+        if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
+            _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
+    for jj in range(npt):
+        j = order[jj] if grouped else jj
+        if grouped and done[j]:
+            continue
+        gi = g[j]
+        qi = q[j]
         p = 0.25 * qi * qi if gauss else qi * qi
         if gi == 0.0:  # only m = 1 survives: S/g = h(1), S = 0
             lv = _lnh(gauss, 1.0, 0.0, p) if over_g else -math.inf
+            sa = 1.0
             b = 0.0
             n = 1
         else:
-            lng = ls[j] if grouped else math.log(gi)
-            lv, b, n = _one(gauss, gi, lng, p, tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt, xb, eb)
+            lng = lg[j]
+            lv, sa, b, n = _one(gauss, gi, lng, p, m0s[j], tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt,
+                                xb, eb)
             if not over_g:
                 lv += lng
-        o3[0, j] = lv
-        o3[2, j] = b
-        nt[j] = n if n > 0 else -n
-        qd[j] = n < 0
-    vexp(o3[0], o3[1], npt)  # the values, all at once (-inf -> 0; lv <= 0 here: S <= 1, S/g <= 1)
-    if grouped:
-        for j in range(npt):
-            i = order[j]
-            out[0, i] = o3[0, j]
-            out[1, i] = o3[1, j]
-            out[2, i] = o3[2, j]
-            nterms[i] = nt[j]
-            quad[i] = qd[j]
+        out[0, j] = lv
+        sarg[j] = sa
+        out[2, j] = b
+        nterms[j] = n if n > 0 else -n
+        quad[j] = n < 0
+    # the block buffers are referenced until here: jt, xb and eb are views of their memory without a
+    # reference count, and numba frees an array after its last use. Without this, a call of 16 points
+    # (SERIES7) had its ln g buffer, allocated after them, in xbuf's freed memory (fixed-size pool)
+    ebuf[0] = xbuf[0] + jbuf[0]
+    lsa = m0s  # no longer needed: its buffer takes ln(sarg)
+    vlog(sarg, lsa, npt)
+    for j in range(npt):
+        out[0, j] += lsa[j]
+    vexp(out[0], out[1], npt)  # the values, all at once (-inf -> 0; lv <= 0 here: S <= 1, S/g <= 1)
     return 0

@@ -524,3 +524,58 @@ def test_table_views_refuse_strided_arrays() -> None:
     assert second(x) == 1.0
     with pytest.raises(errors.TypingError):
         second(x[::2])
+
+
+def test_vectorised_peak_starts_equal_the_scalar_ones() -> None:
+    """series_kernel's pre-pass (_peaks: the gauss peak's Winitzki start for every point in one
+    vectorised loop, logs by vexp.slog) gives _peak_m's scalar value (libm logs) to rounding, where
+    _peak_m uses it (1e-4 <= x = 2 p/g^2 <= 1e250), on a sample that spans that range."""
+    from analysis.models.bk_series_kernel import _peak_m, _peaks
+
+    rng = np.random.default_rng(31)
+    g = 10 ** rng.uniform(-8.0, 8.0, 20000)
+    q = np.sqrt(g * g * 10 ** rng.uniform(-5.0, 12.0, 20000))
+    out = np.empty(g.size)
+    _peaks(g, q, out, g.size)
+    p = q * q / 4.0
+    x = 2.0 * p / (g * g)
+    used = (x >= 1e-4) & (x <= 1e250)
+    assert used.sum() > 15000
+    ref = np.array([_peak_m(True, a, float(np.log(a)), b) for a, b in zip(g[used], p[used], strict=True)])
+    assert np.all(np.abs(out[used] / ref - 1.0) <= 1e-14)
+    # and the kernel's entry point takes them: m0w >= 1 is returned as it is
+    assert _peak_m(True, 5.0, float(np.log(5.0)), 40.0, 7.25) == 7.25
+
+
+@pytest.mark.parametrize("kind", ["gauss", "exp"])
+def test_every_call_size_gives_the_pointwise_values(kind: str) -> None:
+    """Calls of 1..40 points (16 = the walks' block) equal the same points evaluated one at a time:
+    the kernel's block buffers are raw views (no reference count) and must outlive every array the
+    call allocates later (a call of 16 points once read its ln g buffer through them: NaN and wrong
+    values at sigma = 5 um, T = 10 um, lambda = 0.55 um, theta 0-75 deg)."""
+    k = 2.0 * np.pi / 0.55
+    th = np.radians(np.arange(0.0, 76.0, 5.0))
+    rng = np.random.default_rng(41)
+    g, q = _sample(rng, 24)
+    g = np.concatenate([(2 * k * 5.0 * np.cos(th)) ** 2, g])
+    q = np.concatenate([2 * k * 10.0 * np.sin(th), q])
+    one = np.array([FUNCS[kind](g[i:i + 1], q[i:i + 1], tol=1e-15).log_value[0] for i in range(g.size)])
+    for n in range(1, g.size + 1):
+        got = FUNCS[kind](g[:n], q[:n], tol=1e-15).log_value
+        assert np.array_equal(got, one[:n]), f"{kind}: a call of {n} points"
+
+
+def test_terms_decreasing_from_one_across_the_points_against_mpmath() -> None:
+    """The class whose terms decrease from m = 1 is summed across the points (_first_class: the
+    walk's first block, 17 terms, and its tail test); points whose tail test fails there (g near 4)
+    fall back to the walk. Both within the tolerance of mpmath, in one call of 300 points (grouped)."""
+    rng = np.random.default_rng(53)
+    g = np.concatenate([10 ** rng.uniform(-6.0, 0.0, 200), rng.uniform(2.0, 3.9, 100)])
+    q = 10 ** rng.uniform(-3.0, -0.5, g.size)
+    for tol in (1e-10, 1e-15):
+        res = gaussian_series(g, q, tol=tol)
+        assert np.any(res.n_terms == 17) and np.any(res.n_terms > 17)
+        sel = np.concatenate([np.flatnonzero(res.n_terms == 17)[:6], np.flatnonzero(res.n_terms > 17)[:6]])
+        ref = np.array([float(mp.log(series_mp("gauss", float(g[i]), float(q[i])))) for i in sel])
+        assert np.all(np.abs(res.log_value[sel] - ref) <= max(tol, 1e-13)), tol
+        assert np.all(res.bound <= tol)
