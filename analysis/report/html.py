@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import html
 import json
+import threading
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
+from analysis.draw_lock import DRAW_LOCK
 from analysis.outcome import AnalysisResult
 from analysis.report import plots
 
@@ -208,6 +210,103 @@ def _measurements(data: Mapping[str, Any]) -> str:
     )
 
 
+# the session figures (fig7, residuals, contact sheet) drawn ahead by `draw_figures_ahead`: per
+# analysis (keyed by the identity of its measurements list), the objects they were drawn from (held,
+# so no id is reused while the entry lives) and the three images
+_AHEAD: dict[int, tuple[tuple[Any, ...], Future[tuple[str, str, str]]]] = {}
+_AHEAD_LOCK = threading.Lock()
+
+
+def _figure_inputs(result: AnalysisResult, ranking: Sequence[Mapping[str, Any]], geo: Any) -> tuple[Any, ...]:
+    """What fig7, the residual plot and the contact sheet are drawn from: the analysis' objects
+    (compared by identity), the ranked model names and the geometry."""
+    return (
+        tuple(result.measurements),
+        tuple(result.fits.items()),
+        tuple(r["model"] for r in ranking),
+        geo,
+        tuple(result.visits),
+    )
+
+
+def _same_inputs(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
+    """Whether two `_figure_inputs` are of the same analysis: the same objects, names and geometry."""
+    ma, fa, ra, ga, va = a
+    mb, fb, rb, gb, vb = b
+    return (
+        len(ma) == len(mb)
+        and all(x is y for x, y in zip(ma, mb, strict=True))
+        and len(fa) == len(fb)
+        and all(x[0] == y[0] and x[1] is y[1] for x, y in zip(fa, fb, strict=True))
+        and ra == rb
+        and ga == gb
+        and len(va) == len(vb)
+        and all(x is y for x, y in zip(va, vb, strict=True))
+    )
+
+
+def _line_plots(result: AnalysisResult, ranking: Sequence[Mapping[str, Any]], geo: Any) -> tuple[str, str]:
+    """fig7 and the residual plot of `result` (PNG data URIs)."""
+    measurements, fits = result.measurements, result.fits
+    stage = [m.measured_deg for m in measurements if m.valid]
+    return (
+        plots.fig7_plot(measurements, fits, ranking, geometry=geo),
+        plots.residual_plot(fits, ranking, stage, geo),
+    )
+
+
+def draw_figures_ahead(result: AnalysisResult) -> None:
+    """Start drawing the report figures that depend only on the window analysis (fig7, the
+    residual plot, the contact sheet) in a background thread, so that they are drawn while other
+    work runs (`gonio analyze --map`: the map's fit, once `analyze()` has returned) instead of
+    after it. The line plots are drawn holding `analysis.draw_lock.DRAW_LOCK` (the map's PNGs are
+    drawn beside them), the contact sheet after them without it. `render_html` of the same
+    analysis (the same measurement, fit and visit objects, ranking and geometry) then takes these
+    images (the same PNGs: the same functions on the same data), waiting for them; with other data
+    it draws its own. `forget_figures_ahead` drops them when no report follows. Not a daemon."""
+    from analysis.models.geometry import RigGeometry
+
+    # the ranking and the geometry as render_html reads them back from report.json
+    ranking = [{"model": name} for name, _, _ in result.ranking]
+    geo = RigGeometry.from_mapping(result.geometry.to_dict())
+    done: Future[tuple[str, str, str]] = Future()
+
+    def run() -> None:
+        try:
+            with DRAW_LOCK:  # beside the map's PNGs (`analysis.draw_lock`)
+                fig7, residuals = _line_plots(result, ranking, geo)
+            done.set_result((fig7, residuals, plots.contact_sheet(result.visits)))
+        except BaseException as exc:  # noqa: BLE001 (`render_html` draws again and raises there)
+            done.set_exception(exc)
+
+    with _AHEAD_LOCK:
+        _AHEAD[id(result.measurements)] = (_figure_inputs(result, ranking, geo), done)
+    threading.Thread(target=run, name="report-figures").start()
+
+
+def forget_figures_ahead(result: AnalysisResult) -> None:
+    """Drop what `draw_figures_ahead(result)` started, when no report of `result` follows (a
+    drawing still running ends on its own)."""
+    with _AHEAD_LOCK:
+        _AHEAD.pop(id(result.measurements), None)
+
+
+def _figures(result: AnalysisResult, ranking: Sequence[Mapping[str, Any]], geo: Any) -> tuple[str, str, str]:
+    """fig7, the residual plot and the contact sheet of `result`: those `draw_figures_ahead` drew
+    for this analysis (waited for), else drawn here, the contact sheet (numpy and OpenCV, which
+    release the GIL) in a worker thread while the line plots are drawn (matplotlib, which holds it)."""
+    with _AHEAD_LOCK:
+        entry = _AHEAD.pop(id(result.measurements), None)
+    if entry is not None:
+        inputs, done = entry
+        if done.exception() is None and _same_inputs(inputs, _figure_inputs(result, ranking, geo)):
+            return done.result()
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="contact-sheet") as pool:
+        sheet = pool.submit(plots.contact_sheet, result.visits)
+        fig7, residuals = _line_plots(result, ranking, geo)
+        return fig7, residuals, sheet.result()
+
+
 def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     """The whole page as a string: the core parts, then each section of
     `analysis.report.sections.SECTIONS` (its headline in the summary box, its part after the
@@ -215,14 +314,13 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     from analysis.models.geometry import RigGeometry
     from analysis.report.sections import SECTIONS
 
-    measurements, fits, visits = result.measurements, result.fits, result.visits
+    measurements, fits = result.measurements, result.fits
     session_info = result.session_info
     section_data = [data.get(sec.key) if sec.key else None for sec in SECTIONS]
 
     sess = data.get("session", {})
     ranking = data.get("ranking", [])
     geo = RigGeometry.from_mapping((data.get("analysis") or {}).get("geometry"))
-    stage = [m.measured_deg for m in measurements if m.valid]
     frames = session_info.get("frames") or [
         {"angle_deg": m.angle_deg, "measured_deg": m.measured_deg} for m in measurements
     ]
@@ -238,45 +336,43 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     meta["session"] = sess
     meta["analysis"] = data.get("analysis")
     # first the angle plot, drawn ahead where `plots.angle_plot_ahead` was started (gonio analyze;
-    # waited for here): the threads that draw beside other work (it and the map's PNGs) hold
-    # `analysis.draw_lock.DRAW_LOCK`, and `gonio analyze` has the map's PNGs written before the
-    # report, so from here on matplotlib is used by this thread alone
+    # waited for here): the threads that draw beside other work (it, the figures below and the map's
+    # PNGs) hold `analysis.draw_lock.DRAW_LOCK`, and `gonio analyze` has the map's PNGs written
+    # before the report, so once the figures below are in, matplotlib is used by this thread alone
     angles = plots.angle_plot(commanded, measured) if commanded else None
-    # the contact sheet (numpy and OpenCV, which release the GIL) is composed in a worker thread
-    # while the line plots before it are drawn (matplotlib, which holds it)
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="contact-sheet") as pool:
-        sheet = pool.submit(plots.contact_sheet, visits)
-        parts = [
-            "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
-            f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",
-            f"<h1>{esc(title)}</h1>",
-            f"<p class=small>generated {esc(data.get('generated'))} · status {esc(sess.get('status'))} · "
-            f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
-            _summary(data, [sec.headline(d) for sec, d in zip(SECTIONS, section_data, strict=True)]),
-            "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
-            f"<img alt='normalised radiance and models' "
-            f"src='{plots.fig7_plot(measurements, fits, ranking, geometry=geo)}'>",
-            "<h2>Residuals</h2>",
-            f"<img alt='residuals' src='{plots.residual_plot(fits, ranking, stage, geo)}'>",
-            "<h2>Ranking (AIC)</h2>",
-            _ranking(data),
-            "<h2>Parameters</h2>",
-            params_table(data),
-            "<h2>Correlation matrices</h2>",
-            "<p class=small>In the fitted coordinates (log space for positive parameters; sigma-T models use "
-            "log sigma and log slope).</p>",
-            _correlations(data),
-            *[sec.html(d, result) for sec, d in zip(SECTIONS, section_data, strict=True)],
-            "<h2>Measurements</h2>",
-            _measurements(data),
-            "<h2>Frames and detected windows</h2>",
-            f"<img alt='contact sheet' src='{sheet.result()}'>",
-            "<h2>Commanded against measured angle</h2>",
-            f"<img alt='angles' src='{angles}'>" if angles else "<p>no measured angles recorded</p>",
-            f"<h2>Warnings ({len(warnings)})</h2>",
-            warn_html,
-            "<h2>Metadata</h2>",
-            f"<pre>{esc(json.dumps(meta, indent=2, allow_nan=False))}</pre>",
-            "</body></html>",
-        ]
+    # then fig7, the residuals and the contact sheet (drawn ahead by `draw_figures_ahead`, waited
+    # for, or drawn here), before any section draws
+    fig7, residuals, sheet = _figures(result, ranking, geo)
+    parts = [
+        "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
+        f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",
+        f"<h1>{esc(title)}</h1>",
+        f"<p class=small>generated {esc(data.get('generated'))} · status {esc(sess.get('status'))} · "
+        f"{len(data.get('measurements', []))} angles · {len(fits)} models</p>",
+        _summary(data, [sec.headline(d) for sec, d in zip(SECTIONS, section_data, strict=True)]),
+        "<h2>Normalised radiance against incidence angle (Fig. 7)</h2>",
+        f"<img alt='normalised radiance and models' src='{fig7}'>",
+        "<h2>Residuals</h2>",
+        f"<img alt='residuals' src='{residuals}'>",
+        "<h2>Ranking (AIC)</h2>",
+        _ranking(data),
+        "<h2>Parameters</h2>",
+        params_table(data),
+        "<h2>Correlation matrices</h2>",
+        "<p class=small>In the fitted coordinates (log space for positive parameters; sigma-T models use "
+        "log sigma and log slope).</p>",
+        _correlations(data),
+        *[sec.html(d, result) for sec, d in zip(SECTIONS, section_data, strict=True)],
+        "<h2>Measurements</h2>",
+        _measurements(data),
+        "<h2>Frames and detected windows</h2>",
+        f"<img alt='contact sheet' src='{sheet}'>",
+        "<h2>Commanded against measured angle</h2>",
+        f"<img alt='angles' src='{angles}'>" if angles else "<p>no measured angles recorded</p>",
+        f"<h2>Warnings ({len(warnings)})</h2>",
+        warn_html,
+        "<h2>Metadata</h2>",
+        f"<pre>{esc(json.dumps(meta, indent=2, allow_nan=False))}</pre>",
+        "</body></html>",
+    ]
     return "\n".join(parts)

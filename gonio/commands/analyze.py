@@ -310,12 +310,20 @@ def analyze_session(
         raise
     timings["analysis"] = time.perf_counter() - t1
     if pending is not None:
+        if html:  # the figures of the window analysis are drawn while the map is fitted
+            from analysis.report.html import draw_figures_ahead, forget_figures_ahead
+
+            draw_figures_ahead(result)
         try:
             res = pending.result()
             roughness_map = {"summary": res.summary, "files": res.files}
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
+        except BaseException:  # no report follows (an OSError of the map, Ctrl-C)
+            if html:
+                forget_figures_ahead(result)
+            raise
         result = dataclasses.replace(result, roughness_map=roughness_map)
     if map_model:  # decoding the frames, then the fit beside the window analysis
         timings["map"] = (map_done[0] if map_done else time.perf_counter()) - t0 - timings["read"]
