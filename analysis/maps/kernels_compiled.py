@@ -17,7 +17,7 @@ one option set per module, so the scan (fastmath) and the other kernels are two 
 Where the build is impossible (no C compiler, read-only folder, an earlier failure's marker) the
 kernels are numba's JIT dispatchers with their disk cache, as before.
 
-`kernels()` returns a namespace with scan_starts, refine, marginal_var, finish and entry_weights (the
+`kernels()` returns a namespace with scan_starts, refine, finish and entry_weights (the
 last dispatching on float32 / float64 input); arguments as in scan_kernel.py, checked here for
 the dtype and layout each compiled signature needs (a compiled function does not check them).
 """
@@ -63,11 +63,6 @@ MODULES = (
                 "refine",
                 f"void({_C2}, {_C2}, {_C1}, f8[:,:,::1], f8, f8, f8, f8, f8, f8, f8, i8, {_I1}, {_C1}, "
                 f"{_C1}, {_C1}, {_C2}, {_I1})",
-            ),
-            "marginal_var": (
-                "marginal_var",
-                f"void({_C2}, {_C2}, {_C1}, {_C1}, {_C1}, {_C1}, {_I1}, {_C1}, {_C1}, {_C1}, {_C1}, {_C1}, "
-                f"{_C1}, {_C1})",
             ),
             "finish": (
                 "finish",
@@ -207,7 +202,6 @@ def _compiled_or_jit() -> SimpleNamespace:
         return SimpleNamespace(
             scan_starts=_checked(scan.scan_starts, sig["scan_starts"]),
             refine=_checked(fit.refine, sig["refine"]),
-            marginal_var=_checked(fit.marginal_var, sig["marginal_var"]),
             finish=_checked(fit.finish, sig["finish"]),
             entry_weights=_entry_weights(
                 _checked(fit.entry_weights_f4, sig["entry_weights_f4"]),
@@ -220,7 +214,6 @@ def _compiled_or_jit() -> SimpleNamespace:
     return SimpleNamespace(
         scan_starts=scan_kernel.scan_starts,
         refine=scan_kernel.refine,
-        marginal_var=scan_kernel.marginal_var,
         finish=scan_kernel.finish,
         entry_weights=scan_kernel.entry_weights,
         compiled=False,

@@ -333,34 +333,6 @@ def refine(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def marginal_var(
-    chi2: np.ndarray,
-    beta: np.ndarray,
-    nodes: np.ndarray,
-    dn: np.ndarray,
-    s2: np.ndarray,
-    var_beta_n: np.ndarray,
-    cols: np.ndarray,
-    n_hat: np.ndarray,
-    var_local: np.ndarray,
-    chi2_hat: np.ndarray,
-    beta_hat: np.ndarray,
-    var_local_b: np.ndarray,
-    var_n: np.ndarray,
-    var_b: np.ndarray,
-) -> None:
-    """`_marginal_var` of solve_corrected_bk (Eqs. V2-V3) for the pixel columns cols of chi2, beta
-    (N, P); s2, var_beta_n, n_hat, var_local, chi2_hat, beta_hat, var_local_b, var_n, var_b: (M,)
-    per listed pixel (var_local ≤ 0: no local Laplace term, Eq. V2 on the nodes alone); dn: the
-    trapezoid weights. Second moments about (n_hat, beta_hat), not central ones."""
-    for m in range(cols.size):
-        var_n[m], var_b[m] = _marginal_one(
-            chi2, beta, nodes, dn, cols[m], s2[m], var_beta_n[m], n_hat[m], var_local[m], chi2_hat[m],
-            beta_hat[m], var_local_b[m]
-        )
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _marginal_one(
     chi2: np.ndarray,
     beta: np.ndarray,
@@ -375,7 +347,9 @@ def _marginal_one(
     beta_hat: float,
     var_local_b: float,
 ) -> tuple[float, float]:
-    """(σ_n², σ_β²) of `marginal_var` for pixel column p (Eqs. V2-V3)."""
+    """(σ_n², σ_β²) of `_marginal_var` of solve_corrected_bk (Eqs. V2-V3) for pixel column p of chi2,
+    beta (N, P): second moments about (n_hat, beta_hat), not central ones; vl <= 0: no local Laplace
+    term (Eq. V2 on the nodes alone); dn: the trapezoid weights."""
     n_nodes = nodes.size
     root2 = math.sqrt(2.0)
     root2pi = math.sqrt(2.0 * math.pi)
@@ -420,32 +394,6 @@ def _marginal_one(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
-    """np.interp(x, xp, fp) for one x (xp increasing), the same operations as numpy's."""
-    n = xp.size
-    if x < xp[0]:
-        return fp[0]
-    if x >= xp[n - 1]:
-        return fp[n - 1]
-    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if xp[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    if xp[lo] == x:
-        return fp[lo]
-    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
-    r = slope * (x - xp[lo]) + fp[lo]
-    if math.isnan(r):
-        r = slope * (x - xp[lo + 1]) + fp[lo + 1]
-        if math.isnan(r) and fp[lo] == fp[lo + 1]:
-            r = fp[lo]
-    return r
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def finish(
     ref: np.ndarray,
     iters: np.ndarray,
@@ -480,10 +428,9 @@ def finish(
         res[9, p] = p  # the picked column (replaced below)
     for i in range(n_alt):
         q = alt[i]
-        res[8, q] = iters[q] + iters[p_all + i]
+        res[8, q] = iters[q] + iters[p_all + i]  # both starts' iterations, whichever is picked
         if ref[3, p_all + i] < ref[3, q]:
             res[9, q] = p_all + i
-            res[8, q] = iters[p_all + i]
     for p in range(p_all):
         m = int(res[9, p])
         n = min(max(1.0 + math.exp(ref[0, m]), n_lo), n_hi)
@@ -515,7 +462,7 @@ def finish(
         var_a = s2 * ia
         var_b = s2 * ib
         var_n = s2 * inn
-        wide = determined and math.sqrt(max(var_n, 0.0)) > 2.0 * _interp(n, nodes, spacing)
+        wide = determined and math.sqrt(max(var_n, 0.0)) > 2.0 * np.interp(n, nodes, spacing)
         if determined and var_n > 0:
             stt = ref[10, p]
             vbn = s2 / (stt if stt > 0 else 1.0)

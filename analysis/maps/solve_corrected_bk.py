@@ -733,8 +733,9 @@ def fit_corrected_bk(
     both = px.take(np.concatenate([np.arange(p), alt])) if alt.size else px
     z_all, a_all, b_all, c_all, h_all, it_all = _refine(both, table, bb, *starts, zb, xtol, max_iter)
     n_used = np.count_nonzero(w > 0, axis=0)
-    if alt.size:
+    if alt.size:  # both starts' iterations, whichever is picked
         it_all[alt] += it_all[p:]
+        it_all[p:] = it_all[alt]
     pick = np.arange(p)
     if alt.size:
         better = c_all[p:] < c_all[alt]

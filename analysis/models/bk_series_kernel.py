@@ -5,15 +5,17 @@ by bk_series_compiled.py, which compiles ``series_kernel`` ahead of time into an
 dispatcher, whose code is cached on disk (``cache=True``), where that module cannot be built
 (bench/results/series.md gives the times).
 
-All functions work on one point (g, p) at a time, with p = q^2/4 (gauss) or q^2 (exp), and
-return ln(S/g). ``gauss`` selects the correlation: True for Eq. 1, False for the exponential one.
-Tables (ln m!, ln m, 1/m) and the Gauss-Hermite rules are passed in as arrays so that the cached
-machine code does not embed them. ``_one``, ``_stride``, ``_walk`` (two call sites: strided, and
-exact with h = 1 a constant) and ``_quadrature``, which take those arrays, are inlined into
-``series_kernel`` (``inline="always"``): a call that passes arrays to a compiled function that is
-not inlined increments and decrements each array's reference count (atomic operations; perf showed
-NRT_incref/NRT_decref in ~6 % of the samples), and series_kernel hands the arrays on as ``carray``
-views of their data pointers, which carry no reference count (SERIES4).
+All functions but ``series_kernel`` work on one point (g, p) at a time, with p = q^2/4 (gauss) or
+q^2 (exp), and return ln(S/g) (the walks, the quadrature and ``_one`` as (a, r) with ln(S/g) = a +
+ln r: ``series_kernel`` takes the logs of a call in one vlog). ``gauss`` selects the correlation:
+True for Eq. 1, False for the exponential one. Tables (ln m!, ln m, 1/m) and the Gauss-Hermite rules
+are passed in as arrays so that the cached machine code does not embed them. ``_one``, ``_stride``,
+``_walk`` (two call sites: strided, and exact with h = 1 a constant) and ``_quadrature``, which take
+those arrays, are inlined into ``series_kernel`` (``inline="always"``): a call that passes arrays to
+a compiled function that is not inlined increments and decrements each array's reference count
+(atomic operations; perf showed NRT_incref/NRT_decref in ~6 % of the samples), and series_kernel
+hands the arrays on as ``carray`` views of their data pointers, which carry no reference count
+(SERIES4).
 
 Per-point cost (issue 10 item 4, gauss, tol 1e-10, 20000 mixed points, JIT, CPU ns per point, best
 of interleaved rounds on a shared machine). SERIES5: 322 -> 290 from the walks' stop tests as one
@@ -558,7 +560,7 @@ def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol:
 @njit(cache=True, error_model="numpy")
 def _first_block(k: float, nb: int) -> int:
     """The size of a walk's first block on each side: the ~k = sqrt(2 D) w / h members a side needs
-    for its tail to fall below the tolerance, plus one, in whole vectors of 4, at most nb."""
+    for its tail to fall below the tolerance: floor(k) + 2 rounded up to whole vectors of 4, at most nb."""
     return min(nb, (int(k) + 5) & ~3) if k < nb else nb
 
 

@@ -149,13 +149,12 @@ def _v3(chi2, nodes, n_hat, var_local, s2=1.0, compiled=False, beta=None, var_be
     if not compiled:
         vn, vb = _marginal_var(c, b, nodes, s2a, vbn, nh, vl, ch, bh, vlb)
     else:
-        from analysis.maps.scan_kernel import marginal_var
+        from analysis.maps.scan_kernel import _marginal_one
         from analysis.maps.solve_corrected_bk import trapezoid_weights
 
-        vn, vb = np.empty(1), np.empty(1)
-        cols = np.zeros(1, dtype=np.int64)
-        marginal_var(c, b, nodes, trapezoid_weights(nodes), s2a, vbn, cols, nh, vl, ch, bh, vlb, vn, vb)
-    return float(np.sqrt(vn[0])), float(np.sqrt(vb[0]))
+        vn, vb = _marginal_one(c, b, nodes, trapezoid_weights(nodes), 0, *(
+            float(x[0]) for x in (s2a, vbn, nh, vl, ch, bh, vlb)))
+    return float(np.sqrt(np.ravel(vn)[0])), float(np.sqrt(np.ravel(vb)[0]))
 
 
 def _dense(profile, nodes, n_hat, beta_of_n=None, var_beta_n=0.0):

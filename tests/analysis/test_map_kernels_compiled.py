@@ -58,11 +58,6 @@ def _run_all(k: object, vals: np.ndarray, smooth: np.ndarray, t: np.ndarray) -> 
     tab = d.table
     k.refine(y, w, t, tab.by_interval, tab._z0, tab._h, bb[0], bb[1], float(z[0]), float(z[-1]), 1e-4, 30,
              cols, starts[0].copy(), starts[1].copy(), starts[2].copy(), out, iters)
-    s2 = np.abs(out[3]) / 12.0 + 1e-6
-    local = np.where(cols % 3 == 0, 1e-3, 0.0)  # V3's local term on a third of the pixels
-    vn, vb = np.empty(p), np.empty(p)
-    k.marginal_var(chi2, beta, nodes, trapezoid_weights(nodes), s2, s2 * 1e-3, cols, 1.0 + np.exp(out[0]),
-                   local, out[3].copy(), out[2].copy(), s2 * 1e-4, vn, vb)
     # finish: the first 40 pixels' second starts appended as extra columns (their lower χ² picked)
     alt = np.arange(40, dtype=np.int64)
     both = np.concatenate([cols, alt])
@@ -74,7 +69,7 @@ def _run_all(k: object, vals: np.ndarray, smooth: np.ndarray, t: np.ndarray) -> 
     res = np.empty((11, p))
     k.finish(ref, it2, alt, chi2, beta, nodes, trapezoid_weights(nodes), np.gradient(nodes), bb[0], bb[1],
              1.0001, 3.0, 1e-9, 1e-9, 0, res)
-    return [w, log_i, corr, chi2, beta, starts, second, out, iters, vn, vb, ref, it2, res]
+    return [w, log_i, corr, chi2, beta, starts, second, out, iters, ref, it2, res]
 
 
 def test_the_compiled_modules_give_the_jit_kernels_results_bit_for_bit() -> None:
@@ -125,14 +120,13 @@ def test_arguments_the_compiled_signature_cannot_read_are_refused() -> None:
     with pytest.raises(TypeError, match="argument 7"):
         k.entry_weights(vals, smooth, 0.7, 4.0, 25.0, good[0], good[1], good[2].astype(np.float32))
     p, n = 20, 5
-    chi2 = np.zeros((n, p))
-    args = [chi2, chi2, np.ones(n), np.ones(n), np.ones(p), np.ones(p), np.arange(p), np.ones(p),
-            np.zeros(p), np.ones(p), np.ones(p), np.ones(p), np.empty(p), np.empty(p)]
-    k.marginal_var(*args)
-    with pytest.raises(TypeError, match="argument 6"):
-        k.marginal_var(*args[:6], np.arange(p, dtype=np.int32), *args[7:])
+    y = np.zeros((n, p))
+    args = [y, y, np.ones(n), np.zeros((2, 2, 2)), 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1e-4, 30, np.arange(p),
+            np.ones(p), np.ones(p), np.ones(p), np.empty((12, p)), np.zeros(p, dtype=np.int64)]
+    with pytest.raises(TypeError, match="argument 12"):
+        k.refine(*args[:12], np.arange(p, dtype=np.int32), *args[13:])
     with pytest.raises(TypeError, match="argument 0"):
-        k.marginal_var(np.asfortranarray(np.zeros((n, p))), *args[1:])
+        k.refine(np.asfortranarray(y), *args[1:])
 
 
 def test_jit_fallback_where_the_modules_cannot_be_built(

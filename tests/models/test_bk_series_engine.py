@@ -299,9 +299,9 @@ def test_any_input_layout_reaches_the_one_compiled_signature() -> None:
 
 @pytest.mark.parametrize("kind", ["gauss", "exp"])
 def test_grouped_evaluation_does_not_depend_on_the_order(kind: str) -> None:
-    """Calls of >= 256 points are evaluated grouped by ln g (the kernel gathers, evaluates and scatters
-    back): every point's value, terms, method and bound are those of the same point evaluated alone
-    in a small (ungrouped) call, whatever the order of the input."""
+    """Calls of >= 256 points are evaluated grouped by ln g (the kernel visits the points through an
+    index order and writes the results in place): every point's value, terms, method and bound are those
+    of the same point evaluated alone in a small (ungrouped) call, whatever the order of the input."""
     rng = np.random.default_rng(21)
     g, q = _sample(rng, 1200, gmax_exp=8.0)
     g[::97] = 0.0  # g = 0 points take their own branch
