@@ -15,11 +15,16 @@ TINY = 2.2250738585072014e-308  # the smallest normal double
 SUB_ULP = 4.9406564584124654e-324  # 2^-1074
 
 
-def _vexp(x: np.ndarray) -> np.ndarray:
+def _apply(kernel, x: np.ndarray) -> np.ndarray:  # noqa: ANN001 (a numba kernel)
+    """kernel(x, out, n) on a contiguous float64 copy of x: out."""
     x = np.ascontiguousarray(x, dtype=float)
     out = np.empty_like(x)
-    vexp(x, out, x.size)
+    kernel(x, out, x.size)
     return out
+
+
+def _vexp(x: np.ndarray) -> np.ndarray:
+    return _apply(vexp, x)
 
 
 def test_relative_error_over_the_whole_range_against_np_exp() -> None:
@@ -91,10 +96,7 @@ def test_only_the_first_n_are_written() -> None:
 
 
 def _vlog(x: np.ndarray) -> np.ndarray:
-    x = np.ascontiguousarray(x, dtype=float)
-    out = np.empty_like(x)
-    vlog(x, out, x.size)
-    return out
+    return _apply(vlog, x)
 
 
 def test_vlog_within_one_unit_of_np_log_over_the_whole_range() -> None:
