@@ -210,41 +210,6 @@ def _measurements(data: Mapping[str, Any]) -> str:
     )
 
 
-# the session figures (fig7, residuals, contact sheet) drawn ahead by `draw_figures_ahead`: per
-# analysis (keyed by the identity of its measurements list), the objects they were drawn from (held,
-# so no id is reused while the entry lives) and the three images
-_AHEAD: dict[int, tuple[tuple[Any, ...], Future[tuple[str, str, str]]]] = {}
-_AHEAD_LOCK = threading.Lock()
-
-
-def _figure_inputs(result: AnalysisResult, ranking: Sequence[Mapping[str, Any]], geo: Any) -> tuple[Any, ...]:
-    """What fig7, the residual plot and the contact sheet are drawn from: the analysis' objects
-    (compared by identity), the ranked model names and the geometry."""
-    return (
-        tuple(result.measurements),
-        tuple(result.fits.items()),
-        tuple(r["model"] for r in ranking),
-        geo,
-        tuple(result.visits),
-    )
-
-
-def _same_inputs(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
-    """Whether two `_figure_inputs` are of the same analysis: the same objects, names and geometry."""
-    ma, fa, ra, ga, va = a
-    mb, fb, rb, gb, vb = b
-    return (
-        len(ma) == len(mb)
-        and all(x is y for x, y in zip(ma, mb, strict=True))
-        and len(fa) == len(fb)
-        and all(x[0] == y[0] and x[1] is y[1] for x, y in zip(fa, fb, strict=True))
-        and ra == rb
-        and ga == gb
-        and len(va) == len(vb)
-        and all(x is y for x, y in zip(va, vb, strict=True))
-    )
-
-
 def _line_plots(result: AnalysisResult, ranking: Sequence[Mapping[str, Any]], geo: Any) -> tuple[str, str]:
     """fig7 and the residual plot of `result` (PNG data URIs)."""
     measurements, fits = result.measurements, result.fits
@@ -255,15 +220,14 @@ def _line_plots(result: AnalysisResult, ranking: Sequence[Mapping[str, Any]], ge
     )
 
 
-def draw_figures_ahead(result: AnalysisResult) -> None:
+def draw_figures_ahead(result: AnalysisResult) -> Future[tuple[str, str, str]]:
     """Start drawing the report figures that depend only on the window analysis (fig7, the
     residual plot, the contact sheet) in a background thread, so that they are drawn while other
     work runs (`gonio analyze --map`: the map's fit, once `analyze()` has returned) instead of
-    after it. The line plots are drawn holding `analysis.draw_lock.DRAW_LOCK` (the map's PNGs are
-    drawn beside them), the contact sheet after them without it. `render_html` of the same
-    analysis (the same measurement, fit and visit objects, ranking and geometry) then takes these
-    images (the same PNGs: the same functions on the same data), waiting for them; with other data
-    it draws its own. `forget_figures_ahead` drops them when no report follows. Not a daemon."""
+    after it; returns their future, for `write_report(..., figures=)` of the same analysis (the
+    same measurements, fits and visits: the same PNGs as drawn there). The line plots are drawn
+    holding `analysis.draw_lock.DRAW_LOCK` (the map's PNGs are drawn beside them), the contact
+    sheet after them without it. Not a daemon: a drawing whose report never comes ends on its own."""
     from analysis.models.geometry import RigGeometry
 
     # the ranking and the geometry as render_html reads them back from report.json
@@ -279,35 +243,31 @@ def draw_figures_ahead(result: AnalysisResult) -> None:
         except BaseException as exc:  # noqa: BLE001 (`render_html` draws again and raises there)
             done.set_exception(exc)
 
-    with _AHEAD_LOCK:
-        _AHEAD[id(result.measurements)] = (_figure_inputs(result, ranking, geo), done)
     threading.Thread(target=run, name="report-figures").start()
+    return done
 
 
-def forget_figures_ahead(result: AnalysisResult) -> None:
-    """Drop what `draw_figures_ahead(result)` started, when no report of `result` follows (a
-    drawing still running ends on its own)."""
-    with _AHEAD_LOCK:
-        _AHEAD.pop(id(result.measurements), None)
-
-
-def _figures(result: AnalysisResult, ranking: Sequence[Mapping[str, Any]], geo: Any) -> tuple[str, str, str]:
-    """fig7, the residual plot and the contact sheet of `result`: those `draw_figures_ahead` drew
-    for this analysis (waited for), else drawn here, the contact sheet (numpy and OpenCV, which
-    release the GIL) in a worker thread while the line plots are drawn (matplotlib, which holds it)."""
-    with _AHEAD_LOCK:
-        entry = _AHEAD.pop(id(result.measurements), None)
-    if entry is not None:
-        inputs, done = entry
-        if done.exception() is None and _same_inputs(inputs, _figure_inputs(result, ranking, geo)):
-            return done.result()
+def _figures(
+    result: AnalysisResult,
+    ranking: Sequence[Mapping[str, Any]],
+    geo: Any,
+    ahead: Future[tuple[str, str, str]] | None,
+) -> tuple[str, str, str]:
+    """fig7, the residual plot and the contact sheet of `result`: those drawn ahead (`ahead`, waited
+    for) where they were drawn without an error, else drawn here, the contact sheet (numpy and
+    OpenCV, which release the GIL) in a worker thread while the line plots are drawn (matplotlib,
+    which holds it)."""
+    if ahead is not None and ahead.exception() is None:
+        return ahead.result()
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="contact-sheet") as pool:
         sheet = pool.submit(plots.contact_sheet, result.visits)
         fig7, residuals = _line_plots(result, ranking, geo)
         return fig7, residuals, sheet.result()
 
 
-def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
+def render_html(
+    data: Mapping[str, Any], result: AnalysisResult, figures: Future[tuple[str, str, str]] | None = None
+) -> str:
     """The whole page as a string: the core parts, then each section of
     `analysis.report.sections.SECTIONS` (its headline in the summary box, its part after the
     correlation matrices). `data` is the report.json document of `result`."""
@@ -340,9 +300,9 @@ def render_html(data: Mapping[str, Any], result: AnalysisResult) -> str:
     # PNGs) hold `analysis.draw_lock.DRAW_LOCK`, and `gonio analyze` has the map's PNGs written
     # before the report, so once the figures below are in, matplotlib is used by this thread alone
     angles = plots.angle_plot(commanded, measured) if commanded else None
-    # then fig7, the residuals and the contact sheet (drawn ahead by `draw_figures_ahead`, waited
-    # for, or drawn here), before any section draws
-    fig7, residuals, sheet = _figures(result, ranking, geo)
+    # then fig7, the residuals and the contact sheet (`figures`: drawn ahead by `draw_figures_ahead`,
+    # waited for; else drawn here), before any section draws
+    fig7, residuals, sheet = _figures(result, ranking, geo, figures)
     parts = [
         "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
         f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",

@@ -12,7 +12,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -247,9 +247,13 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_report(result: AnalysisResult, out_dir: Path | str | None, html: bool = True) -> Report:
+def write_report(
+    result: AnalysisResult, out_dir: Path | str | None, html: bool = True, figures: Future[Any] | None = None
+) -> Report:
     """Build the report.json document of `result` and write report.json and (html=True)
-    report.html into out_dir (created; None: write nothing); returns the Report."""
+    report.html into out_dir (created; None: write nothing); returns the Report. figures: the
+    page's window-analysis figures of this result being drawn ahead
+    (`analysis.report.html.draw_figures_ahead`), or None: drawn here."""
     from analysis.report.html import render_html
 
     data = build_report_data(result)
@@ -266,7 +270,7 @@ def write_report(result: AnalysisResult, out_dir: Path | str | None, html: bool 
     # waits on the disk, not the CPU); both are on disk when this returns, and its error is raised
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="report-json") as pool:
         written = pool.submit(atomic_write, json_path, text)
-        page = render_html(data, result)
+        page = render_html(data, result, figures)
         written.result()
     atomic_write(html_path, page)
     return Report(result, data, json_path, html_path)

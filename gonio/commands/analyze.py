@@ -276,6 +276,7 @@ def analyze_session(
     decoded: dict[str, Any] = {}  # the map's decoded frames, which the window analysis reuses
     timings["read"] = time.perf_counter() - t0
     pending: Any = None  # the map, fitted in a background thread beside the window analysis
+    figures: Any = None  # the report's window-analysis figures, drawn while the map is fitted
     map_done: list[float] = []
     stop = threading.Event()  # set when this command fails: the background map then ends
     if map_model:
@@ -311,25 +312,21 @@ def analyze_session(
     timings["analysis"] = time.perf_counter() - t1
     if pending is not None:
         if html:  # the figures of the window analysis are drawn while the map is fitted
-            from analysis.report.html import draw_figures_ahead, forget_figures_ahead
+            from analysis.report.html import draw_figures_ahead
 
-            draw_figures_ahead(result)
+            figures = draw_figures_ahead(result)
         try:
             res = pending.result()
             roughness_map = {"summary": res.summary, "files": res.files}
         except ValueError as exc:
             failure = exc
             roughness_map = {"model": map_model, "error": str(exc)}
-        except BaseException:  # no report follows (an OSError of the map, Ctrl-C)
-            if html:
-                forget_figures_ahead(result)
-            raise
         result = dataclasses.replace(result, roughness_map=roughness_map)
     if map_model:  # decoding the frames, then the fit beside the window analysis
         timings["map"] = (map_done[0] if map_done else time.perf_counter()) - t0 - timings["read"]
     timings["fits"] = sum(f.seconds for f in result.fits.values())
     t0, cpu1 = time.perf_counter(), time.process_time()
-    report = write_report(result, out_dir, html=html)
+    report = write_report(result, out_dir, html=html, figures=figures)
     timings["report"] = time.perf_counter() - t0
     timings["cpu_analysis"] = cpu1 - cpu0
     timings["cpu_report"] = time.process_time() - cpu1

@@ -238,11 +238,10 @@ def test_the_angle_plot_ahead_and_the_map_pngs_wait_for_the_one_draw_lock(tmp_pa
 def test_the_figures_drawn_ahead_are_the_reports_and_wait_for_the_draw_lock(uniform_session, tmp_path):
     """`gonio analyze --map` draws fig7, the residual plot and the contact sheet while the map is
     fitted (`draw_figures_ahead`): they are drawn only while the drawer holds DRAW_LOCK, the page
-    that takes them is the page drawn directly, byte for byte, and another analysis' page (other
-    fits) does not take them."""
-    import dataclasses
-    import threading
+    that takes them is the page drawn directly, byte for byte, and a drawing that failed is drawn
+    again by the page."""
     import time
+    from concurrent.futures import Future
 
     from analysis.draw_lock import DRAW_LOCK
     from analysis.report import build_report_data
@@ -254,29 +253,11 @@ def test_the_figures_drawn_ahead_are_the_reports_and_wait_for_the_draw_lock(unif
     data = build_report_data(result)
     direct = page.render_html(data, result)
     with DRAW_LOCK:
-        page.draw_figures_ahead(result)
+        ahead = page.draw_figures_ahead(result)
         time.sleep(0.5)
-        _, ahead = page._AHEAD[id(result.measurements)]
         assert not ahead.done()
-    assert page.render_html(data, result) == direct
-    assert ahead.done() and id(result.measurements) not in page._AHEAD
-
-    other = dataclasses.replace(result, fits={"lambert": result.fits["lambert"]})
-    other_data = build_report_data(other)
-    other_direct = page.render_html(other_data, other)
-    assert other_direct != direct
-    page.draw_figures_ahead(result)
-    assert page.render_html(other_data, other) == other_direct
-    page.draw_figures_ahead(result)
-    page.forget_figures_ahead(result)
-    assert id(result.measurements) not in page._AHEAD
-    for drawer in [t for t in threading.enumerate() if t.name == "report-figures"]:
-        drawer.join(timeout=30)
-        assert not drawer.is_alive()
-
-
-def test_analyze_map_leaves_no_figures_drawn_ahead(mapped):
-    """After `gonio analyze --map` the figures drawn ahead were taken by its report."""
-    from analysis.report import html as page
-
-    assert (mapped / "report.html").is_file() and not page._AHEAD
+    assert page.render_html(data, result, ahead) == direct
+    assert ahead.done() and ahead.result()[0] in direct
+    failed: Future = Future()
+    failed.set_exception(RuntimeError("drawing failed"))
+    assert page.render_html(data, result, failed) == direct
