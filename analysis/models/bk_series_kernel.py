@@ -728,6 +728,241 @@ def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_
         _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
 
 
+# ------------------------------------------------------------------ Gauss-Hermite across the points
+# GH8: the Gauss-Hermite class of grouped calls, evaluated across the points (as _first_class does for
+# the m = 1 class): _gh_class finds the points that _one would send to the quadrature, _gh_chunk
+# computes their Newton step, width, c3 and rule in vector loops and their nodes with the node index
+# outer and the points of one rule inner, on _l_real's two forms made branch-free (_l_real_bf).
+_GH_M0_MIN = 1564.0  # m0 + 16 w <= m0 + 64 sqrt(m0 + 1) <= _STRIDE_MAX below this: never Gauss-Hermite
+_GH_ROWS = 13  # work rows of _gh_chunk
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def _l_real_bf(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) -> float:
+    """_l_real without branches, so that a loop over points around it vectorises: both of Loader's
+    forms are computed and the one _l_real takes is selected (v^2 >= 1e-2: ln(m/g) by slog; else the
+    series in v with _l_real's longest polynomial, J = 9 terms, which meets its 1e-17 bound for every
+    v^2 < 1e-2, so the shorter ones _l_real takes at smaller v^2 are not needed). Same domain (m > 15)."""
+    v = diff / (m + g)
+    v2 = v * v
+    poly = 1.0 / 3 + v2 * (1.0 / 5 + v2 * (1.0 / 7 + v2 * (1.0 / 9 + v2 * (1.0 / 11 + v2 * (
+        1.0 / 13 + v2 * (1.0 / 15 + v2 * (1.0 / 17 + v2 * (1.0 / 19))))))))
+    vp = v * v2 * poly
+    lml = slog(m / g)  # not ln m - ln g: m times their rounding would show
+    use_log = v2 >= 1e-2
+    lmg = lml if use_log else 2.0 * (v + vp)
+    bd0 = m * lml - diff if use_log else diff * v + 2.0 * m * vp
+    lnm = lng + lmg
+    r = 1.0 / m
+    r2 = r * r
+    stirlerr = r * (1.0 / 12 + r2 * (-1.0 / 360 + r2 * (1.0 / 1260 + r2 * (-1.0 / 1680 + r2 * (1.0 / 1188)))))
+    if gauss:
+        lnh = -lnm - p * r
+    else:
+        lnh = lnm - 1.5 * slog(m * m + p)
+    return -bd0 - 0.5 * (LN_2PI + lnm) - stirlerr - lng + lnh
+
+
+# _one's _peak_m, _d2 and _c3, inlined where the loops over points call them (a call to a compiled
+# function that is not inlined keeps a loop scalar and costs a call per point)
+_peak_m_in = njit(cache=True, error_model="numpy", inline="always")(_peak_m.py_func)
+_d2_in = njit(cache=True, error_model="numpy", inline="always")(_d2.py_func)
+_c3_in = njit(cache=True, error_model="numpy", inline="always")(_c3.py_func)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray,
+             out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray, idx: np.ndarray,
+             nc: int, work: np.ndarray, rix: np.ndarray, perm: np.ndarray) -> None:
+    """_gh_chunk's body, inlined there once per kind (gauss a constant: a branch on it inside a loop
+    keeps the loop scalar)."""
+    gv = work[0]
+    lgv = work[1]
+    pv = work[2]
+    mv = work[3]
+    x = work[4]
+    e = work[5]
+    d1v = work[6]
+    d2v = work[7]
+    wv = work[8]
+    d0v = work[9]
+    lrv = work[10]
+    sv = work[11]
+    cand = work[12]
+    nr = rules.shape[0]
+    for t in range(nc):  # _one's test: the peak's window reaches past _STRIDE_MAX (mc > 8: m0 >= 1564)
+        m0 = mv[t]
+        w = 1.0 / math.sqrt(max(-_d2_in(gauss, m0, pv[t]), 1e-300))
+        w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+        cand[t] = 1.0 if m0 + 16.0 * w > _STRIDE_MAX else 0.0
+        x[t] = m0 + 1.0  # the digamma's log of _dl at m0
+    vlog(x, e, nc)
+    for t in range(nc):  # _dl (Stirling model of l', l'') at m0, then _newton_u's step
+        m = mv[t]
+        r = 1.0 / (m + 1.0)
+        r2 = r * r
+        psi = e[t] - r * (0.5 + r * (1.0 / 12.0 - r2 / 120.0))
+        tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
+        p = pv[t]
+        if gauss:
+            rm = 1.0 / m
+            pr = p * rm
+            d1 = rm * (pr - 1.0)
+            d2 = rm * rm * (1.0 - 2.0 * pr)
+        else:
+            s = m * m + p
+            d1 = 1.0 / m - 3.0 * m / s
+            d2 = -1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
+        d1 = lgv[t] - psi + d1
+        du = m * (-tri + d2)
+        step = -d1 / du if du < 0.0 else (0.5 if d1 > 0 else -0.5)
+        x[t] = min(max(step, -2.0), 2.0)
+    vexp(x, e, nc)
+    for t in range(nc):  # m*, its width and |c3| (into e)
+        ms = max(mv[t] * e[t], 1.0)
+        mv[t] = ms
+        p = pv[t]
+        w = 1.0 / math.sqrt(max(-_d2_in(gauss, ms, p), 1e-300))
+        wv[t] = w
+        e[t] = abs(_c3_in(gauss, ms, p, w))
+    for t in range(nc):
+        rix[t] = nr
+    for jj in range(nr - 1, -1, -1):  # the first rule whose |c3| limit holds (limits ascending)
+        lim = rules[jj, 0]
+        for t in range(nc):
+            rix[t] = jj if e[t] <= lim else rix[t]
+    for t in range(nc):  # _one's lo_edge test (a rule found, every node at m >= 16)
+        ok = rix[t] < nr
+        rj = rix[t] if ok else nr - 1
+        lo_edge = mv[t] - max(zl, SQRT2 * rules[rj, 3]) * wv[t]
+        rix[t] = rj if (ok and lo_edge >= 16.0 and cand[t] > 0.0) else -1
+    # the accepted points sorted by rule (a counting sort into perm)
+    counts = np.zeros(nr + 1, np.int64)
+    for t in range(nc):
+        counts[rix[t] + 1] += 1  # rejected points (-1) in counts[0]
+    nacc = nc - counts[0]
+    if nacc == 0:
+        return
+    counts[0] = 0
+    for k in range(nr):
+        counts[k + 1] += counts[k]
+    for t in range(nc):
+        k = rix[t]
+        if k >= 0:
+            perm[counts[k]] = t
+            counts[k] += 1  # now the end of rule k's segment
+    # gathered in the sorted order: g, ln g, p, sqrt(2) w, m* - g into rows 6, 7, 4, 11, 9
+    for u in range(nacc):
+        t = perm[u]
+        d1v[u] = gv[t]
+        d2v[u] = lgv[t]
+        x[u] = pv[t]
+        sv[u] = SQRT2 * wv[t]
+        d0v[u] = mv[t] - gv[t]
+    acc = work[3]  # m* no longer needed (m* - g is in d0v): the sums
+    xb = work[2]  # p is in x now: the exponents
+    ebuf = work[0]  # g is in d1v: the exps
+    for u in range(nacc):  # l(m*), the reference of the nodes' exponents and the result's log
+        gu = d1v[u]
+        lrv[u] = _l_real_bf(gauss, gu + d0v[u], gu, d2v[u], x[u], d0v[u])
+        acc[u] = 0.0
+    u0 = 0
+    for k in range(nr):
+        u1 = counts[k]
+        cnt = u1 - u0
+        if cnt > 0:
+            kr = int(rules[k, 1])
+            nn = int(rules[k, 2])
+            for i in range(nn):
+                xi = gh[2 * kr, i]
+                lw = gh[2 * kr + 1, i]
+                for u in range(cnt):
+                    v = np.uint64(u0 + u)  # unsigned: no negative-index wraparound select (_fill)
+                    gu = d1v[v]
+                    dm = d0v[v] + sv[v] * xi
+                    xb[u] = _l_real_bf(gauss, gu + dm, gu, d2v[v], x[v], dm) + lw - lrv[v]
+                vexp(xb, ebuf, cnt)
+                for u in range(cnt):
+                    acc[np.uint64(u0 + u)] += ebuf[u]
+            for u in range(u0, u1):
+                nterms[idx[perm[u]]] = nn
+        u0 = u1
+    # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2) (0 in doubles for w >= 7: vexp's
+    # argument is then below -745)
+    for u in range(nacc):
+        xb[u] = -math.pi**2 * sv[u] * sv[u]
+    vexp(xb, ebuf, nacc)
+    for u in range(nacc):
+        j = idx[perm[u]]
+        out[0, j] = lrv[u] if over_g else lrv[u] + d2v[u]
+        out[1, j] = sv[u] * acc[u]  # its log is taken with the call's (series_kernel)
+        out[2, j] = tol + 2.0 * ebuf[u]
+        quad[j] = True
+        done[j] = True
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _gh_chunk(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray,
+              out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray, idx: np.ndarray,
+              nc: int, work: np.ndarray, rix: np.ndarray, perm: np.ndarray) -> None:
+    """_one's Gauss-Hermite path on the points idx[:nc] whose peak start m0 >= _GH_M0_MIN (work rows
+    0-3: their g, ln g, p, m0), across the points: _one's tests (m0 + 16 w > _STRIDE_MAX; the Newton
+    step, _dl with slog for the digamma's log and the step's exp by vexp; the width and |c3|, _d2 and
+    _c3; the rule and the lo_edge test; a point that fails one is left to _one, done[j] stays False),
+    then the accepted points sorted by rule and each rule's nodes with the node index outer, the points
+    inner (_l_real_bf, one vexp per node over the points), and the bound's exp in one vexp. Results
+    as _one's within the rounding of the logs and exps (tests/models: against _one in small calls and
+    against mpmath)."""
+    if gauss:
+        _gh_kind(True, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+    else:
+        _gh_kind(False, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+
+
+@njit(cache=True, error_model="numpy")
+def _gh_class(gauss: bool, g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray, tol: float,
+              zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray, nterms: np.ndarray,
+              quad: np.ndarray, done: np.ndarray) -> None:
+    """The points of a grouped call that _one would evaluate by Gauss-Hermite, across the points
+    (GH8): one scalar pass takes the points whose terms do not decrease from m = 1 and whose peak
+    start (_peak_m) is >= _GH_M0_MIN, up to _CHUNK at a time, and _gh_chunk evaluates those that
+    pass the rest of _one's tests; the others stay for _one. The buffers are allocated at the first
+    such point (a call without one allocates nothing)."""
+    npt = g.size
+    idx = np.empty(0, np.int64)
+    rix = idx
+    perm = idx
+    work = np.empty((0, 0))
+    ch = 0
+    nc = 0
+    for j in range(npt):
+        if done[j] or not g[j] > 0.0:
+            continue
+        p = 0.25 * q[j] * q[j] if gauss else q[j] * q[j]
+        lng = lg[j]
+        if gauss and lng - _LN4 + 0.5 * p <= 0.0:
+            continue
+        m0 = _peak_m_in(gauss, g[j], lng, p, m0s[j] if gauss else 0.0)
+        if m0 < _GH_M0_MIN:
+            continue
+        if ch == 0:
+            ch = min(_CHUNK, npt - j)
+            idx = np.empty(ch, np.int64)
+            rix = np.empty(ch, np.int64)
+            perm = np.empty(ch, np.int64)
+            work = np.empty((_GH_ROWS, ch))
+        idx[nc] = j
+        work[0, nc] = g[j]
+        work[1, nc] = lng
+        work[2, nc] = p
+        work[3, nc] = m0
+        nc += 1
+        if nc == ch:
+            _gh_chunk(gauss, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+            nc = 0
+    if nc > 0:
+        _gh_chunk(gauss, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+
 @njit(cache=True, error_model="numpy")
 def _group(lng: float) -> int:
     """The group of a point in series_kernel's visiting order: floor(4 (ln g + 32)), clipped to 0..255
@@ -806,6 +1041,8 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
         _peaks(g, q, m0s, npt)
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
             _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
+    if grouped:  # Gauss-Hermite across the points (GH8); small calls take _one's quadrature
+        _gh_class(gauss, g, q, lg, m0s, tol, zl, over_g, rules, gh, out, nterms, quad, done)
     for jj in range(npt):
         j = order[jj] if grouped else jj
         if grouped and done[j]:

@@ -301,7 +301,9 @@ def test_any_input_layout_reaches_the_one_compiled_signature() -> None:
 def test_grouped_evaluation_does_not_depend_on_the_order(kind: str) -> None:
     """Calls of >= 256 points are evaluated grouped by ln g (the kernel visits the points through an
     index order and writes the results in place): every point's value, terms, method and bound are those
-    of the same point evaluated alone in a small (ungrouped) call, whatever the order of the input."""
+    of the same point evaluated alone in a small (ungrouped) call, whatever the order of the input; the
+    Gauss-Hermite points (evaluated across the points in grouped calls, GH8) to within the rounding of
+    their logs and exps (test_bk_series_gh_class.py), the same whatever the order."""
     rng = np.random.default_rng(21)
     g, q = _sample(rng, 1200, gmax_exp=8.0)
     g[::97] = 0.0  # g = 0 points take their own branch
@@ -310,10 +312,12 @@ def test_grouped_evaluation_does_not_depend_on_the_order(kind: str) -> None:
         ref = [FUNCS[kind](g[i:i + 200], q[i:i + 200], tol) for i in range(0, g.size, 200)]
         big = FUNCS[kind](g, q, tol)
         shuffled = FUNCS[kind](g[perm], q[perm], tol)
+        gh = np.concatenate([r.quadrature for r in ref])
         for field in ("log_value", "value", "n_terms", "quadrature", "bound"):
             small = np.concatenate([getattr(r, field) for r in ref])
-            assert np.array_equal(getattr(big, field), small), field
-            assert np.array_equal(getattr(shuffled, field), small[perm]), field
+            exact = ~gh if field in ("log_value", "value", "bound") else np.ones(g.size, bool)
+            assert np.array_equal(getattr(big, field)[exact], small[exact]), field
+            assert np.array_equal(getattr(shuffled, field), getattr(big, field)[perm]), field
 
 
 def test_a_bad_value_anywhere_in_a_large_call_is_reported() -> None:
