@@ -67,7 +67,30 @@ per term left out); rule (a)'s acos by a table of cos(2 pi/h) (no gain measurabl
 (none); every later block sized by the expected count too (none beyond the first block's).
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
-LLVM unrolled and left scalar (SERIES4)."""
+LLVM unrolled and left scalar (SERIES4).
+GH8 (issue 10 item 4, the Gauss-Hermite class). Where a quadrature point's time went (JIT, each step
+alone over the 3087 Gauss-Hermite points of the mixed sample, CPU ns per point, on a busy machine, so
+upper bounds; the whole kernel 422 there): the start (_peak_m, _d2, sqrt) 22, _dl's log 12,
+_newton_u's exp 13, _d2 + sqrt + _c3 6, the rule and lo_edge 10, l(m*) 20, the nodes' _l_real 168
+(7.2 nodes, ~23 ns each: two or three divisions, the branches and libm's log, scalar), their vexp and
+sum 57 (a call on 6-8 elements), the bound's exp 3. So in grouped calls the class is now evaluated
+across the points (_gh_class, _gh_chunk): the candidates by _one's tests, their Newton step, width,
+c3, rule and lo_edge test in vector loops (vlog and vexp for the log and exp), then the accepted
+points sorted by rule and the nodes with the node index outer and the points of one rule inner, on
+_l_real's two forms made branch-free (_l_real_bf: both computed, one selected; 7 ns per element
+vectorised against 15-23 scalar), one vexp per node over the points. Results within the rounding of
+_one's (|d ln S| <= 4.5e-16 |ln S| on the mixed and engine samples, gauss, tol 1e-6..1e-15); the same
+nodes, method and bounds. The kind is a constant inside the loops and
+offset indices unsigned: a branch on the kind, and numba's wraparound select of a signed offset
+index, each kept the loops scalar (the first version: 316 ns per point in the class pass, then 173,
+then 107). The class pass's own budget (JIT, CPU ns per Gauss-Hermite point): the scan 1.5, the
+buffers 14, the tests, Newton step and rule 15, the sort, gather, l(m*), bound and results 25, the
+nodes 56 (7.7 per node). Interleaved against the kernel before (JIT, 15 rounds, CPU ns per point):
+Gauss-Hermite class 271 -> 140 (-48 %), mixed sample 202 -> 185 (-8 %), the other classes unchanged
+within the noise. The pass is for the Gaussian correlation only: with a copy for the exponential one
+(the kind a constant in each) the ahead-of-time build took 75.5 s CPU against 33.4 before, without it
+55.2 (the exponential correlation's quadrature points stay with _one, bit for bit as before).
+"""
 
 from __future__ import annotations
 
@@ -729,8 +752,8 @@ def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_
 
 
 # ------------------------------------------------------------------ Gauss-Hermite across the points
-# GH8: the Gauss-Hermite class of grouped calls, evaluated across the points (as _first_class does for
-# the m = 1 class): _gh_class finds the points that _one would send to the quadrature, _gh_chunk
+# GH8: the Gauss-Hermite class of grouped gauss calls, evaluated across the points (as _first_class does
+# for the m = 1 class): _gh_class finds the points that _one would send to the quadrature, _gh_chunk
 # computes their Newton step, width, c3 and rule in vector loops and their nodes with the node index
 # outer and the points of one rule inner, on _l_real's two forms made branch-free (_l_real_bf).
 _GH_M0_MIN = 1564.0  # m0 + 16 w <= m0 + 64 sqrt(m0 + 1) <= _STRIDE_MAX below this: never Gauss-Hermite
@@ -770,12 +793,21 @@ _d2_in = njit(cache=True, error_model="numpy", inline="always")(_d2.py_func)
 _c3_in = njit(cache=True, error_model="numpy", inline="always")(_c3.py_func)
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
-def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray,
-             out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray, idx: np.ndarray,
-             nc: int, work: np.ndarray, rix: np.ndarray, perm: np.ndarray) -> None:
-    """_gh_chunk's body, inlined there once per kind (gauss a constant: a branch on it inside a loop
-    keeps the loop scalar)."""
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _gh_chunk(tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray,
+              nterms: np.ndarray, quad: np.ndarray, done: np.ndarray, idx: np.ndarray, nc: int,
+              work: np.ndarray, rix: np.ndarray, perm: np.ndarray) -> None:
+    """_one's Gauss-Hermite path (gauss) on the points idx[:nc] whose peak start m0 >= _GH_M0_MIN (work
+    rows 0-3: their g, ln g, p, m0), across the points: _one's tests (m0 + 16 w > _STRIDE_MAX; the
+    Newton step, _dl with slog for the digamma's log and the step's exp by vexp; the width and |c3|,
+    _d2 and _c3; the rule and the lo_edge test; a point that fails one is left to _one, done[j] stays
+    False), then the accepted points sorted by rule and each rule's l(m*) and nodes with the node index
+    outer, the points inner (_l_real_bf, one vexp per node over the points), and the bound's exp in one
+    vexp. Results as _one's within the rounding of the logs and exps (tests/models: against _one in
+    small calls and against a high-precision reference). The kind is the constant True in every loop
+    (a branch on it inside a loop keeps the loop scalar); the exponential correlation's quadrature
+    points stay with _one (a second copy of this code for them doubled the compile time of the
+    kernel's addition)."""
     gv = work[0]
     lgv = work[1]
     pv = work[2]
@@ -792,7 +824,7 @@ def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray
     nr = rules.shape[0]
     for t in range(nc):  # _one's test: the peak's window reaches past _STRIDE_MAX (mc > 8: m0 >= 1564)
         m0 = mv[t]
-        w = 1.0 / math.sqrt(max(-_d2_in(gauss, m0, pv[t]), 1e-300))
+        w = 1.0 / math.sqrt(max(-_d2_in(True, m0, pv[t]), 1e-300))
         w = min(w, 4.0 * math.sqrt(m0 + 1.0))
         cand[t] = 1.0 if m0 + 16.0 * w > _STRIDE_MAX else 0.0
         x[t] = m0 + 1.0  # the digamma's log of _dl at m0
@@ -803,18 +835,10 @@ def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray
         r2 = r * r
         psi = e[t] - r * (0.5 + r * (1.0 / 12.0 - r2 / 120.0))
         tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
-        p = pv[t]
-        if gauss:
-            rm = 1.0 / m
-            pr = p * rm
-            d1 = rm * (pr - 1.0)
-            d2 = rm * rm * (1.0 - 2.0 * pr)
-        else:
-            s = m * m + p
-            d1 = 1.0 / m - 3.0 * m / s
-            d2 = -1.0 / (m * m) - 3.0 * (p - m * m) / (s * s)
-        d1 = lgv[t] - psi + d1
-        du = m * (-tri + d2)
+        rm = 1.0 / m
+        pr = pv[t] * rm
+        d1 = lgv[t] - psi + rm * (pr - 1.0)
+        du = m * (-tri + rm * rm * (1.0 - 2.0 * pr))
         step = -d1 / du if du < 0.0 else (0.5 if d1 > 0 else -0.5)
         x[t] = min(max(step, -2.0), 2.0)
     vexp(x, e, nc)
@@ -822,9 +846,9 @@ def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray
         ms = max(mv[t] * e[t], 1.0)
         mv[t] = ms
         p = pv[t]
-        w = 1.0 / math.sqrt(max(-_d2_in(gauss, ms, p), 1e-300))
+        w = 1.0 / math.sqrt(max(-_d2_in(True, ms, p), 1e-300))
         wv[t] = w
-        e[t] = abs(_c3_in(gauss, ms, p, w))
+        e[t] = abs(_c3_in(True, ms, p, w))
     for t in range(nc):
         rix[t] = nr
     for jj in range(nr - 1, -1, -1):  # the first rule whose |c3| limit holds (limits ascending)
@@ -862,10 +886,6 @@ def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray
     acc = work[3]  # m* no longer needed (m* - g is in d0v): the sums
     xb = work[2]  # p is in x now: the exponents
     ebuf = work[0]  # g is in d1v: the exps
-    for u in range(nacc):  # l(m*), the reference of the nodes' exponents and the result's log
-        gu = d1v[u]
-        lrv[u] = _l_real_bf(gauss, gu + d0v[u], gu, d2v[u], x[u], d0v[u])
-        acc[u] = 0.0
     u0 = 0
     for k in range(nr):
         u1 = counts[k]
@@ -873,14 +893,24 @@ def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray
         if cnt > 0:
             kr = int(rules[k, 1])
             nn = int(rules[k, 2])
-            for i in range(nn):
-                xi = gh[2 * kr, i]
-                lw = gh[2 * kr + 1, i]
+            # i = -1: l(m*) itself (node 0 at m*), the reference of the nodes' exponents and the result's
+            # log; one inlined copy of _l_real_bf for both (each copy costs compile time)
+            for i in range(-1, nn):
+                xi = gh[2 * kr, i] if i >= 0 else 0.0
                 for u in range(cnt):
                     v = np.uint64(u0 + u)  # unsigned: no negative-index wraparound select (_fill)
                     gu = d1v[v]
                     dm = d0v[v] + sv[v] * xi
-                    xb[u] = _l_real_bf(gauss, gu + dm, gu, d2v[v], x[v], dm) + lw - lrv[v]
+                    xb[u] = _l_real_bf(True, gu + dm, gu, d2v[v], x[v], dm)
+                if i < 0:
+                    for u in range(cnt):
+                        v = np.uint64(u0 + u)
+                        lrv[v] = xb[u]
+                        acc[v] = 0.0
+                    continue
+                lw = gh[2 * kr + 1, i]
+                for u in range(cnt):
+                    xb[u] += lw - lrv[np.uint64(u0 + u)]
                 vexp(xb, ebuf, cnt)
                 for u in range(cnt):
                     acc[np.uint64(u0 + u)] += ebuf[u]
@@ -901,29 +931,11 @@ def _gh_kind(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray
         done[j] = True
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _gh_chunk(gauss: bool, tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray,
-              out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray, idx: np.ndarray,
-              nc: int, work: np.ndarray, rix: np.ndarray, perm: np.ndarray) -> None:
-    """_one's Gauss-Hermite path on the points idx[:nc] whose peak start m0 >= _GH_M0_MIN (work rows
-    0-3: their g, ln g, p, m0), across the points: _one's tests (m0 + 16 w > _STRIDE_MAX; the Newton
-    step, _dl with slog for the digamma's log and the step's exp by vexp; the width and |c3|, _d2 and
-    _c3; the rule and the lo_edge test; a point that fails one is left to _one, done[j] stays False),
-    then the accepted points sorted by rule and each rule's nodes with the node index outer, the points
-    inner (_l_real_bf, one vexp per node over the points), and the bound's exp in one vexp. Results
-    as _one's within the rounding of the logs and exps (tests/models: against _one in small calls and
-    against mpmath)."""
-    if gauss:
-        _gh_kind(True, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
-    else:
-        _gh_kind(False, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
-
-
 @njit(cache=True, error_model="numpy")
-def _gh_class(gauss: bool, g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray, tol: float,
-              zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray, nterms: np.ndarray,
+def _gh_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray, tol: float, zl: float,
+              over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray, nterms: np.ndarray,
               quad: np.ndarray, done: np.ndarray) -> None:
-    """The points of a grouped call that _one would evaluate by Gauss-Hermite, across the points
+    """The gauss points of a grouped call that _one would evaluate by Gauss-Hermite, across the points
     (GH8): one scalar pass takes the points whose terms do not decrease from m = 1 and whose peak
     start (_peak_m) is >= _GH_M0_MIN, up to _CHUNK at a time, and _gh_chunk evaluates those that
     pass the rest of _one's tests; the others stay for _one. The buffers are allocated at the first
@@ -938,11 +950,11 @@ def _gh_class(gauss: bool, g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np
     for j in range(npt):
         if done[j] or not g[j] > 0.0:
             continue
-        p = 0.25 * q[j] * q[j] if gauss else q[j] * q[j]
+        p = 0.25 * q[j] * q[j]
         lng = lg[j]
-        if gauss and lng - _LN4 + 0.5 * p <= 0.0:
+        if lng - _LN4 + 0.5 * p <= 0.0:
             continue
-        m0 = _peak_m_in(gauss, g[j], lng, p, m0s[j] if gauss else 0.0)
+        m0 = _peak_m_in(True, g[j], lng, p, m0s[j])
         if m0 < _GH_M0_MIN:
             continue
         if ch == 0:
@@ -958,10 +970,10 @@ def _gh_class(gauss: bool, g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np
         work[3, nc] = m0
         nc += 1
         if nc == ch:
-            _gh_chunk(gauss, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+            _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
             nc = 0
     if nc > 0:
-        _gh_chunk(gauss, tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+        _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
 
 @njit(cache=True, error_model="numpy")
 def _group(lng: float) -> int:
@@ -1041,8 +1053,8 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
         _peaks(g, q, m0s, npt)
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
             _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
-    if grouped:  # Gauss-Hermite across the points (GH8); small calls take _one's quadrature
-        _gh_class(gauss, g, q, lg, m0s, tol, zl, over_g, rules, gh, out, nterms, quad, done)
+        if grouped:  # Gauss-Hermite across the points (GH8); small calls take _one's quadrature
+            _gh_class(g, q, lg, m0s, tol, zl, over_g, rules, gh, out, nterms, quad, done)
     for jj in range(npt):
         j = order[jj] if grouped else jj
         if grouped and done[j]:
