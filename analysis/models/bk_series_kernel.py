@@ -87,9 +87,17 @@ then 107). The class pass's own budget (JIT, CPU ns per Gauss-Hermite point): th
 buffers 14, the tests, Newton step and rule 15, the sort, gather, l(m*), bound and results 25, the
 nodes 56 (7.7 per node). Interleaved against the kernel before (JIT, 15 rounds, CPU ns per point):
 Gauss-Hermite class 271 -> 140 (-48 %), mixed sample 202 -> 185 (-8 %), the other classes unchanged
-within the noise. The pass is for the Gaussian correlation only: with a copy for the exponential one
-(the kind a constant in each) the ahead-of-time build took 75.5 s CPU against 33.4 before, without it
-55.2 (the exponential correlation's quadrature points stay with _one, bit for bit as before).
+within the noise; the AOT modules (best of 150 interleaved rounds, both orders): Gauss-Hermite class
+250-281 -> 137-150, mixed sample 193-210 -> 181-197 (35-36 exp-equivalents against 37.5-38.4), the
+m = 1 and peak classes within +-4 % (their order in the rounds moved them as much). The pass is for the
+Gaussian correlation only: with a copy for the exponential one (the kind a constant in each) the
+ahead-of-time build took 75.5 s CPU against 33.4 before, without it 55.2 (one build at a time); built
+side by side by analysis.prebuild, 38.3 against 40.0 s, and the fit solver's gauss form 66.1 against
+58.6 s (exp form 49.9 against 51.0): upper bounds on a shared machine. The exponential correlation's
+quadrature points stay with _one, bit for bit as before. Tried and not kept (GH8): _one's window test
+(m0 + 16 w > _STRIDE_MAX) in the scalar scan instead of _gh_chunk's vector loop (the peak class's
+points with m0 >= 1564 ride through the vector steps and are rejected there): no change of the peak
+class measurable, the Gauss-Hermite class +5 ns per point.
 """
 
 from __future__ import annotations
