@@ -19,6 +19,11 @@ hash parts; this module names, builds and loads the files.
 - **Install** (``python -m analysis.prebuild``; the Makefile runs it after ``pip install``):
   builds every module, two at a time in separate processes, one line per module (built / cached /
   failed, wall and CPU seconds); it always exits 0, since every module has a working fallback.
+- **Stale modules** (`stale_files`): every change of a source or of the installation leaves the
+  old file behind (0.5-0.9 MB each). The install step counts those of its own families (a current
+  target's name with another hash) and ``python -m analysis.prebuild --prune`` deletes them with
+  their lock and failure files. Never automatic: a ``NUMBA_CACHE_DIR`` shared by two checkouts
+  holds modules that are stale for one and current for the other.
 """
 
 from __future__ import annotations
@@ -110,6 +115,42 @@ def source_file(module: str) -> Path:
     if spec is None or spec.origin is None:
         raise ImportError(f"{module}: not found")
     return Path(spec.origin)
+
+
+_HASH = 16  # hex digits of a module's hash (module_path)
+
+
+def _family(path: Path) -> str:
+    """A module file's name without its hash and extension suffix (module_path's prefix)."""
+    return path.name[: -len(importlib.machinery.EXTENSION_SUFFIXES[0]) - _HASH]
+
+
+def stale_files(current: Iterable[Path]) -> list[Path]:
+    """The files in the folder of the `current` module paths that belong to one of their families
+    (the same prefix, another 16-digit hash, the same extension suffix; with their ``.lock`` and
+    ``.failed`` files) but are none of them: modules of older sources or installations."""
+    current = [Path(p) for p in current]
+    if not current:
+        return []
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    families = {_family(p) for p in current}
+    keep = {p.name for p in current}
+    found = []
+    folder = current[0].parent
+    if not folder.is_dir():
+        return []
+    for f in sorted(folder.iterdir()):
+        base = f.name
+        for tail in (".lock", ".failed"):
+            base = base.removesuffix(tail)
+        if base in keep or not base.endswith(suffix):
+            continue
+        stem = base[: -len(suffix)]
+        digest = stem[-_HASH:]
+        hexadecimal = len(digest) == _HASH and all(c in "0123456789abcdef" for c in digest)
+        if hexadecimal and stem[:-_HASH] in families:
+            found.append(f)
+    return found
 
 
 def _module_name(path: Path) -> str:

@@ -3,8 +3,9 @@ Makefile runs it after ``pip install``): the B-K series kernel, each registry co
 solver, the map's kernels (analysis/aot.py builds each one), two at a time in separate processes,
 one line each (built / cached / failed, wall and CPU seconds, the reason). It never fails the
 install: exit status 0 whatever happens to a build, as the fallbacks (numba's JIT, the Python
-path) give the same results within rounding. Its own module, so that analysis/aot.py imports none
-of the modules it builds for (no import cycle)."""
+path) give the same results within rounding. It counts the modules of older sources left in the
+cache folder (`analysis.aot.stale_files`); ``--prune`` deletes them. Its own module, so that
+analysis/aot.py imports none of the modules it builds for (no import cycle)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import os
 import sys
 import time
 
-from analysis.aot import Target, build, cache_dir, load
+from analysis.aot import Target, build, cache_dir, load, stale_files
 
 
 def targets() -> list[Target]:
@@ -43,10 +44,39 @@ def _install(index: int) -> tuple[str, str, float, float, str]:
     return target.name, status, time.perf_counter() - t0, _cpu() - c0, reason
 
 
+def prune(current: list[Target], delete: bool) -> str:
+    """One line on the stale modules beside `current` (analysis.aot.stale_files): deleted if
+    `delete`, else counted with the command that deletes them; '' where there are none."""
+    files = stale_files([t.path for t in current])
+    if not files:
+        return ""
+    size = 0
+    for f in files:
+        try:
+            size += f.stat().st_size
+            if delete:
+                f.unlink()
+        except FileNotFoundError:  # another process pruned it meanwhile
+            pass
+    mods = sum(not f.name.endswith((".lock", ".failed")) for f in files)
+    what = f"{mods} stale compiled module{'' if mods == 1 else 's'} of older sources"
+    what += f" ({len(files)} files, {size / 2**20:.1f} MB) in {files[0].parent}"
+    if delete:
+        return f"goniorig: deleted {what}"
+    return f"goniorig: {what}: `python -m analysis.prebuild --prune` deletes them"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Build every compiled module, two at a time in separate processes; one line each; exit status 0
-    even where builds, the worker processes or the pool itself fail (the fallbacks work)."""
+    even where builds, the worker processes or the pool itself fail (the fallbacks work). ``--prune``
+    also deletes the stale modules of older sources (`prune`)."""
     import multiprocessing
+
+    args = sys.argv[1:] if argv is None else argv
+    unknown = [a for a in args if a != "--prune"]
+    if unknown:
+        print(f"python -m analysis.prebuild: unknown argument {unknown[0]!r} (only --prune)", file=sys.stderr)
+        return 2
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     t0, c0 = time.perf_counter(), _cpu()
@@ -78,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"goniorig: compiled modules ready in {time.perf_counter() - t0:.1f} s wall, "
           f"{_cpu() - c0:.1f} s CPU ({failed} failed: those use numba's JIT or the Python path)",
           flush=True)
+    line = prune(everything, "--prune" in args)
+    if line:
+        print(line, flush=True)
     return 0
 
 

@@ -173,3 +173,41 @@ def test_the_install_step_never_fails_the_install(tmp_path: Path) -> None:
     assert len(lines) == len(targets()) == 5
     assert all(" failed " in ln and "NotADirectoryError" in ln for ln in lines)
     assert "(5 failed: those use numba's JIT or the Python path)" in out.stdout
+
+
+def test_stale_modules_are_those_of_the_current_families_only(tmp_path: Path) -> None:
+    """stale_files: another hash of a current module's family (and its lock and failure files) is
+    stale; the current modules, other families, other suffixes and names that only look alike are not;
+    prune counts them without --prune and deletes exactly them with it."""
+    from analysis import prebuild
+
+    ext = aot.importlib.machinery.EXTENSION_SUFFIXES[0]
+    current = [tmp_path / f"fit_lm2_aot_{'a' * 16}{ext}", tmp_path / f"fit_lm2_aot_{'b' * 16}{ext}",
+               tmp_path / f"map_kernels_aot_fit_{'c' * 16}{ext}"]
+    stale = [tmp_path / f"fit_lm2_aot_{'0123456789abcdef'}{ext}",
+             tmp_path / f"fit_lm2_aot_{'0123456789abcdef'}{ext}.lock",
+             tmp_path / f"map_kernels_aot_fit_{'d' * 16}{ext}.failed"]
+    kept = [*current, current[0].with_name(current[0].name + ".lock"),
+            tmp_path / f"map_kernels_aot_scan_{'e' * 16}{ext}",  # another family (no current target)
+            tmp_path / f"fit_lm2_aot_{'0123456789abcdeZ'}{ext}",  # not a hex hash
+            tmp_path / f"fit_lm2_aot_{'f' * 15}{ext}",  # too short a hash
+            tmp_path / f"fit_lm2_aot_{'f' * 16}.so.bak", tmp_path / "fit_lm2_aot_x.py"]
+    for f in stale + kept:
+        f.write_bytes(b"x" * 1000)
+    assert aot.stale_files(current) == sorted(stale)
+    targets = [aot.Target(p.name, p, lambda cc: None) for p in current]
+    line = prebuild.prune(targets, delete=False)
+    assert f"1 stale compiled module of older sources (3 files, 0.0 MB) in {tmp_path}" in line
+    assert line.endswith("`python -m analysis.prebuild --prune` deletes them")
+    assert all(f.exists() for f in stale + kept)
+    assert prebuild.prune(targets, delete=True).startswith("goniorig: deleted 1 stale compiled module")
+    assert not any(f.exists() for f in stale) and all(f.exists() for f in kept)
+    assert prebuild.prune(targets, delete=True) == ""
+    assert aot.stale_files([tmp_path / "absent" / current[0].name]) == []
+
+
+def test_the_install_step_rejects_an_unknown_argument(capsys: pytest.CaptureFixture[str]) -> None:
+    from analysis import prebuild
+
+    assert prebuild.main(["--purge"]) == 2
+    assert "unknown argument '--purge'" in capsys.readouterr().err
