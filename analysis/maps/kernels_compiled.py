@@ -37,6 +37,8 @@ import numpy as np
 from analysis import aot
 
 KERNEL_SOURCE = Path(__file__).with_name("scan_kernel.py")
+# the sources compiled into the modules (the marginal variance's vectorised exp: vexp.py)
+SOURCES = (KERNEL_SOURCE, Path(__file__).resolve().parents[1] / "models" / "vexp.py")
 PREFIX = "map_kernels_aot_"
 
 _C2 = "f8[:,::1]"
@@ -80,7 +82,7 @@ MODULES = (
 def module_path(part: str) -> Path:
     """The compiled module of one part, named by a hash of everything that makes it valid."""
     _, fastmath, exports = next(m for m in MODULES if m[0] == part)
-    return aot.module_path(f"{PREFIX}{part}_", (KERNEL_SOURCE,), (repr((fastmath, sorted(exports.items()))),))
+    return aot.module_path(f"{PREFIX}{part}_", SOURCES, (repr((fastmath, sorted(exports.items()))),))
 
 
 @contextlib.contextmanager

@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+from analysis.models.vexp import vexp
+
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _bracket(
@@ -82,6 +84,7 @@ def scan_starts(
     wdt = np.empty((n_ang, blk))
     acc = np.empty((6, blk))
     g = np.empty((n_nodes, blk))
+    wb = np.empty((n_ang, blk))  # the block's weights, contiguous (rows of w are P apart: L1 set conflicts)
     for p0 in range(0, n_pix, blk):
         nb = min(blk, n_pix - p0)
         for q in range(nb):
@@ -106,6 +109,7 @@ def scan_starts(
             tj = t[j]
             for q in range(nb):
                 wj = w[j, p0 + q]
+                wb[j, q] = wj
                 dt = tj - tbar[q]
                 c = y[j, p0 + q] - ybar[q] if wj > 0.0 else 0.0
                 yc[j, q] = c
@@ -123,7 +127,7 @@ def scan_starts(
                 lv = lk[k, j]
                 dv = dk[k, j]
                 for q in range(nb):
-                    wj = w[j, p0 + q]
+                    wj = wb[j, q]
                     wl = wj * lv
                     c = yc[j, q]
                     wd = wdt[j, q]
@@ -225,17 +229,25 @@ def refine(
     lval = np.empty(n_ang)
     lz = np.empty(n_ang)
     lzz = np.empty(n_ang)
+    # the pixel's weights, centred t and y, read once (the rows of w and y are P apart; every
+    # iteration read them again)
+    wp = np.empty(n_ang)
+    dtp = np.empty(n_ang)
+    cp = np.empty(n_ang)
     for m in range(cols.size):
         p = cols[m]
+        for j in range(n_ang):
+            wp[j] = w[j, p]
+            cp[j] = y[j, p]
         s0 = 0.0
         st = 0.0
         sy = 0.0
         used = 0
         for j in range(n_ang):
-            s0 += w[j, p]
-            st += w[j, p] * t[j]
-            sy += w[j, p] * y[j, p]
-            if w[j, p] > 0.0:
+            s0 += wp[j]
+            st += wp[j] * t[j]
+            sy += wp[j] * cp[j]
+            if wp[j] > 0.0:
                 used += 1
         safe0 = s0 if s0 > 0.0 else 1.0
         tb = st / safe0
@@ -244,9 +256,11 @@ def refine(
         sty0 = 0.0
         for j in range(n_ang):
             dt = t[j] - tb
-            c = y[j, p] - yb if w[j, p] > 0.0 else 0.0
-            stt += w[j, p] * dt * dt
-            sty0 += w[j, p] * dt * c
+            c = cp[j] - yb if wp[j] > 0.0 else 0.0
+            dtp[j] = dt
+            cp[j] = c
+            stt += wp[j] * dt * dt
+            sty0 += wp[j] * dt * c
         safe_tt = stt if stt > 0.0 else 1.0
         out[10, m] = stt
         out[11, m] = used
@@ -268,8 +282,8 @@ def refine(
             sl = 0.0
             stl = 0.0
             for j in range(n_ang):
-                sl += w[j, p] * lval[j]
-                stl += w[j, p] * (t[j] - tb) * lval[j]
+                sl += wp[j] * lval[j]
+                stl += wp[j] * dtp[j] * lval[j]
             lbar = sl / safe0
             sty = sty0 - stl
             raw = -sty / safe_tt
@@ -283,10 +297,9 @@ def refine(
             wrzz = 0.0
             chi2 = 0.0
             for j in range(n_ang):
-                wj = w[j, p]
-                dt = t[j] - tb
-                c = y[j, p] - yb if wj > 0.0 else 0.0
-                r = c - lval[j] + lbar + beta * dt
+                wj = wp[j]
+                dt = dtp[j]
+                r = cp[j] - lval[j] + lbar + beta * dt
                 wr = wj * r
                 g += wr * lz[j]
                 slz += wj * lz[j]
@@ -349,7 +362,34 @@ def _marginal_one(
 ) -> tuple[float, float]:
     """(σ_n², σ_β²) of `_marginal_var` of solve_corrected_bk (Eqs. V2-V3) for pixel column p of chi2,
     beta (N, P): second moments about (n_hat, beta_hat), not central ones; vl <= 0: no local Laplace
-    term (Eq. V2 on the nodes alone); dn: the trapezoid weights."""
+    term (Eq. V2 on the nodes alone); dn: the trapezoid weights. `_marginal_buf` with a buffer of
+    its own."""
+    return _marginal_buf(
+        chi2, beta, nodes, dn, p, s2, var_beta_n, n_hat, vl, chi2_hat, beta_hat, var_local_b,
+        np.empty((2, 2 * nodes.size)),
+    )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _marginal_buf(
+    chi2: np.ndarray,
+    beta: np.ndarray,
+    nodes: np.ndarray,
+    dn: np.ndarray,
+    p: int,
+    s2: float,
+    var_beta_n: float,
+    n_hat: float,
+    vl: float,
+    chi2_hat: float,
+    beta_hat: float,
+    var_local_b: float,
+    buf: np.ndarray,
+) -> tuple[float, float]:
+    """`_marginal_one` with buf (2, ≥ 2 N) as the work space of its exponentials: the node terms'
+    exp(−(χ²_k − χ²_min) / (2 s²)) and, with the local term, exp(−(n_k − n̂)² / (2 vl)) are computed
+    as one vector of arguments through `analysis.models.vexp.vexp` (AVX2; libm's exp is a scalar
+    call per node: ~8 ns, ~30 a pixel), within 4e-16 of math.exp."""
     n_nodes = nodes.size
     root2 = math.sqrt(2.0)
     root2pi = math.sqrt(2.0 * math.pi)
@@ -377,11 +417,22 @@ def _marginal_one(
             tot = mass
             snn = mass * vl * (1.0 + (a * pa - b * pb) / z)
             sbb = mass * var_local_b
+    arg = buf[0]
+    ex = buf[1]
+    for k in range(n_nodes):
+        arg[k] = max((chi2[k, p] - c0) * scale, -700.0)
+    m = n_nodes
+    if local:
+        for k in range(n_nodes):
+            x = nodes[k] - n_hat
+            arg[n_nodes + k] = -0.5 * x * x / vl
+        m = 2 * n_nodes
+    vexp(arg, ex, m)
     for k in range(n_nodes):
         x = nodes[k] - n_hat
-        q = math.exp(max((chi2[k, p] - c0) * scale, -700.0))
+        q = ex[k]
         if local:
-            q = max(q - g0 * math.exp(-0.5 * x * x / vl), 0.0)
+            q = max(q - g0 * ex[n_nodes + k], 0.0)
         q *= dn[k]
         y = beta[k, p] - beta_hat
         tot += q
@@ -391,6 +442,27 @@ def _marginal_one(
         return max(vl, 0.0), var_local_b
     # second moments about the reported (n_hat, beta_hat), not central ones (Eq. V3)
     return snn / tot, sbb / tot
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
+    """np.interp(x, xp, fp) for one x (xp increasing, at least two nodes), the same operations as
+    numpy's (and numba's) for a scalar: fp[0] below xp[0], fp[-1] above xp[-1], fp[j] at a node,
+    else (fp[j + 1] − fp[j]) / (xp[j + 1] − xp[j]) · (x − xp[j]) + fp[j] with xp[j] ≤ x < xp[j + 1];
+    NaN for NaN. numba's np.interp of a scalar allocates its input, output and slope arrays on
+    every call: ~0.45 µs a pixel, half of `finish` at 2 MP."""
+    m = xp.size
+    if x > xp[m - 1]:
+        return fp[m - 1]
+    if x < xp[0]:
+        return fp[0]
+    j = 0
+    while j < m - 1 and x >= xp[j + 1]:
+        j += 1
+    if j == m - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -423,6 +495,7 @@ def finish(
     iterations, valid, at_bound (the last four as 0/1 or counts in float64)."""
     p_all = res.shape[1]
     n_alt = alt.size
+    buf = np.empty((2, 2 * nodes.size))
     for p in range(p_all):
         res[8, p] = iters[p]
         res[9, p] = p  # the picked column (replaced below)
@@ -462,12 +535,12 @@ def finish(
         var_a = s2 * ia
         var_b = s2 * ib
         var_n = s2 * inn
-        wide = determined and math.sqrt(max(var_n, 0.0)) > 2.0 * np.interp(n, nodes, spacing)
+        wide = determined and math.sqrt(max(var_n, 0.0)) > 2.0 * _interp(n, nodes, spacing)
         if determined and var_n > 0:
             stt = ref[10, p]
             vbn = s2 / (stt if stt > 0 else 1.0)
             local = 0.0 if wide else var_n
-            var_n, var_b = _marginal_one(chi2, beta, nodes, dn, p, s2, vbn, n, local, c, b, var_b)
+            var_n, var_b = _marginal_buf(chi2, beta, nodes, dn, p, s2, vbn, n, local, c, b, var_b, buf)
         res[0, p] = a
         res[1, p] = b
         res[2, p] = n
