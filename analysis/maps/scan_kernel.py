@@ -5,8 +5,11 @@ kernel computes the same quantities per pixel, only the sums run in a different 
 and the scan pairs two of the specification's sums where only their difference is used
 (agreement to rounding, tests/analysis/test_map_solvers.py). The Newton refinement (`refine`,
 step 3), the weights (`entry_weights`) and step 4 (`finish`: the lower of two starts, the
-covariance, Eqs. V2-V3 through `_marginal_one`, σ and flags) are per-pixel kernels of the numpy
-code they replace, the same operations in the same order. The solver calls these functions
+covariance, Eqs. V2-V3 through `_marginal_buf`, σ and flags) are per-pixel kernels of the numpy
+code they replace, the same operations in the same order, except that the exponentials of Eqs.
+V2-V3 are `analysis.models.vexp.vexp`'s (within 4e-16 of math.exp: one vector call per pixel instead
+of ~30 scalar libm calls). Each kernel reads a block's or a pixel's weights once into a contiguous
+buffer: the rows of the (J, P) inputs are P elements apart. The solver calls these functions
 compiled ahead of time (`analysis.maps.kernels_compiled`: no numba import in a command); this
 module, numba's JIT of the same functions with its disk cache (``cache=True``), is what they are
 compiled from and the fallback where they cannot be built.
