@@ -507,7 +507,19 @@ def finish(
         res[8, q] = iters[q] + iters[p_all + i]  # both starts' iterations, whichever is picked
         if ref[3, p_all + i] < ref[3, q]:
             res[9, q] = p_all + i
+    # the scan's χ² and β of a block of pixels, copied row by row into (N, blk) buffers that stay in
+    # L1 (a pixel's column alone is N cache lines P elements apart)
+    blk = 32
+    cblk = np.empty((nodes.size, blk))
+    bblk = np.empty((nodes.size, blk))
     for p in range(p_all):
+        q = p % blk
+        if q == 0:
+            nb = min(blk, p_all - p)
+            for k in range(nodes.size):
+                for i in range(nb):
+                    cblk[k, i] = chi2[k, p + i]
+                    bblk[k, i] = beta[k, p + i]
         m = int(res[9, p])
         n = min(max(1.0 + math.exp(ref[0, m]), n_lo), n_hi)
         a = ref[1, m]
@@ -543,7 +555,7 @@ def finish(
             stt = ref[10, p]
             vbn = s2 / (stt if stt > 0 else 1.0)
             local = 0.0 if wide else var_n
-            var_n, var_b = _marginal_buf(chi2, beta, nodes, dn, p, s2, vbn, n, local, c, b, var_b, buf)
+            var_n, var_b = _marginal_buf(cblk, bblk, nodes, dn, q, s2, vbn, n, local, c, b, var_b, buf)
         res[0, p] = a
         res[1, p] = b
         res[2, p] = n
