@@ -74,8 +74,23 @@ class _MapFigure:
         else:
             fig, ax, im, bar = _new_figure(data, lo, hi, h, w, label, title)
             self._parts = ((h, w), fig, ax, im, bar)
-        # zlib level 1: the same pixels, a third of level 6's encoding time (a larger file)
-        fig.savefig(path, pil_kwargs={"compress_level": 1})
+        _write_png(fig, path)
+
+
+def _write_png(fig: Any, path: Path) -> None:
+    """The figure's pixels as a PNG at path: drawn once on its Agg canvas (fixed margins, the
+    figure's 100 dpi: the pixels `savefig` writes) and encoded by OpenCV at zlib level 1 without
+    PNG's row filters, as `analysis.report.plots.png_uri` does for the report's plots (Pillow's
+    encoder with its adaptive filters, through savefig, took ~40 ms of a map PNG's ~0.15 s)."""
+    import cv2  # the channel order and PNG encoding only
+
+    fig.canvas.draw()
+    bgra = cv2.cvtColor(np.asarray(fig.canvas.buffer_rgba()), cv2.COLOR_RGBA2BGRA)
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+    ok, data = cv2.imencode(".png", bgra, params)
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    path.write_bytes(data.tobytes())
 
 
 def _new_figure(
