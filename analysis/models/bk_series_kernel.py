@@ -93,6 +93,9 @@ _LN2 = math.log(2.0)
 _LN4 = math.log(4.0)
 _CHUNK = 512  # points per pass of _first_class
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
+# a lower bound of ln A0 (_stride's gate of rule (b)) at g >= 2: gauss ln(Ein(1) + ln 2) = 0.6987,
+# exp ln(ln 2 Ein(1) + C2 + ln(2)^2/2) = 0.833
+_LN_A0 = 0.69
 _NGROUP = 256
 _BLOCK = 16  # terms per block of the walks (_walk)
 
@@ -341,7 +344,11 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     left of the peak) is recomputed relative to its largest term (rescale). Below m = 4 the exp walk
     goes on to m = 1 (left) or past it (right).
 
-    n0: the members each side's first block takes (_first_block; at most nb).
+    n0: the members each side's first block takes (_first_block; at most nb). The left side of an
+    exact walk (h = 1) whose rest down to m = 1 fits in the block it would take next, or in at most
+    4 members more, sums that whole rest and ends: its tail is then empty (PEAK8: otherwise a side
+    that stopped at m = 2 or 3 without passing the tail test took one more block for the last one
+    or two terms).
 
     Returns ln(S/g) as (a, r) with ln(S/g) = a + ln r (the caller takes the log), the number of
     terms (-1 if a strided walk reached m < 1 before its tail was
@@ -374,7 +381,10 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
                 # blocks end at m >= mlc while there are members there, so that the stop test may
                 # run; below mlc (exp: m = 1..3) the rest of the class is summed without a test
                 lo = (m - mlc) // h
-                cnt = min(n0 if m == mc else nb, lo) if lo > 0 else (m - 1) // h
+                lim = n0 if m == mc else nb
+                cnt = min(lim, lo) if lo > 0 else (m - 1) // h
+                if h == 1 and m - 1 <= min(lim + 4, nb):
+                    cnt = m - 1  # the whole rest, m = 1 .. m - 1 (PEAK8)
                 m1 = m - h * cnt  # the block is m1, ..., m - h: outermost first
             if cnt <= 0:
                 if side == 1 and m > 1 and not cut_ok:  # a strided walk reached m < 1
@@ -403,6 +413,8 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
                 m = m1
                 e = eb[0]
                 ep = eb[1] if cnt >= 2 else eprev
+                if m == 1 and h == 1:  # every term down to m = 1 is summed: no left tail
+                    break
             eprev = e
             if side == 0:
                 if e <= ep and m - h >= mlc and e * e <= half * s * (ep - e):  # e R/(1-R), R = e/ep
@@ -545,15 +557,20 @@ def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol:
             lest = (mcc - 1) * lng - g + lhi[mcc] + llo[mcc]
             lest += -p * invm[mcc] if gauss else math.log(_hexp(float(mcc), p))
         lest += lng + math.log(2.5 * w)  # ln S ~ ln t_mc + ln(sqrt(2 pi) w)
-        c1 = 1.0 - (D - lest - lng + math.log(8.0) + (0.0 if gauss else math.log(lng))) / g
-        hp = int(2.0 * math.pi / math.acos(c1)) if c1 > -1.0 else 1
-        a = _alias(gauss, g, lng, hp) if hp >= 2 else math.inf
-        sest = 0.125 * tol * math.exp(lest)
-        if a > sest and hp > 2:
-            hp -= 1
-            a = _alias(gauss, g, lng, hp)
-        if a <= sest:
-            hw = hp
+        # PEAK8: _alias(h) >= e^-g A0 for every h >= 2 (A0 = Ein(1) + ln g, gauss; ln g Ein(1) + C2 +
+        # ln(g)^2/2, exp: _alias_b's terms without J and at c > 0, the smaller), ln A0 >= _LN_A0 at
+        # g >= 2, so a <= sest = tol/8 e^lest needs lest + g - _LN_A0 >= D: where it fails, no h
+        # passes the test below and its acos, cos and exps are skipped (the same strides as before)
+        if lest + g - _LN_A0 >= D:
+            c1 = 1.0 - (D - lest - lng + math.log(8.0) + (0.0 if gauss else math.log(lng))) / g
+            hp = int(2.0 * math.pi / math.acos(c1)) if c1 > -1.0 else 1
+            a = _alias(gauss, g, lng, hp) if hp >= 2 else math.inf
+            sest = 0.125 * tol * math.exp(lest)
+            if a > sest and hp > 2:
+                hp -= 1
+                a = _alias(gauss, g, lng, hp)
+            if a <= sest:
+                hw = hp
     return hw, hstride, a
 
 
