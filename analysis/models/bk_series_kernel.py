@@ -176,6 +176,25 @@ def _peaks(g: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
 
 
 @njit(cache=True, error_model="numpy")
+def _widths(m0: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
+    """out[j] = the width _one takes at the gauss peak start m0[j] (_peaks): min((-l'')^-1/2,
+    4 sqrt(m0 + 1)), l'' = _d2, at every point j < n in one vectorised loop (PEAK8: its two
+    divisions, one by a square root, and two square roots per point were a chain of ~20 ns in _one).
+    The same expressions as _d2 and _one, in the same order and without contraction, so that the
+    widths are _one's own to the bit; _one takes them where its peak is m0[j]."""
+    for j in range(n):
+        m = m0[j]
+        p = 0.25 * q[j] * q[j]
+        r = 1.0 / (m + 1.0)
+        r2 = r * r
+        tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
+        rm = 1.0 / m
+        d2 = -tri + rm * rm * (1.0 - 2.0 * p * rm)
+        w = 1.0 / math.sqrt(max(-d2, 1e-300))
+        out[j] = min(w, 4.0 * math.sqrt(m + 1.0))
+
+
+@njit(cache=True, error_model="numpy")
 def _peak_m(gauss: bool, g: float, lng: float, p: float, m0w: float = 0.0) -> float:
     """The peak m0 >= 1 of the terms without their O(1/m) corrections. Gauss solves
     ln(m/g) = a/m^2 (a = p), m = g exp(W(x)/2) with x = 2a/g^2, uniformly good from the Poisson
@@ -582,13 +601,13 @@ def _first_block(k: float, nb: int) -> int:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lhi: np.ndarray,
+def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, w0: float, tol: float, lhi: np.ndarray,
          llo: np.ndarray, invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
          lalias: float, jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float, float, int]:
     """(a, r, relative bound, terms (nodes, negative, for Gauss-Hermite)) at one point g > 0, with
     ln(S/g) = a + ln r (series_kernel takes the logs r of the whole call in one vlog). m0w: the
-    point's peak start from _peaks. lhi, llo, invm: the table rows of the kind; D = ln(8/tol),
-    zl = sqrt(2 D), lalias = ln(16/tol) (per call).
+    point's peak start from _peaks, w0 the width there (_widths; gauss). lhi, llo, invm: the table
+    rows of the kind; D = ln(8/tol), zl = sqrt(2 D), lalias = ln(16/tol) (per call).
 
     Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
     whose window stays below m = 4096: strided walk on integer nodes (the measured rule; where the
@@ -603,9 +622,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lh
         m0 = _peak_m(gauss, g, lng, p, m0w)
         mc = int(m0 + 0.5)
     if mc > 8:
-        d2 = _d2(gauss, m0, p)  # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
-        w = 1.0 / math.sqrt(max(-d2, 1e-300))
-        w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+        if gauss and m0 == m0w:
+            w = w0  # the vectorised pre-pass's (_widths), the same bits
+        else:
+            # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
+            d2 = _d2(gauss, m0, p)
+            w = 1.0 / math.sqrt(max(-d2, 1e-300))
+            w = min(w, 4.0 * math.sqrt(m0 + 1.0))
         if m0 + 16.0 * w > _STRIDE_MAX:
             # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
             # off by a small fraction of w, so one Newton step from the start is enough
@@ -818,9 +841,11 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # whole call in one vlog after the loop (out[1] holds the arguments until then)
     sarg = out[1]
     m0s = np.empty(npt)  # the gauss peaks' start values, vectorised (_peaks)
+    w0s = np.empty(npt if gauss else 0)  # and their widths (_widths)
     done = np.zeros(npt if grouped else 0, np.bool_)
     if gauss:
         _peaks(g, q, m0s, npt)
+        _widths(m0s, q, w0s, npt)
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
             _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
     for jj in range(npt):
@@ -837,8 +862,8 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
             n = 1
         else:
             lng = lg[j]
-            lv, sa, b, n = _one(gauss, gi, lng, p, m0s[j], tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt,
-                                xb, eb)
+            lv, sa, b, n = _one(gauss, gi, lng, p, m0s[j], w0s[j] if gauss else 0.0, tol, lhi, llo, invm, gh,
+                                rules, D, zl, lalias, jt, xb, eb)
             if not over_g:
                 lv += lng
         out[0, j] = lv
