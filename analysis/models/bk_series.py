@@ -27,8 +27,9 @@ the cheapest exact representation:
    ln m_c! from the double-double table, p d/(m m_c) for exp(p/m_c - p/m); exp: times
    h(m)/h(m_c)), all 16 exps in one vectorised loop (vexp.py), and the tail test runs once per
    block (a block may sum up to 15 terms past the point where a per-term test would have stopped;
-   they are counted); the start term itself is evaluated in Loader's form (below), or from the
-   double-double ln m! table for m <= 15.
+   they are counted); an exact walk's left side whose rest down to m = 1 fits in its next block sums
+   that rest and ends (nothing is left to bound); the start term itself is evaluated in Loader's
+   form (below), or from the double-double ln m! table for m <= 15.
 3. Strided walk (wide peaks, window below m ~ 4096, m = 1 at least 2D + 10 below the peak in
    ln t, D = ln(8/tol)): the walk on every h-th integer (terms as exp of exponents relative to the
    start, ln m! from a double-double table, long double Stirling series), times h, i.e. the trapezoidal rule
@@ -54,7 +55,9 @@ the cheapest exact representation:
    cos(2 pi/h), the others at most cos(4 pi/h). The stride
    comes from the bound's leading term against an estimate of S (one less if the whole bound then
    exceeds tol/8 of it), and the walk is kept only if the bound is <= tol/4 of the walk's own sum
-   (else the exact walk); it needs g >= 2, which the rule checks. The bound holds for any p, but it ignores
+   (else the exact walk); it needs g >= 2, which the rule checks, and is not evaluated where its
+   smallest possible value, e^-g (Ein(1) + ln g) (gauss), already exceeds tol/8 of the estimate of
+   S (no stride could pass there). The bound holds for any p, but it ignores
    the q-factor's smoothing, so it strides only where e^-g is small against tol S; tests check it
    against 30-digit sums of every residue class.
 4. Gauss-Hermite (windows beyond m ~ 4096): the integral of the smooth summand, which differs from
@@ -70,8 +73,8 @@ number of terms or nodes, whether quadrature was used, and the bound reached. Ca
 more are evaluated grouped by quarters of ln g (a stable counting sort in the kernel: neighbouring points
 then take the same method and branches predict); each point's result does not depend on the order.
 The logarithms every point needs (ln g, each walk's and each quadrature's final ln of its sum) are
-taken for the whole call in one vectorised log (vexp.vlog), the gauss peaks' starts in one
-vectorised pre-pass, and in grouped calls the points whose terms decrease from m = 1 have their
+taken for the whole call in one vectorised log (vexp.vlog), the gauss peaks' starts and their
+widths in vectorised pre-passes, and in grouped calls the points whose terms decrease from m = 1 have their
 walk's first block summed across the points (the walk's own operations, so the same bits).
 bench/bench_series.py measures error against mpmath and cost in np.exp-equivalents per point.
 """

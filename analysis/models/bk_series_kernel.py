@@ -65,6 +65,30 @@ log batched as c ln(m/g) and Gauss-Hermite's reference from node 0 (no gain); th
 m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no gain, the class's block costs little
 per term left out); rule (a)'s acos by a table of cos(2 pi/h) (no gain measurable); _l_real inlined
 (none); every later block sized by the expected count too (none beyond the first block's).
+PEAK8 (the peak class: terms rising from m = 1, walked exactly or strided; 8269 of the 20000 mixed
+points, ~60 % of the time). Its budget (JIT, 9 interleaved rounds, variants of the kernel of bbbc1f3
+cut short; that run's peak class 283 ns per point): series_kernel's own per-point work without _one
+(checks, ln g, grouping, _peaks, the final vlog and vexp) 35 ns; _one's setup before _stride
+(_peak_m, _d2, two square roots, two divisions) 19 ns; _stride 35 ns (44 on the strided band, where
+rule (a)'s table reads at mc and acos are; 116 on w 5-6, where rule (b)'s gate passed at g >~ 27 and
+its _l_real, logs, acos and exps never gave a stride); the walks 195 ns (69 %) for 33 terms, 25.6
+with a tail test after every term (_BLOCK = 1: the blocks' overshoot is 22 % of the terms); the
+start term ~7 ns of that. perf of the module on the strided band: vexp 15 % of the samples, the
+strided fill (scalar: LLVM does not vectorise the table reads at stride h) ~15 %, _l_real 5.6 %,
+acos 5.4 %. Kept (JIT, 21 interleaved rounds each against the step before, CPU ns per point): an
+exact walk's left side sums its rest down to m = 1 in one block where it fits (a side that stopped
+at m = 2 or 3 without passing its test took a block for the last term or two) and rule (b) is
+skipped where its own lower bound e^-g A0 (_LN_A0) exceeds tol/8 of the estimate (the same strides,
+the same results): peak class 281 -> 266, peaks at mc <= 8 188 -> 163, w 5-6 459 -> 413, mixed
+207 -> 200; the widths for the whole call in one vectorised loop (_widths, the same bits): peak
+class 265 -> 243, mixed 200 -> 191, the m = 1 class +4 % (71 -> 74: it pays the pre-pass). Tried and
+not kept (JIT, against the step before): first blocks sized for the peak's skew (right zl w + l3
+zl^2 w^4/6, left zl w or that much less; mc <= 8 from sqrt(m0)): 26.0 -> 24.0 terms at mc <= 8 and no
+faster (a block costs nearly the same for 8 or 16 members), strided walks +4 % (25.4 -> 26.5 terms);
+first blocks of up to 32 (buffers of 32): exact peaks of w 3-4 -5 %, the rest within +-2 %, strided
++4 %; both sides' first blocks filled into one buffer and exponentiated by one vexp call (the same
+bits): peak class +3 %, JIT compile 69 s instead of 31; rule (a)'s acos by fdlibm's rational form
+inlined (2.2e-16): strided band +0.3 %, as SERIES7 found with a table.
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
