@@ -88,7 +88,14 @@ faster (a block costs nearly the same for 8 or 16 members), strided walks +4 % (
 first blocks of up to 32 (buffers of 32): exact peaks of w 3-4 -5 %, the rest within +-2 %, strided
 +4 %; both sides' first blocks filled into one buffer and exponentiated by one vexp call (the same
 bits): peak class +3 %, JIT compile 69 s instead of 31; rule (a)'s acos by fdlibm's rational form
-inlined (2.2e-16): strided band +0.3 %, as SERIES7 found with a table.
+inlined (2.2e-16): strided band +0.3 %, as SERIES7 found with a table; the strided fill's 1/m
+as a division instead of the invm table read at stride h (the same bits): +11 % on the strided band
+and +11-20 % on the exact walks too, whose loop had not changed. All of PEAK8, AOT modules (host
+CPU) of bbbc1f3 and of this kernel, interleaved, 41 and 61 rounds in both orders: peak class 263 ->
+241 and 270 -> 248 ns per point (-8 %; every width band -7 to -14 %), the m = 1 class 75 -> 77 and
+75 -> 79 (+3 to +5 %: the widths' pre-pass), Gauss-Hermite within +-0.5 %, mixed 203 -> 194 and
+206 -> 204 (-1 to -4 %; 36-38 np.exp-equivalents): issue 10's 30 is not reached by this class's
+per-point work alone.
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
