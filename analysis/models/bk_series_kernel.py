@@ -65,6 +65,37 @@ log batched as c ln(m/g) and Gauss-Hermite's reference from node 0 (no gain); th
 m = 1 class sized from ln(t_m/t_1) (a count over 16 terms; no gain, the class's block costs little
 per term left out); rule (a)'s acos by a table of cos(2 pi/h) (no gain measurable); _l_real inlined
 (none); every later block sized by the expected count too (none beyond the first block's).
+PEAK8 (the peak class: terms rising from m = 1, walked exactly or strided; 8269 of the 20000 mixed
+points, ~60 % of the time). Its budget (JIT, 9 interleaved rounds, variants of the kernel of bbbc1f3
+cut short; that run's peak class 283 ns per point): series_kernel's own per-point work without _one
+(checks, ln g, grouping, _peaks, the final vlog and vexp) 35 ns; _one's setup before _stride
+(_peak_m, _d2, two square roots, two divisions) 19 ns; _stride 35 ns (44 on the strided band, where
+rule (a)'s table reads at mc and acos are; 116 on w 5-6, where rule (b)'s gate passed at g >~ 27 and
+its _l_real, logs, acos and exps never gave a stride); the walks 195 ns (69 %) for 33 terms, 25.6
+with a tail test after every term (_BLOCK = 1: the blocks' overshoot is 22 % of the terms); the
+start term ~7 ns of that. perf of the module on the strided band: vexp 15 % of the samples, the
+strided fill (scalar: LLVM does not vectorise the table reads at stride h) ~15 %, _l_real 5.6 %,
+acos 5.4 %. Kept (JIT, 21 interleaved rounds each against the step before, CPU ns per point): an
+exact walk's left side sums its rest down to m = 1 in one block where it fits (a side that stopped
+at m = 2 or 3 without passing its test took a block for the last term or two) and rule (b) is
+skipped where its own lower bound e^-g A0 (_LN_A0) exceeds tol/8 of the estimate (the same strides,
+the same results): peak class 281 -> 266, peaks at mc <= 8 188 -> 163, w 5-6 459 -> 413, mixed
+207 -> 200; the widths for the whole call in one vectorised loop (_widths, the same bits): peak
+class 265 -> 243, mixed 200 -> 191, the m = 1 class +4 % (71 -> 74: it pays the pre-pass). Tried and
+not kept (JIT, against the step before): first blocks sized for the peak's skew (right zl w + l3
+zl^2 w^4/6, left zl w or that much less; mc <= 8 from sqrt(m0)): 26.0 -> 24.0 terms at mc <= 8 and no
+faster (a block costs nearly the same for 8 or 16 members), strided walks +4 % (25.4 -> 26.5 terms);
+first blocks of up to 32 (buffers of 32): exact peaks of w 3-4 -5 %, the rest within +-2 %, strided
++4 %; both sides' first blocks filled into one buffer and exponentiated by one vexp call (the same
+bits): peak class +3 %, JIT compile 69 s instead of 31; rule (a)'s acos by fdlibm's rational form
+inlined (2.2e-16): strided band +0.3 %, as SERIES7 found with a table; the strided fill's 1/m
+as a division instead of the invm table read at stride h (the same bits): +11 % on the strided band
+and +11-20 % on the exact walks too, whose loop had not changed. All of PEAK8, AOT modules (host
+CPU) of bbbc1f3 and of this kernel, interleaved, 41 and 61 rounds in both orders: peak class 263 ->
+241 and 270 -> 248 ns per point (-8 %; every width band -7 to -14 %), the m = 1 class 75 -> 77 and
+75 -> 79 (+3 to +5 %: the widths' pre-pass), Gauss-Hermite within +-0.5 %, mixed 203 -> 194 and
+206 -> 204 (-1 to -4 %; 36-38 np.exp-equivalents): issue 10's 30 is not reached by this class's
+per-point work alone.
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
 LLVM unrolled and left scalar (SERIES4)."""
@@ -93,6 +124,9 @@ _LN2 = math.log(2.0)
 _LN4 = math.log(4.0)
 _CHUNK = 512  # points per pass of _first_class
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
+# a lower bound of ln A0 (_stride's gate of rule (b)) at g >= 2: gauss ln(Ein(1) + ln 2) = 0.6987,
+# exp ln(ln 2 Ein(1) + C2 + ln(2)^2/2) = 0.833
+_LN_A0 = 0.69
 _NGROUP = 256
 _BLOCK = 16  # terms per block of the walks (_walk)
 
@@ -170,6 +204,25 @@ def _peaks(g: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
         l1 = slog(1.0 + x)
         wv = l1 * (1.0 - slog(1.0 + l1) / (2.0 + l1))
         out[j] = max(math.sqrt(2.0 * p / wv), 1.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _widths(m0: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
+    """out[j] = the width _one takes at the gauss peak start m0[j] (_peaks): min((-l'')^-1/2,
+    4 sqrt(m0 + 1)), l'' = _d2, at every point j < n in one vectorised loop (PEAK8: its two
+    divisions, one by a square root, and two square roots per point were a chain of ~20 ns in _one).
+    The same expressions as _d2 and _one, in the same order and without contraction, so that the
+    widths are _one's own to the bit; _one takes them where its peak is m0[j]."""
+    for j in range(n):
+        m = m0[j]
+        p = 0.25 * q[j] * q[j]
+        r = 1.0 / (m + 1.0)
+        r2 = r * r
+        tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
+        rm = 1.0 / m
+        d2 = -tri + rm * rm * (1.0 - 2.0 * p * rm)
+        w = 1.0 / math.sqrt(max(-d2, 1e-300))
+        out[j] = min(w, 4.0 * math.sqrt(m + 1.0))
 
 
 @njit(cache=True, error_model="numpy")
@@ -341,7 +394,11 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
     left of the peak) is recomputed relative to its largest term (rescale). Below m = 4 the exp walk
     goes on to m = 1 (left) or past it (right).
 
-    n0: the members each side's first block takes (_first_block; at most nb).
+    n0: the members each side's first block takes (_first_block; at most nb). The left side of an
+    exact walk (h = 1) whose rest down to m = 1 fits in the block it would take next, or in at most
+    4 members more, sums that whole rest and ends: its tail is then empty (PEAK8: otherwise a side
+    that stopped at m = 2 or 3 without passing the tail test took one more block for the last one
+    or two terms).
 
     Returns ln(S/g) as (a, r) with ln(S/g) = a + ln r (the caller takes the log), the number of
     terms (-1 if a strided walk reached m < 1 before its tail was
@@ -374,7 +431,10 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
                 # blocks end at m >= mlc while there are members there, so that the stop test may
                 # run; below mlc (exp: m = 1..3) the rest of the class is summed without a test
                 lo = (m - mlc) // h
-                cnt = min(n0 if m == mc else nb, lo) if lo > 0 else (m - 1) // h
+                lim = n0 if m == mc else nb
+                cnt = min(lim, lo) if lo > 0 else (m - 1) // h
+                if h == 1 and m - 1 <= min(lim + 4, nb):
+                    cnt = m - 1  # the whole rest, m = 1 .. m - 1 (PEAK8)
                 m1 = m - h * cnt  # the block is m1, ..., m - h: outermost first
             if cnt <= 0:
                 if side == 1 and m > 1 and not cut_ok:  # a strided walk reached m < 1
@@ -403,6 +463,8 @@ def _walk(gauss: bool, g: float, lng: float, p: float, mc: int, h: int, tol: flo
                 m = m1
                 e = eb[0]
                 ep = eb[1] if cnt >= 2 else eprev
+                if m == 1 and h == 1:  # every term down to m = 1 is summed: no left tail
+                    break
             eprev = e
             if side == 0:
                 if e <= ep and m - h >= mlc and e * e <= half * s * (ep - e):  # e R/(1-R), R = e/ep
@@ -545,15 +607,20 @@ def _stride(gauss: bool, g: float, lng: float, p: float, mc: int, w: float, tol:
             lest = (mcc - 1) * lng - g + lhi[mcc] + llo[mcc]
             lest += -p * invm[mcc] if gauss else math.log(_hexp(float(mcc), p))
         lest += lng + math.log(2.5 * w)  # ln S ~ ln t_mc + ln(sqrt(2 pi) w)
-        c1 = 1.0 - (D - lest - lng + math.log(8.0) + (0.0 if gauss else math.log(lng))) / g
-        hp = int(2.0 * math.pi / math.acos(c1)) if c1 > -1.0 else 1
-        a = _alias(gauss, g, lng, hp) if hp >= 2 else math.inf
-        sest = 0.125 * tol * math.exp(lest)
-        if a > sest and hp > 2:
-            hp -= 1
-            a = _alias(gauss, g, lng, hp)
-        if a <= sest:
-            hw = hp
+        # PEAK8: _alias(h) >= e^-g A0 for every h >= 2 (A0 = Ein(1) + ln g, gauss; ln g Ein(1) + C2 +
+        # ln(g)^2/2, exp: _alias_b's terms without J and at c > 0, the smaller), ln A0 >= _LN_A0 at
+        # g >= 2, so a <= sest = tol/8 e^lest needs lest + g - _LN_A0 >= D: where it fails, no h
+        # passes the test below and its acos, cos and exps are skipped (the same strides as before)
+        if lest + g - _LN_A0 >= D:
+            c1 = 1.0 - (D - lest - lng + math.log(8.0) + (0.0 if gauss else math.log(lng))) / g
+            hp = int(2.0 * math.pi / math.acos(c1)) if c1 > -1.0 else 1
+            a = _alias(gauss, g, lng, hp) if hp >= 2 else math.inf
+            sest = 0.125 * tol * math.exp(lest)
+            if a > sest and hp > 2:
+                hp -= 1
+                a = _alias(gauss, g, lng, hp)
+            if a <= sest:
+                hw = hp
     return hw, hstride, a
 
 
@@ -565,13 +632,13 @@ def _first_block(k: float, nb: int) -> int:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lhi: np.ndarray,
+def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, w0: float, tol: float, lhi: np.ndarray,
          llo: np.ndarray, invm: np.ndarray, gh: np.ndarray, rules: np.ndarray, D: float, zl: float,
          lalias: float, jt: np.ndarray, xb: np.ndarray, eb: np.ndarray) -> tuple[float, float, float, int]:
     """(a, r, relative bound, terms (nodes, negative, for Gauss-Hermite)) at one point g > 0, with
     ln(S/g) = a + ln r (series_kernel takes the logs r of the whole call in one vlog). m0w: the
-    point's peak start from _peaks. lhi, llo, invm: the table rows of the kind; D = ln(8/tol),
-    zl = sqrt(2 D), lalias = ln(16/tol) (per call).
+    point's peak start from _peaks, w0 the width there (_widths; gauss). lhi, llo, invm: the table
+    rows of the kind; D = ln(8/tol), zl = sqrt(2 D), lalias = ln(16/tol) (per call).
 
     Method choice: terms decreasing from m = 1 (or a peak below m = 9): exact walk. A wide peak
     whose window stays below m = 4096: strided walk on integer nodes (the measured rule; where the
@@ -586,9 +653,13 @@ def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, tol: float, lh
         m0 = _peak_m(gauss, g, lng, p, m0w)
         mc = int(m0 + 0.5)
     if mc > 8:
-        d2 = _d2(gauss, m0, p)  # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
-        w = 1.0 / math.sqrt(max(-d2, 1e-300))
-        w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+        if gauss and m0 == m0w:
+            w = w0  # the vectorised pre-pass's (_widths), the same bits
+        else:
+            # l'' alone: the digamma's log is needed only by Gauss-Hermite's Newton step
+            d2 = _d2(gauss, m0, p)
+            w = 1.0 / math.sqrt(max(-d2, 1e-300))
+            w = min(w, 4.0 * math.sqrt(m0 + 1.0))
         if m0 + 16.0 * w > _STRIDE_MAX:
             # wide peak at large m: Gauss-Hermite on the real summand. The rule tolerates a centre
             # off by a small fraction of w, so one Newton step from the start is enough
@@ -801,9 +872,11 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # whole call in one vlog after the loop (out[1] holds the arguments until then)
     sarg = out[1]
     m0s = np.empty(npt)  # the gauss peaks' start values, vectorised (_peaks)
+    w0s = np.empty(npt if gauss else 0)  # and their widths (_widths)
     done = np.zeros(npt if grouped else 0, np.bool_)
     if gauss:
         _peaks(g, q, m0s, npt)
+        _widths(m0s, q, w0s, npt)
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
             _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
     for jj in range(npt):
@@ -820,8 +893,8 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
             n = 1
         else:
             lng = lg[j]
-            lv, sa, b, n = _one(gauss, gi, lng, p, m0s[j], tol, lhi, llo, invm, gh, rules, D, zl, lalias, jt,
-                                xb, eb)
+            lv, sa, b, n = _one(gauss, gi, lng, p, m0s[j], w0s[j] if gauss else 0.0, tol, lhi, llo, invm, gh,
+                                rules, D, zl, lalias, jt, xb, eb)
             if not over_g:
                 lv += lng
         out[0, j] = lv
