@@ -128,7 +128,12 @@ side by side by analysis.prebuild, 38.3 against 40.0 s, and the fit solver's gau
 quadrature points stay with _one, bit for bit as before. Tried and not kept (GH8): _one's window test
 (m0 + 16 w > _STRIDE_MAX) in the scalar scan instead of _gh_chunk's vector loop (the peak class's
 points with m0 >= 1564 ride through the vector steps and are rejected there): no change of the peak
-class measurable, the Gauss-Hermite class +5 ns per point.
+class measurable, the Gauss-Hermite class +5 ns per point; again after PEAK8's merge, with _widths'
+width (_one's own decision, no extra work): the same. Merged with PEAK8 (AOT, 150 interleaved rounds,
+both orders, glibc's malloc thresholds fixed, CPU ns per point, main's kernel -> this one): mixed
+sample 182-192 -> 169-175 (35.2-37.2 -> 32.9-33.9 exp-equivalents), Gauss-Hermite class 252-258 ->
+139-142, the m = 1 class 75-77 -> 78-80 and the peak class 231-238 -> 236-245 (+2-4 % in every run,
+not explained: the scan costs ~2 ns per point, its rejected candidates less, see above).
 """
 
 from __future__ import annotations
