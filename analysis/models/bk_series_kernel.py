@@ -98,7 +98,43 @@ CPU) of bbbc1f3 and of this kernel, interleaved, 41 and 61 rounds in both orders
 per-point work alone.
 Tried earlier and not kept: a degree-8 Taylor polynomial for the small ratio arguments, an exp with its own
 64-entry table, the tables interleaved per m (SERIES5); blocks of 8 with a fixed trip count, which
-LLVM unrolled and left scalar (SERIES4)."""
+LLVM unrolled and left scalar (SERIES4).
+GH8 (issue 10 item 4, the Gauss-Hermite class). Where a quadrature point's time went (JIT, each step
+alone over the 3087 Gauss-Hermite points of the mixed sample, CPU ns per point, on a busy machine, so
+upper bounds; the whole kernel 422 there): the start (_peak_m, _d2, sqrt) 22, _dl's log 12,
+_newton_u's exp 13, _d2 + sqrt + _c3 6, the rule and lo_edge 10, l(m*) 20, the nodes' _l_real 168
+(7.2 nodes, ~23 ns each: two or three divisions, the branches and libm's log, scalar), their vexp and
+sum 57 (a call on 6-8 elements), the bound's exp 3. So in grouped calls the class is now evaluated
+across the points (_gh_class, _gh_chunk): the candidates by _one's tests, their Newton step, width,
+c3, rule and lo_edge test in vector loops (vlog and vexp for the log and exp), then the accepted
+points sorted by rule and the nodes with the node index outer and the points of one rule inner, on
+_l_real's two forms made branch-free (_l_real_bf: both computed, one selected; 7 ns per element
+vectorised against 15-23 scalar), one vexp per node over the points. Results within the rounding of
+_one's (|d ln S| <= 4.5e-16 |ln S| on the mixed and engine samples, gauss, tol 1e-6..1e-15); the same
+nodes, method and bounds. The kind is a constant inside the loops and
+offset indices unsigned: a branch on the kind, and numba's wraparound select of a signed offset
+index, each kept the loops scalar (the first version: 316 ns per point in the class pass, then 173,
+then 107). The class pass's own budget (JIT, CPU ns per Gauss-Hermite point): the scan 1.5, the
+buffers 14, the tests, Newton step and rule 15, the sort, gather, l(m*), bound and results 25, the
+nodes 56 (7.7 per node). Interleaved against the kernel before (JIT, 15 rounds, CPU ns per point):
+Gauss-Hermite class 271 -> 140 (-48 %), mixed sample 202 -> 185 (-8 %), the other classes unchanged
+within the noise; the AOT modules (best of 150 interleaved rounds, both orders): Gauss-Hermite class
+250-281 -> 137-150, mixed sample 193-210 -> 181-197 (35-36 exp-equivalents against 37.5-38.4), the
+m = 1 and peak classes within +-4 % (their order in the rounds moved them as much). The pass is for the
+Gaussian correlation only: with a copy for the exponential one (the kind a constant in each) the
+ahead-of-time build took 75.5 s CPU against 33.4 before, without it 55.2 (one build at a time); built
+side by side by analysis.prebuild, 38.3 against 40.0 s, and the fit solver's gauss form 66.1 against
+58.6 s (exp form 49.9 against 51.0): upper bounds on a shared machine. The exponential correlation's
+quadrature points stay with _one, bit for bit as before. Tried and not kept (GH8): _one's window test
+(m0 + 16 w > _STRIDE_MAX) in the scalar scan instead of _gh_chunk's vector loop (the peak class's
+points with m0 >= 1564 ride through the vector steps and are rejected there): no change of the peak
+class measurable, the Gauss-Hermite class +5 ns per point; again after PEAK8's merge, with _widths'
+width (_one's own decision, no extra work): the same. Merged with PEAK8 (AOT, 150 interleaved rounds,
+both orders, glibc's malloc thresholds fixed, CPU ns per point, main's kernel -> this one): mixed
+sample 182-192 -> 169-175 (35.2-37.2 -> 32.9-33.9 exp-equivalents), Gauss-Hermite class 252-258 ->
+139-142, the m = 1 class 75-77 -> 78-80 and the peak class 231-238 -> 236-245 (+2-4 % in every run,
+not explained: the scan costs ~2 ns per point, its rejected candidates less, see above).
+"""
 
 from __future__ import annotations
 
@@ -799,6 +835,230 @@ def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_
         _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
 
 
+# ------------------------------------------------------------------ Gauss-Hermite across the points
+# GH8: the Gauss-Hermite class of grouped gauss calls, evaluated across the points (as _first_class does
+# for the m = 1 class): _gh_class finds the points that _one would send to the quadrature, _gh_chunk
+# computes their Newton step, width, c3 and rule in vector loops and their nodes with the node index
+# outer and the points of one rule inner, on _l_real's two forms made branch-free (_l_real_bf).
+_GH_M0_MIN = 1564.0  # m0 + 16 w <= m0 + 64 sqrt(m0 + 1) <= _STRIDE_MAX below this: never Gauss-Hermite
+_GH_ROWS = 13  # work rows of _gh_chunk
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def _l_real_bf(gauss: bool, m: float, g: float, lng: float, p: float, diff: float) -> float:
+    """_l_real without branches, so that a loop over points around it vectorises: both of Loader's
+    forms are computed and the one _l_real takes is selected (v^2 >= 1e-2: ln(m/g) by slog; else the
+    series in v with _l_real's longest polynomial, J = 9 terms, which meets its 1e-17 bound for every
+    v^2 < 1e-2, so the shorter ones _l_real takes at smaller v^2 are not needed). Same domain (m > 15)."""
+    v = diff / (m + g)
+    v2 = v * v
+    poly = 1.0 / 3 + v2 * (1.0 / 5 + v2 * (1.0 / 7 + v2 * (1.0 / 9 + v2 * (1.0 / 11 + v2 * (
+        1.0 / 13 + v2 * (1.0 / 15 + v2 * (1.0 / 17 + v2 * (1.0 / 19))))))))
+    vp = v * v2 * poly
+    lml = slog(m / g)  # not ln m - ln g: m times their rounding would show
+    use_log = v2 >= 1e-2
+    lmg = lml if use_log else 2.0 * (v + vp)
+    bd0 = m * lml - diff if use_log else diff * v + 2.0 * m * vp
+    lnm = lng + lmg
+    r = 1.0 / m
+    r2 = r * r
+    stirlerr = r * (1.0 / 12 + r2 * (-1.0 / 360 + r2 * (1.0 / 1260 + r2 * (-1.0 / 1680 + r2 * (1.0 / 1188)))))
+    if gauss:
+        lnh = -lnm - p * r
+    else:
+        lnh = lnm - 1.5 * slog(m * m + p)
+    return -bd0 - 0.5 * (LN_2PI + lnm) - stirlerr - lng + lnh
+
+
+# _one's _peak_m, _d2 and _c3, inlined where the loops over points call them (a call to a compiled
+# function that is not inlined keeps a loop scalar and costs a call per point)
+_peak_m_in = njit(cache=True, error_model="numpy", inline="always")(_peak_m.py_func)
+_d2_in = njit(cache=True, error_model="numpy", inline="always")(_d2.py_func)
+_c3_in = njit(cache=True, error_model="numpy", inline="always")(_c3.py_func)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _gh_chunk(tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray,
+              nterms: np.ndarray, quad: np.ndarray, done: np.ndarray, idx: np.ndarray, nc: int,
+              work: np.ndarray, rix: np.ndarray, perm: np.ndarray) -> None:
+    """_one's Gauss-Hermite path (gauss) on the points idx[:nc] whose peak start m0 >= _GH_M0_MIN (work
+    rows 0-3: their g, ln g, p, m0), across the points: _one's tests (m0 + 16 w > _STRIDE_MAX; the
+    Newton step, _dl with slog for the digamma's log and the step's exp by vexp; the width and |c3|,
+    _d2 and _c3; the rule and the lo_edge test; a point that fails one is left to _one, done[j] stays
+    False), then the accepted points sorted by rule and each rule's l(m*) and nodes with the node index
+    outer, the points inner (_l_real_bf, one vexp per node over the points), and the bound's exp in one
+    vexp. Results as _one's within the rounding of the logs and exps (tests/models: against _one in
+    small calls and against a high-precision reference). The kind is the constant True in every loop
+    (a branch on it inside a loop keeps the loop scalar); the exponential correlation's quadrature
+    points stay with _one (a second copy of this code for them doubled the compile time of the
+    kernel's addition)."""
+    gv = work[0]
+    lgv = work[1]
+    pv = work[2]
+    mv = work[3]
+    x = work[4]
+    e = work[5]
+    d1v = work[6]
+    d2v = work[7]
+    wv = work[8]
+    d0v = work[9]
+    lrv = work[10]
+    sv = work[11]
+    cand = work[12]
+    nr = rules.shape[0]
+    for t in range(nc):  # _one's test: the peak's window reaches past _STRIDE_MAX (mc > 8: m0 >= 1564)
+        m0 = mv[t]
+        w = 1.0 / math.sqrt(max(-_d2_in(True, m0, pv[t]), 1e-300))
+        w = min(w, 4.0 * math.sqrt(m0 + 1.0))
+        cand[t] = 1.0 if m0 + 16.0 * w > _STRIDE_MAX else 0.0
+        x[t] = m0 + 1.0  # the digamma's log of _dl at m0
+    vlog(x, e, nc)
+    for t in range(nc):  # _dl (Stirling model of l', l'') at m0, then _newton_u's step
+        m = mv[t]
+        r = 1.0 / (m + 1.0)
+        r2 = r * r
+        psi = e[t] - r * (0.5 + r * (1.0 / 12.0 - r2 / 120.0))
+        tri = r * (1.0 + r * (0.5 + r * (1.0 / 6.0 - r2 / 30.0)))
+        rm = 1.0 / m
+        pr = pv[t] * rm
+        d1 = lgv[t] - psi + rm * (pr - 1.0)
+        du = m * (-tri + rm * rm * (1.0 - 2.0 * pr))
+        step = -d1 / du if du < 0.0 else (0.5 if d1 > 0 else -0.5)
+        x[t] = min(max(step, -2.0), 2.0)
+    vexp(x, e, nc)
+    for t in range(nc):  # m*, its width and |c3| (into e)
+        ms = max(mv[t] * e[t], 1.0)
+        mv[t] = ms
+        p = pv[t]
+        w = 1.0 / math.sqrt(max(-_d2_in(True, ms, p), 1e-300))
+        wv[t] = w
+        e[t] = abs(_c3_in(True, ms, p, w))
+    for t in range(nc):
+        rix[t] = nr
+    for jj in range(nr - 1, -1, -1):  # the first rule whose |c3| limit holds (limits ascending)
+        lim = rules[jj, 0]
+        for t in range(nc):
+            rix[t] = jj if e[t] <= lim else rix[t]
+    for t in range(nc):  # _one's lo_edge test (a rule found, every node at m >= 16)
+        ok = rix[t] < nr
+        rj = rix[t] if ok else nr - 1
+        lo_edge = mv[t] - max(zl, SQRT2 * rules[rj, 3]) * wv[t]
+        rix[t] = rj if (ok and lo_edge >= 16.0 and cand[t] > 0.0) else -1
+    # the accepted points sorted by rule (a counting sort into perm)
+    counts = np.zeros(nr + 1, np.int64)
+    for t in range(nc):
+        counts[rix[t] + 1] += 1  # rejected points (-1) in counts[0]
+    nacc = nc - counts[0]
+    if nacc == 0:
+        return
+    counts[0] = 0
+    for k in range(nr):
+        counts[k + 1] += counts[k]
+    for t in range(nc):
+        k = rix[t]
+        if k >= 0:
+            perm[counts[k]] = t
+            counts[k] += 1  # now the end of rule k's segment
+    # gathered in the sorted order: g, ln g, p, sqrt(2) w, m* - g into rows 6, 7, 4, 11, 9
+    for u in range(nacc):
+        t = perm[u]
+        d1v[u] = gv[t]
+        d2v[u] = lgv[t]
+        x[u] = pv[t]
+        sv[u] = SQRT2 * wv[t]
+        d0v[u] = mv[t] - gv[t]
+    acc = work[3]  # m* no longer needed (m* - g is in d0v): the sums
+    xb = work[2]  # p is in x now: the exponents
+    ebuf = work[0]  # g is in d1v: the exps
+    u0 = 0
+    for k in range(nr):
+        u1 = counts[k]
+        cnt = u1 - u0
+        if cnt > 0:
+            kr = int(rules[k, 1])
+            nn = int(rules[k, 2])
+            # i = -1: l(m*) itself (node 0 at m*), the reference of the nodes' exponents and the result's
+            # log; one inlined copy of _l_real_bf for both (each copy costs compile time)
+            for i in range(-1, nn):
+                xi = gh[2 * kr, i] if i >= 0 else 0.0
+                for u in range(cnt):
+                    v = np.uint64(u0 + u)  # unsigned: no negative-index wraparound select (_fill)
+                    gu = d1v[v]
+                    dm = d0v[v] + sv[v] * xi
+                    xb[u] = _l_real_bf(True, gu + dm, gu, d2v[v], x[v], dm)
+                if i < 0:
+                    for u in range(cnt):
+                        v = np.uint64(u0 + u)
+                        lrv[v] = xb[u]
+                        acc[v] = 0.0
+                    continue
+                lw = gh[2 * kr + 1, i]
+                for u in range(cnt):
+                    xb[u] += lw - lrv[np.uint64(u0 + u)]
+                vexp(xb, ebuf, cnt)
+                for u in range(cnt):
+                    acc[np.uint64(u0 + u)] += ebuf[u]
+            for u in range(u0, u1):
+                nterms[idx[perm[u]]] = nn
+        u0 = u1
+    # the integral's distance from the integer sum, 2 exp(-2 pi^2 w^2) (0 in doubles for w >= 7: vexp's
+    # argument is then below -745)
+    for u in range(nacc):
+        xb[u] = -math.pi**2 * sv[u] * sv[u]
+    vexp(xb, ebuf, nacc)
+    for u in range(nacc):
+        j = idx[perm[u]]
+        out[0, j] = lrv[u] if over_g else lrv[u] + d2v[u]
+        out[1, j] = sv[u] * acc[u]  # its log is taken with the call's (series_kernel)
+        out[2, j] = tol + 2.0 * ebuf[u]
+        quad[j] = True
+        done[j] = True
+
+
+@njit(cache=True, error_model="numpy")
+def _gh_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray, tol: float, zl: float,
+              over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray, nterms: np.ndarray,
+              quad: np.ndarray, done: np.ndarray) -> None:
+    """The gauss points of a grouped call that _one would evaluate by Gauss-Hermite, across the points
+    (GH8): one scalar pass takes the points whose terms do not decrease from m = 1 and whose peak
+    start (_peak_m) is >= _GH_M0_MIN, up to _CHUNK at a time, and _gh_chunk evaluates those that
+    pass the rest of _one's tests; the others stay for _one. The buffers are allocated at the first
+    such point (a call without one allocates nothing)."""
+    npt = g.size
+    idx = np.empty(0, np.int64)
+    rix = idx
+    perm = idx
+    work = np.empty((0, 0))
+    ch = 0
+    nc = 0
+    for j in range(npt):
+        if done[j] or not g[j] > 0.0:
+            continue
+        p = 0.25 * q[j] * q[j]
+        lng = lg[j]
+        if lng - _LN4 + 0.5 * p <= 0.0:
+            continue
+        m0 = _peak_m_in(True, g[j], lng, p, m0s[j])
+        if m0 < _GH_M0_MIN:
+            continue
+        if ch == 0:
+            ch = min(_CHUNK, npt - j)
+            idx = np.empty(ch, np.int64)
+            rix = np.empty(ch, np.int64)
+            perm = np.empty(ch, np.int64)
+            work = np.empty((_GH_ROWS, ch))
+        idx[nc] = j
+        work[0, nc] = g[j]
+        work[1, nc] = lng
+        work[2, nc] = p
+        work[3, nc] = m0
+        nc += 1
+        if nc == ch:
+            _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+            nc = 0
+    if nc > 0:
+        _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+
 @njit(cache=True, error_model="numpy")
 def _group(lng: float) -> int:
     """The group of a point in series_kernel's visiting order: floor(4 (ln g + 32)), clipped to 0..255
@@ -879,6 +1139,8 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
         _widths(m0s, q, w0s, npt)
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
             _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
+        if grouped:  # Gauss-Hermite across the points (GH8); small calls take _one's quadrature
+            _gh_class(g, q, lg, m0s, tol, zl, over_g, rules, gh, out, nterms, quad, done)
     for jj in range(npt):
         j = order[jj] if grouped else jj
         if grouped and done[j]:
