@@ -10,7 +10,10 @@ fresh process (so that its peak resident memory is its own):
 - map: `gonio analyze SESSION --models corrected-bk --map corrected-bk` (n free; detection,
   registration, noise model, per-pixel fit, map files, report).
 
-Peak RSS = the child's ru_maxrss; CPU = the child's user + system seconds over every thread
+Peak RSS = the child's VmHWM (/proc/self/status: its own address space's peak; ru_maxrss, the
+fallback elsewhere, keeps the forking parent's peak across exec, so a bench run after another one in
+the same run_all process read the earlier bench's 1.9 GiB at every size); CPU = the child's user +
+system seconds over every thread
 (a loaded machine inflates wall times more than CPU times; the targets are on wall time).
 The project's modules are compiled to bytecode first
 (`compileall`, into the git-ignored __pycache__ folders), as an installed package's are: with
@@ -18,6 +21,10 @@ PYTHONDONTWRITEBYTECODE set (this machine's shells) every child would otherwise 
 from source (~0.25 s CPU per command). 24 MP uses fewer angles (said in the table) to keep the run
 short; its RAW (DNG) frames are decoded without demosaicing. Targets (issue 13, at 2 MP x 19
 angles): analyze <= 3x decode, map <= 6x decode. The machine is shared: timings are upper bounds.
+The 2 MP row, which carries the targets, is measured in ROUNDS rounds (decode, analyze, map in turn
+each round): its ratios are the median of the rounds' own ratios (each step over the decode of its
+round), its times the rounds' medians, and every round's ratios are listed under the table (one
+run moved by up to ~1.3x between runs on this shared machine: 5.0-6.9x in four runs of the map).
 Run as `python bench/bench_scale.py` (writes bench/results/scale.md and scale.json) or through
 bench/run_all.py; `python bench/bench_scale.py 0.3 2` runs only those sizes and only prints.
 """
@@ -27,6 +34,8 @@ from __future__ import annotations
 import compileall
 import json
 import os
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -77,8 +86,15 @@ else:
     extra = {}
     if step == "map":
         extra = json.loads((out / "map_summary.json").read_text())["timings"]
-print(json.dumps({"seconds": time.perf_counter() - t0, "cpu_s": cpu() - c0,
-                  "rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, **extra}))
+def peak_mib():
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({"seconds": time.perf_counter() - t0, "cpu_s": cpu() - c0, "rss_mib": peak_mib(), **extra}))
 """
 
 
@@ -101,6 +117,14 @@ def _child(step: str, session: Path, out: Path) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+ROUNDS = 3  # rounds of the 2 MP row (module docstring)
+
+
+def _median_step(runs: list[dict]) -> dict:
+    """The median run of `runs` by wall time (an odd count; its own CPU, RSS and stage times)."""
+    return sorted(runs, key=lambda r: r["seconds"])[len(runs) // 2]
+
+
 def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
     """The table (and figures) for every size, or only those whose label's first word is one of
     `labels` (e.g. ["0.3", "2"] while iterating: the label's first word)."""
@@ -114,10 +138,18 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
             t0 = time.perf_counter()
             _capture(w, h, output, step, session)
             cap = time.perf_counter() - t0
-            dec = _child("decode", session, Path(d) / "none")
-            one = _child("analyze", session, Path(d) / f"{label}-one")
-            mp = _child("map", session, Path(d) / f"{label}-map")
-            rows.append((label, w, h, output, dec["frames"], cap, dec, one, mp))
+            rounds = []
+            for _ in range(ROUNDS if label == "2 MP" else 1):
+                dec = _child("decode", session, Path(d) / "none")
+                one = _child("analyze", session, Path(d) / f"{label}-one")
+                mp = _child("map", session, Path(d) / f"{label}-map")
+                shutil.rmtree(Path(d) / f"{label}-one")
+                shutil.rmtree(Path(d) / f"{label}-map")
+                rounds.append((dec, one, mp))
+            dec, one, mp = (_median_step([r[k] for r in rounds]) for k in range(3))
+            ratios = [(o["seconds"] / de["seconds"], m["seconds"] / de["seconds"]) for de, o, m in rounds]
+            rx = (statistics.median(r[0] for r in ratios), statistics.median(r[1] for r in ratios))
+            rows.append((label, w, h, output, dec["frames"], cap, dec, one, mp, rx, ratios))
             for p in session.glob("frames/*"):
                 p.unlink()  # free the disk before the next size
     lines = [
@@ -136,11 +168,16 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
         "peak RSS decode / analyze / map [MiB] |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for label, w, h, output, nf, _cap, dec, one, mp in rows:
+    notes = []
+    for label, w, h, output, nf, _cap, dec, one, mp, rx, ratios in rows:
         ds = dec["seconds"]
+        if len(ratios) > 1:
+            each = ", ".join(f"{a:.1f}x / {b:.1f}x" for a, b in ratios)
+            notes.append(f"{label}: {len(ratios)} rounds, times and ratios are medians (module docstring); "
+                         f"each round's analyze / map over its decode: {each}.")
         lines.append(
             f"| {label} ({w}x{h}) | {output} | {nf} | {ds:.2f} | {one['seconds']:.2f} "
-            f"({one['seconds'] / ds:.1f}x) | {mp['seconds']:.2f} ({mp['seconds'] / ds:.1f}x) | "
+            f"({rx[0]:.1f}x) | {mp['seconds']:.2f} ({rx[1]:.1f}x) | "
             f"{mp.get('register_s', 0):.2f} / {mp.get('noise_s', 0):.2f} / {mp.get('fit_s', 0):.2f} / "
             f"{mp.get('calibrate_s', 0):.2f} / "
             f"{mp.get('write_s', 0):.2f} | {dec['cpu_s']:.2f} / {one['cpu_s']:.2f} / {mp['cpu_s']:.2f} | "
@@ -148,17 +185,20 @@ def main(labels: list[str] | None = None) -> tuple[str, list[dict]]:
             f"{mp['rss_mib']:.0f} |"
         )
         if label == "2 MP":
-            figs.append(figure("gonio analyze, 2 MP x 19 angles", one["seconds"] / ds, "x decode",
+            per = f" (median of {len(ratios)} rounds' ratios)" if len(ratios) > 1 else ""
+            figs.append(figure("gonio analyze, 2 MP x 19 angles", rx[0], "x decode",
                                "wall time of `gonio analyze --models corrected-bk` (report included) over "
-                               "the time to decode the 19 frames", "<= 3x", one["seconds"] / ds <= 3.0))
-            figs.append(figure("gonio analyze --map corrected-bk, 2 MP x 19 angles", mp["seconds"] / ds,
+                               f"the time to decode the 19 frames{per}", "<= 3x", rx[0] <= 3.0))
+            figs.append(figure("gonio analyze --map corrected-bk, 2 MP x 19 angles", rx[1],
                                "x decode", "wall time with the n-free per-pixel map (detection and "
-                               "registration included) over the decode time", "<= 6x",
-                               mp["seconds"] / ds <= 6.0))
+                               f"registration included) over the decode time{per}", "<= 6x",
+                               rx[1] <= 6.0))
         if label.startswith("24"):
             figs.append(figure("peak memory of the map at 24 MP", mp["rss_mib"] / 1024, "GiB",
                                f"peak RSS of `gonio analyze --map corrected-bk` on {nf} RAW 6000x4000 frames",
                                "< 24 GiB", mp["rss_mib"] / 1024 < 24.0))
+    if notes:
+        lines += ["", *notes]
     return "\n".join(lines), figs
 
 
