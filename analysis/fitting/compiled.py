@@ -8,9 +8,10 @@ The function (compiled_lm.py) is built once per installation and compiled form w
 ahead-of-time compiler into an extension module in numba's cache folder by analysis/aot.py (as the
 series kernel is; the shared naming, lock and failure marker), for the host's CPU: named by a hash
 of compiled_lm.py, problem.py's constants, the form's module and sources (the series kernel's), the
-signatures, numba's installation, the interpreter and the CPU. The build takes 54-57 s of CPU (the
-series kernel, with its grouped-call paths, is compiled into it again; measured on a quiet 2-core
-machine, 2026-12-17; 24-36 s before SERIES7's kernel), once per installation and compiled form, up
+signatures, numba's installation, the interpreter and the CPU. The build takes 42-63 s of CPU (the
+series kernel, with its grouped-call paths, is compiled into it again; exp and gauss forms, two
+builds side by side on a quiet 2-core machine, 2026-12-17 after GH8's Gauss-Hermite class pass;
+24-36 s before SERIES7's kernel), once per installation and compiled form, up
 front in the install step (``python -m analysis.prebuild``, problem.compiled_targets); a process
 loads it in ~2 ms (hash ~0.7 ms, load ~1 ms) without importing numba. Where it cannot be built (no C
 compiler, read-only folder, an earlier failure's marker) the fitter keeps its Python path (a warning
