@@ -349,31 +349,6 @@ def refine(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _marginal_one(
-    chi2: np.ndarray,
-    beta: np.ndarray,
-    nodes: np.ndarray,
-    dn: np.ndarray,
-    p: int,
-    s2: float,
-    var_beta_n: float,
-    n_hat: float,
-    vl: float,
-    chi2_hat: float,
-    beta_hat: float,
-    var_local_b: float,
-) -> tuple[float, float]:
-    """(σ_n², σ_β²) of `_marginal_var` of solve_corrected_bk (Eqs. V2-V3) for pixel column p of chi2,
-    beta (N, P): second moments about (n_hat, beta_hat), not central ones; vl <= 0: no local Laplace
-    term (Eq. V2 on the nodes alone); dn: the trapezoid weights. `_marginal_buf` with a buffer of
-    its own."""
-    return _marginal_buf(
-        chi2, beta, nodes, dn, p, s2, var_beta_n, n_hat, vl, chi2_hat, beta_hat, var_local_b,
-        np.empty((2, 2 * nodes.size)),
-    )
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _marginal_buf(
     chi2: np.ndarray,
     beta: np.ndarray,
@@ -389,7 +364,10 @@ def _marginal_buf(
     var_local_b: float,
     buf: np.ndarray,
 ) -> tuple[float, float]:
-    """`_marginal_one` with buf (2, ≥ 2 N) as the work space of its exponentials: the node terms'
+    """(σ_n², σ_β²) of `_marginal_var` of solve_corrected_bk (Eqs. V2-V3) for pixel column p of chi2,
+    beta (N, P): second moments about (n_hat, beta_hat), not central ones; vl <= 0: no local Laplace
+    term (Eq. V2 on the nodes alone); dn: the trapezoid weights; buf (2, ≥ 2 N): the work space of
+    its exponentials (the caller's, reused across pixels). The node terms'
     exp(−(χ²_k − χ²_min) / (2 s²)) and, with the local term, exp(−(n_k − n̂)² / (2 vl)) are computed
     as one vector of arguments through `analysis.models.vexp.vexp` (AVX2; libm's exp is a scalar
     call per node: ~8 ns, ~30 a pixel), within 4e-16 of math.exp."""
@@ -489,7 +467,7 @@ def finish(
 ) -> None:
     """Step 4 of solve_corrected_bk per pixel, after `refine`: the lower of the two refined starts,
     the covariance (JᵀWJ)⁻¹ by the adjugate of its Jacobi-scaled form (`_inverse_diag`), s², the
-    marginal variances of Eqs. V2-V3 (`_marginal_one`) where they apply, σ, valid and at_bound, the
+    marginal variances of Eqs. V2-V3 (`_marginal_buf`) where they apply, σ, valid and at_bound, the
     same operations in the same order as the numpy code of `fit_corrected_bk` it replaces (one pass
     per pixel instead of ~60 numpy passes). ref (12, P + A), iters (P + A,): refine's output for
     the P pixels, then for the second starts of the pixels alt (A,); chi2, beta (N, P): the scan's;

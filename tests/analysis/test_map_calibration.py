@@ -149,11 +149,11 @@ def _v3(chi2, nodes, n_hat, var_local, s2=1.0, compiled=False, beta=None, var_be
     if not compiled:
         vn, vb = _marginal_var(c, b, nodes, s2a, vbn, nh, vl, ch, bh, vlb)
     else:
-        from analysis.maps.scan_kernel import _marginal_one
+        from analysis.maps.scan_kernel import _marginal_buf
         from analysis.maps.solve_corrected_bk import trapezoid_weights
 
-        vn, vb = _marginal_one(c, b, nodes, trapezoid_weights(nodes), 0, *(
-            float(x[0]) for x in (s2a, vbn, nh, vl, ch, bh, vlb)))
+        vn, vb = _marginal_buf(c, b, nodes, trapezoid_weights(nodes), 0, *(
+            float(x[0]) for x in (s2a, vbn, nh, vl, ch, bh, vlb)), np.empty((2, 2 * nodes.size)))
     return float(np.sqrt(np.ravel(vn)[0])), float(np.sqrt(np.ravel(vb)[0]))
 
 
