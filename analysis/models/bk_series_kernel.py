@@ -159,12 +159,14 @@ _C2 = 1.1464990725286428  # sum_k 1/(k^2 k!)
 _LN2 = math.log(2.0)
 _LN4 = math.log(4.0)
 _CHUNK = 512  # points per pass of _first_class
+_SCAN = 256  # points per pre-pass of _gh_class's scan
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
 # a lower bound of ln A0 (_stride's gate of rule (b)) at g >= 2: gauss ln(Ein(1) + ln 2) = 0.6987,
 # exp ln(ln 2 Ein(1) + C2 + ln(2)^2/2) = 0.833
 _LN_A0 = 0.69
 _NGROUP = 256
 _BLOCK = 16  # terms per block of the walks (_walk)
+_M1_BLOCK = 8  # the first block of a walk from mc = 1 (_one, _first_chunk)
 
 @intrinsic
 def _data(typingctx, arr):  # noqa: ANN001, ANN202 (a numba intrinsic: typing and code generation)
@@ -259,6 +261,39 @@ def _widths(m0: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
         d2 = -tri + rm * rm * (1.0 - 2.0 * p * rm)
         w = 1.0 / math.sqrt(max(-d2, 1e-300))
         out[j] = min(w, 4.0 * math.sqrt(m + 1.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _peaks_rest(g: np.ndarray, q: np.ndarray, done: np.ndarray, m0s: np.ndarray, w0s: np.ndarray) -> None:
+    """_peaks and _widths at the points not yet done (grouped calls, after _first_class: the class
+    whose terms decrease from m = 1 needs neither), _SCAN points at a time: their indices compacted
+    without a branch per point, g and q gathered, the two vectorised loops on the gathered values,
+    the results scattered back into m0s and w0s (elsewhere they are not set)."""
+    npt = g.size
+    ns = min(npt, _SCAN)
+    cb = np.empty(ns, np.int64)
+    buf = np.empty((4, ns))
+    gb = buf[0]
+    qb = buf[1]
+    mb = buf[2]
+    wb = buf[3]
+    for b0 in range(0, npt, _SCAN):
+        nb = min(_SCAN, npt - b0)
+        k = 0
+        for t in range(nb):
+            j = b0 + t
+            cb[k] = j
+            k += not done[j]
+        for t in range(k):
+            j = cb[t]
+            gb[t] = g[j]
+            qb[t] = q[j]
+        _peaks(gb, qb, mb, k)
+        _widths(mb, qb, wb, k)
+        for t in range(k):
+            j = cb[t]
+            m0s[j] = mb[t]
+            w0s[j] = wb[t]
 
 
 @njit(cache=True, error_model="numpy")
@@ -738,7 +773,8 @@ def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, w0: float, tol
     # the exact walk (h = 1): a second inlined copy of _walk, with the stride a constant (one call
     # site for both: 4 % slower, module docstring)
     lv, sa, n, b = _walk(gauss, g, lng, p, mc, 1, tol, lhi, llo, invm, False, jt, xb, eb,
-                         _first_block(zl * w, xb.size) if mc > 8 else xb.size)
+                         _first_block(zl * w, xb.size) if mc > 8 else
+                         (min(_M1_BLOCK, xb.size) if mc == 1 else xb.size))
     return lv, sa, b, n
 
 
@@ -746,51 +782,74 @@ def _one(gauss: bool, g: float, lng: float, p: float, m0w: float, w0: float, tol
 def _first_chunk(g: np.ndarray, lg: np.ndarray, tol: float, over_g: bool, lhi: np.ndarray, llo: np.ndarray,
                  invm: np.ndarray, out: np.ndarray, nterms: np.ndarray, quad: np.ndarray, done: np.ndarray,
                  idx: np.ndarray, nf: int, work: np.ndarray) -> None:
-    """_first_class on the points idx[:nf] (work[0, :nf] their p): the block across the points, the
-    test. The block is summed as _bsum sums it (four running sums over m - 2 mod 4, then
-    (s0 + s1) + (s2 + s3), then 1 + that), so that every result is _walk's to the last bit."""
+    """_first_class on the points idx[:nf] (work[0, :nf] their p): the walk's first two blocks across
+    the points, m = 2 .. 1 + _M1_BLOCK and then _BLOCK more, each followed by the walk's test; the
+    points that fail the first are compacted to the front for the second. Each block is summed as
+    _bsum sums it (four running sums over its members mod 4, then (s0 + s1) + (s2 + s3)) and added
+    to the sum before it (1, the term m = 1, then the first block's), so that every result is
+    _walk's to the last bit."""
     pp = work[0]
     hi = work[1]
     lo = work[2]
     e = work[3]
     ep = work[4]
     x = work[5]
+    sv = work[10]
     for i in range(nf):
         lng = lg[idx[i]]
         h = _split(lng)
         hi[i] = h
         lo[i] = lng - h
         e[i] = 1.0
-        work[6, i] = 0.0
-        work[7, i] = 0.0
-        work[8, i] = 0.0
-        work[9, i] = 0.0
-    for m in range(2, _BLOCK + 2):
-        ps = work[6 + ((m - 2) & 3)]
-        d = float(m - 1)
-        c = lhi[m] + llo[m]
-        im = invm[m]
-        for i in range(nf):  # _fill's exponent at mc = 1: pm = p invm[1] = p, shift = 0
-            x[i] = d * hi[i] + (d * lo[i] + c) + d * pp[i] * im
-        for i in range(nf):
-            ep[i] = e[i]
-        vexp(x, e, nf)
-        for i in range(nf):
-            ps[i] += e[i]
+        sv[i] = 1.0
     half = 0.5 * tol
-    for i in range(nf):
-        ei = e[i]
-        epi = ep[i]
-        si = 1.0 + ((work[6, i] + work[7, i]) + (work[8, i] + work[9, i]))
-        if ei <= epi and ei * ei <= half * si * (epi - ei):  # _walk's test, e R/(1-R) <= tol/2 of the sum
-            j = idx[i]
-            lv = -g[j] - pp[i]  # ln(t_1/g)
-            out[0, j] = lv if over_g else lv + lg[j]
-            out[1, j] = si
-            out[2, j] = (ei * ei / (epi - ei) if ei > 0.0 else 0.0) / si
-            nterms[j] = _BLOCK + 1
-            quad[j] = False
-            done[j] = True
+    m1 = 2
+    cnt = _M1_BLOCK
+    n = 1
+    for _stage in range(2):
+        for r in range(6, 10):
+            for i in range(nf):
+                work[r, i] = 0.0
+        for m in range(m1, m1 + cnt):
+            ps = work[6 + ((m - m1) & 3)]
+            d = float(m - 1)
+            c = lhi[m] + llo[m]
+            im = invm[m]
+            for i in range(nf):  # _fill's exponent at mc = 1: pm = p invm[1] = p, shift = 0
+                x[i] = d * hi[i] + (d * lo[i] + c) + d * pp[i] * im
+            for i in range(nf):
+                ep[i] = e[i]
+            vexp(x, e, nf)
+            for i in range(nf):
+                ps[i] += e[i]
+        n += cnt
+        k = 0
+        for i in range(nf):
+            ei = e[i]
+            epi = ep[i]
+            si = sv[i] + ((work[6, i] + work[7, i]) + (work[8, i] + work[9, i]))
+            if ei <= epi and ei * ei <= half * si * (epi - ei):  # _walk's test, e R/(1-R) <= tol/2 of the sum
+                j = idx[i]
+                lv = -g[j] - pp[i]  # ln(t_1/g)
+                out[0, j] = lv if over_g else lv + lg[j]
+                out[1, j] = si
+                out[2, j] = (ei * ei / (epi - ei) if ei > 0.0 else 0.0) / si
+                nterms[j] = n
+                quad[j] = False
+                done[j] = True
+            else:  # to the front, for the next block (k <= i)
+                idx[k] = idx[i]
+                pp[k] = pp[i]
+                hi[k] = hi[i]
+                lo[k] = lo[i]
+                e[k] = ei
+                sv[k] = si
+                k += 1
+        nf = k
+        if nf == 0:
+            return
+        m1 += cnt
+        cnt = _BLOCK
 
 
 @njit(cache=True, error_model="numpy")
@@ -798,16 +857,20 @@ def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_
                  llo: np.ndarray, invm: np.ndarray, out: np.ndarray, nterms: np.ndarray, quad: np.ndarray,
                  done: np.ndarray) -> None:
     """The gauss points whose terms decrease from m = 1 (t_2 <= t_1, g > 0), across the points
-    (SERIES7): the first block of their exact walk (_walk from mc = 1: t_m/t_1 for m = 2..17, the
-    same exponents from the same tables, lhi[1] = llo[1] = 0) in one vectorised loop and one vexp
-    per m over up to _CHUNK points at a time, instead of one walk per point, then the walk's own
-    tail test on each point's last two terms. A point that passes gets _walk's result (ln t_1/g =
-    -g - p, the sum as out[1], 17 terms, the tail bound) and done[j] = True; the others are left to
-    _one. The exponents, the exps, the sums and the test are _walk's, operation for operation, so the
-    results are _walk's bit for bit (tests/models: grouped calls, which take this path, equal small
-    ones, which walk). Called for grouped calls only."""
+    (SERIES7): the first two blocks of their exact walk (_walk from mc = 1: t_m/t_1 for m = 2 .. 9,
+    then m = 10 .. 25 for the points whose tail test failed after the first; S10: 87 % of the class
+    of the mixed sample passes after 8 terms at tol 1e-10, 98 % after 16), the same exponents from
+    the same tables (lhi[1] = llo[1] = 0), in one vectorised loop and one vexp per m over up to
+    _CHUNK points at a time, instead of one walk per point, then the walk's own tail test on each
+    point's last two terms. A point that passes gets _walk's result (ln t_1/g = -g - p, the sum as
+    out[1], 9 or 25 terms, the tail bound) and done[j] = True; the others are left to _one. The
+    exponents, the exps, the sums and the test are _walk's (its first block from mc = 1 has
+    _M1_BLOCK members, _one), operation for operation, so the results are _walk's bit for bit
+    (tests/models: grouped calls, which take this path, equal small ones, which walk). The members
+    are collected without a branch on the class test (written always, counted where it holds: in
+    the call's own order the test's outcome is random). Called for grouped calls only."""
     npt = g.size
-    if lhi.size < _BLOCK + 2:
+    if lhi.size < _M1_BLOCK + _BLOCK + 2:
         return
     nall = 0
     for j in range(npt):  # the same test as below (and as _one's), so that idx holds every member
@@ -820,17 +883,16 @@ def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_
     # made such a call 30 % slower)
     ch = min(_CHUNK, nall)
     idx = np.empty(ch, np.int64)
-    work = np.empty((10, ch))
+    work = np.empty((11, ch))
     nf = 0
-    for j in range(npt):
+    for j in range(npt):  # written always, kept where the test holds: no branch on the test
         p = 0.25 * q[j] * q[j]
-        if g[j] > 0.0 and lg[j] - _LN4 + 0.5 * p <= 0.0:
-            idx[nf] = j
-            work[0, nf] = p
-            nf += 1
-            if nf == ch:
-                _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
-                nf = 0
+        idx[nf] = j
+        work[0, nf] = p
+        nf += (g[j] > 0.0) & (lg[j] - _LN4 + 0.5 * p <= 0.0)
+        if nf == ch:
+            _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
+            nf = 0
     if nf > 0:
         _first_chunk(g, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done, idx, nf, work)
 
@@ -1020,10 +1082,12 @@ def _gh_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray, tol
               over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray, nterms: np.ndarray,
               quad: np.ndarray, done: np.ndarray) -> None:
     """The gauss points of a grouped call that _one would evaluate by Gauss-Hermite, across the points
-    (GH8): one scalar pass takes the points whose terms do not decrease from m = 1 and whose peak
-    start (_peak_m) is >= _GH_M0_MIN, up to _CHUNK at a time, and _gh_chunk evaluates those that
-    pass the rest of _one's tests; the others stay for _one. The buffers are allocated at the first
-    such point (a call without one allocates nothing)."""
+    (GH8): a pass without a branch per point collects, _SCAN points at a time, the points not yet
+    done whose terms do not decrease from m = 1 and whose peak start can reach _GH_M0_MIN (a superset
+    of _peak_m's: the start of _peaks, g >= 1500 or x > 1e250), then a scalar pass over those takes
+    the ones whose _peak_m is >= _GH_M0_MIN, up to _CHUNK at a time, and _gh_chunk evaluates those
+    that pass the rest of _one's tests; the others stay for _one. The chunk buffers are allocated at
+    the first such point (a call without one allocates only the scan's indices)."""
     npt = g.size
     idx = np.empty(0, np.int64)
     rix = idx
@@ -1031,43 +1095,53 @@ def _gh_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray, tol
     work = np.empty((0, 0))
     ch = 0
     nc = 0
-    for j in range(npt):
-        if done[j] or not g[j] > 0.0:
-            continue
-        p = 0.25 * q[j] * q[j]
-        lng = lg[j]
-        if lng - _LN4 + 0.5 * p <= 0.0:
-            continue
-        m0 = _peak_m_in(True, g[j], lng, p, m0s[j])
-        if m0 < _GH_M0_MIN:
-            continue
-        if ch == 0:
-            ch = min(_CHUNK, npt - j)
-            idx = np.empty(ch, np.int64)
-            rix = np.empty(ch, np.int64)
-            perm = np.empty(ch, np.int64)
-            work = np.empty((_GH_ROWS, ch))
-        idx[nc] = j
-        work[0, nc] = g[j]
-        work[1, nc] = lng
-        work[2, nc] = p
-        work[3, nc] = m0
-        nc += 1
-        if nc == ch:
-            _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
-            nc = 0
+    cb = np.empty(min(npt, _SCAN), np.int64)
+    for b0 in range(0, npt, _SCAN):
+        # a superset of the candidates without a branch per point: m0 >= _GH_M0_MIN needs the start
+        # of _peaks there, or g >= 1500 (x < 1e-4: m0 = g (1 + x/2)), or x > 1e250 (_peak_m's own branches)
+        nb = min(_SCAN, npt - b0)
+        k = 0
+        for t in range(nb):
+            j = b0 + t
+            gj = g[j]
+            p = 0.25 * q[j] * q[j]
+            big = (m0s[j] >= _GH_M0_MIN) | (gj >= 1500.0) | (2.0 * p > 1e250 * (gj * gj))
+            cb[k] = j
+            k += (not done[j]) & big & (lg[j] - _LN4 + 0.5 * p > 0.0)
+        for t in range(k):
+            j = cb[t]
+            if not g[j] > 0.0:
+                continue
+            p = 0.25 * q[j] * q[j]
+            lng = lg[j]
+            m0 = _peak_m_in(True, g[j], lng, p, m0s[j])
+            if m0 < _GH_M0_MIN:
+                continue
+            if ch == 0:
+                ch = min(_CHUNK, npt - j)
+                idx = np.empty(ch, np.int64)
+                rix = np.empty(ch, np.int64)
+                perm = np.empty(ch, np.int64)
+                work = np.empty((_GH_ROWS, ch))
+            idx[nc] = j
+            work[0, nc] = g[j]
+            work[1, nc] = lng
+            work[2, nc] = p
+            work[3, nc] = m0
+            nc += 1
+            if nc == ch:
+                _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+                nc = 0
     if nc > 0:
         _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
 
-@njit(cache=True, error_model="numpy")
-def _group(lng: float) -> int:
-    """The group of a point in series_kernel's visiting order: floor(4 (ln g + 32)), clipped to 0..255
-    (quarters of ln g from g = e^-32 to e^32; 64 groups of whole units were ~1 % slower)."""
-    if lng < -32.0:
-        return 0
-    if lng >= 31.75:
-        return _NGROUP - 1
-    return int(4.0 * (lng + 32.0))
+@njit(cache=True, error_model="numpy", inline="always")
+def _gcode(lng: float, dn: bool) -> int:
+    """The group of a point in series_kernel's visiting order: floor(4 (ln g + 32)) clipped to
+    0 .. _NGROUP - 1 (quarters of ln g from g = e^-32 to e^32; 64 groups of whole units were ~1 %
+    slower), without a branch; _NGROUP (a last group, not visited) for a point already done."""
+    k = int(min(max(4.0 * (lng + 32.0), 0.0), _NGROUP - 0.5))
+    return _NGROUP if dn else k
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # dask threads of the maps run it in parallel
@@ -1115,19 +1189,6 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # ln g of every point in one vectorised loop (vlog; -inf at g = 0), not a libm call per point
     lg = np.empty(npt)
     vlog(g, lg, npt)
-    # the visiting order (grouped calls): indices only; the points are read through it and the results
-    # written in place (SERIES7: no copies of the inputs and outputs)
-    order = np.empty(npt if grouped else 0, np.int64)
-    if grouped:
-        counts = np.zeros(_NGROUP + 1, np.int64)
-        for i in range(npt):
-            counts[_group(lg[i]) + 1] += 1
-        for j in range(_NGROUP):
-            counts[j + 1] += counts[j]
-        for i in range(npt):
-            k = _group(lg[i])
-            order[counts[k]] = i
-            counts[k] += 1
     # ln(S/g) of each point = out[0] + ln(out[1]): the walks' and the quadrature's final logs, for the
     # whole call in one vlog after the loop (out[1] holds the arguments until then)
     sarg = out[1]
@@ -1135,16 +1196,32 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     w0s = np.empty(npt if gauss else 0)  # and their widths (_widths)
     done = np.zeros(npt if grouped else 0, np.bool_)
     if gauss:
-        _peaks(g, q, m0s, npt)
-        _widths(m0s, q, w0s, npt)
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
             _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
+            _peaks_rest(g, q, done, m0s, w0s)
+        else:
+            _peaks(g, q, m0s, npt)
+            _widths(m0s, q, w0s, npt)
         if grouped:  # Gauss-Hermite across the points (GH8); small calls take _one's quadrature
             _gh_class(g, q, lg, m0s, tol, zl, over_g, rules, gh, out, nterms, quad, done)
-    for jj in range(npt):
+    # the visiting order (grouped calls): indices only; the points are read through it and the results
+    # written in place (SERIES7: no copies of the inputs and outputs). The points the class passes have
+    # done go to a last group, _NGROUP, which is not visited (no branch per point on done)
+    order = np.empty(npt if grouped else 0, np.int64)
+    nvis = npt
+    if grouped:
+        counts = np.zeros(_NGROUP + 2, np.int64)
+        for i in range(npt):
+            counts[_gcode(lg[i], done[i]) + 1] += 1
+        for j in range(_NGROUP + 1):
+            counts[j + 1] += counts[j]
+        nvis = counts[_NGROUP]
+        for i in range(npt):
+            k = _gcode(lg[i], done[i])
+            order[counts[k]] = i
+            counts[k] += 1
+    for jj in range(nvis):
         j = order[jj] if grouped else jj
-        if grouped and done[j]:
-            continue
         gi = g[j]
         qi = q[j]
         p = 0.25 * qi * qi if gauss else qi * qi

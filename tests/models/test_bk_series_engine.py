@@ -571,15 +571,18 @@ def test_every_call_size_gives_the_pointwise_values(kind: str) -> None:
 
 def test_terms_decreasing_from_one_across_the_points_against_mpmath() -> None:
     """The class whose terms decrease from m = 1 is summed across the points (_first_class: the
-    walk's first block, 17 terms, and its tail test); points whose tail test fails there (g near 4)
-    fall back to the walk. Both within the tolerance of mpmath, in one call of 300 points (grouped)."""
+    walk's first block, m = 2 .. 9, its tail test, then m = 10 .. 25 for the points that failed it);
+    points whose tail test fails there too (g near 4 at tight tolerances) fall back to the walk. All
+    within the tolerance of mpmath, in one call of 300 points (grouped)."""
     rng = np.random.default_rng(53)
     g = np.concatenate([10 ** rng.uniform(-6.0, 0.0, 200), rng.uniform(2.0, 3.9, 100)])
     q = 10 ** rng.uniform(-3.0, -0.5, g.size)
     for tol in (1e-10, 1e-15):
         res = gaussian_series(g, q, tol=tol)
-        assert np.any(res.n_terms == 17) and np.any(res.n_terms > 17)
-        sel = np.concatenate([np.flatnonzero(res.n_terms == 17)[:6], np.flatnonzero(res.n_terms > 17)[:6]])
+        n = res.n_terms
+        assert np.any(n == 9) and np.any(n == 25), tol
+        assert set(np.unique(n[n <= 25])) <= {9, 25}, tol
+        sel = np.concatenate([np.flatnonzero(n == k)[:6] for k in (9, 25)] + [np.flatnonzero(n > 25)[:6]])
         ref = np.array([float(mp.log(series_mp("gauss", float(g[i]), float(q[i])))) for i in sel])
         assert np.all(np.abs(res.log_value[sel] - ref) <= max(tol, 1e-13)), tol
         assert np.all(res.bound <= tol)
