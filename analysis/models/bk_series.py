@@ -75,7 +75,8 @@ then take the same method and branches predict); each point's result does not de
 The logarithms every point needs (ln g, each walk's and each quadrature's final ln of its sum) are
 taken for the whole call in one vectorised log (vexp.vlog), the gauss peaks' starts and their
 widths in vectorised pre-passes, and in grouped calls the points whose terms decrease from m = 1 have their
-walk's first block summed across the points (the walk's own operations, so the same bits), and the
+walk's first two blocks (8 terms, then 16 where the tail test failed) summed across the points (the
+walk's own operations, so the same bits), and the
 gauss points that take Gauss-Hermite are evaluated across the points (bk_series_kernel._gh_class:
 _one's tests, Newton step and rule in vector loops, the nodes with the points of one rule inner on a
 branch-free form of Loader's l(m); within rounding of _one's, the same nodes, method and bound).

@@ -134,6 +134,30 @@ both orders, glibc's malloc thresholds fixed, CPU ns per point, main's kernel ->
 sample 182-192 -> 169-175 (35.2-37.2 -> 32.9-33.9 exp-equivalents), Gauss-Hermite class 252-258 ->
 139-142, the m = 1 class 75-77 -> 78-80 and the peak class 231-238 -> 236-245 (+2-4 % in every run,
 not explained: the scan costs ~2 ns per point, its rejected candidates less, see above).
+S10 (issue 10 item 4: 33.1 np.exp-equivalents against the target of 30). The m = 1 class needs 5.7
+terms on average (87 % of its mixed points pass the walk's tail test after 8 terms, 98 % after 16, at
+tol 1e-10) and summed 16: its first block across the points is now 8 terms (m = 2 .. 9), then 16 more
+for the points that failed (compacted), and the walk's first block from mc = 1 is 8 as well, so that
+small calls keep the same bits. Its members and the Gauss-Hermite scan's candidates are collected
+without a branch on the test (the scan's superset test, vectorisable, replaces a _peak_m call per
+point); _peaks and _widths run, in grouped calls, only at the points the m = 1 class did not finish
+(gathered, _SCAN at a time); the visiting order is sorted over the points left (those done go to a
+last group, not visited). Steps (JIT, 11 interleaved rounds, CPU ns per point, mixed sample): the
+two blocks: m = 1 class 78 -> 66; the collection and the scan: mixed -9 % against the kernel before;
+_peaks restricted: m = 1 class 68 -> 56; the order: mixed -12 to -14 %. All of S10, AOT modules
+(host CPU) of 19fdcf6 and of this kernel, 40-60 interleaved rounds in both orders, glibc's malloc
+thresholds fixed: mixed 170-183 -> 152-163 ns (-11 to -12 %; 29.3-29.9 np.exp-equivalents), the m =
+1 class 76-80 -> 55-58 (-27 %), the peak class within +-1 %, Gauss-Hermite +5 to +7 % (it pays the
+gather of _peaks' inputs and the collection passes: a branch-free collection loop costs ~3 ns per
+point, 2.4 with the branch, on the sample's random order). Tried and not kept (S10): the exact peak
+walks across the points (every active point's next 8 terms per side in one buffer, one vexp per
+round, the walk's tail test, compaction): the class of exact peak walks 226 -> 290 ns per point
+(+28 %: the walk already costs ~2.5 ns per term, and each round's per-point bookkeeping cost more than
+its blocks' latency); the walks' reference ln(t_mc/g) for every point in one vectorised loop
+(_l_real_bf): mixed unchanged (Gauss-Hermite +11 %, which pays it unused; the strided peaks -4 %);
+the peaks at mc <= 8 walked from m = 1 (right side only) and summed across the points with the m = 1
+class's passes: that class -20 to -42 %, mixed +0.7 to +1.8 % (the extra collection pass over the
+other points); _first_chunk not inlined: no change.
 """
 
 from __future__ import annotations
