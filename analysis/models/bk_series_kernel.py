@@ -149,7 +149,12 @@ _peaks restricted: m = 1 class 68 -> 56; the order: mixed -12 to -14 %. All of S
 thresholds fixed: mixed 170-183 -> 152-163 ns (-11 to -12 %; 29.3-29.9 np.exp-equivalents), the m =
 1 class 76-80 -> 55-58 (-27 %), the peak class within +-1 %, Gauss-Hermite +5 to +7 % (it pays the
 gather of _peaks' inputs and the collection passes: a branch-free collection loop costs ~3 ns per
-point, 2.4 with the branch, on the sample's random order). Tried and not kept (S10): the exact peak
+point, 2.4 with the branch, on the sample's random order). Then the call's own temporaries of its
+size: ln g, the peaks' starts and their widths are kept in the rows of out (each point's results
+replace them after their last read) and the visiting order in int32, 660 -> 100 KB per 20000
+points (glibc maps such blocks afresh, and their pages fault in: at 20000 points the kernel of
+19fdcf6 took 181 ns per point with malloc's thresholds fixed and 210 without): mixed -3.4 % (AOT,
+40 interleaved rounds, malloc's defaults, a busy machine). Tried and not kept (S10): the exact peak
 walks across the points (every active point's next 8 terms per side in one buffer, one vexp per
 round, the walk's tail test, compaction): the class of exact peak walks 226 -> 290 ns per point
 (+28 %: the walk already costs ~2.5 ns per term, and each round's per-point bookkeeping cost more than
@@ -1211,13 +1216,17 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
         if not (q[i] >= 0.0 and q[i] < math.inf):
             return 2
     # ln g of every point in one vectorised loop (vlog; -inf at g = 0), not a libm call per point
-    lg = np.empty(npt)
+    # (S10: in out[0], which each point's result overwrites only after its last read of ln g: every
+    # temporary of a call's size is pages the call faults in, ~30 ns per point for each MB measured
+    # at 20000 points, bench/results/series.md; the peaks' starts and widths live in out[1] and out[2]
+    # likewise, until the point's value and bound replace them)
+    lg = out[0]
     vlog(g, lg, npt)
     # ln(S/g) of each point = out[0] + ln(out[1]): the walks' and the quadrature's final logs, for the
     # whole call in one vlog after the loop (out[1] holds the arguments until then)
     sarg = out[1]
-    m0s = np.empty(npt)  # the gauss peaks' start values, vectorised (_peaks)
-    w0s = np.empty(npt if gauss else 0)  # and their widths (_widths)
+    m0s = out[1]  # the gauss peaks' start values, vectorised (_peaks)
+    w0s = out[2]  # and their widths (_widths)
     done = np.zeros(npt if grouped else 0, np.bool_)
     if gauss:
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
@@ -1231,7 +1240,7 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # the visiting order (grouped calls): indices only; the points are read through it and the results
     # written in place (SERIES7: no copies of the inputs and outputs). The points the class passes have
     # done go to a last group, _NGROUP, which is not visited (no branch per point on done)
-    order = np.empty(npt if grouped else 0, np.int64)
+    order = np.empty(npt if grouped else 0, np.int32)
     nvis = npt
     if grouped:
         counts = np.zeros(_NGROUP + 2, np.int64)
@@ -1269,7 +1278,7 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # reference count, and numba frees an array after its last use. Without this, a call of 16 points
     # (SERIES7) had its ln g buffer, allocated after them, in xbuf's freed memory (fixed-size pool)
     ebuf[0] = xbuf[0] + jbuf[0]
-    lsa = m0s  # no longer needed: its buffer takes ln(sarg)
+    lsa = sarg  # ln(sarg) in place
     vlog(sarg, lsa, npt)
     for j in range(npt):
         out[0, j] += lsa[j]
