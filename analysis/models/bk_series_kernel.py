@@ -293,15 +293,21 @@ def _widths(m0: np.ndarray, q: np.ndarray, out: np.ndarray, n: int) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def _peaks_rest(g: np.ndarray, q: np.ndarray, done: np.ndarray, m0s: np.ndarray, w0s: np.ndarray) -> None:
+def _peaks_rest(g: np.ndarray, q: np.ndarray, lg: np.ndarray, done: np.ndarray, m0s: np.ndarray,
+                w0s: np.ndarray, ghc: np.ndarray) -> int:
     """_peaks and _widths at the points not yet done (grouped calls, after _first_class: the class
     whose terms decrease from m = 1 needs neither), _SCAN points at a time: their indices compacted
     without a branch per point, g and q gathered, the two vectorised loops on the gathered values,
-    the results scattered back into m0s and w0s (elsewhere they are not set)."""
+    the results scattered back into m0s and w0s (elsewhere they are not set). With the scatter, the
+    candidates of _gh_class go into ghc, without a branch per point: terms not decreasing from m = 1
+    and a peak start that can reach _GH_M0_MIN (a superset of _peak_m's: the start of _peaks, g >=
+    1500, where x < 1e-4 gives m0 = g (1 + x/2), or x > 1e250, _peak_m's own branch). Returns their
+    number."""
     npt = g.size
     ns = min(npt, _SCAN)
     cb = np.empty(ns, np.int64)
     buf = np.empty((4, ns))
+    ng = 0
     gb = buf[0]
     qb = buf[1]
     mb = buf[2]
@@ -323,6 +329,12 @@ def _peaks_rest(g: np.ndarray, q: np.ndarray, done: np.ndarray, m0s: np.ndarray,
             j = cb[t]
             m0s[j] = mb[t]
             w0s[j] = wb[t]
+            gj = gb[t]
+            p = 0.25 * qb[t] * qb[t]
+            big = (mb[t] >= _GH_M0_MIN) | (gj >= 1500.0) | (2.0 * p > 1e250 * (gj * gj))
+            ghc[ng] = j
+            ng += big & (lg[j] - _LN4 + 0.5 * p > 0.0)
+    return ng
 
 
 @njit(cache=True, error_model="numpy")
@@ -1107,60 +1119,44 @@ def _gh_chunk(tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.nda
 
 
 @njit(cache=True, error_model="numpy")
-def _gh_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray, tol: float, zl: float,
-              over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray, nterms: np.ndarray,
-              quad: np.ndarray, done: np.ndarray) -> None:
+def _gh_class(ghc: np.ndarray, ng: int, g: np.ndarray, q: np.ndarray, lg: np.ndarray, m0s: np.ndarray,
+              tol: float, zl: float, over_g: bool, rules: np.ndarray, gh: np.ndarray, out: np.ndarray,
+              nterms: np.ndarray, quad: np.ndarray, done: np.ndarray) -> None:
     """The gauss points of a grouped call that _one would evaluate by Gauss-Hermite, across the points
-    (GH8): a pass without a branch per point collects, _SCAN points at a time, the points not yet
-    done whose terms do not decrease from m = 1 and whose peak start can reach _GH_M0_MIN (a superset
-    of _peak_m's: the start of _peaks, g >= 1500 or x > 1e250), then a scalar pass over those takes
-    the ones whose _peak_m is >= _GH_M0_MIN, up to _CHUNK at a time, and _gh_chunk evaluates those
-    that pass the rest of _one's tests; the others stay for _one. The chunk buffers are allocated at
-    the first such point (a call without one allocates only the scan's indices)."""
-    npt = g.size
+    (GH8): of the candidates ghc[:ng] (a superset, collected by _peaks_rest), a scalar pass takes the
+    ones whose _peak_m is >= _GH_M0_MIN, up to _CHUNK at a time, and _gh_chunk evaluates those that
+    pass the rest of _one's tests; the others stay for _one. The chunk buffers are allocated at the
+    first such point (a call without one allocates nothing)."""
     idx = np.empty(0, np.int64)
     rix = idx
     perm = idx
     work = np.empty((0, 0))
     ch = 0
     nc = 0
-    cb = np.empty(min(npt, _SCAN), np.int64)
-    for b0 in range(0, npt, _SCAN):
-        # a superset of the candidates without a branch per point: m0 >= _GH_M0_MIN needs the start
-        # of _peaks there, or g >= 1500 (x < 1e-4: m0 = g (1 + x/2)), or x > 1e250 (_peak_m's own branches)
-        nb = min(_SCAN, npt - b0)
-        k = 0
-        for t in range(nb):
-            j = b0 + t
-            gj = g[j]
-            p = 0.25 * q[j] * q[j]
-            big = (m0s[j] >= _GH_M0_MIN) | (gj >= 1500.0) | (2.0 * p > 1e250 * (gj * gj))
-            cb[k] = j
-            k += (not done[j]) & big & (lg[j] - _LN4 + 0.5 * p > 0.0)
-        for t in range(k):
-            j = cb[t]
-            if not g[j] > 0.0:
-                continue
-            p = 0.25 * q[j] * q[j]
-            lng = lg[j]
-            m0 = _peak_m_in(True, g[j], lng, p, m0s[j])
-            if m0 < _GH_M0_MIN:
-                continue
-            if ch == 0:
-                ch = min(_CHUNK, npt - j)
-                idx = np.empty(ch, np.int64)
-                rix = np.empty(ch, np.int64)
-                perm = np.empty(ch, np.int64)
-                work = np.empty((_GH_ROWS, ch))
-            idx[nc] = j
-            work[0, nc] = g[j]
-            work[1, nc] = lng
-            work[2, nc] = p
-            work[3, nc] = m0
-            nc += 1
-            if nc == ch:
-                _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
-                nc = 0
+    for t in range(ng):
+        j = ghc[t]
+        if not g[j] > 0.0:
+            continue
+        p = 0.25 * q[j] * q[j]
+        lng = lg[j]
+        m0 = _peak_m_in(True, g[j], lng, p, m0s[j])
+        if m0 < _GH_M0_MIN:
+            continue
+        if ch == 0:
+            ch = min(_CHUNK, ng - t)
+            idx = np.empty(ch, np.int64)
+            rix = np.empty(ch, np.int64)
+            perm = np.empty(ch, np.int64)
+            work = np.empty((_GH_ROWS, ch))
+        idx[nc] = j
+        work[0, nc] = g[j]
+        work[1, nc] = lng
+        work[2, nc] = p
+        work[3, nc] = m0
+        nc += 1
+        if nc == ch:
+            _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
+            nc = 0
     if nc > 0:
         _gh_chunk(tol, zl, over_g, rules, gh, out, nterms, quad, done, idx, nc, work, rix, perm)
 
@@ -1228,19 +1224,20 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     m0s = out[1]  # the gauss peaks' start values, vectorised (_peaks)
     w0s = out[2]  # and their widths (_widths)
     done = np.zeros(npt if grouped else 0, np.bool_)
+    order = np.empty(npt if grouped else 0, np.int32)
     if gauss:
         if grouped:  # small calls (a fit's 18 angles): the walks, which give the same bits
             _first_class(g, q, lg, tol, over_g, lhi, llo, invm, out, nterms, quad, done)
-            _peaks_rest(g, q, done, m0s, w0s)
+            # order holds the candidates of _gh_class until the sort
+            ng = _peaks_rest(g, q, lg, done, m0s, w0s, order)
         else:
             _peaks(g, q, m0s, npt)
             _widths(m0s, q, w0s, npt)
         if grouped:  # Gauss-Hermite across the points (GH8); small calls take _one's quadrature
-            _gh_class(g, q, lg, m0s, tol, zl, over_g, rules, gh, out, nterms, quad, done)
+            _gh_class(order, ng, g, q, lg, m0s, tol, zl, over_g, rules, gh, out, nterms, quad, done)
     # the visiting order (grouped calls): indices only; the points are read through it and the results
     # written in place (SERIES7: no copies of the inputs and outputs). The points the class passes have
     # done go to a last group, _NGROUP, which is not visited (no branch per point on done)
-    order = np.empty(npt if grouped else 0, np.int32)
     nvis = npt
     if grouped:
         counts = np.zeros(_NGROUP + 2, np.int64)
