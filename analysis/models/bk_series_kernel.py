@@ -162,7 +162,10 @@ its blocks' latency); the walks' reference ln(t_mc/g) for every point in one vec
 (_l_real_bf): mixed unchanged (Gauss-Hermite +11 %, which pays it unused; the strided peaks -4 %);
 the peaks at mc <= 8 walked from m = 1 (right side only) and summed across the points with the m = 1
 class's passes: that class -20 to -42 %, mixed +0.7 to +1.8 % (the extra collection pass over the
-other points); _first_chunk not inlined: no change.
+other points); _first_chunk not inlined: no change. Last, vexp's polynomial (vexp.py): a degree-9 fit
+for (e^r - 1 - r)/r^2 in place of the degree-13 Taylor polynomial, the same measured accuracy and one
+level of Estrin's scheme less: mixed 157 -> 151 ns per point (-4 %, every class -2 to -6 %; AOT, 60
+interleaved rounds, malloc's thresholds fixed).
 """
 
 from __future__ import annotations

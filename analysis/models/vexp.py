@@ -14,10 +14,14 @@ bench/results/series.md measures the kernel built on it.
 Method (Cody-Waite): x = k ln 2 + r with k = round(x / ln 2) from the 1.5 * 2^52 shifter (adding it
 rounds to an integer held in the low bits of the sum, read back as an int64 through a bit cast),
 r = (x - k ln2_hi) - k ln2_lo with fdlibm's split of ln 2 (ln2_hi has 32 significant bits, so k ln2_hi
-is exact for |k| < 2^20 and the first subtraction is exact), |r| <= ln(2)/2 + 1e-13; exp(r) from its
-degree-13 Taylor polynomial (truncation r^14/14! < 4.2e-18 relative) by Estrin's scheme (depth 4
-instead of Horner's 13: a block of 16 is latency-bound), summed as 1 + (r + the rest) so that the one
-rounding at the scale of 1 comes last (2.2e-16 measured; 4.4e-16 when 1 + r came first); and 2^k as
+is exact for |k| < 2^20 and the first subtraction is exact), |r| <= ln(2)/2 + 1e-13; exp(r) =
+1 + r + r^2 q(r) with q a degree-9 polynomial fitted to (e^r - 1 - r)/r^2 on that interval
+(mpmath's chebyfit at 40 digits, the coefficients as doubles: relative error of the polynomial
+1.6e-17 in exact arithmetic; S10: it replaced the degree-13 Taylor polynomial, whose truncation was
+4.2e-18, at the same measured accuracy and one level of Estrin's scheme less: the series kernel -4 %
+on the mixed sample, AOT, 60 interleaved rounds), by Estrin's scheme (depth 4 instead of Horner's 9:
+a block of 16 is latency-bound), summed as 1 + (r + the rest) so that the one rounding at the scale
+of 1 comes last (2.2e-16 measured; 4.4e-16 when 1 + r came first); and 2^k as
 2^k1 2^k2 with k1 = k >> 1, k2 = k - k1, both built from their exponent bits, so that results in the
 subnormal range (x < -708.4) are rounded once from p 2^k1 (exact) and stay within one unit in the
 last place. ``fastmath={"contract"}`` lets LLVM fuse the polynomial's multiply-adds (one rounding
@@ -44,6 +48,17 @@ _LN2_HI = 6.93147180369123816490e-01  # fdlibm: 0x3fe62e42fee00000 (32 significa
 _LN2_LO = 1.90821492927058770002e-10
 _X_MIN = -746.0  # exp(-746) < 2^-1075: rounds to 0
 _X_MAX = 710.0  # exp(710) > DBL_MAX: overflows to inf
+# q(r) = (e^r - 1 - r) / r^2 on |r| <= ln(2)/2 + 1e-12, degree 9 (mpmath.chebyfit, 40 digits)
+_Q0 = 0.5000000000000001
+_Q1 = 0.16666666666666669
+_Q2 = 0.041666666666624164
+_Q3 = 0.008333333333330065
+_Q4 = 0.0013888888917196719
+_Q5 = 0.00019841269863040545
+_Q6 = 2.4801521322368692e-05
+_Q7 = 2.7557268480310024e-06
+_Q8 = 2.7620075879983727e-07
+_Q9 = 2.5100375832561512e-08
 
 
 @intrinsic
@@ -82,19 +97,17 @@ def vexp(x: np.ndarray, out: np.ndarray, n: int) -> None:
         kk = xi * _LOG2E + _SHIFTER
         k = kk - _SHIFTER
         r = (xi - k * _LN2_HI) - k * _LN2_LO
-        # Estrin's scheme (depth 4 instead of Horner's 13: a block of 8-16 is latency-bound)
+        # Estrin's scheme (depth 4 instead of Horner's 9: a block of 8-16 is latency-bound)
         r2 = r * r
         r4 = r2 * r2
-        a1 = 0.5 + r * (1.0 / 6.0)
-        a2 = 1.0 / 24.0 + r * (1.0 / 120.0)
-        a3 = 1.0 / 720.0 + r * (1.0 / 5040.0)
-        a4 = 1.0 / 40320.0 + r * (1.0 / 362880.0)
-        a5 = 1.0 / 3628800.0 + r * (1.0 / 39916800.0)
-        a6 = 1.0 / 479001600.0 + r * (1.0 / 6227020800.0)
-        b1 = a2 + a3 * r2
-        b2 = a4 + a5 * r2
+        a1 = _Q0 + r * _Q1
+        a2 = _Q2 + r * _Q3
+        a3 = _Q4 + r * _Q5
+        a4 = _Q6 + r * _Q7
+        a5 = _Q8 + r * _Q9
+        qq = (a1 + a2 * r2) + r4 * ((a3 + a4 * r2) + r4 * a5)
         # 1 + (r + the rest): the one rounding at the scale of 1 comes last
-        p = 1.0 + (r + (a1 * r2 + r4 * (b1 + r4 * (b2 + a6 * r4))))
+        p = 1.0 + (r + r2 * qq)
         ki = _bits(kk) - _SHIFTER_BITS
         k1 = ki >> 1
         k2 = ki - k1
