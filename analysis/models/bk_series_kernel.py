@@ -165,7 +165,9 @@ class's passes: that class -20 to -42 %, mixed +0.7 to +1.8 % (the extra collect
 other points); _first_chunk not inlined: no change. Last, vexp's polynomial (vexp.py): a degree-9 fit
 for (e^r - 1 - r)/r^2 in place of the degree-13 Taylor polynomial, the same measured accuracy and one
 level of Estrin's scheme less: mixed 157 -> 151 ns per point (-4 %, every class -2 to -6 %; AOT, 60
-interleaved rounds, malloc's thresholds fixed).
+interleaved rounds, malloc's thresholds fixed). Tried and not kept: a degree-7 q (relative error 8e-14)
+for the terms' and nodes' exps at tolerances >= 1e-11, its error taken out of the tolerance: the exact
+walks -5 %, mixed +0.6 % (AOT, 30 interleaved rounds).
 """
 
 from __future__ import annotations
