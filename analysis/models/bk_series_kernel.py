@@ -193,7 +193,7 @@ _C2 = 1.1464990725286428  # sum_k 1/(k^2 k!)
 _LN2 = math.log(2.0)
 _LN4 = math.log(4.0)
 _CHUNK = 512  # points per pass of _first_class
-_SCAN = 256  # points per pre-pass of _gh_class's scan
+_SCAN = 256  # points per block of _peaks_rest (their indices compacted, their inputs gathered)
 _LN_GATE = math.log(16.0 / 2.58)  # lalias - this = ln(2.58/tol), see _one
 # a lower bound of ln A0 (_stride's gate of rule (b)) at g >= 2: gauss ln(Ein(1) + ln 2) = 0.6987,
 # exp ln(ln 2 Ein(1) + C2 + ln(2)^2/2) = 0.833
