@@ -148,14 +148,18 @@ _peaks restricted: m = 1 class 68 -> 56; the order: mixed -12 to -14 %. All of S
 (host CPU) of 19fdcf6 and of this kernel, 40-60 interleaved rounds in both orders, glibc's malloc
 thresholds fixed: mixed 170-183 -> 152-163 ns (-11 to -12 %; 29.3-29.9 np.exp-equivalents), the m =
 1 class 76-80 -> 55-58 (-27 %), the peak class within +-1 %, Gauss-Hermite +5 to +7 % (it pays the
-gather of _peaks' inputs and the collection passes: a branch-free collection loop costs ~3 ns per
-point, 2.4 with the branch, on the sample's random order). Then the call's own temporaries of its
+gather of _peaks' inputs and the collection passes). The collection without a branch was kept from
+the step that also replaced the scan's _peak_m call; measured alone later (a micro-benchmark of the
+loop on the mixed sample's random order) it cost 3.0 ns per point against 2.4 with the branch, so it
+buys nothing by itself. Then the call's own temporaries of its
 size: ln g, the peaks' starts and their widths are kept in the rows of out (each point's results
 replace them after their last read) and the visiting order in int32, 660 -> 100 KB per 20000
 points (glibc maps such blocks afresh, and their pages fault in: at 20000 points the kernel of
 19fdcf6 took 181 ns per point with malloc's thresholds fixed and 210 without): mixed -3.4 % (AOT,
-40 interleaved rounds, malloc's defaults, a busy machine). Tried and not kept (S10): the exact peak
-walks across the points (every active point's next 8 terms per side in one buffer, one vexp per
+40 interleaved rounds, malloc's defaults, a busy machine; the committed bench_series runs before and
+after it, 163 and 160 ns per point, do not resolve it). Gauss-Hermite's candidates collected in
+_peaks_rest's scatter loop instead of a scan of their own: mixed -1.1 %. Tried and not kept (S10):
+the exact peak walks across the points (every active point's next 8 terms per side in one buffer, one vexp per
 round, the walk's tail test, compaction): the class of exact peak walks 226 -> 290 ns per point
 (+28 %: the walk already costs ~2.5 ns per term, and each round's per-point bookkeeping cost more than
 its blocks' latency); the walks' reference ln(t_mc/g) for every point in one vectorised loop
@@ -913,8 +917,8 @@ def _first_class(g: np.ndarray, q: np.ndarray, lg: np.ndarray, tol: float, over_
     exponents, the exps, the sums and the test are _walk's (its first block from mc = 1 has
     _M1_BLOCK members, _one), operation for operation, so the results are _walk's bit for bit
     (tests/models: grouped calls, which take this path, equal small ones, which walk). The members
-    are collected without a branch on the class test (written always, counted where it holds: in
-    the call's own order the test's outcome is random). Called for grouped calls only."""
+    are written always and counted where the class test holds (module docstring, S10: no faster
+    than the branch by itself). Called for grouped calls only."""
     npt = g.size
     if lhi.size < _M1_BLOCK + _BLOCK + 2:
         return
@@ -1217,10 +1221,10 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
         if not (q[i] >= 0.0 and q[i] < math.inf):
             return 2
     # ln g of every point in one vectorised loop (vlog; -inf at g = 0), not a libm call per point
-    # (S10: in out[0], which each point's result overwrites only after its last read of ln g: every
-    # temporary of a call's size is pages the call faults in, ~30 ns per point for each MB measured
-    # at 20000 points, bench/results/series.md; the peaks' starts and widths live in out[1] and out[2]
-    # likewise, until the point's value and bound replace them)
+    # (S10: in out[0], which each point's result overwrites only after its last read of ln g, so that
+    # the call faults in fewer fresh pages; the peaks' starts and widths live in out[1] and out[2]
+    # likewise, until the point's value and bound replace them. Measured -3.4 % on a busy machine,
+    # within the noise of bench_series' own runs: the module docstring)
     lg = out[0]
     vlog(g, lg, npt)
     # ln(S/g) of each point = out[0] + ln(out[1]): the walks' and the quadrature's final logs, for the
@@ -1280,9 +1284,8 @@ def series_kernel(gauss: bool, g: np.ndarray, q: np.ndarray, tol: float, over_g:
     # reference count, and numba frees an array after its last use. Without this, a call of 16 points
     # (SERIES7) had its ln g buffer, allocated after them, in xbuf's freed memory (fixed-size pool)
     ebuf[0] = xbuf[0] + jbuf[0]
-    lsa = sarg  # ln(sarg) in place
-    vlog(sarg, lsa, npt)
+    vlog(sarg, sarg, npt)  # ln(sarg), in place
     for j in range(npt):
-        out[0, j] += lsa[j]
+        out[0, j] += sarg[j]
     vexp(out[0], out[1], npt)  # the values, all at once (-inf -> 0; lv <= 0 here: S <= 1, S/g <= 1)
     return 0
